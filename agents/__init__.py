@@ -1,0 +1,1 @@
+"""Per-UAV agent process and the equilibrium-seeking algorithms it runs."""

@@ -1,0 +1,26 @@
+"""Master trajectories: the exogenous disturbance w(t) of the formation game (Sec. 5.3)."""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+
+def trajectory_point(waypoints: NDArray, t: float, *, smooth: bool = True) -> NDArray:
+    """Position at time ``t`` along (t, x, y, z) keyframes ``waypoints`` (K, 4).
+
+    Before the first keyframe the first position holds, after the last the last one does
+    (the master has stopped). ``smooth`` blends each segment with 3s^2 - 2s^3 so the velocity
+    is zero at every keyframe; otherwise the interpolation is linear.
+    """
+    wp = np.asarray(waypoints, dtype=float)
+    times = wp[:, 0]
+    if t <= times[0]:
+        return wp[0, 1:].copy()
+    if t >= times[-1]:
+        return wp[-1, 1:].copy()
+    k = int(np.searchsorted(times, t, side="right")) - 1
+    s = (t - times[k]) / (times[k + 1] - times[k])
+    if smooth:
+        s = s * s * (3.0 - 2.0 * s)
+    return (1.0 - s) * wp[k, 1:] + s * wp[k + 1, 1:]

@@ -1,0 +1,252 @@
+"""Scenario files: TOML decoded into typed, strict structs.
+
+A scenario describes one experiment completely: the swarm, the flying region, every vehicle
+with its role and start, the interaction graph, the planner, the local controller, the clock
+and the duration. Every process of a run loads the same file, so a run started by hand in
+separate terminals is the same run as ``feswarm run``.
+
+Errors name the field: a decoding error carries msgspec's path (``$.planner.mu``), a semantic
+error names the field in the same notation.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+from typing import Annotated, Literal
+
+import msgspec
+import numpy as np
+
+from feswarm.region import Box
+from feswarm.wire import Ident
+
+Pos = Annotated[float, msgspec.Meta(ge=-1e3, le=1e3)]
+Vec3 = tuple[Pos, Pos, Pos]
+Positive = Annotated[float, msgspec.Meta(gt=0.0, le=1e6)]
+NonNeg = Annotated[float, msgspec.Meta(ge=0.0, le=1e6)]
+
+
+class ScenarioError(ValueError):
+    """A scenario file that cannot be used; the message names the file and the field."""
+
+
+class Base(msgspec.Struct, forbid_unknown_fields=True, frozen=True, kw_only=True):
+    """Strict config struct: an unknown field (a typo) is an error, not silently ignored."""
+
+
+class Region(Base):
+    lo: Vec3  # m
+    hi: Vec3  # m
+
+
+class Planner(Base):
+    """Algorithm 1 parameters (Sec. 4.1.2)."""
+
+    algorithm: Literal["ppgd"] = "ppgd"
+    mu: Positive = 0.5  # step size; Lemma 9 bounds it by the spectrum of L^II
+    nu: Positive = 0.1  # m, radius of the ball around y_i that bounds one step
+    tau_s: Annotated[float, msgspec.Meta(ge=1e-4, le=10.0)] = 0.005  # s, planner period
+
+
+class Lqr(Base):
+    """Diagonal weights of the outer LQR (3.3)-(3.4), state (p, v, rpy), input (f, omega)."""
+
+    q_pos: Positive = 1000.0  # 1/m^2
+    q_vel: Positive = 20.0  # s^2/m^2
+    q_att: Positive = 2.0  # 1/rad^2, roll and pitch
+    q_yaw: Positive = 1.0
+    r_thrust: Positive = 300.0  # 1/N^2
+    r_rate: Positive = 1.0  # s^2/rad^2
+
+
+class Plant(Base):
+    controller: Literal["lqr"] = "lqr"
+    inner_loop: Literal["rate", "ideal"] = "rate"  # modelled rate loop, or Assumption 4 exactly
+    #: Fixed-step RK4 rate; the step count per planner period is rounded up, so the rate
+    #: actually used is ceil(physics_hz * tau_s) / tau_s (600 Hz -> 3 steps of 1.67 ms).
+    physics_hz: Annotated[float, msgspec.Meta(ge=500.0, le=20000.0)] = 600.0
+    pose_rate_hz: Annotated[float, msgspec.Meta(gt=0.0, le=2000.0)] = 200.0  # realtime only
+    noise_std_m: Annotated[float, msgspec.Meta(ge=0.0, le=1.0)] = 0.0
+    seed: Annotated[int, msgspec.Meta(ge=0)] = 0
+    lqr: Lqr = Lqr()
+
+
+Waypoint = tuple[NonNeg, Pos, Pos, Pos]  # (t [s], x, y, z [m])
+
+
+class Vehicle(Base, kw_only=True):
+    id: Ident
+    role: Literal["follower", "master"]
+    initial: Vec3  # m
+    yaw: Annotated[float, msgspec.Meta(ge=-math.pi, le=math.pi)] = 0.0  # rad, held heading
+    trajectory: list[Waypoint] = []  # masters only: (t, x, y, z) keyframes
+    interp: Literal["smooth", "linear"] = "smooth"
+
+
+class Graph(Base):
+    edges: list[tuple[Ident, Ident]]
+
+
+class Timing(Base):
+    """Lockstep and start-up timeouts; generous defaults so a slow CI machine still runs."""
+
+    startup_timeout_s: Positive = 120.0
+    step_timeout_s: Positive = 5.0
+
+
+class Scenario(Base, kw_only=True):
+    name: Ident  # the swarm name: the key-expression partition fes/v1/<name>/...
+    kind: Literal["formation"] = "formation"
+    duration_s: Positive
+    clock: Literal["lockstep", "realtime"] = "lockstep"
+    region: Region
+    planner: Planner = Planner()
+    plant: Plant = Plant()
+    timing: Timing = Timing()
+    vehicles: list[Vehicle]
+    graph: Graph
+
+    # -- derived views (cheap, computed on demand) -------------------------------------------
+    @property
+    def box(self) -> Box:
+        return Box(self.region.lo, self.region.hi)
+
+    @property
+    def ids(self) -> list[str]:
+        return [v.id for v in self.vehicles]
+
+    @property
+    def followers(self) -> list[str]:
+        return [v.id for v in self.vehicles if v.role == "follower"]
+
+    @property
+    def masters(self) -> list[str]:
+        return [v.id for v in self.vehicles if v.role == "master"]
+
+    def vehicle(self, ident: str) -> Vehicle:
+        for v in self.vehicles:
+            if v.id == ident:
+                return v
+        raise KeyError(f"no vehicle `{ident}` in scenario `{self.name}` (ids: {self.ids})")
+
+    def neighbours(self, ident: str) -> list[str]:
+        """N_i: the vehicles sharing an edge with ``ident`` in the interaction graph."""
+        out = []
+        for a, b in self.graph.edges:
+            if a == ident:
+                out.append(b)
+            elif b == ident:
+                out.append(a)
+        return out
+
+    @property
+    def t_max_s(self) -> float:
+        """When the last master stops: the end of the longest master trajectory."""
+        ends = [v.trajectory[-1][0] for v in self.vehicles if v.role == "master" and v.trajectory]
+        return max(ends, default=0.0)
+
+
+def physics_steps(sc: Scenario) -> int:
+    """RK4 steps per planner period: at least ``physics_hz``, an integer number per tick."""
+    return max(1, math.ceil(sc.plant.physics_hz * sc.planner.tau_s - 1e-9))
+
+
+def _check(sc: Scenario, where: str) -> None:
+    def fail(field: str, why: str) -> None:
+        raise ScenarioError(f"{where}: `{field}`: {why}")
+
+    try:
+        box = sc.box
+    except ValueError as e:
+        fail("region", str(e))
+    seen: set[str] = set()
+    for i, v in enumerate(sc.vehicles):
+        if v.id in seen:
+            fail(f"vehicles[{i}].id", f"duplicate id `{v.id}`")
+        seen.add(v.id)
+        if not box.contains(np.array(v.initial)):
+            fail(f"vehicles[{i}].initial", f"{list(v.initial)} is outside the region {box}")
+        if v.role == "follower" and v.trajectory:
+            fail(f"vehicles[{i}].trajectory", "only masters follow a trajectory")
+        times = [w[0] for w in v.trajectory]
+        if any(b <= a for a, b in zip(times, times[1:])):
+            fail(f"vehicles[{i}].trajectory", "waypoint times must increase strictly")
+        for j, w in enumerate(v.trajectory):
+            if not box.contains(np.array(w[1:])):
+                fail(f"vehicles[{i}].trajectory[{j}]", f"{list(w[1:])} is outside the region")
+    if len(sc.masters) < 2:
+        fail("vehicles", "formation needs at least two masters (Sec. 4.1.1: M >= 2)")
+    if not sc.followers:
+        fail("vehicles", "formation needs at least one follower")
+    for k, (a, b) in enumerate(sc.graph.edges):
+        for end in (a, b):
+            if end not in seen:
+                fail(f"graph.edges[{k}]", f"unknown vehicle `{end}`")
+        if a == b:
+            fail(f"graph.edges[{k}]", f"self-loop on `{a}`")
+    # L^II must be invertible (Lemma 8): every group of followers connected to some master.
+    from feswarm.graph import laplacian_blocks  # local import: graph imports this module
+
+    l_ii, _ = laplacian_blocks(sc)
+    if np.linalg.matrix_rank(l_ii) < len(sc.followers):
+        fail("graph.edges", "some follower has no path to a master: L^II is singular, "
+             "the optimal formation (4.6) is not unique")
+
+
+def load_scenario(path: str | os.PathLike) -> Scenario:
+    """Read and check a scenario file; raises ScenarioError naming the file and the field."""
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except OSError as e:
+        raise ScenarioError(f"{path}: cannot read scenario: {e.strerror}") from None
+    try:
+        sc = msgspec.toml.decode(data, type=Scenario)
+    except msgspec.ValidationError as e:
+        raise ScenarioError(f"{path}: {e}") from None
+    except msgspec.DecodeError as e:
+        raise ScenarioError(f"{path}: not valid TOML: {e}") from None
+    _check(sc, str(path))
+    return sc
+
+
+def scenario_dirs() -> list[Path]:
+    """Where a bare scenario name is looked up: $FESWARM_SCENARIOS, then deploy/scenarios."""
+    dirs = [Path(p) for p in os.environ.get("FESWARM_SCENARIOS", "").split(os.pathsep) if p]
+    dirs.append(Path(__file__).resolve().parent.parent / "deploy" / "scenarios")
+    return dirs
+
+
+def resolve_scenario(name_or_path: str) -> Path:
+    """A path to an existing file, or the name of a shipped scenario (``formation``)."""
+    p = Path(name_or_path)
+    if p.is_file():
+        return p
+    for d in scenario_dirs():
+        cand = d / f"{name_or_path}.toml"
+        if cand.is_file():
+            return cand
+    raise ScenarioError(f"no scenario `{name_or_path}`: not a file, and not found in "
+                        + ", ".join(str(d) for d in scenario_dirs()))
+
+
+def with_overrides(sc: Scenario, *, controller: str | None = None, noise: float | None = None,
+                   clock: str | None = None, duration: float | None = None) -> Scenario:
+    """The scenario with the command-line overrides applied, re-validated through msgspec."""
+    raw = msgspec.to_builtins(sc)
+    if controller is not None:
+        raw["plant"]["controller"] = controller
+    if noise is not None:
+        raw["plant"]["noise_std_m"] = noise
+    if clock is not None:
+        raw["clock"] = clock
+    if duration is not None:
+        raw["duration_s"] = duration
+    try:
+        out = msgspec.convert(raw, type=Scenario)
+    except msgspec.ValidationError as e:
+        raise ScenarioError(f"command-line override: {e}") from None
+    _check(out, "command-line override")
+    return out

@@ -1,0 +1,176 @@
+"""Wire protocol: key expressions and the messages that travel on them.
+
+Every message is a ``msgspec.Struct`` encoded with msgpack and carries the sender's id, a
+sequence number and a timestamp (``t``, seconds on the run's clock: simulation time in
+lockstep, seconds since the run started in realtime).
+
+Schema rules (after msgspec's schema-evolution guide): new fields go last and get a default;
+a field's type never changes; unknown fields are ignored on the wire so an older process can
+read a newer sender. Decoding is strict otherwise: wrong types, missing fields, NaN, inf and
+values outside the physical ranges below are rejected by the decoder itself, so a process
+never sees them. Tuples on the wire, numpy after decoding.
+
+Key expressions have a fixed depth so that one ``*`` selects a set (``uav/*/pose``), and are
+versioned (``fes/v1``) with the swarm name as a partition near the front.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections import Counter
+from typing import Annotated, Literal, TypeVar
+
+import msgspec
+
+PREFIX = "fes/v1"
+
+#: An identifier that is one key-expression chunk: no ``/``, ``*``, ``$``, ``?``, ``#``, ``@``.
+Ident = Annotated[str, msgspec.Meta(pattern=r"^[A-Za-z0-9_-]{1,32}$")]
+Seq = Annotated[int, msgspec.Meta(ge=0, le=2**62)]
+Time = Annotated[float, msgspec.Meta(ge=0.0, le=1e9)]
+#: A coordinate [m]. The bound rejects NaN and inf (every comparison with NaN is false) and
+#: anything no flying region on Earth's surface would hold.
+Coord = Annotated[float, msgspec.Meta(ge=-1e4, le=1e4)]
+Speed = Annotated[float, msgspec.Meta(ge=-1e3, le=1e3)]
+#: An angle [rad]; generous bound, the receiver wraps it.
+Angle = Annotated[float, msgspec.Meta(ge=-100.0, le=100.0)]
+Vec3 = tuple[Coord, Coord, Coord]
+
+
+class Msg(msgspec.Struct, frozen=True):
+    """Base of all wire messages: sender id, sequence number, timestamp."""
+
+    sender: Ident
+    seq: Seq
+    t: Time
+
+
+class Pose(Msg, frozen=True):
+    """Plant or bridge -> agents and monitor: the measurement y_i, on ``key_pose``.
+
+    ``tick`` counts the plant's measurement instants; in lockstep an agent answers tick k with
+    a setpoint carrying the same tick.
+    """
+
+    tick: Seq
+    pos: Vec3  # m, world frame (z up)
+    vel: tuple[Speed, Speed, Speed] = (0.0, 0.0, 0.0)  # m/s, world frame
+    rpy: tuple[Angle, Angle, Angle] = (0.0, 0.0, 0.0)  # rad, intrinsic ZYX (roll, pitch, yaw)
+
+
+class Setpoint(Msg, frozen=True):
+    """Agent i -> plant or bridge: the position setpoint u_i = z_i, on ``key_setpoint``."""
+
+    tick: Seq  # the pose tick this setpoint answers
+    pos: Vec3  # m, world frame
+    yaw: Angle = 0.0  # rad
+
+
+Phase = Literal["waiting", "running", "done"]
+
+
+class RunState(Msg, frozen=True):
+    """Plant -> everyone, on ``key_run``: the run's phase and clock.
+
+    ``done`` tells agents and the monitor that the scenario is over.
+    """
+
+    phase: Phase
+    duration: Time
+    clock: Literal["lockstep", "realtime"]
+
+
+Role = Literal["plant", "agent", "monitor", "bridge", "launcher"]
+
+
+class Status(Msg, frozen=True):
+    """Any process -> monitor: health and counters, on ``key_status``."""
+
+    role: Role
+    state: Literal["starting", "running", "done"]
+    rejected: Annotated[int, msgspec.Meta(ge=0)] = 0
+    counters: dict[str, Annotated[int, msgspec.Meta(ge=0)]] = {}
+    note: str = ""
+
+
+# -- key expressions -------------------------------------------------------------------------
+
+
+def key_pose(swarm: str, uav: str = "*") -> str:
+    return f"{PREFIX}/{swarm}/uav/{uav}/pose"
+
+
+def key_setpoint(swarm: str, uav: str = "*") -> str:
+    return f"{PREFIX}/{swarm}/uav/{uav}/setpoint"
+
+
+def key_status(swarm: str, role: str = "*", ident: str = "*") -> str:
+    return f"{PREFIX}/{swarm}/status/{role}/{ident}"
+
+
+def key_run(swarm: str) -> str:
+    return f"{PREFIX}/{swarm}/run"
+
+
+def key_alive(swarm: str, role: str = "*", ident: str = "*") -> str:
+    return f"{PREFIX}/{swarm}/alive/{role}/{ident}"
+
+
+def last_chunk(key: str) -> str:
+    return key.rsplit("/", 1)[-1]
+
+
+def uav_of(key: str) -> str:
+    """The uav id of a ``.../uav/<id>/<leaf>`` key."""
+    return key.rsplit("/", 2)[-2]
+
+
+# -- encoding and strict decoding ------------------------------------------------------------
+
+_encoder = msgspec.msgpack.Encoder()
+encode = _encoder.encode
+
+_DECODERS: dict[type, msgspec.msgpack.Decoder] = {
+    cls: msgspec.msgpack.Decoder(cls) for cls in (Pose, Setpoint, RunState, Status)
+}
+
+
+class Rejects:
+    """Counts rejected messages per kind and logs the first of each kind only.
+
+    A kind is ``"<message type>: <error class>"``; logging once per kind keeps a flood of bad
+    input from flooding the log, while the counters stay visible in the process' Status.
+    """
+
+    def __init__(self, log: logging.Logger) -> None:
+        self._log = log
+        self.by_kind: Counter[str] = Counter()
+
+    @property
+    def total(self) -> int:
+        return sum(self.by_kind.values())
+
+    def reject(self, kind: str, key: str, why: str) -> None:
+        self.by_kind[kind] += 1
+        if self.by_kind[kind] == 1:
+            self._log.warning("rejected %s on %s: %s (further ones counted, not logged)",
+                              kind, key, why)
+
+
+T = TypeVar("T", bound=Msg)
+
+
+def decode(cls: type[T], payload: bytes, key: str, rejects: Rejects) -> T | None:
+    """Decode ``payload`` as ``cls`` or count it as rejected and return None. Never raises."""
+    try:
+        msg = _DECODERS[cls].decode(payload)
+    except msgspec.ValidationError as e:
+        rejects.reject(f"{cls.__name__}: invalid", key, str(e))
+        return None
+    except msgspec.DecodeError as e:
+        rejects.reject(f"{cls.__name__}: malformed", key, str(e))
+        return None
+    except Exception as e:  # noqa: BLE001 - a decoder bug must not kill a process either
+        rejects.reject(f"{cls.__name__}: {type(e).__name__}", key, str(e))
+        return None
+    return msg

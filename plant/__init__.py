@@ -1,0 +1,1 @@
+"""Simulated plant: quadcopter dynamics, local controllers, the plant process."""

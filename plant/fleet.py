@@ -1,0 +1,53 @@
+"""The pre-stabilized fleet: every vehicle's EoMs in closed loop with its local controller.
+
+This is the plant (1.1) of Fig. 2.3 as the planner sees it: position setpoints in, states out.
+Pure: ``advance`` returns the new states and never mutates its arguments.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from plant.dynamics import rk4_step
+from plant.lqr import hover_linearization, lqr_command, lqr_gain, lqr_weights
+from plant.params import QuadParams
+
+
+class Controller(Protocol):
+    """An outer controller: states and setpoints to (total thrust, body-rate reference)."""
+
+    def command(self, x: NDArray, sp_pos: NDArray, sp_yaw: NDArray) -> tuple[NDArray, NDArray]:
+        ...
+
+
+class LqrController:
+    """The LQR of Sec. 3.1.1 on the hover linearization, shared by all vehicles."""
+
+    def __init__(self, p: QuadParams, q: NDArray, r: NDArray) -> None:
+        a, b = hover_linearization(p)
+        self.params = p
+        self.gain, self.riccati, self.closed_loop_eig = lqr_gain(a, b, q, r)
+
+    @classmethod
+    def from_weights(cls, p: QuadParams, **weights: float) -> "LqrController":
+        return cls(p, *lqr_weights(**weights))
+
+    def command(self, x: NDArray, sp_pos: NDArray, sp_yaw: NDArray) -> tuple[NDArray, NDArray]:
+        return lqr_command(x, sp_pos, sp_yaw, self.gain, self.params)
+
+
+def advance(x: NDArray, sp_pos: NDArray, sp_yaw: NDArray, *, duration: float, steps: int,
+            controller: Controller, p: QuadParams, ideal_inner: bool) -> NDArray:
+    """Integrate the closed loop for ``duration`` seconds in ``steps`` fixed RK4 steps.
+
+    The outer controller runs once per step (zero-order hold), as a digital controller does;
+    setpoints are held over the whole interval (the planner's sample-and-hold, Fig. 2.3).
+    """
+    dt = duration / steps
+    for _ in range(steps):
+        thrust, rates = controller.command(x, sp_pos, sp_yaw)
+        x = rk4_step(x, dt, thrust, rates, p, ideal_inner=ideal_inner)
+    return x

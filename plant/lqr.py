@@ -1,0 +1,104 @@
+"""Outer-loop LQR of the cascade (Sec. 2.2, 3.1.1), designed on the linearization (2.3)/(2.5).
+
+The outer model has state x = (p, v, rpy) in R^9 and input v = (f_z, w) in R^4: the inner
+rate loop is taken as ideal (Assumption 4), so body rates are inputs. Pure functions.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.linalg
+from numpy.typing import NDArray
+
+from plant.dynamics import NX, quadcopter_rhs
+from plant.params import QuadParams
+
+NXO, NVO = 9, 4  # outer-loop state and input sizes
+
+
+def outer_rhs(x9: NDArray, v4: NDArray, p: QuadParams) -> NDArray:
+    """Nonlinear outer model: (2.1) and the Euler kinematics of (2.2) with body rates as input.
+
+    ``x9`` (N, 9) = (p, v, rpy); ``v4`` (N, 4) = (f_z [N], w [rad/s]).
+    """
+    x = np.zeros((x9.shape[0], NX))
+    x[:, :9] = x9
+    x[:, 9:12] = v4[:, 1:4]
+    return quadcopter_rhs(x, v4[:, 0], np.zeros((x9.shape[0], 3)), p)[:, :9]
+
+
+def hover_linearization(p: QuadParams, yaw: float = 0.0) -> tuple[NDArray, NDArray]:
+    r"""(A, B) of (2.5a): the Jacobians of ``outer_rhs`` at hover (A.1) with heading ``yaw``.
+
+    At hover, thrust mg along z: d(p_ddot)/d(roll, pitch) = g [[s_a, c_a], [-c_a, s_a]],
+    d(p_ddot_z)/d(f_z) = 1/m, and the Euler rates equal the body rates.
+    """
+    g, ca, sa = p.gravity_mps2, np.cos(yaw), np.sin(yaw)
+    a = np.zeros((NXO, NXO))
+    a[0:3, 3:6] = np.eye(3)
+    a[3, 6], a[3, 7] = g * sa, g * ca
+    a[4, 6], a[4, 7] = -g * ca, g * sa
+    b = np.zeros((NXO, NVO))
+    b[5, 0] = 1.0 / p.mass_kg
+    b[6:9, 1:4] = np.eye(3)
+    return a, b
+
+
+def lqr_gain(a: NDArray, b: NDArray, q: NDArray, r: NDArray) -> tuple[NDArray, NDArray, NDArray]:
+    r"""Continuous-time infinite-horizon LQR, (3.3)-(3.4).
+
+    .. math:: K = R^{-1} B^\top P, \qquad Q + A^\top P + P A - P B R^{-1} B^\top P = 0
+
+    Returns ``(K, P, eig)``: the gain (u = -K x), the stabilizing Riccati solution, and the
+    closed-loop eigenvalues of A - B K (all with negative real part when (A, B) is
+    stabilizable and (Q^{1/2}, A) detectable, Lemma 13).
+    """
+    pmat = scipy.linalg.solve_continuous_are(a, b, q, r)
+    k = np.linalg.solve(r, b.T @ pmat)
+    return k, pmat, np.linalg.eigvals(a - b @ k)
+
+
+def lqr_weights(q_pos: float, q_vel: float, q_att: float, q_yaw: float, r_thrust: float,
+                r_rate: float) -> tuple[NDArray, NDArray]:
+    """Diagonal Q (9x9) and R (4x4) from per-group weights."""
+    q = np.diag([q_pos] * 3 + [q_vel] * 3 + [q_att, q_att, q_yaw])
+    r = np.diag([r_thrust] + [r_rate] * 3)
+    return q, r
+
+
+def wrap_angle(a: NDArray) -> NDArray:
+    """Angle in [-pi, pi)."""
+    return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def lqr_command(x: NDArray, sp_pos: NDArray, sp_yaw: NDArray, k: NDArray,
+                p: QuadParams) -> tuple[NDArray, NDArray]:
+    r"""Outer LQR law (3.2a) for setpoints u = p_ref: (thrust, body-rate reference).
+
+    The gain is designed at yaw 0; at any other heading the position and velocity errors are
+    expressed in the heading frame R_z(yaw)^T, where the linearization (2.3) at that heading
+    coincides with the yaw-0 one, and the yaw error is wrapped so a vehicle never turns the
+    long way round.
+
+    Parameters
+    ----------
+    x : (N, 12) ndarray       States.
+    sp_pos : (N, 3) ndarray   Position setpoints u_i [m].
+    sp_yaw : (N,) ndarray     Heading setpoints [rad].
+    k : (4, 9) ndarray        Gain from ``lqr_gain`` at yaw 0.
+    """
+    yaw = x[:, 8]
+    c, s = np.cos(yaw), np.sin(yaw)
+    ep = x[:, 0:3] - sp_pos
+    v = x[:, 3:6]
+    dx = np.empty((x.shape[0], NXO))
+    dx[:, 0] = c * ep[:, 0] + s * ep[:, 1]  # R_z(yaw)^T (p - u)
+    dx[:, 1] = -s * ep[:, 0] + c * ep[:, 1]
+    dx[:, 2] = ep[:, 2]
+    dx[:, 3] = c * v[:, 0] + s * v[:, 1]  # R_z(yaw)^T v
+    dx[:, 4] = -s * v[:, 0] + c * v[:, 1]
+    dx[:, 5] = v[:, 2]
+    dx[:, 6:8] = x[:, 6:8]
+    dx[:, 8] = wrap_angle(yaw - sp_yaw)
+    dv = -dx @ k.T  # (3.2a): delta v = -K delta x
+    return p.hover_thrust_n + dv[:, 0], dv[:, 1:4]
