@@ -59,7 +59,9 @@ def formation_gradient(y_i: NDArray, y_nbr: NDArray) -> NDArray:
 
     ``y_nbr`` (m, 3) holds every neighbour in the graph, followers and masters alike.
     """
-    return (np.asarray(y_i) - np.asarray(y_nbr)).sum(axis=0)
+    y_i = np.asarray(y_i, dtype=float)
+    y_nbr = np.asarray(y_nbr, dtype=float).reshape(-1, y_i.shape[-1])  # m = 0: no neighbours
+    return (y_i - y_nbr).sum(axis=0)
 
 
 def ppgd_step(y_i: NDArray, y_nbr: NDArray, *, mu: float, nu: float, lo: NDArray,

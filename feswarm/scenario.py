@@ -148,9 +148,10 @@ class Scenario(Base, kw_only=True):
         return max(ends, default=0.0)
 
 
-def physics_steps(sc: Scenario) -> int:
-    """RK4 steps per planner period: at least ``physics_hz``, an integer number per tick."""
-    return max(1, math.ceil(sc.plant.physics_hz * sc.planner.tau_s - 1e-9))
+def physics_steps(sc: Scenario, period: float) -> int:
+    """RK4 steps per plant tick of ``period`` seconds: an integer number, at least
+    ``physics_hz``."""
+    return max(1, math.ceil(sc.plant.physics_hz * period - 1e-9))
 
 
 def _check(sc: Scenario, where: str) -> None:

@@ -1,0 +1,179 @@
+"""The agent process of one UAV: measurements in, Algorithm 1 (or a master's trajectory),
+setpoint out.
+
+A follower learns its neighbours N_i from the scenario's graph, watches their liveliness,
+subscribes to its own and its neighbours' poses only, and every planner period runs one
+projected pseudo-gradient step at the *measured* positions. A master is a UAV too: its agent
+publishes the scenario's trajectory w_j(t), with t the plant's clock as read from the poses.
+
+In ``lockstep`` the agent answers each pose tick with one setpoint carrying the same tick; in
+``realtime`` it steps every tau on the wall clock with the newest poses it has.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import threading
+
+import numpy as np
+import zenoh
+
+from agents.formation import ppgd_step
+from agents.trajectory import trajectory_point
+from feswarm import wire
+from feswarm.clock import WallTicker
+from feswarm.inbox import Latest, Members
+from feswarm.procargs import (add_scenario_arguments, scenario_from_args, setup_logging,
+                              unwind_on_sigterm)
+from feswarm.region import Box
+from feswarm.scenario import Planner, Scenario, Vehicle
+from feswarm.session import add_zenoh_arguments, client_config
+
+log = logging.getLogger("agent")
+
+STATUS_EVERY_STEPS = 400
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    add_scenario_arguments(p)
+    p.add_argument("--id", required=True, help="the UAV this agent plans for")
+    add_zenoh_arguments(p)
+
+
+class PoseInbox:
+    """Callback side: strict decode, per-UAV sequence check, store the newest pose."""
+
+    def __init__(self, rejects: wire.Rejects) -> None:
+        self.latest: Latest[wire.Pose] = Latest()
+        self.rejects = rejects
+        self.done = threading.Event()
+
+    def on_pose(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        pose = wire.decode(wire.Pose, sample.payload.to_bytes(), key, self.rejects)
+        if pose is None:
+            return
+        uav = wire.uav_of(key)
+        prev = self.latest.get(uav)
+        if prev is not None and pose.tick < prev.tick:
+            self.rejects.reject("Pose: stale", key, f"tick {pose.tick} after {prev.tick}")
+            return
+        self.latest.put(uav, pose)
+
+    def on_run(self, sample: zenoh.Sample) -> None:
+        run = wire.decode(wire.RunState, sample.payload.to_bytes(), str(sample.key_expr),
+                          self.rejects)
+        if run is not None and run.phase == "done":
+            self.done.set()
+            self.latest.poke()
+
+
+def plan(v: Vehicle, planner: Planner, box: Box, own: wire.Pose,
+         nbr_poses: list[wire.Pose]) -> np.ndarray:
+    """Setpoint of vehicle ``v`` from the newest poses: Algorithm 1, or the master's w_j(t)."""
+    if v.role == "master":
+        if not v.trajectory:
+            return np.array(v.initial)
+        return trajectory_point(np.array(v.trajectory), own.t, smooth=v.interp == "smooth")
+    y_nbr = np.array([p.pos for p in nbr_poses])
+    return ppgd_step(np.array(own.pos), y_nbr, mu=planner.mu, nu=planner.nu, lo=box.lo,
+                     hi=box.hi)
+
+
+def run_agent(sc: Scenario, session: zenoh.Session, me: str) -> int:
+    swarm = sc.name
+    rejects = wire.Rejects(log)
+    vehicle, box = sc.vehicle(me), sc.box
+    # A master follows its trajectory and needs no neighbour's pose: subscribe to none.
+    nbrs = sc.neighbours(me) if vehicle.role == "follower" else []
+    watched = [me] + nbrs
+    inbox = PoseInbox(rejects)
+    neighbours = Members()
+    # Zenoh undeclares a subscriber or token when its handle is dropped: hold them.
+    held = []
+    for j in watched:
+        held.append(session.declare_subscriber(wire.key_pose(swarm, j), inbox.on_pose))
+    held.append(session.declare_subscriber(wire.key_run(swarm), inbox.on_run))
+    held.append(session.liveliness().declare_subscriber(wire.key_alive(swarm, "agent"),
+                                            neighbours.on_sample, history=True))
+    sp_pub = session.declare_publisher(wire.key_setpoint(swarm, me),
+                                       congestion_control=zenoh.CongestionControl.BLOCK,
+                                       priority=zenoh.Priority.REAL_TIME, express=False)
+    status_pub = session.declare_publisher(wire.key_status(swarm, "agent", me))
+    # The token last: once others see it, this agent's subscriptions are already declared.
+    held.append(session.liveliness().declare_token(wire.key_alive(swarm, "agent", me)))
+    log.info("%s (%s) up; neighbours %s", me, vehicle.role, nbrs)
+
+    counters = {"steps": 0, "waits_timed_out": 0, "neighbour_losses": 0}
+    status_seq = 0
+
+    def publish_status(state: str, t: float) -> None:
+        nonlocal status_seq
+        alive = neighbours.current()
+        status_pub.put(wire.encode(wire.Status(
+            sender=me, seq=status_seq, t=t, role="agent", state=state, rejected=rejects.total,
+            counters={**counters, "neighbours_alive": len(alive & set(nbrs)),
+                      **rejects.by_kind})))
+        status_seq += 1
+
+    lockstep = sc.clock == "lockstep"
+    ticker = None if lockstep else WallTicker(sc.planner.tau_s)
+    last_tick = -1
+    seq = 0
+    alive_before = set()
+    t = 0.0
+    publish_status("starting", 0.0)
+    while not inbox.done.is_set():
+        if lockstep:
+            # Tick k is complete when our own pose of a new tick and every neighbour's pose of
+            # that tick are in; the plant publishes them in one burst.
+            def ready(latest: dict[str, wire.Pose]) -> bool:
+                own = latest.get(me)
+                return inbox.done.is_set() or (
+                    own is not None and own.tick > last_tick
+                    and all(j in latest and latest[j].tick >= own.tick for j in nbrs))
+
+            if not inbox.latest.wait_for(ready, sc.timing.step_timeout_s):
+                counters["waits_timed_out"] += 1
+                continue
+            if inbox.done.is_set():
+                break
+        else:
+            ticker.wait()
+        poses = inbox.latest.snapshot()
+        if me not in poses or any(j not in poses for j in nbrs):
+            continue  # realtime start-up: no measurement yet, nothing to plan from
+        own = poses[me]
+        if lockstep and own.tick <= last_tick:
+            continue
+        alive_now = neighbours.current() & set(nbrs)
+        lost = alive_before - alive_now
+        if lost:
+            counters["neighbour_losses"] += len(lost)
+            log.warning("neighbour(s) %s lost (liveliness); planning on their last poses",
+                        sorted(lost))
+        alive_before = alive_now
+        target = plan(vehicle, sc.planner, box, own, [poses[j] for j in nbrs])
+        t = own.t
+        sp_pub.put(wire.encode(wire.Setpoint(sender=me, seq=seq, t=t, tick=own.tick,
+                                             pos=tuple(target.tolist()),
+                                             yaw=vehicle.yaw)))
+        seq += 1
+        last_tick = own.tick
+        counters["steps"] += 1
+        if counters["steps"] % STATUS_EVERY_STEPS == 0:
+            publish_status("running", t)
+    publish_status("done", t)
+    log.info("%s done after %d steps; %d rejected messages", me, counters["steps"],
+             rejects.total)
+    return 0
+
+
+def main(args: argparse.Namespace) -> int:
+    setup_logging(f"agent[{args.id}]")
+    unwind_on_sigterm()
+    sc = scenario_from_args(args)
+    sc.vehicle(args.id)  # fail early, naming the id, if it is not in the scenario
+    with zenoh.open(client_config(args)) as session:
+        return run_agent(sc, session, args.id)

@@ -1,0 +1,1 @@
+"""Crazyflie bridge process (cflib): not implemented yet (issue 5)."""

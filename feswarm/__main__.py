@@ -1,0 +1,5 @@
+import sys
+
+from feswarm.cli import main
+
+sys.exit(main())

@@ -1,0 +1,61 @@
+"""``feswarm``: one subcommand per process kind, plus ``run`` for a whole experiment."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from enum import IntEnum
+
+from feswarm.scenario import ScenarioError
+
+
+class ExitStatus(IntEnum):
+    SUCCESS = 0
+    ERROR = 1
+    CONFIG = 2
+    CTRL_C = 130
+
+
+#: subcommand -> (module with add_arguments/main, help). Modules are imported on demand so
+#: that an agent does not pay for the plant's imports (scipy, matplotlib) at start-up.
+COMMANDS = {
+    "run": ("feswarm.run", "run a whole scenario: embedded router, plant, agents, monitor"),
+    "router": ("feswarm.router", "the swarm's Zenoh router"),
+    "plant": ("plant.process", "the simulated plant: nonlinear quadcopters + local control"),
+    "agent": ("agents.process", "the agent process of one UAV"),
+    "monitor": ("feswarm.monitor", "records the run and writes its results"),
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="feswarm", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for name, (module, help_) in COMMANDS.items():
+        p = sub.add_parser(name, help=help_, description=help_)
+        importlib.import_module(module).add_arguments(p)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    # Build only the needed subparser when the command is known: imports stay minimal.
+    if argv and argv[0] in COMMANDS:
+        module = importlib.import_module(COMMANDS[argv[0]][0])
+        parser = argparse.ArgumentParser(prog=f"feswarm {argv[0]}",
+                                         description=COMMANDS[argv[0]][1])
+        module.add_arguments(parser)
+        args = parser.parse_args(argv[1:])
+    else:
+        args = build_parser().parse_args(argv)
+        module = importlib.import_module(COMMANDS[args.command][0])
+    try:
+        return int(module.main(args))
+    except ScenarioError as e:
+        print(f"feswarm: {e}", file=sys.stderr)
+        return ExitStatus.CONFIG
+    except KeyError as e:
+        print(f"feswarm: {e.args[0]}", file=sys.stderr)
+        return ExitStatus.CONFIG
+    except KeyboardInterrupt:
+        return ExitStatus.CTRL_C

@@ -1,0 +1,46 @@
+"""The run's clock: lockstep ticks driven by the plant, or the wall clock (DESIGN.md, Clock).
+
+In both modes time advances in ticks of a fixed period; tick k is at t = k * period seconds on
+the run's clock. In ``lockstep`` the plant advances a tick when every live agent has answered
+the last one; in ``realtime`` it paces the ticks with the wall clock (``WallTicker``).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+from feswarm.scenario import Scenario
+
+
+def tick_period(sc: Scenario) -> float:
+    """Seconds per plant tick: the planner period in lockstep (one pose per planner step),
+    the motion-capture period in realtime."""
+    return sc.planner.tau_s if sc.clock == "lockstep" else 1.0 / sc.plant.pose_rate_hz
+
+
+def tick_count(sc: Scenario) -> int:
+    """Number of ticks that make up the scenario's duration."""
+    return math.ceil(sc.duration_s / tick_period(sc) - 1e-9)
+
+
+class WallTicker:
+    """Sleeps until successive deadlines ``start + k * period``; counts overruns.
+
+    A late tick is not made up by hurrying the next ones: after an overrun the schedule is
+    re-anchored, so a stall does not turn into a burst.
+    """
+
+    def __init__(self, period: float) -> None:
+        self.period = period
+        self.overruns = 0
+        self._next = time.monotonic() + period
+
+    def wait(self) -> None:
+        now = time.monotonic()
+        if now < self._next:
+            time.sleep(self._next - now)
+            self._next += self.period
+        else:
+            self.overruns += 1
+            self._next = now + self.period

@@ -1,0 +1,194 @@
+"""The monitor process: records every pose, and at the end of the run evaluates the thesis'
+measure (Sec. 5.2) and writes ``summary.json``, ``timeseries.csv`` and the plots.
+
+It is the only process that subscribes to every pose; it does so for evaluation only and
+takes no part in the control loop.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import logging
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import zenoh
+
+from feswarm import wire
+from feswarm.evaluation import formation_summary, tracking_errors
+from feswarm.inbox import Latest, Members
+from feswarm.plots import plot_tracking_error, plot_trajectories
+from feswarm.procargs import (add_scenario_arguments, scenario_from_args, setup_logging,
+                              unwind_on_sigterm)
+from feswarm.scenario import Scenario
+from feswarm.session import add_zenoh_arguments, client_config
+
+log = logging.getLogger("monitor")
+
+FINAL_STATUS_TIMEOUT_S = 5.0
+DRAIN_PERIOD_S = 0.05
+#: Room for 20 s of 5 vehicles at 2000 ticks/s: far more than one drain period ever holds.
+POSE_QUEUE_DEPTH = 200_000
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    add_scenario_arguments(p)
+    p.add_argument("--id", default="monitor", help="this monitor's id (default: monitor)")
+    p.add_argument("--out", default=None, help="results folder (default: results/<scenario>)")
+    add_zenoh_arguments(p)
+
+
+class Recorder:
+    """Callback side: every decoded pose, the run state, and the newest status per process."""
+
+    def __init__(self, sc: Scenario, rejects: wire.Rejects) -> None:
+        self.ids = set(sc.ids)
+        self.rejects = rejects
+        self.samples: list[tuple[int, str, float, tuple[float, float, float]]] = []
+        self.statuses: Latest[wire.Status] = Latest()
+        self.done = threading.Event()
+        self.progress = 0.0
+
+    def drain_poses(self, channel) -> None:
+        """Decode every pose queued in the subscriber's channel (main thread, in batches:
+        the monitor stays off the control loop's critical path)."""
+        while (sample := channel.try_recv()) is not None:
+            key = str(sample.key_expr)
+            pose = wire.decode(wire.Pose, sample.payload.to_bytes(), key, self.rejects)
+            if pose is None:
+                continue
+            uav = wire.uav_of(key)
+            if uav not in self.ids:
+                self.rejects.reject("Pose: unknown uav", key, f"no vehicle `{uav}` here")
+                continue
+            self.samples.append((pose.tick, uav, pose.t, pose.pos))
+
+    def on_run(self, sample: zenoh.Sample) -> None:
+        run = wire.decode(wire.RunState, sample.payload.to_bytes(), str(sample.key_expr),
+                          self.rejects)
+        if run is None:
+            return
+        self.progress = run.t
+        if run.phase == "done":
+            self.done.set()
+
+    def on_status(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        st = wire.decode(wire.Status, sample.payload.to_bytes(), key, self.rejects)
+        if st is not None:
+            self.statuses.put(f"{st.role}/{st.sender}", st)
+
+
+def assemble(sc: Scenario, samples: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Ticks at which every vehicle was measured: (ticks (T,), t (T,), y (T, V, 3))."""
+    index = {v: k for k, v in enumerate(sc.ids)}
+    by_tick: dict[int, dict] = {}
+    times: dict[int, float] = {}
+    for tick, uav, t, pos in samples:
+        by_tick.setdefault(tick, {})[uav] = pos
+        times[tick] = t
+    full = sorted(k for k, row in by_tick.items() if len(row) == len(index))
+    y = np.empty((len(full), len(index), 3))
+    for n, k in enumerate(full):
+        for uav, pos in by_tick[k].items():
+            y[n, index[uav]] = pos
+    return np.array(full, dtype=int), np.array([times[k] for k in full]), y
+
+
+def write_results(sc: Scenario, out: Path, ticks, t, y, statuses: dict, own_rejects: int,
+                  wall_s: float) -> dict:
+    out.mkdir(parents=True, exist_ok=True)
+    nums, err = formation_summary(sc, t, y)
+    _, h = tracking_errors(sc, y)
+    rejected = own_rejects + sum(s.rejected for s in statuses.values())
+    summary = {
+        "scenario": sc.name,
+        "controller": sc.plant.controller,
+        "clock": sc.clock,
+        "duration_s": sc.duration_s,
+        "t_max_s": sc.t_max_s,
+        "followers": sc.followers,
+        **nums,
+        "samples": int(len(t)),
+        "rejected_messages": int(rejected),
+        "region": {"lo": list(sc.region.lo), "hi": list(sc.region.hi)},
+        "final_positions": [
+            {"id": v.id, "role": v.role, "pos": y[-1, k].tolist()}
+            for k, v in enumerate(sc.vehicles)
+        ],
+        "noise_std_m": sc.plant.noise_std_m,
+        "inner_loop": sc.plant.inner_loop,
+        "monitor_wall_s": round(wall_s, 3),
+        "processes": {name: {"state": s.state, "rejected": s.rejected, **s.counters}
+                      for name, s in sorted(statuses.items())},
+    }
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    with open(out / "timeseries.csv", "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["tick", "t_s"]
+                   + [f"{v}_{a}_m" for v in sc.ids for a in "xyz"]
+                   + [f"{f}_opt_{a}_m" for f in sc.followers for a in "xyz"]
+                   + [f"{f}_error_m" for f in sc.followers])
+        for n in range(len(t)):
+            w.writerow([int(ticks[n]), f"{t[n]:.6f}"]
+                       + [f"{c:.6f}" for c in y[n].ravel()]
+                       + [f"{c:.6f}" for c in h[n].ravel()]
+                       + [f"{e:.6f}" for e in err[n]])
+    plot_trajectories(sc, y, h[-1], out / "trajectories.png")
+    plot_tracking_error(sc, t, err, out / "tracking_error.png")
+    return summary
+
+
+def run_monitor(sc: Scenario, session: zenoh.Session, ident: str, out: Path) -> int:
+    swarm = sc.name
+    rejects = wire.Rejects(log)
+    rec = Recorder(sc, rejects)
+    plants = Members()
+    # Zenoh undeclares a subscriber or token when its handle is dropped: hold them.
+    held = []
+    # A deep channel, drained every DRAIN_PERIOD_S, instead of a Python callback per pose.
+    poses = session.declare_subscriber(wire.key_pose(swarm),
+                                       zenoh.handlers.FifoChannel(POSE_QUEUE_DEPTH))
+    held.append(poses)
+    held.append(session.declare_subscriber(wire.key_run(swarm), rec.on_run))
+    held.append(session.declare_subscriber(wire.key_status(swarm), rec.on_status))
+    held.append(session.liveliness().declare_subscriber(wire.key_alive(swarm, "plant"), plants.on_sample,
+                                            history=True))
+    held.append(session.liveliness().declare_token(wire.key_alive(swarm, "monitor", ident)))
+    log.info("recording swarm %s; results go to %s", swarm, out)
+    wall0 = time.monotonic()
+    aborted = False
+    while not rec.done.wait(DRAIN_PERIOD_S):
+        rec.drain_poses(poses)
+        if plants.seen and not plants.current():
+            log.error("the plant is gone before the run ended; writing what was recorded")
+            aborted = True
+            break
+    # Each agent publishes a final status when it sees the end; wait for those (bounded).
+    agents = {f"agent/{i}" for i in sc.ids}
+    rec.statuses.wait_for(
+        lambda st: all(k in st and st[k].state == "done" for k in agents),
+        FINAL_STATUS_TIMEOUT_S)
+    rec.drain_poses(poses)
+    ticks, t, y = assemble(sc, rec.samples)
+    if len(t) == 0:
+        log.error("no complete pose sample was recorded; nothing to evaluate")
+        return 1
+    summary = write_results(sc, out, ticks, t, y, rec.statuses.snapshot(), rejects.total,
+                            time.monotonic() - wall0)
+    log.info("final error %.4f m, settle %s s, %d samples; wrote %s",
+             summary["final_error_m"], summary["settle_time_s"], summary["samples"], out)
+    return 1 if aborted else 0
+
+
+def main(args: argparse.Namespace) -> int:
+    setup_logging(f"monitor[{args.id}]")
+    unwind_on_sigterm()
+    sc = scenario_from_args(args)
+    out = Path(args.out or Path("results") / sc.name)
+    with zenoh.open(client_config(args)) as session:
+        return run_monitor(sc, session, args.id, out)

@@ -1,0 +1,61 @@
+"""Figures in the style of the thesis' Figs. 5.2 (trajectories, masters in grey) and 5.4a
+(tracking error per follower over time, t_max marked)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")  # files only; no display on the machines this runs on
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from numpy.typing import NDArray  # noqa: E402
+
+from feswarm.scenario import Scenario  # noqa: E402
+
+
+def plot_trajectories(sc: Scenario, y: NDArray, h_final: NDArray, path: Path) -> None:
+    """3D trajectories: masters grey, followers coloured, final optimum as crosses."""
+    fig = plt.figure(figsize=(7, 6))
+    ax = fig.add_subplot(projection="3d")
+    for k, v in enumerate(sc.vehicles):
+        tr = y[:, k]
+        if v.role == "master":
+            ax.plot(*tr.T, color="0.6", lw=2, label=f"{v.id} (master)")
+        else:
+            ax.plot(*tr.T, lw=1.5, label=v.id)
+        ax.scatter(*tr[0], marker="o", s=15, color="k")
+    ax.scatter(*h_final.T, marker="x", s=60, color="r", label="optimum at the end")
+    ax.set_xlim(sc.region.lo[0], sc.region.hi[0])
+    ax.set_ylim(sc.region.lo[1], sc.region.hi[1])
+    ax.set_zlim(sc.region.lo[2], sc.region.hi[2])
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_zlabel("z [m]")
+    ax.set_title(f"{sc.name}: trajectories ({sc.plant.controller.upper()})")
+    ax.legend(loc="upper left", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_tracking_error(sc: Scenario, t: NDArray, err: NDArray, path: Path) -> None:
+    """||y_i - h(u_bar_i, w)|| per follower over time, linear and log scale, t_max marked."""
+    fig, axes = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    for ax, log in zip(axes, (False, True)):
+        for n, f in enumerate(sc.followers):
+            ax.plot(t, np.maximum(err[:, n], 1e-6) if log else err[:, n], lw=1.2, label=f)
+        ax.axvline(sc.t_max_s, color="k", ls="--", lw=1, label="$t_{max}$ (masters stop)")
+        ax.axhline(0.01, color="r", ls=":", lw=1, label="1 cm")
+        ax.set_ylabel("tracking error [m]")
+        if log:
+            ax.set_yscale("log")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    axes[0].set_title(f"{sc.name}: tracking error to the optimal formation (4.6), "
+                      f"{sc.plant.controller.upper()}")
+    axes[1].set_xlabel("t [s]")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -1,0 +1,57 @@
+"""What every process of a run shares on its command line: the scenario and its overrides,
+logging, and a SIGTERM that unwinds like Ctrl-C (so Zenoh sessions close and the
+interpreter can exit: an unclosed session with callbacks hangs it)."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+
+from feswarm.scenario import Scenario, load_scenario, resolve_scenario, with_overrides
+
+
+def add_scenario_arguments(parser: argparse.ArgumentParser, *, positional: bool = False) -> None:
+    if positional:
+        parser.add_argument("scenario", help="scenario name (deploy/scenarios/NAME.toml) or file")
+    else:
+        parser.add_argument("--scenario", required=True,
+                            help="scenario name (deploy/scenarios/NAME.toml) or file")
+    g = parser.add_argument_group("scenario overrides (give every process of a run the same)")
+    g.add_argument("--controller", choices=["lqr"], help="local controller of every vehicle")
+    g.add_argument("--noise", type=float, metavar="STD_M",
+                   help="measurement noise standard deviation [m]")
+    g.add_argument("--clock", choices=["lockstep", "realtime"])
+    g.add_argument("--duration", type=float, metavar="S", help="scenario duration [s]")
+
+
+def override_flags(args: argparse.Namespace) -> list[str]:
+    """The override flags of ``args``, to pass on to child processes."""
+    out: list[str] = []
+    for flag in ("controller", "noise", "clock", "duration"):
+        value = getattr(args, flag, None)
+        if value is not None:
+            out += [f"--{flag}", str(value)]
+    return out
+
+
+def scenario_from_args(args: argparse.Namespace) -> Scenario:
+    sc = load_scenario(resolve_scenario(args.scenario))
+    return with_overrides(sc, controller=args.controller, noise=args.noise, clock=args.clock,
+                          duration=args.duration)
+
+
+def setup_logging(name: str, verbose: bool = False) -> logging.Logger:
+    logging.basicConfig(level=logging.DEBUG if verbose else logging.INFO, stream=sys.stderr,
+                        format=f"%(asctime)s {name} %(levelname)s %(message)s")
+    logging.getLogger("zenoh").setLevel(logging.WARNING)
+    return logging.getLogger(name)
+
+
+def _raise_interrupt(signum, frame):  # noqa: ARG001 - signal handler signature
+    raise KeyboardInterrupt
+
+
+def unwind_on_sigterm() -> None:
+    signal.signal(signal.SIGTERM, _raise_interrupt)

@@ -1,0 +1,201 @@
+"""``feswarm run SCENARIO``: a whole experiment on one machine, nothing else needed.
+
+Opens an embedded Zenoh router in this process, then starts the monitor, one agent process
+per UAV and the plant as separate OS processes through the same CLI a user would type
+(``feswarm agent --scenario ... --id ...``), shows the run's progress, and prints the results
+table. It owns no logic of the run: every number comes from the monitor's ``summary.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import zenoh
+
+from feswarm import wire
+from feswarm.procargs import (add_scenario_arguments, override_flags, scenario_from_args,
+                              setup_logging)
+from feswarm.scenario import Scenario, resolve_scenario
+from feswarm.session import router_config
+
+log = logging.getLogger("run")
+
+CHILD_EXIT_GRACE_S = 10.0
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    add_scenario_arguments(p, positional=True)
+    p.add_argument("--out", help="results folder (default: results/<scenario>)")
+    p.add_argument("--listen", metavar="ENDPOINT",
+                   help="endpoint of the embedded router (default: a free 127.0.0.1 port)")
+    p.add_argument("--no-progress", action="store_true", help="do not draw the progress bar")
+
+
+def free_local_endpoint() -> str:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
+
+
+class Progress:
+    """A one-line progress bar fed by the plant's RunState messages."""
+
+    def __init__(self, sc: Scenario, enabled: bool) -> None:
+        self.duration = sc.duration_s
+        self.enabled = enabled
+        self.tty = sys.stderr.isatty()
+        self.t = 0.0
+        self.phase = "waiting"
+        self.wall0 = time.monotonic()
+        self._last_line = -1
+        self.rejects = wire.Rejects(log)
+
+    def on_run(self, sample: zenoh.Sample) -> None:
+        run = wire.decode(wire.RunState, sample.payload.to_bytes(), str(sample.key_expr),
+                          self.rejects)
+        if run is None:
+            return
+        if run.phase == "running" and self.phase == "waiting":
+            self.wall0 = time.monotonic()
+        self.t, self.phase = run.t, run.phase
+
+    def draw(self, final: bool = False) -> None:
+        if not self.enabled:
+            return
+        frac = min(1.0, self.t / self.duration) if self.phase != "done" else 1.0
+        width = 30
+        bar = "#" * int(frac * width) + "." * (width - int(frac * width))
+        wall = time.monotonic() - self.wall0 if self.phase != "waiting" else 0.0
+        line = (f"[{bar}] {frac * self.duration:6.2f}/{self.duration:.2f} s simulated, "
+                f"{wall:5.1f} s wall ({self.phase})")
+        if self.tty:
+            sys.stderr.write("\r" + line + ("\n" if final else ""))
+            sys.stderr.flush()
+        else:
+            quarter = int(frac * 4)
+            if quarter != self._last_line or final:
+                self._last_line = quarter
+                sys.stderr.write(line + "\n")
+
+
+def child_command(kind: str, scenario: Path, endpoint: str, args: argparse.Namespace,
+                  *extra: str) -> list[str]:
+    return [sys.executable, "-m", "feswarm", kind, "--scenario", str(scenario),
+            "--connect", endpoint, *override_flags(args), *extra]
+
+
+def format_table(summary: dict, out: Path, wall: float) -> str:
+    rows = [f"{summary['scenario']} · {summary['controller'].upper()} · {summary['clock']} · "
+            f"{summary['duration_s']:.1f} s simulated in {wall:.1f} s wall "
+            f"(noise {summary['noise_std_m'] * 1e3:.1f} mm)",
+            "",
+            f"{'follower':<10}{'final error [m]':>17}{'settle time [s]':>17}"]
+
+    def settle(v):
+        return "not settled" if v is None else f"{v:.2f}"
+
+    for f, d in summary["per_follower"].items():
+        rows.append(f"{f:<10}{d['final_error_m']:>17.4f}{settle(d['settle_time_s']):>17}")
+    after = summary["max_error_after_settle_m"]
+    rows += ["",
+             f"all followers: final error {summary['final_error_m']:.4f} m, settled within "
+             f"1 cm {settle(summary['settle_time_s'])} s after t_max = {summary['t_max_s']} s"
+             + (f", max error after settling {after:.4f} m" if after is not None else ""),
+             f"samples {summary['samples']}, rejected messages {summary['rejected_messages']}",
+             f"results: {out}/ (summary.json, timeseries.csv, trajectories.png, "
+             f"tracking_error.png, logs/)"]
+    return "\n".join(rows)
+
+
+def main(args: argparse.Namespace) -> int:
+    setup_logging("run")
+    sc = scenario_from_args(args)
+    scenario = resolve_scenario(args.scenario).resolve()
+    out = Path(args.out or Path("results") / sc.name)
+    logs = out / "logs"
+    logs.mkdir(parents=True, exist_ok=True)
+    endpoint = args.listen or free_local_endpoint()
+    rconf = router_config(argparse.Namespace(listen=[endpoint], zenoh_config=None,
+                                             multicast_scouting=False))
+    progress = Progress(sc, enabled=not args.no_progress)
+    children: dict[str, subprocess.Popen] = {}
+    print(f"feswarm run {sc.name}: {len(sc.masters)} masters, {len(sc.followers)} followers, "
+          f"{sc.plant.controller.upper()}, {sc.clock} clock, router at {endpoint}", flush=True)
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    t0 = time.monotonic()
+    with zenoh.open(rconf) as session:
+        # Zenoh undeclares a subscriber or token when its handle is dropped: hold them.
+        held = []
+        held.append(session.declare_subscriber(wire.key_run(sc.name), progress.on_run))
+        try:
+            specs = [("monitor", child_command("monitor", scenario, endpoint, args,
+                                               "--out", str(out)))]
+            specs += [(f"agent-{i}", child_command("agent", scenario, endpoint, args, "--id", i))
+                      for i in sc.ids]
+            specs.append(("plant", child_command("plant", scenario, endpoint, args)))
+            for name, cmd in specs:
+                with open(logs / f"{name}.log", "w") as fh:
+                    children[name] = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT,
+                                                      stdin=subprocess.DEVNULL, env=env,
+                                                      start_new_session=True)
+            failed = watch(children, progress)
+            stop_all(children, grace_s=0.0 if failed else CHILD_EXIT_GRACE_S)
+        except KeyboardInterrupt:
+            progress.draw(final=True)
+            print("interrupted; stopping the swarm's processes", file=sys.stderr)
+            stop_all(children, grace_s=0.0)
+            return 130
+        except BaseException:
+            stop_all(children, grace_s=0.0)
+            raise
+    progress.draw(final=True)
+    wall = time.monotonic() - t0
+    if failed:
+        name, code = failed
+        print(f"error: process `{name}` exited with code {code}; its log "
+              f"({logs / (name + '.log')}) ends with:", file=sys.stderr)
+        tail = (logs / f"{name}.log").read_text(errors="replace").splitlines()[-15:]
+        print("\n".join("  " + ln for ln in tail), file=sys.stderr)
+        return 1
+    summary = json.loads((out / "summary.json").read_text())
+    print(format_table(summary, out, wall))
+    return 0
+
+
+def watch(children: dict[str, subprocess.Popen], progress: Progress) -> tuple[str, int] | None:
+    """Until the monitor has written its results: the first process that failed, or None."""
+    while True:
+        progress.draw()
+        for name, proc in children.items():
+            code = proc.poll()
+            if code is not None and code != 0:
+                return name, code
+        if children["monitor"].poll() == 0:
+            return None
+        time.sleep(0.1)
+
+
+def stop_all(children: dict[str, subprocess.Popen], grace_s: float) -> None:
+    """Give processes ``grace_s`` to exit by themselves, then SIGTERM, then SIGKILL."""
+    deadline = time.monotonic() + grace_s
+    for proc in children.values():
+        if proc.poll() is None:
+            try:
+                proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                proc.terminate()
+    for proc in children.values():
+        try:
+            proc.wait(timeout=5.0)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+

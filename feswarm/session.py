@@ -1,0 +1,68 @@
+"""Zenoh session configuration shared by every process, and the CLI flags that set it.
+
+Topology (see shared/ZENOH.md): one router, every other process a *client* of it. A router
+does not relay between peers, and access control lives in the router, so clients it is.
+Multicast scouting is off so that tests and containers are hermetic; a short lease makes a
+hung or cut-off process visible as dead within about a second.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import zenoh
+
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+LEASE_MS = 1000
+KEEP_ALIVE = 4
+
+
+def add_zenoh_arguments(parser: argparse.ArgumentParser, *, router: bool = False) -> None:
+    g = parser.add_argument_group("zenoh")
+    if router:
+        g.add_argument("--listen", action="append", metavar="ENDPOINT",
+                       help=f"endpoint to listen on (repeatable; default {DEFAULT_ENDPOINT})")
+    else:
+        g.add_argument("--connect", action="append", metavar="ENDPOINT",
+                       help=f"router endpoint to connect to (repeatable; default "
+                            f"{DEFAULT_ENDPOINT})")
+    g.add_argument("--zenoh-config", metavar="FILE.json5",
+                   help="a Zenoh config file; the flags above override its endpoints")
+    g.add_argument("--multicast-scouting", action="store_true",
+                   help="turn multicast scouting on (off by default: hermetic runs)")
+
+
+def _base_config(args: argparse.Namespace) -> zenoh.Config:
+    if args.zenoh_config:
+        conf = zenoh.Config.from_file(args.zenoh_config)
+    else:
+        conf = zenoh.Config()
+    conf.insert_json5("scouting/multicast/enabled", json.dumps(bool(args.multicast_scouting)))
+    # The lease that counts is the one the dying process announced: set it everywhere.
+    conf.insert_json5("transport/link/tx/lease", json.dumps(LEASE_MS))
+    conf.insert_json5("transport/link/tx/keep_alive", json.dumps(KEEP_ALIVE))
+    return conf
+
+
+def client_config(args: argparse.Namespace) -> zenoh.Config:
+    """Config of a process that attaches to the swarm's router."""
+    conf = _base_config(args)
+    endpoints = args.connect or ([] if args.zenoh_config else [DEFAULT_ENDPOINT])
+    conf.insert_json5("mode", json.dumps("client"))
+    if endpoints:
+        conf.insert_json5("connect/endpoints", json.dumps(endpoints))
+    # Wait for a router that is not up yet instead of failing at once, so processes can be
+    # started in any order, by hand or by compose.
+    conf.insert_json5("connect/timeout_ms", json.dumps(-1))
+    return conf
+
+
+def router_config(args: argparse.Namespace) -> zenoh.Config:
+    """Config of the swarm's router."""
+    conf = _base_config(args)
+    endpoints = args.listen or ([] if args.zenoh_config else [DEFAULT_ENDPOINT])
+    conf.insert_json5("mode", json.dumps("router"))
+    if endpoints:
+        conf.insert_json5("listen/endpoints", json.dumps(endpoints))
+    return conf

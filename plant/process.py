@@ -1,0 +1,210 @@
+"""The simulated plant process: the pre-stabilized fleet of Fig. 2.3 behind Zenoh keys.
+
+Reads setpoints u_i, integrates every vehicle's nonlinear EoMs in closed loop with its local
+controller, publishes each vehicle's pose y_i. In ``lockstep`` it is the run's clock: it
+publishes the poses of tick k, waits until every live agent has answered tick k (or the step
+timeout passes), then integrates to tick k + 1. In ``realtime`` it paces ticks by the wall
+clock and flies whatever setpoint is newest.
+
+A setpoint outside the flying region is clamped onto it, never flown, and counted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import time
+
+import msgspec
+import numpy as np
+import zenoh
+
+from feswarm import wire
+from feswarm.clock import WallTicker, tick_count, tick_period
+from feswarm.inbox import Latest, Members
+from feswarm.procargs import (add_scenario_arguments, scenario_from_args, setup_logging,
+                              unwind_on_sigterm)
+from feswarm.scenario import Scenario, physics_steps
+from feswarm.session import add_zenoh_arguments, client_config
+from plant.dynamics import hover_state
+from plant.fleet import LqrController, advance
+from plant.params import CRAZYFLIE_2
+
+log = logging.getLogger("plant")
+
+STATUS_EVERY_TICKS = 200
+RUNSTATE_EVERY_TICKS = 100
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    add_scenario_arguments(p)
+    p.add_argument("--id", default="plant", help="this plant's id (default: plant)")
+    p.add_argument("--no-wait-monitor", action="store_true",
+                   help="in lockstep, start without waiting for a monitor to be alive")
+    add_zenoh_arguments(p)
+
+
+class SetpointInbox:
+    """Callback side: strict decode, sender and sequence checks, store the newest."""
+
+    def __init__(self, sc: Scenario, rejects: wire.Rejects) -> None:
+        self.ids = set(sc.ids)
+        self.box = sc.box
+        self.latest: Latest[wire.Setpoint] = Latest()
+        self.rejects = rejects
+        self.clamped = 0
+
+    def on_sample(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        sp = wire.decode(wire.Setpoint, sample.payload.to_bytes(), key, self.rejects)
+        if sp is None:
+            return
+        uav = wire.uav_of(key)
+        if uav not in self.ids:
+            self.rejects.reject("Setpoint: unknown uav", key, f"no vehicle `{uav}` here")
+            return
+        if sp.sender != uav:
+            self.rejects.reject("Setpoint: wrong sender", key,
+                                f"sender `{sp.sender}` may not command `{uav}`")
+            return
+        prev = self.latest.get(uav)
+        if prev is not None and sp.seq <= prev.seq:
+            self.rejects.reject("Setpoint: stale", key, f"seq {sp.seq} after {prev.seq}")
+            return
+        target = np.array(sp.pos)
+        safe = self.box.clamp(target)
+        if not np.array_equal(safe, target):
+            self.clamped += 1  # flown clamped onto FR, never outside it
+            sp = msgspec.structs.replace(sp, pos=tuple(safe.tolist()))
+        self.latest.put(uav, sp)
+
+
+def run_plant(sc: Scenario, session: zenoh.Session, ident: str, *, wait_monitor: bool) -> int:
+    swarm = sc.name
+    rejects = wire.Rejects(log)
+    counters: dict[str, int] = {"step_timeouts": 0, "overruns": 0}
+    params = CRAZYFLIE_2
+    lqr = msgspec.structs.asdict(sc.plant.lqr)
+    controller = LqrController.from_weights(params, **lqr)
+    ids = sc.ids
+    x = hover_state(np.array([v.initial for v in sc.vehicles]),
+                    np.array([v.yaw for v in sc.vehicles]))
+    sp_pos = x[:, 0:3].copy()  # hover where you are until told otherwise
+    sp_yaw = np.array([v.yaw for v in sc.vehicles])
+    rng = np.random.default_rng(sc.plant.seed)
+    period, ticks = tick_period(sc), tick_count(sc)
+    steps = physics_steps(sc, period)
+    ideal = sc.plant.inner_loop == "ideal"
+    lockstep = sc.clock == "lockstep"
+
+    inbox = SetpointInbox(sc, rejects)
+    # An agent's death can complete a lockstep tick: it is no longer waited for.
+    agents, monitors = Members(on_change=inbox.latest.poke), Members()
+    block = dict(congestion_control=zenoh.CongestionControl.BLOCK,
+                 priority=zenoh.Priority.REAL_TIME, express=False)
+    pose_pubs = [session.declare_publisher(wire.key_pose(swarm, i), **block) for i in ids]
+    run_pub = session.declare_publisher(wire.key_run(swarm),
+                                        congestion_control=zenoh.CongestionControl.BLOCK)
+    status_pub = session.declare_publisher(wire.key_status(swarm, "plant", ident))
+    # Zenoh undeclares a subscriber or token when its handle is dropped: hold them.
+    held = []
+    held.append(session.declare_subscriber(wire.key_setpoint(swarm), inbox.on_sample))
+    held.append(session.liveliness().declare_subscriber(wire.key_alive(swarm, "agent"), agents.on_sample,
+                                            history=True))
+    held.append(session.liveliness().declare_subscriber(wire.key_alive(swarm, "monitor"),
+                                            monitors.on_sample, history=True))
+    held.append(session.liveliness().declare_token(wire.key_alive(swarm, "plant", ident)))
+    seq = {"run": 0, "status": 0}
+
+    def publish_run(phase: str, t: float) -> None:
+        run_pub.put(wire.encode(wire.RunState(sender=ident, seq=seq["run"], t=t, phase=phase,
+                                              duration=sc.duration_s, clock=sc.clock)))
+        seq["run"] += 1
+
+    def publish_status(state: str, t: float) -> None:
+        status_pub.put(wire.encode(wire.Status(
+            sender=ident, seq=seq["status"], t=t, role="plant", state=state,
+            rejected=rejects.total,
+            counters={**counters, "setpoints_clamped": inbox.clamped, **rejects.by_kind})))
+        seq["status"] += 1
+
+    publish_status("starting", 0.0)
+    # Start condition: every vehicle's agent (and a monitor) alive, found by liveliness.
+    wanted = set(ids)
+    log.info("waiting for agents %s%s", sorted(wanted), " and a monitor" if wait_monitor else "")
+    ok = agents.wait_for(lambda alive: wanted <= alive, sc.timing.startup_timeout_s)
+    if ok and wait_monitor:
+        ok = monitors.wait_for(bool, sc.timing.startup_timeout_s)
+    if not ok:
+        missing = sorted(wanted - agents.current())
+        log.error("start-up timeout after %.0f s: missing agents %s%s",
+                  sc.timing.startup_timeout_s, missing,
+                  "" if monitors.current() or not wait_monitor else " and no monitor")
+        return 3
+    log.info("all agents alive; running %s for %.2f s (%d ticks of %.1f ms, %s clock)",
+             sc.name, sc.duration_s, ticks, period * 1e3, sc.clock)
+    publish_run("running", 0.0)
+    ticker = None if lockstep else WallTicker(period)
+    wall0 = time.monotonic()
+    wait_s = physics_s = pub_s = 0.0  # where the wall time goes: waiting for agents, integrating
+    for k in range(ticks + 1):
+        t = k * period
+        y = x[:, 0:3]
+        if sc.plant.noise_std_m > 0:
+            y = y + rng.normal(0.0, sc.plant.noise_std_m, size=y.shape)
+        tq = time.perf_counter()
+        for j, pub in enumerate(pose_pubs):
+            pub.put(wire.encode(wire.Pose(
+                sender=ident, seq=k, t=t, tick=k, pos=tuple(y[j].tolist()),
+                vel=tuple(x[j, 3:6].tolist()), rpy=tuple(x[j, 6:9].tolist()))))
+        pub_s += time.perf_counter() - tq
+        if k == ticks:
+            break
+        if k % RUNSTATE_EVERY_TICKS == 0:
+            publish_run("running", t)
+        if k % STATUS_EVERY_TICKS == 0:
+            publish_status("running", t)
+        if lockstep:
+            # Wait for an answer to tick k from every agent that is alive now; a dead agent
+            # is not waited for (its vehicle keeps its last setpoint).
+            def answered(latest: dict[str, wire.Setpoint]) -> bool:
+                alive = agents.alive
+                return all(i in latest and latest[i].tick >= k for i in ids if i in alive)
+
+            tw = time.perf_counter()
+            ok = inbox.latest.wait_for(answered, sc.timing.step_timeout_s)
+            wait_s += time.perf_counter() - tw
+            if not ok:
+                counters["step_timeouts"] += 1
+                log.warning("tick %d: step timeout, flying the newest setpoints", k)
+        latest = inbox.latest.snapshot()
+        for j, i in enumerate(ids):
+            sp = latest.get(i)
+            if sp is not None:
+                sp_pos[j] = sp.pos  # already clamped onto FR by the inbox
+                sp_yaw[j] = sp.yaw
+        tp = time.perf_counter()
+        x = advance(x, sp_pos, sp_yaw, duration=period, steps=steps, controller=controller,
+                    p=params, ideal_inner=ideal)
+        physics_s += time.perf_counter() - tp
+        if ticker is not None:
+            ticker.wait()
+            counters["overruns"] = ticker.overruns
+    wall = time.monotonic() - wall0
+    log.info("done: %d ticks in %.2f s wall (%.0f ticks/s; %.2f s integrating, %.2f s "
+             "waiting for setpoints, %.2f s publishing); %d rejected messages", ticks, wall,
+             ticks / max(wall, 1e-9), physics_s, wait_s, pub_s, rejects.total)
+    counters.update(wall_ms=int(wall * 1e3), physics_ms=int(physics_s * 1e3),
+                    wait_ms=int(wait_s * 1e3))
+    publish_status("done", ticks * period)
+    publish_run("done", ticks * period)
+    return 0
+
+
+def main(args: argparse.Namespace) -> int:
+    setup_logging(f"plant[{args.id}]")
+    unwind_on_sigterm()
+    sc = scenario_from_args(args)
+    with zenoh.open(client_config(args)) as session:
+        return run_plant(sc, session, args.id,
+                         wait_monitor=sc.clock == "lockstep" and not args.no_wait_monitor)
