@@ -59,6 +59,9 @@ class Lqr(Base):
     q_yaw: Positive = 1.0
     r_thrust: Positive = 300.0  # 1/N^2
     r_rate: Positive = 1.0  # s^2/rad^2
+    #: Position error fed to the law is saturated to this norm: the LQR is local, and a far
+    #: setpoint would otherwise command a flipping tilt (see plant.lqr.lqr_command).
+    max_error_m: Positive = 0.3
 
 
 class Plant(Base):

@@ -26,17 +26,20 @@ class Controller(Protocol):
 class LqrController:
     """The LQR of Sec. 3.1.1 on the hover linearization, shared by all vehicles."""
 
-    def __init__(self, p: QuadParams, q: NDArray, r: NDArray) -> None:
+    def __init__(self, p: QuadParams, q: NDArray, r: NDArray, *, max_error_m: float = 0.3) -> None:
         a, b = hover_linearization(p)
         self.params = p
+        self.max_error_m = max_error_m
         self.gain, self.riccati, self.closed_loop_eig = lqr_gain(a, b, q, r)
 
     @classmethod
-    def from_weights(cls, p: QuadParams, **weights: float) -> "LqrController":
-        return cls(p, *lqr_weights(**weights))
+    def from_weights(cls, p: QuadParams, *, max_error_m: float = 0.3,
+                     **weights: float) -> "LqrController":
+        return cls(p, *lqr_weights(**weights), max_error_m=max_error_m)
 
     def command(self, x: NDArray, sp_pos: NDArray, sp_yaw: NDArray) -> tuple[NDArray, NDArray]:
-        return lqr_command(x, sp_pos, sp_yaw, self.gain, self.params)
+        return lqr_command(x, sp_pos, sp_yaw, self.gain, self.params,
+                           max_error_m=self.max_error_m)
 
 
 def advance(x: NDArray, sp_pos: NDArray, sp_yaw: NDArray, *, duration: float, steps: int,

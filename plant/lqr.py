@@ -72,13 +72,18 @@ def wrap_angle(a: NDArray) -> NDArray:
 
 
 def lqr_command(x: NDArray, sp_pos: NDArray, sp_yaw: NDArray, k: NDArray,
-                p: QuadParams) -> tuple[NDArray, NDArray]:
+                p: QuadParams, *, max_error_m: float = 0.3) -> tuple[NDArray, NDArray]:
     r"""Outer LQR law (3.2a) for setpoints u = p_ref: (thrust, body-rate reference).
 
     The gain is designed at yaw 0; at any other heading the position and velocity errors are
     expressed in the heading frame R_z(yaw)^T, where the linearization (2.3) at that heading
     coincides with the yaw-0 one, and the yaw error is wrapped so a vehicle never turns the
     long way round.
+
+    The position error is saturated to ``max_error_m`` in norm: the LQR is a local law
+    (Lemma 5 is local), and a setpoint metres away would command a tilt that flips the
+    vehicle. Within the ball the law is exactly (3.2a); the planner's steps (bounded by nu)
+    stay inside it.
 
     Parameters
     ----------
@@ -90,6 +95,8 @@ def lqr_command(x: NDArray, sp_pos: NDArray, sp_yaw: NDArray, k: NDArray,
     yaw = x[:, 8]
     c, s = np.cos(yaw), np.sin(yaw)
     ep = x[:, 0:3] - sp_pos
+    norm = np.sqrt(np.einsum("ij,ij->i", ep, ep))
+    ep = ep * (max_error_m / np.maximum(norm, max_error_m))[:, None]
     v = x[:, 3:6]
     dx = np.empty((x.shape[0], NXO))
     dx[:, 0] = c * ep[:, 0] + s * ep[:, 1]  # R_z(yaw)^T (p - u)

@@ -1,0 +1,158 @@
+"""Algorithm 1 and the optimal formation (4.6): known answers, invariants, references."""
+
+import numpy as np
+import pytest
+import scipy.optimize
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from agents.formation import formation_gradient, ppgd_step, project_box_ball
+from feswarm.graph import laplacian, laplacian_blocks
+from feswarm.optimum import optimal_formation
+from feswarm.scenario import load_scenario, resolve_scenario
+
+LO = np.array([-2.0, -2.0, 0.0])
+HI = np.array([2.0, 2.0, 2.0])
+
+coord = st.floats(-5.0, 5.0, allow_nan=False)
+inside = st.tuples(st.floats(-2.0, 2.0), st.floats(-2.0, 2.0), st.floats(0.0, 2.0))
+
+
+@pytest.fixture(scope="module")
+def seed_scenario():
+    return load_scenario(resolve_scenario("formation"))
+
+
+# -- the exact box ∩ ball projection --------------------------------------------------------
+
+
+@settings(max_examples=300, deadline=None)
+@given(z=st.tuples(coord, coord, coord), c=inside, r=st.floats(1e-3, 3.0))
+def test_projection_is_feasible_and_satisfies_the_variational_inequality(z, c, r):
+    """x = Pi_C(z) iff x in C and (z - x)·(q - x) <= 0 for every q in C: checked on many q."""
+    z, c = np.array(z), np.array(c)
+    x = project_box_ball(z, LO, HI, c, r)
+    assert np.all(x >= LO - 1e-12) and np.all(x <= HI + 1e-12)
+    assert np.linalg.norm(x - c) <= r * (1 + 1e-9) + 1e-12
+    rng = np.random.default_rng(0)
+    q = rng.uniform(LO, HI, size=(400, 3))
+    d = q - c
+    q = c + d * np.minimum(1.0, r / np.maximum(np.linalg.norm(d, axis=1), 1e-15))[:, None]
+    q = np.clip(q, LO, HI)  # points of box ∩ ball (c is in the box, the box is convex)
+    q = q[np.linalg.norm(q - c, axis=1) <= r]
+    scale = max(1.0, np.linalg.norm(z - x))
+    assert np.all((q - x) @ (z - x) <= 1e-9 * scale)
+
+
+@settings(max_examples=100, deadline=None)
+@given(z=st.tuples(coord, coord, coord), c=inside, r=st.floats(1e-2, 3.0))
+def test_projection_matches_a_generic_solver(z, c, r):
+    z, c = np.array(z), np.array(c)
+    x = project_box_ball(z, LO, HI, c, r)
+    ref = scipy.optimize.minimize(
+        lambda p: np.sum((p - z) ** 2), x0=c, jac=lambda p: 2 * (p - z), method="SLSQP",
+        bounds=list(zip(LO, HI)),
+        constraints=[{"type": "ineq", "fun": lambda p: r * r - np.sum((p - c) ** 2),
+                      "jac": lambda p: -2 * (p - c)}],
+        options={"ftol": 1e-14, "maxiter": 500})
+    assert np.sum((x - z) ** 2) <= ref.fun + 1e-7  # never worse than the reference
+    np.testing.assert_allclose(x, ref.x, atol=2e-5)
+
+
+@given(z=inside, c=inside)
+def test_projection_is_identity_on_the_set_and_idempotent(z, c):
+    z, c = np.array(z), np.array(c)
+    r = np.linalg.norm(z - c) + 0.1
+    np.testing.assert_allclose(project_box_ball(z, LO, HI, c, r), z)
+    x = project_box_ball(z + 10.0, LO, HI, c, 0.3)
+    np.testing.assert_allclose(project_box_ball(x, LO, HI, c, 0.3), x, atol=1e-12)
+
+
+def test_projection_known_answers():
+    c = np.array([0.0, 0.0, 1.0])
+    # Far along +x: the ball caps the step at r.
+    np.testing.assert_allclose(project_box_ball([10.0, 0, 1], LO, HI, c, 0.5), [0.5, 0, 1])
+    # Straight down through the floor from near the floor: the box face wins over the ball.
+    c2 = np.array([0.0, 0.0, 0.05])
+    np.testing.assert_allclose(project_box_ball([0.3, 0, -5], LO, HI, c2, 0.1),
+                               [np.sqrt(0.1**2 - 0.05**2), 0, 0.0])
+
+
+# -- the optimum (4.6) ------------------------------------------------------------------------
+
+
+def test_seed_optimum_is_equally_spaced_on_the_master_segment(seed_scenario):
+    l_ii, l_mi = laplacian_blocks(seed_scenario)
+    w = np.array([[-1.0, 0.0, 1.0], [2.0, 3.0, 1.0]])
+    h = optimal_formation(l_ii, l_mi, w)
+    np.testing.assert_allclose(h, [w[0] + (w[1] - w[0]) * s for s in (0.25, 0.5, 0.75)])
+
+
+@settings(max_examples=50, deadline=None)
+@given(n=st.integers(1, 6), m=st.integers(2, 3), seed=st.integers(0, 10_000))
+def test_optimum_matches_a_generic_minimiser_of_the_global_cost(n, m, seed):
+    """h(w) minimises J (4.2); compare with BFGS on random connected graphs."""
+    rng = np.random.default_rng(seed)
+    edges = [(k, k + 1) for k in range(n - 1)]  # followers connected (Assumption 6)
+    edges += [(int(rng.integers(n)), n + j) for j in range(m)]  # every master attached
+    edges += [(int(a), int(b)) for a, b in rng.integers(0, n + m, size=(3, 2)) if a != b
+              and not (a >= n and b >= n)]
+    lap = laplacian(n + m, edges)
+    w = rng.uniform(-2, 2, size=(m, 3))
+    h = optimal_formation(lap[:n, :n], lap[:n, n:], w)
+    eset = {tuple(sorted(e)) for e in edges}
+
+    def cost(u):
+        pts = np.vstack([u.reshape(n, 3), w])
+        return 0.5 * sum(np.sum((pts[a] - pts[b]) ** 2) for a, b in eset)
+
+    ref = scipy.optimize.minimize(cost, np.zeros(3 * n), method="BFGS", options={"gtol": 1e-10})
+    np.testing.assert_allclose(h.ravel(), ref.x, atol=1e-5)
+
+
+def test_optimum_is_a_fixed_point_of_ppgd(seed_scenario):
+    """Assumption 3(i): z = T(z, w) at the solution; one step from there does not move."""
+    sc = seed_scenario
+    l_ii, l_mi = laplacian_blocks(sc)
+    w = np.array([[-1.2, 1.5, 1.4], [1.4, -1.3, 0.9]])
+    h = optimal_formation(l_ii, l_mi, w)
+    pos = dict(zip(sc.followers, h)) | dict(zip(sc.masters, w))
+    for f in sc.followers:
+        nb = np.array([pos[j] for j in sc.neighbours(f)])
+        np.testing.assert_allclose(formation_gradient(pos[f], nb), 0.0, atol=1e-12)
+        z = ppgd_step(pos[f], nb, mu=sc.planner.mu, nu=sc.planner.nu, lo=LO, hi=HI)
+        np.testing.assert_allclose(z, pos[f], atol=1e-12)
+
+
+def test_ppgd_iterated_alone_converges_linearly_to_the_optimum(seed_scenario):
+    """With an ideal plant (y = z), Algorithm 1 converges for mu < 2 / lambda_max(L^II)."""
+    sc = seed_scenario
+    l_ii, l_mi = laplacian_blocks(sc)
+    assert sc.planner.mu < 2 / np.linalg.eigvalsh(l_ii).max()
+    w = np.array([[-1.2, 1.5, 1.4], [1.4, -1.3, 0.9]])
+    h = optimal_formation(l_ii, l_mi, w)
+    pos = {v.id: np.array(v.initial) for v in sc.vehicles} | dict(zip(sc.masters, w))
+    errs = []
+    for _ in range(400):
+        pos |= {f: ppgd_step(pos[f], np.array([pos[j] for j in sc.neighbours(f)]),
+                             mu=sc.planner.mu, nu=sc.planner.nu, lo=LO, hi=HI)
+                for f in sc.followers}
+        errs.append(max(np.linalg.norm(pos[f] - h[k]) for k, f in enumerate(sc.followers)))
+    assert errs[-1] < 1e-9
+    assert all(b <= a + 1e-12 for a, b in zip(errs, errs[1:]))
+
+
+def test_ppgd_steps_are_bounded_by_nu_and_stay_in_the_region():
+    y = np.array([1.95, 0.0, 0.05])
+    far = np.array([[50.0, 0.0, -50.0], [50.0, 10.0, -50.0]])
+    z = ppgd_step(y, far, mu=0.5, nu=0.1, lo=LO, hi=HI)
+    assert np.linalg.norm(z - y) <= 0.1 + 1e-12
+    assert np.all(z >= LO) and np.all(z <= HI)
+
+
+def test_permuting_neighbours_does_not_change_the_step():
+    y = np.array([0.1, 0.2, 1.0])
+    nb = np.array([[1.0, 1.0, 1.0], [-1.0, 0.5, 1.2], [0.0, -1.0, 0.5]])
+    a = ppgd_step(y, nb, mu=0.3, nu=0.2, lo=LO, hi=HI)
+    b = ppgd_step(y, nb[::-1], mu=0.3, nu=0.2, lo=LO, hi=HI)
+    np.testing.assert_allclose(a, b)

@@ -1,0 +1,72 @@
+"""Scenario files: the shipped one loads; every bad field is named in the error."""
+
+import re
+
+import pytest
+
+from feswarm.clock import tick_count, tick_period
+from feswarm.scenario import (ScenarioError, load_scenario, physics_steps, resolve_scenario,
+                              with_overrides)
+
+SEED = resolve_scenario("formation")
+
+
+def test_seed_scenario_reproduces_section_5_3():
+    sc = load_scenario(SEED)
+    assert sc.masters == ["m1", "m2"] and sc.followers == ["f1", "f2", "f3"]
+    assert sc.t_max_s == 12.5
+    assert sc.planner.tau_s == 0.005  # 200 Hz
+    # Hamiltonian path master - f1 - f2 - f3 - master
+    assert sc.neighbours("f1") == ["m1", "f2"] and sc.neighbours("f3") == ["f2", "m2"]
+    assert tick_period(sc) == 0.005 and tick_count(sc) == 5000
+    assert physics_steps(sc, tick_period(sc)) / tick_period(sc) >= 500
+
+
+def edit(tmp_path, old, new, count=1):
+    text = SEED.read_text()
+    assert old in text, old
+    p = tmp_path / "s.toml"
+    p.write_text(text.replace(old, new, count))
+    return p
+
+
+@pytest.mark.parametrize("old,new,field", [
+    ("mu = 0.5", "muu = 0.5", "unknown field `muu`"),
+    ("mu = 0.5", 'mu = "fast"', "$.planner.mu"),
+    ("mu = 0.5", "mu = -1.0", "$.planner.mu"),
+    ("tau_s = 0.005", "tau_s = 0.0", "$.planner.tau_s"),
+    ('id = "f2"', 'id = "f1"', "vehicles[3].id"),
+    ('id = "f2"', 'id = "f/2"', "$.vehicles[3].id"),
+    ("initial = [0.0, -1.0, 0.5]", "initial = [0.0, -3.0, 0.5]", "vehicles[3].initial"),
+    ('["f3", "m2"]', '["f3", "m9"]', "graph.edges[3]"),
+    ('edges = [["m1", "f1"], ["f1", "f2"], ["f2", "f3"], ["f3", "m2"]]',
+     'edges = [["m1", "f1"], ["f3", "m2"]]', "graph.edges"),
+    ('clock = "lockstep"', 'clock = "sometimes"', "$.clock"),
+    ("physics_hz = 600.0", "physics_hz = 100.0", "$.plant.physics_hz"),
+    ('[12.5, -1.2, 1.5, 1.4]', '[3.0, -1.2, 1.5, 1.4]', "vehicles[0].trajectory"),
+    ('[12.5, -1.2, 1.5, 1.4]', '[12.5, -1.2, 9.5, 1.4]', "vehicles[0].trajectory[3]"),
+    ('role = "master"\ninitial = [1.5', 'role = "follower"\ninitial = [1.5', "vehicles"),
+])
+def test_errors_name_the_bad_field(tmp_path, old, new, field):
+    with pytest.raises(ScenarioError, match=re.escape(field)):
+        load_scenario(edit(tmp_path, old, new))
+
+
+def test_not_toml_and_missing_file(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("name = [unclosed")
+    with pytest.raises(ScenarioError, match="not valid TOML"):
+        load_scenario(bad)
+    with pytest.raises(ScenarioError, match="cannot read"):
+        load_scenario(tmp_path / "nope.toml")
+    with pytest.raises(ScenarioError, match="no scenario `nope`"):
+        resolve_scenario("nope")
+
+
+def test_overrides_are_validated():
+    sc = load_scenario(SEED)
+    assert with_overrides(sc, noise=0.001, clock="realtime").plant.noise_std_m == 0.001
+    with pytest.raises(ScenarioError, match="noise_std_m"):
+        with_overrides(sc, noise=-1.0)
+    with pytest.raises(KeyError, match="no vehicle `zz`"):
+        sc.vehicle("zz")

@@ -1,0 +1,120 @@
+"""Strict decoding: every malformed message is rejected, counted, logged once; none raises."""
+
+import logging
+import math
+
+import msgspec
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from feswarm import wire
+
+GOOD_POSE = {"sender": "plant", "seq": 3, "t": 0.015, "tick": 3, "pos": [0.1, 0.2, 1.0],
+             "vel": [0.0, 0.0, 0.0], "rpy": [0.0, 0.0, 0.1]}
+GOOD_SP = {"sender": "f1", "seq": 7, "t": 0.02, "tick": 4, "pos": [0.5, -0.2, 1.0], "yaw": 0.0}
+
+
+def enc(obj) -> bytes:
+    return msgspec.msgpack.encode(obj)
+
+
+def with_(base, **kw):
+    return {**base, **kw}
+
+
+def test_round_trip():
+    rej = wire.Rejects(logging.getLogger("t"))
+    pose = wire.decode(wire.Pose, enc(GOOD_POSE), "k", rej)
+    assert pose == wire.Pose(**{**GOOD_POSE, "pos": (0.1, 0.2, 1.0), "vel": (0.0, 0.0, 0.0),
+                                "rpy": (0.0, 0.0, 0.1)})
+    assert wire.decode(wire.Pose, wire.encode(pose), "k", rej) == pose
+    assert rej.total == 0
+
+
+BAD = [
+    pytest.param(b"", id="empty"),
+    pytest.param(b"\xc1", id="invalid msgpack byte"),
+    pytest.param(enc(GOOD_POSE)[:-3], id="truncated"),
+    pytest.param(enc([1, 2, 3]), id="array instead of map"),
+    pytest.param(enc(with_(GOOD_POSE, pos=[0.0, 0.0])), id="short vector"),
+    pytest.param(enc(with_(GOOD_POSE, pos=["a", 0.0, 0.0])), id="string coordinate"),
+    pytest.param(enc(with_(GOOD_POSE, pos=[math.nan, 0.0, 0.0])), id="NaN"),
+    pytest.param(enc(with_(GOOD_POSE, pos=[0.0, math.inf, 0.0])), id="inf"),
+    pytest.param(enc(with_(GOOD_POSE, pos=[0.0, 0.0, -1e9])), id="out of range"),
+    pytest.param(enc(with_(GOOD_POSE, seq=-1)), id="negative seq"),
+    pytest.param(enc(with_(GOOD_POSE, t=math.nan)), id="NaN time"),
+    pytest.param(enc(with_(GOOD_POSE, sender="a/b")), id="sender with slash"),
+    pytest.param(enc(with_(GOOD_POSE, sender="")), id="empty sender"),
+    pytest.param(enc({k: v for k, v in GOOD_POSE.items() if k != "tick"}), id="missing field"),
+    pytest.param(enc(with_(GOOD_POSE, tick=True)), id="bool as int"),
+    pytest.param(enc(with_(GOOD_POSE, rpy=[0.0, 0.0, 1e6])), id="absurd angle"),
+]
+
+
+@pytest.mark.parametrize("payload", BAD)
+def test_malformed_pose_is_rejected_and_counted(payload):
+    rej = wire.Rejects(logging.getLogger("t"))
+    assert wire.decode(wire.Pose, payload, "fes/v1/s/uav/f1/pose", rej) is None
+    assert rej.total == 1
+
+
+def test_setpoint_bounds_and_types():
+    rej = wire.Rejects(logging.getLogger("t"))
+    assert wire.decode(wire.Setpoint, enc(GOOD_SP), "k", rej) is not None
+    for bad in (with_(GOOD_SP, yaw=math.nan), with_(GOOD_SP, pos=[1e5, 0, 0]),
+                with_(GOOD_SP, tick=1.5), with_(GOOD_SP, pos=None)):
+        assert wire.decode(wire.Setpoint, enc(bad), "k", rej) is None
+    assert rej.total == 4
+
+
+def test_unknown_fields_are_tolerated_for_schema_evolution():
+    rej = wire.Rejects(logging.getLogger("t"))
+    assert wire.decode(wire.Pose, enc(with_(GOOD_POSE, newer_field=1)), "k", rej) is not None
+
+
+def test_each_kind_is_logged_once_and_counted_always(caplog):
+    rej = wire.Rejects(logging.getLogger("feswarm.test"))
+    with caplog.at_level(logging.WARNING):
+        for _ in range(50):
+            wire.decode(wire.Pose, b"\xc1", "k", rej)
+            wire.decode(wire.Pose, enc(with_(GOOD_POSE, pos=[math.nan, 0, 0])), "k", rej)
+    assert rej.total == 100
+    assert rej.by_kind == {"Pose: malformed": 50, "Pose: invalid": 50}
+    assert len([r for r in caplog.records if "rejected" in r.message]) == 2
+
+
+@settings(max_examples=500)
+@given(st.binary(max_size=200))
+def test_random_bytes_never_raise(payload):
+    rej = wire.Rejects(logging.getLogger("t"))
+    for cls in (wire.Pose, wire.Setpoint, wire.RunState, wire.Status):
+        wire.decode(cls, payload, "k", rej)
+
+
+json_like = st.recursive(
+    st.none() | st.booleans() | st.integers(-2**70, 2**70) | st.floats() | st.text(max_size=8),
+    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=6), inner,
+                                                                 max_size=6),
+    max_leaves=20)
+
+
+@settings(max_examples=500)
+@given(json_like)
+def test_random_structures_never_raise(obj):
+    try:
+        payload = enc(obj)
+    except (OverflowError, msgspec.EncodeError):
+        return
+    rej = wire.Rejects(logging.getLogger("t"))
+    for cls in (wire.Pose, wire.Setpoint):
+        msg = wire.decode(cls, payload, "k", rej)
+        if msg is not None:  # anything accepted is physically sane
+            assert all(math.isfinite(c) and abs(c) <= 1e4 for c in msg.pos)
+
+
+def test_keys_are_versioned_and_fixed_depth():
+    assert wire.key_pose("s", "f1") == "fes/v1/s/uav/f1/pose"
+    assert wire.key_setpoint("s") == "fes/v1/s/uav/*/setpoint"
+    assert wire.key_alive("s", "agent", "f1") == "fes/v1/s/alive/agent/f1"
+    assert wire.uav_of(wire.key_pose("s", "cf-7")) == "cf-7"
