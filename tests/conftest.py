@@ -1,0 +1,112 @@
+"""Multiprocess test support: real OS processes, started through the CLI, on loopback.
+
+Every process gets its own log file; a failing test prints the tails. Nothing sleeps for a
+fixed time: the router is waited for by connecting to its port, processes by their exit.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_for_port(port: int, timeout: float) -> None:
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            with socket.create_connection(("127.0.0.1", port), timeout=0.2):
+                return
+        except OSError:
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"nothing listens on 127.0.0.1:{port} after {timeout} s")
+            time.sleep(0.02)  # polling a condition, with a deadline
+
+
+class Swarm:
+    """Processes of one run: ``feswarm <kind> ...`` each, all on one loopback router."""
+
+    def __init__(self, workdir: Path) -> None:
+        self.workdir = workdir
+        self.port = free_port()
+        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self.procs: dict[str, subprocess.Popen] = {}
+        self.env = dict(os.environ, PYTHONUNBUFFERED="1")
+
+    def spawn(self, name: str, *args: str, connect: bool = True) -> subprocess.Popen:
+        cmd = [sys.executable, "-m", "feswarm", *args]
+        if connect:
+            cmd += ["--connect", self.endpoint]
+        log = open(self.workdir / f"{name}.log", "w")
+        proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, cwd=ROOT,
+                                env=self.env, stdin=subprocess.DEVNULL, start_new_session=True)
+        log.close()
+        self.procs[name] = proc
+        return proc
+
+    def router(self) -> None:
+        self.spawn("router", "router", "--listen", self.endpoint, connect=False)
+        wait_for_port(self.port, 30)
+
+    def formation(self, out: Path, *overrides: str, scenario: str = "formation") -> None:
+        """Router, monitor, one agent per vehicle, plant: the run of ``feswarm run``."""
+        from feswarm.scenario import load_scenario, resolve_scenario
+
+        sc = load_scenario(resolve_scenario(scenario))
+        self.router()
+        common = ["--scenario", scenario, *overrides]
+        self.spawn("monitor", "monitor", *common, "--out", str(out))
+        for v in sc.ids:
+            self.spawn(f"agent-{v}", "agent", *common, "--id", v)
+        self.spawn("plant", "plant", *common)
+
+    def wait(self, name: str, timeout: float) -> int:
+        try:
+            return self.procs[name].wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            raise AssertionError(f"{name} still running after {timeout} s\n" + self.logs())
+
+    def logs(self, lines: int = 12) -> str:
+        out = []
+        for name in self.procs:
+            text = (self.workdir / f"{name}.log").read_text(errors="replace").splitlines()
+            out.append(f"--- {name} (exit {self.procs[name].poll()})")
+            out += text[-lines:]
+        return "\n".join(out)
+
+    def stop(self) -> None:
+        for proc in self.procs.values():
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGTERM)
+        for proc in self.procs.values():
+            try:
+                proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait()
+
+
+@pytest.fixture
+def swarm(tmp_path):
+    s = Swarm(tmp_path)
+    yield s
+    s.stop()
+
+
+def read_summary(out: Path) -> dict:
+    return json.loads((out / "summary.json").read_text())

@@ -1,0 +1,142 @@
+"""The runtime end to end: router, plant, one agent per UAV and the monitor as separate OS
+processes through the CLI, over real Zenoh sessions on loopback. Assertions are the thesis'
+measure (Sec. 5.2): the followers' tracking error to the optimal formation (4.6)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import threading
+
+import msgspec
+import numpy as np
+import pytest
+import zenoh
+
+from feswarm import wire
+from tests.conftest import ROOT, read_summary
+
+pytestmark = pytest.mark.multiprocess
+
+RUN_TIMEOUT_S = 240
+
+
+def finish(swarm, out):
+    assert swarm.wait("monitor", RUN_TIMEOUT_S) == 0, swarm.logs()
+    for name in swarm.procs:
+        if name != "router":
+            assert swarm.wait(name, 30) == 0, swarm.logs()
+    return read_summary(out)
+
+
+def test_formation_converges_below_1cm_lqr_lockstep_no_noise(swarm, tmp_path):
+    out = tmp_path / "out"
+    swarm.formation(out)
+    s = finish(swarm, out)
+    assert s["clock"] == "lockstep" and s["controller"] == "lqr"
+    assert s["samples"] == 5001  # every tick of 25 s at 200 Hz, measured by the monitor
+    assert s["settle_time_s"] is not None and s["settle_time_s"] < s["duration_s"] - s["t_max_s"]
+    assert s["final_error_m"] < 0.01
+    assert s["max_error_after_settle_m"] < 0.01
+    assert s["rejected_messages"] == 0
+    # The followers end on the segment between the masters, equally spaced (Sec. 5.3).
+    pos = {p["id"]: np.array(p["pos"]) for p in s["final_positions"]}
+    for k, f in enumerate(["f1", "f2", "f3"], start=1):
+        expect = pos["m1"] + (pos["m2"] - pos["m1"]) * k / 4
+        assert np.linalg.norm(pos[f] - expect) < 0.01
+    for f in ("trajectories.png", "tracking_error.png", "timeseries.csv"):
+        assert (out / f).stat().st_size > 0
+
+
+def test_formation_with_1mm_noise_stays_within_3cm(swarm, tmp_path):
+    out = tmp_path / "out"
+    swarm.formation(out, "--noise", "0.001")
+    s = finish(swarm, out)
+    assert s["noise_std_m"] == 0.001
+    assert s["final_error_m"] < 0.03
+    err = np.loadtxt(out / "timeseries.csv", delimiter=",", skiprows=1,
+                     usecols=range(2 + 15 + 9, 2 + 15 + 9 + 3))
+    t = np.loadtxt(out / "timeseries.csv", delimiter=",", skiprows=1, usecols=1)
+    assert err[t >= s["t_max_s"] + 5.0].max() < 0.03
+
+
+def test_bad_input_is_rejected_counted_and_the_run_still_converges(swarm, tmp_path):
+    """Garbage on the keys the processes subscribe to, during the run: nobody dies."""
+    out = tmp_path / "out"
+    swarm.formation(out, "--duration", "18")
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"client"')
+    conf.insert_json5("connect/endpoints", f'["{swarm.endpoint}"]')
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    running = threading.Event()
+
+    def on_run(sample):
+        if b"running" in sample.payload.to_bytes():
+            running.set()
+
+    good = msgspec.msgpack.encode({"sender": "f1", "seq": 0, "t": 0.0, "tick": 0,
+                                   "pos": [0.0, 0.0, 1.0]})
+    bad_payloads = [b"", b"\xc1\xc1", good[:-4],
+                    msgspec.msgpack.encode({"sender": "f1", "seq": 1, "t": 0.0, "tick": 1,
+                                            "pos": [float("nan"), 0.0, 0.0]}),
+                    msgspec.msgpack.encode({"sender": "f1", "seq": 1, "t": 0.0, "tick": 1,
+                                            "pos": [1e9, 0.0, 0.0]}),
+                    msgspec.msgpack.encode([1, "two", None])]
+    wrong_sender = msgspec.msgpack.encode({"sender": "f2", "seq": 10**9, "t": 0.0,
+                                           "tick": 10**9, "pos": [1.9, 1.9, 1.9]})
+    n_setpoint_garbage = 0
+    block = zenoh.CongestionControl.BLOCK  # every injected message arrives: counts are exact
+    with zenoh.open(conf) as session:
+        sub = session.declare_subscriber(wire.key_run("formation"), on_run)
+        assert running.wait(120), swarm.logs()
+        for k in range(300):
+            for payload in bad_payloads:
+                session.put(wire.key_setpoint("formation", "f1"), payload, congestion_control=block)
+                session.put(wire.key_pose("formation", "f2"), payload, congestion_control=block)
+                session.put(wire.key_run("formation"), payload, congestion_control=block)
+                session.put(wire.key_status("formation", "agent", "f1"), payload, congestion_control=block)
+                n_setpoint_garbage += 1
+            session.put(wire.key_setpoint("formation", "f1"), wrong_sender, congestion_control=block)
+            n_setpoint_garbage += 1
+        sub.undeclare()
+    s = finish(swarm, out)
+    plant = s["processes"]["plant/plant"]
+    assert plant["rejected"] == n_setpoint_garbage
+    assert plant["Setpoint: wrong sender"] == 300
+    assert s["processes"]["agent/f2"]["rejected"] > 0
+    assert s["rejected_messages"] > n_setpoint_garbage
+    assert s["final_error_m"] < 0.01
+
+
+def test_feswarm_run_prints_the_table_and_writes_results(tmp_path):
+    out = tmp_path / "run"
+    res = subprocess.run([sys.executable, "-m", "feswarm", "run", "formation", "--duration", "2",
+                          "--out", str(out), "--no-progress"], cwd=ROOT, capture_output=True,
+                         text=True, timeout=RUN_TIMEOUT_S)
+    assert res.returncode == 0, res.stdout + res.stderr
+    for word in ("follower", "final error", "settle time", "f1", "f2", "f3", str(out)):
+        assert word in res.stdout
+    s = read_summary(out)
+    assert s["samples"] == 401 and s["duration_s"] == 2.0
+
+
+def test_realtime_clock_runs_at_the_motion_capture_rate(swarm, tmp_path):
+    out = tmp_path / "out"
+    swarm.formation(out, "--clock", "realtime", "--duration", "3")
+    s = finish(swarm, out)
+    assert s["clock"] == "realtime"
+    # 3 s at 200 Hz: the monitor sees (almost) every tick, the loop kept its pace.
+    assert s["samples"] >= 0.95 * 601
+    assert s["processes"]["plant/plant"]["overruns"] < 60
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["agent", "--scenario", "formation", "--id", "zz"], "no vehicle `zz`"),
+    (["plant", "--scenario", "nope"], "no scenario `nope`"),
+    (["monitor", "--scenario", "formation", "--noise", "-3"], "noise_std_m"),
+])
+def test_configuration_errors_name_the_bad_field_and_exit_2(args, needle):
+    res = subprocess.run([sys.executable, "-m", "feswarm", *args], cwd=ROOT,
+                         capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2
+    assert needle in res.stderr
