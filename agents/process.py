@@ -24,8 +24,8 @@ from agents.trajectory import trajectory_point
 from feswarm import wire
 from feswarm.clock import WallTicker
 from feswarm.inbox import Latest, Members
-from feswarm.procargs import (add_scenario_arguments, scenario_from_args, setup_logging,
-                              unwind_on_sigterm)
+from feswarm.procargs import (add_scenario_arguments, cpu_ms, scenario_from_args,
+                              setup_logging, unwind_on_sigterm)
 from feswarm.region import Box
 from feswarm.scenario import Planner, Scenario, Vehicle
 from feswarm.session import add_zenoh_arguments, client_config
@@ -33,6 +33,7 @@ from feswarm.session import add_zenoh_arguments, client_config
 log = logging.getLogger("agent")
 
 STATUS_EVERY_STEPS = 400
+OWN_POSE_QUEUE = 1024
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -42,24 +43,26 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 class PoseInbox:
-    """Callback side: strict decode, per-UAV sequence check, store the newest pose."""
+    """Strict decode and per-UAV tick check; the newest pose of each neighbour."""
 
     def __init__(self, rejects: wire.Rejects) -> None:
         self.latest: Latest[wire.Pose] = Latest()
         self.rejects = rejects
         self.done = threading.Event()
 
-    def on_pose(self, sample: zenoh.Sample) -> None:
+    def accept(self, sample: zenoh.Sample, prev: wire.Pose | None) -> wire.Pose | None:
         key = str(sample.key_expr)
         pose = wire.decode(wire.Pose, sample.payload.to_bytes(), key, self.rejects)
-        if pose is None:
-            return
-        uav = wire.uav_of(key)
-        prev = self.latest.get(uav)
-        if prev is not None and pose.tick < prev.tick:
+        if pose is not None and prev is not None and pose.tick < prev.tick:
             self.rejects.reject("Pose: stale", key, f"tick {pose.tick} after {prev.tick}")
-            return
-        self.latest.put(uav, pose)
+            return None
+        return pose
+
+    def on_neighbour_pose(self, sample: zenoh.Sample) -> None:
+        uav = wire.uav_of(str(sample.key_expr))
+        pose = self.accept(sample, self.latest.get(uav))
+        if pose is not None:
+            self.latest.put(uav, pose)
 
     def on_run(self, sample: zenoh.Sample) -> None:
         run = wire.decode(wire.RunState, sample.payload.to_bytes(), str(sample.key_expr),
@@ -87,23 +90,36 @@ def run_agent(sc: Scenario, session: zenoh.Session, me: str) -> int:
     vehicle, box = sc.vehicle(me), sc.box
     # A master follows its trajectory and needs no neighbour's pose: subscribe to none.
     nbrs = sc.neighbours(me) if vehicle.role == "follower" else []
-    watched = [me] + nbrs
     inbox = PoseInbox(rejects)
     neighbours = Members()
     # Zenoh undeclares a subscriber or token when its handle is dropped: hold them.
     held = []
-    for j in watched:
-        held.append(session.declare_subscriber(wire.key_pose(swarm, j), inbox.on_pose))
+    # Our own pose comes through a channel read by this thread: one pose, one wake-up, no
+    # Python callback thread in between. Neighbours' poses are stored by a callback.
+    own_sub = session.declare_subscriber(wire.key_pose(swarm, me),
+                                         zenoh.handlers.FifoChannel(OWN_POSE_QUEUE))
+    own_poses = own_sub.handler
+    for j in nbrs:
+        held.append(session.declare_subscriber(wire.key_pose(swarm, j),
+                                               inbox.on_neighbour_pose))
     held.append(session.declare_subscriber(wire.key_run(swarm), inbox.on_run))
     held.append(session.liveliness().declare_subscriber(wire.key_alive(swarm, "agent"),
-                                            neighbours.on_sample, history=True))
+                                                        neighbours.on_sample, history=True))
     sp_pub = session.declare_publisher(wire.key_setpoint(swarm, me),
                                        congestion_control=zenoh.CongestionControl.BLOCK,
-                                       priority=zenoh.Priority.REAL_TIME, express=False)
+                                       priority=zenoh.Priority.DATA_HIGH)
     status_pub = session.declare_publisher(wire.key_status(swarm, "agent", me))
     # The token last: once others see it, this agent's subscriptions are already declared.
     held.append(session.liveliness().declare_token(wire.key_alive(swarm, "agent", me)))
     log.info("%s (%s) up; neighbours %s", me, vehicle.role, nbrs)
+
+    def close_on_done() -> None:
+        # Undeclaring closes the channel, which ends a blocking recv() with ZError: how the
+        # run's end reaches a thread that waits for a pose that will never come.
+        inbox.done.wait()
+        own_sub.undeclare()
+
+    threading.Thread(target=close_on_done, daemon=True, name="close-on-done").start()
 
     counters = {"steps": 0, "waits_timed_out": 0, "neighbour_losses": 0}
     status_seq = 0
@@ -114,56 +130,62 @@ def run_agent(sc: Scenario, session: zenoh.Session, me: str) -> int:
         status_pub.put(wire.encode(wire.Status(
             sender=me, seq=status_seq, t=t, role="agent", state=state, rejected=rejects.total,
             counters={**counters, "neighbours_alive": len(alive & set(nbrs)),
-                      **rejects.by_kind})))
+                      "cpu_ms": cpu_ms(), **rejects.by_kind})))
         status_seq += 1
+
+    def next_own_pose(prev: wire.Pose | None) -> wire.Pose | None:
+        """Lockstep: block for the next pose. Realtime: at the period, the newest one."""
+        if lockstep:
+            return inbox.accept(own_poses.recv(), prev)
+        ticker.wait()
+        newest = None
+        while (sample := own_poses.try_recv()) is not None:
+            newest = inbox.accept(sample, prev) or newest
+        return newest or prev
 
     lockstep = sc.clock == "lockstep"
     ticker = None if lockstep else WallTicker(sc.planner.tau_s)
+    own: wire.Pose | None = None
     last_tick = -1
     seq = 0
-    alive_before = set()
-    t = 0.0
+    alive_before: set[str] = set()
     publish_status("starting", 0.0)
-    while not inbox.done.is_set():
-        if lockstep:
-            # Tick k is complete when our own pose of a new tick and every neighbour's pose of
-            # that tick are in; the plant publishes them in one burst.
-            def ready(latest: dict[str, wire.Pose]) -> bool:
-                own = latest.get(me)
-                return inbox.done.is_set() or (
-                    own is not None and own.tick > last_tick
-                    and all(j in latest and latest[j].tick >= own.tick for j in nbrs))
-
-            if not inbox.latest.wait_for(ready, sc.timing.step_timeout_s):
-                counters["waits_timed_out"] += 1
+    try:
+        while not inbox.done.is_set():
+            own = next_own_pose(own)
+            if own is None or (lockstep and own.tick <= last_tick):
                 continue
-            if inbox.done.is_set():
-                break
-        else:
-            ticker.wait()
-        poses = inbox.latest.snapshot()
-        if me not in poses or any(j not in poses for j in nbrs):
-            continue  # realtime start-up: no measurement yet, nothing to plan from
-        own = poses[me]
-        if lockstep and own.tick <= last_tick:
-            continue
-        alive_now = neighbours.current() & set(nbrs)
-        lost = alive_before - alive_now
-        if lost:
-            counters["neighbour_losses"] += len(lost)
-            log.warning("neighbour(s) %s lost (liveliness); planning on their last poses",
-                        sorted(lost))
-        alive_before = alive_now
-        target = plan(vehicle, sc.planner, box, own, [poses[j] for j in nbrs])
-        t = own.t
-        sp_pub.put(wire.encode(wire.Setpoint(sender=me, seq=seq, t=t, tick=own.tick,
-                                             pos=tuple(target.tolist()),
-                                             yaw=vehicle.yaw)))
-        seq += 1
-        last_tick = own.tick
-        counters["steps"] += 1
-        if counters["steps"] % STATUS_EVERY_STEPS == 0:
-            publish_status("running", t)
+            if lockstep and nbrs:
+                # The plant publishes a tick's poses in one burst: the neighbours' are due.
+                tick = own.tick
+                if not inbox.latest.wait_for(
+                        lambda lat: inbox.done.is_set() or all(
+                            j in lat and lat[j].tick >= tick for j in nbrs),
+                        sc.timing.step_timeout_s):
+                    counters["waits_timed_out"] += 1
+            poses = inbox.latest.snapshot()
+            if any(j not in poses for j in nbrs):
+                continue  # no measurement of a neighbour yet: nothing to plan from
+            alive_now = neighbours.current() & set(nbrs)
+            if lost := alive_before - alive_now:
+                counters["neighbour_losses"] += len(lost)
+                log.warning("neighbour(s) %s lost (liveliness); planning on their last "
+                            "poses", sorted(lost))
+            alive_before = alive_now
+            target = plan(vehicle, sc.planner, box, own, [poses[j] for j in nbrs])
+            sp_pub.put(wire.encode(wire.Setpoint(sender=me, seq=seq, t=own.t, tick=own.tick,
+                                                 pos=tuple(target.tolist()),
+                                                 yaw=vehicle.yaw)))
+            seq += 1
+            last_tick = own.tick
+            counters["steps"] += 1
+            if counters["steps"] % STATUS_EVERY_STEPS == 0:
+                publish_status("running", own.t)
+    except zenoh.ZError:
+        pass  # the own-pose channel was closed: the run is over
+    finally:
+        inbox.done.set()  # releases the closer thread on every exit path
+    t = own.t if own is not None else 0.0
     publish_status("done", t)
     log.info("%s done after %d steps; %d rejected messages", me, counters["steps"],
              rejects.total)

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import resource
 import signal
 import sys
 
@@ -55,3 +56,9 @@ def _raise_interrupt(signum, frame):  # noqa: ARG001 - signal handler signature
 
 def unwind_on_sigterm() -> None:
     signal.signal(signal.SIGTERM, _raise_interrupt)
+
+
+def cpu_ms() -> int:
+    """CPU time this process has used so far (user + system, all threads) [ms]."""
+    ru = resource.getrusage(resource.RUSAGE_SELF)
+    return int((ru.ru_utime + ru.ru_stime) * 1e3)

@@ -97,6 +97,10 @@ class Timing(Base):
 
     startup_timeout_s: Positive = 120.0
     step_timeout_s: Positive = 5.0
+    #: Lockstep: the answer to tick k is flown from tick k + delay on. 1 (default) is the
+    #: lab's one-period computational delay and lets planning overlap physics; 0 is the
+    #: idealised loop where the plant waits for every answer before it integrates.
+    setpoint_delay_ticks: Literal[0, 1] = 1
 
 
 class Scenario(Base, kw_only=True):

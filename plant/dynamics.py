@@ -28,27 +28,26 @@ def quadcopter_rhs(x: NDArray, thrust: NDArray, torque: NDArray, p: QuadParams) 
     torque : (N, 3) ndarray   Body torques tau^B [N m].
     p : QuadParams
     """
-    _, _, _, vx, vy, vz, roll, pitch, yaw, wx, wy, wz = x.T
     jx, jy, jz = p.inertia_kgm2
-    cr, sr = np.cos(roll), np.sin(roll)
-    cp, sp = np.cos(pitch), np.sin(pitch)
-    cy, sy = np.cos(yaw), np.sin(yaw)
+    c = np.cos(x[:, 6:9])  # (N, 3): roll, pitch, yaw; one call each for cos and sin
+    s = np.sin(x[:, 6:9])
+    cr, cp, cy = c.T
+    sr, sp, sy = s.T
+    wx, wy, wz = x[:, 9], x[:, 10], x[:, 11]
     a = thrust / p.mass_kg
+    acr = a * cr
     dx = np.empty_like(x)
-    dx[:, 0] = vx  # (2.1) position kinematics
-    dx[:, 1] = vy
-    dx[:, 2] = vz
-    dx[:, 3] = a * (cy * sp * cr + sy * sr)  # (2.1): thrust along R e_3
-    dx[:, 4] = a * (sy * sp * cr - cy * sr)
-    dx[:, 5] = a * (cp * cr) - p.gravity_mps2
-    tp = sp / cp
-    dx[:, 6] = wx + wy * sr * tp + wz * cr * tp  # (2.2): Euler rates from body rates
-    dx[:, 7] = wy * cr - wz * sr
-    dx[:, 8] = (wy * sr + wz * cr) / cp
-    tx, ty, tz = torque.T
-    dx[:, 9] = ((jy - jz) * wy * wz + tx) / jx  # (2.2): Euler's rotation equations
-    dx[:, 10] = ((jz - jx) * wx * wz + ty) / jy
-    dx[:, 11] = ((jx - jy) * wx * wy + tz) / jz
+    dx[:, 0:3] = x[:, 3:6]  # (2.1) position kinematics
+    dx[:, 3] = acr * sp * cy + a * sr * sy  # (2.1): thrust along R e_3
+    dx[:, 4] = acr * sp * sy - a * sr * cy
+    dx[:, 5] = acr * cp - p.gravity_mps2
+    wsr, wcr = wy * sr + wz * cr, wy * cr - wz * sr
+    dx[:, 6] = wx + wsr * (sp / cp)  # (2.2): Euler rates from body rates
+    dx[:, 7] = wcr
+    dx[:, 8] = wsr / cp
+    dx[:, 9] = ((jy - jz) / jx) * wy * wz + torque[:, 0] / jx  # (2.2): Euler's equations
+    dx[:, 10] = ((jz - jx) / jy) * wx * wz + torque[:, 1] / jy
+    dx[:, 11] = ((jx - jy) / jz) * wx * wy + torque[:, 2] / jz
     return dx
 
 

@@ -44,13 +44,16 @@ class LqrController:
 
 def advance(x: NDArray, sp_pos: NDArray, sp_yaw: NDArray, *, duration: float, steps: int,
             controller: Controller, p: QuadParams, ideal_inner: bool) -> NDArray:
-    """Integrate the closed loop for ``duration`` seconds in ``steps`` fixed RK4 steps.
+    """One sample of the digital outer loop: integrate ``duration`` seconds in ``steps``
+    fixed RK4 steps with the controller's command held (zero-order hold).
 
-    The outer controller runs once per step (zero-order hold), as a digital controller does;
-    setpoints are held over the whole interval (the planner's sample-and-hold, Fig. 2.3).
+    The outer controller is evaluated once, at the measurement instant, as in the seed's lab
+    where off-board computers ran it at the 200 Hz motion-capture rate (Sec. 5.1); the
+    on-board rate loop inside the EoMs runs continuously. Setpoints are held too (the
+    planner's sample-and-hold, Fig. 2.3). Call it once per measurement period.
     """
     dt = duration / steps
+    thrust, rates = controller.command(x, sp_pos, sp_yaw)
     for _ in range(steps):
-        thrust, rates = controller.command(x, sp_pos, sp_yaw)
         x = rk4_step(x, dt, thrust, rates, p, ideal_inner=ideal_inner)
     return x

@@ -22,8 +22,8 @@ import zenoh
 from feswarm import wire
 from feswarm.clock import WallTicker, tick_count, tick_period
 from feswarm.inbox import Latest, Members
-from feswarm.procargs import (add_scenario_arguments, scenario_from_args, setup_logging,
-                              unwind_on_sigterm)
+from feswarm.procargs import (add_scenario_arguments, cpu_ms, scenario_from_args,
+                              setup_logging, unwind_on_sigterm)
 from feswarm.scenario import Scenario, physics_steps
 from feswarm.session import add_zenoh_arguments, client_config
 from plant.dynamics import hover_state
@@ -34,6 +34,7 @@ log = logging.getLogger("plant")
 
 STATUS_EVERY_TICKS = 200
 RUNSTATE_EVERY_TICKS = 100
+RECENT_SETPOINTS = 4
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -50,7 +51,9 @@ class SetpointInbox:
     def __init__(self, sc: Scenario, rejects: wire.Rejects) -> None:
         self.ids = set(sc.ids)
         self.box = sc.box
-        self.latest: Latest[wire.Setpoint] = Latest()
+        #: Per UAV the last few setpoints, oldest first: with a one-tick delay the plant
+        #: flies the answer to tick k - 1 while the answer to tick k may already be in.
+        self.recent: Latest[tuple[wire.Setpoint, ...]] = Latest()
         self.rejects = rejects
         self.clamped = 0
 
@@ -67,16 +70,31 @@ class SetpointInbox:
             self.rejects.reject("Setpoint: wrong sender", key,
                                 f"sender `{sp.sender}` may not command `{uav}`")
             return
-        prev = self.latest.get(uav)
-        if prev is not None and sp.seq <= prev.seq:
-            self.rejects.reject("Setpoint: stale", key, f"seq {sp.seq} after {prev.seq}")
+        prev = self.recent.get(uav) or ()
+        if prev and sp.seq <= prev[-1].seq:
+            self.rejects.reject("Setpoint: stale", key, f"seq {sp.seq} after {prev[-1].seq}")
             return
         target = np.array(sp.pos)
         safe = self.box.clamp(target)
         if not np.array_equal(safe, target):
             self.clamped += 1  # flown clamped onto FR, never outside it
             sp = msgspec.structs.replace(sp, pos=tuple(safe.tolist()))
-        self.latest.put(uav, sp)
+        self.recent.put(uav, prev[-(RECENT_SETPOINTS - 1):] + (sp,))
+
+    def answered(self, recent: dict[str, tuple[wire.Setpoint, ...]], k: int,
+                 alive: set[str]) -> bool:
+        """Whether every vehicle of this plant whose agent is alive has answered tick k."""
+        return all(u in recent and recent[u][-1].tick >= k for u in alive if u in self.ids)
+
+    def for_tick(self, k: int | None) -> dict[str, wire.Setpoint]:
+        """Per UAV the answer to the newest tick <= ``k`` (any tick if ``k`` is None)."""
+        out = {}
+        for uav, recent in self.recent.snapshot().items():
+            for sp in reversed(recent):
+                if k is None or sp.tick <= k:
+                    out[uav] = sp
+                    break
+        return out
 
 
 def run_plant(sc: Scenario, session: zenoh.Session, ident: str, *, wait_monitor: bool) -> int:
@@ -87,6 +105,7 @@ def run_plant(sc: Scenario, session: zenoh.Session, ident: str, *, wait_monitor:
     lqr = msgspec.structs.asdict(sc.plant.lqr)
     controller = LqrController.from_weights(params, **lqr)
     ids = sc.ids
+    index = {v: j for j, v in enumerate(ids)}
     x = hover_state(np.array([v.initial for v in sc.vehicles]),
                     np.array([v.yaw for v in sc.vehicles]))
     sp_pos = x[:, 0:3].copy()  # hover where you are until told otherwise
@@ -99,9 +118,9 @@ def run_plant(sc: Scenario, session: zenoh.Session, ident: str, *, wait_monitor:
 
     inbox = SetpointInbox(sc, rejects)
     # An agent's death can complete a lockstep tick: it is no longer waited for.
-    agents, monitors = Members(on_change=inbox.latest.poke), Members()
+    agents, monitors = Members(on_change=inbox.recent.poke), Members()
     block = dict(congestion_control=zenoh.CongestionControl.BLOCK,
-                 priority=zenoh.Priority.REAL_TIME, express=False)
+                 priority=zenoh.Priority.DATA_HIGH, express=False)
     pose_pubs = [session.declare_publisher(wire.key_pose(swarm, i), **block) for i in ids]
     run_pub = session.declare_publisher(wire.key_run(swarm),
                                         congestion_control=zenoh.CongestionControl.BLOCK)
@@ -125,7 +144,8 @@ def run_plant(sc: Scenario, session: zenoh.Session, ident: str, *, wait_monitor:
         status_pub.put(wire.encode(wire.Status(
             sender=ident, seq=seq["status"], t=t, role="plant", state=state,
             rejected=rejects.total,
-            counters={**counters, "setpoints_clamped": inbox.clamped, **rejects.by_kind})))
+            counters={**counters, "setpoints_clamped": inbox.clamped, "cpu_ms": cpu_ms(),
+                      **rejects.by_kind})))
         seq["status"] += 1
 
     publish_status("starting", 0.0)
@@ -145,57 +165,66 @@ def run_plant(sc: Scenario, session: zenoh.Session, ident: str, *, wait_monitor:
              sc.name, sc.duration_s, ticks, period * 1e3, sc.clock)
     publish_run("running", 0.0)
     ticker = None if lockstep else WallTicker(period)
-    wall0 = time.monotonic()
-    wait_s = physics_s = pub_s = 0.0  # where the wall time goes: waiting for agents, integrating
-    for k in range(ticks + 1):
-        t = k * period
+    # With a one-tick delay, tick k flies the answer to tick k - 1 while the agents compute
+    # the answer to tick k: planning and physics overlap, as in the lab, where the setpoint
+    # computed from the measurement at t_k reaches the vehicle during the next period.
+    delay = sc.timing.setpoint_delay_ticks if lockstep else 0
+    timing = {"wait": 0.0, "physics": 0.0, "publish": 0.0}  # where the wall time goes
+
+    def publish_poses(k: int) -> None:
+        tq = time.perf_counter()
         y = x[:, 0:3]
         if sc.plant.noise_std_m > 0:
             y = y + rng.normal(0.0, sc.plant.noise_std_m, size=y.shape)
-        tq = time.perf_counter()
+        ys, xs = y.tolist(), x.tolist()  # two conversions per tick, not three per vehicle
         for j, pub in enumerate(pose_pubs):
             pub.put(wire.encode(wire.Pose(
-                sender=ident, seq=k, t=t, tick=k, pos=tuple(y[j].tolist()),
-                vel=tuple(x[j, 3:6].tolist()), rpy=tuple(x[j, 6:9].tolist()))))
-        pub_s += time.perf_counter() - tq
-        if k == ticks:
-            break
-        if k % RUNSTATE_EVERY_TICKS == 0:
-            publish_run("running", t)
-        if k % STATUS_EVERY_TICKS == 0:
-            publish_status("running", t)
-        if lockstep:
-            # Wait for an answer to tick k from every agent that is alive now; a dead agent
-            # is not waited for (its vehicle keeps its last setpoint).
-            def answered(latest: dict[str, wire.Setpoint]) -> bool:
-                alive = agents.alive
-                return all(i in latest and latest[i].tick >= k for i in ids if i in alive)
+                sender=ident, seq=k, t=k * period, tick=k, pos=tuple(ys[j]),
+                vel=tuple(xs[j][3:6]), rpy=tuple(xs[j][6:9]))))
+        timing["publish"] += time.perf_counter() - tq
 
-            tw = time.perf_counter()
-            ok = inbox.latest.wait_for(answered, sc.timing.step_timeout_s)
-            wait_s += time.perf_counter() - tw
-            if not ok:
-                counters["step_timeouts"] += 1
-                log.warning("tick %d: step timeout, flying the newest setpoints", k)
-        latest = inbox.latest.snapshot()
-        for j, i in enumerate(ids):
-            sp = latest.get(i)
-            if sp is not None:
-                sp_pos[j] = sp.pos  # already clamped onto FR by the inbox
-                sp_yaw[j] = sp.yaw
+    def await_answers(k: int) -> None:
+        """Until every agent alive now has answered tick k; a dead agent is not waited for
+        (its vehicle keeps its last setpoint)."""
+        tw = time.perf_counter()
+        ok = inbox.recent.wait_for(
+            lambda recent: inbox.answered(recent, k, agents.alive),
+            sc.timing.step_timeout_s)
+        timing["wait"] += time.perf_counter() - tw
+        if not ok:
+            counters["step_timeouts"] += 1
+            log.warning("tick %d: step timeout, flying the newest setpoints", k)
+
+    wall0 = time.monotonic()
+    publish_poses(0)
+    for k in range(ticks):
+        if k % RUNSTATE_EVERY_TICKS == 0:
+            publish_run("running", k * period)
+        if k % STATUS_EVERY_TICKS == 0:
+            publish_status("running", k * period)
+        if lockstep and delay == 0:
+            await_answers(k)
+        for uav, sp in inbox.for_tick(k - delay if lockstep else None).items():
+            j = index[uav]
+            sp_pos[j] = sp.pos  # already clamped onto FR by the inbox
+            sp_yaw[j] = sp.yaw
         tp = time.perf_counter()
         x = advance(x, sp_pos, sp_yaw, duration=period, steps=steps, controller=controller,
                     p=params, ideal_inner=ideal)
-        physics_s += time.perf_counter() - tp
+        timing["physics"] += time.perf_counter() - tp
+        publish_poses(k + 1)
+        if lockstep and delay == 1:
+            await_answers(k)
         if ticker is not None:
             ticker.wait()
             counters["overruns"] = ticker.overruns
     wall = time.monotonic() - wall0
     log.info("done: %d ticks in %.2f s wall (%.0f ticks/s; %.2f s integrating, %.2f s "
              "waiting for setpoints, %.2f s publishing); %d rejected messages", ticks, wall,
-             ticks / max(wall, 1e-9), physics_s, wait_s, pub_s, rejects.total)
-    counters.update(wall_ms=int(wall * 1e3), physics_ms=int(physics_s * 1e3),
-                    wait_ms=int(wait_s * 1e3))
+             ticks / max(wall, 1e-9), timing["physics"], timing["wait"], timing["publish"],
+             rejects.total)
+    counters.update(wall_ms=int(wall * 1e3), **{f"{k}_ms": int(v * 1e3)
+                                                for k, v in timing.items()})
     publish_status("done", ticks * period)
     publish_run("done", ticks * period)
     return 0

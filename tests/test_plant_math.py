@@ -12,6 +12,17 @@ from plant.lqr import hover_linearization, lqr_gain, lqr_weights, outer_rhs, wra
 from plant.params import CRAZYFLIE_2 as P
 
 WEIGHTS = dict(q_pos=1000.0, q_vel=20.0, q_att=2.0, q_yaw=1.0, r_thrust=300.0, r_rate=1.0)
+PERIOD, STEPS = 0.005, 3  # the seed's plant: 200 Hz outer loop, RK4 at 600 Hz
+
+
+def fly(x, sp, yaw, seconds, ctrl, *, ideal=False, each=None):
+    """Closed loop for ``seconds``, one outer-loop sample per PERIOD; ``each(x)`` per sample."""
+    for _ in range(int(round(seconds / PERIOD))):
+        x = advance(x, sp, yaw, duration=PERIOD, steps=STEPS, controller=ctrl, p=P,
+                    ideal_inner=ideal)
+        if each is not None:
+            each(x)
+    return x
 
 
 @given(yaw=st.floats(-np.pi, np.pi), pos=st.tuples(*[st.floats(-3, 3)] * 3))
@@ -78,8 +89,7 @@ def test_closed_loop_reaches_a_setpoint_at_any_heading(ideal, yaw):
     ctrl = LqrController.from_weights(P, **WEIGHTS)
     x = hover_state(np.array([[0.0, 0.0, 1.0]]), yaw)
     sp = np.array([[0.5, -0.4, 1.3]])
-    x = advance(x, sp, np.array([yaw]), duration=6.0, steps=3600, controller=ctrl, p=P,
-                ideal_inner=ideal)
+    x = fly(x, sp, np.array([yaw]), 6.0, ctrl, ideal=ideal)
     np.testing.assert_allclose(x[0, 0:3], sp[0], atol=1e-3)
     assert abs(wrap_angle(x[0, 8] - yaw)) < 1e-3
 
@@ -88,10 +98,8 @@ def test_yaw_turns_the_short_way_across_pi():
     ctrl = LqrController.from_weights(P, **WEIGHTS)
     x = hover_state(np.array([[0.0, 0.0, 1.0]]), 3.1)
     heading = []
-    for _ in range(60):
-        x = advance(x, np.array([[0.0, 0.0, 1.0]]), np.array([-3.1]), duration=0.1, steps=60,
-                    controller=ctrl, p=P, ideal_inner=False)
-        heading.append(x[0, 8])
+    x = fly(x, np.array([[0.0, 0.0, 1.0]]), np.array([-3.1]), 6.0, ctrl,
+            each=lambda s: heading.append(s[0, 8]))
     assert abs(wrap_angle(x[0, 8] - (-3.1))) < 0.01
     # Short way: from 3.1 up through pi (about 0.08 rad), never back down through 0.
     assert min(np.abs(wrap_angle(np.array(heading)))) > 3.0
@@ -123,10 +131,7 @@ def test_large_setpoint_steps_converge_without_flipping(step):
     ctrl = LqrController.from_weights(P, **WEIGHTS)
     x = hover_state(np.array([[0.0, 0.0, 1.0]]))
     sp = np.array([[step[0], step[1], 1.0 + step[2] / 2]])
-    tilt = 0.0
-    for _ in range(16):
-        x = advance(x, sp, np.zeros(1), duration=0.5, steps=300, controller=ctrl, p=P,
-                    ideal_inner=False)
-        tilt = max(tilt, np.abs(x[0, 6:8]).max())
-    assert tilt < np.radians(35)
+    tilt = []
+    x = fly(x, sp, np.zeros(1), 8.0, ctrl, each=lambda s: tilt.append(np.abs(s[0, 6:8]).max()))
+    assert max(tilt) < np.radians(35)
     np.testing.assert_allclose(x[0, 0:3], sp[0], atol=5e-3)
