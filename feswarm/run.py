@@ -81,7 +81,7 @@ class Progress:
             sys.stderr.flush()
         else:
             quarter = int(frac * 4)
-            if quarter != self._last_line or final:
+            if quarter != self._last_line:
                 self._last_line = quarter
                 sys.stderr.write(line + "\n")
 
@@ -97,18 +97,22 @@ def format_table(summary: dict, out: Path, wall: float) -> str:
             f"{summary['duration_s']:.1f} s simulated in {wall:.1f} s wall "
             f"(noise {summary['noise_std_m'] * 1e3:.1f} mm)",
             "",
-            f"{'follower':<10}{'final error [m]':>17}{'settle time [s]':>17}"]
+            f"{'follower':<10}{'final error [mm]':>18}{'settle time [s]':>17}"]
 
     def settle(v):
         return "not settled" if v is None else f"{v:.2f}"
 
     for f, d in summary["per_follower"].items():
-        rows.append(f"{f:<10}{d['final_error_m']:>17.4f}{settle(d['settle_time_s']):>17}")
+        rows.append(f"{f:<10}{d['final_error_m'] * 1e3:>18.3f}{settle(d['settle_time_s']):>17}")
     after = summary["max_error_after_settle_m"]
+    if summary["settle_time_s"] is None:
+        settled = "did not settle within 1 cm"
+    else:
+        settled = (f"within 1 cm {summary['settle_time_s']:.2f} s after the masters stopped "
+                   f"(t_max = {summary['t_max_s']} s), max error after that "
+                   f"{after * 1e3:.1f} mm")
     rows += ["",
-             f"all followers: final error {summary['final_error_m']:.4f} m, settled within "
-             f"1 cm {settle(summary['settle_time_s'])} s after t_max = {summary['t_max_s']} s"
-             + (f", max error after settling {after:.4f} m" if after is not None else ""),
+             f"all followers: final error {summary['final_error_m'] * 1e3:.3f} mm; {settled}",
              f"samples {summary['samples']}, rejected messages {summary['rejected_messages']}",
              f"results: {out}/ (summary.json, timeseries.csv, trajectories.png, "
              f"tracking_error.png, logs/)"]

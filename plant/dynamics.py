@@ -28,7 +28,7 @@ def quadcopter_rhs(x: NDArray, thrust: NDArray, torque: NDArray, p: QuadParams) 
     torque : (N, 3) ndarray   Body torques tau^B [N m].
     p : QuadParams
     """
-    jx, jy, jz = p.inertia_kgm2
+    j, gyro = _inertia(p)
     c = np.cos(x[:, 6:9])  # (N, 3): roll, pitch, yaw; one call each for cos and sin
     s = np.sin(x[:, 6:9])
     cr, cp, cy = c.T
@@ -45,10 +45,23 @@ def quadcopter_rhs(x: NDArray, thrust: NDArray, torque: NDArray, p: QuadParams) 
     dx[:, 6] = wx + wsr * (sp / cp)  # (2.2): Euler rates from body rates
     dx[:, 7] = wcr
     dx[:, 8] = wsr / cp
-    dx[:, 9] = ((jy - jz) / jx) * wy * wz + torque[:, 0] / jx  # (2.2): Euler's equations
-    dx[:, 10] = ((jz - jx) / jy) * wx * wz + torque[:, 1] / jy
-    dx[:, 11] = ((jx - jy) / jz) * wx * wy + torque[:, 2] / jz
+    w = x[:, 9:12]
+    dx[:, 9:12] = (gyro * w[:, _NEXT] * w[:, _PREV] + torque) / j  # (2.2): Euler's equations
     return dx
+
+
+_NEXT, _PREV = [1, 2, 0], [2, 0, 1]  # (w_y, w_z, w_x) and (w_z, w_x, w_y)
+
+
+@lru_cache(maxsize=8)
+def _inertia(p: QuadParams) -> tuple[NDArray, NDArray]:
+    """J's diagonal and the coefficients (J_yy - J_zz, J_zz - J_xx, J_xx - J_yy) of the
+    gyroscopic term of (2.2), so that (J w) x w = gyro * w[NEXT] * w[PREV]."""
+    j = np.array(p.inertia_kgm2)
+    gyro = j[_NEXT] - j[_PREV]
+    j.setflags(write=False)
+    gyro.setflags(write=False)
+    return j, gyro
 
 
 @lru_cache(maxsize=8)
@@ -70,7 +83,10 @@ def saturate_wrench(thrust: NDArray, torque: NDArray, p: QuadParams) -> tuple[ND
     """Per-motor thrust saturation: mix the commanded wrench to rotor thrusts (inverse of
     (A.1)), clip each to [0, f_max], and return the wrench the rotors actually produce."""
     m, minv = mixer(p)
-    rotor = np.outer(thrust, minv[:, 0]) + torque @ minv[:, 1:].T  # (N, 4) rotor thrusts [N]
+    wrench = np.empty((thrust.shape[0], 4))
+    wrench[:, 0] = thrust
+    wrench[:, 1:] = torque
+    rotor = wrench @ minv.T  # (N, 4) rotor thrusts [N]
     np.clip(rotor, 0.0, p.motor_thrust_max_n, out=rotor)
     out = rotor @ m.T
     return out[:, 0], out[:, 1:]
@@ -82,14 +98,10 @@ def rate_loop_torque(x: NDArray, rate_ref: NDArray, p: QuadParams) -> NDArray:
     tau = J k (w_ref - w) + w x (J w): a first-order rate response of bandwidth k with the
     gyroscopic term of (2.2) cancelled, standing for the Crazyflie's on-board rate PID.
     """
-    jx, jy, jz = p.inertia_kgm2
-    k = p.rate_loop_bandwidth_rps
-    wx, wy, wz = x[:, 9], x[:, 10], x[:, 11]
-    tau = np.empty_like(rate_ref)
-    tau[:, 0] = jx * k * (rate_ref[:, 0] - wx) + (jz - jy) * wy * wz  # w x (J w), written out:
-    tau[:, 1] = jy * k * (rate_ref[:, 1] - wy) + (jx - jz) * wz * wx  # np.cross costs 4x more
-    tau[:, 2] = jz * k * (rate_ref[:, 2] - wz) + (jy - jx) * wx * wy
-    return tau
+    j, gyro = _inertia(p)
+    w = x[:, 9:12]
+    # w x (J w) = -gyro * w[NEXT] * w[PREV]; written out, np.cross costs 4x more.
+    return (j * p.rate_loop_bandwidth_rps) * (rate_ref - w) - gyro * w[:, _NEXT] * w[:, _PREV]
 
 
 def cascade_rhs(x: NDArray, thrust_cmd: NDArray, rate_ref: NDArray, p: QuadParams, *,
