@@ -31,6 +31,7 @@ log = logging.getLogger("monitor")
 
 FINAL_STATUS_TIMEOUT_S = 5.0
 DRAIN_PERIOD_S = 0.05
+PLANT_LOSS_GRACE_S = 3.0
 #: Room for 20 s of 5 vehicles at 2000 ticks/s: far more than one drain period ever holds.
 POSE_QUEUE_DEPTH = 200_000
 
@@ -164,7 +165,9 @@ def run_monitor(sc: Scenario, session: zenoh.Session, ident: str, out: Path) -> 
     aborted = False
     while not rec.done.wait(DRAIN_PERIOD_S):
         rec.drain_poses(poses)
-        if plants.seen and not plants.current():
+        # The plant's last RunState and its liveliness loss travel separately; give the
+        # former a moment before calling the run aborted.
+        if plants.seen and not plants.current() and not rec.done.wait(PLANT_LOSS_GRACE_S):
             log.error("the plant is gone before the run ended; writing what was recorded")
             aborted = True
             break
