@@ -63,14 +63,16 @@ class Swarm:
         self.spawn("router", "router", "--listen", self.endpoint, connect=False)
         wait_for_port(self.port, 30)
 
-    def formation(self, out: Path, *overrides: str, scenario: str = "formation") -> None:
+    def formation(self, out: Path, *overrides: str, scenario: str = "formation",
+                  monitor_args: tuple[str, ...] = ()) -> None:
         """Router, monitor, one agent per vehicle, plant: the run of ``feswarm run``."""
         from feswarm.scenario import load_scenario, resolve_scenario
 
         sc = load_scenario(resolve_scenario(scenario))
         self.router()
         common = ["--scenario", scenario, *overrides]
-        self.spawn("monitor", "monitor", *common, "--out", str(out))
+        self.spawn("monitor", "monitor", *common, "--out", str(out), *monitor_args,
+                   connect=not monitor_args)
         for v in sc.ids:
             self.spawn(f"agent-{v}", "agent", *common, "--id", v)
         self.spawn("plant", "plant", *common)

@@ -121,8 +121,13 @@ def test_feswarm_run_prints_the_table_and_writes_results(tmp_path):
 
 
 def test_realtime_clock_runs_at_the_motion_capture_rate(swarm, tmp_path):
+    """Also: a process configured by a Zenoh config file instead of --connect."""
     out = tmp_path / "out"
-    swarm.formation(out, "--clock", "realtime", "--duration", "3")
+    conf = (ROOT / "deploy/zenoh/client.json5").read_text().replace(
+        "tcp/ROUTER_HOST:7447", swarm.endpoint)
+    (tmp_path / "client.json5").write_text(conf)
+    swarm.formation(out, "--clock", "realtime", "--duration", "3",
+                    monitor_args=("--zenoh-config", str(tmp_path / "client.json5")))
     s = finish(swarm, out)
     assert s["clock"] == "realtime"
     # 3 s at 200 Hz: the monitor sees (almost) every tick, the loop kept its pace.
