@@ -93,6 +93,11 @@ def assemble(sc: Scenario, samples: list) -> tuple[np.ndarray, np.ndarray, np.nd
         by_tick.setdefault(tick, {})[uav] = pos
         times[tick] = t
     full = sorted(k for k, row in by_tick.items() if len(row) == len(index))
+    if len(full) < len(by_tick):
+        log.warning("%d of %d ticks lack some vehicle's pose and are left out",
+                    len(by_tick) - len(full), len(by_tick))
+    if by_tick:
+        log.info("recorded ticks %d..%d", min(by_tick), max(by_tick))
     y = np.empty((len(full), len(index), 3))
     for n, k in enumerate(full):
         for uav, pos in by_tick[k].items():

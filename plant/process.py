@@ -41,7 +41,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_scenario_arguments(p)
     p.add_argument("--id", default="plant", help="this plant's id (default: plant)")
     p.add_argument("--no-wait-monitor", action="store_true",
-                   help="in lockstep, start without waiting for a monitor to be alive")
+                   help="start without waiting for a monitor to be alive (its record would "
+                        "then miss the start)")
     add_zenoh_arguments(p)
 
 
@@ -235,5 +236,4 @@ def main(args: argparse.Namespace) -> int:
     unwind_on_sigterm()
     sc = scenario_from_args(args)
     with zenoh.open(client_config(args)) as session:
-        return run_plant(sc, session, args.id,
-                         wait_monitor=sc.clock == "lockstep" and not args.no_wait_monitor)
+        return run_plant(sc, session, args.id, wait_monitor=not args.no_wait_monitor)
