@@ -113,7 +113,7 @@ def write_results(sc: Scenario, out: Path, ticks, t, y, statuses: dict, own_reje
     rejected = own_rejects + sum(s.rejected for s in statuses.values())
     summary = {
         "scenario": sc.name,
-        "controller": sc.plant.controller,
+        "controller": sc.controller_label,
         "clock": sc.clock,
         "duration_s": sc.duration_s,
         "t_max_s": sc.t_max_s,
@@ -123,9 +123,12 @@ def write_results(sc: Scenario, out: Path, ticks, t, y, statuses: dict, own_reje
         "rejected_messages": int(rejected),
         "region": {"lo": list(sc.region.lo), "hi": list(sc.region.hi)},
         "final_positions": [
-            {"id": v.id, "role": v.role, "pos": y[-1, k].tolist()}
+            {"id": v.id, "role": v.role, "controller": sc.controller_of(v),
+             "pos": y[-1, k].tolist()}
             for k, v in enumerate(sc.vehicles)
         ],
+        "mpc_fallbacks": int(statuses["plant/plant"].counters.get("mpc_fallbacks", 0))
+        if "plant/plant" in statuses else 0,
         "noise_std_m": sc.plant.noise_std_m,
         "inner_loop": sc.plant.inner_loop,
         "monitor_wall_s": round(wall_s, 3),

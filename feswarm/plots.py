@@ -33,7 +33,7 @@ def plot_trajectories(sc: Scenario, y: NDArray, h_final: NDArray, path: Path) ->
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_zlabel("z [m]")
-    ax.set_title(f"{sc.name}: trajectories ({sc.plant.controller.upper()})")
+    ax.set_title(f"{sc.name}: trajectories ({sc.controller_label.upper()})")
     ax.legend(loc="upper left", fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -54,7 +54,7 @@ def plot_tracking_error(sc: Scenario, t: NDArray, err: NDArray, path: Path) -> N
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8)
     axes[0].set_title(f"{sc.name}: tracking error to the optimal formation (4.6), "
-                      f"{sc.plant.controller.upper()}")
+                      f"{sc.controller_label.upper()}")
     axes[1].set_xlabel("t [s]")
     fig.tight_layout()
     fig.savefig(path, dpi=110)

@@ -20,7 +20,8 @@ def add_scenario_arguments(parser: argparse.ArgumentParser, *, positional: bool 
         parser.add_argument("--scenario", required=True,
                             help="scenario name (deploy/scenarios/NAME.toml) or file")
     g = parser.add_argument_group("scenario overrides (give every process of a run the same)")
-    g.add_argument("--controller", choices=["lqr"], help="local controller of every vehicle")
+    g.add_argument("--controller", choices=["lqr", "mpc"],
+                   help="local controller of every vehicle")
     g.add_argument("--noise", type=float, metavar="STD_M",
                    help="measurement noise standard deviation [m]")
     g.add_argument("--clock", choices=["lockstep", "realtime"])

@@ -113,7 +113,9 @@ def format_table(summary: dict, out: Path, wall: float) -> str:
                    f"{after * 1e3:.1f} mm")
     rows += ["",
              f"all followers: final error {summary['final_error_m'] * 1e3:.3f} mm; {settled}",
-             f"samples {summary['samples']}, rejected messages {summary['rejected_messages']}",
+             f"samples {summary['samples']}, rejected messages {summary['rejected_messages']}"
+             + (f", MPC fallbacks {summary['mpc_fallbacks']}"
+                if summary["controller"] != "lqr" else ""),
              f"results: {out}/ (summary.json, timeseries.csv, trajectories.png, "
              f"tracking_error.png, logs/)"]
     return "\n".join(rows)
@@ -132,7 +134,7 @@ def main(args: argparse.Namespace) -> int:
     progress = Progress(sc, enabled=not args.no_progress)
     children: dict[str, subprocess.Popen] = {}
     print(f"feswarm run {sc.name}: {len(sc.masters)} masters, {len(sc.followers)} followers, "
-          f"{sc.plant.controller.upper()}, {sc.clock} clock, router at {endpoint}", flush=True)
+          f"{sc.controller_label.upper()}, {sc.clock} clock, router at {endpoint}", flush=True)
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     t0 = time.monotonic()
     with zenoh.open(rconf) as session:

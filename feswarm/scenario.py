@@ -64,8 +64,26 @@ class Lqr(Base):
     max_error_m: Positive = 0.3
 
 
+class Mpc(Base):
+    """The CFTOC (3.6): horizon, discretization, box constraints, solver limits."""
+
+    horizon: Annotated[int, msgspec.Meta(ge=1, le=200)] = 20
+    #: "zoh" is exact for the plant's held command; "euler" is the thesis' (3.5).
+    discretization: Literal["zoh", "euler"] = "zoh"
+    tilt_max_deg: Annotated[float, msgspec.Meta(gt=0.0, le=60.0)] = 25.0
+    speed_max_mps: Positive = 1.5
+    rate_max_rps: tuple[Positive, Positive, Positive] = (4.0, 4.0, 2.0)
+    thrust_min_n: NonNeg = 0.05
+    time_limit_ms: Positive = 3.0  # a slower solve falls back to the saturated LQR law
+    slack_l1: NonNeg = 1e3  # exact-penalty weight of the softened state constraints
+    slack_l2: NonNeg = 1e3
+
+
+Controller = Literal["lqr", "mpc"]
+
+
 class Plant(Base):
-    controller: Literal["lqr"] = "lqr"
+    controller: Controller = "lqr"
     inner_loop: Literal["rate", "ideal"] = "rate"  # modelled rate loop, or Assumption 4 exactly
     #: Fixed-step RK4 rate; the step count per planner period is rounded up, so the rate
     #: actually used is ceil(physics_hz * tau_s) / tau_s (600 Hz -> 3 steps of 1.67 ms).
@@ -74,6 +92,7 @@ class Plant(Base):
     noise_std_m: Annotated[float, msgspec.Meta(ge=0.0, le=1.0)] = 0.0
     seed: Annotated[int, msgspec.Meta(ge=0)] = 0
     lqr: Lqr = Lqr()
+    mpc: Mpc = Mpc()
 
 
 Waypoint = tuple[NonNeg, Pos, Pos, Pos]  # (t [s], x, y, z [m])
@@ -86,6 +105,7 @@ class Vehicle(Base, kw_only=True):
     yaw: Annotated[float, msgspec.Meta(ge=-math.pi, le=math.pi)] = 0.0  # rad, held heading
     trajectory: list[Waypoint] = []  # masters only: (t, x, y, z) keyframes
     interp: Literal["smooth", "linear"] = "smooth"
+    controller: Controller | None = None  # this vehicle's local controller; default plant's
 
 
 class Graph(Base):
@@ -131,6 +151,15 @@ class Scenario(Base, kw_only=True):
     @property
     def masters(self) -> list[str]:
         return [v.id for v in self.vehicles if v.role == "master"]
+
+    def controller_of(self, v: Vehicle) -> str:
+        return v.controller or self.plant.controller
+
+    @property
+    def controller_label(self) -> str:
+        """``lqr``, ``mpc``, or ``mixed`` when vehicles differ."""
+        kinds = {self.controller_of(v) for v in self.vehicles}
+        return kinds.pop() if len(kinds) == 1 else "mixed"
 
     def vehicle(self, ident: str) -> Vehicle:
         for v in self.vehicles:
@@ -244,8 +273,10 @@ def with_overrides(sc: Scenario, *, controller: str | None = None, noise: float 
                    clock: str | None = None, duration: float | None = None) -> Scenario:
     """The scenario with the command-line overrides applied, re-validated through msgspec."""
     raw = msgspec.to_builtins(sc)
-    if controller is not None:
+    if controller is not None:  # every vehicle, whatever the file says per vehicle
         raw["plant"]["controller"] = controller
+        for v in raw["vehicles"]:
+            v.pop("controller", None)
     if noise is not None:
         raw["plant"]["noise_std_m"] = noise
     if clock is not None:

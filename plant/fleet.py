@@ -57,3 +57,17 @@ def advance(x: NDArray, sp_pos: NDArray, sp_yaw: NDArray, *, duration: float, st
     for _ in range(steps):
         x = rk4_step(x, dt, thrust, rates, p, ideal_inner=ideal_inner)
     return x
+
+
+class MixedController:
+    """Each vehicle with its own controller: rows of the fleet dispatched by index."""
+
+    def __init__(self, parts: list[tuple[NDArray, Controller]]) -> None:
+        self.parts = [(np.asarray(idx), c) for idx, c in parts if len(idx)]
+
+    def command(self, x: NDArray, sp_pos: NDArray, sp_yaw: NDArray) -> tuple[NDArray, NDArray]:
+        thrust = np.empty(x.shape[0])
+        rates = np.empty((x.shape[0], 3))
+        for idx, c in self.parts:
+            thrust[idx], rates[idx] = c.command(x[idx], sp_pos[idx], sp_yaw[idx])
+        return thrust, rates

@@ -71,32 +71,17 @@ def wrap_angle(a: NDArray) -> NDArray:
     return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi
 
 
-def lqr_command(x: NDArray, sp_pos: NDArray, sp_yaw: NDArray, k: NDArray,
-                p: QuadParams, *, max_error_m: float = 0.3) -> tuple[NDArray, NDArray]:
-    r"""Outer LQR law (3.2a) for setpoints u = p_ref: (thrust, body-rate reference).
+def heading_error(x: NDArray, sp_pos: NDArray, sp_yaw: NDArray) -> NDArray:
+    """Deviation (N, 9) of the outer state from hover at the setpoint, in the heading frame.
 
-    The gain is designed at yaw 0; at any other heading the position and velocity errors are
-    expressed in the heading frame R_z(yaw)^T, where the linearization (2.3) at that heading
-    coincides with the yaw-0 one, and the yaw error is wrapped so a vehicle never turns the
-    long way round.
-
-    The position error is saturated to ``max_error_m`` in norm: the LQR is a local law
-    (Lemma 5 is local), and a setpoint metres away would command a tilt that flips the
-    vehicle. Within the ball the law is exactly (3.2a); the planner's steps (bounded by nu)
-    stay inside it.
-
-    Parameters
-    ----------
-    x : (N, 12) ndarray       States.
-    sp_pos : (N, 3) ndarray   Position setpoints u_i [m].
-    sp_yaw : (N,) ndarray     Heading setpoints [rad].
-    k : (4, 9) ndarray        Gain from ``lqr_gain`` at yaw 0.
+    The linear model is designed at yaw 0; at any other heading the position and velocity
+    errors are expressed in the heading frame R_z(yaw)^T, where the linearization (2.3) at that
+    heading coincides with the yaw-0 one, and the yaw error is wrapped so a vehicle never
+    turns the long way round.
     """
     yaw = x[:, 8]
     c, s = np.cos(yaw), np.sin(yaw)
     ep = x[:, 0:3] - sp_pos
-    norm = np.sqrt(np.einsum("ij,ij->i", ep, ep))
-    ep = ep * (max_error_m / np.maximum(norm, max_error_m))[:, None]
     v = x[:, 3:6]
     dx = np.empty((x.shape[0], NXO))
     dx[:, 0] = c * ep[:, 0] + s * ep[:, 1]  # R_z(yaw)^T (p - u)
@@ -107,5 +92,34 @@ def lqr_command(x: NDArray, sp_pos: NDArray, sp_yaw: NDArray, k: NDArray,
     dx[:, 5] = v[:, 2]
     dx[:, 6:8] = x[:, 6:8]
     dx[:, 8] = wrap_angle(yaw - sp_yaw)
+    return dx
+
+
+def saturate_position_error(dx: NDArray, max_error_m: float) -> NDArray:
+    """``dx`` with its position part scaled down to at most ``max_error_m`` in norm."""
+    ep = dx[:, 0:3]
+    norm = np.sqrt(np.einsum("ij,ij->i", ep, ep))
+    out = dx.copy()
+    out[:, 0:3] = ep * (max_error_m / np.maximum(norm, max_error_m))[:, None]
+    return out
+
+
+def lqr_command(x: NDArray, sp_pos: NDArray, sp_yaw: NDArray, k: NDArray,
+                p: QuadParams, *, max_error_m: float = 0.3) -> tuple[NDArray, NDArray]:
+    r"""Outer LQR law (3.2a) for setpoints u = p_ref: (thrust, body-rate reference).
+
+    The state deviation is ``heading_error``'s. Its position part is saturated to
+    ``max_error_m`` in norm: the LQR is a local law (Lemma 5 is local), and a setpoint metres
+    away would command a tilt that flips the vehicle. Within the ball the law is exactly
+    (3.2a); the planner's steps (bounded by nu) stay inside it.
+
+    Parameters
+    ----------
+    x : (N, 12) ndarray       States.
+    sp_pos : (N, 3) ndarray   Position setpoints u_i [m].
+    sp_yaw : (N,) ndarray     Heading setpoints [rad].
+    k : (4, 9) ndarray        Gain from ``lqr_gain`` at yaw 0.
+    """
+    dx = saturate_position_error(heading_error(x, sp_pos, sp_yaw), max_error_m)
     dv = -dx @ k.T  # (3.2a): delta v = -K delta x
     return p.hover_thrust_n + dv[:, 0], dv[:, 1:4]

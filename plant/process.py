@@ -27,7 +27,8 @@ from feswarm.procargs import (add_scenario_arguments, cpu_ms, scenario_from_args
 from feswarm.scenario import Scenario, physics_steps
 from feswarm.session import add_zenoh_arguments, client_config
 from plant.dynamics import hover_state
-from plant.fleet import LqrController, advance
+from plant.controllers import build_controllers
+from plant.fleet import advance
 from plant.params import CRAZYFLIE_2
 
 log = logging.getLogger("plant")
@@ -103,8 +104,8 @@ def run_plant(sc: Scenario, session: zenoh.Session, ident: str, *, wait_monitor:
     rejects = wire.Rejects(log)
     counters: dict[str, int] = {"step_timeouts": 0, "overruns": 0}
     params = CRAZYFLIE_2
-    lqr = msgspec.structs.asdict(sc.plant.lqr)
-    controller = LqrController.from_weights(params, **lqr)
+    period, ticks = tick_period(sc), tick_count(sc)
+    controller, _, mpc = build_controllers(sc, params, period)
     ids = sc.ids
     index = {v: j for j, v in enumerate(ids)}
     x = hover_state(np.array([v.initial for v in sc.vehicles]),
@@ -112,7 +113,6 @@ def run_plant(sc: Scenario, session: zenoh.Session, ident: str, *, wait_monitor:
     sp_pos = x[:, 0:3].copy()  # hover where you are until told otherwise
     sp_yaw = np.array([v.yaw for v in sc.vehicles])
     rng = np.random.default_rng(sc.plant.seed)
-    period, ticks = tick_period(sc), tick_count(sc)
     steps = physics_steps(sc, period)
     ideal = sc.plant.inner_loop == "ideal"
     lockstep = sc.clock == "lockstep"
@@ -141,12 +141,18 @@ def run_plant(sc: Scenario, session: zenoh.Session, ident: str, *, wait_monitor:
                                               duration=sc.duration_s, clock=sc.clock)))
         seq["run"] += 1
 
+    def mpc_counters() -> dict[str, int]:
+        if mpc is None:
+            return {}
+        return {"mpc_solves": sum(p.solves for p in mpc.problems),
+                "mpc_fallbacks": mpc.fallbacks, "mpc_terminal_outside": mpc.terminal_outside}
+
     def publish_status(state: str, t: float) -> None:
         status_pub.put(wire.encode(wire.Status(
             sender=ident, seq=seq["status"], t=t, role="plant", state=state,
             rejected=rejects.total,
             counters={**counters, "setpoints_clamped": inbox.clamped, "cpu_ms": cpu_ms(),
-                      **rejects.by_kind})))
+                      **mpc_counters(), **rejects.by_kind})))
         seq["status"] += 1
 
     publish_status("starting", 0.0)

@@ -1,0 +1,38 @@
+"""The fleet's local controllers as the scenario chooses them, per vehicle (Sec. 3.1)."""
+
+from __future__ import annotations
+
+import math
+
+import msgspec
+import numpy as np
+
+from feswarm.scenario import Scenario
+from plant.fleet import Controller, LqrController, MixedController
+from plant.mpc import MpcController, MpcLimits
+from plant.params import QuadParams
+
+
+def build_controllers(sc: Scenario, p: QuadParams, period: float
+                      ) -> tuple[Controller, LqrController, MpcController | None]:
+    """(fleet controller, the LQR, the MPC or None). The LQR is built in every case: it is
+    the MPC's fallback when a solve does not finish in time."""
+    weights = msgspec.structs.asdict(sc.plant.lqr)
+    lqr = LqrController.from_weights(p, **weights)
+    mpc_rows = np.array([k for k, v in enumerate(sc.vehicles) if sc.controller_of(v) == "mpc"],
+                        dtype=int)
+    if mpc_rows.size == 0:
+        return lqr, lqr, None
+    m = sc.plant.mpc
+    limits = MpcLimits(tilt_max_rad=math.radians(m.tilt_max_deg), speed_max_mps=m.speed_max_mps,
+                       rate_max_rps=m.rate_max_rps, thrust_min_n=m.thrust_min_n)
+    w = {k: v for k, v in weights.items() if k != "max_error_m"}
+    mpc = MpcController.from_weights(p, int(mpc_rows.size), lqr, tau=period,
+                                     horizon=m.horizon, discretization=m.discretization,
+                                     limits=limits, time_limit_s=m.time_limit_ms / 1e3,
+                                     max_error_m=weights["max_error_m"], slack_l1=m.slack_l1,
+                                     slack_l2=m.slack_l2, **w)
+    lqr_rows = np.setdiff1d(np.arange(len(sc.vehicles)), mpc_rows)
+    if lqr_rows.size == 0:
+        return mpc, lqr, mpc
+    return MixedController([(lqr_rows, lqr), (mpc_rows, mpc)]), lqr, mpc
