@@ -21,6 +21,7 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python bench/bench_formation.py
+	$(BIN)/python bench/bench_mpc.py
 
 clean:
 	rm -rf $(VENV) results .pytest_cache

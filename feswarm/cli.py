@@ -21,6 +21,7 @@ class ExitStatus(IntEnum):
 #: that an agent does not pay for the plant's imports (scipy, matplotlib) at start-up.
 COMMANDS = {
     "run": ("feswarm.run", "run a whole scenario: embedded router, plant, agents, monitor"),
+    "compare": ("feswarm.compare", "run a scenario once per local controller and compare"),
     "router": ("feswarm.router", "the swarm's Zenoh router"),
     "plant": ("plant.process", "the simulated plant: nonlinear quadcopters + local control"),
     "agent": ("agents.process", "the agent process of one UAV"),

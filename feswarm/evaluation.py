@@ -52,13 +52,17 @@ def formation_summary(sc: Scenario, t: NDArray, y: NDArray) -> tuple[dict, NDArr
     settle = settle_time(t, worst, t_max)
     after_settle = t >= t_max + (settle if settle is not None else np.inf)
     per = {}
+    moving = t <= t_max
+    # Tracking a moving optimum, without the start-up transient from the initial positions:
+    # the second half of the masters' motion.
+    tracking = moving & (t >= t_max / 2)
     for n, f in enumerate(sc.followers):
-        moving = t <= t_max
         per[f] = {
             "final_error_m": float(err[-1, n]),
             "settle_time_s": settle_time(t, err[:, n], t_max),
             "peak_error_while_masters_move_m": float(err[moving, n].max()) if moving.any()
             else None,
+            "peak_tracking_error_m": float(err[tracking, n].max()) if tracking.any() else None,
         }
     summary = {
         "final_error_m": float(worst[-1]),

@@ -59,3 +59,23 @@ def plot_tracking_error(sc: Scenario, t: NDArray, err: NDArray, path: Path) -> N
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def plot_comparison(sc: Scenario, runs: dict[str, tuple[NDArray, NDArray]], path: Path) -> None:
+    """Fig. 5.4 style: tracking error per follower over time, one panel per controller, side
+    by side on a shared axis, t_max marked."""
+    fig, axes = plt.subplots(1, len(runs), figsize=(5.5 * len(runs), 4), sharey=True,
+                             squeeze=False)
+    for ax, (name, (t, err)) in zip(axes[0], runs.items()):
+        for n, f in enumerate(sc.followers):
+            ax.plot(t, err[:, n], lw=1.2, label=f)
+        ax.axvline(sc.t_max_s, color="k", ls="--", lw=1, label="$t_{max}$")
+        ax.set_title(name.upper())
+        ax.set_xlabel("t [s]")
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel(r"$\|y_i - h(\bar u_i, w)\|$ [m]")
+    axes[0][0].legend(fontsize=8)
+    fig.suptitle(f"{sc.name}: tracking error to the optimal formation, by local controller")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -145,3 +145,16 @@ def test_configuration_errors_name_the_bad_field_and_exit_2(args, needle):
                          capture_output=True, text=True, timeout=60)
     assert res.returncode == 2
     assert needle in res.stderr
+
+
+def test_formation_with_mpc_converges_like_lqr(swarm, tmp_path):
+    out = tmp_path / "out"
+    swarm.formation(out, "--controller", "mpc")
+    s = finish(swarm, out)
+    assert s["controller"] == "mpc"
+    assert s["settle_time_s"] is not None
+    assert s["final_error_m"] < 0.01
+    assert s["max_error_after_settle_m"] < 0.01
+    plant = s["processes"]["plant/plant"]
+    assert plant["mpc_solves"] == 5 * 5000
+    assert s["mpc_fallbacks"] == plant["mpc_fallbacks"] < 0.01 * plant["mpc_solves"]
