@@ -51,6 +51,7 @@ class Recorder:
         self.rejects = rejects
         self.samples: list[tuple[int, str, float, tuple[float, float, float]]] = []
         self.statuses: Latest[wire.Status] = Latest()
+        self.safety_events: list[dict] = []
         self.done = threading.Event()
         self.progress = 0.0
 
@@ -76,6 +77,13 @@ class Recorder:
         self.progress = run.t
         if run.phase == "done":
             self.done.set()
+
+    def on_uav_status(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        st = wire.decode(wire.UavStatus, sample.payload.to_bytes(), key, self.rejects)
+        if st is not None:
+            self.safety_events.append({"t_s": st.t, "uav": wire.uav_of(key), "mode": st.mode,
+                                       "reason": st.reason, "by": st.sender})
 
     def on_status(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
@@ -106,7 +114,7 @@ def assemble(sc: Scenario, samples: list) -> tuple[np.ndarray, np.ndarray, np.nd
 
 
 def write_results(sc: Scenario, out: Path, ticks, t, y, statuses: dict, own_rejects: int,
-                  wall_s: float) -> dict:
+                  wall_s: float, safety_events: list[dict]) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     nums, err = formation_summary(sc, t, y)
     _, h = tracking_errors(sc, y)
@@ -129,6 +137,7 @@ def write_results(sc: Scenario, out: Path, ticks, t, y, statuses: dict, own_reje
         ],
         "mpc_fallbacks": int(statuses["plant/plant"].counters.get("mpc_fallbacks", 0))
         if "plant/plant" in statuses else 0,
+        "safety_events": safety_events,
         "noise_std_m": sc.plant.noise_std_m,
         "inner_loop": sc.plant.inner_loop,
         "monitor_wall_s": round(wall_s, 3),
@@ -165,6 +174,10 @@ def run_monitor(sc: Scenario, session: zenoh.Session, ident: str, out: Path) -> 
     held.append(poses)
     held.append(session.declare_subscriber(wire.key_run(swarm), rec.on_run))
     held.append(session.declare_subscriber(wire.key_status(swarm), rec.on_status))
+    held.append(session.declare_subscriber(wire.key_uav_status(swarm), rec.on_uav_status))
+    agents = Members()
+    held.append(session.liveliness().declare_subscriber(wire.key_alive(swarm, "agent"),
+                                                        agents.on_sample, history=True))
     held.append(session.liveliness().declare_subscriber(wire.key_alive(swarm, "plant"), plants.on_sample,
                                             history=True))
     held.append(session.liveliness().declare_token(wire.key_alive(swarm, "monitor", ident)))
@@ -179,10 +192,10 @@ def run_monitor(sc: Scenario, session: zenoh.Session, ident: str, out: Path) -> 
             log.error("the plant is gone before the run ended; writing what was recorded")
             aborted = True
             break
-    # Each agent publishes a final status when it sees the end; wait for those (bounded).
-    agents = {f"agent/{i}" for i in sc.ids}
+    # Each live agent publishes a final status when it sees the end; wait for those (bounded).
     rec.statuses.wait_for(
-        lambda st: all(k in st and st[k].state == "done" for k in agents),
+        lambda st: all(f"agent/{i}" in st and st[f"agent/{i}"].state == "done"
+                       for i in agents.current()),
         FINAL_STATUS_TIMEOUT_S)
     rec.drain_poses(poses)
     ticks, t, y = assemble(sc, rec.samples)
@@ -190,7 +203,8 @@ def run_monitor(sc: Scenario, session: zenoh.Session, ident: str, out: Path) -> 
         log.error("no complete pose sample was recorded; nothing to evaluate")
         return 1
     summary = write_results(sc, out, ticks, t, y, rec.statuses.snapshot(), rejects.total,
-                            time.monotonic() - wall0)
+                            time.monotonic() - wall0, sorted(rec.safety_events,
+                                                             key=lambda e: e["t_s"]))
     log.info("final error %.4f m, settle %s s, %d samples; wrote %s",
              summary["final_error_m"], summary["settle_time_s"], summary["samples"], out)
     return 1 if aborted else 0

@@ -112,6 +112,16 @@ class Graph(Base):
     edges: list[tuple[Ident, Ident]]
 
 
+class Safety(Base):
+    """The safety layer between planners and vehicles (feswarm.safety), plant and bridge."""
+
+    margin_m: NonNeg = 0.1  # setpoints stay this far inside every face of the region
+    max_speed_mps: Positive = 2.0  # how fast the commanded point may move
+    hold_after_s: Positive = 0.25  # setpoint lease: no fresh setpoint -> hold position
+    land_after_s: Positive = 2.0  # ... -> land
+    land_speed_mps: Positive = 0.3
+
+
 class Timing(Base):
     """Lockstep and start-up timeouts; generous defaults so a slow CI machine still runs."""
 
@@ -132,6 +142,7 @@ class Scenario(Base, kw_only=True):
     planner: Planner = Planner()
     plant: Plant = Plant()
     timing: Timing = Timing()
+    safety: Safety = Safety()
     vehicles: list[Vehicle]
     graph: Graph
 
@@ -196,6 +207,7 @@ def _check(sc: Scenario, where: str) -> None:
 
     try:
         box = sc.box
+        safe = box.shrunk(sc.safety.margin_m)
     except ValueError as e:
         fail("region", str(e))
     seen: set[str] = set()
@@ -203,16 +215,18 @@ def _check(sc: Scenario, where: str) -> None:
         if v.id in seen:
             fail(f"vehicles[{i}].id", f"duplicate id `{v.id}`")
         seen.add(v.id)
-        if not box.contains(np.array(v.initial)):
-            fail(f"vehicles[{i}].initial", f"{list(v.initial)} is outside the region {box}")
+        if not safe.contains(np.array(v.initial)):
+            fail(f"vehicles[{i}].initial", f"{list(v.initial)} is outside the region minus "
+                 f"the safety margin, {safe}")
         if v.role == "follower" and v.trajectory:
             fail(f"vehicles[{i}].trajectory", "only masters follow a trajectory")
         times = [w[0] for w in v.trajectory]
         if any(b <= a for a, b in zip(times, times[1:])):
             fail(f"vehicles[{i}].trajectory", "waypoint times must increase strictly")
         for j, w in enumerate(v.trajectory):
-            if not box.contains(np.array(w[1:])):
-                fail(f"vehicles[{i}].trajectory[{j}]", f"{list(w[1:])} is outside the region")
+            if not safe.contains(np.array(w[1:])):
+                fail(f"vehicles[{i}].trajectory[{j}]",
+                     f"{list(w[1:])} is outside the region minus the safety margin, {safe}")
     if len(sc.masters) < 2:
         fail("vehicles", "formation needs at least two masters (Sec. 4.1.1: M >= 2)")
     if not sc.followers:

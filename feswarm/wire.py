@@ -93,6 +93,20 @@ class Status(Msg, frozen=True):
     note: str = ""
 
 
+class UavStatus(Msg, frozen=True):
+    """Plant or bridge -> everyone, on ``key_uav_status``: a safety action on one vehicle."""
+
+    mode: Literal["fly", "hold", "land", "landed", "refused", "lost"]
+    reason: str = ""
+
+
+class EStop(Msg, frozen=True):
+    """Anyone -> plant and bridge, on ``key_estop``: land every vehicle (``kill``: stop the
+    motors, where the vehicle allows it)."""
+
+    kill: bool = False
+
+
 # -- key expressions -------------------------------------------------------------------------
 
 
@@ -106,6 +120,14 @@ def key_setpoint(swarm: str, uav: str = "*") -> str:
 
 def key_status(swarm: str, role: str = "*", ident: str = "*") -> str:
     return f"{PREFIX}/{swarm}/status/{role}/{ident}"
+
+
+def key_uav_status(swarm: str, uav: str = "*") -> str:
+    return f"{PREFIX}/{swarm}/uav/{uav}/status"
+
+
+def key_estop(swarm: str) -> str:
+    return f"{PREFIX}/{swarm}/estop"
 
 
 def key_run(swarm: str) -> str:
@@ -131,7 +153,8 @@ _encoder = msgspec.msgpack.Encoder()
 encode = _encoder.encode
 
 _DECODERS: dict[type, msgspec.msgpack.Decoder] = {
-    cls: msgspec.msgpack.Decoder(cls) for cls in (Pose, Setpoint, RunState, Status)
+    cls: msgspec.msgpack.Decoder(cls)
+    for cls in (Pose, Setpoint, RunState, Status, UavStatus, EStop)
 }
 
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import threading
 import time
 
 import msgspec
@@ -22,6 +23,8 @@ import zenoh
 from feswarm import wire
 from feswarm.clock import WallTicker, tick_count, tick_period
 from feswarm.inbox import Latest, Members
+from feswarm.safety import (FLY, HOLD, LAND, LANDED, MODE_NAMES, SafetyLimits, guard,
+                            initial_guard)
 from feswarm.procargs import (add_scenario_arguments, cpu_ms, scenario_from_args,
                               setup_logging, unwind_on_sigterm)
 from feswarm.scenario import Scenario, physics_steps
@@ -52,7 +55,7 @@ class SetpointInbox:
 
     def __init__(self, sc: Scenario, rejects: wire.Rejects) -> None:
         self.ids = set(sc.ids)
-        self.box = sc.box
+        self.box = sc.box  # the safety layer then keeps its margin from it
         #: Per UAV the last few setpoints, oldest first: with a one-tick delay the plant
         #: flies the answer to tick k - 1 while the answer to tick k may already be in.
         self.recent: Latest[tuple[wire.Setpoint, ...]] = Latest()
@@ -110,7 +113,12 @@ def run_plant(sc: Scenario, session: zenoh.Session, ident: str, *, wait_monitor:
     index = {v: j for j, v in enumerate(ids)}
     x = hover_state(np.array([v.initial for v in sc.vehicles]),
                     np.array([v.yaw for v in sc.vehicles]))
-    sp_pos = x[:, 0:3].copy()  # hover where you are until told otherwise
+    planned = x[:, 0:3].copy()  # the planners' newest setpoints; hover until told otherwise
+    last_seq = [-1] * len(ids)
+    box = sc.box
+    limits = SafetyLimits(**msgspec.structs.asdict(sc.safety))
+    safety_state = initial_guard(planned, 0.0)
+    estop = threading.Event()
     sp_yaw = np.array([v.yaw for v in sc.vehicles])
     rng = np.random.default_rng(sc.plant.seed)
     steps = physics_steps(sc, period)
@@ -126,9 +134,17 @@ def run_plant(sc: Scenario, session: zenoh.Session, ident: str, *, wait_monitor:
     run_pub = session.declare_publisher(wire.key_run(swarm),
                                         congestion_control=zenoh.CongestionControl.BLOCK)
     status_pub = session.declare_publisher(wire.key_status(swarm, "plant", ident))
+    uav_status_pubs = {i: session.declare_publisher(wire.key_uav_status(swarm, i)) for i in ids}
     # Zenoh undeclares a subscriber or token when its handle is dropped: hold them.
     held = []
     held.append(session.declare_subscriber(wire.key_setpoint(swarm), inbox.on_sample))
+
+    def on_estop(sample: zenoh.Sample) -> None:
+        cmd = wire.decode(wire.EStop, sample.payload.to_bytes(), str(sample.key_expr), rejects)
+        if cmd is not None:  # the simulator lands on kill too: there is nothing to disarm
+            estop.set()
+
+    held.append(session.declare_subscriber(wire.key_estop(swarm), on_estop))
     held.append(session.liveliness().declare_subscriber(wire.key_alive(swarm, "agent"), agents.on_sample,
                                             history=True))
     held.append(session.liveliness().declare_subscriber(wire.key_alive(swarm, "monitor"),
@@ -146,6 +162,22 @@ def run_plant(sc: Scenario, session: zenoh.Session, ident: str, *, wait_monitor:
             return {}
         return {"mpc_solves": sum(p.solves for p in mpc.problems),
                 "mpc_fallbacks": mpc.fallbacks, "mpc_terminal_outside": mpc.terminal_outside}
+
+    def report_safety(uav: str, old: int, new: int, t: float) -> None:
+        reason = {(FLY, HOLD): f"no fresh setpoint for {limits.hold_after_s} s: holding "
+                               "the measured position",
+                  (HOLD, LAND): f"no fresh setpoint for {limits.land_after_s} s: landing",
+                  (HOLD, FLY): "fresh setpoints again: flying",
+                  (LAND, LANDED): "landed"}.get((old, new), "")
+        if new == LAND and estop.is_set():
+            reason = "emergency stop: landing"
+        counters[f"safety_{MODE_NAMES[new]}"] = counters.get(f"safety_{MODE_NAMES[new]}", 0) + 1
+        (log.info if new in (FLY, LANDED) else log.warning)("%s: %s -> %s (%s)", uav,
+                                                            MODE_NAMES[old], MODE_NAMES[new],
+                                                            reason)
+        uav_status_pubs[uav].put(wire.encode(wire.UavStatus(
+            sender=ident, seq=seq["status"], t=t, mode=MODE_NAMES[new], reason=reason)))
+        seq["status"] += 1
 
     def publish_status(state: str, t: float) -> None:
         status_pub.put(wire.encode(wire.Status(
@@ -211,10 +243,19 @@ def run_plant(sc: Scenario, session: zenoh.Session, ident: str, *, wait_monitor:
             publish_status("running", k * period)
         if lockstep and delay == 0:
             await_answers(k)
+        fresh = np.zeros(len(ids), dtype=bool)
         for uav, sp in inbox.for_tick(k - delay if lockstep else None).items():
             j = index[uav]
-            sp_pos[j] = sp.pos  # already clamped onto FR by the inbox
+            fresh[j] = sp.seq != last_seq[j]
+            last_seq[j] = sp.seq
+            planned[j] = sp.pos  # already clamped onto FR by the inbox
             sp_yaw[j] = sp.yaw
+        # The safety layer: margin, speed limit, setpoint lease, emergency stop.
+        safety_state, sp_pos, changes = guard(
+            safety_state, t=k * period, dt=period, wanted=planned, fresh=fresh,
+            measured=x[:, 0:3], lo=box.lo, hi=box.hi, limits=limits, estop=estop.is_set())
+        for j, old, new in changes:
+            report_safety(ids[j], old, new, k * period)
         tp = time.perf_counter()
         x = advance(x, sp_pos, sp_yaw, duration=period, steps=steps, controller=controller,
                     p=params, ideal_inner=ideal)

@@ -158,3 +158,65 @@ def test_formation_with_mpc_converges_like_lqr(swarm, tmp_path):
     plant = s["processes"]["plant/plant"]
     assert plant["mpc_solves"] == 5 * 5000
     assert s["mpc_fallbacks"] == plant["mpc_fallbacks"] < 0.01 * plant["mpc_solves"]
+
+
+def client_session(endpoint: str) -> zenoh.Session:
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"client"')
+    conf.insert_json5("connect/endpoints", f'["{endpoint}"]')
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    return zenoh.open(conf)
+
+
+def when_sim_time_reaches(session, t_s: float) -> threading.Event:
+    """An event set once the plant's poses report simulation time >= t_s."""
+    reached = threading.Event()
+
+    def on_pose(sample):
+        try:
+            if msgspec.msgpack.decode(sample.payload.to_bytes())["t"] >= t_s:
+                reached.set()
+        except Exception:  # noqa: BLE001 - a test observer; ignore what it cannot read
+            pass
+
+    return reached, session.declare_subscriber(wire.key_pose("formation", "m1"), on_pose)
+
+
+def test_killed_agent_vehicle_is_held_then_landed_by_the_plant(swarm, tmp_path):
+    out = tmp_path / "out"
+    swarm.formation(out, "--duration", "9")
+    with client_session(swarm.endpoint) as session:
+        reached, sub = when_sim_time_reaches(session, 2.0)
+        assert reached.wait(120), swarm.logs()
+        swarm.procs["agent-f3"].kill()  # SIGKILL: no goodbye, the socket just closes
+        sub.undeclare()
+    swarm.procs["agent-f3"].wait(10)
+    del swarm.procs["agent-f3"]  # its exit code is -9 by design
+    s = finish(swarm, out)
+    ev = [e for e in s["safety_events"] if e["uav"] == "f3"]
+    modes = [e["mode"] for e in ev]
+    assert modes == ["hold", "land", "landed"], ev
+    t_hold, t_land = ev[0]["t_s"], ev[1]["t_s"]
+    assert 2.0 < t_hold < 2.0 + 0.25 + 0.1  # lease 0.25 s after the last setpoint
+    assert t_land - t_hold == pytest.approx(2.0 - 0.25, abs=0.02)
+    final = {p["id"]: p["pos"] for p in s["final_positions"]}
+    assert final["f3"][2] < 0.02  # on the floor
+    assert not [e for e in s["safety_events"] if e["uav"] != "f3"]  # the others fly on
+
+
+def test_emergency_stop_lands_every_vehicle_of_the_plant(swarm, tmp_path):
+    out = tmp_path / "out"
+    swarm.formation(out, "--duration", "8")
+    with client_session(swarm.endpoint) as session:
+        reached, sub = when_sim_time_reaches(session, 1.0)
+        assert reached.wait(120), swarm.logs()
+        session.put(wire.key_estop("formation"),
+                    wire.encode(wire.EStop(sender="operator", seq=0, t=0.0)),
+                    congestion_control=zenoh.CongestionControl.BLOCK)
+        sub.undeclare()
+    s = finish(swarm, out)
+    for v in ("m1", "m2", "f1", "f2", "f3"):
+        modes = [e["mode"] for e in s["safety_events"] if e["uav"] == v]
+        assert modes == ["land", "landed"], (v, s["safety_events"])
+    assert all("emergency" in e["reason"] for e in s["safety_events"] if e["mode"] == "land")
+    assert max(p["pos"][2] for p in s["final_positions"]) < 0.02
