@@ -25,6 +25,7 @@ COMMANDS = {
     "router": ("feswarm.router", "the swarm's Zenoh router"),
     "plant": ("plant.process", "the simulated plant: nonlinear quadcopters + local control"),
     "agent": ("agents.process", "the agent process of one UAV"),
+    "bridge": ("bridge.process", "real Crazyflies (cflib) in place of the simulated plant"),
     "monitor": ("feswarm.monitor", "records the run and writes its results"),
 }
 

@@ -92,3 +92,14 @@ def guard(state: GuardState, *, t: float, dt: float, wanted: NDArray, fresh: NDA
     mode[(mode == LAND) & (commanded[:, 2] <= floor + 1e-9)] = LANDED
     changes = [(int(i), int(old[i]), int(mode[i])) for i in np.flatnonzero(mode != old)]
     return GuardState(mode, fresh_t, commanded, hold), commanded, changes
+
+
+def describe_change(old: int, new: int, limits: SafetyLimits, *, estop: bool) -> str:
+    """Why a vehicle changed mode, for the log and the UAV's status key."""
+    if new == LAND and estop:
+        return "emergency stop: landing"
+    return {(FLY, HOLD): f"no fresh setpoint for {limits.hold_after_s} s: holding the "
+                         "measured position",
+            (HOLD, LAND): f"no fresh setpoint for {limits.land_after_s} s: landing",
+            (HOLD, FLY): "fresh setpoints again: flying",
+            (LAND, LANDED): "landed"}.get((old, new), f"{MODE_NAMES[old]} -> {MODE_NAMES[new]}")

@@ -23,11 +23,12 @@ import zenoh
 from feswarm import wire
 from feswarm.clock import WallTicker, tick_count, tick_period
 from feswarm.inbox import Latest, Members
-from feswarm.safety import (FLY, HOLD, LAND, LANDED, MODE_NAMES, SafetyLimits, guard,
+from feswarm.safety import (FLY, LANDED, MODE_NAMES, SafetyLimits, describe_change, guard,
                             initial_guard)
 from feswarm.procargs import (add_scenario_arguments, cpu_ms, scenario_from_args,
                               setup_logging, unwind_on_sigterm)
 from feswarm.scenario import Scenario, physics_steps
+from feswarm.setpoints import SetpointInbox
 from feswarm.session import add_zenoh_arguments, client_config
 from plant.dynamics import hover_state
 from plant.controllers import build_controllers
@@ -38,7 +39,6 @@ log = logging.getLogger("plant")
 
 STATUS_EVERY_TICKS = 200
 RUNSTATE_EVERY_TICKS = 100
-RECENT_SETPOINTS = 4
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -48,58 +48,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="start without waiting for a monitor to be alive (its record would "
                         "then miss the start)")
     add_zenoh_arguments(p)
-
-
-class SetpointInbox:
-    """Callback side: strict decode, sender and sequence checks, store the newest."""
-
-    def __init__(self, sc: Scenario, rejects: wire.Rejects) -> None:
-        self.ids = set(sc.ids)
-        self.box = sc.box  # the safety layer then keeps its margin from it
-        #: Per UAV the last few setpoints, oldest first: with a one-tick delay the plant
-        #: flies the answer to tick k - 1 while the answer to tick k may already be in.
-        self.recent: Latest[tuple[wire.Setpoint, ...]] = Latest()
-        self.rejects = rejects
-        self.clamped = 0
-
-    def on_sample(self, sample: zenoh.Sample) -> None:
-        key = str(sample.key_expr)
-        sp = wire.decode(wire.Setpoint, sample.payload.to_bytes(), key, self.rejects)
-        if sp is None:
-            return
-        uav = wire.uav_of(key)
-        if uav not in self.ids:
-            self.rejects.reject("Setpoint: unknown uav", key, f"no vehicle `{uav}` here")
-            return
-        if sp.sender != uav:
-            self.rejects.reject("Setpoint: wrong sender", key,
-                                f"sender `{sp.sender}` may not command `{uav}`")
-            return
-        prev = self.recent.get(uav) or ()
-        if prev and sp.seq <= prev[-1].seq:
-            self.rejects.reject("Setpoint: stale", key, f"seq {sp.seq} after {prev[-1].seq}")
-            return
-        target = np.array(sp.pos)
-        safe = self.box.clamp(target)
-        if not np.array_equal(safe, target):
-            self.clamped += 1  # flown clamped onto FR, never outside it
-            sp = msgspec.structs.replace(sp, pos=tuple(safe.tolist()))
-        self.recent.put(uav, prev[-(RECENT_SETPOINTS - 1):] + (sp,))
-
-    def answered(self, recent: dict[str, tuple[wire.Setpoint, ...]], k: int,
-                 alive: set[str]) -> bool:
-        """Whether every vehicle of this plant whose agent is alive has answered tick k."""
-        return all(u in recent and recent[u][-1].tick >= k for u in alive if u in self.ids)
-
-    def for_tick(self, k: int | None) -> dict[str, wire.Setpoint]:
-        """Per UAV the answer to the newest tick <= ``k`` (any tick if ``k`` is None)."""
-        out = {}
-        for uav, recent in self.recent.snapshot().items():
-            for sp in reversed(recent):
-                if k is None or sp.tick <= k:
-                    out[uav] = sp
-                    break
-        return out
 
 
 def run_plant(sc: Scenario, session: zenoh.Session, ident: str, *, wait_monitor: bool) -> int:
@@ -164,13 +112,7 @@ def run_plant(sc: Scenario, session: zenoh.Session, ident: str, *, wait_monitor:
                 "mpc_fallbacks": mpc.fallbacks, "mpc_terminal_outside": mpc.terminal_outside}
 
     def report_safety(uav: str, old: int, new: int, t: float) -> None:
-        reason = {(FLY, HOLD): f"no fresh setpoint for {limits.hold_after_s} s: holding "
-                               "the measured position",
-                  (HOLD, LAND): f"no fresh setpoint for {limits.land_after_s} s: landing",
-                  (HOLD, FLY): "fresh setpoints again: flying",
-                  (LAND, LANDED): "landed"}.get((old, new), "")
-        if new == LAND and estop.is_set():
-            reason = "emergency stop: landing"
+        reason = describe_change(old, new, limits, estop=estop.is_set())
         counters[f"safety_{MODE_NAMES[new]}"] = counters.get(f"safety_{MODE_NAMES[new]}", 0) + 1
         (log.info if new in (FLY, LANDED) else log.warning)("%s: %s -> %s (%s)", uav,
                                                             MODE_NAMES[old], MODE_NAMES[new],

@@ -1,0 +1,61 @@
+"""Poses from a motion-capture system through the ``motioncapture`` package (Vicon,
+OptiTrack, Qualisys, VRPN), one rigid body per robot, named as the robot.
+
+Each frame's position is reported as the measurement and forwarded to the vehicle as external
+position, which its on-board estimator fuses. ``motioncapture`` is imported only when used
+(``pip install motioncapture``): it is the edge to the cameras.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+from collections.abc import Callable
+
+log = logging.getLogger("bridge")
+
+
+def yaw_of_quaternion(w: float, x: float, y: float, z: float) -> float:
+    """Heading (rad) of a unit quaternion, ZYX convention."""
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+class MocapSource:
+    def __init__(self, kind: str, host: str, names: list[str],
+                 on_pose: Callable[[str, float, tuple, float, float | None], None], *,
+                 forward: dict[str, Callable[[tuple], None]], connect=None) -> None:
+        self.kind, self.host, self.names = kind, host, set(names)
+        self.on_pose, self.forward = on_pose, forward
+        self._connect = connect  # tests pass a stand-in for motioncapture.connect
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True, name="mocap")
+
+    def start(self) -> None:
+        if self._connect is None:
+            try:
+                import motioncapture
+            except ImportError:
+                raise RuntimeError("--mocap needs the motioncapture package: "
+                                   "pip install motioncapture") from None
+            self._connect = motioncapture.connect
+        self.mc = self._connect(self.kind, {"hostname": self.host})
+        self._thread.start()
+
+    def _run(self) -> None:
+        frame = 0
+        while not self._stop.is_set():
+            self.mc.waitForNextFrame()
+            frame += 1
+            for name, body in self.mc.rigidBodies.items():
+                if name not in self.names:
+                    continue
+                pos = tuple(float(c) for c in body.position)
+                if not all(math.isfinite(c) for c in pos):
+                    continue  # an occluded body: no measurement this frame
+                q = body.rotation
+                self.on_pose(name, frame, pos, yaw_of_quaternion(q.w, q.x, q.y, q.z), None)
+                self.forward[name](pos)
+
+    def stop(self) -> None:
+        self._stop.set()

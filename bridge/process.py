@@ -1,0 +1,324 @@
+"""``feswarm bridge``: real Crazyflies in place of the simulated plant, same keys.
+
+Connects to every robot of ``crazyflies.yaml`` in parallel (an unreachable one is reported
+and left out), checks each before take-off (pose updating, battery), takes off with the
+high-level commander, then at ``--pose-hz`` publishes every vehicle's pose on the pose key and
+at ``--setpoint-hz`` streams each agent's setpoint through the safety layer (feswarm.safety:
+margin, speed limit, setpoint lease, emergency stop) to its Crazyflie. At the end, on a lease
+expiry or an emergency stop it sends the notify-stop and lands with the high-level commander;
+``--kill`` makes the emergency stop cut the motors instead.
+
+Always realtime: the agents must run with ``--clock realtime``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import sys
+import tempfile
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+
+import msgspec
+import numpy as np
+import zenoh
+
+from bridge.crazyflies import Robot, load_crazyflies
+from bridge.link import CrazyflieLink, DryRunLink
+from bridge.mocap import MocapSource
+from feswarm import wire
+from feswarm.clock import WallTicker
+from feswarm.inbox import Members
+from feswarm.procargs import (add_scenario_arguments, cpu_ms, scenario_from_args,
+                              setup_logging, unwind_on_sigterm)
+from feswarm.safety import (FLY, HOLD, LAND, LANDED, MODE_NAMES, SafetyLimits,
+                            describe_change, guard, initial_guard)
+from feswarm.scenario import Scenario, ScenarioError
+from feswarm.session import add_zenoh_arguments, client_config
+from feswarm.setpoints import SetpointInbox
+
+log = logging.getLogger("bridge")
+
+PREFLIGHT_S = 2.0  # to see the pose updating and read the battery
+POSE_SAMPLES_NEEDED = 5
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    add_scenario_arguments(p)
+    p.add_argument("--crazyflies", help="Crazyswarm2-style crazyflies.yaml (robots, URIs)")
+    p.add_argument("--id", default="bridge", help="this bridge's id (default: bridge)")
+    p.add_argument("--dry-run", action="store_true",
+                   help="no radio: print what would be sent; poses echo the setpoints")
+    p.add_argument("--kill", action="store_true",
+                   help="an emergency stop cuts the motors instead of landing")
+    p.add_argument("--mocap", choices=["vicon", "optitrack", "qualisys", "vrpn"],
+                   help="pose from a motion-capture system (rigid bodies named as the robots)")
+    p.add_argument("--mocap-host", help="motion-capture server host")
+    p.add_argument("--pose-hz", type=float, default=100.0, help="pose rate (default 100)")
+    p.add_argument("--setpoint-hz", type=float, default=50.0,
+                   help="setpoint streaming rate (default 50; the firmware's watchdog is 500 ms)")
+    p.add_argument("--takeoff-s", type=float, default=2.0, help="take-off duration (default 2)")
+    p.add_argument("--min-vbat", type=float, default=3.6,
+                   help="refuse to take off below this battery voltage (default 3.6 V)")
+    p.add_argument("--connect-timeout", type=float, default=10.0, help="per robot, seconds")
+    p.add_argument("--no-wait-monitor", action="store_true",
+                   help="start without waiting for a monitor to be alive")
+    add_zenoh_arguments(p)
+
+
+@dataclass
+class Measured:
+    """The newest pose of each robot, written by cflib's (or the mocap's) thread."""
+
+    pos: dict[str, tuple[float, float, float]] = field(default_factory=dict)
+    yaw: dict[str, float] = field(default_factory=dict)
+    vbat: dict[str, float] = field(default_factory=dict)
+    samples: dict[str, int] = field(default_factory=dict)
+
+    def on_pose(self, ident: str, t_ms: float, pos, yaw_rad: float, vbat: float | None) -> None:
+        self.pos[ident] = tuple(float(c) for c in pos)
+        self.yaw[ident] = yaw_rad
+        if vbat is not None:
+            self.vbat[ident] = vbat
+        self.samples[ident] = self.samples.get(ident, 0) + 1
+
+
+def connect_all(robots: list[Robot], sc: Scenario, args) -> dict[str, object]:
+    """Open every link in parallel; the unreachable are logged and left out."""
+    cache = tempfile.mkdtemp(prefix="feswarm-cflib-")
+    if not args.dry_run:
+        import cflib.crtp
+
+        cflib.crtp.init_drivers()
+
+    def open_one(r: Robot):
+        if args.dry_run:
+            start = r.initial_position or tuple(sc.vehicle(r.id).initial[:2]) + (0.0,)
+            link = DryRunLink(r.id, start, sys.stdout)
+        else:
+            link = CrazyflieLink(r.id, r.uri, cache)
+        link.open(args.connect_timeout)
+        return link
+
+    links = {}
+    with ThreadPoolExecutor(max_workers=len(robots)) as pool:
+        futures = {r.id: pool.submit(open_one, r) for r in robots}
+        for ident, fut in futures.items():
+            try:
+                links[ident] = fut.result()
+                log.info("%s connected", ident)
+            except Exception as e:  # noqa: BLE001 - one bad robot must not stop the others
+                log.error("%s left out: %s", ident, e)
+    return links
+
+
+def run_bridge(sc: Scenario, session: zenoh.Session, links: dict, robots: list[Robot],
+               args) -> int:
+    swarm, ident = sc.name, args.id
+    rejects = wire.Rejects(log)
+    counters: dict[str, int] = {"connected": len(links), "robots": len(robots)}
+    limits = SafetyLimits(**msgspec.structs.asdict(sc.safety))
+    box = sc.box
+    inbox = SetpointInbox(sc, rejects)
+    agents, monitors = Members(), Members()
+    estop = threading.Event()
+    held = []  # Zenoh undeclares what is dropped: hold subscribers and the token
+    held.append(session.declare_subscriber(wire.key_setpoint(swarm), inbox.on_sample))
+
+    def on_estop(sample: zenoh.Sample) -> None:
+        if wire.decode(wire.EStop, sample.payload.to_bytes(), str(sample.key_expr),
+                       rejects) is not None:
+            estop.set()
+
+    held.append(session.declare_subscriber(wire.key_estop(swarm), on_estop))
+    held.append(session.liveliness().declare_subscriber(wire.key_alive(swarm, "agent"),
+                                                        agents.on_sample, history=True))
+    held.append(session.liveliness().declare_subscriber(wire.key_alive(swarm, "monitor"),
+                                                        monitors.on_sample, history=True))
+    pose_pubs = {i: session.declare_publisher(wire.key_pose(swarm, i),
+                                              congestion_control=zenoh.CongestionControl.BLOCK,
+                                              priority=zenoh.Priority.DATA_HIGH)
+                 for i in sc.ids}
+    uav_pubs = {i: session.declare_publisher(wire.key_uav_status(swarm, i)) for i in sc.ids}
+    run_pub = session.declare_publisher(wire.key_run(swarm),
+                                        congestion_control=zenoh.CongestionControl.BLOCK)
+    status_pub = session.declare_publisher(wire.key_status(swarm, "bridge", ident))
+    held.append(session.liveliness().declare_token(wire.key_alive(swarm, "bridge", ident)))
+    seq = {"uav": 0, "run": 0, "status": 0}
+
+    def uav_status(uav: str, mode: str, reason: str, t: float) -> None:
+        (log.warning if mode in ("hold", "land", "refused", "lost") else log.info)(
+            "%s: %s (%s)", uav, mode, reason)
+        counters[f"safety_{mode}"] = counters.get(f"safety_{mode}", 0) + 1
+        uav_pubs[uav].put(wire.encode(wire.UavStatus(sender=ident, seq=seq["uav"], t=t,
+                                                     mode=mode, reason=reason)))
+        seq["uav"] += 1
+
+    def run_state(phase: str, t: float) -> None:
+        run_pub.put(wire.encode(wire.RunState(sender=ident, seq=seq["run"], t=t, phase=phase,
+                                              duration=sc.duration_s, clock="realtime")))
+        seq["run"] += 1
+
+    def status(state: str, t: float) -> None:
+        status_pub.put(wire.encode(wire.Status(
+            sender=ident, seq=seq["status"], t=t, role="bridge", state=state,
+            rejected=rejects.total, counters={**counters, "setpoints_clamped": inbox.clamped,
+                                              "cpu_ms": cpu_ms(), **rejects.by_kind})))
+        seq["status"] += 1
+
+    for r in robots:
+        if r.id not in links:
+            uav_status(r.id, "lost", "unreachable at connect", 0.0)
+
+    # Pose source: the on-board estimate by cflib logging, or the motion-capture system
+    # (whose poses also go to the vehicles as external position).
+    measured = Measured()
+    period_ms = max(10, int(round(1000 / args.pose_hz)))
+    mocap = None
+    if args.mocap:
+        mocap = MocapSource(args.mocap, args.mocap_host, list(links), measured.on_pose,
+                            forward={i: link.send_extpos for i, link in links.items()})
+        mocap.start()
+    for link in links.values():
+        link.start_pose_log(period_ms, measured.on_pose if mocap is None else
+                            (lambda i, t, p, y, v: measured.vbat.__setitem__(i, v)))
+
+    # Pre-flight: every vehicle's pose must be updating and its battery charged.
+    deadline = time.monotonic() + PREFLIGHT_S
+    while time.monotonic() < deadline and any(
+            measured.samples.get(i, 0) < POSE_SAMPLES_NEEDED for i in links):
+        time.sleep(0.05)  # polling cflib's log callbacks, bounded by the deadline
+    for i in list(links):
+        n = measured.samples.get(i, 0)
+        vbat = measured.vbat.get(i)
+        why = None
+        if n < POSE_SAMPLES_NEEDED:
+            why = f"pose not updating ({n} samples in {PREFLIGHT_S:.0f} s)"
+        elif vbat is not None and vbat < args.min_vbat:
+            why = f"battery low: {vbat:.2f} V < {args.min_vbat:.2f} V"
+        if why:
+            uav_status(i, "refused", f"no take-off: {why}", 0.0)
+            links.pop(i).close()
+    counters["flying"] = len(links)
+    if not links:
+        log.error("no vehicle may take off; nothing to do")
+        status("done", 0.0)
+        return 1
+
+    flying = list(links)
+    wanted_agents = set(flying)
+    log.info("waiting for the agents of %s%s", sorted(wanted_agents),
+             "" if args.no_wait_monitor else " and a monitor")
+    ok = agents.wait_for(lambda alive: wanted_agents <= alive, sc.timing.startup_timeout_s)
+    if ok and not args.no_wait_monitor:
+        ok = monitors.wait_for(bool, sc.timing.startup_timeout_s)
+    if not ok:
+        log.error("start-up timeout: missing agents %s", sorted(wanted_agents - agents.current()))
+        for link in links.values():
+            link.close()
+        return 3
+
+    index = {v: k for k, v in enumerate(flying)}
+    start = np.array([sc.vehicle(i).initial for i in flying])
+    for i in flying:
+        links[i].takeoff(float(sc.vehicle(i).initial[2]), args.takeoff_s)
+    log.info("taking off %s in %.1f s", flying, args.takeoff_s)
+    time.sleep(args.takeoff_s + 0.5)  # the high-level commander's own take-off time
+
+    state = initial_guard(start, 0.0)
+    planned = start.copy()
+    yaw = np.array([sc.vehicle(i).yaw for i in flying])
+    last_seq = [-1] * len(flying)
+    landing_sent: set[str] = set()
+    killed = False
+    every = max(1, int(round(args.pose_hz / args.setpoint_hz)))
+    ticker = WallTicker(1.0 / args.pose_hz)
+    t0 = time.monotonic()
+    run_state("running", 0.0)
+    status("running", 0.0)
+    k = 0
+    while True:
+        t = time.monotonic() - t0
+        for i in flying:
+            if i in measured.pos:
+                pose_pubs[i].put(wire.encode(wire.Pose(
+                    sender=ident, seq=k, t=t, tick=k, pos=measured.pos[i],
+                    rpy=(0.0, 0.0, measured.yaw.get(i, 0.0)))))
+        if k % every == 0:
+            if estop.is_set() and args.kill and not killed:
+                for i in flying:
+                    links[i].stop_motors()
+                    uav_status(i, "landed", "emergency stop: motors cut (--kill)", t)
+                killed = True
+            if killed:
+                break
+            fresh = np.zeros(len(flying), dtype=bool)
+            for uav, sp in inbox.for_tick(None).items():
+                if uav in index:
+                    j = index[uav]
+                    fresh[j] = sp.seq != last_seq[j]
+                    last_seq[j] = sp.seq
+                    planned[j] = sp.pos
+            meas = np.array([measured.pos.get(i, tuple(start[index[i]])) for i in flying])
+            end = t >= sc.duration_s
+            state, sp_pos, changes = guard(state, t=t, dt=every / args.pose_hz, wanted=planned,
+                                           fresh=fresh, measured=meas, lo=box.lo, hi=box.hi,
+                                           limits=limits, estop=estop.is_set() or end)
+            for j, old, new in changes:
+                reason = ("end of the run: landing" if end and new == LAND and not estop.is_set()
+                          else describe_change(old, new, limits, estop=estop.is_set()))
+                uav_status(flying[j], MODE_NAMES[new], reason, t)
+            for j, i in enumerate(flying):
+                if state.mode[j] in (FLY, HOLD):
+                    links[i].send_position(tuple(sp_pos[j]), float(yaw[j]))
+                elif i not in landing_sent:
+                    # Hand back to the high-level commander, which lands at the same speed
+                    # the safety layer's landing setpoint descends.
+                    z = max(float(meas[j, 2]) - box.lo[2], 0.0)
+                    links[i].hand_back_and_land(max(z / limits.land_speed_mps, 1.0))
+                    landing_sent.add(i)
+            if np.all(state.mode == LANDED):
+                break
+        if k % int(args.pose_hz) == 0:
+            run_state("running", t)
+        k += 1
+        ticker.wait()
+    counters["overruns"] = ticker.overruns
+    t = time.monotonic() - t0
+    status("done", t)
+    run_state("done", t)
+    for link in links.values():
+        link.close()
+    log.info("done after %.1f s; %d rejected messages", t, rejects.total)
+    return 0
+
+
+def main(args: argparse.Namespace) -> int:
+    setup_logging(f"bridge[{args.id}]")
+    unwind_on_sigterm()
+    sc = scenario_from_args(args)
+    if sc.clock != "realtime":
+        log.info("real vehicles fly in real time: using the realtime clock")
+        sc = msgspec.structs.replace(sc, clock="realtime")
+    if args.crazyflies:
+        robots = load_crazyflies(args.crazyflies, sc)
+    elif args.dry_run:
+        robots = [Robot(v.id, "dry://", None) for v in sc.vehicles]
+    else:
+        raise ScenarioError("`--crazyflies`: required unless --dry-run")
+    if args.mocap and not args.mocap_host:
+        raise ScenarioError("`--mocap-host`: required with --mocap")
+    links = connect_all(robots, sc, args)
+    if not links:
+        log.error("no Crazyflie reachable")
+        return 1
+    try:
+        with zenoh.open(client_config(args)) as session:
+            return run_bridge(sc, session, links, robots, args)
+    finally:
+        for link in links.values():
+            link.close()

@@ -1,0 +1,66 @@
+"""The intake of setpoints at a plant or a bridge: strict decoding, who may command which
+vehicle, stale sequence numbers, and the flying region, before the safety layer."""
+
+from __future__ import annotations
+
+import msgspec
+import numpy as np
+import zenoh
+
+from feswarm import wire
+from feswarm.inbox import Latest
+from feswarm.scenario import Scenario
+
+RECENT_SETPOINTS = 4
+
+
+class SetpointInbox:
+    """Callback side: strict decode, sender and sequence checks, store the newest."""
+
+    def __init__(self, sc: Scenario, rejects: wire.Rejects) -> None:
+        self.ids = set(sc.ids)
+        self.box = sc.box  # the safety layer then keeps its margin from it
+        #: Per UAV the last few setpoints, oldest first: with a one-tick delay the plant
+        #: flies the answer to tick k - 1 while the answer to tick k may already be in.
+        self.recent: Latest[tuple[wire.Setpoint, ...]] = Latest()
+        self.rejects = rejects
+        self.clamped = 0
+
+    def on_sample(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        sp = wire.decode(wire.Setpoint, sample.payload.to_bytes(), key, self.rejects)
+        if sp is None:
+            return
+        uav = wire.uav_of(key)
+        if uav not in self.ids:
+            self.rejects.reject("Setpoint: unknown uav", key, f"no vehicle `{uav}` here")
+            return
+        if sp.sender != uav:
+            self.rejects.reject("Setpoint: wrong sender", key,
+                                f"sender `{sp.sender}` may not command `{uav}`")
+            return
+        prev = self.recent.get(uav) or ()
+        if prev and sp.seq <= prev[-1].seq:
+            self.rejects.reject("Setpoint: stale", key, f"seq {sp.seq} after {prev[-1].seq}")
+            return
+        target = np.array(sp.pos)
+        safe = self.box.clamp(target)
+        if not np.array_equal(safe, target):
+            self.clamped += 1  # flown clamped onto FR, never outside it
+            sp = msgspec.structs.replace(sp, pos=tuple(safe.tolist()))
+        self.recent.put(uav, prev[-(RECENT_SETPOINTS - 1):] + (sp,))
+
+    def answered(self, recent: dict[str, tuple[wire.Setpoint, ...]], k: int,
+                 alive: set[str]) -> bool:
+        """Whether every vehicle of this plant whose agent is alive has answered tick k."""
+        return all(u in recent and recent[u][-1].tick >= k for u in alive if u in self.ids)
+
+    def for_tick(self, k: int | None) -> dict[str, wire.Setpoint]:
+        """Per UAV the answer to the newest tick <= ``k`` (any tick if ``k`` is None)."""
+        out = {}
+        for uav, recent in self.recent.snapshot().items():
+            for sp in reversed(recent):
+                if k is None or sp.tick <= k:
+                    out[uav] = sp
+                    break
+        return out

@@ -1,0 +1,192 @@
+"""A stand-in Crazyflie on cflib's UDP link: answers what cflib needs to connect, streams a log
+block, flies a crude point-mass toward the commands it gets, and records every CRTP packet.
+
+The radio is the true edge of the bridge; this replaces only the vehicle behind it, so the
+bridge runs the real cflib stack down to its packets. Facts from shared/CFLIB.md.
+
+Run alone: ``python -m tests.fake_crazyflie --port 19850 --start 0 0 0 [--vbat 4.1]``;
+``--record FILE`` writes the recorded packets as JSON lines on exit.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import signal
+import socket
+import struct
+import threading
+import time
+
+LOG_VARS = [("stateEstimate", "x"), ("stateEstimate", "y"), ("stateEstimate", "z"),
+            ("stateEstimate", "yaw"), ("pm", "vbat")]
+PARAMS = [("system", "selftestPassed", 1)]
+FLOAT, UINT8 = 0x07, 0x08
+PORT_LINK, PORT_PLATFORM, PORT_LOG, PORT_MEM, PORT_PARAM = 15, 13, 5, 4, 2
+PORT_COMMANDER_GENERIC, PORT_HL = 7, 8
+
+
+def header(port: int, channel: int) -> int:
+    return (port << 4) | 0x0C | channel
+
+
+class FakeCrazyflie:
+    """One vehicle on 127.0.0.1:port. ``packets``: (t, port, channel, payload bytes)."""
+
+    def __init__(self, port: int, start=(0.0, 0.0, 0.0), *, vbat: float = 4.1,
+                 tau_s: float = 0.15, freeze_pose: bool = False) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", port))
+        self.sock.settimeout(0.05)
+        self.port = port
+        self.client = None
+        self.packets: list[tuple[float, int, int, bytes]] = []
+        self.pos = list(start)
+        self.target = list(start)
+        self.yaw_deg = 0.0
+        self.vbat = vbat
+        self.tau_s = tau_s
+        self.freeze_pose = freeze_pose  # a pose that never updates (a broken estimator)
+        self.blocks: dict[int, tuple[list[int], float]] = {}  # id -> (var ids, period s)
+        self.lock = threading.Lock()
+        self.stop = threading.Event()
+        self.threads = [threading.Thread(target=self._serve, daemon=True),
+                        threading.Thread(target=self._fly, daemon=True)]
+
+    def __enter__(self) -> "FakeCrazyflie":
+        for t in self.threads:
+            t.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop.set()
+        for t in self.threads:
+            t.join(2)
+        self.sock.close()
+
+    # -- link ------------------------------------------------------------------------------
+    def _send(self, port: int, channel: int, payload: bytes) -> None:
+        if self.client is not None:
+            self.sock.sendto(bytes([header(port, channel)]) + payload, self.client)
+
+    def _serve(self) -> None:
+        while not self.stop.is_set():
+            try:
+                data, addr = self.sock.recvfrom(64)
+            except (socket.timeout, OSError):
+                continue
+            if data == b"\xff":  # a scan probe from a fresh socket: answer, do not adopt
+                self.sock.sendto(b"\xff", addr)
+                continue
+            self.client = addr
+            port, channel, payload = data[0] >> 4, data[0] & 0x03, data[1:]
+            with self.lock:
+                self.packets.append((time.monotonic(), port, channel, payload))
+            self._answer(port, channel, payload)
+
+    def _toc(self, port: int, items: list[bytes], crc: int, payload: bytes) -> None:
+        if payload[0] == 3:  # TOC info v2
+            self._send(port, 0, struct.pack("<BHI", 3, len(items), crc))
+        elif payload[0] == 2:  # TOC item v2
+            ident = struct.unpack("<H", payload[1:3])[0]
+            self._send(port, 0, struct.pack("<BH", 2, ident) + items[ident])
+
+    def _answer(self, port: int, channel: int, payload: bytes) -> None:
+        if port == PORT_LINK and channel == 1:
+            self._send(PORT_LINK, 1, b"Bitcraze Crazyflie")
+        elif port == PORT_LINK and channel == 0:
+            self._send(PORT_LINK, 0, payload)  # ping: echo
+        elif port == PORT_PLATFORM and channel == 1 and payload[:1] == b"\x00":
+            self._send(PORT_PLATFORM, 1, bytes([0, 9]))  # protocol version 9
+        elif port == PORT_MEM and channel == 0 and payload[:1] == b"\x01":
+            self._send(PORT_MEM, 0, bytes([1, 0]))  # no memories
+        elif port == PORT_LOG and channel == 0:
+            items = [bytes([FLOAT]) + g.encode() + b"\0" + n.encode() + b"\0" for g, n in LOG_VARS]
+            self._toc(PORT_LOG, items, 0x10C0FFEE, payload)
+        elif port == PORT_PARAM and channel == 0:
+            items = [bytes([UINT8]) + g.encode() + b"\0" + n.encode() + b"\0"
+                     for g, n, _ in PARAMS]
+            self._toc(PORT_PARAM, items, 0x0BADCAFE, payload)
+        elif port == PORT_PARAM and channel == 1:  # read a value
+            ident = struct.unpack("<H", payload[:2])[0]
+            self._send(PORT_PARAM, 1, payload[:2] + bytes([0, PARAMS[ident][2]]))
+        elif port == PORT_PARAM and channel == 2:  # write: echo
+            self._send(PORT_PARAM, 2, payload)
+        elif port == PORT_LOG and channel == 1:
+            self._log_control(payload)
+        elif port == PORT_COMMANDER_GENERIC and channel == 0 and payload[:1] == b"\x07":
+            _, x, y, z, yaw = struct.unpack("<Bffff", payload[:17])
+            with self.lock:
+                self.target, self.yaw_deg = [x, y, z], yaw
+        elif port == PORT_HL and channel == 0 and payload[:1] in (b"\x07", b"\x08"):
+            _, _, height, _, _, _ = struct.unpack("<BBff?f", payload[:15])
+            with self.lock:
+                self.target = [self.pos[0], self.pos[1], height]
+
+    def _log_control(self, p: bytes) -> None:
+        cmd = p[0]
+        if cmd == 5:  # reset
+            self.blocks.clear()
+            self._send(PORT_LOG, 1, bytes([5, 0, 0]))
+            return
+        block = p[1]
+        if cmd == 6:  # create block v2: (type, id lo, id hi)...
+            ids = [struct.unpack("<H", p[i + 1:i + 3])[0] for i in range(2, len(p), 3)]
+            self.blocks[block] = (ids, 0.1)
+        elif cmd == 3 and block in self.blocks:  # start, period in 10 ms
+            self.blocks[block] = (self.blocks[block][0], p[2] / 100.0)
+            threading.Thread(target=self._stream, args=(block,), daemon=True).start()
+        elif cmd in (2, 4):  # delete, stop
+            self.blocks.pop(block, None)
+        self._send(PORT_LOG, 1, bytes([cmd, block, 0]))
+
+    def _stream(self, block: int) -> None:
+        t0 = time.monotonic()
+        while not self.stop.is_set() and block in self.blocks:
+            ids, period = self.blocks[block]
+            with self.lock:
+                values = [*self.pos, self.yaw_deg, self.vbat]
+            ms = int((time.monotonic() - t0) * 1e3) & 0xFFFFFF
+            data = bytes([block]) + ms.to_bytes(3, "little")
+            data += b"".join(struct.pack("<f", values[i]) for i in ids)
+            self._send(PORT_LOG, 2, data)
+            time.sleep(period)  # the firmware's own log period
+
+    # -- vehicle ---------------------------------------------------------------------------
+    def _fly(self) -> None:
+        dt = 0.005
+        while not self.stop.wait(dt):
+            if self.freeze_pose:
+                continue
+            with self.lock:
+                a = 1.0 - math.exp(-dt / self.tau_s)  # first-order tracking of the command
+                self.pos = [p + a * (q - p) for p, q in zip(self.pos, self.target)]
+
+    # -- what tests read -------------------------------------------------------------------
+    def recorded(self, port: int, channel: int) -> list[tuple[float, bytes]]:
+        with self.lock:
+            return [(t, p) for t, pt, ch, p in self.packets if pt == port and ch == channel]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--port", type=int, required=True)
+    ap.add_argument("--start", type=float, nargs=3, default=(0.0, 0.0, 0.0))
+    ap.add_argument("--vbat", type=float, default=4.1)
+    ap.add_argument("--record", help="write the recorded packets here (JSON lines) on exit")
+    args = ap.parse_args()
+    done = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: done.set())
+    signal.signal(signal.SIGINT, lambda *_: done.set())
+    with FakeCrazyflie(args.port, args.start, vbat=args.vbat) as cf:
+        print(f"fake crazyflie on udp://127.0.0.1:{args.port}", flush=True)
+        done.wait()
+        if args.record:
+            with open(args.record, "w") as fh:
+                for t, port, ch, payload in cf.packets:
+                    fh.write(json.dumps([t, port, ch, payload.hex()]) + "\n")
+
+
+if __name__ == "__main__":
+    main()

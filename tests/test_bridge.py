@@ -1,0 +1,138 @@
+"""The bridge against the real cflib stack down to CRTP packets: fake Crazyflies on cflib's
+UDP link (tests/fake_crazyflie.py) record every packet, and the tests decode them."""
+
+from __future__ import annotations
+
+import struct
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from feswarm.scenario import ScenarioError, load_scenario, resolve_scenario
+from tests.conftest import ROOT, read_summary
+from tests.fake_crazyflie import FakeCrazyflie
+
+pytestmark = pytest.mark.multiprocess
+
+
+def udp_port() -> int:
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def write_yaml(path, robots):
+    lines = ["robots:"]
+    for name, port, start in robots:
+        lines += [f"  {name}:", "    enabled: true", f"    uri: udp://127.0.0.1:{port}",
+                  f"    initial_position: [{start[0]}, {start[1]}, {start[2]}]",
+                  "    type: cf21"]
+    lines += ["robot_types:", "  cf21:", "    motion_capture: {enabled: false}"]
+    path.write_text("\n".join(lines) + "\n")
+
+
+def decode_setpoints(fake):
+    """Position setpoints 7/0 '<Bffff': (t, x, y, z, yaw_deg)."""
+    return [(t, *struct.unpack("<Bffff", p[:17])[1:]) for t, p in fake.recorded(7, 0)
+            if p[:1] == b"\x07"]
+
+
+def test_formation_end_to_end_on_fake_crazyflies(swarm, tmp_path):
+    sc = load_scenario(resolve_scenario("formation"))
+    fakes, robots = {}, []
+    for v in sc.vehicles:
+        port = udp_port()
+        start = (v.initial[0], v.initial[1], 0.0)
+        fakes[v.id] = FakeCrazyflie(port, start).__enter__()
+        robots.append((v.id, port, start))
+    robots.append(("spare", udp_port(), (0, 0, 0)))  # not in the scenario: an error
+    try:
+        write_yaml(tmp_path / "bad.yaml", robots)
+        res = subprocess.run([sys.executable, "-m", "feswarm", "bridge", "--scenario",
+                              "formation", "--crazyflies", str(tmp_path / "bad.yaml")],
+                             cwd=ROOT, capture_output=True, text=True, timeout=60)
+        assert res.returncode == 2 and "robots.spare" in res.stderr
+        write_yaml(tmp_path / "cf.yaml", robots[:-1])
+        out = tmp_path / "out"
+        swarm.router()
+        common = ["--scenario", "formation", "--clock", "realtime", "--duration", "16"]
+        swarm.spawn("monitor", "monitor", *common, "--out", str(out))
+        for v in sc.ids:
+            swarm.spawn(f"agent-{v}", "agent", *common, "--id", v)
+        swarm.spawn("bridge", "bridge", *common, "--crazyflies", str(tmp_path / "cf.yaml"))
+        assert swarm.wait("monitor", 180) == 0, swarm.logs()
+        assert swarm.wait("bridge", 60) == 0, swarm.logs()
+        s = read_summary(out)
+    finally:
+        for f in fakes.values():
+            f.__exit__(None, None, None)
+    assert s["final_error_m"] < 0.03, s
+    assert s["processes"]["bridge/bridge"]["flying"] == 5
+    for v in sc.vehicles:
+        fake = fakes[v.id]
+        hl = [(t, p) for t, p in fake.recorded(8, 0)]
+        kinds = [p[0] for _, p in hl]
+        assert kinds == [7, 8], kinds  # TAKEOFF_2, then LAND_2
+        _, _, height, _, _, duration = struct.unpack("<BBff?f", hl[0][1][:15])
+        assert height == pytest.approx(v.initial[2]) and duration == pytest.approx(2.0)
+        sps = decode_setpoints(fake)
+        t_sp = np.array([s_[0] for s_ in sps])
+        # Streamed steadily at 50 Hz, far inside the firmware's 500 ms watchdog.
+        gaps = np.diff(t_sp)
+        assert np.median(gaps) == pytest.approx(0.02, abs=0.004)
+        assert gaps.max() < 0.25
+        # Every setpoint inside the region minus the margin; yaw in degrees.
+        xyz = np.array([s_[1:4] for s_ in sps])
+        lo, hi = np.array(sc.region.lo) + 0.1, np.array(sc.region.hi) - 0.1
+        assert np.all(xyz >= lo - 1e-6) and np.all(xyz <= hi + 1e-6)
+        assert np.allclose([s_[4] for s_ in sps], np.degrees(v.yaw), atol=1e-3)
+        # The notify-stop comes after the last setpoint and before the land command.
+        notify = fake.recorded(7, 1)
+        assert len(notify) == 1
+        assert t_sp[-1] <= notify[0][0] <= hl[1][0]
+        assert hl[0][0] < t_sp[0]  # take-off before streaming
+
+
+def test_unreachable_and_low_battery_crazyflies_are_left_out(swarm, tmp_path):
+    """One robot answers nothing, one has a flat battery: both reported, neither flies (and,
+    with no agents up, nobody takes off at all)."""
+    p_ok, p_dead, p_flat = udp_port(), udp_port(), udp_port()
+    write_yaml(tmp_path / "cf.yaml", [("f1", p_ok, (0, 0, 0)), ("f2", p_dead, (0, 0, 0)),
+                                      ("f3", p_flat, (0, 0, 0))])
+    scenario = tmp_path / "quick.toml"
+    scenario.write_text(resolve_scenario("formation").read_text()
+                        + "\n[timing]\nstartup_timeout_s = 1.0\n")
+    swarm.router()
+    with FakeCrazyflie(p_ok, (0, 0, 0)) as ok, FakeCrazyflie(p_flat, (1, 0, 0), vbat=3.1) as flat:
+        res = subprocess.run(
+            [sys.executable, "-m", "feswarm", "bridge", "--scenario", str(scenario),
+             "--crazyflies", str(tmp_path / "cf.yaml"), "--connect-timeout", "2",
+             "--connect", swarm.endpoint], cwd=ROOT, capture_output=True, text=True,
+            timeout=90)
+        flat_hl = flat.recorded(8, 0)
+        ok_sp = ok.recorded(7, 0)
+    assert res.returncode == 3, res.stderr  # start-up timeout: no agents
+    assert "f2 left out" in res.stderr and "udp://127.0.0.1" in res.stderr
+    assert "f3: refused (no take-off: battery low: 3.10 V" in res.stderr
+    assert not flat_hl  # never told to take off
+    assert not ok_sp
+
+
+def test_crazyflies_yaml_errors_name_the_field(tmp_path):
+    from bridge.crazyflies import load_crazyflies
+
+    sc = load_scenario(resolve_scenario("formation"))
+    (tmp_path / "a.yaml").write_text("robots:\n  f1:\n    uri: 'bluetooth://x'\n")
+    with pytest.raises(ScenarioError, match=r"robots\.f1`?\.uri"):
+        load_crazyflies(tmp_path / "a.yaml", sc)
+    (tmp_path / "b.yaml").write_text("robots:\n  f1:\n    uri: radio://0/80/2M/E7E7E7E701\n"
+                                     "    initial_position: [1, 2]\n")
+    with pytest.raises(ScenarioError, match="initial_position"):
+        load_crazyflies(tmp_path / "b.yaml", sc)
+    (tmp_path / "c.yaml").write_text("robots:\n  f1:\n    enabled: false\n    uri: x\n"
+                                     "  f2:\n    uri: radio://0/80/2M/E7E7E7E702\n")
+    assert [r.id for r in load_crazyflies(tmp_path / "c.yaml", sc)] == ["f2"]
