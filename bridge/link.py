@@ -116,6 +116,8 @@ class DryRunLink:
         self.yaw = 0.0
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        self._streamed = 0
+        self._last_print = 0.0
 
     def open(self, timeout_s: float) -> None:
         self._say("connect (dry run, no radio)")
@@ -138,8 +140,12 @@ class DryRunLink:
 
     def send_position(self, pos, yaw_rad: float) -> None:
         self.pos, self.yaw = tuple(pos), yaw_rad
-        self._say(f"position setpoint ({pos[0]:.3f}, {pos[1]:.3f}, {pos[2]:.3f}) m, "
-                  f"yaw {math.degrees(yaw_rad):.1f} deg")
+        self._streamed += 1
+        now = time.monotonic()
+        if now - self._last_print >= 1.0:  # one line a second, not fifty
+            self._say(f"position setpoint ({pos[0]:.3f}, {pos[1]:.3f}, {pos[2]:.3f}) m, "
+                      f"yaw {math.degrees(yaw_rad):.1f} deg [{self._streamed} streamed]")
+            self._last_print = now
 
     def send_extpos(self, pos) -> None:
         self._say(f"extpos ({pos[0]:.3f}, {pos[1]:.3f}, {pos[2]:.3f}) m")

@@ -151,8 +151,8 @@ def run_bridge(sc: Scenario, session: zenoh.Session, links: dict, robots: list[R
     seq = {"uav": 0, "run": 0, "status": 0}
 
     def uav_status(uav: str, mode: str, reason: str, t: float) -> None:
-        (log.warning if mode in ("hold", "land", "refused", "lost") else log.info)(
-            "%s: %s (%s)", uav, mode, reason)
+        routine = mode in ("fly", "landed") or reason.startswith("end of the run")
+        (log.info if routine else log.warning)("%s: %s (%s)", uav, mode, reason)
         counters[f"safety_{mode}"] = counters.get(f"safety_{mode}", 0) + 1
         uav_pubs[uav].put(wire.encode(wire.UavStatus(sender=ident, seq=seq["uav"], t=t,
                                                      mode=mode, reason=reason)))
@@ -224,69 +224,96 @@ def run_bridge(sc: Scenario, session: zenoh.Session, links: dict, robots: list[R
 
     index = {v: k for k, v in enumerate(flying)}
     start = np.array([sc.vehicle(i).initial for i in flying])
+    landing_sent: set[str] = set()
+    t0 = time.monotonic()
+
+    def land_now(reason: str) -> None:
+        """Land everyone not landing yet and wait for it before the links close: cflib's
+        close sends a zero-thrust setpoint, which would stop the motors mid-air."""
+        log.warning("%s: landing every vehicle", reason)
+        longest = 0.0
+        for j, i in enumerate(flying):
+            if i not in landing_sent:
+                z = max(float(measured.pos.get(i, start[j])[2]) - box.lo[2], 0.0)
+                links[i].hand_back_and_land(max(z / limits.land_speed_mps, 1.0))
+                landing_sent.add(i)
+                uav_status(i, "land", f"{reason}: landing", time.monotonic() - t0)
+                longest = max(longest, z / limits.land_speed_mps)
+        time.sleep(longest + 0.5)  # the on-board landing; a second Ctrl-C cuts it short
+
     for i in flying:
         links[i].takeoff(float(sc.vehicle(i).initial[2]), args.takeoff_s)
     log.info("taking off %s in %.1f s", flying, args.takeoff_s)
-    time.sleep(args.takeoff_s + 0.5)  # the high-level commander's own take-off time
+    try:
+        time.sleep(args.takeoff_s + 0.5)  # the high-level commander's own take-off time
+    except KeyboardInterrupt:
+        land_now("interrupted during take-off")
+        return 130
 
     state = initial_guard(start, 0.0)
     planned = start.copy()
     yaw = np.array([sc.vehicle(i).yaw for i in flying])
     last_seq = [-1] * len(flying)
-    landing_sent: set[str] = set()
     killed = False
     every = max(1, int(round(args.pose_hz / args.setpoint_hz)))
     ticker = WallTicker(1.0 / args.pose_hz)
-    t0 = time.monotonic()
+    t0 = time.monotonic()  # the run's clock starts when the vehicles are up
     run_state("running", 0.0)
     status("running", 0.0)
     k = 0
-    while True:
-        t = time.monotonic() - t0
-        for i in flying:
-            if i in measured.pos:
-                pose_pubs[i].put(wire.encode(wire.Pose(
-                    sender=ident, seq=k, t=t, tick=k, pos=measured.pos[i],
-                    rpy=(0.0, 0.0, measured.yaw.get(i, 0.0)))))
-        if k % every == 0:
-            if estop.is_set() and args.kill and not killed:
-                for i in flying:
-                    links[i].stop_motors()
-                    uav_status(i, "landed", "emergency stop: motors cut (--kill)", t)
-                killed = True
-            if killed:
-                break
-            fresh = np.zeros(len(flying), dtype=bool)
-            for uav, sp in inbox.for_tick(None).items():
-                if uav in index:
-                    j = index[uav]
-                    fresh[j] = sp.seq != last_seq[j]
-                    last_seq[j] = sp.seq
-                    planned[j] = sp.pos
-            meas = np.array([measured.pos.get(i, tuple(start[index[i]])) for i in flying])
-            end = t >= sc.duration_s
-            state, sp_pos, changes = guard(state, t=t, dt=every / args.pose_hz, wanted=planned,
-                                           fresh=fresh, measured=meas, lo=box.lo, hi=box.hi,
-                                           limits=limits, estop=estop.is_set() or end)
-            for j, old, new in changes:
-                reason = ("end of the run: landing" if end and new == LAND and not estop.is_set()
-                          else describe_change(old, new, limits, estop=estop.is_set()))
-                uav_status(flying[j], MODE_NAMES[new], reason, t)
-            for j, i in enumerate(flying):
-                if state.mode[j] in (FLY, HOLD):
-                    links[i].send_position(tuple(sp_pos[j]), float(yaw[j]))
-                elif i not in landing_sent:
-                    # Hand back to the high-level commander, which lands at the same speed
-                    # the safety layer's landing setpoint descends.
-                    z = max(float(meas[j, 2]) - box.lo[2], 0.0)
-                    links[i].hand_back_and_land(max(z / limits.land_speed_mps, 1.0))
-                    landing_sent.add(i)
-            if np.all(state.mode == LANDED):
-                break
-        if k % int(args.pose_hz) == 0:
-            run_state("running", t)
-        k += 1
-        ticker.wait()
+    try:
+        while True:
+            t = time.monotonic() - t0
+            for i in flying:
+                if i in measured.pos:
+                    pose_pubs[i].put(wire.encode(wire.Pose(
+                        sender=ident, seq=k, t=t, tick=k, pos=measured.pos[i],
+                        rpy=(0.0, 0.0, measured.yaw.get(i, 0.0)))))
+            if k % every == 0:
+                if estop.is_set() and args.kill and not killed:
+                    for i in flying:
+                        links[i].stop_motors()
+                        uav_status(i, "landed", "emergency stop: motors cut (--kill)", t)
+                    killed = True
+                if killed:
+                    break
+                fresh = np.zeros(len(flying), dtype=bool)
+                for uav, sp in inbox.for_tick(None).items():
+                    if uav in index:
+                        j = index[uav]
+                        fresh[j] = sp.seq != last_seq[j]
+                        last_seq[j] = sp.seq
+                        planned[j] = sp.pos
+                meas = np.array([measured.pos.get(i, tuple(start[index[i]])) for i in flying])
+                end = t >= sc.duration_s
+                state, sp_pos, changes = guard(
+                    state, t=t, dt=every / args.pose_hz, wanted=planned, fresh=fresh,
+                    measured=meas, lo=box.lo, hi=box.hi, limits=limits,
+                    estop=estop.is_set() or end)
+                for j, old, new in changes:
+                    if end and new == LAND and not estop.is_set():
+                        reason = "end of the run: landing"
+                    else:
+                        reason = describe_change(old, new, limits, estop=estop.is_set())
+                    uav_status(flying[j], MODE_NAMES[new], reason, t)
+                for j, i in enumerate(flying):
+                    if state.mode[j] in (FLY, HOLD):
+                        links[i].send_position(tuple(sp_pos[j]), float(yaw[j]))
+                    elif i not in landing_sent:
+                        # Hand back to the high-level commander, which lands at the same speed
+                        # the safety layer's landing setpoint descends.
+                        z = max(float(meas[j, 2]) - box.lo[2], 0.0)
+                        links[i].hand_back_and_land(max(z / limits.land_speed_mps, 1.0))
+                        landing_sent.add(i)
+                if np.all(state.mode == LANDED):
+                    break
+            if k % int(args.pose_hz) == 0:
+                run_state("running", t)
+            k += 1
+            ticker.wait()
+    except KeyboardInterrupt:  # Ctrl-C or SIGTERM
+        if not killed:
+            land_now("interrupted")
     counters["overruns"] = ticker.overruns
     t = time.monotonic() - t0
     status("done", t)

@@ -27,6 +27,7 @@ COMMANDS = {
     "agent": ("agents.process", "the agent process of one UAV"),
     "bridge": ("bridge.process", "real Crazyflies (cflib) in place of the simulated plant"),
     "monitor": ("feswarm.monitor", "records the run and writes its results"),
+    "estop": ("feswarm.estop", "emergency stop: every vehicle of the swarm lands"),
 }
 
 

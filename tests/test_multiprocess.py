@@ -210,9 +210,10 @@ def test_emergency_stop_lands_every_vehicle_of_the_plant(swarm, tmp_path):
     with client_session(swarm.endpoint) as session:
         reached, sub = when_sim_time_reaches(session, 1.0)
         assert reached.wait(120), swarm.logs()
-        session.put(wire.key_estop("formation"),
-                    wire.encode(wire.EStop(sender="operator", seq=0, t=0.0)),
-                    congestion_control=zenoh.CongestionControl.BLOCK)
+        res = subprocess.run([sys.executable, "-m", "feswarm", "estop", "--scenario",
+                              "formation", "--connect", swarm.endpoint], cwd=ROOT,
+                             capture_output=True, text=True, timeout=60)
+        assert res.returncode == 0, res.stderr
         sub.undeclare()
     s = finish(swarm, out)
     for v in ("m1", "m2", "f1", "f2", "f3"):
