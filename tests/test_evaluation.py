@@ -37,9 +37,10 @@ def test_errors_vanish_on_the_optimum_and_measure_distance_off_it():
     assert summary["per_follower"]["f1"]["settle_time_s"] == 0.0
 
 
-PURE = ["agents/formation.py", "agents/trajectory.py", "plant/dynamics.py", "plant/lqr.py",
-        "plant/fleet.py", "plant/params.py", "feswarm/optimum.py", "feswarm/graph.py",
-        "feswarm/evaluation.py", "feswarm/region.py"]
+PURE = ["agents/formation.py", "agents/trajectory.py", "agents/coverage.py",
+        "plant/dynamics.py", "plant/lqr.py", "plant/fleet.py", "plant/params.py", "plant/mpc.py",
+        "feswarm/optimum.py", "feswarm/graph.py", "feswarm/evaluation.py", "feswarm/region.py",
+        "feswarm/safety.py", "feswarm/voronoi.py", "feswarm/density.py"]
 ROOT = Path(__file__).resolve().parent.parent
 
 

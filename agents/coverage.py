@@ -1,0 +1,71 @@
+"""Coverage control (Sec. 4.2): the adjustable sensing radius (Algorithm 2) and one Lloyd
+step (Algorithm 3, (4.14)) of agent i. Pure functions; no I/O.
+
+The functional core only: the coverage runtime (spatial keys, density driver, monitor) is
+not built yet.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import NamedTuple
+
+import numpy as np
+from numpy.typing import NDArray
+
+from agents.formation import project_box_ball
+from feswarm.density import GaussianMixture, cell_moments
+from feswarm.voronoi import voronoi_cell
+
+
+class SensedCell(NamedTuple):
+    vertices: NDArray  # (k, d) the cell
+    radius: float  # the sensing radius that certified it [m]
+    neighbours: NDArray  # (m, d) the agents sensed within that radius
+    doublings: int
+
+
+def adjustable_radius_cell(p_i: NDArray, sense: Callable[[float], NDArray], lo: NDArray,
+                           hi: NDArray, *, r0: float, r_max: float | None = None) -> SensedCell:
+    r"""Algorithm 2 (after Cortés et al. 2004): the exact Voronoi cell from local sensing.
+
+    Start from r = r0, sense the agents within r, compute the cell they induce, and double r
+    until r >= 2 max_{q in cell} ||p_i - q||: then no agent farther than r can cut the cell
+    (a point q of the cell is at most r/2 from p_i, and any agent beyond r is farther than
+    r/2 from q), so the cell equals the one full knowledge of every agent gives. ``r_max``
+    defaults to the region's diagonal, beyond which every agent is sensed anyway.
+
+    Parameters
+    ----------
+    p_i : (d,)                          Own (measured) position [m].
+    sense : r -> (m, d) ndarray         The other agents within distance r of p_i.
+    lo, hi : (d,)                       The region.
+    r0 : float                          First radius to try (the previous step's, shrunk).
+    """
+    r_max = float(np.linalg.norm(np.asarray(hi) - np.asarray(lo))) if r_max is None else r_max
+    r = min(r0, r_max)
+    doublings = 0
+    while True:
+        near = np.asarray(sense(r), dtype=float).reshape(-1, len(p_i))
+        cell = voronoi_cell(p_i, near, lo, hi)
+        reach = float(np.linalg.norm(cell - p_i, axis=1).max())  # a vertex is farthest
+        if r >= 2 * reach or r >= r_max:
+            return SensedCell(cell, r, near, doublings)
+        r = min(2 * r, r_max)
+        doublings += 1
+
+
+def lloyd_step(y_i: NDArray, cell: NDArray, rho: GaussianMixture, *, nu: float, lo: NDArray,
+               hi: NDArray) -> NDArray:
+    r"""One Lloyd step of agent i, Algorithm 3 with (4.14), at its *measured* position:
+
+    .. math:: z_i^{k+1} = \Pi_{\mathcal{U}_i \cap \mathcal{Q}(y_i^k, \nu)} C_{\mathcal{R}_i}
+
+    the centroid of its Voronoi cell under the density, projected onto the flying region and
+    the ball of radius nu around the measurement (so a far centroid does not make it jump).
+    """
+    centre = np.clip(np.asarray(y_i, dtype=float), lo, hi)
+    m = cell_moments(cell, rho)
+    if m.mass <= 0.0:
+        return centre  # no demand in the cell: stay
+    return project_box_ball(m.centroid, lo, hi, centre, nu)
