@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import logging
 import threading
+import time
 
 import numpy as np
 import zenoh
@@ -34,6 +35,7 @@ log = logging.getLogger("agent")
 
 STATUS_EVERY_STEPS = 400
 OWN_POSE_QUEUE = 1024
+PLANT_GONE_S = 10.0
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -103,6 +105,10 @@ def run_agent(sc: Scenario, session: zenoh.Session, me: str) -> int:
         held.append(session.declare_subscriber(wire.key_pose(swarm, j),
                                                inbox.on_neighbour_pose))
     held.append(session.declare_subscriber(wire.key_run(swarm), inbox.on_run))
+    plants = Members()  # whoever publishes the poses: a plant or a bridge
+    for role in ("plant", "bridge"):
+        held.append(session.liveliness().declare_subscriber(wire.key_alive(swarm, role),
+                                                            plants.on_sample, history=True))
     held.append(session.liveliness().declare_subscriber(wire.key_alive(swarm, "agent"),
                                                         neighbours.on_sample, history=True))
     sp_pub = session.declare_publisher(wire.key_setpoint(swarm, me),
@@ -115,8 +121,17 @@ def run_agent(sc: Scenario, session: zenoh.Session, me: str) -> int:
 
     def close_on_done() -> None:
         # Undeclaring closes the channel, which ends a blocking recv() with ZError: how the
-        # run's end reaches a thread that waits for a pose that will never come.
-        inbox.done.wait()
+        # run's end reaches a thread that waits for a pose that will never come. A plant or
+        # bridge that vanished for good (its last RunState lost with it) ends the run too.
+        gone_since = None
+        while not inbox.done.wait(0.5):
+            if plants.seen and not plants.current():
+                gone_since = gone_since or time.monotonic()
+                if time.monotonic() - gone_since > PLANT_GONE_S:
+                    log.error("no plant or bridge for %.0f s: ending", PLANT_GONE_S)
+                    inbox.done.set()
+            else:
+                gone_since = None
         own_sub.undeclare()
 
     threading.Thread(target=close_on_done, daemon=True, name="close-on-done").start()

@@ -24,7 +24,7 @@ from feswarm import wire
 from feswarm.procargs import (add_scenario_arguments, override_flags, scenario_from_args,
                               setup_logging)
 from feswarm.scenario import Scenario, resolve_scenario
-from feswarm.session import router_config
+from feswarm.session import LEASE_MS, router_config
 
 log = logging.getLogger("run")
 
@@ -130,7 +130,7 @@ def main(args: argparse.Namespace) -> int:
     logs.mkdir(parents=True, exist_ok=True)
     endpoint = args.listen or free_local_endpoint()
     rconf = router_config(argparse.Namespace(listen=[endpoint], zenoh_config=None,
-                                             multicast_scouting=False))
+                                             multicast_scouting=False, lease_ms=LEASE_MS))
     progress = Progress(sc, enabled=not args.no_progress)
     children: dict[str, subprocess.Popen] = {}
     print(f"feswarm run {sc.name}: {len(sc.masters)} masters, {len(sc.followers)} followers, "

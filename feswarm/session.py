@@ -18,6 +18,13 @@ LEASE_MS = 1000
 KEEP_ALIVE = 4
 
 
+def _lease(text: str) -> int:
+    ms = int(text)
+    if ms < 100:
+        raise argparse.ArgumentTypeError(f"{ms} ms is too short to be meaningful (>= 100)")
+    return ms
+
+
 def add_zenoh_arguments(parser: argparse.ArgumentParser, *, router: bool = False) -> None:
     g = parser.add_argument_group("zenoh")
     if router:
@@ -31,6 +38,10 @@ def add_zenoh_arguments(parser: argparse.ArgumentParser, *, router: bool = False
                    help="a Zenoh config file; the flags above override its endpoints")
     g.add_argument("--multicast-scouting", action="store_true",
                    help="turn multicast scouting on (off by default: hermetic runs)")
+    g.add_argument("--lease-ms", type=_lease, default=LEASE_MS, metavar="MS",
+                   help=f"Zenoh lease: a silent peer is declared dead after this long "
+                        f"(default {LEASE_MS}; raise it on lossy links, or they cause false "
+                        f"deaths)")
 
 
 def _base_config(args: argparse.Namespace) -> zenoh.Config:
@@ -40,7 +51,7 @@ def _base_config(args: argparse.Namespace) -> zenoh.Config:
         conf = zenoh.Config()
     conf.insert_json5("scouting/multicast/enabled", json.dumps(bool(args.multicast_scouting)))
     # The lease that counts is the one the dying process announced: set it everywhere.
-    conf.insert_json5("transport/link/tx/lease", json.dumps(LEASE_MS))
+    conf.insert_json5("transport/link/tx/lease", json.dumps(getattr(args, "lease_ms", LEASE_MS)))
     conf.insert_json5("transport/link/tx/keep_alive", json.dumps(KEEP_ALIVE))
     return conf
 

@@ -48,8 +48,9 @@ class Swarm:
         self.procs: dict[str, subprocess.Popen] = {}
         self.env = dict(os.environ, PYTHONUNBUFFERED="1")
 
-    def spawn(self, name: str, *args: str, connect: bool = True) -> subprocess.Popen:
-        cmd = [sys.executable, "-m", "feswarm", *args]
+    def spawn(self, name: str, *args: str, connect: bool = True,
+              prefix: list[str] | None = None) -> subprocess.Popen:
+        cmd = [*(prefix or []), sys.executable, "-m", "feswarm", *args]
         if connect:
             cmd += ["--connect", self.endpoint]
         log = open(self.workdir / f"{name}.log", "w")
