@@ -151,18 +151,20 @@ def run_agent(sc: Scenario, session: zenoh.Session, me: str) -> int:
     def next_own_pose(prev: wire.Pose | None) -> wire.Pose | None:
         """Lockstep: block for the next pose. Realtime: at the period, the newest one."""
         if lockstep:
-            return inbox.accept(own_poses.recv(), prev)
+            return inbox.accept(own_poses.recv(), prev) or prev
         ticker.wait()
-        newest = None
+        newest = prev
         while (sample := own_poses.try_recv()) is not None:
-            newest = inbox.accept(sample, prev) or newest
-        return newest or prev
+            newest = inbox.accept(sample, newest) or newest
+        return newest
 
     lockstep = sc.clock == "lockstep"
     ticker = None if lockstep else WallTicker(sc.planner.tau_s)
     own: wire.Pose | None = None
     last_tick = -1
-    seq = 0
+    # Sequence numbers from the wall clock: a restarted agent continues above its previous
+    # life's, so the plant does not reject it as stale.
+    seq = time.time_ns() // 1000
     alive_before: set[str] = set()
     publish_status("starting", 0.0)
     try:

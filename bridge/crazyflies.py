@@ -40,18 +40,24 @@ def load_crazyflies(path: str | Path, sc: Scenario) -> list[Robot]:
         raise ScenarioError(f"{path}: cannot read: {e.strerror}") from None
     except yaml.YAMLError as e:
         raise ScenarioError(f"{path}: not valid YAML: {e}") from None
-    robots = (doc or {}).get("robots")
+    if not isinstance(doc, dict):
+        raise ScenarioError(f"{path}: expected a mapping with `robots` at the top level")
+    robots = doc.get("robots")
     if not isinstance(robots, dict) or not robots:
         raise ScenarioError(f"{path}: `robots`: expected a mapping of robot names")
     out = []
+    uris: dict[str, str] = {}
     for name, r in robots.items():
         where = f"{path}: `robots.{name}`"
         if not isinstance(r, dict):
             raise ScenarioError(f"{where}: expected a mapping")
-        if not r.get("enabled", True):
-            continue
         if not isinstance(name, str) or not _ID.match(name):
             raise ScenarioError(f"{where}: a name must be 1-32 of [A-Za-z0-9_-]")
+        enabled = r.get("enabled", True)
+        if not isinstance(enabled, bool):
+            raise ScenarioError(f"{where}.enabled: expected true or false")
+        if not enabled:
+            continue
         if name not in sc.ids:
             raise ScenarioError(f"{where}: no vehicle `{name}` in scenario `{sc.name}` "
                                 f"(ids: {sc.ids})")
@@ -59,6 +65,9 @@ def load_crazyflies(path: str | Path, sc: Scenario) -> list[Robot]:
         if not isinstance(uri, str) or not _URI.match(uri):
             raise ScenarioError(f"{where}.uri: expected radio://..., udp://... or usb://...,"
                                 f" found {uri!r}")
+        if uri in uris:
+            raise ScenarioError(f"{where}.uri: {uri} is also robot `{uris[uri]}`'s")
+        uris[uri] = name
         pos = r.get("initial_position")
         if pos is not None:
             if (not isinstance(pos, list) or len(pos) != 3

@@ -93,7 +93,7 @@ class CrazyflieLink:
     def stop_motors(self) -> None:
         """Emergency: motors off now (the vehicle falls). Non-blocking."""
         self.cf.commander.send_stop_setpoint()
-        self.cf.localization.send_emergency_stop()
+        self.cf.supervisor.send_emergency_stop()  # legacy firmware: the localization port
 
     def close(self) -> None:
         cf, self.cf = self.cf, None

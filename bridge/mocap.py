@@ -42,20 +42,38 @@ class MocapSource:
         self.mc = self._connect(self.kind, {"hostname": self.host})
         self._thread.start()
 
+    def drop(self, name: str) -> None:
+        """Stop reporting and forwarding ``name`` (a robot left out after pre-flight)."""
+        self.names.discard(name)
+        self.forward.pop(name, None)
+
     def _run(self) -> None:
         frame = 0
+        failed: set[str] = set()
         while not self._stop.is_set():
-            self.mc.waitForNextFrame()
+            try:
+                self.mc.waitForNextFrame()
+                bodies = list(self.mc.rigidBodies.items())
+            except Exception as e:  # noqa: BLE001 - a camera hiccup must not end the feed
+                log.error("motion capture: %s", e)
+                continue
             frame += 1
-            for name, body in self.mc.rigidBodies.items():
+            for name, body in bodies:
                 if name not in self.names:
                     continue
-                pos = tuple(float(c) for c in body.position)
-                if not all(math.isfinite(c) for c in pos):
-                    continue  # an occluded body: no measurement this frame
-                q = body.rotation
-                self.on_pose(name, frame, pos, yaw_of_quaternion(q.w, q.x, q.y, q.z), None)
-                self.forward[name](pos)
+                try:
+                    pos = tuple(float(c) for c in body.position)
+                    if not all(math.isfinite(c) for c in pos):
+                        continue  # an occluded body: no measurement this frame
+                    q = body.rotation
+                    self.on_pose(name, frame, pos, yaw_of_quaternion(q.w, q.x, q.y, q.z), None)
+                    forward = self.forward.get(name)
+                    if forward is not None:
+                        forward(pos)
+                except Exception as e:  # noqa: BLE001 - one body's error spares the others
+                    if name not in failed:
+                        failed.add(name)
+                        log.error("motion capture, %s: %s", name, e)
 
     def stop(self) -> None:
         self._stop.set()

@@ -44,6 +44,7 @@ from feswarm.setpoints import SetpointInbox
 log = logging.getLogger("bridge")
 
 PREFLIGHT_S = 2.0  # to see the pose updating and read the battery
+POSE_STALE_S = 0.5  # a vehicle whose pose stops for this long is lost: it lands
 POSE_SAMPLES_NEEDED = 5
 
 
@@ -79,9 +80,15 @@ class Measured:
     vbat: dict[str, float] = field(default_factory=dict)
     samples: dict[str, int] = field(default_factory=dict)
 
+    updated: dict[str, float] = field(default_factory=dict)  # monotonic time of the last
+
     def on_pose(self, ident: str, t_ms: float, pos, yaw_rad: float, vbat: float | None) -> None:
-        self.pos[ident] = tuple(float(c) for c in pos)
+        pos = tuple(float(c) for c in pos)
+        if not all(math.isfinite(c) for c in (*pos, yaw_rad)):
+            return  # not a measurement
+        self.pos[ident] = pos
         self.yaw[ident] = yaw_rad
+        self.updated[ident] = time.monotonic()
         if vbat is not None:
             self.vbat[ident] = vbat
         self.samples[ident] = self.samples.get(ident, 0) + 1
@@ -125,13 +132,15 @@ def run_bridge(sc: Scenario, session: zenoh.Session, links: dict, robots: list[R
     box = sc.box
     inbox = SetpointInbox(sc, rejects)
     agents, monitors = Members(), Members()
-    estop = threading.Event()
+    estop, estop_kill = threading.Event(), threading.Event()
     held = []  # Zenoh undeclares what is dropped: hold subscribers and the token
     held.append(session.declare_subscriber(wire.key_setpoint(swarm), inbox.on_sample))
 
     def on_estop(sample: zenoh.Sample) -> None:
-        if wire.decode(wire.EStop, sample.payload.to_bytes(), str(sample.key_expr),
-                       rejects) is not None:
+        cmd = wire.decode(wire.EStop, sample.payload.to_bytes(), str(sample.key_expr), rejects)
+        if cmd is not None:
+            if cmd.kill:
+                estop_kill.set()
             estop.set()
 
     held.append(session.declare_subscriber(wire.key_estop(swarm), on_estop))
@@ -198,10 +207,14 @@ def run_bridge(sc: Scenario, session: zenoh.Session, links: dict, robots: list[R
         why = None
         if n < POSE_SAMPLES_NEEDED:
             why = f"pose not updating ({n} samples in {PREFLIGHT_S:.0f} s)"
-        elif vbat is not None and vbat < args.min_vbat:
+        elif vbat is None:
+            why = "no battery reading"
+        elif vbat < args.min_vbat:
             why = f"battery low: {vbat:.2f} V < {args.min_vbat:.2f} V"
         if why:
             uav_status(i, "refused", f"no take-off: {why}", 0.0)
+            if mocap is not None:
+                mocap.drop(i)
             links.pop(i).close()
     counters["flying"] = len(links)
     if not links:
@@ -224,58 +237,82 @@ def run_bridge(sc: Scenario, session: zenoh.Session, links: dict, robots: list[R
 
     index = {v: k for k, v in enumerate(flying)}
     start = np.array([sc.vehicle(i).initial for i in flying])
-    landing_sent: set[str] = set()
+    yaw = np.array([sc.vehicle(i).yaw for i in flying])
+    land_deadline: dict[str, float] = {}  # monotonic time by which each landing is done
     t0 = time.monotonic()
+    killed = False
 
-    def land_now(reason: str) -> None:
-        """Land everyone not landing yet and wait for it before the links close: cflib's
-        close sends a zero-thrust setpoint, which would stop the motors mid-air."""
-        log.warning("%s: landing every vehicle", reason)
-        longest = 0.0
-        for j, i in enumerate(flying):
-            if i not in landing_sent:
-                z = max(float(measured.pos.get(i, start[j])[2]) - box.lo[2], 0.0)
-                links[i].hand_back_and_land(max(z / limits.land_speed_mps, 1.0))
-                landing_sent.add(i)
-                uav_status(i, "land", f"{reason}: landing", time.monotonic() - t0)
-                longest = max(longest, z / limits.land_speed_mps)
-        time.sleep(longest + 0.5)  # the on-board landing; a second Ctrl-C cuts it short
+    def land(i: str, reason: str | None = None) -> None:
+        """Hand one vehicle back to the high-level commander to land, once."""
+        if i in land_deadline or killed:
+            return
+        j = index[i]
+        z = max(float(measured.pos.get(i, start[j])[2]), 0.0)
+        duration = max(z / limits.land_speed_mps, 1.0)
+        links[i].hand_back_and_land(duration)
+        land_deadline[i] = time.monotonic() + duration + 0.5
+        if reason:
+            uav_status(i, "land", reason, time.monotonic() - t0)
+
+    def kill_all(t: float) -> None:
+        nonlocal killed
+        for i in flying:
+            links[i].stop_motors()
+            uav_status(i, "landed", "emergency stop: motors cut", t)
+        killed = True
+
+    def wait_for_landings() -> None:
+        """Close no link before its vehicle is down: cflib's close sends a zero-thrust
+        setpoint, which would stop the motors mid-air. A second Ctrl-C cuts this short."""
+        if land_deadline and not killed:
+            time.sleep(max(0.0, max(land_deadline.values()) - time.monotonic()))
+
+    def kill_requested() -> bool:
+        return estop.is_set() and (args.kill or estop_kill.is_set())
 
     for i in flying:
         links[i].takeoff(float(sc.vehicle(i).initial[2]), args.takeoff_s)
     log.info("taking off %s in %.1f s", flying, args.takeoff_s)
     try:
-        time.sleep(args.takeoff_s + 0.5)  # the high-level commander's own take-off time
-    except KeyboardInterrupt:
-        land_now("interrupted during take-off")
-        return 130
-
-    state = initial_guard(start, 0.0)
-    planned = start.copy()
-    yaw = np.array([sc.vehicle(i).yaw for i in flying])
-    last_seq = [-1] * len(flying)
-    killed = False
-    every = max(1, int(round(args.pose_hz / args.setpoint_hz)))
-    ticker = WallTicker(1.0 / args.pose_hz)
-    t0 = time.monotonic()  # the run's clock starts when the vehicles are up
-    run_state("running", 0.0)
-    status("running", 0.0)
-    k = 0
-    try:
+        # The high-level commander's take-off; an emergency stop is heard meanwhile.
+        if estop.wait(args.takeoff_s + 0.5):
+            if kill_requested():
+                kill_all(0.0)
+            else:
+                for i in flying:
+                    land(i, "emergency stop during take-off: landing")
+            wait_for_landings()
+            return 0
+        # The lease and speed limit start from where the vehicles are now, not from the
+        # scenario's numbers: the first setpoint must not jump.
+        now = np.array([measured.pos.get(i, tuple(start[index[i]])) for i in flying])
+        state = initial_guard(now, 0.0)
+        planned = now.copy()
+        last_seq = [-1] * len(flying)
+        lost: set[str] = set()
+        every = max(1, int(round(args.pose_hz / args.setpoint_hz)))
+        ticker = WallTicker(1.0 / args.pose_hz)
+        t0 = time.monotonic()  # the run's clock starts when the vehicles are up
+        run_state("running", 0.0)
+        status("running", 0.0)
+        k = 0
         while True:
             t = time.monotonic() - t0
+            now_mono = time.monotonic()
             for i in flying:
-                if i in measured.pos:
+                # A pose older than POSE_STALE_S is not re-published as if it were fresh.
+                age = now_mono - measured.updated.get(i, -np.inf)
+                if age <= POSE_STALE_S:
                     pose_pubs[i].put(wire.encode(wire.Pose(
                         sender=ident, seq=k, t=t, tick=k, pos=measured.pos[i],
                         rpy=(0.0, 0.0, measured.yaw.get(i, 0.0)))))
+                elif i not in lost:
+                    lost.add(i)
+                    uav_status(i, "lost", f"no pose for {age:.1f} s: landing", t)
+                    land(i)
             if k % every == 0:
-                if estop.is_set() and args.kill and not killed:
-                    for i in flying:
-                        links[i].stop_motors()
-                        uav_status(i, "landed", "emergency stop: motors cut (--kill)", t)
-                    killed = True
-                if killed:
+                if kill_requested():
+                    kill_all(t)
                     break
                 fresh = np.zeros(len(flying), dtype=bool)
                 for uav, sp in inbox.for_tick(None).items():
@@ -284,6 +321,7 @@ def run_bridge(sc: Scenario, session: zenoh.Session, links: dict, robots: list[R
                         fresh[j] = sp.seq != last_seq[j]
                         last_seq[j] = sp.seq
                         planned[j] = sp.pos
+                        yaw[j] = sp.yaw
                 meas = np.array([measured.pos.get(i, tuple(start[index[i]])) for i in flying])
                 end = t >= sc.duration_s
                 state, sp_pos, changes = guard(
@@ -297,24 +335,27 @@ def run_bridge(sc: Scenario, session: zenoh.Session, links: dict, robots: list[R
                         reason = describe_change(old, new, limits, estop=estop.is_set())
                     uav_status(flying[j], MODE_NAMES[new], reason, t)
                 for j, i in enumerate(flying):
-                    if state.mode[j] in (FLY, HOLD):
+                    if state.mode[j] in (FLY, HOLD) and i not in lost:
                         links[i].send_position(tuple(sp_pos[j]), float(yaw[j]))
-                    elif i not in landing_sent:
-                        # Hand back to the high-level commander, which lands at the same speed
-                        # the safety layer's landing setpoint descends.
-                        z = max(float(meas[j, 2]) - box.lo[2], 0.0)
-                        links[i].hand_back_and_land(max(z / limits.land_speed_mps, 1.0))
-                        landing_sent.add(i)
-                if np.all(state.mode == LANDED):
+                    else:
+                        land(i)  # the high-level commander lands at the same speed
+                if np.all(state.mode == LANDED) or len(land_deadline) == len(flying):
                     break
-            if k % int(args.pose_hz) == 0:
+            if k % max(1, int(args.pose_hz)) == 0:
                 run_state("running", t)
             k += 1
             ticker.wait()
-    except KeyboardInterrupt:  # Ctrl-C or SIGTERM
-        if not killed:
-            land_now("interrupted")
-    counters["overruns"] = ticker.overruns
+        counters["overruns"] = ticker.overruns
+    except BaseException as e:  # Ctrl-C, SIGTERM or a bug: never leave vehicles in the air
+        if not isinstance(e, KeyboardInterrupt):
+            log.exception("bridge failure")
+        for i in flying:
+            land(i, "interrupted: landing" if isinstance(e, KeyboardInterrupt)
+                 else f"bridge failure ({type(e).__name__}): landing")
+        wait_for_landings()
+        if not isinstance(e, KeyboardInterrupt):
+            raise
+    wait_for_landings()
     t = time.monotonic() - t0
     status("done", t)
     run_state("done", t)
@@ -339,6 +380,13 @@ def main(args: argparse.Namespace) -> int:
         raise ScenarioError("`--crazyflies`: required unless --dry-run")
     if args.mocap and not args.mocap_host:
         raise ScenarioError("`--mocap-host`: required with --mocap")
+    if not 1.0 <= args.pose_hz <= 1000.0:
+        raise ScenarioError(f"`--pose-hz`: {args.pose_hz} is not in [1, 1000]")
+    if not 2.0 <= args.setpoint_hz <= args.pose_hz:
+        raise ScenarioError(f"`--setpoint-hz`: {args.setpoint_hz} is not in [2, --pose-hz]: "
+                            "the firmware's setpoint watchdog needs one every 500 ms")
+    if args.takeoff_s <= 0:
+        raise ScenarioError("`--takeoff-s`: must be positive")
     links = connect_all(robots, sc, args)
     if not links:
         log.error("no Crazyflie reachable")

@@ -57,8 +57,5 @@ def main(argv: list[str] | None = None) -> int:
     except ScenarioError as e:
         print(f"feswarm: {e}", file=sys.stderr)
         return ExitStatus.CONFIG
-    except KeyError as e:
-        print(f"feswarm: {e.args[0]}", file=sys.stderr)
-        return ExitStatus.CONFIG
     except KeyboardInterrupt:
         return ExitStatus.CTRL_C

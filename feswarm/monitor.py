@@ -135,8 +135,8 @@ def write_results(sc: Scenario, out: Path, ticks, t, y, statuses: dict, own_reje
              "pos": y[-1, k].tolist()}
             for k, v in enumerate(sc.vehicles)
         ],
-        "mpc_fallbacks": int(statuses["plant/plant"].counters.get("mpc_fallbacks", 0))
-        if "plant/plant" in statuses else 0,
+        "mpc_fallbacks": sum(int(st.counters.get("mpc_fallbacks", 0))
+                             for name, st in statuses.items() if name.startswith("plant/")),
         "safety_events": safety_events,
         "noise_std_m": sc.plant.noise_std_m,
         "inner_loop": sc.plant.inner_loop,

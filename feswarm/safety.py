@@ -62,6 +62,9 @@ def guard(state: GuardState, *, t: float, dt: float, wanted: NDArray, fresh: NDA
     (state, setpoints (N, 3), changes [(vehicle, old mode, new mode)])
     """
     lo_s, hi_s = np.asarray(lo) + limits.margin_m, np.asarray(hi) - limits.margin_m
+    # A measurement that is not a number never becomes a target: hold the commanded point.
+    measured = np.where(np.isfinite(measured), measured, state.commanded)
+    wanted = np.where(np.isfinite(wanted), wanted, state.commanded)
     mode = state.mode.copy()
     fresh_t = np.where(fresh & (mode <= HOLD), t, state.fresh_t)
     hold = state.hold.copy()

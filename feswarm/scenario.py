@@ -176,7 +176,7 @@ class Scenario(Base, kw_only=True):
         for v in self.vehicles:
             if v.id == ident:
                 return v
-        raise KeyError(f"no vehicle `{ident}` in scenario `{self.name}` (ids: {self.ids})")
+        raise ScenarioError(f"no vehicle `{ident}` in scenario `{self.name}` (ids: {self.ids})")
 
     def neighbours(self, ident: str) -> list[str]:
         """N_i: the vehicles sharing an edge with ``ident`` in the interaction graph."""

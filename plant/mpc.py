@@ -30,8 +30,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from typing import Protocol
-
 import numpy as np
 import osqp
 import scipy.linalg
@@ -40,12 +38,8 @@ from numpy.typing import NDArray
 
 from plant.lqr import (NVO, NXO, heading_error, hover_linearization, lqr_weights,
                        saturate_position_error)
+from plant.fleet import Controller
 from plant.params import QuadParams
-
-
-class Controller(Protocol):
-    def command(self, x: NDArray, sp_pos: NDArray, sp_yaw: NDArray) -> tuple[NDArray, NDArray]:
-        ...
 
 
 def discretize(a: NDArray, b: NDArray, tau: float, method: str = "zoh") -> tuple[NDArray, NDArray]:

@@ -22,7 +22,7 @@ import zenoh
 
 from feswarm import wire
 from feswarm.clock import WallTicker, tick_count, tick_period
-from feswarm.inbox import Latest, Members
+from feswarm.inbox import Members
 from feswarm.safety import (FLY, LANDED, MODE_NAMES, SafetyLimits, describe_change, guard,
                             initial_guard)
 from feswarm.procargs import (add_scenario_arguments, cpu_ms, scenario_from_args,
@@ -169,7 +169,7 @@ def run_plant(sc: Scenario, session: zenoh.Session, ident: str, *, wait_monitor:
         (its vehicle keeps its last setpoint)."""
         tw = time.perf_counter()
         ok = inbox.recent.wait_for(
-            lambda recent: inbox.answered(recent, k, agents.alive),
+            lambda recent: inbox.answered(recent, k, agents.current()),
             sc.timing.step_timeout_s)
         timing["wait"] += time.perf_counter() - tw
         if not ok:

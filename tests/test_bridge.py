@@ -6,6 +6,7 @@ from __future__ import annotations
 import struct
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -97,6 +98,44 @@ def test_formation_end_to_end_on_fake_crazyflies(swarm, tmp_path):
         assert hl[0][0] < t_sp[0]  # take-off before streaming
 
 
+def test_emergency_stop_with_kill_cuts_the_motors(swarm, tmp_path):
+    sc = load_scenario(resolve_scenario("formation"))
+    fakes, robots = {}, []
+    for v in sc.vehicles:
+        port = udp_port()
+        start = (v.initial[0], v.initial[1], 0.0)
+        fakes[v.id] = FakeCrazyflie(port, start).__enter__()
+        robots.append((v.id, port, start))
+    try:
+        write_yaml(tmp_path / "cf.yaml", robots)
+        swarm.router()
+        common = ["--scenario", "formation", "--clock", "realtime", "--duration", "30"]
+        swarm.spawn("monitor", "monitor", *common, "--out", str(tmp_path / "out"))
+        for v in sc.ids:
+            swarm.spawn(f"agent-{v}", "agent", *common, "--id", v)
+        swarm.spawn("bridge", "bridge", *common, "--crazyflies", str(tmp_path / "cf.yaml"))
+        # Streaming has begun once a position setpoint reached the first fake.
+        deadline = time.monotonic() + 60
+        while not decode_setpoints(fakes["m1"]):
+            assert time.monotonic() < deadline, swarm.logs()
+            time.sleep(0.05)  # polling the fake's packet log, with a deadline
+        res = subprocess.run([sys.executable, "-m", "feswarm", "estop", "--scenario",
+                              "formation", "--kill", "--connect", swarm.endpoint], cwd=ROOT,
+                             capture_output=True, text=True, timeout=60)
+        assert res.returncode == 0, res.stderr
+        assert swarm.wait("bridge", 60) == 0, swarm.logs()
+        assert swarm.wait("monitor", 60) == 0, swarm.logs()
+    finally:
+        for f in fakes.values():
+            f.__exit__(None, None, None)
+    events = read_summary(tmp_path / "out")["safety_events"]
+    for v in sc.ids:
+        stops = [t for t, p in fakes[v].recorded(7, 0) if p == b"\x00"]  # stop setpoint
+        assert stops, v
+        assert [p[0] for _, p in fakes[v].recorded(8, 0)] == [7]  # took off, never "landed"
+        assert any(e["uav"] == v and "motors cut" in e["reason"] for e in events)
+
+
 def test_unreachable_and_low_battery_crazyflies_are_left_out(swarm, tmp_path):
     """One robot answers nothing, one has a flat battery: both reported, neither flies (and,
     with no agents up, nobody takes off at all)."""
@@ -136,3 +175,10 @@ def test_crazyflies_yaml_errors_name_the_field(tmp_path):
     (tmp_path / "c.yaml").write_text("robots:\n  f1:\n    enabled: false\n    uri: x\n"
                                      "  f2:\n    uri: radio://0/80/2M/E7E7E7E702\n")
     assert [r.id for r in load_crazyflies(tmp_path / "c.yaml", sc)] == ["f2"]
+    (tmp_path / "d.yaml").write_text("- just\n- a list\n")
+    with pytest.raises(ScenarioError, match="top level"):
+        load_crazyflies(tmp_path / "d.yaml", sc)
+    (tmp_path / "e.yaml").write_text("robots:\n  f1:\n    uri: radio://0/80/2M/E7\n"
+                                     "  f2:\n    uri: radio://0/80/2M/E7\n")
+    with pytest.raises(ScenarioError, match=r"robots\.f2`?\.uri.*also robot `f1`"):
+        load_crazyflies(tmp_path / "e.yaml", sc)

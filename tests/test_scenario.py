@@ -68,5 +68,5 @@ def test_overrides_are_validated():
     assert with_overrides(sc, noise=0.001, clock="realtime").plant.noise_std_m == 0.001
     with pytest.raises(ScenarioError, match="noise_std_m"):
         with_overrides(sc, noise=-1.0)
-    with pytest.raises(KeyError, match="no vehicle `zz`"):
+    with pytest.raises(ScenarioError, match="no vehicle `zz`"):
         sc.vehicle("zz")
