@@ -126,6 +126,7 @@ def write_results(sc: Scenario, out: Path, ticks, t, y, statuses: dict, own_reje
         "duration_s": sc.duration_s,
         "t_max_s": sc.t_max_s,
         "followers": sc.followers,
+        "evaluated": True,
         **nums,
         "samples": int(len(t)),
         "rejected_messages": int(rejected),
@@ -159,6 +160,29 @@ def write_results(sc: Scenario, out: Path, ticks, t, y, statuses: dict, own_reje
     plot_trajectories(sc, y, h[-1], out / "trajectories.png")
     plot_tracking_error(sc, t, err, out / "tracking_error.png")
     return summary
+
+
+def write_unevaluated(sc: Scenario, out: Path, rec: Recorder, missing: list[str],
+                      own_rejects: int) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    last: dict[str, list] = {}
+    for _, uav, _, pos in rec.samples:
+        last[uav] = list(pos)
+    statuses = rec.statuses.snapshot()
+    summary = {
+        "scenario": sc.name, "controller": sc.controller_label, "clock": sc.clock,
+        "duration_s": sc.duration_s, "evaluated": False, "missing_vehicles": missing,
+        "final_error_m": None, "max_error_after_settle_m": None, "settle_time_s": None,
+        "samples": len(rec.samples),
+        "rejected_messages": own_rejects + sum(st.rejected for st in statuses.values()),
+        "region": {"lo": list(sc.region.lo), "hi": list(sc.region.hi)},
+        "final_positions": [{"id": v.id, "role": v.role, "pos": last[v.id]}
+                            for v in sc.vehicles if v.id in last],
+        "safety_events": sorted(rec.safety_events, key=lambda e: e["t_s"]),
+        "processes": {name: {"state": st.state, "rejected": st.rejected, **st.counters}
+                      for name, st in sorted(statuses.items())},
+    }
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
 
 
 def run_monitor(sc: Scenario, session: zenoh.Session, ident: str, out: Path) -> int:
@@ -198,6 +222,14 @@ def run_monitor(sc: Scenario, session: zenoh.Session, ident: str, out: Path) -> 
                        for i in agents.current()),
         FINAL_STATUS_TIMEOUT_S)
     rec.drain_poses(poses)
+    seen = {uav for _, uav, _, _ in rec.samples}
+    if seen and seen != set(sc.ids):
+        # A bridge flying part of the swarm (a first flight with one Crazyflie): there is no
+        # optimum to measure against, but the record and the safety events still count.
+        missing = sorted(set(sc.ids) - seen)
+        log.warning("no pose of %s: the formation is not evaluated", missing)
+        write_unevaluated(sc, out, rec, missing, rejects.total)
+        return 1 if aborted else 0
     ticks, t, y = assemble(sc, rec.samples)
     if len(t) == 0:
         log.error("no complete pose sample was recorded; nothing to evaluate")

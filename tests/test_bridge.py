@@ -136,6 +136,25 @@ def test_emergency_stop_with_kill_cuts_the_motors(swarm, tmp_path):
         assert any(e["uav"] == v and "motors cut" in e["reason"] for e in events)
 
 
+def test_first_flight_with_one_crazyflie(swarm, tmp_path):
+    """README checklist step 7: one master flies alone; the monitor records, not evaluates."""
+    port = udp_port()
+    with FakeCrazyflie(port, (-1.5, -1.0, 0.0)) as fake:
+        write_yaml(tmp_path / "cf.yaml", [("m1", port, (-1.5, -1.0, 0.0))])
+        swarm.router()
+        common = ["--scenario", "formation", "--clock", "realtime", "--duration", "3"]
+        swarm.spawn("monitor", "monitor", *common, "--out", str(tmp_path / "out"))
+        swarm.spawn("agent-m1", "agent", *common, "--id", "m1")
+        swarm.spawn("bridge", "bridge", *common, "--crazyflies", str(tmp_path / "cf.yaml"))
+        assert swarm.wait("bridge", 90) == 0, swarm.logs()
+        assert swarm.wait("monitor", 60) == 0, swarm.logs()
+        kinds = [p[0] for _, p in fake.recorded(8, 0)]
+    s = read_summary(tmp_path / "out")
+    assert s["evaluated"] is False and s["missing_vehicles"] == ["f1", "f2", "f3", "m2"]
+    assert [p["id"] for p in s["final_positions"]] == ["m1"]
+    assert kinds == [7, 8]  # took off and landed
+
+
 def test_unreachable_and_low_battery_crazyflies_are_left_out(swarm, tmp_path):
     """One robot answers nothing, one has a flat battery: both reported, neither flies (and,
     with no agents up, nobody takes off at all)."""
