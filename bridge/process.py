@@ -223,6 +223,7 @@ def run_bridge(sc: Scenario, session: zenoh.Session, links: dict, robots: list[R
         return 1
 
     flying = list(links)
+    run_state("waiting", 0.0)
     wanted_agents = set(flying)
     log.info("waiting for the agents of %s%s", sorted(wanted_agents),
              "" if args.no_wait_monitor else " and a monitor")

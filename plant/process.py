@@ -130,6 +130,7 @@ def run_plant(sc: Scenario, session: zenoh.Session, ident: str, *, wait_monitor:
         seq["status"] += 1
 
     publish_status("starting", 0.0)
+    publish_run("waiting", 0.0)
     # Start condition: every vehicle's agent (and a monitor) alive, found by liveliness.
     wanted = set(ids)
     log.info("waiting for agents %s%s", sorted(wanted), " and a monitor" if wait_monitor else "")
