@@ -44,7 +44,8 @@ from feswarm.setpoints import SetpointInbox
 log = logging.getLogger("bridge")
 
 PREFLIGHT_S = 2.0  # to see the pose updating and read the battery
-POSE_STALE_S = 0.5  # a vehicle whose pose stops for this long is lost: it lands
+POSE_STALE_S = 0.5
+DONE_LINGER_S = 10.0  # a vehicle whose pose stops for this long is lost: it lands
 POSE_SAMPLES_NEEDED = 5
 
 
@@ -363,6 +364,8 @@ def run_bridge(sc: Scenario, session: zenoh.Session, links: dict, robots: list[R
     for link in links.values():
         link.close()
     log.info("done after %.1f s; %d rejected messages", t, rejects.total)
+    # Closing the session drops what is still queued: stay until the monitors are gone.
+    monitors.wait_for(lambda alive: not alive, DONE_LINGER_S)
     return 0
 
 

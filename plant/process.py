@@ -39,6 +39,7 @@ log = logging.getLogger("plant")
 
 STATUS_EVERY_TICKS = 200
 RUNSTATE_EVERY_TICKS = 100
+DONE_LINGER_S = 10.0
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -218,6 +219,9 @@ def run_plant(sc: Scenario, session: zenoh.Session, ident: str, *, wait_monitor:
                                                 for k, v in timing.items()})
     publish_status("done", ticks * period)
     publish_run("done", ticks * period)
+    # Closing the session drops what is still queued for a slow or lossy link: stay until
+    # the monitors, having seen the end, have gone (or DONE_LINGER_S passed).
+    monitors.wait_for(lambda alive: not alive, DONE_LINGER_S)
     return 0
 
 
