@@ -50,12 +50,15 @@ class MocapSource:
     def _run(self) -> None:
         frame = 0
         failed: set[str] = set()
+        self.frame_errors = 0
         while not self._stop.is_set():
             try:
                 self.mc.waitForNextFrame()
                 bodies = list(self.mc.rigidBodies.items())
             except Exception as e:  # noqa: BLE001 - a camera hiccup must not end the feed
-                log.error("motion capture: %s", e)
+                self.frame_errors += 1
+                if self.frame_errors == 1:
+                    log.error("motion capture: %s (further errors counted, not logged)", e)
                 continue
             frame += 1
             for name, body in bodies:
