@@ -7,6 +7,7 @@ from __future__ import annotations
 import subprocess
 import sys
 import threading
+import time
 
 import msgspec
 import numpy as np
@@ -187,8 +188,22 @@ def test_killed_agent_vehicle_is_held_then_landed_by_the_plant(swarm, tmp_path):
     swarm.formation(out, "--duration", "9")
     with client_session(swarm.endpoint) as session:
         reached, sub = when_sim_time_reaches(session, 2.0)
+        gone = threading.Event()
+
+        def on_alive(sample):
+            if sample.kind == zenoh.SampleKind.DELETE:
+                gone.set()
+
+        watch = session.liveliness().declare_subscriber(
+            wire.key_alive("formation", "agent", "f3"), on_alive)
         assert reached.wait(120), swarm.logs()
+        t_kill = time.monotonic()
         swarm.procs["agent-f3"].kill()  # SIGKILL: no goodbye, the socket just closes
+        assert gone.wait(5), "f3's death never seen through liveliness"
+        detection = time.monotonic() - t_kill
+        print(f"SIGKILL of agent f3 seen through liveliness after {detection * 1e3:.1f} ms")
+        assert detection < 0.5
+        watch.undeclare()
         sub.undeclare()
     swarm.procs["agent-f3"].wait(10)
     del swarm.procs["agent-f3"]  # its exit code is -9 by design
