@@ -316,14 +316,7 @@ def run_bridge(sc: Scenario, session: zenoh.Session, links: dict, robots: list[R
                 if kill_requested():
                     kill_all(t)
                     break
-                fresh = np.zeros(len(flying), dtype=bool)
-                for uav, sp in inbox.for_tick(None).items():
-                    if uav in index:
-                        j = index[uav]
-                        fresh[j] = sp.seq != last_seq[j]
-                        last_seq[j] = sp.seq
-                        planned[j] = sp.pos
-                        yaw[j] = sp.yaw
+                fresh = inbox.take(None, index, planned, yaw, last_seq)
                 meas = np.array([measured.pos.get(i, tuple(start[index[i]])) for i in flying])
                 end = t >= sc.duration_s
                 state, sp_pos, changes = guard(

@@ -64,3 +64,19 @@ class SetpointInbox:
                     out[uav] = sp
                     break
         return out
+
+    def take(self, k: int | None, index: dict[str, int], planned: np.ndarray,
+             yaw: np.ndarray, last_seq: list[int]) -> np.ndarray:
+        """Copy each vehicle's answer to tick ``k`` (``for_tick``) into ``planned`` and
+        ``yaw`` rows ``index[uav]``; return which rows are fresh (a sequence number not seen
+        before, tracked in ``last_seq``): what the safety layer's lease counts."""
+        fresh = np.zeros(len(planned), dtype=bool)
+        for uav, sp in self.for_tick(k).items():
+            j = index.get(uav)
+            if j is None:
+                continue  # a vehicle this process does not fly
+            fresh[j] = sp.seq != last_seq[j]
+            last_seq[j] = sp.seq
+            planned[j] = sp.pos
+            yaw[j] = sp.yaw
+        return fresh

@@ -187,13 +187,8 @@ def run_plant(sc: Scenario, session: zenoh.Session, ident: str, *, wait_monitor:
             publish_status("running", k * period)
         if lockstep and delay == 0:
             await_answers(k)
-        fresh = np.zeros(len(ids), dtype=bool)
-        for uav, sp in inbox.for_tick(k - delay if lockstep else None).items():
-            j = index[uav]
-            fresh[j] = sp.seq != last_seq[j]
-            last_seq[j] = sp.seq
-            planned[j] = sp.pos  # already clamped onto FR by the inbox
-            sp_yaw[j] = sp.yaw
+        # The planners' answers, already clamped onto FR by the inbox.
+        fresh = inbox.take(k - delay if lockstep else None, index, planned, sp_yaw, last_seq)
         # The safety layer: margin, speed limit, setpoint lease, emergency stop.
         safety_state, sp_pos, changes = guard(
             safety_state, t=k * period, dt=period, wanted=planned, fresh=fresh,

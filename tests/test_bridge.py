@@ -42,14 +42,20 @@ def decode_setpoints(fake):
             if p[:1] == b"\x07"]
 
 
-def test_formation_end_to_end_on_fake_crazyflies(swarm, tmp_path):
-    sc = load_scenario(resolve_scenario("formation"))
+def fleet_of_fakes(sc):
+    """A started fake Crazyflie per vehicle, on the ground below its initial position."""
     fakes, robots = {}, []
     for v in sc.vehicles:
         port = udp_port()
         start = (v.initial[0], v.initial[1], 0.0)
         fakes[v.id] = FakeCrazyflie(port, start).__enter__()
         robots.append((v.id, port, start))
+    return fakes, robots
+
+
+def test_formation_end_to_end_on_fake_crazyflies(swarm, tmp_path):
+    sc = load_scenario(resolve_scenario("formation"))
+    fakes, robots = fleet_of_fakes(sc)
     robots.append(("spare", udp_port(), (0, 0, 0)))  # not in the scenario: an error
     try:
         write_yaml(tmp_path / "bad.yaml", robots)
@@ -100,12 +106,7 @@ def test_formation_end_to_end_on_fake_crazyflies(swarm, tmp_path):
 
 def test_emergency_stop_with_kill_cuts_the_motors(swarm, tmp_path):
     sc = load_scenario(resolve_scenario("formation"))
-    fakes, robots = {}, []
-    for v in sc.vehicles:
-        port = udp_port()
-        start = (v.initial[0], v.initial[1], 0.0)
-        fakes[v.id] = FakeCrazyflie(port, start).__enter__()
-        robots.append((v.id, port, start))
+    fakes, robots = fleet_of_fakes(sc)
     try:
         write_yaml(tmp_path / "cf.yaml", robots)
         swarm.router()
