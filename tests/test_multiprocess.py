@@ -236,3 +236,15 @@ def test_emergency_stop_lands_every_vehicle_of_the_plant(swarm, tmp_path):
         assert modes == ["land", "landed"], (v, s["safety_events"])
     assert all("emergency" in e["reason"] for e in s["safety_events"] if e["mode"] == "land")
     assert max(p["pos"][2] for p in s["final_positions"]) < 0.02
+
+
+def test_idealised_lockstep_without_setpoint_delay_converges(swarm, tmp_path):
+    """timing.setpoint_delay_ticks = 0: the plant waits for every answer before it flies."""
+    scenario = tmp_path / "no_delay.toml"
+    scenario.write_text((ROOT / "deploy/scenarios/formation.toml").read_text()
+                        + "\n[timing]\nsetpoint_delay_ticks = 0\n")
+    out = tmp_path / "out"
+    swarm.formation(out, "--duration", "16", scenario=str(scenario))
+    s = finish(swarm, out)
+    assert s["samples"] == 3201
+    assert s["final_error_m"] < 0.01
