@@ -36,6 +36,7 @@ log = logging.getLogger("agent")
 STATUS_EVERY_STEPS = 400
 OWN_POSE_QUEUE = 1024
 PLANT_GONE_S = 10.0
+DUPLICATE_CHECK_S = 2.0
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -88,6 +89,14 @@ def plan(v: Vehicle, planner: Planner, box: Box, own: wire.Pose,
 
 def run_agent(sc: Scenario, session: zenoh.Session, me: str) -> int:
     swarm = sc.name
+    # One agent per UAV: a second one would fight the first for the vehicle. Asked before
+    # anything else is declared (seen here: a get issued after this session's liveliness
+    # subscribers with history missed a token that was up).
+    alive_key = wire.key_alive(swarm, "agent", me)
+    if list(session.liveliness().get(alive_key, timeout=DUPLICATE_CHECK_S)):
+        log.error("an agent for %s is already running in swarm %s (its liveliness token is "
+                  "up): not starting a second one", me, swarm)
+        return 2
     rejects = wire.Rejects(log)
     vehicle, box = sc.vehicle(me), sc.box
     # A master follows its trajectory and needs no neighbour's pose: subscribe to none.
@@ -116,7 +125,7 @@ def run_agent(sc: Scenario, session: zenoh.Session, me: str) -> int:
                                        priority=zenoh.Priority.DATA_HIGH)
     status_pub = session.declare_publisher(wire.key_status(swarm, "agent", me))
     # The token last: once others see it, this agent's subscriptions are already declared.
-    held.append(session.liveliness().declare_token(wire.key_alive(swarm, "agent", me)))
+    held.append(session.liveliness().declare_token(alive_key))
     log.info("%s (%s) up; neighbours %s", me, vehicle.role, nbrs)
 
     def close_on_done() -> None:

@@ -248,3 +248,18 @@ def test_idealised_lockstep_without_setpoint_delay_converges(swarm, tmp_path):
     s = finish(swarm, out)
     assert s["samples"] == 3201
     assert s["final_error_m"] < 0.01
+
+
+def test_a_second_agent_for_the_same_uav_refuses_to_start(swarm, tmp_path):
+    swarm.router()
+    first = swarm.spawn("agent-f1", "agent", "--scenario", "formation", "--id", "f1")
+    with client_session(swarm.endpoint) as session:
+        up = threading.Event()
+        watch = session.liveliness().declare_subscriber(
+            wire.key_alive("formation", "agent", "f1"), lambda s: up.set(), history=True)
+        assert up.wait(60), swarm.logs()
+        watch.undeclare()
+    second = swarm.spawn("agent-f1-again", "agent", "--scenario", "formation", "--id", "f1")
+    assert second.wait(60) == 2
+    assert "already running" in (tmp_path / "agent-f1-again.log").read_text()
+    assert first.poll() is None  # the first one flies on
