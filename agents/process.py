@@ -76,12 +76,12 @@ class PoseInbox:
 
 
 def plan(v: Vehicle, planner: Planner, box: Box, own: wire.Pose,
-         nbr_poses: list[wire.Pose]) -> np.ndarray:
+         nbr_poses: list[wire.Pose], waypoints: np.ndarray | None) -> np.ndarray:
     """Setpoint of vehicle ``v`` from the newest poses: Algorithm 1, or the master's w_j(t)."""
     if v.role == "master":
-        if not v.trajectory:
+        if waypoints is None:
             return np.array(v.initial)
-        return trajectory_point(np.array(v.trajectory), own.t, smooth=v.interp == "smooth")
+        return trajectory_point(waypoints, own.t, smooth=v.interp == "smooth")
     y_nbr = np.array([p.pos for p in nbr_poses])
     return ppgd_step(np.array(own.pos), y_nbr, mu=planner.mu, nu=planner.nu, lo=box.lo,
                      hi=box.hi)
@@ -99,6 +99,8 @@ def run_agent(sc: Scenario, session: zenoh.Session, me: str) -> int:
         return 2
     rejects = wire.Rejects(log)
     vehicle, box = sc.vehicle(me), sc.box
+    # A master's keyframes as an array once, not every 5 ms.
+    waypoints = np.array(vehicle.trajectory) if vehicle.trajectory else None
     # A master follows its trajectory and needs no neighbour's pose: subscribe to none.
     nbrs = sc.neighbours(me) if vehicle.role == "follower" else []
     inbox = PoseInbox(rejects)
@@ -198,7 +200,7 @@ def run_agent(sc: Scenario, session: zenoh.Session, me: str) -> int:
                 log.warning("neighbour(s) %s lost (liveliness); planning on their last "
                             "poses", sorted(lost))
             alive_before = alive_now
-            target = plan(vehicle, sc.planner, box, own, [poses[j] for j in nbrs])
+            target = plan(vehicle, sc.planner, box, own, [poses[j] for j in nbrs], waypoints)
             sp_pub.put(wire.encode(wire.Setpoint(sender=me, seq=seq, t=own.t, tick=own.tick,
                                                  pos=tuple(target.tolist()),
                                                  yaw=vehicle.yaw)))

@@ -44,11 +44,15 @@ def add_zenoh_arguments(parser: argparse.ArgumentParser, *, router: bool = False
                         f"deaths)")
 
 
-def _base_config(args: argparse.Namespace) -> zenoh.Config:
-    if args.zenoh_config:
-        conf = zenoh.Config.from_file(args.zenoh_config)
-    else:
-        conf = zenoh.Config()
+def _config(args: argparse.Namespace, mode: str, section: str,
+            endpoints: list[str] | None) -> zenoh.Config:
+    """The file's config (if any) with feswarm's settings over it: mode, endpoints of
+    ``section`` ("connect" or "listen"), multicast scouting, lease and keep-alive."""
+    conf = zenoh.Config.from_file(args.zenoh_config) if args.zenoh_config else zenoh.Config()
+    conf.insert_json5("mode", json.dumps(mode))
+    endpoints = endpoints or ([] if args.zenoh_config else [DEFAULT_ENDPOINT])
+    if endpoints:
+        conf.insert_json5(f"{section}/endpoints", json.dumps(endpoints))
     conf.insert_json5("scouting/multicast/enabled", json.dumps(bool(args.multicast_scouting)))
     # The lease that counts is the one the dying process announced: set it everywhere.
     conf.insert_json5("transport/link/tx/lease", json.dumps(getattr(args, "lease_ms", LEASE_MS)))
@@ -58,11 +62,7 @@ def _base_config(args: argparse.Namespace) -> zenoh.Config:
 
 def client_config(args: argparse.Namespace) -> zenoh.Config:
     """Config of a process that attaches to the swarm's router."""
-    conf = _base_config(args)
-    endpoints = args.connect or ([] if args.zenoh_config else [DEFAULT_ENDPOINT])
-    conf.insert_json5("mode", json.dumps("client"))
-    if endpoints:
-        conf.insert_json5("connect/endpoints", json.dumps(endpoints))
+    conf = _config(args, "client", "connect", args.connect)
     # Wait for a router that is not up yet instead of failing at once, so processes can be
     # started in any order, by hand or by compose.
     conf.insert_json5("connect/timeout_ms", json.dumps(-1))
@@ -71,9 +71,4 @@ def client_config(args: argparse.Namespace) -> zenoh.Config:
 
 def router_config(args: argparse.Namespace) -> zenoh.Config:
     """Config of the swarm's router."""
-    conf = _base_config(args)
-    endpoints = args.listen or ([] if args.zenoh_config else [DEFAULT_ENDPOINT])
-    conf.insert_json5("mode", json.dumps("router"))
-    if endpoints:
-        conf.insert_json5("listen/endpoints", json.dumps(endpoints))
-    return conf
+    return _config(args, "router", "listen", args.listen)
