@@ -20,6 +20,7 @@ import time
 import numpy as np
 import zenoh
 
+from agents.coverage_planner import CoveragePlanner
 from agents.formation import ppgd_step
 from agents.trajectory import trajectory_point
 from feswarm import wire
@@ -87,6 +88,55 @@ def plan(v: Vehicle, planner: Planner, box: Box, own: wire.Pose,
                      hi=box.hi)
 
 
+class FormationPlanner:
+    """Formation (Sec. 4.1): the graph's neighbours, subscribed to by id."""
+
+    def __init__(self, sc: Scenario, session: zenoh.Session, me: str, inbox: PoseInbox,
+                 alive: Members, counters: dict[str, int], held: list) -> None:
+        self.sc, self.inbox, self.alive, self.counters = sc, inbox, alive, counters
+        self.vehicle = sc.vehicle(me)
+        # A master's keyframes as an array once, not every 5 ms.
+        self.waypoints = (np.array(self.vehicle.trajectory) if self.vehicle.trajectory
+                          else None)
+        # A master follows its trajectory and needs no neighbour's pose: subscribe to none.
+        self.nbrs = sc.neighbours(me) if self.vehicle.role == "follower" else []
+        for j in self.nbrs:
+            held.append(session.declare_subscriber(wire.key_pose(sc.name, j),
+                                                   inbox.on_neighbour_pose))
+        self.alive_before: set[str] = set()
+        counters["neighbour_losses"] = 0
+        log.info("%s (%s) neighbours %s", me, self.vehicle.role, self.nbrs)
+
+    def step(self, own: wire.Pose, lockstep: bool) -> np.ndarray | None:
+        nbrs, inbox = self.nbrs, self.inbox
+        if lockstep and nbrs:
+            # The plant publishes a tick's poses in one burst: the neighbours' are due.
+            tick = own.tick
+            if not inbox.latest.wait_for(
+                    lambda lat: inbox.done.is_set() or all(
+                        j in lat and lat[j].tick >= tick for j in nbrs),
+                    self.sc.timing.step_timeout_s):
+                self.counters["waits_timed_out"] += 1
+        poses = inbox.latest.snapshot()
+        if any(j not in poses for j in nbrs):
+            return None  # no measurement of a neighbour yet: nothing to plan from
+        alive_now = self.alive.current() & set(nbrs)
+        if lost := self.alive_before - alive_now:
+            self.counters["neighbour_losses"] += len(lost)
+            log.warning("neighbour(s) %s lost (liveliness); planning on their last "
+                        "poses", sorted(lost))
+        self.alive_before = alive_now
+        self.counters["neighbours_alive"] = len(alive_now)
+        return plan(self.vehicle, self.sc.planner, self.sc.box, own,
+                    [poses[j] for j in nbrs], self.waypoints)
+
+    def counters_now(self) -> dict[str, int]:
+        return {}
+
+    def close(self) -> None:
+        pass
+
+
 def run_agent(sc: Scenario, session: zenoh.Session, me: str) -> int:
     swarm = sc.name
     # One agent per UAV: a second one would fight the first for the vehicle. Asked before
@@ -98,11 +148,7 @@ def run_agent(sc: Scenario, session: zenoh.Session, me: str) -> int:
                   "up): not starting a second one", me, swarm)
         return 2
     rejects = wire.Rejects(log)
-    vehicle, box = sc.vehicle(me), sc.box
-    # A master's keyframes as an array once, not every 5 ms.
-    waypoints = np.array(vehicle.trajectory) if vehicle.trajectory else None
-    # A master follows its trajectory and needs no neighbour's pose: subscribe to none.
-    nbrs = sc.neighbours(me) if vehicle.role == "follower" else []
+    vehicle = sc.vehicle(me)
     inbox = PoseInbox(rejects)
     neighbours = Members()
     # Zenoh undeclares a subscriber or token when its handle is dropped: hold them.
@@ -112,9 +158,6 @@ def run_agent(sc: Scenario, session: zenoh.Session, me: str) -> int:
     own_sub = session.declare_subscriber(wire.key_pose(swarm, me),
                                          zenoh.handlers.FifoChannel(OWN_POSE_QUEUE))
     own_poses = own_sub.handler
-    for j in nbrs:
-        held.append(session.declare_subscriber(wire.key_pose(swarm, j),
-                                               inbox.on_neighbour_pose))
     held.append(session.declare_subscriber(wire.key_run(swarm), inbox.on_run))
     plants = Members()  # whoever publishes the poses: a plant or a bridge
     for role in ("plant", "bridge"):
@@ -122,13 +165,22 @@ def run_agent(sc: Scenario, session: zenoh.Session, me: str) -> int:
                                                             plants.on_sample, history=True))
     held.append(session.liveliness().declare_subscriber(wire.key_alive(swarm, "agent"),
                                                         neighbours.on_sample, history=True))
+    counters = {"steps": 0, "waits_timed_out": 0}
+    if sc.kind == "coverage":
+        planner = CoveragePlanner(sc, session, me, rejects, neighbours, counters, held)
+        if not planner.wait_for_density(sc.timing.startup_timeout_s):
+            log.error("no demand density on %s after %.0f s: is the density driver running?",
+                      wire.key_density(swarm), sc.timing.startup_timeout_s)
+            return 3
+    else:
+        planner = FormationPlanner(sc, session, me, inbox, neighbours, counters, held)
     sp_pub = session.declare_publisher(wire.key_setpoint(swarm, me),
                                        congestion_control=zenoh.CongestionControl.BLOCK,
                                        priority=zenoh.Priority.DATA_HIGH)
     status_pub = session.declare_publisher(wire.key_status(swarm, "agent", me))
     # The token last: once others see it, this agent's subscriptions are already declared.
     held.append(session.liveliness().declare_token(alive_key))
-    log.info("%s (%s) up; neighbours %s", me, vehicle.role, nbrs)
+    log.info("%s up (%s)", me, sc.kind)
 
     def close_on_done() -> None:
         # Undeclaring closes the channel, which ends a blocking recv() with ZError: how the
@@ -147,16 +199,14 @@ def run_agent(sc: Scenario, session: zenoh.Session, me: str) -> int:
 
     threading.Thread(target=close_on_done, daemon=True, name="close-on-done").start()
 
-    counters = {"steps": 0, "waits_timed_out": 0, "neighbour_losses": 0}
     status_seq = 0
 
     def publish_status(state: str, t: float) -> None:
         nonlocal status_seq
-        alive = neighbours.current()
         status_pub.put(wire.encode(wire.Status(
             sender=me, seq=status_seq, t=t, role="agent", state=state, rejected=rejects.total,
-            counters={**counters, "neighbours_alive": len(alive & set(nbrs)),
-                      "cpu_ms": cpu_ms(), **rejects.by_kind})))
+            counters={**counters, **planner.counters_now(), "cpu_ms": cpu_ms(),
+                      **rejects.by_kind})))
         status_seq += 1
 
     def next_own_pose(prev: wire.Pose | None) -> wire.Pose | None:
@@ -176,31 +226,15 @@ def run_agent(sc: Scenario, session: zenoh.Session, me: str) -> int:
     # Sequence numbers from the wall clock: a restarted agent continues above its previous
     # life's, so the plant does not reject it as stale.
     seq = time.time_ns() // 1000
-    alive_before: set[str] = set()
     publish_status("starting", 0.0)
     try:
         while not inbox.done.is_set():
             own = next_own_pose(own)
             if own is None or (lockstep and own.tick <= last_tick):
                 continue
-            if lockstep and nbrs:
-                # The plant publishes a tick's poses in one burst: the neighbours' are due.
-                tick = own.tick
-                if not inbox.latest.wait_for(
-                        lambda lat: inbox.done.is_set() or all(
-                            j in lat and lat[j].tick >= tick for j in nbrs),
-                        sc.timing.step_timeout_s):
-                    counters["waits_timed_out"] += 1
-            poses = inbox.latest.snapshot()
-            if any(j not in poses for j in nbrs):
-                continue  # no measurement of a neighbour yet: nothing to plan from
-            alive_now = neighbours.current() & set(nbrs)
-            if lost := alive_before - alive_now:
-                counters["neighbour_losses"] += len(lost)
-                log.warning("neighbour(s) %s lost (liveliness); planning on their last "
-                            "poses", sorted(lost))
-            alive_before = alive_now
-            target = plan(vehicle, sc.planner, box, own, [poses[j] for j in nbrs], waypoints)
+            target = planner.step(own, lockstep)
+            if target is None:
+                continue
             sp_pub.put(wire.encode(wire.Setpoint(sender=me, seq=seq, t=own.t, tick=own.tick,
                                                  pos=tuple(target.tolist()),
                                                  yaw=vehicle.yaw)))
@@ -213,6 +247,7 @@ def run_agent(sc: Scenario, session: zenoh.Session, me: str) -> int:
         pass  # the own-pose channel was closed: the run is over
     finally:
         inbox.done.set()  # releases the closer thread on every exit path
+        planner.close()
     t = own.t if own is not None else 0.0
     publish_status("done", t)
     log.info("%s done after %d steps; %d rejected messages", me, counters["steps"],

@@ -26,6 +26,7 @@ COMMANDS = {
     "plant": ("plant.process", "the simulated plant: nonlinear quadcopters + local control"),
     "agent": ("agents.process", "the agent process of one UAV"),
     "bridge": ("bridge.process", "real Crazyflies (cflib) in place of the simulated plant"),
+    "density": ("feswarm.demand_driver", "the density driver: the coverage demand rho(q, t)"),
     "monitor": ("feswarm.monitor", "records the run and writes its results"),
     "estop": ("feswarm.estop", "emergency stop: every vehicle of the swarm lands"),
 }

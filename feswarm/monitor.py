@@ -19,6 +19,8 @@ import numpy as np
 import zenoh
 
 from feswarm import wire
+from feswarm.coverage_eval import coverage_series, coverage_summary
+from feswarm.coverage_plots import plot_cells, plot_cost
 from feswarm.evaluation import formation_summary, tracking_errors
 from feswarm.inbox import Latest, Members
 from feswarm.plots import plot_tracking_error, plot_trajectories
@@ -113,21 +115,18 @@ def assemble(sc: Scenario, samples: list) -> tuple[np.ndarray, np.ndarray, np.nd
     return np.array(full, dtype=int), np.array([times[k] for k in full]), y
 
 
-def write_results(sc: Scenario, out: Path, ticks, t, y, statuses: dict, own_rejects: int,
-                  wall_s: float, safety_events: list[dict]) -> dict:
-    out.mkdir(parents=True, exist_ok=True)
-    nums, err = formation_summary(sc, t, y)
-    _, h = tracking_errors(sc, y)
+def common_summary(sc: Scenario, t, y, statuses: dict, own_rejects: int, wall_s: float,
+                   safety_events: list[dict]) -> dict:
+    """What every kind of run reports, before and after its own measure."""
     rejected = own_rejects + sum(s.rejected for s in statuses.values())
-    summary = {
+    return {
         "scenario": sc.name,
+        "kind": sc.kind,
         "controller": sc.controller_label,
         "clock": sc.clock,
         "duration_s": sc.duration_s,
         "t_max_s": sc.t_max_s,
-        "followers": sc.followers,
         "evaluated": True,
-        **nums,
         "samples": int(len(t)),
         "rejected_messages": int(rejected),
         "region": {"lo": list(sc.region.lo), "hi": list(sc.region.hi)},
@@ -145,6 +144,18 @@ def write_results(sc: Scenario, out: Path, ticks, t, y, statuses: dict, own_reje
         "processes": {name: {"state": s.state, "rejected": s.rejected, **s.counters}
                       for name, s in sorted(statuses.items())},
     }
+
+
+def write_results(sc: Scenario, out: Path, ticks, t, y, statuses: dict, own_rejects: int,
+                  wall_s: float, safety_events: list[dict]) -> dict:
+    out.mkdir(parents=True, exist_ok=True)
+    if sc.kind == "coverage":
+        return write_coverage_results(sc, out, ticks, t, y, statuses, own_rejects, wall_s,
+                                      safety_events)
+    nums, err = formation_summary(sc, t, y)
+    _, h = tracking_errors(sc, y)
+    summary = common_summary(sc, t, y, statuses, own_rejects, wall_s, safety_events)
+    summary.update(followers=sc.followers, **nums)
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     with open(out / "timeseries.csv", "w", newline="") as fh:
         w = csv.writer(fh)
@@ -159,6 +170,54 @@ def write_results(sc: Scenario, out: Path, ticks, t, y, statuses: dict, own_reje
                        + [f"{e:.6f}" for e in err[n]])
     plot_trajectories(sc, y, h[-1], out / "trajectories.png")
     plot_tracking_error(sc, t, err, out / "tracking_error.png")
+    return summary
+
+
+def inbound_pose_rates(sc: Scenario, statuses: dict) -> dict[str, float]:
+    """Neighbours' poses each agent received per second of the run (its final status)."""
+    out = {}
+    for v in sc.vehicles:
+        st = statuses.get(f"agent/{v.id}")
+        if st is not None and st.t > 0 and "inbound_poses" in st.counters:
+            out[v.id] = st.counters["inbound_poses"] / st.t
+    return out
+
+
+def write_coverage_results(sc: Scenario, out: Path, ticks, t, y, statuses: dict,
+                           own_rejects: int, wall_s: float, safety_events: list[dict]) -> dict:
+    series = coverage_series(sc, t, y)
+    summary = common_summary(sc, t, y, statuses, own_rejects, wall_s, safety_events)
+    summary.update(coverage_summary(sc, series))
+    rates = inbound_pose_rates(sc, statuses)
+    pose_hz = 1.0 / sc.planner.tau_s if sc.clock == "lockstep" else sc.plant.pose_rate_hz
+    summary.update(
+        inbound_pose_msgs_per_agent_per_s=(float(np.mean(list(rates.values())))
+                                           if rates else None),
+        inbound_pose_msgs_per_s_by_agent=rates,
+        all_to_all_pose_msgs_per_agent_per_s=(len(sc.ids) - 1) * pose_hz)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    d = sc.coverage.dims
+    idx = series["index"]
+    with open(out / "timeseries.csv", "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["tick", "t_s"]
+                   + [f"{v}_{a}_m" for v in sc.ids for a in "xyz"]
+                   + [f"{v}_truth_{a}_m" for v in sc.ids for a in "xyz"[:d]]
+                   + [f"{v}_error_m" for v in sc.ids]
+                   + [f"{v}_centroid_gap_m" for v in sc.ids] + ["cost"])
+        for n, k in enumerate(idx):
+            w.writerow([int(ticks[k]), f"{t[k]:.6f}"]
+                       + [f"{c:.6f}" for c in y[k].ravel()]
+                       + [f"{c:.6f}" for c in series["truth"][n].ravel()]
+                       + [f"{e:.6f}" for e in series["error"][n]]
+                       + [f"{e:.6f}" for e in series["gap"][n]]
+                       + [f"{series['cost'][n]:.8g}"])
+    plot_tracking_error(sc, series["t"], series["error"], out / "tracking_error.png",
+                        truth="ten Lloyd updates of the outputs", stop="demand stops")
+    plot_cost(sc, series["t"], series["cost"], out / "cost.png")
+    picks = sorted({0, int(np.searchsorted(t, sc.t_max_s / 2)),
+                    int(np.searchsorted(t, sc.t_max_s)), len(t) - 1} & set(range(len(t))))
+    plot_cells(sc, t, y, picks, out / "cells.png")
     return summary
 
 
@@ -227,7 +286,7 @@ def run_monitor(sc: Scenario, session: zenoh.Session, ident: str, out: Path) -> 
         # A bridge flying part of the swarm (a first flight with one Crazyflie): there is no
         # optimum to measure against, but the record and the safety events still count.
         missing = sorted(set(sc.ids) - seen)
-        log.warning("no pose of %s: the formation is not evaluated", missing)
+        log.warning("no pose of %s: the %s is not evaluated", missing, sc.kind)
         write_unevaluated(sc, out, rec, missing, rejects.total)
         return 1 if aborted else 0
     ticks, t, y = assemble(sc, rec.samples)

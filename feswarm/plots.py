@@ -40,20 +40,23 @@ def plot_trajectories(sc: Scenario, y: NDArray, h_final: NDArray, path: Path) ->
     plt.close(fig)
 
 
-def plot_tracking_error(sc: Scenario, t: NDArray, err: NDArray, path: Path) -> None:
-    """||y_i - h(u_bar_i, w)|| per follower over time, linear and log scale, t_max marked."""
+def plot_tracking_error(sc: Scenario, t: NDArray, err: NDArray, path: Path, *,
+                        truth: str = "the optimal formation (4.6)",
+                        stop: str = "masters stop") -> None:
+    """||y_i - h(u_bar_i, w)|| per follower over time, linear and log scale, t_max marked
+    (Fig. 5.4a; Fig. 5.5 for coverage)."""
     fig, axes = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
     for ax, log in zip(axes, (False, True)):
         for n, f in enumerate(sc.followers):
             ax.plot(t, np.maximum(err[:, n], 1e-6) if log else err[:, n], lw=1.2, label=f)
-        ax.axvline(sc.t_max_s, color="k", ls="--", lw=1, label="$t_{max}$ (masters stop)")
+        ax.axvline(sc.t_max_s, color="k", ls="--", lw=1, label=f"$t_{{max}}$ ({stop})")
         ax.axhline(0.01, color="r", ls=":", lw=1, label="1 cm")
         ax.set_ylabel("tracking error [m]")
         if log:
             ax.set_yscale("log")
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8)
-    axes[0].set_title(f"{sc.name}: tracking error to the optimal formation (4.6), "
+    axes[0].set_title(f"{sc.name}: tracking error to {truth}, "
                       f"{sc.controller_label.upper()}")
     axes[1].set_xlabel("t [s]")
     fig.tight_layout()

@@ -26,12 +26,14 @@ def add_scenario_arguments(parser: argparse.ArgumentParser, *, positional: bool 
                    help="measurement noise standard deviation [m]")
     g.add_argument("--clock", choices=["lockstep", "realtime"])
     g.add_argument("--duration", type=float, metavar="S", help="scenario duration [s]")
+    g.add_argument("--dims", type=int, choices=[2, 3],
+                   help="coverage: cells in the plane z = altitude (2) or in the region (3)")
 
 
 def override_flags(args: argparse.Namespace) -> list[str]:
     """The override flags of ``args``, to pass on to child processes."""
     out: list[str] = []
-    for flag in ("controller", "noise", "clock", "duration"):
+    for flag in ("controller", "noise", "clock", "duration", "dims"):
         value = getattr(args, flag, None)
         if value is not None:
             out += [f"--{flag}", str(value)]
@@ -41,7 +43,7 @@ def override_flags(args: argparse.Namespace) -> list[str]:
 def scenario_from_args(args: argparse.Namespace) -> Scenario:
     sc = load_scenario(resolve_scenario(args.scenario))
     return with_overrides(sc, controller=args.controller, noise=args.noise, clock=args.clock,
-                          duration=args.duration)
+                          duration=args.duration, dims=getattr(args, "dims", None))
 
 
 def setup_logging(name: str, verbose: bool = False) -> logging.Logger:

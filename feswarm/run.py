@@ -92,7 +92,39 @@ def child_command(kind: str, scenario: Path, endpoint: str, args: argparse.Names
             "--connect", endpoint, *override_flags(args), *extra]
 
 
+def format_coverage_table(summary: dict, out: Path, wall: float) -> str:
+    rows = [f"{summary['scenario']} · coverage {summary['dims']}D · "
+            f"{summary['controller'].upper()} · {summary['clock']} · "
+            f"{summary['duration_s']:.1f} s simulated in {wall:.1f} s wall",
+            "",
+            f"{'agent':<10}{'final error [mm]':>18}{'settle time [s]':>17}"
+            f"{'centroid gap [mm]':>19}{'inbound poses/s':>17}"]
+    rates = summary["inbound_pose_msgs_per_s_by_agent"]
+    for a, d in summary["per_agent"].items():
+        settle = "not settled" if d["settle_time_s"] is None else f"{d['settle_time_s']:.2f}"
+        rate = f"{rates[a]:.0f}" if a in rates else "-"
+        rows.append(f"{a:<10}{d['final_error_m'] * 1e3:>18.3f}{settle:>17}"
+                    f"{d['final_centroid_gap_m'] * 1e3:>19.3f}{rate:>17}")
+    settled = ("did not settle within 1 cm" if summary["settle_time_s"] is None else
+               f"within 1 cm {summary['settle_time_s']:.2f} s after the demand stopped "
+               f"(t_max = {summary['t_max_s']} s)")
+    mean_rate = summary["inbound_pose_msgs_per_agent_per_s"]
+    rows += ["",
+             f"all agents: final error {summary['final_error_m'] * 1e3:.3f} mm; {settled}",
+             f"centroid gap {summary['centroid_gap_m'] * 1e3:.3f} mm, final cost H "
+             f"{summary['final_cost']:.6g}",
+             "inbound neighbour poses per agent: "
+             + (f"{mean_rate:.0f}/s" if mean_rate is not None else "-")
+             + f" (all-to-all would be {summary['all_to_all_pose_msgs_per_agent_per_s']:.0f}/s)",
+             f"samples {summary['samples']}, rejected messages {summary['rejected_messages']}",
+             f"results: {out}/ (summary.json, timeseries.csv, tracking_error.png, cost.png, "
+             f"cells.png, logs/)"]
+    return "\n".join(rows)
+
+
 def format_table(summary: dict, out: Path, wall: float) -> str:
+    if summary.get("kind") == "coverage":
+        return format_coverage_table(summary, out, wall)
     rows = [f"{summary['scenario']} · {summary['controller'].upper()} · {summary['clock']} · "
             f"{summary['duration_s']:.1f} s simulated in {wall:.1f} s wall "
             f"(noise {summary['noise_std_m'] * 1e3:.1f} mm)",
@@ -133,8 +165,10 @@ def main(args: argparse.Namespace) -> int:
                                              multicast_scouting=False, lease_ms=LEASE_MS))
     progress = Progress(sc, enabled=not args.no_progress)
     children: dict[str, subprocess.Popen] = {}
-    print(f"feswarm run {sc.name}: {len(sc.masters)} masters, {len(sc.followers)} followers, "
-          f"{sc.controller_label.upper()}, {sc.clock} clock, router at {endpoint}", flush=True)
+    who = (f"{len(sc.ids)} agents, coverage in {sc.coverage.dims}D" if sc.kind == "coverage"
+           else f"{len(sc.masters)} masters, {len(sc.followers)} followers")
+    print(f"feswarm run {sc.name}: {who}, {sc.controller_label.upper()}, {sc.clock} clock, "
+          f"router at {endpoint}", flush=True)
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     t0 = time.monotonic()
     with zenoh.open(rconf) as session:
@@ -144,6 +178,8 @@ def main(args: argparse.Namespace) -> int:
         try:
             specs = [("monitor", child_command("monitor", scenario, endpoint, args,
                                                "--out", str(out)))]
+            if sc.kind == "coverage":
+                specs.append(("density", child_command("density", scenario, endpoint, args)))
             specs += [(f"agent-{i}", child_command("agent", scenario, endpoint, args, "--id", i))
                       for i in sc.ids]
             specs.append(("plant", child_command("plant", scenario, endpoint, args)))

@@ -100,7 +100,7 @@ Waypoint = tuple[NonNeg, Pos, Pos, Pos]  # (t [s], x, y, z [m])
 
 class Vehicle(Base, kw_only=True):
     id: Ident
-    role: Literal["follower", "master"]
+    role: Literal["follower", "master"] = "follower"  # coverage: every vehicle a follower
     initial: Vec3  # m
     yaw: Annotated[float, msgspec.Meta(ge=-math.pi, le=math.pi)] = 0.0  # rad, held heading
     trajectory: list[Waypoint] = []  # masters only: (t, x, y, z) keyframes
@@ -109,7 +109,50 @@ class Vehicle(Base, kw_only=True):
 
 
 class Graph(Base):
-    edges: list[tuple[Ident, Ident]]
+    edges: list[tuple[Ident, Ident]] = []
+
+
+class Coverage(Base):
+    """Coverage control (Sec. 4.2): where the cells live and how agents sense each other."""
+
+    #: 3: cells over the whole region; 2: cells in the horizontal plane z = altitude_m.
+    dims: Literal[2, 3] = 3
+    altitude_m: Pos = 1.0
+    #: Edge of the spatial tiles in the pose keys (feswarm.space): an agent subscribes to
+    #: the tiles that meet its sensing ball, so its inbound traffic follows its neighbours.
+    tile_m: Annotated[float, msgspec.Meta(ge=0.05, le=100.0)] = 0.5
+    r0_m: Positive = 1.0  # first sensing radius of Algorithm 2
+    #: The ground truth h(u_bar^k): this many centralized Lloyd updates of y^k (Sec. 5.4).
+    truth_lloyd_updates: Annotated[int, msgspec.Meta(ge=1, le=100)] = 10
+    #: The monitor evaluates every this many seconds of the run (and the last sample).
+    eval_period_s: Positive = 0.05
+
+
+Std = Annotated[float, msgspec.Meta(ge=1e-3, le=1e3)]
+
+
+class Keyframe(Base, kw_only=True):
+    """The component at time t: mean, axis standard deviations, and a rotation about z."""
+
+    t: NonNeg  # s
+    mean: Vec3  # m
+    std: tuple[Std, Std, Std]  # m, along the component's axes
+    yaw_deg: Annotated[float, msgspec.Meta(ge=-360.0, le=360.0)] = 0.0
+
+
+class Component(Base, kw_only=True):
+    weight: Positive = 1.0
+    #: Piecewise-linear in time; held before the first keyframe and after the last.
+    keyframes: list[Keyframe]
+
+
+class Demand(Base):
+    """The demand density rho(q, t) (Sec. 5.4): a Gaussian mixture whose means and
+    covariances move through keyframes, plus a uniform background (per m^3, or per m^2 in
+    2D)."""
+
+    components: list[Component] = []
+    uniform: NonNeg = 0.0
 
 
 class Safety(Base):
@@ -135,7 +178,7 @@ class Timing(Base):
 
 class Scenario(Base, kw_only=True):
     name: Ident  # the swarm name: the key-expression partition fes/v1/<name>/...
-    kind: Literal["formation"] = "formation"
+    kind: Literal["formation", "coverage"] = "formation"
     duration_s: Positive
     clock: Literal["lockstep", "realtime"] = "lockstep"
     region: Region
@@ -144,7 +187,9 @@ class Scenario(Base, kw_only=True):
     timing: Timing = Timing()
     safety: Safety = Safety()
     vehicles: list[Vehicle]
-    graph: Graph
+    graph: Graph = Graph()
+    coverage: Coverage = Coverage()
+    density: Demand = Demand()
 
     # -- derived views (cheap, computed on demand) -------------------------------------------
     @property
@@ -190,7 +235,10 @@ class Scenario(Base, kw_only=True):
 
     @property
     def t_max_s(self) -> float:
-        """When the last master stops: the end of the longest master trajectory."""
+        """When the disturbance stops: the last master's last keyframe (formation), or the
+        density's (coverage)."""
+        if self.kind == "coverage":
+            return max((c.keyframes[-1].t for c in self.density.components), default=0.0)
         ends = [v.trajectory[-1][0] for v in self.vehicles if v.role == "master" and v.trajectory]
         return max(ends, default=0.0)
 
@@ -227,6 +275,9 @@ def _check(sc: Scenario, where: str) -> None:
             if not safe.contains(np.array(w[1:])):
                 fail(f"vehicles[{i}].trajectory[{j}]",
                      f"{list(w[1:])} is outside the region minus the safety margin, {safe}")
+    if sc.kind == "coverage":
+        _check_coverage(sc, fail)
+        return
     if len(sc.masters) < 2:
         fail("vehicles", "formation needs at least two masters (Sec. 4.1.1: M >= 2)")
     if not sc.followers:
@@ -244,6 +295,33 @@ def _check(sc: Scenario, where: str) -> None:
     if np.linalg.matrix_rank(l_ii) < len(sc.followers):
         fail("graph.edges", "some follower has no path to a master: L^II is singular, "
              "the optimal formation (4.6) is not unique")
+
+
+def _check_coverage(sc: Scenario, fail) -> None:
+    if sc.masters:
+        fail(f"vehicles[{sc.ids.index(sc.masters[0])}].role",
+             "coverage has no masters: every vehicle is a follower")
+    if sc.graph.edges:
+        fail("graph.edges", "coverage finds its neighbours by sensing, not from a graph")
+    if not sc.density.components and sc.density.uniform == 0.0:
+        fail("density", "no demand: give components, a uniform background, or both")
+    for c, comp in enumerate(sc.density.components):
+        if not comp.keyframes:
+            fail(f"density.components[{c}].keyframes", "at least one keyframe")
+        times = [k.t for k in comp.keyframes]
+        if any(b <= a for a, b in zip(times, times[1:])):
+            fail(f"density.components[{c}].keyframes", "keyframe times must increase strictly")
+    lo, hi = sc.region.lo, sc.region.hi
+    if sc.coverage.dims == 2 and not lo[2] <= sc.coverage.altitude_m <= hi[2]:
+        fail("coverage.altitude_m", f"{sc.coverage.altitude_m} is outside the region's "
+             f"z range [{lo[2]}, {hi[2]}]")
+    d = sc.coverage.dims
+    pts = np.array([v.initial[:d] for v in sc.vehicles])
+    for i in range(len(pts)):
+        for j in range(i):
+            if np.linalg.norm(pts[i] - pts[j]) < 1e-3:
+                fail(f"vehicles[{i}].initial", f"within 1 mm of vehicles[{j}] in the "
+                     f"{d}D coverage space: their Voronoi cells are undefined")
 
 
 def load_scenario(path: str | os.PathLike) -> Scenario:
@@ -284,7 +362,8 @@ def resolve_scenario(name_or_path: str) -> Path:
 
 
 def with_overrides(sc: Scenario, *, controller: str | None = None, noise: float | None = None,
-                   clock: str | None = None, duration: float | None = None) -> Scenario:
+                   clock: str | None = None, duration: float | None = None,
+                   dims: int | None = None) -> Scenario:
     """The scenario with the command-line overrides applied, re-validated through msgspec."""
     raw = msgspec.to_builtins(sc)
     if controller is not None:  # every vehicle, whatever the file says per vehicle
@@ -297,6 +376,11 @@ def with_overrides(sc: Scenario, *, controller: str | None = None, noise: float 
         raw["clock"] = clock
     if duration is not None:
         raw["duration_s"] = duration
+    if dims is not None:
+        if sc.kind != "coverage":
+            raise ScenarioError(f"command-line override: `--dims` applies to coverage "
+                                f"scenarios, and `{sc.name}` is {sc.kind}")
+        raw["coverage"]["dims"] = dims
     try:
         out = msgspec.convert(raw, type=Scenario)
     except msgspec.ValidationError as e:

@@ -80,7 +80,29 @@ class RunState(Msg, frozen=True):
     clock: Literal["lockstep", "realtime"]
 
 
-Role = Literal["plant", "agent", "monitor", "bridge", "launcher"]
+Weight = Annotated[float, msgspec.Meta(gt=0.0, le=1e6)]
+#: A covariance entry [m^2]; positive definiteness is checked after decoding (demand.py).
+CovEntry = Annotated[float, msgspec.Meta(ge=-1e6, le=1e6)]
+
+
+class GaussianComponent(msgspec.Struct, frozen=True, array_like=True):
+    """One term w N(mean, cov) of the demand; ``cov`` as (xx, xy, xz, yy, yz, zz)."""
+
+    weight: Weight
+    mean: Vec3
+    cov: tuple[CovEntry, CovEntry, CovEntry, CovEntry, CovEntry, CovEntry]
+
+
+class Density(Msg, frozen=True):
+    """Density driver -> agents and monitor, on ``key_density``: the demand rho(q, t) at
+    time ``t``. ``version`` grows whenever the parameters change."""
+
+    version: Seq
+    components: Annotated[list[GaussianComponent], msgspec.Meta(max_length=64)]
+    uniform: Annotated[float, msgspec.Meta(ge=0.0, le=1e6)] = 0.0
+
+
+Role = Literal["plant", "agent", "monitor", "bridge", "launcher", "density"]
 
 
 class Status(Msg, frozen=True):
@@ -126,6 +148,16 @@ def key_uav_status(swarm: str, uav: str = "*") -> str:
     return f"{PREFIX}/{swarm}/uav/{uav}/status"
 
 
+def key_space(swarm: str, tile: str = "*/*/*", uav: str = "*") -> str:
+    """Poses again, under the spatial tile ``<ix>/<iy>/<iz>`` the vehicle is in
+    (feswarm.tiles): what coverage agents sense their neighbours through."""
+    return f"{PREFIX}/{swarm}/space/{tile}/{uav}"
+
+
+def key_density(swarm: str) -> str:
+    return f"{PREFIX}/{swarm}/density"
+
+
 def key_estop(swarm: str) -> str:
     return f"{PREFIX}/{swarm}/estop"
 
@@ -154,7 +186,7 @@ encode = _encoder.encode
 
 _DECODERS: dict[type, msgspec.msgpack.Decoder] = {
     cls: msgspec.msgpack.Decoder(cls)
-    for cls in (Pose, Setpoint, RunState, Status, UavStatus, EStop)
+    for cls in (Pose, Setpoint, RunState, Status, UavStatus, EStop, Density)
 }
 
 

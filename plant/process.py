@@ -29,6 +29,7 @@ from feswarm.procargs import (add_scenario_arguments, cpu_ms, scenario_from_args
                               setup_logging, unwind_on_sigterm)
 from feswarm.scenario import Scenario, physics_steps
 from feswarm.setpoints import SetpointInbox
+from feswarm.space import SpacePoses
 from feswarm.session import add_zenoh_arguments, client_config
 from plant.dynamics import hover_state
 from plant.controllers import build_controllers
@@ -80,6 +81,7 @@ def run_plant(sc: Scenario, session: zenoh.Session, ident: str, *, wait_monitor:
     block = dict(congestion_control=zenoh.CongestionControl.BLOCK,
                  priority=zenoh.Priority.DATA_HIGH, express=False)
     pose_pubs = [session.declare_publisher(wire.key_pose(swarm, i), **block) for i in ids]
+    space = SpacePoses(session, sc, **block)  # coverage: the poses again, by tile
     run_pub = session.declare_publisher(wire.key_run(swarm),
                                         congestion_control=zenoh.CongestionControl.BLOCK)
     status_pub = session.declare_publisher(wire.key_status(swarm, "plant", ident))
@@ -127,6 +129,7 @@ def run_plant(sc: Scenario, session: zenoh.Session, ident: str, *, wait_monitor:
             sender=ident, seq=seq["status"], t=t, role="plant", state=state,
             rejected=rejects.total,
             counters={**counters, "setpoints_clamped": inbox.clamped, "cpu_ms": cpu_ms(),
+                      "space_queries": space.queries,
                       **mpc_counters(), **rejects.by_kind})))
         seq["status"] += 1
 
@@ -160,10 +163,13 @@ def run_plant(sc: Scenario, session: zenoh.Session, ident: str, *, wait_monitor:
         if sc.plant.noise_std_m > 0:
             y = y + rng.normal(0.0, sc.plant.noise_std_m, size=y.shape)
         ys, xs = y.tolist(), x.tolist()  # two conversions per tick, not three per vehicle
-        for j, pub in enumerate(pose_pubs):
-            pub.put(wire.encode(wire.Pose(
-                sender=ident, seq=k, t=k * period, tick=k, pos=tuple(ys[j]),
-                vel=tuple(xs[j][3:6]), rpy=tuple(xs[j][6:9]))))
+        payloads = [wire.encode(wire.Pose(sender=ident, seq=k, t=k * period, tick=k,
+                                          pos=tuple(ys[j]), vel=tuple(xs[j][3:6]),
+                                          rpy=tuple(xs[j][6:9])))
+                    for j in range(len(ids))]
+        space.publish(ids, ys, payloads)  # first: see feswarm.space on the ordering
+        for pub, payload in zip(pose_pubs, payloads):
+            pub.put(payload)
         timing["publish"] += time.perf_counter() - tq
 
     def await_answers(k: int) -> None:

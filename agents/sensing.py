@@ -1,0 +1,144 @@
+"""Spatial sensing over Zenoh: "detect the agents within r_i" of Algorithm 2.
+
+An agent subscribes to the spatial tiles (feswarm.tiles) that meet a ball around its
+position, somewhat larger than its current sensing radius, and keeps the last few poses of
+every vehicle those tiles bring. ``sense(r)`` answers from that table when the ball of
+radius r is covered by the subscription; when it is not (the radius doubled, or the agent
+moved), it subscribes to the new tiles and fills them in at once with a query to the
+plant's or bridge's queryable (feswarm.space). Inbound traffic is counted: it follows the
+agent's Voronoi neighbourhood, not the swarm's size.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+
+import numpy as np
+import zenoh
+
+from feswarm import wire
+from feswarm.inbox import Members
+from feswarm.scenario import Scenario
+from feswarm.tiles import Tile, tile_chunks, tiles_meeting_ball
+
+log = logging.getLogger("agent")
+
+KEEP_TICKS = 4  # per vehicle: enough for the plant to run one tick ahead of the planner
+#: The subscription covers this much more than the radius asked for, and shrinks only when
+#: far too large: re-subscribing is rare, not every step.
+GROW = 1.25
+SHRINK_WHEN = 2.5
+QUERY_TIMEOUT_S = 2.0
+#: Realtime: a neighbour's pose older than this against ours is not sensed.
+MAX_AGE_S = 0.1
+
+
+class NeighbourSensing:
+    def __init__(self, session: zenoh.Session, sc: Scenario, me: str, rejects: wire.Rejects,
+                 alive: Members) -> None:
+        self._session = session
+        self._swarm = sc.name
+        self._me = me
+        self._ids = set(sc.ids)
+        self._rejects = rejects
+        self._alive = alive
+        self._lo, self._hi = np.array(sc.region.lo), np.array(sc.region.hi)
+        self._tile = sc.coverage.tile_m
+        self._dims = sc.coverage.dims
+        self._lock = threading.Lock()
+        self._table: dict[str, dict[int, wire.Pose]] = {}
+        self._subs: dict[Tile, zenoh.Subscriber] = {}
+        self._centre = np.zeros(3)
+        self._radius = -1.0  # nothing subscribed yet
+        self.inbound = 0  # neighbours' poses received (subscriptions and query replies)
+        self.queries = 0
+        self.resubscriptions = 0
+
+    # -- callback side ---------------------------------------------------------------------
+    def on_sample(self, sample: zenoh.Sample) -> None:
+        self._store(sample)
+
+    def _store(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        uav = wire.last_chunk(key)
+        if uav == self._me:
+            return  # our own pose, under our own tile: we have it from uav/<me>/pose
+        pose = wire.decode(wire.Pose, sample.payload.to_bytes(), key, self._rejects)
+        if pose is None:
+            return
+        if uav not in self._ids:
+            self._rejects.reject("Pose: unknown uav", key, f"no vehicle `{uav}` here")
+            return
+        with self._lock:
+            self.inbound += 1
+            recent = self._table.setdefault(uav, {})
+            if pose.tick in recent:
+                return  # the same tick again (a query reply for a subscribed tile)
+            recent[pose.tick] = pose
+            if len(recent) > KEEP_TICKS:
+                del recent[min(recent)]
+
+    # -- the planner's side ----------------------------------------------------------------
+    def sense(self, p: np.ndarray, r: float, own: wire.Pose, lockstep: bool) -> np.ndarray:
+        """Positions (m, dims) of the live agents other than us within r of ``p`` (3,) at
+        ``own``'s tick (lockstep) or no older than MAX_AGE_S before it (realtime)."""
+        if self._offset(p) + r > self._radius:
+            self._subscribe(p, GROW * r + self._tile / 2, fill=True)
+        alive = self._alive.current()
+        out = []
+        with self._lock:
+            for uav, recent in self._table.items():
+                if uav not in alive:
+                    continue  # its agent is gone: its vehicle no longer covers (holds, lands)
+                if lockstep:
+                    pose = recent.get(own.tick)
+                else:
+                    pose = recent[max(recent)]
+                    if own.t - pose.t > MAX_AGE_S:
+                        pose = None
+                if pose is not None:
+                    out.append(pose.pos)
+        q = np.array(out, dtype=float).reshape(-1, 3)[:, :self._dims]
+        return q[np.linalg.norm(q - p[:self._dims], axis=1) <= r]
+
+    def settle(self, p: np.ndarray, r_used: float) -> None:
+        """After a step: drop a subscription that has grown far larger than needed."""
+        need = self._offset(p) + r_used
+        if self._radius > SHRINK_WHEN * need + self._tile:
+            self._subscribe(p, GROW * r_used + self._tile / 2, fill=False)
+
+    def _offset(self, p: np.ndarray) -> float:
+        """How far we are from where the subscription was centred (in the coverage space)."""
+        return float(np.linalg.norm((p - self._centre)[:self._dims]))
+
+    def _subscribe(self, p: np.ndarray, radius: float, *, fill: bool) -> None:
+        want = tiles_meeting_ball(p, radius, self._lo, self._hi, self._tile, self._dims)
+        new = want - self._subs.keys()
+        for t in self._subs.keys() - want:
+            self._subs.pop(t).undeclare()
+        for t in new:
+            self._subs[t] = self._session.declare_subscriber(
+                wire.key_space(self._swarm, tile_chunks(t)), self.on_sample)
+        self._centre, self._radius = p.copy(), radius
+        self.resubscriptions += 1
+        if fill and new:
+            self._query(new)
+
+    def _query(self, tiles: set[Tile]) -> None:
+        """The recent poses in ``tiles``, now: one get per tile, all in flight together (a
+        get on everything when there are many)."""
+        keys = ([wire.key_space(self._swarm, tile_chunks(t)) for t in tiles] if len(tiles) <= 8
+                else [f"{wire.PREFIX}/{self._swarm}/space/**"])
+        pending = [self._session.get(k, consolidation=zenoh.ConsolidationMode.NONE,
+                                     timeout=QUERY_TIMEOUT_S) for k in keys]
+        self.queries += len(keys)
+        for replies in pending:
+            for reply in replies:
+                if reply.ok is not None:
+                    self._store(reply.ok)
+
+    def close(self) -> None:
+        for sub in self._subs.values():
+            sub.undeclare()
+        self._subs.clear()

@@ -1,0 +1,111 @@
+"""The thesis' measure for coverage (Sec. 5.4), computed centrally for evaluation only.
+
+The ground truth h(u_bar^k) is ten centralized Lloyd updates of the current outputs y^k
+(every agent moved to the centroid of its full-knowledge Voronoi cell, ten times); the
+tracking error of agent i is ||y_i^k - h_i(u_bar^k)||. Also the coverage cost H(y^k) (4.7)
+and the centroid gap (distance from each agent to the centroid of its true cell). Pure
+functions over arrays.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from feswarm.demand import density_at
+from feswarm.density import GaussianMixture, cell_moments
+from feswarm.evaluation import settle_time
+from feswarm.scenario import Scenario
+from feswarm.voronoi import voronoi_cell
+
+
+def cells(y: NDArray, lo: NDArray, hi: NDArray) -> list[NDArray]:
+    """Every agent's Voronoi cell (vertices) inside [lo, hi], with full knowledge."""
+    return [voronoi_cell(y[i], np.delete(y, i, axis=0), lo, hi) for i in range(len(y))]
+
+
+def centroids_and_cost(y: NDArray, rho: GaussianMixture, lo: NDArray,
+                       hi: NDArray) -> tuple[NDArray, float]:
+    r"""Centroids C_{V_i} (N, d) of the Voronoi cells of ``y`` and the cost (4.7)
+
+    .. math:: H(y) = \sum_i \int_{V_i} \|y_i - q\|^2 \rho(q) dq
+                   = \sum_i (\mathrm{tr} M^{(2)}_i - 2 y_i \cdot M^{(1)}_i + \|y_i\|^2 M^{(0)}_i).
+
+    A cell without demand keeps its generator as centroid (it does not move under Lloyd).
+    """
+    out = np.empty_like(y)
+    cost = 0.0
+    for i, cell in enumerate(cells(y, lo, hi)):
+        m = cell_moments(cell, rho)
+        out[i] = m.centroid if m.mass > 0 else y[i]
+        cost += float(np.trace(m.second) - 2 * y[i] @ m.first + y[i] @ y[i] * m.mass)
+    return out, cost
+
+
+def lloyd_truth(y: NDArray, rho: GaussianMixture, lo: NDArray, hi: NDArray,
+                updates: int) -> NDArray:
+    """h(u_bar^k): ``updates`` centralized Lloyd updates starting from ``y`` (Sec. 5.4)."""
+    z = np.array(y, dtype=float)
+    for _ in range(updates):
+        z, _ = centroids_and_cost(z, rho, lo, hi)
+    return z
+
+
+def coverage_space(sc: Scenario) -> tuple[NDArray, NDArray]:
+    d = sc.coverage.dims
+    return np.array(sc.region.lo)[:d], np.array(sc.region.hi)[:d]
+
+
+def eval_indices(t: NDArray, period: float) -> NDArray:
+    """Samples to evaluate: one per ``period`` seconds of the run, and always the last."""
+    if len(t) == 0:
+        return np.zeros(0, dtype=int)
+    slot = np.floor(t / period + 1e-9).astype(int)
+    first = np.flatnonzero(np.diff(slot, prepend=-1) != 0)
+    return np.union1d(first, [len(t) - 1])
+
+
+def coverage_series(sc: Scenario, t: NDArray, y: NDArray) -> dict[str, NDArray]:
+    """At the evaluated samples: errors (S, N), truth (S, N, d), cost (S,), gap (S, N)."""
+    lo, hi = coverage_space(sc)
+    d = sc.coverage.dims
+    idx = eval_indices(t, sc.coverage.eval_period_s)
+    err = np.empty((len(idx), y.shape[1]))
+    truth = np.empty((len(idx), y.shape[1], d))
+    cost = np.empty(len(idx))
+    gap = np.empty((len(idx), y.shape[1]))
+    for n, k in enumerate(idx):
+        rho = density_at(sc.density, float(t[k]), d)
+        yk = y[k, :, :d]
+        c, cost[n] = centroids_and_cost(yk, rho, lo, hi)
+        gap[n] = np.linalg.norm(yk - c, axis=1)
+        truth[n] = lloyd_truth(c, rho, lo, hi, sc.coverage.truth_lloyd_updates - 1)
+        err[n] = np.linalg.norm(yk - truth[n], axis=1)
+    return {"index": idx, "t": t[idx], "error": err, "truth": truth, "cost": cost,
+            "gap": gap}
+
+
+def coverage_summary(sc: Scenario, series: dict[str, NDArray]) -> dict:
+    """The numbers of the results contract, from ``coverage_series``."""
+    t, err = series["t"], series["error"]
+    worst = err.max(axis=1)
+    t_max = sc.t_max_s
+    settle = settle_time(t, worst, t_max)
+    after = t >= t_max + (settle if settle is not None else np.inf)
+    rho_end = density_at(sc.density, float(t[-1]), sc.coverage.dims)
+    per = {v.id: {"final_error_m": float(err[-1, n]),
+                  "settle_time_s": settle_time(t, err[:, n], t_max),
+                  "final_centroid_gap_m": float(series["gap"][-1, n])}
+           for n, v in enumerate(sc.vehicles)}
+    return {
+        "final_error_m": float(worst[-1]),
+        "max_error_after_settle_m": float(worst[after].max()) if after.any() else None,
+        "settle_time_s": settle,
+        "final_cost": float(series["cost"][-1]),
+        "centroid_gap_m": float(series["gap"][-1].max()),
+        "dims": sc.coverage.dims,
+        "final_density": {"weights": rho_end.weights.tolist(),
+                          "means": rho_end.means.tolist(), "covs": rho_end.covs.tolist(),
+                          "uniform": float(rho_end.uniform)},
+        "per_agent": per,
+    }

@@ -1,0 +1,60 @@
+"""Spatial tiles: how "detect the agents within r_i" (Algorithm 2) becomes a set of Zenoh key
+expressions.
+
+The flying region is cut into cubes of edge ``tile`` numbered from the region's ``lo``
+corner; a pose is published a second time under the key of the tile its vehicle is in
+(``space/<ix>/<iy>/<iz>/<uav>``). An agent subscribes to the tiles that meet its sensing
+ball, so it receives the poses of the vehicles near it and none of the others: its inbound
+traffic grows with its Voronoi neighbours, not with N. In 2D coverage (cells in a horizontal
+plane) the ball is a disc and a tile is a whole column (``<ix>/<iy>/*``). Pure functions.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+
+Tile = tuple[int, int, int | None]  # (ix, iy, iz); iz None: the whole column (2D)
+
+
+def grid_shape(lo: NDArray, hi: NDArray, tile: float) -> tuple[int, int, int]:
+    """Number of tiles along x, y, z (the last ones may stick out of the region)."""
+    return tuple(max(1, math.ceil((h - l) / tile - 1e-9)) for l, h in zip(lo, hi))
+
+
+def tile_of(pos: NDArray, lo: NDArray, hi: NDArray, tile: float) -> tuple[int, int, int]:
+    """The tile holding ``pos`` (3,); a position outside the region goes to the nearest
+    tile, so every vehicle is always under exactly one key."""
+    n = grid_shape(lo, hi, tile)
+    idx = np.floor((np.asarray(pos, dtype=float) - lo) / tile).astype(int)
+    return tuple(int(min(max(i, 0), m - 1)) for i, m in zip(idx, n))
+
+
+def tile_chunks(t: Tile) -> str:
+    """The key-expression chunks ``ix/iy/iz`` of a tile (``*`` for a whole column)."""
+    return f"{t[0]}/{t[1]}/{'*' if t[2] is None else t[2]}"
+
+
+def tiles_meeting_ball(centre: NDArray, r: float, lo: NDArray, hi: NDArray, tile: float,
+                       dims: int) -> set[Tile]:
+    """Every tile that meets the ball of radius ``r`` around ``centre`` (3,) — the disc in
+    x, y when ``dims`` is 2 — clipped to the region's grid.
+
+    A tile meets the ball iff the point of the tile nearest the centre is within r.
+    """
+    c = np.asarray(centre, dtype=float)[:dims]
+    n = grid_shape(lo, hi, tile)[:dims]
+    lo_d = np.asarray(lo, dtype=float)[:dims]
+    first = np.clip(np.floor((c - r - lo_d) / tile).astype(int), 0, np.array(n) - 1)
+    last = np.clip(np.floor((c + r - lo_d) / tile).astype(int), 0, np.array(n) - 1)
+    axes = [np.arange(a, b + 1) for a, b in zip(first, last)]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, dims)
+    t_lo = lo_d + grid * tile
+    nearest = np.clip(c, t_lo, t_lo + tile)
+    inside = np.linalg.norm(nearest - c, axis=1) <= r
+    if dims == 2:
+        return {(int(i), int(j), None) for i, j in grid[inside]}
+    return {(int(i), int(j), int(k)) for i, j, k in grid[inside]}
+
