@@ -109,7 +109,7 @@ class CoveragePlanner:
     def counters_now(self) -> dict[str, int]:
         s = self.sensing
         return {"inbound_poses": s.inbound, "space_queries": s.queries,
-                "resubscriptions": s.resubscriptions, "density_updates": self.density.updates}
+                "resubscriptions": s.resubscriptions, "sensing_misses": s.misses, "density_updates": self.density.updates}
 
     def close(self) -> None:
         self.sensing.close()

@@ -12,7 +12,6 @@ agent's Voronoi neighbourhood, not the swarm's size.
 from __future__ import annotations
 
 import logging
-import threading
 
 import numpy as np
 import zenoh
@@ -24,12 +23,16 @@ from feswarm.tiles import Tile, tile_chunks, tiles_meeting_ball
 
 log = logging.getLogger("agent")
 
+#: Per tile channel: a tick holds at most one pose per vehicle, drained every step.
+TILE_QUEUE = 1024
 KEEP_TICKS = 4  # per vehicle: enough for the plant to run one tick ahead of the planner
 #: The subscription covers this much more than the radius asked for, and shrinks only when
 #: far too large: re-subscribing is rare, not every step.
 GROW = 1.25
 SHRINK_WHEN = 2.5
 QUERY_TIMEOUT_S = 2.0
+#: A vehicle last seen this far inside the subscribed ball cannot have left it in a tick.
+MISS_MARGIN_M = 0.1
 #: Realtime: a neighbour's pose older than this against ours is not sensed.
 MAX_AGE_S = 0.1
 
@@ -46,7 +49,6 @@ class NeighbourSensing:
         self._lo, self._hi = np.array(sc.region.lo), np.array(sc.region.hi)
         self._tile = sc.coverage.tile_m
         self._dims = sc.coverage.dims
-        self._lock = threading.Lock()
         self._table: dict[str, dict[int, wire.Pose]] = {}
         self._subs: dict[Tile, zenoh.Subscriber] = {}
         self._centre = np.zeros(3)
@@ -54,10 +56,17 @@ class NeighbourSensing:
         self.inbound = 0  # neighbours' poses received (subscriptions and query replies)
         self.queries = 0
         self.resubscriptions = 0
+        self.misses = 0
 
-    # -- callback side ---------------------------------------------------------------------
-    def on_sample(self, sample: zenoh.Sample) -> None:
-        self._store(sample)
+    def _drain(self) -> None:
+        """Store what the tile channels hold. Zenoh's receive thread fills every channel of a
+        session in arrival order, and the plant publishes a tick's tile poses before the
+        vehicles' own pose keys: once our own pose of tick k is read, the tile poses of
+        tick k are already in these channels (a Python callback would run later, on a
+        thread of its own)."""
+        for sub in self._subs.values():
+            while (sample := sub.handler.try_recv()) is not None:
+                self._store(sample)
 
     def _store(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
@@ -70,37 +79,53 @@ class NeighbourSensing:
         if uav not in self._ids:
             self._rejects.reject("Pose: unknown uav", key, f"no vehicle `{uav}` here")
             return
-        with self._lock:
-            self.inbound += 1
-            recent = self._table.setdefault(uav, {})
-            if pose.tick in recent:
-                return  # the same tick again (a query reply for a subscribed tile)
-            recent[pose.tick] = pose
-            if len(recent) > KEEP_TICKS:
-                del recent[min(recent)]
+        self.inbound += 1
+        recent = self._table.setdefault(uav, {})
+        if pose.tick in recent:
+            return  # the same tick again (a query reply for a subscribed tile)
+        recent[pose.tick] = pose
+        if len(recent) > KEEP_TICKS:
+            del recent[min(recent)]
 
     # -- the planner's side ----------------------------------------------------------------
     def sense(self, p: np.ndarray, r: float, own: wire.Pose, lockstep: bool) -> np.ndarray:
         """Positions (m, dims) of the live agents other than us within r of ``p`` (3,) at
         ``own``'s tick (lockstep) or no older than MAX_AGE_S before it (realtime)."""
+        self._drain()
         if self._offset(p) + r > self._radius:
             self._subscribe(p, GROW * r + self._tile / 2, fill=True)
         alive = self._alive.current()
-        out = []
-        with self._lock:
-            for uav, recent in self._table.items():
-                if uav not in alive:
-                    continue  # its agent is gone: its vehicle no longer covers (holds, lands)
-                if lockstep:
-                    pose = recent.get(own.tick)
-                else:
-                    pose = recent[max(recent)]
-                    if own.t - pose.t > MAX_AGE_S:
-                        pose = None
-                if pose is not None:
-                    out.append(pose.pos)
-        q = np.array(out, dtype=float).reshape(-1, 3)[:, :self._dims]
+        found, missing = self._lookup(own, lockstep, alive, p)
+        if missing:
+            # Expected but not delivered: a vehicle last seen well inside the subscribed
+            # ball has no pose of this tick (a tile subscribed to so recently that the
+            # router had not applied it when the tick was published). Ask for it by id.
+            self.misses += len(missing)
+            self._query_keys([wire.key_space(self._swarm, "*/*/*", u) for u in missing])
+            found, _ = self._lookup(own, lockstep, alive, p)
+        q = np.array(found, dtype=float).reshape(-1, 3)[:, :self._dims]
         return q[np.linalg.norm(q - p[:self._dims], axis=1) <= r]
+
+    def _lookup(self, own: wire.Pose, lockstep: bool, alive: set[str],
+                p: np.ndarray) -> tuple[list, list[str]]:
+        found, missing = [], []
+        inside = self._radius - self._offset(p) - MISS_MARGIN_M
+        for uav, recent in self._table.items():
+            if uav not in alive:
+                continue  # its agent is gone: its vehicle no longer covers (holds, lands)
+            newest = recent[max(recent)]
+            if lockstep:
+                pose = recent.get(own.tick)
+                if pose is None and newest.tick >= own.tick - KEEP_TICKS and np.linalg.norm(
+                        (np.array(newest.pos) - p)[:self._dims]) < inside:
+                    missing.append(uav)
+            elif own.t - newest.t <= MAX_AGE_S:
+                pose = newest
+            else:
+                pose = None
+            if pose is not None:
+                found.append(pose.pos)
+        return found, missing
 
     def settle(self, p: np.ndarray, r_used: float) -> None:
         """After a step: drop a subscription that has grown far larger than needed."""
@@ -119,7 +144,8 @@ class NeighbourSensing:
             self._subs.pop(t).undeclare()
         for t in new:
             self._subs[t] = self._session.declare_subscriber(
-                wire.key_space(self._swarm, tile_chunks(t)), self.on_sample)
+                wire.key_space(self._swarm, tile_chunks(t)),
+                zenoh.handlers.FifoChannel(TILE_QUEUE))
         self._centre, self._radius = p.copy(), radius
         self.resubscriptions += 1
         if fill and new:
@@ -128,8 +154,10 @@ class NeighbourSensing:
     def _query(self, tiles: set[Tile]) -> None:
         """The recent poses in ``tiles``, now: one get per tile, all in flight together (a
         get on everything when there are many)."""
-        keys = ([wire.key_space(self._swarm, tile_chunks(t)) for t in tiles] if len(tiles) <= 8
-                else [f"{wire.PREFIX}/{self._swarm}/space/**"])
+        self._query_keys([wire.key_space(self._swarm, tile_chunks(t)) for t in tiles]
+                         if len(tiles) <= 8 else [f"{wire.PREFIX}/{self._swarm}/space/**"])
+
+    def _query_keys(self, keys: list[str]) -> None:
         pending = [self._session.get(k, consolidation=zenoh.ConsolidationMode.NONE,
                                      timeout=QUERY_TIMEOUT_S) for k in keys]
         self.queries += len(keys)

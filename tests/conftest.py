@@ -66,7 +66,12 @@ class Swarm:
 
     def formation(self, out: Path, *overrides: str, scenario: str = "formation",
                   monitor_args: tuple[str, ...] = ()) -> None:
-        """Router, monitor, one agent per vehicle, plant: the run of ``feswarm run``."""
+        self.experiment(out, *overrides, scenario=scenario, monitor_args=monitor_args)
+
+    def experiment(self, out: Path, *overrides: str, scenario: str,
+                   monitor_args: tuple[str, ...] = ()) -> None:
+        """Router, monitor, (density driver,) one agent per vehicle, plant: the run of
+        ``feswarm run``."""
         from feswarm.scenario import load_scenario, resolve_scenario
 
         sc = load_scenario(resolve_scenario(scenario))
@@ -74,6 +79,8 @@ class Swarm:
         common = ["--scenario", scenario, *overrides]
         self.spawn("monitor", "monitor", *common, "--out", str(out), *monitor_args,
                    connect=not monitor_args)
+        if sc.kind == "coverage":
+            self.spawn("density", "density", *common)
         for v in sc.ids:
             self.spawn(f"agent-{v}", "agent", *common, "--id", v)
         self.spawn("plant", "plant", *common)
