@@ -22,18 +22,23 @@ class SensedCell(NamedTuple):
     vertices: NDArray  # (k, d) the cell
     radius: float  # the sensing radius that certified it [m]
     neighbours: NDArray  # (m, d) the agents sensed within that radius
-    doublings: int
+    enlargements: int  # how often the radius had to grow this step
 
 
 def adjustable_radius_cell(p_i: NDArray, sense: Callable[[float], NDArray], lo: NDArray,
                            hi: NDArray, *, r0: float, r_max: float | None = None) -> SensedCell:
     r"""Algorithm 2 (after Cortés et al. 2004): the exact Voronoi cell from local sensing.
 
-    Start from r = r0, sense the agents within r, compute the cell they induce, and double r
-    until r >= 2 max_{q in cell} ||p_i - q||: then no agent farther than r can cut the cell
+    Start from r = r0, sense the agents within r, compute the cell they induce, and enlarge
+    r until r >= 2 max_{q in cell} ||p_i - q||: then no agent farther than r can cut the cell
     (a point q of the cell is at most r/2 from p_i, and any agent beyond r is farther than
     r/2 from q), so the cell equals the one full knowledge of every agent gives. ``r_max``
     defaults to the region's diagonal, beyond which every agent is sensed anyway.
+
+    The enlargement is Algorithm 2's closing assignment r <- 2 max ||p_i - q|| rather than
+    its doubling: agents sensed within the larger radius can only shrink the cell, so the
+    new cell's reach is at most the old one's and one enlargement always certifies it, and
+    the radius (and so the traffic of spatial sensing) is never more than twice the reach.
 
     Parameters
     ----------
@@ -44,15 +49,15 @@ def adjustable_radius_cell(p_i: NDArray, sense: Callable[[float], NDArray], lo: 
     """
     r_max = float(np.linalg.norm(np.asarray(hi) - np.asarray(lo))) if r_max is None else r_max
     r = min(r0, r_max)
-    doublings = 0
+    enlargements = 0
     while True:
         near = np.asarray(sense(r), dtype=float).reshape(-1, len(p_i))
         cell = voronoi_cell(p_i, near, lo, hi)
         reach = float(np.linalg.norm(cell - p_i, axis=1).max())  # a vertex is farthest
         if r >= 2 * reach or r >= r_max:
-            return SensedCell(cell, r, near, doublings)
-        r = min(2 * r, r_max)
-        doublings += 1
+            return SensedCell(cell, r, near, enlargements)
+        r = min(2 * reach, r_max)
+        enlargements += 1
 
 
 def lloyd_step(y_i: NDArray, cell: NDArray, rho: GaussianMixture, *, nu: float, lo: NDArray,

@@ -25,7 +25,7 @@ from feswarm.voronoi import CoincidentAgents
 log = logging.getLogger("agent")
 
 #: Algorithm 2's closing line, r_i <- 2 max ||u_i - q||, with a little room so that the next
-#: step, a few millimetres on, does not have to double again.
+#: step, a few millimetres on, does not have to enlarge it again.
 NEXT_RADIUS_FACTOR = 2.1
 
 
@@ -53,7 +53,7 @@ class DensityInbox:
         try:
             rho = mixture_from_message(msg, self.dims)
         except ValueError as e:
-            self.rejects.reject("Density: invalid", key, str(e))
+            self.rejects.reject("Density: not positive definite", key, str(e))
             return
         self.rho, self.version = rho, msg.version  # one assignment each: read lock-free
         self.updates += 1
@@ -71,7 +71,7 @@ class CoveragePlanner:
         self.nu = sc.planner.nu
         self.r = cov.r0_m
         self.counters = counters
-        counters.update(doublings=0, coincident=0, sensed=0)
+        counters.update(radius_enlargements=0, coincident=0, sensed=0)
         self.density = DensityInbox(self.d, rejects)
         held.append(session.declare_subscriber(wire.key_density(sc.name),
                                                self.density.on_sample))
@@ -95,7 +95,7 @@ class CoveragePlanner:
             if self.counters["coincident"] == 1:
                 log.warning("%s; holding position", e)
             return self._setpoint(np.clip(y, self.lo, self.hi))
-        self.counters["doublings"] += cell.doublings
+        self.counters["radius_enlargements"] += cell.enlargements
         self.counters["sensed"] = len(cell.neighbours)
         reach = float(np.linalg.norm(cell.vertices - y, axis=1).max())
         self.r = NEXT_RADIUS_FACTOR * reach

@@ -3,7 +3,7 @@
 An agent subscribes to the spatial tiles (feswarm.tiles) that meet a ball around its
 position, somewhat larger than its current sensing radius, and keeps the last few poses of
 every vehicle those tiles bring. ``sense(r)`` answers from that table when the ball of
-radius r is covered by the subscription; when it is not (the radius doubled, or the agent
+radius r is covered by the subscription; when it is not (the radius grew, or the agent
 moved), it subscribes to the new tiles and fills them in at once with a query to the
 plant's or bridge's queryable (feswarm.space). Inbound traffic is counted: it follows the
 agent's Voronoi neighbourhood, not the swarm's size.
@@ -28,7 +28,7 @@ TILE_QUEUE = 1024
 KEEP_TICKS = 4  # per vehicle: enough for the plant to run one tick ahead of the planner
 #: The subscription covers this much more than the radius asked for, and shrinks only when
 #: far too large: re-subscribing is rare, not every step.
-GROW = 1.25
+GROW = 1.1
 SHRINK_WHEN = 2.5
 QUERY_TIMEOUT_S = 2.0
 #: A vehicle last seen this far inside the subscribed ball cannot have left it in a tick.
