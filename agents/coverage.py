@@ -1,8 +1,6 @@
 """Coverage control (Sec. 4.2): the adjustable sensing radius (Algorithm 2) and one Lloyd
-step (Algorithm 3, (4.14)) of agent i. Pure functions; no I/O.
-
-The functional core only: the coverage runtime (spatial keys, density driver, monitor) is
-not built yet.
+step (Algorithm 3, (4.14)) of agent i. Pure functions; no I/O. The shell around them is
+agents/coverage_planner.py; sensing over Zenoh is agents/sensing.py.
 """
 
 from __future__ import annotations

@@ -40,7 +40,8 @@ def test_errors_vanish_on_the_optimum_and_measure_distance_off_it():
 PURE = ["agents/formation.py", "agents/trajectory.py", "agents/coverage.py",
         "plant/dynamics.py", "plant/lqr.py", "plant/fleet.py", "plant/params.py", "plant/mpc.py",
         "feswarm/optimum.py", "feswarm/graph.py", "feswarm/evaluation.py", "feswarm/region.py",
-        "feswarm/safety.py", "feswarm/voronoi.py", "feswarm/density.py"]
+        "feswarm/safety.py", "feswarm/voronoi.py", "feswarm/density.py", "feswarm/tiles.py",
+        "feswarm/demand.py", "feswarm/coverage_eval.py"]
 ROOT = Path(__file__).resolve().parent.parent
 
 
