@@ -188,7 +188,8 @@ def run_agent(sc: Scenario, session: zenoh.Session, me: str) -> int:
         # bridge that vanished for good (its last RunState lost with it) ends the run too.
         gone_since = None
         while not inbox.done.wait(0.5):
-            if plants.seen and not plants.current():
+            # Without a router every token is gone: a lost router is not a lost plant.
+            if plants.seen and not plants.current() and list(session.info.routers_zid()):
                 gone_since = gone_since or time.monotonic()
                 if time.monotonic() - gone_since > PLANT_GONE_S:
                     log.error("no plant or bridge for %.0f s: ending", PLANT_GONE_S)

@@ -65,45 +65,67 @@ def eval_indices(t: NDArray, period: float) -> NDArray:
     return np.union1d(first, [len(t) - 1])
 
 
-def coverage_series(sc: Scenario, t: NDArray, y: NDArray) -> dict[str, NDArray]:
-    """At the evaluated samples: errors (S, N), truth (S, N, d), cost (S,), gap (S, N)."""
+def coverage_series(sc: Scenario, t: NDArray, y: NDArray,
+                    alive: NDArray | None = None) -> dict[str, NDArray]:
+    """At the evaluated samples: errors (S, N), truth (S, N, d), cost (S,), gap (S, N).
+
+    ``alive`` (T, N) says whose agent was alive at each sample: a vehicle whose agent is
+    gone no longer covers (the plant holds and lands it), so the truth, the cost and the
+    gap are those of the survivors' partition, and the lost one's entries are NaN.
+    """
     lo, hi = coverage_space(sc)
     d = sc.coverage.dims
+    n_v = y.shape[1]
+    alive = np.ones((len(t), n_v), dtype=bool) if alive is None else alive
     idx = eval_indices(t, sc.coverage.eval_period_s)
-    err = np.empty((len(idx), y.shape[1]))
-    truth = np.empty((len(idx), y.shape[1], d))
+    err = np.full((len(idx), n_v), np.nan)
+    truth = np.full((len(idx), n_v, d), np.nan)
     cost = np.empty(len(idx))
-    gap = np.empty((len(idx), y.shape[1]))
+    gap = np.full((len(idx), n_v), np.nan)
     for n, k in enumerate(idx):
         rho = density_at(sc.density, float(t[k]), d)
-        yk = y[k, :, :d]
+        on = np.flatnonzero(alive[k])
+        yk = y[k][on, :d]
         c, cost[n] = centroids_and_cost(yk, rho, lo, hi)
-        gap[n] = np.linalg.norm(yk - c, axis=1)
-        truth[n] = lloyd_truth(c, rho, lo, hi, sc.coverage.truth_lloyd_updates - 1)
-        err[n] = np.linalg.norm(yk - truth[n], axis=1)
+        gap[n, on] = np.linalg.norm(yk - c, axis=1)
+        truth[n, on] = lloyd_truth(c, rho, lo, hi, sc.coverage.truth_lloyd_updates - 1)
+        err[n, on] = np.linalg.norm(yk - truth[n, on], axis=1)
     return {"index": idx, "t": t[idx], "error": err, "truth": truth, "cost": cost,
-            "gap": gap}
+            "gap": gap, "alive": alive[idx]}
+
+
+def _lost_at(t: NDArray, alive: NDArray) -> float | None:
+    """When an agent alive at the start was first seen gone, if ever."""
+    gone = np.flatnonzero(~alive)
+    return float(t[gone[0]]) if gone.size else None
 
 
 def coverage_summary(sc: Scenario, series: dict[str, NDArray]) -> dict:
-    """The numbers of the results contract, from ``coverage_series``."""
+    """The numbers of the results contract, from ``coverage_series``; the final numbers are
+    over the agents alive at the end."""
     t, err = series["t"], series["error"]
-    worst = err.max(axis=1)
+    worst = np.nanmax(err, axis=1)
     t_max = sc.t_max_s
     settle = settle_time(t, worst, t_max)
     after = t >= t_max + (settle if settle is not None else np.inf)
     rho_end = density_at(sc.density, float(t[-1]), sc.coverage.dims)
-    per = {v.id: {"final_error_m": float(err[-1, n]),
-                  "settle_time_s": settle_time(t, err[:, n], t_max),
-                  "final_centroid_gap_m": float(series["gap"][-1, n])}
-           for n, v in enumerate(sc.vehicles)}
+    per = {}
+    for n, v in enumerate(sc.vehicles):
+        on = series["alive"][:, n]
+        per[v.id] = {
+            "final_error_m": float(err[-1, n]) if on[-1] else None,
+            "settle_time_s": settle_time(t[on], err[on, n], t_max) if on[-1] else None,
+            "final_centroid_gap_m": float(series["gap"][-1, n]) if on[-1] else None,
+            "lost_at_s": _lost_at(t, on)}
     return {
         "final_error_m": float(worst[-1]),
         "max_error_after_settle_m": float(worst[after].max()) if after.any() else None,
         "settle_time_s": settle,
         "final_cost": float(series["cost"][-1]),
-        "centroid_gap_m": float(series["gap"][-1].max()),
+        "centroid_gap_m": float(np.nanmax(series["gap"][-1])),
         "dims": sc.coverage.dims,
+        "agents_alive_at_end": [v.id for n, v in enumerate(sc.vehicles)
+                                if series["alive"][-1, n]],
         "final_density": {"weights": rho_end.weights.tolist(),
                           "means": rho_end.means.tolist(), "covs": rho_end.covs.tolist(),
                           "uniform": float(rho_end.uniform)},

@@ -50,9 +50,11 @@ def _density_image(ax, rho, lo, hi, axes: tuple[int, int]) -> None:
     ax.contourf(gx, gy, marg.pdf(np.stack([gx, gy], axis=-1)), levels=14, cmap="Blues")
 
 
-def plot_cells(sc: Scenario, t: NDArray, y: NDArray, picks: list[int], path: Path) -> None:
-    """Cells at the samples ``picks`` of (t, y (T, N, 3)): one column per snapshot; one row
-    in 2D, two (top view x-y, side view x-z) in 3D."""
+def plot_cells(sc: Scenario, t: NDArray, y: NDArray, alive: NDArray, picks: list[int],
+               path: Path) -> None:
+    """Cells at the samples ``picks`` of (t, y (T, N, 3)) of the agents ``alive`` (T, N) then
+    (a lost one's vehicle is a grey cross): one column per snapshot; one row in 2D, two (top
+    view x-y, side view x-z) in 3D."""
     d = sc.coverage.dims
     lo, hi = coverage_space(sc)
     views = [(0, 1)] if d == 2 else [(0, 1), (0, 2)]
@@ -60,7 +62,8 @@ def plot_cells(sc: Scenario, t: NDArray, y: NDArray, picks: list[int], path: Pat
                                                               3.4 * len(views)),
                              squeeze=False)
     for col, k in enumerate(picks):
-        yk = y[k, :, :d]
+        yk = y[k][alive[k], :d]
+        lost = y[k][~alive[k], :d]
         rho = density_at(sc.density, float(t[k]), d)
         for row, (a, b) in enumerate(views):
             ax = axes[row][col]
@@ -68,6 +71,8 @@ def plot_cells(sc: Scenario, t: NDArray, y: NDArray, picks: list[int], path: Pat
             for cell in cells(yk, lo, hi):
                 _outline(ax, cell[:, [a, b]], color="k", lw=0.8)
             ax.scatter(yk[:, a], yk[:, b], color="r", s=18, zorder=3)
+            if len(lost):
+                ax.scatter(lost[:, a], lost[:, b], color="0.5", marker="x", s=30, zorder=3)
             ax.set_xlim(lo[a], hi[a])
             ax.set_ylim(lo[b], hi[b])
             ax.set_aspect("equal")

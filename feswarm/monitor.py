@@ -54,8 +54,12 @@ class Recorder:
         self.samples: list[tuple[int, str, float, tuple[float, float, float]]] = []
         self.statuses: Latest[wire.Status] = Latest()
         self.safety_events: list[dict] = []
+        #: (t, uav, alive?) per agent liveliness change, t the newest recorded pose time:
+        #: coverage evaluates the survivors of a lost agent among themselves.
+        self.agent_events: list[tuple[float, str, bool]] = []
         self.done = threading.Event()
         self.progress = 0.0
+        self.last_t = 0.0
 
     def drain_poses(self, channel) -> None:
         """Decode every pose queued in the subscriber's channel (main thread, in batches:
@@ -70,6 +74,13 @@ class Recorder:
                 self.rejects.reject("Pose: unknown uav", key, f"no vehicle `{uav}` here")
                 continue
             self.samples.append((pose.tick, uav, pose.t, pose.pos))
+            self.last_t = max(self.last_t, pose.t)
+
+    def on_agent_token(self, sample: zenoh.Sample) -> None:
+        if self.done.is_set():
+            return  # agents leaving because the run is over
+        self.agent_events.append((self.last_t, wire.last_chunk(str(sample.key_expr)),
+                                  sample.kind == zenoh.SampleKind.PUT))
 
     def on_run(self, sample: zenoh.Sample) -> None:
         run = wire.decode(wire.RunState, sample.payload.to_bytes(), str(sample.key_expr),
@@ -146,12 +157,24 @@ def common_summary(sc: Scenario, t, y, statuses: dict, own_rejects: int, wall_s:
     }
 
 
+def agents_alive(sc: Scenario, t: np.ndarray, events: list[tuple[float, str, bool]]
+                 ) -> np.ndarray:
+    """(T, N) whether vehicle n's agent was alive at sample t[k], from the liveliness
+    events in arrival order (alive until its first loss; the last event at a time wins)."""
+    index = {v: n for n, v in enumerate(sc.ids)}
+    alive = np.ones((len(t), len(index)), dtype=bool)
+    for t_e, uav, up in events:  # later events overwrite earlier ones from their time on
+        if uav in index:
+            alive[t >= t_e, index[uav]] = up
+    return alive
+
+
 def write_results(sc: Scenario, out: Path, ticks, t, y, statuses: dict, own_rejects: int,
-                  wall_s: float, safety_events: list[dict]) -> dict:
+                  wall_s: float, safety_events: list[dict], alive: np.ndarray) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     if sc.kind == "coverage":
         return write_coverage_results(sc, out, ticks, t, y, statuses, own_rejects, wall_s,
-                                      safety_events)
+                                      safety_events, alive)
     nums, err = formation_summary(sc, t, y)
     _, h = tracking_errors(sc, y)
     summary = common_summary(sc, t, y, statuses, own_rejects, wall_s, safety_events)
@@ -184,8 +207,9 @@ def inbound_pose_rates(sc: Scenario, statuses: dict) -> dict[str, float]:
 
 
 def write_coverage_results(sc: Scenario, out: Path, ticks, t, y, statuses: dict,
-                           own_rejects: int, wall_s: float, safety_events: list[dict]) -> dict:
-    series = coverage_series(sc, t, y)
+                           own_rejects: int, wall_s: float, safety_events: list[dict],
+                           alive: np.ndarray) -> dict:
+    series = coverage_series(sc, t, y, alive)
     summary = common_summary(sc, t, y, statuses, own_rejects, wall_s, safety_events)
     summary.update(coverage_summary(sc, series))
     rates = inbound_pose_rates(sc, statuses)
@@ -217,7 +241,7 @@ def write_coverage_results(sc: Scenario, out: Path, ticks, t, y, statuses: dict,
     plot_cost(sc, series["t"], series["cost"], out / "cost.png")
     picks = sorted({0, int(np.searchsorted(t, sc.t_max_s / 2)),
                     int(np.searchsorted(t, sc.t_max_s)), len(t) - 1} & set(range(len(t))))
-    plot_cells(sc, t, y, picks, out / "cells.png")
+    plot_cells(sc, t, y, alive, picks, out / "cells.png")
     return summary
 
 
@@ -259,19 +283,38 @@ def run_monitor(sc: Scenario, session: zenoh.Session, ident: str, out: Path) -> 
     held.append(session.declare_subscriber(wire.key_status(swarm), rec.on_status))
     held.append(session.declare_subscriber(wire.key_uav_status(swarm), rec.on_uav_status))
     agents = Members()
+
+    def on_agent_token(sample: zenoh.Sample) -> None:
+        agents.on_sample(sample)
+        rec.on_agent_token(sample)
+
     held.append(session.liveliness().declare_subscriber(wire.key_alive(swarm, "agent"),
-                                                        agents.on_sample, history=True))
+                                                        on_agent_token, history=True))
     held.append(session.liveliness().declare_subscriber(wire.key_alive(swarm, "plant"), plants.on_sample,
                                             history=True))
     held.append(session.liveliness().declare_token(wire.key_alive(swarm, "monitor", ident)))
     log.info("recording swarm %s; results go to %s", swarm, out)
     wall0 = time.monotonic()
     aborted = False
+    router_lost = False
     while not rec.done.wait(DRAIN_PERIOD_S):
         rec.drain_poses(poses)
+        if not list(session.info.routers_zid()):
+            # Every token vanishes with the router; that is not the plant's death. Clients
+            # reconnect by themselves: wait.
+            if not router_lost:
+                log.warning("lost the router; waiting for it to come back")
+            router_lost = True
+            continue
+        if router_lost:
+            log.info("router back")
+            router_lost = False
+            plants.wait_for(bool, PLANT_LOSS_GRACE_S)
         # The plant's last RunState and its liveliness loss travel separately; give the
         # former a moment before calling the run aborted.
         if plants.seen and not plants.current() and not rec.done.wait(PLANT_LOSS_GRACE_S):
+            if not list(session.info.routers_zid()):
+                continue
             log.error("the plant is gone before the run ended; writing what was recorded")
             aborted = True
             break
@@ -295,7 +338,8 @@ def run_monitor(sc: Scenario, session: zenoh.Session, ident: str, out: Path) -> 
         return 1
     summary = write_results(sc, out, ticks, t, y, rec.statuses.snapshot(), rejects.total,
                             time.monotonic() - wall0, sorted(rec.safety_events,
-                                                             key=lambda e: e["t_s"]))
+                                                             key=lambda e: e["t_s"]),
+                            agents_alive(sc, t, rec.agent_events))
     log.info("final error %.4f m, settle %s s, %d samples; wrote %s",
              summary["final_error_m"], summary["settle_time_s"], summary["samples"], out)
     return 1 if aborted else 0

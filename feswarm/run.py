@@ -101,8 +101,11 @@ def format_coverage_table(summary: dict, out: Path, wall: float) -> str:
             f"{'centroid gap [mm]':>19}{'inbound poses/s':>17}"]
     rates = summary["inbound_pose_msgs_per_s_by_agent"]
     for a, d in summary["per_agent"].items():
-        settle = "not settled" if d["settle_time_s"] is None else f"{d['settle_time_s']:.2f}"
         rate = f"{rates[a]:.0f}" if a in rates else "-"
+        if d["final_error_m"] is None:
+            rows.append(f"{a:<10}{'agent lost at t = %.2f s' % d['lost_at_s']:>35}")
+            continue
+        settle = "not settled" if d["settle_time_s"] is None else f"{d['settle_time_s']:.2f}"
         rows.append(f"{a:<10}{d['final_error_m'] * 1e3:>18.3f}{settle:>17}"
                     f"{d['final_centroid_gap_m'] * 1e3:>19.3f}{rate:>17}")
     settled = ("did not settle within 1 cm" if summary["settle_time_s"] is None else

@@ -41,6 +41,7 @@ log = logging.getLogger("plant")
 STATUS_EVERY_TICKS = 200
 RUNSTATE_EVERY_TICKS = 100
 DONE_LINGER_S = 10.0
+ROUTER_POLL_S = 0.02
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -172,13 +173,47 @@ def run_plant(sc: Scenario, session: zenoh.Session, ident: str, *, wait_monitor:
             pub.put(payload)
         timing["publish"] += time.perf_counter() - tq
 
-    def await_answers(k: int) -> None:
+    def router_up() -> bool:
+        return bool(list(session.info.routers_zid()))
+
+    def ride_out_outage(pose_tick: int) -> None:
+        """The router is gone: every agent's token went with it, and a lockstep clock that
+        ran on would fly the whole swarm on stale setpoints into the lease. Stop the clock
+        until the router and every agent alive before are back, then send the tick again
+        (what was published into the outage is lost)."""
+        was_alive = set(alive_before_outage)
+        t0 = time.monotonic()
+        counters["router_outages"] = counters.get("router_outages", 0) + 1
+        log.warning("lost the router at tick %d: the lockstep clock stops until it is back",
+                    pose_tick)
+        deadline = t0 + sc.timing.startup_timeout_s
+        while not router_up():
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"no router for {sc.timing.startup_timeout_s:.0f} s")
+            time.sleep(ROUTER_POLL_S)  # polling a condition, with a deadline
+        agents.wait_for(lambda alive: was_alive <= alive, max(0.0, deadline - time.monotonic()))
+        outage = time.monotonic() - t0
+        counters["router_outage_ms"] = counters.get("router_outage_ms", 0) + int(outage * 1e3)
+        log.info("router back after %.2f s, agents %s alive; resending tick %d", outage,
+                 sorted(agents.current()), pose_tick)
+        publish_poses(pose_tick)
+
+    alive_before_outage: set[str] = set()
+
+    def await_answers(k: int, pose_tick: int) -> None:
         """Until every agent alive now has answered tick k; a dead agent is not waited for
-        (its vehicle keeps its last setpoint)."""
+        (its vehicle keeps its last setpoint). A lost router is ridden out, not taken for
+        every agent's death."""
         tw = time.perf_counter()
-        ok = inbox.recent.wait_for(
-            lambda recent: inbox.answered(recent, k, agents.current()),
-            sc.timing.step_timeout_s)
+        while True:
+            ok = inbox.recent.wait_for(
+                lambda recent: inbox.answered(recent, k, agents.current()),
+                sc.timing.step_timeout_s)
+            if router_up():
+                alive_before_outage.clear()
+                alive_before_outage.update(agents.current())
+                break
+            ride_out_outage(pose_tick)
         timing["wait"] += time.perf_counter() - tw
         if not ok:
             counters["step_timeouts"] += 1
@@ -192,7 +227,7 @@ def run_plant(sc: Scenario, session: zenoh.Session, ident: str, *, wait_monitor:
         if k % STATUS_EVERY_TICKS == 0:
             publish_status("running", k * period)
         if lockstep and delay == 0:
-            await_answers(k)
+            await_answers(k, k)
         # The planners' answers, already clamped onto FR by the inbox.
         fresh = inbox.take(k - delay if lockstep else None, index, planned, sp_yaw, last_seq)
         # The safety layer: margin, speed limit, setpoint lease, emergency stop.
@@ -207,7 +242,7 @@ def run_plant(sc: Scenario, session: zenoh.Session, ident: str, *, wait_monitor:
         timing["physics"] += time.perf_counter() - tp
         publish_poses(k + 1)
         if lockstep and delay == 1:
-            await_answers(k)
+            await_answers(k, k + 1)
         if ticker is not None:
             ticker.wait()
             counters["overruns"] = ticker.overruns

@@ -1,0 +1,141 @@
+"""Faults survived, not just logged: the router killed and restarted, a coverage agent killed
+(the survivors re-partition), and killed and restarted (it rejoins). Each test prints the
+figure it measures."""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+
+import pytest
+import zenoh
+
+from feswarm import wire
+from tests.conftest import ROOT, read_summary
+
+pytestmark = pytest.mark.multiprocess
+
+RUN_TIMEOUT_S = 300
+SHORT = ROOT / "tests" / "scenarios" / "cov_short.toml"
+
+
+def client(endpoint: str) -> zenoh.Session:
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"client"')
+    conf.insert_json5("connect/endpoints", f'["{endpoint}"]')
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("connect/timeout_ms", "-1")
+    return zenoh.open(conf)
+
+
+def when_time_reaches(session: zenoh.Session, swarm_name: str, uav: str,
+                      t: float) -> tuple[threading.Event, zenoh.Subscriber]:
+    reached = threading.Event()
+
+    def on_pose(sample):
+        if not reached.is_set():
+            pose = wire.decode(wire.Pose, sample.payload.to_bytes(), "", wire.Rejects(logging.getLogger("test")))
+            if pose is not None and pose.t >= t:
+                reached.set()
+
+    return reached, session.declare_subscriber(wire.key_pose(swarm_name, uav), on_pose)
+
+
+def finish(swarm, out, *, skip=()):
+    assert swarm.wait("monitor", RUN_TIMEOUT_S) == 0, swarm.logs()
+    for name in swarm.procs:
+        if name != "router" and name not in skip:
+            assert swarm.wait(name, 30) == 0, swarm.logs()
+    return read_summary(out)
+
+
+def test_router_killed_and_restarted_the_run_continues_and_converges(swarm, tmp_path):
+    out = tmp_path / "out"
+    swarm.formation(out, "--duration", "18")
+    with client(swarm.endpoint) as session:
+        reached, sub = when_time_reaches(session, "formation", "m1", 5.0)
+        assert reached.wait(120), swarm.logs()
+        sub.undeclare()
+    t_kill = time.monotonic()
+    swarm.procs["router"].kill()
+    swarm.procs["router"].wait(10)
+    swarm.router()  # the same endpoint, a new process: everyone reconnects by themselves
+    print(f"router down for {time.monotonic() - t_kill:.2f} s (kill to listening again)")
+    s = finish(swarm, out)
+    plant = s["processes"]["plant/plant"]
+    print(f"the plant's lockstep clock stood still for {plant['router_outage_ms']} ms")
+    assert plant["router_outages"] == 1
+    assert s["final_error_m"] < 0.01
+    assert s["samples"] == 18 * 200 + 1  # no tick lost: the plant resent the one in flight
+    assert not s["safety_events"]  # nobody held or landed: the clock had stopped
+
+
+def kill_coverage_agent(swarm, uav: str, at_s: float) -> float:
+    """SIGKILL ``uav``'s agent once the run's time reaches ``at_s``; returns how long its
+    neighbours' liveliness took to show it gone [s]."""
+    with client(swarm.endpoint) as session:
+        reached, sub = when_time_reaches(session, "covshort", "c1", at_s)
+        gone = threading.Event()
+        watch = session.liveliness().declare_subscriber(
+            wire.key_alive("covshort", "agent", uav),
+            lambda s: s.kind == zenoh.SampleKind.DELETE and gone.set())
+        assert reached.wait(120), swarm.logs()
+        t_kill = time.monotonic()
+        swarm.procs[f"agent-{uav}"].kill()
+        assert gone.wait(5), f"{uav}'s death never seen through liveliness"
+        detection = time.monotonic() - t_kill
+        watch.undeclare()
+        sub.undeclare()
+    swarm.procs[f"agent-{uav}"].wait(10)
+    del swarm.procs[f"agent-{uav}"]  # its exit code is -9 by design
+    return detection
+
+
+def test_killed_coverage_agent_the_survivors_repartition_and_converge(swarm, tmp_path):
+    out = tmp_path / "out"
+    # Lloyd's slow modes take their time: three agents get 17 s after the loss.
+    swarm.experiment(out, "--dims", "2", "--duration", "20", scenario=str(SHORT))
+    detection = kill_coverage_agent(swarm, "c4", 3.0)
+    print(f"SIGKILL of agent c4 seen through liveliness after {detection * 1e3:.1f} ms")
+    assert detection < 0.5
+    s = finish(swarm, out)
+    assert s["agents_alive_at_end"] == ["c1", "c2", "c3"]
+    assert 3.0 <= s["per_agent"]["c4"]["lost_at_s"] < 3.5
+    # Three cells now cover the whole region, and the survivors sit at their centroids.
+    assert s["centroid_gap_m"] < 0.01, s["per_agent"]
+    for a in ("c1", "c2", "c3"):
+        assert s["processes"][f"agent/{a}"]["sensed"] == 2  # c4's vehicle is not a generator
+    modes = [e["mode"] for e in s["safety_events"] if e["uav"] == "c4"]
+    assert modes == ["hold", "land", "landed"], s["safety_events"]
+    print(f"survivors' centroid gap at the end {s['centroid_gap_m'] * 1e3:.2f} mm, "
+          f"settled {s['settle_time_s']} s after the demand stopped")
+
+
+def test_killed_coverage_agent_restarted_rejoins_and_the_swarm_reconverges(swarm, tmp_path):
+    # A long landing lease, so that the restarted agent finds its vehicle still holding
+    # (a landed vehicle stays down: the safety layer never takes off again by itself).
+    scenario = tmp_path / "cov_rejoin.toml"
+    scenario.write_text(SHORT.read_text() + "\n[safety]\nland_after_s = 60.0\n")
+    out = tmp_path / "out"
+    swarm.experiment(out, "--dims", "2", "--duration", "16", scenario=str(scenario))
+    kill_coverage_agent(swarm, "c4", 2.0)
+    t0 = time.monotonic()
+    swarm.spawn("agent-c4", "agent", "--scenario", str(scenario), "--dims", "2", "--duration",
+                "16", "--id", "c4")
+    with client(swarm.endpoint) as session:
+        back = threading.Event()
+        watch = session.liveliness().declare_subscriber(
+            wire.key_alive("covshort", "agent", "c4"),
+            lambda s: s.kind == zenoh.SampleKind.PUT and back.set(), history=True)
+        assert back.wait(60), swarm.logs()
+        watch.undeclare()
+    print(f"restarted agent c4 alive again {time.monotonic() - t0:.2f} s after its start")
+    s = finish(swarm, out)
+    assert s["agents_alive_at_end"] == ["c1", "c2", "c3", "c4"]
+    assert s["centroid_gap_m"] < 0.01, s["per_agent"]
+    modes = [e["mode"] for e in s["safety_events"] if e["uav"] == "c4"]
+    assert modes == ["hold", "fly"], s["safety_events"]  # held, then flown again
+    t_back = next(e["t_s"] for e in s["safety_events"] if e["mode"] == "fly")
+    print(f"c4 flying again at t = {t_back:.2f} s; centroid gap at the end "
+          f"{s['centroid_gap_m'] * 1e3:.2f} mm")
