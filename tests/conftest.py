@@ -49,8 +49,8 @@ class Swarm:
         self.env = dict(os.environ, PYTHONUNBUFFERED="1")
 
     def spawn(self, name: str, *args: str, connect: bool = True,
-              prefix: list[str] | None = None) -> subprocess.Popen:
-        cmd = [*(prefix or []), sys.executable, "-m", "feswarm", *args]
+              prefix: list[str] | None = None, module: str = "feswarm") -> subprocess.Popen:
+        cmd = [*(prefix or []), sys.executable, "-m", module, *args]
         if connect:
             cmd += ["--connect", self.endpoint]
         log = open(self.workdir / f"{name}.log", "w")

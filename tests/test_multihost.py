@@ -18,19 +18,33 @@ pytestmark = [pytest.mark.multiprocess,
 
 
 def run_across_hosts(swarm, tmp_path, hosts: Hosts, *overrides: str,
-                     lease_ms: int = 1000, scenario: str = "formation") -> dict:
+                     lease_ms: int = 1000, scenario: str = "formation",
+                     delay_ms: float = 0.0, jitter_ms: float = 0.0) -> dict:
+    """With ``delay_ms``, the plant's and the agents' hosts reach the router through a
+    delaying relay (tests/delay_relay.py) on their own loopback, both ways."""
     sc = load_scenario(resolve_scenario(scenario))
-    endpoint = f"tcp/{hosts.addr['router']}:7447"
+    router_port = 7447
+    endpoint = f"tcp/{hosts.addr['router']}:{router_port}"
     lease = ["--lease-ms", str(lease_ms)]
     swarm.spawn("router", "router", "--listen", endpoint, *lease, connect=False,
                 prefix=hosts.prefix("router"))
-    common = ["--scenario", scenario, "--connect", endpoint, *lease, *overrides]
-    swarm.spawn("monitor", "monitor", *common, "--out", str(tmp_path / "out"), connect=False,
-                prefix=hosts.prefix("agents"))
+    via = {}
+    for k, host in enumerate(("plant", "agents")):
+        via[host] = endpoint
+        if delay_ms > 0:
+            swarm.spawn(f"relay-{host}", "--listen", "127.0.0.1:7448", "--to",
+                        f"{hosts.addr['router']}:{router_port}", "--delay-ms", str(delay_ms),
+                        "--jitter-ms", str(jitter_ms), "--seed", str(k), connect=False,
+                        prefix=hosts.prefix(host), module="tests.delay_relay")
+            via[host] = "tcp/127.0.0.1:7448"
+    common = ["--scenario", scenario, *lease, *overrides]
+    swarm.spawn("monitor", "monitor", *common, "--connect", via["agents"], "--out",
+                str(tmp_path / "out"), connect=False, prefix=hosts.prefix("agents"))
     for v in sc.ids:
-        swarm.spawn(f"agent-{v}", "agent", *common, "--id", v, connect=False,
-                    prefix=hosts.prefix("agents"))
-    swarm.spawn("plant", "plant", *common, connect=False, prefix=hosts.prefix("plant"))
+        swarm.spawn(f"agent-{v}", "agent", *common, "--connect", via["agents"], "--id", v,
+                    connect=False, prefix=hosts.prefix("agents"))
+    swarm.spawn("plant", "plant", *common, "--connect", via["plant"], connect=False,
+                prefix=hosts.prefix("plant"))
     assert swarm.wait("monitor", 240) == 0, swarm.logs()
     for name in ("plant", *(f"agent-{v}" for v in sc.ids)):
         assert swarm.wait(name, 30) == 0, swarm.logs()
@@ -64,6 +78,28 @@ def test_formation_converges_with_packet_loss(swarm, tmp_path):
         swarm.stop()
     holds = sum(1 for e in s["safety_events"] if e["mode"] == "hold")
     print(f"{LOSS_PERCENT} % loss, realtime: final error {s['final_error_m'] * 1e3:.1f} mm, "
+          f"{s['samples']} complete samples of 4001, {holds} lease holds")
+    assert not [e for e in s["safety_events"] if e["mode"] == "land"]
+    assert s["final_error_m"] < 0.03
+
+
+@pytest.mark.skipif(shutil.which("nft") is None, reason="nftables (nft) is not installed")
+def test_formation_converges_with_loss_delay_and_jitter(swarm, tmp_path):
+    """10 % loss into every host, and 20 +- 10 ms each way between the plant's host and the
+    router and between the agents' host and the router (a pose reaches an agent ~40 ms
+    after it was measured, its answer reaches the plant ~40 ms later), realtime clock."""
+    lossy = tmp_path / "lossy.toml"
+    lossy.write_text(resolve_scenario("formation").read_text()
+                     + "\n[safety]\nhold_after_s = 1.0\nland_after_s = 10.0\n")
+    with Hosts(["router", "plant", "agents"]) as hosts:
+        for h in ("router", "plant", "agents"):
+            hosts.drop_inbound(h, LOSS_PERCENT)
+        s = run_across_hosts(swarm, tmp_path, hosts, "--clock", "realtime", "--duration", "20",
+                             lease_ms=10000, scenario=str(lossy), delay_ms=20, jitter_ms=10)
+        swarm.stop()
+    holds = sum(1 for e in s["safety_events"] if e["mode"] == "hold")
+    print(f"{LOSS_PERCENT} % loss + 20 +- 10 ms each way, realtime: final error "
+          f"{s['final_error_m'] * 1e3:.1f} mm, settle {s['settle_time_s']} s, "
           f"{s['samples']} complete samples of 4001, {holds} lease holds")
     assert not [e for e in s["safety_events"] if e["mode"] == "land"]
     assert s["final_error_m"] < 0.03
