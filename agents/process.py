@@ -94,6 +94,8 @@ class FormationPlanner:
     def __init__(self, sc: Scenario, session: zenoh.Session, me: str, inbox: PoseInbox,
                  alive: Members, counters: dict[str, int], held: list) -> None:
         self.sc, self.inbox, self.alive, self.counters = sc, inbox, alive, counters
+        self.session, self.me = session, me
+        self.report = ""  # something the monitor should hear about now, in a status note
         self.vehicle = sc.vehicle(me)
         # A master's keyframes as an array once, not every 5 ms.
         self.waypoints = (np.array(self.vehicle.trajectory) if self.vehicle.trajectory
@@ -121,10 +123,15 @@ class FormationPlanner:
         if any(j not in poses for j in nbrs):
             return None  # no measurement of a neighbour yet: nothing to plan from
         alive_now = self.alive.current() & set(nbrs)
-        if lost := self.alive_before - alive_now:
+        lost = self.alive_before - alive_now
+        # Every token vanishes with the router too: only a loss with the router up is one.
+        if lost and list(self.session.info.routers_zid()):
             self.counters["neighbour_losses"] += len(lost)
-            log.warning("neighbour(s) %s lost (liveliness); planning on their last "
-                        "poses", sorted(lost))
+            # The formation's optimum (4.6) needs every follower's path to a master: say
+            # that it is broken, instead of converging quietly to something else.
+            self.report = (f"neighbour(s) {', '.join(sorted(lost))} lost (liveliness): the "
+                           f"path through {self.me} is broken; planning on their last poses")
+            log.warning("%s", self.report)
         self.alive_before = alive_now
         self.counters["neighbours_alive"] = len(alive_now)
         return plan(self.vehicle, self.sc.planner, self.sc.box, own,
@@ -132,6 +139,10 @@ class FormationPlanner:
 
     def counters_now(self) -> dict[str, int]:
         return {}
+
+    def take_report(self) -> str:
+        report, self.report = self.report, ""
+        return report
 
     def close(self) -> None:
         pass
@@ -202,12 +213,12 @@ def run_agent(sc: Scenario, session: zenoh.Session, me: str) -> int:
 
     status_seq = 0
 
-    def publish_status(state: str, t: float) -> None:
+    def publish_status(state: str, t: float, note: str = "") -> None:
         nonlocal status_seq
         status_pub.put(wire.encode(wire.Status(
             sender=me, seq=status_seq, t=t, role="agent", state=state, rejected=rejects.total,
             counters={**counters, **planner.counters_now(), "cpu_ms": cpu_ms(),
-                      **rejects.by_kind})))
+                      **rejects.by_kind}, note=note)))
         status_seq += 1
 
     def next_own_pose(prev: wire.Pose | None) -> wire.Pose | None:
@@ -242,7 +253,9 @@ def run_agent(sc: Scenario, session: zenoh.Session, me: str) -> int:
             seq += 1
             last_tick = own.tick
             counters["steps"] += 1
-            if counters["steps"] % STATUS_EVERY_STEPS == 0:
+            if report := planner.take_report():
+                publish_status("running", own.t, report)
+            elif counters["steps"] % STATUS_EVERY_STEPS == 0:
                 publish_status("running", own.t)
     except zenoh.ZError:
         pass  # the own-pose channel was closed: the run is over

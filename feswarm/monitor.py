@@ -57,6 +57,7 @@ class Recorder:
         #: (t, uav, alive?) per agent liveliness change, t the newest recorded pose time:
         #: coverage evaluates the survivors of a lost agent among themselves.
         self.agent_events: list[tuple[float, str, bool]] = []
+        self.reports: list[dict] = []  # status notes: what a process had to tell
         self.done = threading.Event()
         self.progress = 0.0
         self.last_t = 0.0
@@ -75,6 +76,10 @@ class Recorder:
                 continue
             self.samples.append((pose.tick, uav, pose.t, pose.pos))
             self.last_t = max(self.last_t, pose.t)
+
+    def events(self) -> dict[str, list[dict]]:
+        return {"safety_events": sorted(self.safety_events, key=lambda e: e["t_s"]),
+                "reports": sorted(self.reports, key=lambda e: e["t_s"])}
 
     def on_agent_token(self, sample: zenoh.Sample) -> None:
         if self.done.is_set():
@@ -103,6 +108,9 @@ class Recorder:
         st = wire.decode(wire.Status, sample.payload.to_bytes(), key, self.rejects)
         if st is not None:
             self.statuses.put(f"{st.role}/{st.sender}", st)
+            if st.note:
+                self.reports.append({"t_s": st.t, "from": f"{st.role}/{st.sender}",
+                                     "note": st.note})
 
 
 def assemble(sc: Scenario, samples: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -127,7 +135,7 @@ def assemble(sc: Scenario, samples: list) -> tuple[np.ndarray, np.ndarray, np.nd
 
 
 def common_summary(sc: Scenario, t, y, statuses: dict, own_rejects: int, wall_s: float,
-                   safety_events: list[dict]) -> dict:
+                   events: dict[str, list[dict]]) -> dict:
     """What every kind of run reports, before and after its own measure."""
     rejected = own_rejects + sum(s.rejected for s in statuses.values())
     return {
@@ -148,7 +156,7 @@ def common_summary(sc: Scenario, t, y, statuses: dict, own_rejects: int, wall_s:
         ],
         "mpc_fallbacks": sum(int(st.counters.get("mpc_fallbacks", 0))
                              for name, st in statuses.items() if name.startswith("plant/")),
-        "safety_events": safety_events,
+        **events,  # safety_events (plant or bridge), reports (status notes)
         "noise_std_m": sc.plant.noise_std_m,
         "inner_loop": sc.plant.inner_loop,
         "monitor_wall_s": round(wall_s, 3),
@@ -170,14 +178,14 @@ def agents_alive(sc: Scenario, t: np.ndarray, events: list[tuple[float, str, boo
 
 
 def write_results(sc: Scenario, out: Path, ticks, t, y, statuses: dict, own_rejects: int,
-                  wall_s: float, safety_events: list[dict], alive: np.ndarray) -> dict:
+                  wall_s: float, events: dict[str, list[dict]], alive: np.ndarray) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     if sc.kind == "coverage":
         return write_coverage_results(sc, out, ticks, t, y, statuses, own_rejects, wall_s,
-                                      safety_events, alive)
+                                      events, alive)
     nums, err = formation_summary(sc, t, y)
     _, h = tracking_errors(sc, y)
-    summary = common_summary(sc, t, y, statuses, own_rejects, wall_s, safety_events)
+    summary = common_summary(sc, t, y, statuses, own_rejects, wall_s, events)
     summary.update(followers=sc.followers, **nums)
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     with open(out / "timeseries.csv", "w", newline="") as fh:
@@ -207,10 +215,10 @@ def inbound_pose_rates(sc: Scenario, statuses: dict) -> dict[str, float]:
 
 
 def write_coverage_results(sc: Scenario, out: Path, ticks, t, y, statuses: dict,
-                           own_rejects: int, wall_s: float, safety_events: list[dict],
+                           own_rejects: int, wall_s: float, events: dict[str, list[dict]],
                            alive: np.ndarray) -> dict:
     series = coverage_series(sc, t, y, alive)
-    summary = common_summary(sc, t, y, statuses, own_rejects, wall_s, safety_events)
+    summary = common_summary(sc, t, y, statuses, own_rejects, wall_s, events)
     summary.update(coverage_summary(sc, series))
     rates = inbound_pose_rates(sc, statuses)
     pose_hz = 1.0 / sc.planner.tau_s if sc.clock == "lockstep" else sc.plant.pose_rate_hz
@@ -261,7 +269,7 @@ def write_unevaluated(sc: Scenario, out: Path, rec: Recorder, missing: list[str]
         "region": {"lo": list(sc.region.lo), "hi": list(sc.region.hi)},
         "final_positions": [{"id": v.id, "role": v.role, "pos": last[v.id]}
                             for v in sc.vehicles if v.id in last],
-        "safety_events": sorted(rec.safety_events, key=lambda e: e["t_s"]),
+        **rec.events(),
         "processes": {name: {"state": st.state, "rejected": st.rejected, **st.counters}
                       for name, st in sorted(statuses.items())},
     }
@@ -337,8 +345,7 @@ def run_monitor(sc: Scenario, session: zenoh.Session, ident: str, out: Path) -> 
         log.error("no complete pose sample was recorded; nothing to evaluate")
         return 1
     summary = write_results(sc, out, ticks, t, y, rec.statuses.snapshot(), rejects.total,
-                            time.monotonic() - wall0, sorted(rec.safety_events,
-                                                             key=lambda e: e["t_s"]),
+                            time.monotonic() - wall0, rec.events(),
                             agents_alive(sc, t, rec.agent_events))
     log.info("final error %.4f m, settle %s s, %d samples; wrote %s",
              summary["final_error_m"], summary["settle_time_s"], summary["samples"], out)

@@ -5,9 +5,11 @@ The cell of agent i is the region's box intersected with the bisector half-space
     H_i^j = { q : (p_j - p_i) . (2 q - p_i - p_j) <= 0 },
 
 written with unit normals so that nearly coincident agents stay well conditioned, and
-intersected with scipy's HalfspaceIntersection from the Chebyshev centre of the cell (the
-centre of its largest inscribed ball, a strictly interior point even for agents on the
-region's boundary). Pure functions; no I/O.
+intersected with scipy's HalfspaceIntersection, which needs a strictly interior point. The
+generator p_i is one unless it lies on the region's boundary; a few points on the segment from
+p_i to the box centre are tried first (the best clearance wins), and only if none clears every
+half-space by 1e-9 of the region's diagonal is the Chebyshev centre (the centre of the largest
+inscribed ball, an LP) computed. Pure functions; no I/O.
 """
 
 from __future__ import annotations
@@ -61,16 +63,45 @@ def chebyshev_centre(halfspaces: NDArray) -> tuple[NDArray, float]:
     return res.x[:d], float(res.x[-1])
 
 
+# Fractions t of the way from p_i to the box centre tried as interior points, p_i first.
+_STEPS = np.array([0.0, 1e-3, 1e-2, 0.1, 0.3])
+
+
+def interior_point(halfspaces: NDArray, p_i: NDArray, lo: NDArray, hi: NDArray, *,
+                   tol: float = 1e-9) -> NDArray | None:
+    """A point clearing every half-space (unit normals) by more than ``tol`` times the box
+    diagonal: the best of p_i + t (c_box - p_i) for t in ``_STEPS``, or None if none does."""
+    lo, hi = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
+    cand = p_i + _STEPS[:, None] * ((lo + hi) / 2 - p_i)  # (T, d)
+    slack = -(cand @ halfspaces[:, :-1].T + halfspaces[:, -1])  # (T, m) distances inside
+    clearance = slack.min(axis=1)
+    best = int(np.argmax(clearance))
+    if clearance[best] <= tol * float(np.linalg.norm(hi - lo)):
+        return None
+    return cand[best]
+
+
 def voronoi_cell(p_i: NDArray, others: NDArray, lo: NDArray, hi: NDArray) -> NDArray:
     """Vertices (k, d) of the Voronoi cell of ``p_i`` among ``others`` (m, d), m >= 0, inside
     the box [lo, hi]; in 2D ordered counter-clockwise. ``p_i`` lies in its own cell, so the
-    cell is never empty; a cell of zero volume means coincident agents (CoincidentAgents)."""
+    cell is never empty; a cell of zero volume means coincident agents (CoincidentAgents).
+    In 3D the vertices come in no particular order."""
+    p_i = np.asarray(p_i, dtype=float)
     hs = cell_halfspaces(p_i, others, lo, hi)
-    centre, radius = chebyshev_centre(hs)
-    scale = float(np.linalg.norm(np.asarray(hi) - np.asarray(lo)))
-    if radius <= 1e-12 * scale:
-        raise CoincidentAgents(f"the cell of {np.asarray(p_i).tolist()} has no interior")
+    centre = interior_point(hs, p_i, lo, hi)
+    if centre is None:  # p_i on the boundary and the cell thin: the LP
+        centre, radius = chebyshev_centre(hs)
+        scale = float(np.linalg.norm(np.asarray(hi) - np.asarray(lo)))
+        if radius <= 1e-12 * scale:
+            raise CoincidentAgents(f"the cell of {p_i.tolist()} has no interior")
     pts = scipy.spatial.HalfspaceIntersection(hs, centre).intersections
-    hull = scipy.spatial.ConvexHull(pts)
-    verts = pts[hull.vertices]  # in 2D, ConvexHull orders them counter-clockwise
-    return verts
+    if len(p_i) == 2:  # a convex polygon around ``centre``: order by angle, drop repeats
+        rel = pts - centre
+        pts = pts[np.argsort(np.arctan2(rel[:, 1], rel[:, 0]))]
+        step = np.linalg.norm(pts - np.roll(pts, 1, axis=0), axis=1)
+        return pts[step > 1e-12 * float(np.linalg.norm(np.asarray(hi) - np.asarray(lo)))]
+    # A vertex where more than d planes meet comes once per dual triangle: keep one.
+    gap = np.linalg.norm(pts[:, None] - pts[None], axis=-1)
+    tol = 1e-12 * float(np.linalg.norm(np.asarray(hi) - np.asarray(lo)))
+    repeat = np.tril(gap <= tol, k=-1).any(axis=1)
+    return pts[~repeat]

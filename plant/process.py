@@ -168,10 +168,17 @@ def run_plant(sc: Scenario, session: zenoh.Session, ident: str, *, wait_monitor:
                                           pos=tuple(ys[j]), vel=tuple(xs[j][3:6]),
                                           rpy=tuple(xs[j][6:9])))
                     for j in range(len(ids))]
+        send_poses(ys, payloads)
+        sent[k] = (ys, payloads)
+        sent.pop(k - 2, None)
+        timing["publish"] += time.perf_counter() - tq
+
+    sent: dict[int, tuple[list, list[bytes]]] = {}  # the last two ticks, for a resend
+
+    def send_poses(ys: list, payloads: list[bytes]) -> None:
         space.publish(ids, ys, payloads)  # first: see feswarm.space on the ordering
         for pub, payload in zip(pose_pubs, payloads):
             pub.put(payload)
-        timing["publish"] += time.perf_counter() - tq
 
     def router_up() -> bool:
         return bool(list(session.info.routers_zid()))
@@ -179,8 +186,8 @@ def run_plant(sc: Scenario, session: zenoh.Session, ident: str, *, wait_monitor:
     def ride_out_outage(pose_tick: int) -> None:
         """The router is gone: every agent's token went with it, and a lockstep clock that
         ran on would fly the whole swarm on stale setpoints into the lease. Stop the clock
-        until the router and every agent alive before are back, then send the tick again
-        (what was published into the outage is lost)."""
+        until the router and every agent alive before are back, then send the last two ticks
+        again (what was published into the outage is lost)."""
         was_alive = set(alive_before_outage)
         t0 = time.monotonic()
         counters["router_outages"] = counters.get("router_outages", 0) + 1
@@ -194,9 +201,10 @@ def run_plant(sc: Scenario, session: zenoh.Session, ident: str, *, wait_monitor:
         agents.wait_for(lambda alive: was_alive <= alive, max(0.0, deadline - time.monotonic()))
         outage = time.monotonic() - t0
         counters["router_outage_ms"] = counters.get("router_outage_ms", 0) + int(outage * 1e3)
-        log.info("router back after %.2f s, agents %s alive; resending tick %d", outage,
-                 sorted(agents.current()), pose_tick)
-        publish_poses(pose_tick)
+        log.info("router back after %.2f s, agents %s alive; resending ticks %s", outage,
+                 sorted(agents.current()), sorted(sent))
+        for k in sorted(sent):  # the router may have died with the one before in flight too
+            send_poses(*sent[k])
 
     alive_before_outage: set[str] = set()
 

@@ -7,8 +7,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.special import erf
 
+import feswarm.voronoi
 from agents.coverage import adjustable_radius_cell, lloyd_step
-from feswarm.density import GaussianMixture, cell_moments
+from feswarm import density
+from feswarm.density import GaussianMixture, cell_moments, cell_moments_quadrature
 from feswarm.voronoi import CoincidentAgents, voronoi_cell
 
 BOXES = {2: (np.array([-2.0, -1.0]), np.array([2.0, 1.5])),
@@ -94,7 +96,7 @@ def test_second_moment_and_mixtures_against_a_fine_reference():
                           np.array([[[0.04, 0.01], [0.01, 0.02]], [[0.5, 0.0], [0.0, 0.1]]]))
     cell = voronoi_cell(np.array([0.0, 0.0]), np.array([[1.0, 0.5], [-0.5, -0.8]]), lo, hi)
     m = cell_moments(cell, rho)
-    ref = cell_moments(cell, rho, rtol=1e-14, n=12)
+    ref = cell_moments_quadrature(cell, rho, rtol=1e-14, n=12)
     assert m.mass == pytest.approx(ref.mass, rel=1e-9)
     np.testing.assert_allclose(m.second, ref.second, rtol=1e-8, atol=1e-10)
     # Whole box of a wide density: the mass is the box's probability.
@@ -115,3 +117,142 @@ def test_lloyd_step_moves_to_the_centroid_within_the_ball():
     np.testing.assert_allclose((z - y) / 0.1, (c - y) / np.linalg.norm(c - y), atol=1e-9)
     far = lloyd_step(c, cell, rho, nu=0.1, lo=lo, hi=hi)  # at the centroid: a fixed point
     np.testing.assert_allclose(far, c, atol=1e-9)
+
+
+def test_generic_cells_need_no_lp(monkeypatch):
+    def no_lp(hs):
+        raise AssertionError("Chebyshev LP called for a cell with an interior generator")
+
+    monkeypatch.setattr(feswarm.voronoi, "chebyshev_centre", no_lp)
+    for d in (2, 3):
+        lo, hi = BOXES[d]
+        p = np.random.default_rng(d).uniform(lo, hi, size=(11, d))
+        for i in range(len(p)):
+            voronoi_cell(p[i], np.delete(p, i, axis=0), lo, hi)
+        voronoi_cell(lo, p[1:], lo, hi)  # a generator on the corner: a point inside is found
+
+
+def random_spd(rng, d, sig_lo, sig_hi):
+    q, _ = np.linalg.qr(rng.normal(size=(d, d)))
+    sig = np.exp(rng.uniform(np.log(sig_lo), np.log(sig_hi), d))
+    return q @ np.diag(sig**2) @ q.T
+
+
+def random_cell(rng, d, n, corner):
+    lo, hi = BOXES[d]
+    p = rng.uniform(lo, hi, size=(n, d))
+    if corner:
+        p[0] = lo
+    return voronoi_cell(p[0], p[1:], lo, hi)
+
+
+def assert_moments_close(got, ref, cell, rtol=1e-8):
+    size = float(np.abs(cell).max() + np.ptp(cell, axis=0).max())
+    assert got.mass == pytest.approx(ref.mass, rel=rtol, abs=0)
+    np.testing.assert_allclose(got.first, ref.first, rtol=0, atol=rtol * ref.mass * size)
+    np.testing.assert_allclose(got.second, ref.second, rtol=0,
+                               atol=rtol * ref.mass * size**2)
+
+
+def reference_moments(cell, rho):
+    """The volume quadrature per component, refined uniformly first (twice in 2D, once in
+    3D): left alone, its test (children against parent) can stop early, ~1e-8 off, at a
+    narrow 3D peak. The constant part with a rule exact for it (degree 2 + Duffy's 3)."""
+    d = cell.shape[1]
+    parts = [cell_moments_quadrature(cell, GaussianMixture.single(m, c, w), n=10,
+                                     min_depth=4 - d, rtol=1e-13 if d == 2 else 1e-12)
+             for w, m, c in zip(rho.weights, rho.means, rho.covs)]
+    parts.append(cell_moments_quadrature(cell, rho._replace(weights=rho.weights * 0), n=4))
+    return type(parts[0])(sum(p.mass for p in parts), sum(p.first for p in parts),
+                          sum(p.second for p in parts))
+
+
+SIGMA_RANGE = {2: (0.03, 3.0), 3: (0.1, 3.0)}  # the 3D reference takes seconds below 0.1
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**31), d=st.sampled_from([2, 2, 3]), n=st.integers(1, 12),
+       corner=st.booleans(), k=st.integers(1, 3), uniform=st.sampled_from([0.0, 0.0, 0.05]))
+def test_fast_moments_match_the_volume_quadrature(seed, d, n, corner, k, uniform):
+    """Random Voronoi cells, Gaussians anywhere (also outside the cell and far in its tail),
+    random anisotropic covariances, mixtures with a constant part."""
+    rng = np.random.default_rng(seed)
+    cell = random_cell(rng, d, n, corner)
+    lo, hi = BOXES[d]
+    rho = GaussianMixture(rng.uniform(0.1, 1.0, k), rng.uniform(lo - 1, hi + 1, size=(k, d)),
+                          np.stack([random_spd(rng, d, *SIGMA_RANGE[d]) for _ in range(k)]),
+                          uniform)
+    got = cell_moments(cell, rho)
+    ref = reference_moments(cell, rho)
+    if ref.mass == 0.0:  # underflow: e^-745 and below
+        assert got.mass == 0.0
+        return
+    assert_moments_close(got, ref, cell)
+
+
+@pytest.mark.parametrize("d", [2, 3])
+@pytest.mark.parametrize("sig", [0.03, 0.1])
+def test_far_tail_cells_stay_relative_accurate(d, sig):
+    """The cell 9 to 30 sigma from a narrow Gaussian (at a neighbour): the mass is 1e-18 to
+    1e-190, and still right to 1e-8."""
+    lo, hi = BOXES[d]
+    p = np.array([[1.5, 1.0, 1.5], [0.0, 0.0, 1.0], [-1.0, 0.5, 0.5]])[:, :d]
+    cell = voronoi_cell(p[0], p[1:], lo, hi)
+    rho = GaussianMixture.single(p[1], np.diag(np.linspace(1.0, 1.2, d) * sig) ** 2)
+    got = cell_moments(cell, rho)
+    ref = cell_moments_quadrature(cell, rho, rtol=1e-13, n=10 if d == 2 else 8)
+    assert 0.0 < ref.mass < 1e-15
+    assert_moments_close(got, ref, cell)
+
+
+def test_thin_cells_fall_back_to_the_quadrature(monkeypatch):
+    """A sliver 1e-7 wide: the boundary terms cancel to 1e-7, so the quadrature is used."""
+    lo, hi = BOXES[2]
+    cell = voronoi_cell(lo + 1e-7, lo[None], lo, hi)
+    cell = voronoi_cell(lo, (lo + 1e-7)[None], lo, hi)
+    rho = GaussianMixture.single([-1.9, -0.9], np.eye(2) * 0.01)
+    calls = []
+    real = density.cell_moments_quadrature
+
+    def counted(*args, **kwargs):
+        calls.append(1)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(density, "cell_moments_quadrature", counted)
+    got = cell_moments(cell, rho)
+    assert calls
+    assert_moments_close(got, real(cell, rho, rtol=1e-13, n=10), cell)
+
+
+@pytest.mark.parametrize("d", [2, 3])
+def test_uniform_density_gives_volume_and_centroid_exactly(d):
+    lo, hi = BOXES[d]
+    box = np.array(np.meshgrid(*zip(lo, hi))).reshape(d, -1).T
+    rho = GaussianMixture(np.zeros(0), np.zeros((0, d)), np.zeros((0, d, d)), uniform=2.5)
+    m = cell_moments(box, rho)
+    assert m.mass == pytest.approx(2.5 * np.prod(hi - lo), rel=1e-12)
+    np.testing.assert_allclose(m.centroid, (lo + hi) / 2, rtol=0, atol=1e-12)
+    var = np.diag((hi**3 - lo**3) / (3 * (hi - lo)))  # E[q_i^2] on [lo, hi]
+    var += np.outer((lo + hi) / 2, (lo + hi) / 2) * (1 - np.eye(d))
+    np.testing.assert_allclose(m.second / m.mass, var, rtol=0, atol=1e-12)
+    p = np.random.default_rng(0).uniform(lo, hi, size=(9, d))
+    cell = voronoi_cell(p[0], p[1:], lo, hi)
+    m = cell_moments(cell, rho)
+    assert m.mass == pytest.approx(2.5 * volume(cell), rel=1e-12)
+    tri = scipy.spatial.Delaunay(cell)  # an independent triangulation for the centroid
+    simp = cell[tri.simplices]
+    vol = np.abs(np.linalg.det(simp[:, 1:] - simp[:, :1])) / (2 if d == 2 else 6)
+    np.testing.assert_allclose(m.centroid, vol @ simp.mean(axis=1) / vol.sum(), atol=1e-12)
+
+
+def test_pdf_includes_the_uniform_part_and_integrates_to_one():
+    rho = GaussianMixture(np.array([0.6, 0.4]), np.array([[0.1, 0.2], [-0.3, 0.0]]),
+                          np.array([[[0.04, 0.01], [0.01, 0.02]], [[0.5, 0.0], [0.0, 0.1]]]),
+                          uniform=0.01)
+    q = np.array([[0.0, 0.0], [5.0, 5.0]])
+    ref = sum(w * np.exp(-0.5 * (q - m) @ np.linalg.inv(c) @ (q - m).T).diagonal()
+              / (2 * np.pi * np.sqrt(np.linalg.det(c)))
+              for w, m, c in zip(rho.weights, rho.means, rho.covs)) + 0.01
+    np.testing.assert_allclose(rho.pdf(q), ref, rtol=1e-13)
+    big = np.array([[-30.0, -30.0], [30.0, -30.0], [30.0, 30.0], [-30.0, 30.0]])
+    assert cell_moments(big, rho).mass == pytest.approx(1.0 + 0.01 * 3600, rel=1e-12)

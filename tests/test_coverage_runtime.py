@@ -84,23 +84,29 @@ def test_a_density_that_is_not_positive_definite_is_rejected_by_name():
     assert rejects.total == 1
 
 
+def _no_components(text: str) -> str:
+    i, j = text.index("[[density.components]]"), text.index("[plant]")
+    return text[:i] + text[j:]
+
+
 @pytest.mark.parametrize("edit, field", [
-    ({"vehicles": [{"id": "a", "role": "master", "initial": [0, 0, 1]},
-                   {"id": "b", "initial": [1, 0, 1]}]}, "vehicles[0].role"),
-    ({"graph": {"edges": [["c1", "c2"]]}}, "graph.edges"),
-    ({"coverage": {"dims": 2, "altitude_m": 3.5}}, "coverage.altitude_m"),
-    ({"vehicles": [{"id": "a", "initial": [0, 0, 1]}, {"id": "b", "initial": [0, 0, 1.5]}],
-      "coverage": {"dims": 2}}, "vehicles[1].initial"),
-    ({"density": {"uniform": 0.0}}, "density"),
+    (lambda s: s.replace('id = "c1"\n', 'id = "c1"\nrole = "master"\n'), "vehicles[0].role"),
+    (lambda s: s + '\n[graph]\nedges = [["c1", "c2"]]\n', "graph.edges"),
+    (lambda s: s.replace("dims = 3", "dims = 2").replace("altitude_m = 1.0", "altitude_m = 3.5"),
+     "coverage.altitude_m"),
+    (lambda s: s.replace("dims = 3", "dims = 2").replace("[1.5, -1.5, 0.8]", "[-1.5, -1.5, 1.4]"),
+     "vehicles[1].initial"),
+    (lambda s: _no_components(s).replace("uniform = 0.005", "uniform = 0.0"), "density"),
 ])
 def test_coverage_scenario_errors_name_the_field(tmp_path, edit, field):
-    sc = load_scenario(resolve_scenario("coverage"))
-    raw = msgspec.to_builtins(sc)
-    raw.update(edit)
+    text = resolve_scenario("coverage").read_text()
+    bad = edit(text)
+    assert bad != text
     path = tmp_path / "bad.toml"
-    path.write_bytes(msgspec.toml.encode(raw))
-    with pytest.raises(ScenarioError, match=f"`{field.replace('[', '.').replace(']', '.')}"):
+    path.write_text(bad)
+    with pytest.raises(ScenarioError) as e:
         load_scenario(path)
+    assert f"`{field}`" in str(e.value)
 
 
 def test_dims_override_applies_to_coverage_only():

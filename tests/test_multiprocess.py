@@ -217,6 +217,10 @@ def test_killed_agent_vehicle_is_held_then_landed_by_the_plant(swarm, tmp_path):
     final = {p["id"]: p["pos"] for p in s["final_positions"]}
     assert final["f3"][2] < 0.02  # on the floor
     assert not [e for e in s["safety_events"] if e["uav"] != "f3"]  # the others fly on
+    # f3's graph neighbour says the path to m2 is broken instead of diverging quietly.
+    reports = [r for r in s["reports"] if r["from"] == "agent/f2"]
+    assert len(reports) == 1 and "f3" in reports[0]["note"] and "broken" in reports[0]["note"]
+    assert 2.0 <= reports[0]["t_s"] < 2.1
 
 
 def test_emergency_stop_lands_every_vehicle_of_the_plant(swarm, tmp_path):
