@@ -40,6 +40,7 @@ from feswarm.safety import (FLY, HOLD, LAND, LANDED, MODE_NAMES, SafetyLimits,
 from feswarm.scenario import Scenario, ScenarioError
 from feswarm.session import add_zenoh_arguments, client_config
 from feswarm.setpoints import SetpointInbox
+from feswarm.space import SpacePoses
 
 log = logging.getLogger("bridge")
 
@@ -153,6 +154,8 @@ def run_bridge(sc: Scenario, session: zenoh.Session, links: dict, robots: list[R
                                               congestion_control=zenoh.CongestionControl.BLOCK,
                                               priority=zenoh.Priority.DATA_HIGH)
                  for i in sc.ids}
+    space = SpacePoses(session, sc, congestion_control=zenoh.CongestionControl.BLOCK,
+                       priority=zenoh.Priority.DATA_HIGH)
     uav_pubs = {i: session.declare_publisher(wire.key_uav_status(swarm, i)) for i in sc.ids}
     run_pub = session.declare_publisher(wire.key_run(swarm),
                                         congestion_control=zenoh.CongestionControl.BLOCK)
@@ -301,17 +304,23 @@ def run_bridge(sc: Scenario, session: zenoh.Session, links: dict, robots: list[R
         while True:
             t = time.monotonic() - t0
             now_mono = time.monotonic()
+            fresh_ids, fresh_pos, fresh_poses = [], [], []
             for i in flying:
                 # A pose older than POSE_STALE_S is not re-published as if it were fresh.
                 age = now_mono - measured.updated.get(i, -np.inf)
                 if age <= POSE_STALE_S:
-                    pose_pubs[i].put(wire.encode(wire.Pose(
+                    fresh_ids.append(i)
+                    fresh_pos.append(measured.pos[i])
+                    fresh_poses.append(wire.encode(wire.Pose(
                         sender=ident, seq=k, t=t, tick=k, pos=measured.pos[i],
                         rpy=(0.0, 0.0, measured.yaw.get(i, 0.0)))))
                 elif i not in lost:
                     lost.add(i)
                     uav_status(i, "lost", f"no pose for {age:.1f} s: landing", t)
                     land(i)
+            space.publish(fresh_ids, fresh_pos, fresh_poses)  # coverage: by tile, first
+            for i, payload in zip(fresh_ids, fresh_poses):
+                pose_pubs[i].put(payload)
             if k % every == 0:
                 if kill_requested():
                     kill_all(t)

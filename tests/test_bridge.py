@@ -202,3 +202,33 @@ def test_crazyflies_yaml_errors_name_the_field(tmp_path):
                                      "  f2:\n    uri: radio://0/80/2M/E7\n")
     with pytest.raises(ScenarioError, match=r"robots\.f2`?\.uri.*also robot `f1`"):
         load_crazyflies(tmp_path / "e.yaml", sc)
+
+
+def test_coverage_through_the_bridge_senses_neighbours_by_tile(swarm, tmp_path):
+    """The bridge publishes the tile keys too: coverage agents find each other through
+    them (realtime, the fakes' poses), and the swarm spreads to a centroidal configuration."""
+    scenario = str(ROOT / "tests" / "scenarios" / "cov_short.toml")
+    sc = load_scenario(scenario)
+    fakes, robots = fleet_of_fakes(sc)
+    try:
+        write_yaml(tmp_path / "cf.yaml", robots)
+        out = tmp_path / "out"
+        swarm.router()
+        common = ["--scenario", scenario, "--dims", "2", "--clock", "realtime", "--duration",
+                  "14"]
+        swarm.spawn("monitor", "monitor", *common, "--out", str(out))
+        swarm.spawn("density", "density", *common)
+        for v in sc.ids:
+            swarm.spawn(f"agent-{v}", "agent", *common, "--id", v)
+        swarm.spawn("bridge", "bridge", *common, "--crazyflies", str(tmp_path / "cf.yaml"))
+        assert swarm.wait("monitor", 180) == 0, swarm.logs()
+        assert swarm.wait("bridge", 60) == 0, swarm.logs()
+        s = read_summary(out)
+    finally:
+        for f in fakes.values():
+            f.__exit__(None, None, None)
+    assert s["processes"]["bridge/bridge"]["flying"] == 4
+    for a in sc.ids:
+        p = s["processes"][f"agent/{a}"]
+        assert p["sensed"] == 3 and p["inbound_poses"] > 0, (a, p)
+    assert s["centroid_gap_m"] < 0.03, s["per_agent"]
