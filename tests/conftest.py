@@ -53,9 +53,15 @@ class Swarm:
         cmd = [*(prefix or []), sys.executable, "-m", module, *args]
         if connect:
             cmd += ["--connect", self.endpoint]
+        return self.command(name, cmd)
+
+    def command(self, name: str, cmd: list[str], env: dict[str, str] | None = None
+                ) -> subprocess.Popen:
+        """Any command, as one of the run's processes (its log, its process group)."""
         log = open(self.workdir / f"{name}.log", "w")
         proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, cwd=ROOT,
-                                env=self.env, stdin=subprocess.DEVNULL, start_new_session=True)
+                                env={**self.env, **(env or {})}, stdin=subprocess.DEVNULL,
+                                start_new_session=True)
         log.close()
         self.procs[name] = proc
         return proc

@@ -4,11 +4,12 @@ joined by veth links; then the same with packet loss on the links (nftables rand
 from __future__ import annotations
 
 import shutil
+import sys
 
 import pytest
 
 from feswarm.scenario import load_scenario, resolve_scenario
-from tests.conftest import read_summary
+from tests.conftest import ROOT, read_summary
 from tests.netns import Hosts, available
 
 LOSS_PERCENT = 10
@@ -51,12 +52,30 @@ def run_across_hosts(swarm, tmp_path, hosts: Hosts, *overrides: str,
     return read_summary(tmp_path / "out")
 
 
-def test_formation_converges_across_three_hosts(swarm, tmp_path):
+def test_formation_converges_across_three_hosts_started_as_the_readme_says(swarm, tmp_path):
+    """deploy/multihost/start-host.sh on each "machine", exactly as its README walks through:
+    the router on one, the plant on another, the agents and the monitor on a third."""
+    script = str(ROOT / "deploy" / "multihost" / "start-host.sh")
     with Hosts(["router", "plant", "agents"]) as hosts:
-        s = run_across_hosts(swarm, tmp_path, hosts, "--duration", "18")
+        env = {"ROUTER_HOST": hosts.addr["router"], "FESWARM": f"{sys.executable} -m feswarm",
+               "FESWARM_ARGS": "--duration 18", "OUT": str(tmp_path / "out"),
+               "LOGS": str(tmp_path / "logs")}
+        swarm.command("router", [*hosts.prefix("router"), script, "router"], env)
+        swarm.command("monitor", [*hosts.prefix("agents"), script, "monitor"], env)
+        swarm.command("agents", [*hosts.prefix("agents"), script, "agents", "m1", "m2", "f1",
+                                 "f2", "f3"], env)
+        swarm.command("plant", [*hosts.prefix("plant"), script, "plant"], env)
+        for name in ("monitor", "agents", "plant"):
+            assert swarm.wait(name, 240) == 0, swarm.logs() + host_logs(tmp_path / "logs")
         swarm.stop()
+    s = read_summary(tmp_path / "out")
     assert s["final_error_m"] < 0.01
     assert s["samples"] == 3601
+
+
+def host_logs(folder) -> str:
+    return "\n".join(f"--- {p.name}\n" + "\n".join(p.read_text().splitlines()[-8:])
+                     for p in sorted(folder.glob("*.log")))
 
 
 @pytest.mark.skipif(shutil.which("nft") is None, reason="nftables (nft) is not installed")
