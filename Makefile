@@ -22,6 +22,8 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python bench/bench_formation.py
 	$(BIN)/python bench/bench_mpc.py
+	$(BIN)/python bench/bench_coverage_core.py
+	$(BIN)/python bench/bench_coverage_traffic.py
 
 clean:
 	rm -rf $(VENV) results .pytest_cache
