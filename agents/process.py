@@ -30,7 +30,7 @@ from feswarm.procargs import (add_scenario_arguments, cpu_ms, scenario_from_args
                               setup_logging, unwind_on_sigterm)
 from feswarm.region import Box
 from feswarm.scenario import Planner, Scenario, Vehicle
-from feswarm.session import add_zenoh_arguments, client_config
+from feswarm.session import add_zenoh_arguments, client_config, flush
 
 log = logging.getLogger("agent")
 
@@ -188,7 +188,8 @@ def run_agent(sc: Scenario, session: zenoh.Session, me: str) -> int:
     sp_pub = session.declare_publisher(wire.key_setpoint(swarm, me),
                                        congestion_control=zenoh.CongestionControl.BLOCK,
                                        priority=zenoh.Priority.DATA_HIGH)
-    status_pub = session.declare_publisher(wire.key_status(swarm, "agent", me))
+    status_pub = session.declare_publisher(wire.key_status(swarm, "agent", me),
+                                           congestion_control=zenoh.CongestionControl.BLOCK)
     # The token last: once others see it, this agent's subscriptions are already declared.
     held.append(session.liveliness().declare_token(alive_key))
     log.info("%s up (%s)", me, sc.kind)
@@ -264,6 +265,7 @@ def run_agent(sc: Scenario, session: zenoh.Session, me: str) -> int:
         planner.close()
     t = own.t if own is not None else 0.0
     publish_status("done", t)
+    flush(session, alive_key)  # the final status and its counters must not die with the session
     log.info("%s done after %d steps; %d rejected messages", me, counters["steps"],
              rejects.total)
     return 0

@@ -34,6 +34,8 @@ log = logging.getLogger("monitor")
 FINAL_STATUS_TIMEOUT_S = 5.0
 DRAIN_PERIOD_S = 0.05
 PLANT_LOSS_GRACE_S = 3.0
+#: Agents leave when the run is over; a token loss this close to the end may be that.
+END_S = 0.5
 #: Room for 20 s of 5 vehicles at 2000 ticks/s: far more than one drain period ever holds.
 POSE_QUEUE_DEPTH = 200_000
 
@@ -77,6 +79,14 @@ class Recorder:
             self.samples.append((pose.tick, uav, pose.t, pose.pos))
             self.last_t = max(self.last_t, pose.t)
 
+    def forget_finished_leaving(self, end_s: float) -> None:
+        """Drop the token losses, in the run's last ``end_s``, of agents whose last status
+        is "done": they finished (a killed agent never says "done")."""
+        done = {name.split("/", 1)[1] for name, st in self.statuses.snapshot().items()
+                if name.startswith("agent/") and st.state == "done"}
+        self.agent_events = [e for e in self.agent_events
+                             if e[2] or e[1] not in done or e[0] < self.last_t - end_s]
+
     def events(self) -> dict[str, list[dict]]:
         return {"safety_events": sorted(self.safety_events, key=lambda e: e["t_s"]),
                 "reports": sorted(self.reports, key=lambda e: e["t_s"])}
@@ -99,9 +109,14 @@ class Recorder:
     def on_uav_status(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
         st = wire.decode(wire.UavStatus, sample.payload.to_bytes(), key, self.rejects)
-        if st is not None:
-            self.safety_events.append({"t_s": st.t, "uav": wire.uav_of(key), "mode": st.mode,
-                                       "reason": st.reason, "by": st.sender})
+        if st is None:
+            return
+        uav = wire.uav_of(key)
+        if uav not in self.ids:
+            self.rejects.reject("UavStatus: unknown uav", key, f"no vehicle `{uav}` here")
+            return
+        self.safety_events.append({"t_s": st.t, "uav": uav, "mode": st.mode,
+                                   "reason": st.reason, "by": st.sender})
 
     def on_status(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
@@ -327,10 +342,14 @@ def run_monitor(sc: Scenario, session: zenoh.Session, ident: str, out: Path) -> 
             aborted = True
             break
     # Each live agent publishes a final status when it sees the end; wait for those (bounded).
+    # An agent that left on "done" may have had its token loss overtake the run's "done"
+    # here: wait for its status too, and its final "done" says it finished, not died.
+    at_end = {u for t_e, u, up in rec.agent_events if not up and t_e >= rec.last_t - END_S}
     rec.statuses.wait_for(
         lambda st: all(f"agent/{i}" in st and st[f"agent/{i}"].state == "done"
-                       for i in agents.current()),
+                       for i in agents.current() | at_end),
         FINAL_STATUS_TIMEOUT_S)
+    rec.forget_finished_leaving(END_S)
     rec.drain_poses(poses)
     seen = {uav for _, uav, _, _ in rec.samples}
     if seen and seen != set(sc.ids):

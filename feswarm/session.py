@@ -72,3 +72,12 @@ def client_config(args: argparse.Namespace) -> zenoh.Config:
 def router_config(args: argparse.Namespace) -> zenoh.Config:
     """Config of the swarm's router."""
     return _config(args, "router", "listen", args.listen)
+
+
+def flush(session: zenoh.Session, key: str, timeout_s: float = 2.0) -> None:
+    """Return once what this session sent before has reached the router: a liveliness query
+    on ``key`` (one the process may query under access control: its own token's) is answered
+    by the router after everything queued ahead of it on the same link. Closing a session
+    right after a put can drop the put (seen with a final status under access control);
+    call this between the two."""
+    list(session.liveliness().get(key, timeout=timeout_s))

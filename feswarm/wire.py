@@ -176,7 +176,9 @@ def last_chunk(key: str) -> str:
 
 def uav_of(key: str) -> str:
     """The uav id of a ``.../uav/<id>/<leaf>`` key."""
-    return key.rsplit("/", 2)[-2]
+    parts = key.rsplit("/", 2)
+    # A put on a wide key expression (``**``) is delivered under that expression: no uav.
+    return parts[-2] if len(parts) == 3 else ""
 
 
 # -- encoding and strict decoding ------------------------------------------------------------
