@@ -20,7 +20,6 @@ import time
 import numpy as np
 import zenoh
 
-from agents.coverage_planner import CoveragePlanner
 from agents.formation import ppgd_step
 from agents.trajectory import trajectory_point
 from feswarm import wire
@@ -178,6 +177,9 @@ def run_agent(sc: Scenario, session: zenoh.Session, me: str) -> int:
                                                         neighbours.on_sample, history=True))
     counters = {"steps": 0, "waits_timed_out": 0}
     if sc.kind == "coverage":
+        # Imported here: a formation agent need not load scipy's geometry at start-up.
+        from agents.coverage_planner import CoveragePlanner
+
         planner = CoveragePlanner(sc, session, me, rejects, neighbours, counters, held)
         if not planner.wait_for_density(sc.timing.startup_timeout_s):
             log.error("no demand density on %s after %.0f s: is the density driver running?",
