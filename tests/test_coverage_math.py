@@ -46,13 +46,33 @@ def test_agents_on_the_boundary_and_nearly_coincident(d):
         voronoi_cell(corner, corner[None], lo, hi)
 
 
-@settings(max_examples=40, deadline=None)
-@given(seed=st.integers(0, 10_000), n=st.integers(2, 25), r0=st.floats(0.05, 1.0),
-       d=st.sampled_from([2, 3]))
-def test_adjustable_radius_gives_exactly_the_full_knowledge_cell(seed, n, r0, d):
+def hard_configuration(seed: int, n: int, d: int) -> np.ndarray:
+    """n agents in the box: some on its faces and corners, some in tight pairs (1e-6 to
+    1e-3 m apart), the rest uniform."""
     lo, hi = BOXES[d]
-    p = np.random.default_rng(seed).uniform(lo, hi, size=(n, d))
-    me, others = p[0], p[1:]
+    rng = np.random.default_rng(seed)
+    p = rng.uniform(lo, hi, size=(n, d))
+    on_face = rng.random((n, d)) < 0.15
+    p = np.where(on_face, np.where(rng.random((n, d)) < 0.5, lo, hi), p)
+    for k in range(1, n, 4):  # every fourth agent right next to the one before
+        step = rng.normal(size=d)
+        p[k] = np.clip(p[k - 1] + step / np.linalg.norm(step) * 10 ** rng.uniform(-6, -3),
+                       lo, hi)
+    keep = [0]  # coincident after clipping: not a configuration (CoincidentAgents)
+    for k in range(1, n):
+        if np.min(np.linalg.norm(p[keep] - p[k], axis=1)) > 1e-7:
+            keep.append(k)
+    return p[keep]
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 10_000), n=st.integers(2, 50), r0=st.floats(0.05, 1.0),
+       d=st.sampled_from([2, 3]), who=st.integers(0, 49))
+def test_adjustable_radius_gives_exactly_the_full_knowledge_cell(seed, n, r0, d, who):
+    lo, hi = BOXES[d]
+    p = hard_configuration(seed, n, d)
+    i = who % len(p)
+    me, others = p[i], np.delete(p, i, axis=0)
 
     def sense(r):
         return others[np.linalg.norm(others - me, axis=1) <= r]
@@ -60,9 +80,19 @@ def test_adjustable_radius_gives_exactly_the_full_knowledge_cell(seed, n, r0, d)
     got = adjustable_radius_cell(me, sense, lo, hi, r0=r0)
     full = voronoi_cell(me, others, lo, hi)
     assert volume(got.vertices) == pytest.approx(volume(full), rel=1e-9)
-    assert scipy.spatial.distance.directed_hausdorff(got.vertices, full)[0] < 1e-9
+    hd = scipy.spatial.distance.directed_hausdorff
+    assert max(hd(got.vertices, full)[0], hd(full, got.vertices)[0]) < 1e-9
     assert got.radius >= 2 * np.linalg.norm(got.vertices - me, axis=1).max() or \
         got.radius >= np.linalg.norm(hi - lo)
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 10_000), n=st.integers(1, 50), d=st.sampled_from([2, 3]))
+def test_cells_of_hard_configurations_tile_the_region(seed, n, d):
+    lo, hi = BOXES[d]
+    p = hard_configuration(seed, n, d)
+    cells = [voronoi_cell(p[i], np.delete(p, i, axis=0), lo, hi) for i in range(len(p))]
+    assert sum(volume(c) for c in cells) == pytest.approx(np.prod(hi - lo), rel=1e-9)
 
 
 def phi(x):
