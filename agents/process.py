@@ -56,8 +56,11 @@ class PoseInbox:
     def accept(self, sample: zenoh.Sample, prev: wire.Pose | None) -> wire.Pose | None:
         key = str(sample.key_expr)
         pose = wire.decode(wire.Pose, sample.payload.to_bytes(), key, self.rejects)
-        if pose is not None and prev is not None and pose.tick < prev.tick:
-            self.rejects.reject("Pose: stale", key, f"tick {pose.tick} after {prev.tick}")
+        if pose is not None and prev is not None and pose.tick <= prev.tick:
+            # A replay, or the plant resending a tick after a router outage: never planned
+            # on twice, and counted.
+            kind = "Pose: stale" if pose.tick < prev.tick else "Pose: duplicate"
+            self.rejects.reject(kind, key, f"tick {pose.tick} after {prev.tick}")
             return None
         return pose
 

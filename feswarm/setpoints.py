@@ -41,7 +41,8 @@ class SetpointInbox:
             return
         prev = self.recent.get(uav) or ()
         if prev and sp.seq <= prev[-1].seq:
-            self.rejects.reject("Setpoint: stale", key, f"seq {sp.seq} after {prev[-1].seq}")
+            kind = "Setpoint: stale" if sp.seq < prev[-1].seq else "Setpoint: duplicate"
+            self.rejects.reject(kind, key, f"seq {sp.seq} after {prev[-1].seq}")
             return
         target = np.array(sp.pos)
         safe = self.box.clamp(target)

@@ -267,3 +267,37 @@ def test_a_second_agent_for_the_same_uav_refuses_to_start(swarm, tmp_path):
     assert second.wait(60) == 2
     assert "already running" in (tmp_path / "agent-f1-again.log").read_text()
     assert first.poll() is None  # the first one flies on
+
+
+def test_stale_and_duplicated_poses_and_setpoints_are_ignored_and_counted(swarm, tmp_path):
+    """Replays of real messages: old sequence numbers and exact duplicates, on f1's setpoint
+    key (read by the plant) and m1's pose key (read by m1 and f1): nobody acts on them, and
+    each is counted by kind."""
+    out = tmp_path / "out"
+    swarm.formation(out, "--duration", "16")
+    captured = {"sp": [], "pose": []}
+
+    def keep(kind):
+        return lambda s: len(captured[kind]) < 50 and captured[kind].append(
+            s.payload.to_bytes())
+
+    block = zenoh.CongestionControl.BLOCK
+    with client_session(swarm.endpoint) as session:
+        subs = [session.declare_subscriber(wire.key_setpoint("formation", "f1"), keep("sp")),
+                session.declare_subscriber(wire.key_pose("formation", "m1"), keep("pose"))]
+        reached, sub = when_sim_time_reaches(session, 3.0)
+        assert reached.wait(120), swarm.logs()
+        for s_ in subs:
+            s_.undeclare()
+        sub.undeclare()
+        assert len(captured["sp"]) == 50 and len(captured["pose"]) == 50
+        for payload in captured["sp"]:  # all older than the plant's newest by now
+            session.put(wire.key_setpoint("formation", "f1"), payload, congestion_control=block)
+        for payload in captured["pose"]:
+            session.put(wire.key_pose("formation", "m1"), payload, congestion_control=block)
+    s = finish(swarm, out)
+    plant, f1, m1 = (s["processes"][k] for k in ("plant/plant", "agent/f1", "agent/m1"))
+    assert plant["Setpoint: stale"] == 50 and plant["rejected"] == 50
+    assert f1["Pose: stale"] == 50 and f1["rejected"] == 50
+    assert m1["Pose: stale"] == 50 and m1["rejected"] == 50
+    assert s["final_error_m"] < 0.01 and not s["safety_events"]
