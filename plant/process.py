@@ -42,6 +42,9 @@ STATUS_EVERY_TICKS = 200
 RUNSTATE_EVERY_TICKS = 100
 DONE_LINGER_S = 10.0
 ROUTER_POLL_S = 0.02
+#: After a router outage, resend this many ticks (1 s at 200 Hz): a lagging monitor's queue
+#: in the router is lost with it.
+RESEND_TICKS = 200
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -170,10 +173,10 @@ def run_plant(sc: Scenario, session: zenoh.Session, ident: str, *, wait_monitor:
                     for j in range(len(ids))]
         send_poses(ys, payloads)
         sent[k] = (ys, payloads)
-        sent.pop(k - 2, None)
+        sent.pop(k - RESEND_TICKS, None)
         timing["publish"] += time.perf_counter() - tq
 
-    sent: dict[int, tuple[list, list[bytes]]] = {}  # the last two ticks, for a resend
+    sent: dict[int, tuple[list, list[bytes]]] = {}  # the last ticks, for a resend
 
     def send_poses(ys: list, payloads: list[bytes]) -> None:
         space.publish(ids, ys, payloads)  # first: see feswarm.space on the ordering
@@ -186,8 +189,9 @@ def run_plant(sc: Scenario, session: zenoh.Session, ident: str, *, wait_monitor:
     def ride_out_outage(pose_tick: int) -> None:
         """The router is gone: every agent's token went with it, and a lockstep clock that
         ran on would fly the whole swarm on stale setpoints into the lease. Stop the clock
-        until the router and every agent alive before are back, then send the last two ticks
-        again (what was published into the outage is lost)."""
+        until the router and every agent alive before are back, then send the last
+        RESEND_TICKS ticks again: what the router held for a slower subscriber (the monitor)
+        died with it. Agents count the ones they already had as stale or duplicate."""
         was_alive = set(alive_before_outage)
         t0 = time.monotonic()
         counters["router_outages"] = counters.get("router_outages", 0) + 1
@@ -201,9 +205,9 @@ def run_plant(sc: Scenario, session: zenoh.Session, ident: str, *, wait_monitor:
         agents.wait_for(lambda alive: was_alive <= alive, max(0.0, deadline - time.monotonic()))
         outage = time.monotonic() - t0
         counters["router_outage_ms"] = counters.get("router_outage_ms", 0) + int(outage * 1e3)
-        log.info("router back after %.2f s, agents %s alive; resending ticks %s", outage,
-                 sorted(agents.current()), sorted(sent))
-        for k in sorted(sent):  # the router may have died with the one before in flight too
+        log.info("router back after %.2f s, agents %s alive; resending ticks %d..%d", outage,
+                 sorted(agents.current()), min(sent), max(sent))
+        for k in sorted(sent):
             send_poses(*sent[k])
 
     alive_before_outage: set[str] = set()

@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 
 import pytest
+import zenoh
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -126,3 +127,24 @@ def swarm(tmp_path):
 
 def read_summary(out: Path) -> dict:
     return json.loads((out / "summary.json").read_text())
+
+
+def finish(swarm: Swarm, out: Path, *, timeout: float = 300, skip: tuple[str, ...] = ()
+           ) -> dict:
+    """Wait for the monitor, then for every process but the router (and ``skip``) to exit
+    with 0; the run's summary."""
+    assert swarm.wait("monitor", timeout) == 0, swarm.logs()
+    for name in swarm.procs:
+        if name != "router" and name not in skip:
+            assert swarm.wait(name, 30) == 0, swarm.logs()
+    return read_summary(out)
+
+
+def client_session(endpoint: str) -> zenoh.Session:
+    """A plain client session of the test itself (an observer, an intruder, a replayer)."""
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"client"')
+    conf.insert_json5("connect/endpoints", f'["{endpoint}"]')
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("connect/timeout_ms", "-1")
+    return zenoh.open(conf)

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 import scipy.spatial
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from scipy.special import erf
 
@@ -184,12 +184,12 @@ def assert_moments_close(got, ref, cell, rtol=1e-8):
                                atol=rtol * ref.mass * size**2)
 
 
-def reference_moments(cell, rho):
+def reference_moments(cell, rho, n=10):
     """The volume quadrature per component, refined uniformly first (twice in 2D, once in
     3D): left alone, its test (children against parent) can stop early, ~1e-8 off, at a
     narrow 3D peak. The constant part with a rule exact for it (degree 2 + Duffy's 3)."""
     d = cell.shape[1]
-    parts = [cell_moments_quadrature(cell, GaussianMixture.single(m, c, w), n=10,
+    parts = [cell_moments_quadrature(cell, GaussianMixture.single(m, c, w), n=n,
                                      min_depth=4 - d, rtol=1e-13 if d == 2 else 1e-12)
              for w, m, c in zip(rho.weights, rho.means, rho.covs)]
     parts.append(cell_moments_quadrature(cell, rho._replace(weights=rho.weights * 0), n=4))
@@ -217,7 +217,12 @@ def test_fast_moments_match_the_volume_quadrature(seed, d, n, corner, k, uniform
     if ref.mass == 0.0:  # underflow: e^-745 and below
         assert got.mass == 0.0
         return
-    assert_moments_close(got, ref, cell)
+    # The reference is a quadrature too: where it has not converged (a second one of
+    # another order disagrees beyond 1e-9; seen at a 3D cell 1e-55 deep in the tail, and
+    # once ~1.4e-8 off on a whole box) it gives no verdict. The tail has its own test.
+    finer = reference_moments(cell, rho, n=12)
+    assume(abs(finer.mass - ref.mass) <= 1e-9 * finer.mass)
+    assert_moments_close(got, finer, cell)
 
 
 @pytest.mark.parametrize("d", [2, 3])

@@ -12,21 +12,13 @@ import pytest
 import zenoh
 
 from feswarm import wire
-from tests.conftest import ROOT, read_summary
+from tests.conftest import ROOT, client_session, finish
 
 pytestmark = pytest.mark.multiprocess
 
-RUN_TIMEOUT_S = 300
 SHORT = ROOT / "tests" / "scenarios" / "cov_short.toml"
 
 
-def client(endpoint: str) -> zenoh.Session:
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"client"')
-    conf.insert_json5("connect/endpoints", f'["{endpoint}"]')
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    conf.insert_json5("connect/timeout_ms", "-1")
-    return zenoh.open(conf)
 
 
 def when_time_reaches(session: zenoh.Session, swarm_name: str, uav: str,
@@ -42,18 +34,12 @@ def when_time_reaches(session: zenoh.Session, swarm_name: str, uav: str,
     return reached, session.declare_subscriber(wire.key_pose(swarm_name, uav), on_pose)
 
 
-def finish(swarm, out, *, skip=()):
-    assert swarm.wait("monitor", RUN_TIMEOUT_S) == 0, swarm.logs()
-    for name in swarm.procs:
-        if name != "router" and name not in skip:
-            assert swarm.wait(name, 30) == 0, swarm.logs()
-    return read_summary(out)
 
 
 def test_router_killed_and_restarted_the_run_continues_and_converges(swarm, tmp_path):
     out = tmp_path / "out"
     swarm.formation(out, "--duration", "18")
-    with client(swarm.endpoint) as session:
+    with client_session(swarm.endpoint) as session:
         reached, sub = when_time_reaches(session, "formation", "m1", 5.0)
         assert reached.wait(120), swarm.logs()
         sub.undeclare()
@@ -74,7 +60,7 @@ def test_router_killed_and_restarted_the_run_continues_and_converges(swarm, tmp_
 def kill_coverage_agent(swarm, uav: str, at_s: float) -> float:
     """SIGKILL ``uav``'s agent once the run's time reaches ``at_s``; returns how long its
     neighbours' liveliness took to show it gone [s]."""
-    with client(swarm.endpoint) as session:
+    with client_session(swarm.endpoint) as session:
         reached, sub = when_time_reaches(session, "covshort", "c1", at_s)
         gone = threading.Event()
         watch = session.liveliness().declare_subscriber(
@@ -94,8 +80,10 @@ def kill_coverage_agent(swarm, uav: str, at_s: float) -> float:
 
 def test_killed_coverage_agent_the_survivors_repartition_and_converge(swarm, tmp_path):
     out = tmp_path / "out"
-    # Lloyd's slow modes take their time: three agents get 17 s after the loss.
-    swarm.experiment(out, "--dims", "2", "--duration", "20", scenario=str(SHORT))
+    # Lloyd's slow modes take their time: three agents get 27 s after the loss (seen: the
+    # gap fell to 5 mm, rose to 20 mm past an unstable centroidal configuration, and fell
+    # again, 14 mm at 20 s).
+    swarm.experiment(out, "--dims", "2", "--duration", "30", scenario=str(SHORT))
     detection = kill_coverage_agent(swarm, "c4", 3.0)
     print(f"SIGKILL of agent c4 seen through liveliness after {detection * 1e3:.1f} ms")
     assert detection < 0.5
@@ -123,7 +111,7 @@ def test_killed_coverage_agent_restarted_rejoins_and_the_swarm_reconverges(swarm
     t0 = time.monotonic()
     swarm.spawn("agent-c4", "agent", "--scenario", str(scenario), "--dims", "2", "--duration",
                 "16", "--id", "c4")
-    with client(swarm.endpoint) as session:
+    with client_session(swarm.endpoint) as session:
         back = threading.Event()
         watch = session.liveliness().declare_subscriber(
             wire.key_alive("covshort", "agent", "c4"),

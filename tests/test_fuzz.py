@@ -14,7 +14,7 @@ import pytest
 import zenoh
 
 from feswarm import wire
-from tests.conftest import ROOT, read_summary
+from tests.conftest import ROOT, client_session, finish
 
 pytestmark = pytest.mark.multiprocess
 
@@ -75,12 +75,6 @@ def is_rejected(cls: type, payload: bytes) -> bool:
     return wire.decode(cls, payload, "fuzz", rejects) is None
 
 
-def client(endpoint: str) -> zenoh.Config:
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"client"')
-    conf.insert_json5("connect/endpoints", f'["{endpoint}"]')
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    return conf
 
 
 def fuzz(endpoint: str, swarm_name: str, targets: list[tuple[str, type]], seed: int,
@@ -90,7 +84,7 @@ def fuzz(endpoint: str, swarm_name: str, targets: list[tuple[str, type]], seed: 
     rng = np.random.default_rng(seed)
     running = threading.Event()
     sent: Counter = Counter()
-    with zenoh.open(client(endpoint)) as session:
+    with client_session(endpoint) as session:
         sub = session.declare_subscriber(
             wire.key_run(swarm_name),
             lambda s: b"running" in s.payload.to_bytes() and running.set())
@@ -107,12 +101,6 @@ def fuzz(endpoint: str, swarm_name: str, targets: list[tuple[str, type]], seed: 
     return sent
 
 
-def finish(swarm, out):
-    assert swarm.wait("monitor", 300) == 0, swarm.logs()
-    for name in swarm.procs:
-        if name != "router":
-            assert swarm.wait(name, 30) == 0, swarm.logs()
-    return read_summary(out)
 
 
 def test_formation_survives_10000_fuzzed_messages_and_counts_each(swarm, tmp_path):

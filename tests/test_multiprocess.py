@@ -15,25 +15,19 @@ import pytest
 import zenoh
 
 from feswarm import wire
-from tests.conftest import ROOT, read_summary
+from tests.conftest import ROOT, client_session, finish, read_summary
 
 pytestmark = pytest.mark.multiprocess
 
 RUN_TIMEOUT_S = 240
 
 
-def finish(swarm, out):
-    assert swarm.wait("monitor", RUN_TIMEOUT_S) == 0, swarm.logs()
-    for name in swarm.procs:
-        if name != "router":
-            assert swarm.wait(name, 30) == 0, swarm.logs()
-    return read_summary(out)
 
 
 def test_formation_converges_below_1cm_lqr_lockstep_no_noise(swarm, tmp_path):
     out = tmp_path / "out"
     swarm.formation(out)
-    s = finish(swarm, out)
+    s = finish(swarm, out, timeout=RUN_TIMEOUT_S)
     assert s["clock"] == "lockstep" and s["controller"] == "lqr"
     assert s["samples"] == 5001  # every tick of 25 s at 200 Hz, measured by the monitor
     assert s["settle_time_s"] is not None and s["settle_time_s"] < s["duration_s"] - s["t_max_s"]
@@ -52,7 +46,7 @@ def test_formation_converges_below_1cm_lqr_lockstep_no_noise(swarm, tmp_path):
 def test_formation_with_1mm_noise_stays_within_3cm(swarm, tmp_path):
     out = tmp_path / "out"
     swarm.formation(out, "--noise", "0.001")
-    s = finish(swarm, out)
+    s = finish(swarm, out, timeout=RUN_TIMEOUT_S)
     assert s["noise_std_m"] == 0.001
     assert s["final_error_m"] < 0.03
     err = np.loadtxt(out / "timeseries.csv", delimiter=",", skiprows=1,
@@ -100,7 +94,7 @@ def test_bad_input_is_rejected_counted_and_the_run_still_converges(swarm, tmp_pa
             session.put(wire.key_setpoint("formation", "f1"), wrong_sender, congestion_control=block)
             n_setpoint_garbage += 1
         sub.undeclare()
-    s = finish(swarm, out)
+    s = finish(swarm, out, timeout=RUN_TIMEOUT_S)
     plant = s["processes"]["plant/plant"]
     assert plant["rejected"] == n_setpoint_garbage
     assert plant["Setpoint: wrong sender"] == 300
@@ -129,7 +123,7 @@ def test_realtime_clock_runs_at_the_motion_capture_rate(swarm, tmp_path):
     (tmp_path / "client.json5").write_text(conf)
     swarm.formation(out, "--clock", "realtime", "--duration", "3",
                     monitor_args=("--zenoh-config", str(tmp_path / "client.json5")))
-    s = finish(swarm, out)
+    s = finish(swarm, out, timeout=RUN_TIMEOUT_S)
     assert s["clock"] == "realtime"
     # 3 s at 200 Hz: the monitor sees (almost) every tick, the loop kept its pace.
     assert s["samples"] >= 0.95 * 601
@@ -151,7 +145,7 @@ def test_configuration_errors_name_the_bad_field_and_exit_2(args, needle):
 def test_formation_with_mpc_converges_like_lqr(swarm, tmp_path):
     out = tmp_path / "out"
     swarm.formation(out, "--controller", "mpc")
-    s = finish(swarm, out)
+    s = finish(swarm, out, timeout=RUN_TIMEOUT_S)
     assert s["controller"] == "mpc"
     assert s["settle_time_s"] is not None
     assert s["final_error_m"] < 0.01
@@ -161,12 +155,6 @@ def test_formation_with_mpc_converges_like_lqr(swarm, tmp_path):
     assert s["mpc_fallbacks"] == plant["mpc_fallbacks"] < 0.01 * plant["mpc_solves"]
 
 
-def client_session(endpoint: str) -> zenoh.Session:
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"client"')
-    conf.insert_json5("connect/endpoints", f'["{endpoint}"]')
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    return zenoh.open(conf)
 
 
 def when_sim_time_reaches(session, t_s: float) -> threading.Event:
@@ -207,7 +195,7 @@ def test_killed_agent_vehicle_is_held_then_landed_by_the_plant(swarm, tmp_path):
         sub.undeclare()
     swarm.procs["agent-f3"].wait(10)
     del swarm.procs["agent-f3"]  # its exit code is -9 by design
-    s = finish(swarm, out)
+    s = finish(swarm, out, timeout=RUN_TIMEOUT_S)
     ev = [e for e in s["safety_events"] if e["uav"] == "f3"]
     modes = [e["mode"] for e in ev]
     assert modes == ["hold", "land", "landed"], ev
@@ -234,7 +222,7 @@ def test_emergency_stop_lands_every_vehicle_of_the_plant(swarm, tmp_path):
                              capture_output=True, text=True, timeout=60)
         assert res.returncode == 0, res.stderr
         sub.undeclare()
-    s = finish(swarm, out)
+    s = finish(swarm, out, timeout=RUN_TIMEOUT_S)
     for v in ("m1", "m2", "f1", "f2", "f3"):
         modes = [e["mode"] for e in s["safety_events"] if e["uav"] == v]
         assert modes == ["land", "landed"], (v, s["safety_events"])
@@ -249,7 +237,7 @@ def test_idealised_lockstep_without_setpoint_delay_converges(swarm, tmp_path):
                         + "\n[timing]\nsetpoint_delay_ticks = 0\n")
     out = tmp_path / "out"
     swarm.formation(out, "--duration", "16", scenario=str(scenario))
-    s = finish(swarm, out)
+    s = finish(swarm, out, timeout=RUN_TIMEOUT_S)
     assert s["samples"] == 3201
     assert s["final_error_m"] < 0.01
 
@@ -295,7 +283,7 @@ def test_stale_and_duplicated_poses_and_setpoints_are_ignored_and_counted(swarm,
             session.put(wire.key_setpoint("formation", "f1"), payload, congestion_control=block)
         for payload in captured["pose"]:
             session.put(wire.key_pose("formation", "m1"), payload, congestion_control=block)
-    s = finish(swarm, out)
+    s = finish(swarm, out, timeout=RUN_TIMEOUT_S)
     plant, f1, m1 = (s["processes"][k] for k in ("plant/plant", "agent/f1", "agent/m1"))
     assert plant["Setpoint: stale"] == 50 and plant["rejected"] == 50
     assert f1["Pose: stale"] == 50 and f1["rejected"] == 50

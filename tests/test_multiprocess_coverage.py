@@ -13,28 +13,15 @@ import pytest
 import zenoh
 
 from feswarm import wire
-from tests.conftest import ROOT, read_summary
+from tests.conftest import ROOT, client_session, finish
 
 pytestmark = pytest.mark.multiprocess
 
-RUN_TIMEOUT_S = 300
 SHORT = str(ROOT / "tests" / "scenarios" / "cov_short.toml")
 
 
-def finish(swarm, out):
-    assert swarm.wait("monitor", RUN_TIMEOUT_S) == 0, swarm.logs()
-    for name in swarm.procs:
-        if name != "router":
-            assert swarm.wait(name, 30) == 0, swarm.logs()
-    return read_summary(out)
 
 
-def client(endpoint: str) -> zenoh.Config:
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"client"')
-    conf.insert_json5("connect/endpoints", f'["{endpoint}"]')
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    return conf
 
 
 def check_converged(s: dict, dims: int) -> None:
@@ -67,7 +54,7 @@ def test_coverage_2d_converges_to_a_centroidal_configuration_despite_garbage(swa
                                    "components": [[1.0, [0.0, 0.0, 1.0], [1, 5, 0, 1, 0, 1]]]})]
     sent = 0
     block = zenoh.CongestionControl.BLOCK
-    with zenoh.open(client(swarm.endpoint)) as session:
+    with client_session(swarm.endpoint) as session:
         sub = session.declare_subscriber(wire.key_run("covshort"),
                                          lambda s: b"running" in s.payload.to_bytes()
                                          and running.set())
