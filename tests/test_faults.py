@@ -5,6 +5,7 @@ figure it measures."""
 from __future__ import annotations
 
 import logging
+import signal
 import threading
 import time
 
@@ -127,3 +128,41 @@ def test_killed_coverage_agent_restarted_rejoins_and_the_swarm_reconverges(swarm
     t_back = next(e["t_s"] for e in s["safety_events"] if e["mode"] == "fly")
     print(f"c4 flying again at t = {t_back:.2f} s; centroid gap at the end "
           f"{s['centroid_gap_m'] * 1e3:.2f} mm")
+
+
+def test_a_hung_agent_is_seen_gone_when_its_lease_expires(swarm, tmp_path):
+    """SIGSTOP: the process is alive but silent, no socket closes; with every process on a
+    500 ms lease (`--lease-ms 500`) its neighbours see its token go when the lease expires,
+    and the survivors re-partition without it."""
+    out = tmp_path / "out"
+    lease = ("--lease-ms", "500")
+    swarm.spawn("router", "router", "--listen", swarm.endpoint, *lease, connect=False)
+    common = ["--scenario", str(SHORT), "--dims", "2", "--duration", "8", *lease]
+    swarm.spawn("monitor", "monitor", *common, "--out", str(out))
+    swarm.spawn("density", "density", *common)
+    for v in ("c1", "c2", "c3", "c4"):
+        swarm.spawn(f"agent-{v}", "agent", *common, "--id", v)
+    swarm.spawn("plant", "plant", *common)
+    with client_session(swarm.endpoint) as session:
+        reached, sub = when_time_reaches(session, "covshort", "c1", 2.0)
+        gone = threading.Event()
+        watch = session.liveliness().declare_subscriber(
+            wire.key_alive("covshort", "agent", "c4"),
+            lambda s: s.kind == zenoh.SampleKind.DELETE and gone.set())
+        assert reached.wait(120), swarm.logs()
+        t_stop = time.monotonic()
+        swarm.procs["agent-c4"].send_signal(signal.SIGSTOP)
+        assert gone.wait(5), "the hung agent's token never went"
+        detection = time.monotonic() - t_stop
+        watch.undeclare()
+        sub.undeclare()
+    print(f"SIGSTOP of agent c4 seen through liveliness after {detection * 1e3:.0f} ms "
+          f"(lease 500 ms)")
+    assert detection < 1.0
+    swarm.procs["agent-c4"].kill()
+    swarm.procs["agent-c4"].wait(10)
+    del swarm.procs["agent-c4"]
+    s = finish(swarm, out)
+    assert s["agents_alive_at_end"] == ["c1", "c2", "c3"]
+    for a in ("c1", "c2", "c3"):
+        assert s["processes"][f"agent/{a}"]["sensed"] == 2

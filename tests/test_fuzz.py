@@ -82,12 +82,18 @@ def fuzz(endpoint: str, swarm_name: str, targets: list[tuple[str, type]], seed: 
     """Wait for the run to start, then put N_MESSAGES rejected-by-construction messages on
     ``targets`` (key, the type its subscribers decode), round robin. Counts per key."""
     rng = np.random.default_rng(seed)
-    running = threading.Event()
+    running, over = threading.Event(), threading.Event()
+
+    def on_run(sample):
+        payload = sample.payload.to_bytes()
+        if b"running" in payload:
+            running.set()
+        if b"done" in payload:
+            over.set()
+
     sent: Counter = Counter()
     with client_session(endpoint) as session:
-        sub = session.declare_subscriber(
-            wire.key_run(swarm_name),
-            lambda s: b"running" in s.payload.to_bytes() and running.set())
+        sub = session.declare_subscriber(wire.key_run(swarm_name), on_run)
         assert running.wait(120)
         block = zenoh.CongestionControl.BLOCK  # delivered, so the counts can be exact
         while sum(sent.values()) < N_MESSAGES:
@@ -97,6 +103,8 @@ def fuzz(endpoint: str, swarm_name: str, targets: list[tuple[str, type]], seed: 
                 continue  # valid by chance: not garbage (and an EStop would land everyone)
             session.put(key, payload, congestion_control=block)
             sent[key] += 1
+        # Counts are exact only if all of it arrived before the processes' final statuses.
+        assert not over.is_set(), "the run ended before the fuzzing did: lengthen it"
         sub.undeclare()
     return sent
 
@@ -137,7 +145,7 @@ def test_formation_survives_10000_fuzzed_messages_and_counts_each(swarm, tmp_pat
 def test_coverage_survives_10000_fuzzed_messages_and_counts_each(swarm, tmp_path):
     out = tmp_path / "out"
     short = str(ROOT / "tests" / "scenarios" / "cov_short.toml")
-    swarm.experiment(out, "--dims", "2", scenario=short)
+    swarm.experiment(out, "--dims", "2", "--duration", "20", scenario=short)
     c = "covshort"
     targets = [(wire.key_density(c), wire.Density),
                (wire.key_space(c, "1/1/2", "c2"), wire.Pose),
@@ -154,4 +162,4 @@ def test_coverage_survives_10000_fuzzed_messages_and_counts_each(swarm, tmp_path
         assert p["rejected"] >= sent[wire.key_density(c)], (a, p)
     assert procs["agent/c1"]["rejected"] >= sent[wire.key_pose(c, "c1")]
     assert s["centroid_gap_m"] < 0.01
-    assert s["samples"] == 2401
+    assert s["samples"] == 4001
