@@ -143,9 +143,13 @@ class NeighbourSensing:
         for t in self._subs.keys() - want:
             self._subs.pop(t).undeclare()
         for t in new:
+            # A ring, not a FIFO: a full FIFO blocks the session's receive thread, and so
+            # the own pose this thread waits for before it drains the tiles (a flood of
+            # tile messages deadlocked an agent). A ring drops the oldest instead; what a
+            # flood pushes out is asked for again as a miss.
             self._subs[t] = self._session.declare_subscriber(
                 wire.key_space(self._swarm, tile_chunks(t)),
-                zenoh.handlers.FifoChannel(TILE_QUEUE))
+                zenoh.handlers.RingChannel(TILE_QUEUE))
         self._centre, self._radius = p.copy(), radius
         self.resubscriptions += 1
         if fill and new:

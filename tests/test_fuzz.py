@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
 from collections import Counter
 
 import msgspec
@@ -19,6 +20,7 @@ from tests.conftest import ROOT, client_session, finish
 pytestmark = pytest.mark.multiprocess
 
 N_MESSAGES = 10_000
+RATE_PER_S = 2_500
 EXTREMES = [float("nan"), float("inf"), -float("inf"), 1e300, -1e300, 2**64 - 1, -(2**63), -1,
             "", "x" * 5000, "a/b", "*", None, True, [], {}, b"\x00" * 100]
 SAMPLES = {
@@ -77,38 +79,45 @@ def is_rejected(cls: type, payload: bytes) -> bool:
 
 
 
-def fuzz(endpoint: str, swarm_name: str, targets: list[tuple[str, type]], seed: int,
-         on_sent=None) -> Counter:
+def fuzz(endpoint: str, swarm_name: str, targets: list[tuple[str, type]], seed: int) -> Counter:
     """Wait for the run to start, then put N_MESSAGES rejected-by-construction messages on
     ``targets`` (key, the type its subscribers decode), round robin. Counts per key."""
     rng = np.random.default_rng(seed)
+    batch: list[tuple[str, bytes]] = []
+    while len(batch) < N_MESSAGES:  # made first, so that sending them takes a moment only
+        key, cls = targets[len(batch) % len(targets)]
+        payload = garbage(cls, rng)
+        if is_rejected(cls, payload):  # valid by chance: not garbage (an EStop would land all)
+            batch.append((key, payload))
     running, over = threading.Event(), threading.Event()
 
-    def on_run(sample):
-        payload = sample.payload.to_bytes()
-        if b"running" in payload:
-            running.set()
-        if b"done" in payload:
-            over.set()
+    quiet = wire.Rejects(logging.getLogger("fuzz"))
 
-    sent: Counter = Counter()
+    def on_run(sample):  # our own garbage on the run key comes back too: decode strictly
+        run = wire.decode(wire.RunState, sample.payload.to_bytes(), "run", quiet)
+        if run is not None:
+            (over if run.phase == "done" else running if run.phase == "running" else
+             threading.Event()).set()
+
+    block = zenoh.CongestionControl.BLOCK  # delivered, so the counts can be exact
     with client_session(endpoint) as session:
         sub = session.declare_subscriber(wire.key_run(swarm_name), on_run)
         assert running.wait(120)
-        block = zenoh.CongestionControl.BLOCK  # delivered, so the counts can be exact
-        while sum(sent.values()) < N_MESSAGES:
-            key, cls = targets[sum(sent.values()) % len(targets)]
-            payload = garbage(cls, rng)
-            if not is_rejected(cls, payload):
-                continue  # valid by chance: not garbage (and an EStop would land everyone)
+        # Paced at RATE_PER_S: a burst much faster than that overflows the queue in front of
+        # a Python callback in zenoh-python, which drops samples before any code of ours
+        # sees them (24 of 2000 setpoints, blasted as fast as a put returns); those could not
+        # be counted by anyone.
+        t0 = time.monotonic()
+        for n, (key, payload) in enumerate(batch):
             session.put(key, payload, congestion_control=block)
-            sent[key] += 1
+            if n % 100 == 99:
+                ahead = t0 + (n + 1) / RATE_PER_S - time.monotonic()
+                if ahead > 0:
+                    time.sleep(ahead)  # rate control of the sender, not a wait for a state
         # Counts are exact only if all of it arrived before the processes' final statuses.
         assert not over.is_set(), "the run ended before the fuzzing did: lengthen it"
         sub.undeclare()
-    return sent
-
-
+    return Counter(key for key, _ in batch)
 
 
 def test_formation_survives_10000_fuzzed_messages_and_counts_each(swarm, tmp_path):

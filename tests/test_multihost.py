@@ -113,12 +113,14 @@ def test_formation_converges_with_loss_delay_and_jitter(swarm, tmp_path):
     with Hosts(["router", "plant", "agents"]) as hosts:
         for h in ("router", "plant", "agents"):
             hosts.drop_inbound(h, LOSS_PERCENT)
-        s = run_across_hosts(swarm, tmp_path, hosts, "--clock", "realtime", "--duration", "20",
+        # 30 s: settling takes ~5 s after the masters stop at 12.5 s here, and a TCP stall
+        # now and then makes a vehicle hold for a second (seen: 5 holds, 7.9 cm at 20 s).
+        s = run_across_hosts(swarm, tmp_path, hosts, "--clock", "realtime", "--duration", "30",
                              lease_ms=10000, scenario=str(lossy), delay_ms=20, jitter_ms=10)
         swarm.stop()
     holds = sum(1 for e in s["safety_events"] if e["mode"] == "hold")
     print(f"{LOSS_PERCENT} % loss + 20 +- 10 ms each way, realtime: final error "
           f"{s['final_error_m'] * 1e3:.1f} mm, settle {s['settle_time_s']} s, "
-          f"{s['samples']} complete samples of 4001, {holds} lease holds")
+          f"{s['samples']} complete samples of 6001, {holds} lease holds")
     assert not [e for e in s["safety_events"] if e["mode"] == "land"]
     assert s["final_error_m"] < 0.03
