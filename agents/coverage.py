@@ -21,6 +21,7 @@ class SensedCell(NamedTuple):
     radius: float  # the sensing radius that certified it [m]
     neighbours: NDArray  # (m, d) the agents sensed within that radius
     enlargements: int  # how often the radius had to grow this step
+    reach: float  # max over the cell of ||p_i - q|| [m]
 
 
 def adjustable_radius_cell(p_i: NDArray, sense: Callable[[float], NDArray], lo: NDArray,
@@ -53,7 +54,7 @@ def adjustable_radius_cell(p_i: NDArray, sense: Callable[[float], NDArray], lo: 
         cell = voronoi_cell(p_i, near, lo, hi)
         reach = float(np.linalg.norm(cell - p_i, axis=1).max())  # a vertex is farthest
         if r >= 2 * reach or r >= r_max:
-            return SensedCell(cell, r, near, enlargements)
+            return SensedCell(cell, r, near, enlargements, reach)
         r = min(2 * reach, r_max)
         enlargements += 1
 

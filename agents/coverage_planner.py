@@ -97,8 +97,7 @@ class CoveragePlanner:
             return self._setpoint(np.clip(y, self.lo, self.hi))
         self.counters["radius_enlargements"] += cell.enlargements
         self.counters["sensed"] = len(cell.neighbours)
-        reach = float(np.linalg.norm(cell.vertices - y, axis=1).max())
-        self.r = NEXT_RADIUS_FACTOR * reach
+        self.r = NEXT_RADIUS_FACTOR * cell.reach
         self.sensing.settle(p, cell.radius)
         target = lloyd_step(y, cell.vertices, rho, nu=self.nu, lo=self.lo, hi=self.hi)
         return self._setpoint(target)

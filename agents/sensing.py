@@ -159,7 +159,7 @@ class NeighbourSensing:
         """The recent poses in ``tiles``, now: one get per tile, all in flight together (a
         get on everything when there are many)."""
         self._query_keys([wire.key_space(self._swarm, tile_chunks(t)) for t in tiles]
-                         if len(tiles) <= 8 else [f"{wire.PREFIX}/{self._swarm}/space/**"])
+                         if len(tiles) <= 8 else [wire.key_space_all(self._swarm)])
 
     def _query_keys(self, keys: list[str]) -> None:
         pending = [self._session.get(k, consolidation=zenoh.ConsolidationMode.NONE,

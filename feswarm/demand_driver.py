@@ -14,6 +14,7 @@ import logging
 import threading
 import time
 
+import msgspec
 import zenoh
 
 from feswarm import wire
@@ -62,6 +63,7 @@ def run_driver(sc: Scenario, session: zenoh.Session, ident: str) -> int:
     swarm = sc.name
     rejects = wire.Rejects(log)
     clock = Clock(rejects)
+    # Zenoh undeclares a subscriber or token when its handle is dropped: hold them.
     held = [session.declare_subscriber(wire.key_pose(swarm, sc.ids[0]), clock.on_pose),
             session.declare_subscriber(wire.key_run(swarm), clock.on_run)]
     pub = session.declare_publisher(wire.key_density(swarm),
@@ -80,7 +82,7 @@ def run_driver(sc: Scenario, session: zenoh.Session, ident: str) -> int:
         params = (msg.components, msg.uniform)
         if params != last:
             version += 1
-            msg = demand_message(sc.density, clock.t, sender=ident, seq=seq, version=version)
+            msg = msgspec.structs.replace(msg, version=version)
             last = params
         elif time.monotonic() - last_sent < HEARTBEAT_S:
             continue
@@ -89,7 +91,6 @@ def run_driver(sc: Scenario, session: zenoh.Session, ident: str) -> int:
         seq += 1
     log.info("run over: %d densities published, last version %d; %d rejected messages",
              seq, version, rejects.total)
-    del held
     return 0
 
 

@@ -68,14 +68,11 @@ class Recorder:
         """Decode every pose queued in the subscriber's channel (main thread, in batches:
         the monitor stays off the control loop's critical path)."""
         while (sample := channel.try_recv()) is not None:
-            key = str(sample.key_expr)
-            pose = wire.decode(wire.Pose, sample.payload.to_bytes(), key, self.rejects)
-            if pose is None:
+            got = wire.decode_for_uav(wire.Pose, sample.payload.to_bytes(),
+                                      str(sample.key_expr), self.ids, self.rejects)
+            if got is None:
                 continue
-            uav = wire.uav_of(key)
-            if uav not in self.ids:
-                self.rejects.reject("Pose: unknown uav", key, f"no vehicle `{uav}` here")
-                continue
+            uav, pose = got
             self.samples.append((pose.tick, uav, pose.t, pose.pos))
             self.last_t = max(self.last_t, pose.t)
 
@@ -107,14 +104,11 @@ class Recorder:
             self.done.set()
 
     def on_uav_status(self, sample: zenoh.Sample) -> None:
-        key = str(sample.key_expr)
-        st = wire.decode(wire.UavStatus, sample.payload.to_bytes(), key, self.rejects)
-        if st is None:
+        got = wire.decode_for_uav(wire.UavStatus, sample.payload.to_bytes(),
+                                  str(sample.key_expr), self.ids, self.rejects)
+        if got is None:
             return
-        uav = wire.uav_of(key)
-        if uav not in self.ids:
-            self.rejects.reject("UavStatus: unknown uav", key, f"no vehicle `{uav}` here")
-            return
+        uav, st = got
         self.safety_events.append({"t_s": st.t, "uav": uav, "mode": st.mode,
                                    "reason": st.reason, "by": st.sender})
 

@@ -28,13 +28,11 @@ class SetpointInbox:
 
     def on_sample(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
-        sp = wire.decode(wire.Setpoint, sample.payload.to_bytes(), key, self.rejects)
-        if sp is None:
+        got = wire.decode_for_uav(wire.Setpoint, sample.payload.to_bytes(), key, self.ids,
+                                  self.rejects)
+        if got is None:
             return
-        uav = wire.uav_of(key)
-        if uav not in self.ids:
-            self.rejects.reject("Setpoint: unknown uav", key, f"no vehicle `{uav}` here")
-            return
+        uav, sp = got
         if sp.sender != uav:
             self.rejects.reject("Setpoint: wrong sender", key,
                                 f"sender `{sp.sender}` may not command `{uav}`")

@@ -18,7 +18,7 @@ import zenoh
 
 from feswarm import wire
 from feswarm.scenario import Scenario
-from feswarm.tiles import tile_chunks, tile_of
+from feswarm.tiles import tile_chunks, tiles_of
 
 #: Ticks of history the queryable answers from: with the one-tick setpoint delay the plant
 #: may already have published tick k + 1 while an agent still plans tick k.
@@ -35,27 +35,30 @@ class SpacePoses:
         self._lo, self._hi = np.array(sc.region.lo), np.array(sc.region.hi)
         self._tile = sc.coverage.tile_m
         self._qos = qos
-        self._pubs: dict[str, zenoh.Publisher] = {}
+        #: (uav, ix, iy, iz) -> its key and publisher, declared on first use.
+        self._pubs: dict[tuple, tuple[str, zenoh.Publisher]] = {}
         self._history: collections.deque[list[tuple[str, bytes]]] = collections.deque(
             maxlen=HISTORY_TICKS)
         self._lock = threading.Lock()
         self.queries = 0
-        self._queryable = (session.declare_queryable(f"{wire.PREFIX}/{sc.name}/space/**",
+        self._queryable = (session.declare_queryable(wire.key_space_all(sc.name),
                                                      self._on_query)
                            if self.enabled else None)
 
     def publish(self, uavs: list[str], positions, payloads: list[bytes]) -> None:
         """Publish one tick: ``payloads[j]`` is the encoded Pose of ``uavs[j]`` at
         ``positions[j]``."""
-        if not self.enabled:
+        if not self.enabled or not uavs:
             return
         tick = []
-        for uav, pos, payload in zip(uavs, positions, payloads):
-            key = wire.key_space(self._swarm, tile_chunks(tile_of(pos, self._lo, self._hi,
-                                                                  self._tile)), uav)
-            pub = self._pubs.get(key)
-            if pub is None:
-                pub = self._pubs[key] = self._session.declare_publisher(key, **self._qos)
+        tiles = tiles_of(positions, self._lo, self._hi, self._tile).tolist()
+        for uav, t, payload in zip(uavs, tiles, payloads):
+            entry = self._pubs.get((uav, *t))
+            if entry is None:  # a vehicle entering a tile for the first time
+                key = wire.key_space(self._swarm, tile_chunks(t), uav)
+                entry = self._pubs[(uav, *t)] = (
+                    key, self._session.declare_publisher(key, **self._qos))
+            key, pub = entry
             pub.put(payload)
             tick.append((key, payload))
         with self._lock:

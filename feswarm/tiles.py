@@ -24,12 +24,17 @@ def grid_shape(lo: NDArray, hi: NDArray, tile: float) -> tuple[int, int, int]:
     return tuple(max(1, math.ceil((h - l) / tile - 1e-9)) for l, h in zip(lo, hi))
 
 
+def tiles_of(positions: NDArray, lo: NDArray, hi: NDArray, tile: float) -> NDArray:
+    """The tiles (..., 3) holding ``positions`` (..., 3); a position outside the region goes
+    to the nearest tile, so every vehicle is always under exactly one key."""
+    n = np.array(grid_shape(lo, hi, tile))
+    idx = np.floor((np.asarray(positions, dtype=float) - lo) / tile).astype(int)
+    return np.clip(idx, 0, n - 1)
+
+
 def tile_of(pos: NDArray, lo: NDArray, hi: NDArray, tile: float) -> tuple[int, int, int]:
-    """The tile holding ``pos`` (3,); a position outside the region goes to the nearest
-    tile, so every vehicle is always under exactly one key."""
-    n = grid_shape(lo, hi, tile)
-    idx = np.floor((np.asarray(pos, dtype=float) - lo) / tile).astype(int)
-    return tuple(int(min(max(i, 0), m - 1)) for i, m in zip(idx, n))
+    """The tile holding one position ``pos`` (3,)."""
+    return tuple(int(i) for i in tiles_of(pos, lo, hi, tile))
 
 
 def tile_chunks(t: Tile) -> str:

@@ -154,6 +154,11 @@ def key_space(swarm: str, tile: str = "*/*/*", uav: str = "*") -> str:
     return f"{PREFIX}/{swarm}/space/{tile}/{uav}"
 
 
+def key_space_all(swarm: str) -> str:
+    """Every tile of the swarm: what the plant's or bridge's queryable answers."""
+    return f"{PREFIX}/{swarm}/space/**"
+
+
 def key_density(swarm: str) -> str:
     return f"{PREFIX}/{swarm}/density"
 
@@ -231,3 +236,17 @@ def decode(cls: type[T], payload: bytes, key: str, rejects: Rejects) -> T | None
         rejects.reject(f"{cls.__name__}: {type(e).__name__}", key, str(e))
         return None
     return msg
+
+
+def decode_for_uav(cls: type[T], payload: bytes, key: str, ids: set[str] | list[str],
+                   rejects: Rejects) -> tuple[str, T] | None:
+    """Decode ``cls`` on a ``.../uav/<id>/<leaf>`` key and check that <id> is a vehicle of
+    ``ids``: (id, message), or None with the rejection counted. Never raises."""
+    msg = decode(cls, payload, key, rejects)
+    if msg is None:
+        return None
+    uav = uav_of(key)
+    if uav not in ids:
+        rejects.reject(f"{cls.__name__}: unknown uav", key, f"no vehicle `{uav}` here")
+        return None
+    return uav, msg

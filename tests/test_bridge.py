@@ -53,6 +53,23 @@ def fleet_of_fakes(sc):
     return fakes, robots
 
 
+def fly_on_fakes(swarm, tmp_path, sc, robots, common: list[str]) -> dict:
+    """Router, monitor, (density driver,) one agent per vehicle and the bridge on ``robots``;
+    the run's summary."""
+    write_yaml(tmp_path / "cf.yaml", robots)
+    out = tmp_path / "out"
+    swarm.router()
+    swarm.spawn("monitor", "monitor", *common, "--out", str(out))
+    if sc.kind == "coverage":
+        swarm.spawn("density", "density", *common)
+    for v in sc.ids:
+        swarm.spawn(f"agent-{v}", "agent", *common, "--id", v)
+    swarm.spawn("bridge", "bridge", *common, "--crazyflies", str(tmp_path / "cf.yaml"))
+    assert swarm.wait("monitor", 180) == 0, swarm.logs()
+    assert swarm.wait("bridge", 60) == 0, swarm.logs()
+    return read_summary(out)
+
+
 def test_formation_end_to_end_on_fake_crazyflies(swarm, tmp_path):
     sc = load_scenario(resolve_scenario("formation"))
     fakes, robots = fleet_of_fakes(sc)
@@ -63,17 +80,8 @@ def test_formation_end_to_end_on_fake_crazyflies(swarm, tmp_path):
                               "formation", "--crazyflies", str(tmp_path / "bad.yaml")],
                              cwd=ROOT, capture_output=True, text=True, timeout=60)
         assert res.returncode == 2 and "robots.spare" in res.stderr
-        write_yaml(tmp_path / "cf.yaml", robots[:-1])
-        out = tmp_path / "out"
-        swarm.router()
-        common = ["--scenario", "formation", "--clock", "realtime", "--duration", "16"]
-        swarm.spawn("monitor", "monitor", *common, "--out", str(out))
-        for v in sc.ids:
-            swarm.spawn(f"agent-{v}", "agent", *common, "--id", v)
-        swarm.spawn("bridge", "bridge", *common, "--crazyflies", str(tmp_path / "cf.yaml"))
-        assert swarm.wait("monitor", 180) == 0, swarm.logs()
-        assert swarm.wait("bridge", 60) == 0, swarm.logs()
-        s = read_summary(out)
+        s = fly_on_fakes(swarm, tmp_path, sc, robots[:-1],
+                         ["--scenario", "formation", "--clock", "realtime", "--duration", "16"])
     finally:
         for f in fakes.values():
             f.__exit__(None, None, None)
@@ -211,19 +219,9 @@ def test_coverage_through_the_bridge_senses_neighbours_by_tile(swarm, tmp_path):
     sc = load_scenario(scenario)
     fakes, robots = fleet_of_fakes(sc)
     try:
-        write_yaml(tmp_path / "cf.yaml", robots)
-        out = tmp_path / "out"
-        swarm.router()
-        common = ["--scenario", scenario, "--dims", "2", "--clock", "realtime", "--duration",
-                  "14"]
-        swarm.spawn("monitor", "monitor", *common, "--out", str(out))
-        swarm.spawn("density", "density", *common)
-        for v in sc.ids:
-            swarm.spawn(f"agent-{v}", "agent", *common, "--id", v)
-        swarm.spawn("bridge", "bridge", *common, "--crazyflies", str(tmp_path / "cf.yaml"))
-        assert swarm.wait("monitor", 180) == 0, swarm.logs()
-        assert swarm.wait("bridge", 60) == 0, swarm.logs()
-        s = read_summary(out)
+        s = fly_on_fakes(swarm, tmp_path, sc, robots,
+                         ["--scenario", scenario, "--dims", "2", "--clock", "realtime",
+                          "--duration", "14"])
     finally:
         for f in fakes.values():
             f.__exit__(None, None, None)

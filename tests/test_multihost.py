@@ -52,6 +52,28 @@ def run_across_hosts(swarm, tmp_path, hosts: Hosts, *overrides: str,
     return read_summary(tmp_path / "out")
 
 
+def run_lossy(swarm, tmp_path, *, duration_s: int, **delay) -> dict:
+    """The formation across three hosts, LOSS_PERCENT of the packets into every host dropped,
+    realtime. Longer leases, Zenoh's and the setpoint lease: with loss, TCP's retransmission
+    back-off silences a link for a second or two now and then. A 1 s Zenoh lease declares live
+    processes dead, and the default setpoint lease (hold after 0.25 s, land after 2 s) lands
+    vehicles whose planner is alive (seen: one landing in a 20 s run)."""
+    lossy = tmp_path / "lossy.toml"
+    lossy.write_text(resolve_scenario("formation").read_text()
+                     + "\n[safety]\nhold_after_s = 1.0\nland_after_s = 10.0\n")
+    with Hosts(["router", "plant", "agents"]) as hosts:
+        for h in ("router", "plant", "agents"):
+            hosts.drop_inbound(h, LOSS_PERCENT)
+        s = run_across_hosts(swarm, tmp_path, hosts, "--clock", "realtime", "--duration",
+                             str(duration_s), lease_ms=10000, scenario=str(lossy), **delay)
+        swarm.stop()
+    return s
+
+
+def holds(s: dict) -> int:
+    return sum(1 for e in s["safety_events"] if e["mode"] == "hold")
+
+
 def test_formation_converges_across_three_hosts_started_as_the_readme_says(swarm, tmp_path):
     """deploy/multihost/start-host.sh on each "machine", exactly as its README walks through:
     the router on one, the plant on another, the agents and the monitor on a third."""
@@ -80,24 +102,11 @@ def host_logs(folder) -> str:
 
 @pytest.mark.skipif(shutil.which("nft") is None, reason="nftables (nft) is not installed")
 def test_formation_converges_with_packet_loss(swarm, tmp_path):
-    """15 % of the packets into every host dropped. TCP retransmits them, so on Zenoh's links
+    """10 % of the packets into every host dropped. TCP retransmits them, so on Zenoh's links
     loss turns into latency spikes; in realtime the agents then plan on older poses."""
-    # Longer leases, Zenoh's and the setpoint lease: with loss, TCP's retransmission back-off
-    # silences a link for a second or two now and then. A 1 s Zenoh lease declares live
-    # processes dead, and the default setpoint lease (hold after 0.25 s, land after 2 s)
-    # lands vehicles whose planner is alive (seen: one landing in a 20 s run).
-    lossy = tmp_path / "lossy.toml"
-    lossy.write_text(resolve_scenario("formation").read_text()
-                     + "\n[safety]\nhold_after_s = 1.0\nland_after_s = 10.0\n")
-    with Hosts(["router", "plant", "agents"]) as hosts:
-        for h in ("router", "plant", "agents"):
-            hosts.drop_inbound(h, LOSS_PERCENT)
-        s = run_across_hosts(swarm, tmp_path, hosts, "--clock", "realtime", "--duration", "20",
-                             lease_ms=10000, scenario=str(lossy))
-        swarm.stop()
-    holds = sum(1 for e in s["safety_events"] if e["mode"] == "hold")
+    s = run_lossy(swarm, tmp_path, duration_s=20)
     print(f"{LOSS_PERCENT} % loss, realtime: final error {s['final_error_m'] * 1e3:.1f} mm, "
-          f"{s['samples']} complete samples of 4001, {holds} lease holds")
+          f"{s['samples']} complete samples of 4001, {holds(s)} lease holds")
     assert not [e for e in s["safety_events"] if e["mode"] == "land"]
     assert s["final_error_m"] < 0.03
 
@@ -107,20 +116,11 @@ def test_formation_converges_with_loss_delay_and_jitter(swarm, tmp_path):
     """10 % loss into every host, and 20 +- 10 ms each way between the plant's host and the
     router and between the agents' host and the router (a pose reaches an agent ~40 ms
     after it was measured, its answer reaches the plant ~40 ms later), realtime clock."""
-    lossy = tmp_path / "lossy.toml"
-    lossy.write_text(resolve_scenario("formation").read_text()
-                     + "\n[safety]\nhold_after_s = 1.0\nland_after_s = 10.0\n")
-    with Hosts(["router", "plant", "agents"]) as hosts:
-        for h in ("router", "plant", "agents"):
-            hosts.drop_inbound(h, LOSS_PERCENT)
-        # 30 s: settling takes ~5 s after the masters stop at 12.5 s here, and a TCP stall
-        # now and then makes a vehicle hold for a second (seen: 5 holds, 7.9 cm at 20 s).
-        s = run_across_hosts(swarm, tmp_path, hosts, "--clock", "realtime", "--duration", "30",
-                             lease_ms=10000, scenario=str(lossy), delay_ms=20, jitter_ms=10)
-        swarm.stop()
-    holds = sum(1 for e in s["safety_events"] if e["mode"] == "hold")
+    # 30 s: settling takes ~5 s after the masters stop at 12.5 s here, and a TCP stall now
+    # and then makes a vehicle hold for a second (seen: 5 holds, 7.9 cm at 20 s).
+    s = run_lossy(swarm, tmp_path, duration_s=30, delay_ms=20, jitter_ms=10)
     print(f"{LOSS_PERCENT} % loss + 20 +- 10 ms each way, realtime: final error "
           f"{s['final_error_m'] * 1e3:.1f} mm, settle {s['settle_time_s']} s, "
-          f"{s['samples']} complete samples of 6001, {holds} lease holds")
+          f"{s['samples']} complete samples of 6001, {holds(s)} lease holds")
     assert not [e for e in s["safety_events"] if e["mode"] == "land"]
     assert s["final_error_m"] < 0.03
