@@ -108,7 +108,8 @@ class CoveragePlanner:
     def counters_now(self) -> dict[str, int]:
         s = self.sensing
         return {"inbound_poses": s.inbound, "space_queries": s.queries,
-                "resubscriptions": s.resubscriptions, "sensing_misses": s.misses, "density_updates": self.density.updates}
+                "resubscriptions": s.resubscriptions, "sensing_misses": s.misses,
+                "density_updates": self.density.updates}
 
     def take_report(self) -> str:
         return ""  # a lost neighbour is not news in coverage: the cells re-partition

@@ -307,8 +307,8 @@ def run_monitor(sc: Scenario, session: zenoh.Session, ident: str, out: Path) -> 
 
     held.append(session.liveliness().declare_subscriber(wire.key_alive(swarm, "agent"),
                                                         on_agent_token, history=True))
-    held.append(session.liveliness().declare_subscriber(wire.key_alive(swarm, "plant"), plants.on_sample,
-                                            history=True))
+    held.append(session.liveliness().declare_subscriber(wire.key_alive(swarm, "plant"),
+                                                        plants.on_sample, history=True))
     held.append(session.liveliness().declare_token(wire.key_alive(swarm, "monitor", ident)))
     log.info("recording swarm %s; results go to %s", swarm, out)
     wall0 = time.monotonic()

@@ -21,7 +21,7 @@ Tile = tuple[int, int, int | None]  # (ix, iy, iz); iz None: the whole column (2
 
 def grid_shape(lo: NDArray, hi: NDArray, tile: float) -> tuple[int, int, int]:
     """Number of tiles along x, y, z (the last ones may stick out of the region)."""
-    return tuple(max(1, math.ceil((h - l) / tile - 1e-9)) for l, h in zip(lo, hi))
+    return tuple(max(1, math.ceil((b - a) / tile - 1e-9)) for a, b in zip(lo, hi))
 
 
 def tiles_of(positions: NDArray, lo: NDArray, hi: NDArray, tile: float) -> NDArray:

@@ -100,8 +100,8 @@ def run_plant(sc: Scenario, session: zenoh.Session, ident: str, *, wait_monitor:
             estop.set()
 
     held.append(session.declare_subscriber(wire.key_estop(swarm), on_estop))
-    held.append(session.liveliness().declare_subscriber(wire.key_alive(swarm, "agent"), agents.on_sample,
-                                            history=True))
+    held.append(session.liveliness().declare_subscriber(wire.key_alive(swarm, "agent"),
+                                                        agents.on_sample, history=True))
     held.append(session.liveliness().declare_subscriber(wire.key_alive(swarm, "monitor"),
                                             monitors.on_sample, history=True))
     held.append(session.liveliness().declare_token(wire.key_alive(swarm, "plant", ident)))
@@ -258,6 +258,10 @@ def run_plant(sc: Scenario, session: zenoh.Session, ident: str, *, wait_monitor:
         if ticker is not None:
             ticker.wait()
             counters["overruns"] = ticker.overruns
+    if lockstep and delay == 1:
+        # The last pose is answered too, though no tick flies the answer: every agent then
+        # ends having stepped on every pose, not on all but the last if run=done overtook it.
+        await_answers(ticks, ticks)
     wall = time.monotonic() - wall0
     log.info("done: %d ticks in %.2f s wall (%.0f ticks/s; %.2f s integrating, %.2f s "
              "waiting for setpoints, %.2f s publishing); %d rejected messages", ticks, wall,

@@ -20,21 +20,18 @@ pytestmark = pytest.mark.multiprocess
 SHORT = ROOT / "tests" / "scenarios" / "cov_short.toml"
 
 
-
-
 def when_time_reaches(session: zenoh.Session, swarm_name: str, uav: str,
                       t: float) -> tuple[threading.Event, zenoh.Subscriber]:
     reached = threading.Event()
 
     def on_pose(sample):
         if not reached.is_set():
-            pose = wire.decode(wire.Pose, sample.payload.to_bytes(), "", wire.Rejects(logging.getLogger("test")))
+            pose = wire.decode(wire.Pose, sample.payload.to_bytes(), "",
+                               wire.Rejects(logging.getLogger("test")))
             if pose is not None and pose.t >= t:
                 reached.set()
 
     return reached, session.declare_subscriber(wire.key_pose(swarm_name, uav), on_pose)
-
-
 
 
 def test_router_killed_and_restarted_the_run_continues_and_converges(swarm, tmp_path):

@@ -77,8 +77,6 @@ def is_rejected(cls: type, payload: bytes) -> bool:
     return wire.decode(cls, payload, "fuzz", rejects) is None
 
 
-
-
 def fuzz(endpoint: str, swarm_name: str, targets: list[tuple[str, type]], seed: int) -> Counter:
     """Wait for the run to start, then put N_MESSAGES rejected-by-construction messages on
     ``targets`` (key, the type its subscribers decode), round robin. Counts per key."""

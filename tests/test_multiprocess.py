@@ -22,8 +22,6 @@ pytestmark = pytest.mark.multiprocess
 RUN_TIMEOUT_S = 240
 
 
-
-
 def test_formation_converges_below_1cm_lqr_lockstep_no_noise(swarm, tmp_path):
     out = tmp_path / "out"
     swarm.formation(out)
@@ -34,6 +32,9 @@ def test_formation_converges_below_1cm_lqr_lockstep_no_noise(swarm, tmp_path):
     assert s["final_error_m"] < 0.01
     assert s["max_error_after_settle_m"] < 0.01
     assert s["rejected_messages"] == 0
+    for name, p in s["processes"].items():
+        if name.startswith("agent/"):
+            assert p["steps"] == 5001, (name, p)  # one step per pose, the last too
     # The followers end on the segment between the masters, equally spaced (Sec. 5.3).
     pos = {p["id"]: np.array(p["pos"]) for p in s["final_positions"]}
     for k, f in enumerate(["f1", "f2", "f3"], start=1):
@@ -89,9 +90,11 @@ def test_bad_input_is_rejected_counted_and_the_run_still_converges(swarm, tmp_pa
                 session.put(wire.key_setpoint("formation", "f1"), payload, congestion_control=block)
                 session.put(wire.key_pose("formation", "f2"), payload, congestion_control=block)
                 session.put(wire.key_run("formation"), payload, congestion_control=block)
-                session.put(wire.key_status("formation", "agent", "f1"), payload, congestion_control=block)
+                session.put(wire.key_status("formation", "agent", "f1"), payload,
+                            congestion_control=block)
                 n_setpoint_garbage += 1
-            session.put(wire.key_setpoint("formation", "f1"), wrong_sender, congestion_control=block)
+            session.put(wire.key_setpoint("formation", "f1"), wrong_sender,
+                        congestion_control=block)
             n_setpoint_garbage += 1
         sub.undeclare()
     s = finish(swarm, out, timeout=RUN_TIMEOUT_S)
@@ -153,8 +156,6 @@ def test_formation_with_mpc_converges_like_lqr(swarm, tmp_path):
     plant = s["processes"]["plant/plant"]
     assert plant["mpc_solves"] == 5 * 5000
     assert s["mpc_fallbacks"] == plant["mpc_fallbacks"] < 0.01 * plant["mpc_solves"]
-
-
 
 
 def when_sim_time_reaches(session, t_s: float) -> threading.Event:

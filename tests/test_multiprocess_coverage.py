@@ -20,10 +20,6 @@ pytestmark = pytest.mark.multiprocess
 SHORT = str(ROOT / "tests" / "scenarios" / "cov_short.toml")
 
 
-
-
-
-
 def check_converged(s: dict, dims: int) -> None:
     assert s["kind"] == "coverage" and s["dims"] == dims
     assert s["samples"] == 2401  # every tick of 12 s at 200 Hz, measured by the monitor
@@ -33,6 +29,7 @@ def check_converged(s: dict, dims: int) -> None:
     for name, p in s["processes"].items():
         if name.startswith("agent/"):
             assert p["sensing_misses"] == 0 and p["coincident"] == 0, (name, p)
+            assert p["steps"] == s["samples"], (name, p)  # one step per pose, the last too
     # Four agents: everyone is everyone's neighbour, so the spatial rate is the all-to-all one.
     assert s["inbound_pose_msgs_per_agent_per_s"] == pytest.approx(3 * 200, rel=0.02)
     assert set(s["final_density"]) == {"weights", "means", "covs", "uniform"}

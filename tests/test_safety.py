@@ -43,7 +43,8 @@ def test_commanded_point_moves_at_most_max_speed():
                              fresh=np.array([True]), measured=prev, lo=LO, hi=HI, limits=LIM)
         assert np.linalg.norm(sp - prev) <= LIM.max_speed_mps * DT + 1e-12
         prev = sp.copy()
-    np.testing.assert_allclose(sp, [[1.8, 1.8, 1.8]], atol=1e-9)  # 2.67 m at 2 m/s: arrives after 1.33 s
+    # 2.67 m at 2 m/s: it arrives after 1.33 s.
+    np.testing.assert_allclose(sp, [[1.8, 1.8, 1.8]], atol=1e-9)
 
 
 def test_lease_holds_then_lands_on_time():
