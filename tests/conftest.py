@@ -17,8 +17,14 @@ from pathlib import Path
 
 import pytest
 import zenoh
+from hypothesis import settings
 
 ROOT = Path(__file__).resolve().parent.parent
+
+# CI explores the same examples on every run (a red CI run blocks every change, and a
+# random draw that fails once is found again locally with the default profile).
+settings.register_profile("ci", derandomize=True, print_blob=True)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "default"))
 
 
 def free_port() -> int:

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 import scipy.optimize
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from agents.formation import formation_gradient, ppgd_step, project_box_ball
@@ -46,6 +46,7 @@ def test_projection_is_feasible_and_satisfies_the_variational_inequality(z, c, r
 
 @settings(max_examples=100, deadline=None)
 @given(z=st.tuples(coord, coord, coord), c=inside, r=st.floats(1e-2, 3.0))
+@example(z=(2.5, -3.0, 3.0), c=(0.0, 2.0, 1.875), r=2.25)  # two faces met at the same s
 def test_projection_matches_a_generic_solver(z, c, r):
     z, c = np.array(z), np.array(c)
     x = project_box_ball(z, LO, HI, c, r)
@@ -55,7 +56,11 @@ def test_projection_matches_a_generic_solver(z, c, r):
         constraints=[{"type": "ineq", "fun": lambda p: r * r - np.sum((p - c) ** 2),
                       "jac": lambda p: -2 * (p - c)}],
         options={"ftol": 1e-14, "maxiter": 500})
-    assert np.sum((x - z) ** 2) <= ref.fun + 1e-7  # never worse than the reference
+    # SLSQP may stop slightly outside the ball (4e-7 in r^2 on one CI draw), where the cost is
+    # lower than the optimum. Pulled radially back into the ball it is feasible (c is in the
+    # box, which is convex), so its cost is a true upper bound on the optimum.
+    back = c + (ref.x - c) * min(1.0, r / max(np.linalg.norm(ref.x - c), 1e-300))
+    assert np.sum((x - z) ** 2) <= np.sum((back - z) ** 2) + 1e-9  # never worse
     np.testing.assert_allclose(x, ref.x, atol=2e-5)
 
 
