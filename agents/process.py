@@ -45,11 +45,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_zenoh_arguments(p)
 
 
+#: Poses kept per neighbour. With the one-tick setpoint delay the plant publishes tick k + 1
+#: while agents still answer tick k, so a neighbour's newest pose may be a tick ahead.
+RECENT_POSES = 4
+
+
 class PoseInbox:
-    """Strict decode and per-UAV tick check; the newest pose of each neighbour."""
+    """Strict decode and per-UAV tick check; each neighbour's last RECENT_POSES poses,
+    oldest first."""
 
     def __init__(self, rejects: wire.Rejects) -> None:
-        self.latest: Latest[wire.Pose] = Latest()
+        self.latest: Latest[tuple[wire.Pose, ...]] = Latest()
         self.rejects = rejects
         self.done = threading.Event()
 
@@ -66,9 +72,10 @@ class PoseInbox:
 
     def on_neighbour_pose(self, sample: zenoh.Sample) -> None:
         uav = wire.uav_of(str(sample.key_expr))
-        pose = self.accept(sample, self.latest.get(uav))
+        recent = self.latest.get(uav) or ()
+        pose = self.accept(sample, recent[-1] if recent else None)
         if pose is not None:
-            self.latest.put(uav, pose)
+            self.latest.put(uav, recent[-(RECENT_POSES - 1):] + (pose,))
 
     def on_run(self, sample: zenoh.Sample) -> None:
         run = wire.decode(wire.RunState, sample.payload.to_bytes(), str(sample.key_expr),
@@ -76,6 +83,17 @@ class PoseInbox:
         if run is not None and run.phase == "done":
             self.done.set()
             self.latest.poke()
+
+
+def pose_at(recent: tuple[wire.Pose, ...], tick: int | None) -> wire.Pose:
+    """The pose measured at ``tick``, else the newest one before it, else the oldest kept;
+    with ``tick`` None the newest (realtime: plan on what is freshest)."""
+    if tick is None:
+        return recent[-1]
+    for pose in reversed(recent):
+        if pose.tick <= tick:
+            return pose
+    return recent[0]
 
 
 def plan(v: Vehicle, planner: Planner, box: Box, own: wire.Pose,
@@ -118,12 +136,16 @@ class FormationPlanner:
             tick = own.tick
             if not inbox.latest.wait_for(
                     lambda lat: inbox.done.is_set() or all(
-                        j in lat and lat[j].tick >= tick for j in nbrs),
+                        j in lat and lat[j][-1].tick >= tick for j in nbrs),
                     self.sc.timing.step_timeout_s):
                 self.counters["waits_timed_out"] += 1
-        poses = inbox.latest.snapshot()
-        if any(j not in poses for j in nbrs):
+        recent = inbox.latest.snapshot()
+        if any(j not in recent for j in nbrs):
             return None  # no measurement of a neighbour yet: nothing to plan from
+        # Lockstep: every neighbour as measured at the own pose's tick (Algorithm 1's
+        # synchronous y^k), so a run is the same whatever the processes' timing.
+        at = own.tick if lockstep else None
+        poses = {j: pose_at(recent[j], at) for j in nbrs}
         alive_now = self.alive.current() & set(nbrs)
         lost = self.alive_before - alive_now
         # Every token vanishes with the router too: only a loss with the router up is one.

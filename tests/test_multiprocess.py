@@ -106,7 +106,9 @@ def test_bad_input_is_rejected_counted_and_the_run_still_converges(swarm, tmp_pa
     assert s["final_error_m"] < 0.01
 
 
-def test_feswarm_run_prints_the_table_and_writes_results(tmp_path):
+def test_feswarm_run_prints_the_table_and_writes_results(swarm, tmp_path):
+    """Also: lockstep is deterministic. The same scenario started by hand, with other
+    processes' start order and timing, records the same run to the last digit."""
     out = tmp_path / "run"
     res = subprocess.run([sys.executable, "-m", "feswarm", "run", "formation", "--duration", "2",
                           "--out", str(out), "--no-progress"], cwd=ROOT, capture_output=True,
@@ -116,6 +118,10 @@ def test_feswarm_run_prints_the_table_and_writes_results(tmp_path):
         assert word in res.stdout
     s = read_summary(out)
     assert s["samples"] == 401 and s["duration_s"] == 2.0
+    swarm.formation(tmp_path / "by-hand", "--duration", "2")
+    finish(swarm, tmp_path / "by-hand", timeout=RUN_TIMEOUT_S)
+    assert ((tmp_path / "by-hand" / "timeseries.csv").read_bytes()
+            == (out / "timeseries.csv").read_bytes())
 
 
 def test_realtime_clock_runs_at_the_motion_capture_rate(swarm, tmp_path):
