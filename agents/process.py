@@ -29,7 +29,7 @@ from feswarm.procargs import (add_scenario_arguments, cpu_ms, scenario_from_args
                               setup_logging, unwind_on_sigterm)
 from feswarm.region import Box
 from feswarm.scenario import Planner, Scenario, Vehicle
-from feswarm.session import add_zenoh_arguments, client_config, flush
+from feswarm.session import add_zenoh_arguments, flush, open_client
 
 log = logging.getLogger("agent")
 
@@ -303,5 +303,5 @@ def main(args: argparse.Namespace) -> int:
     unwind_on_sigterm()
     sc = scenario_from_args(args)
     sc.vehicle(args.id)  # fail early, naming the id, if it is not in the scenario
-    with zenoh.open(client_config(args)) as session:
+    with open_client(args) as session:
         return run_agent(sc, session, args.id)

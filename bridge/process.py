@@ -38,7 +38,7 @@ from feswarm.procargs import (add_scenario_arguments, cpu_ms, scenario_from_args
 from feswarm.safety import (FLY, HOLD, LAND, LANDED, MODE_NAMES, SafetyLimits,
                             describe_change, guard, initial_guard)
 from feswarm.scenario import Scenario, ScenarioError
-from feswarm.session import add_zenoh_arguments, client_config
+from feswarm.session import add_zenoh_arguments, open_client
 from feswarm.setpoints import SetpointInbox
 from feswarm.space import SpacePoses
 
@@ -398,7 +398,7 @@ def main(args: argparse.Namespace) -> int:
         log.error("no Crazyflie reachable")
         return 1
     try:
-        with zenoh.open(client_config(args)) as session:
+        with open_client(args) as session:
             return run_bridge(sc, session, links, robots, args)
     finally:
         for link in links.values():

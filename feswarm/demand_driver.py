@@ -22,7 +22,7 @@ from feswarm.demand import demand_message
 from feswarm.procargs import (add_scenario_arguments, scenario_from_args, setup_logging,
                               unwind_on_sigterm)
 from feswarm.scenario import ScenarioError, Scenario
-from feswarm.session import add_zenoh_arguments, client_config
+from feswarm.session import add_zenoh_arguments, open_client
 
 log = logging.getLogger("density")
 
@@ -100,5 +100,5 @@ def main(args: argparse.Namespace) -> int:
     sc = scenario_from_args(args)
     if sc.kind != "coverage":
         raise ScenarioError(f"scenario `{sc.name}` is {sc.kind}: it has no demand density")
-    with zenoh.open(client_config(args)) as session:
+    with open_client(args) as session:
         return run_driver(sc, session, args.id)

@@ -5,13 +5,14 @@ the motors instead."""
 from __future__ import annotations
 
 import argparse
+import threading
 import time
 
 import zenoh
 
 from feswarm import wire
 from feswarm.procargs import add_scenario_arguments, scenario_from_args, setup_logging
-from feswarm.session import add_zenoh_arguments, client_config
+from feswarm.session import add_zenoh_arguments, open_client
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -22,14 +23,53 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_zenoh_arguments(p)
 
 
+#: How long the stop waits to hear the vehicles' safety layers act on it.
+ACK_TIMEOUT_S = 2.0
+
+
 def main(args: argparse.Namespace) -> int:
+    """Exit 0 once a plant or bridge reported a vehicle landing because of this stop; 1 if
+    none did within ACK_TIMEOUT_S (no plant or bridge, every vehicle already down, or the
+    router's access control dropped the stop), so an operator is never told "stopped"
+    on faith."""
     log = setup_logging("estop")
     sc = scenario_from_args(args)
-    with zenoh.open(client_config(args)) as session:
+    acted: dict[str, str] = {}  # uav -> what its safety layer reported
+    heard = threading.Event()
+
+    def on_uav_status(sample: zenoh.Sample) -> None:
+        st = wire.decode(wire.UavStatus, sample.payload.to_bytes(), str(sample.key_expr),
+                         wire.Rejects(log))
+        if st is not None and st.mode in ("land", "landed") and "emergency" in st.reason:
+            acted[wire.uav_of(str(sample.key_expr))] = st.reason
+            heard.set()
+
+    with open_client(args) as session:
+        carriers = {wire.last_chunk(str(r.ok.key_expr))
+                    for role in ("plant", "bridge")
+                    for r in session.liveliness().get(wire.key_alive(sc.name, role),
+                                                      timeout=ACK_TIMEOUT_S) if r.ok}
+        sub = session.declare_subscriber(wire.key_uav_status(sc.name), on_uav_status)
         session.put(wire.key_estop(sc.name),
                     wire.encode(wire.EStop(sender=args.id, seq=int(time.time() * 1e3),
                                            t=0.0, kill=args.kill)),
                     congestion_control=zenoh.CongestionControl.BLOCK,
                     priority=zenoh.Priority.REAL_TIME)
-    log.warning("emergency stop%s sent to swarm %s", " (kill)" if args.kill else "", sc.name)
+        log.warning("emergency stop%s sent to swarm %s (plants and bridges alive: %s)",
+                    " (kill)" if args.kill else "", sc.name, ", ".join(sorted(carriers))
+                    or "none seen")
+        deadline = time.monotonic() + ACK_TIMEOUT_S
+        heard.wait(ACK_TIMEOUT_S)
+        # The other vehicles' reports follow in the same burst: until all are in, or the
+        # deadline (a vehicle already on the ground reports nothing).
+        while len(acted) < len(sc.ids) and time.monotonic() < deadline:
+            time.sleep(0.02)  # polling a condition, with a deadline
+        sub.undeclare()
+    if not acted:
+        log.error("no vehicle of swarm %s reported landing on the stop within %.0f s: no "
+                  "plant or bridge running, every vehicle already down, or the router's "
+                  "access control dropped it (are these this swarm's credentials?)",
+                  sc.name, ACK_TIMEOUT_S)
+        return 1
+    log.warning("acknowledged: %d vehicle(s) %s", len(acted), ", ".join(sorted(acted)))
     return 0

@@ -27,7 +27,7 @@ from feswarm.plots import plot_tracking_error, plot_trajectories
 from feswarm.procargs import (add_scenario_arguments, scenario_from_args, setup_logging,
                               unwind_on_sigterm)
 from feswarm.scenario import Scenario
-from feswarm.session import add_zenoh_arguments, client_config
+from feswarm.session import add_zenoh_arguments, open_client
 
 log = logging.getLogger("monitor")
 
@@ -285,6 +285,46 @@ def write_unevaluated(sc: Scenario, out: Path, rec: Recorder, missing: list[str]
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
 
 
+def record(session: zenoh.Session, rec: Recorder, poses: zenoh.Subscriber,
+           plants: Members) -> bool:
+    """Record until the run's end (True), or until the plant or bridge is gone before it
+    (False)."""
+    router_lost = False
+    while not rec.done.wait(DRAIN_PERIOD_S):
+        rec.drain_poses(poses)
+        if not list(session.info.routers_zid()):
+            # Every token vanishes with the router; that is not the plant's death. Clients
+            # reconnect by themselves: wait.
+            if not router_lost:
+                log.warning("lost the router; waiting for it to come back")
+            router_lost = True
+            continue
+        if router_lost:
+            log.info("router back")
+            router_lost = False
+            plants.wait_for(bool, PLANT_LOSS_GRACE_S)
+        # The plant's last RunState and its liveliness loss travel separately; give the
+        # former a moment before calling the run aborted.
+        if plants.seen and not plants.current() and not rec.done.wait(PLANT_LOSS_GRACE_S):
+            if not list(session.info.routers_zid()):
+                continue
+            log.error("the plant or bridge is gone before the run ended; writing what was "
+                      "recorded")
+            return False
+    return True
+
+
+def wait_for_final_statuses(rec: Recorder, agents: Members) -> None:
+    """Each live agent publishes a final status when it sees the end; wait for those
+    (bounded). An agent that left on "done" may have had its token loss overtake the run's
+    "done" here: wait for its status too, and its final "done" says it finished, not died."""
+    at_end = {u for t_e, u, up in rec.agent_events if not up and t_e >= rec.last_t - END_S}
+    rec.statuses.wait_for(
+        lambda st: all(f"agent/{i}" in st and st[f"agent/{i}"].state == "done"
+                       for i in agents.current() | at_end),
+        FINAL_STATUS_TIMEOUT_S)
+
+
 def run_monitor(sc: Scenario, session: zenoh.Session, ident: str, out: Path) -> int:
     swarm = sc.name
     rejects = wire.Rejects(log)
@@ -307,42 +347,19 @@ def run_monitor(sc: Scenario, session: zenoh.Session, ident: str, out: Path) -> 
 
     held.append(session.liveliness().declare_subscriber(wire.key_alive(swarm, "agent"),
                                                         on_agent_token, history=True))
-    held.append(session.liveliness().declare_subscriber(wire.key_alive(swarm, "plant"),
-                                                        plants.on_sample, history=True))
+    for role in ("plant", "bridge"):  # whoever publishes the poses
+        held.append(session.liveliness().declare_subscriber(wire.key_alive(swarm, role),
+                                                            plants.on_sample, history=True))
     held.append(session.liveliness().declare_token(wire.key_alive(swarm, "monitor", ident)))
     log.info("recording swarm %s; results go to %s", swarm, out)
     wall0 = time.monotonic()
-    aborted = False
-    router_lost = False
-    while not rec.done.wait(DRAIN_PERIOD_S):
-        rec.drain_poses(poses)
-        if not list(session.info.routers_zid()):
-            # Every token vanishes with the router; that is not the plant's death. Clients
-            # reconnect by themselves: wait.
-            if not router_lost:
-                log.warning("lost the router; waiting for it to come back")
-            router_lost = True
-            continue
-        if router_lost:
-            log.info("router back")
-            router_lost = False
-            plants.wait_for(bool, PLANT_LOSS_GRACE_S)
-        # The plant's last RunState and its liveliness loss travel separately; give the
-        # former a moment before calling the run aborted.
-        if plants.seen and not plants.current() and not rec.done.wait(PLANT_LOSS_GRACE_S):
-            if not list(session.info.routers_zid()):
-                continue
-            log.error("the plant is gone before the run ended; writing what was recorded")
-            aborted = True
-            break
-    # Each live agent publishes a final status when it sees the end; wait for those (bounded).
-    # An agent that left on "done" may have had its token loss overtake the run's "done"
-    # here: wait for its status too, and its final "done" says it finished, not died.
-    at_end = {u for t_e, u, up in rec.agent_events if not up and t_e >= rec.last_t - END_S}
-    rec.statuses.wait_for(
-        lambda st: all(f"agent/{i}" in st and st[f"agent/{i}"].state == "done"
-                       for i in agents.current() | at_end),
-        FINAL_STATUS_TIMEOUT_S)
+    try:
+        aborted = not record(session, rec, poses, plants)
+        if not aborted:  # without a plant the agents end only after PLANT_GONE_S: not waited
+            wait_for_final_statuses(rec, agents)
+    except KeyboardInterrupt:  # Ctrl-C or SIGTERM: what was recorded is still written
+        log.warning("interrupted before the run ended; writing what was recorded")
+        aborted = True
     rec.forget_finished_leaving(END_S)
     rec.drain_poses(poses)
     seen = {uav for _, uav, _, _ in rec.samples}
@@ -370,5 +387,5 @@ def main(args: argparse.Namespace) -> int:
     unwind_on_sigterm()
     sc = scenario_from_args(args)
     out = Path(args.out or Path("results") / sc.name)
-    with zenoh.open(client_config(args)) as session:
+    with open_client(args) as session:
         return run_monitor(sc, session, args.id, out)

@@ -10,8 +10,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
+import threading
 
 import zenoh
+
+log = logging.getLogger("session")
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 LEASE_MS = 1000
@@ -67,6 +71,32 @@ def client_config(args: argparse.Namespace) -> zenoh.Config:
     # started in any order, by hand or by compose.
     conf.insert_json5("connect/timeout_ms", json.dumps(-1))
     return conf
+
+
+def open_client(args: argparse.Namespace) -> zenoh.Session:
+    """A client session, announced and interruptible. ``zenoh.open`` waits for a router
+    without end (``client_config``) and, blocked in Rust, lets neither Ctrl-C nor SIGTERM
+    through: it runs on a helper thread while this one joins it in short slices, where the
+    signal's exception is raised."""
+    conf = client_config(args)
+    endpoints = json.loads(conf.get_json("connect/endpoints"))
+    log.info("connecting to %s (waiting until a router answers)",
+             ", ".join(endpoints) or "no endpoint")
+    box: dict[str, object] = {}
+
+    def target() -> None:
+        try:
+            box["session"] = zenoh.open(conf)
+        except Exception as e:  # noqa: BLE001 - re-raised on the caller's thread
+            box["error"] = e
+
+    opener = threading.Thread(target=target, daemon=True, name="zenoh-open")
+    opener.start()
+    while opener.is_alive():
+        opener.join(0.2)
+    if "error" in box:
+        raise box["error"]  # type: ignore[misc]
+    return box["session"]  # type: ignore[return-value]
 
 
 def router_config(args: argparse.Namespace) -> zenoh.Config:

@@ -30,7 +30,7 @@ from feswarm.procargs import (add_scenario_arguments, cpu_ms, scenario_from_args
 from feswarm.scenario import Scenario, physics_steps
 from feswarm.setpoints import SetpointInbox
 from feswarm.space import SpacePoses
-from feswarm.session import add_zenoh_arguments, client_config
+from feswarm.session import add_zenoh_arguments, open_client
 from plant.dynamics import hover_state
 from plant.controllers import build_controllers
 from plant.fleet import advance
@@ -281,5 +281,5 @@ def main(args: argparse.Namespace) -> int:
     setup_logging(f"plant[{args.id}]")
     unwind_on_sigterm()
     sc = scenario_from_args(args)
-    with zenoh.open(client_config(args)) as session:
+    with open_client(args) as session:
         return run_plant(sc, session, args.id, wait_monitor=not args.no_wait_monitor)

@@ -7,17 +7,21 @@ fixed time: the router is waited for by connecting to its port, processes by the
 from __future__ import annotations
 
 import json
+import logging
 import os
 import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
 import pytest
 import zenoh
 from hypothesis import settings
+
+from feswarm import wire
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -154,3 +158,18 @@ def client_session(endpoint: str) -> zenoh.Session:
     conf.insert_json5("scouting/multicast/enabled", "false")
     conf.insert_json5("connect/timeout_ms", "-1")
     return zenoh.open(conf)
+
+
+def when_time_reaches(session: zenoh.Session, swarm_name: str, uav: str,
+                      t: float) -> tuple[threading.Event, zenoh.Subscriber]:
+    """An event set once ``uav``'s poses report time >= ``t``, and its subscriber."""
+    reached = threading.Event()
+
+    def on_pose(sample):
+        if not reached.is_set():
+            pose = wire.decode(wire.Pose, sample.payload.to_bytes(), "",
+                               wire.Rejects(logging.getLogger("test")))
+            if pose is not None and pose.t >= t:
+                reached.set()
+
+    return reached, session.declare_subscriber(wire.key_pose(swarm_name, uav), on_pose)

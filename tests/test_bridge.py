@@ -7,12 +7,13 @@ import struct
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from feswarm.scenario import ScenarioError, load_scenario, resolve_scenario
-from tests.conftest import ROOT, read_summary
+from tests.conftest import ROOT, client_session, read_summary, when_time_reaches
 from tests.fake_crazyflie import FakeCrazyflie
 
 pytestmark = pytest.mark.multiprocess
@@ -53,9 +54,9 @@ def fleet_of_fakes(sc):
     return fakes, robots
 
 
-def fly_on_fakes(swarm, tmp_path, sc, robots, common: list[str]) -> dict:
+def start_on_fakes(swarm, tmp_path, sc, robots, common: list[str]) -> Path:
     """Router, monitor, (density driver,) one agent per vehicle and the bridge on ``robots``;
-    the run's summary."""
+    the monitor's results folder."""
     write_yaml(tmp_path / "cf.yaml", robots)
     out = tmp_path / "out"
     swarm.router()
@@ -65,6 +66,12 @@ def fly_on_fakes(swarm, tmp_path, sc, robots, common: list[str]) -> dict:
     for v in sc.ids:
         swarm.spawn(f"agent-{v}", "agent", *common, "--id", v)
     swarm.spawn("bridge", "bridge", *common, "--crazyflies", str(tmp_path / "cf.yaml"))
+    return out
+
+
+def fly_on_fakes(swarm, tmp_path, sc, robots, common: list[str]) -> dict:
+    """The run of ``start_on_fakes`` to its end; its summary."""
+    out = start_on_fakes(swarm, tmp_path, sc, robots, common)
     assert swarm.wait("monitor", 180) == 0, swarm.logs()
     assert swarm.wait("bridge", 60) == 0, swarm.logs()
     return read_summary(out)
@@ -110,6 +117,39 @@ def test_formation_end_to_end_on_fake_crazyflies(swarm, tmp_path):
         assert len(notify) == 1
         assert t_sp[-1] <= notify[0][0] <= hl[1][0]
         assert hl[0][0] < t_sp[0]  # take-off before streaming
+
+
+
+def test_bridge_gone_mid_run_the_monitor_writes_and_the_agents_end(swarm, tmp_path):
+    """The bridge process dies in flight (SIGKILL): the monitor writes what it recorded, and
+    the agents, without a plant or bridge, end by themselves."""
+    sc = load_scenario(resolve_scenario("formation"))
+    fakes, robots = fleet_of_fakes(sc)
+    try:
+        out = start_on_fakes(swarm, tmp_path, sc, robots,
+                             ["--scenario", "formation", "--clock", "realtime", "--duration",
+                              "60"])
+        with client_session(swarm.endpoint) as session:
+            reached, sub = when_time_reaches(session, "formation", "m1", 3.0)
+            assert reached.wait(120), swarm.logs()
+            sub.undeclare()
+        t_kill = time.monotonic()
+        swarm.procs["bridge"].kill()
+        assert swarm.wait("monitor", 30) == 1, swarm.logs()
+        t_monitor = time.monotonic() - t_kill
+        for v in sc.ids:
+            assert swarm.wait(f"agent-{v}", 30) == 0, swarm.logs()
+        t_agents = time.monotonic() - t_kill
+    finally:
+        for f in fakes.values():
+            f.__exit__(None, None, None)
+    swarm.procs["bridge"].wait(10)
+    del swarm.procs["bridge"]  # its exit code is -9 by design
+    print(f"bridge killed: the monitor wrote after {t_monitor:.1f} s, the agents ended after "
+          f"{t_agents:.1f} s")
+    s = read_summary(out)
+    assert 3 * 100 <= s["samples"] < 60 * 100
+    assert t_monitor < 6 and t_agents < 15  # grace 3 s after the loss; PLANT_GONE_S = 10 s
 
 
 def test_emergency_stop_with_kill_cuts_the_motors(swarm, tmp_path):

@@ -4,7 +4,6 @@ figure it measures."""
 
 from __future__ import annotations
 
-import logging
 import signal
 import threading
 import time
@@ -13,25 +12,11 @@ import pytest
 import zenoh
 
 from feswarm import wire
-from tests.conftest import ROOT, client_session, finish
+from tests.conftest import ROOT, client_session, finish, read_summary, when_time_reaches
 
 pytestmark = pytest.mark.multiprocess
 
 SHORT = ROOT / "tests" / "scenarios" / "cov_short.toml"
-
-
-def when_time_reaches(session: zenoh.Session, swarm_name: str, uav: str,
-                      t: float) -> tuple[threading.Event, zenoh.Subscriber]:
-    reached = threading.Event()
-
-    def on_pose(sample):
-        if not reached.is_set():
-            pose = wire.decode(wire.Pose, sample.payload.to_bytes(), "",
-                               wire.Rejects(logging.getLogger("test")))
-            if pose is not None and pose.t >= t:
-                reached.set()
-
-    return reached, session.declare_subscriber(wire.key_pose(swarm_name, uav), on_pose)
 
 
 def test_router_killed_and_restarted_the_run_continues_and_converges(swarm, tmp_path):
@@ -163,3 +148,18 @@ def test_a_hung_agent_is_seen_gone_when_its_lease_expires(swarm, tmp_path):
     assert s["agents_alive_at_end"] == ["c1", "c2", "c3"]
     for a in ("c1", "c2", "c3"):
         assert s["processes"][f"agent/{a}"]["sensed"] == 2
+
+
+def test_monitor_stopped_mid_run_writes_what_it_recorded(swarm, tmp_path):
+    """Ctrl-C or SIGTERM on the monitor: the run so far is evaluated and written, exit 1."""
+    out = tmp_path / "out"
+    swarm.formation(out, "--duration", "25")
+    with client_session(swarm.endpoint) as session:
+        reached, sub = when_time_reaches(session, "formation", "m1", 3.0)
+        assert reached.wait(120), swarm.logs()
+        sub.undeclare()
+    swarm.procs["monitor"].send_signal(signal.SIGTERM)
+    assert swarm.wait("monitor", 30) == 1, swarm.logs()
+    s = read_summary(out)
+    assert 3 * 200 <= s["samples"] < 25 * 200
+    swarm.stop()

@@ -15,7 +15,7 @@ import pytest
 import zenoh
 
 from feswarm import wire
-from tests.conftest import ROOT, client_session, finish, read_summary
+from tests.conftest import ROOT, client_session, finish, read_summary, when_time_reaches
 
 pytestmark = pytest.mark.multiprocess
 
@@ -164,25 +164,11 @@ def test_formation_with_mpc_converges_like_lqr(swarm, tmp_path):
     assert s["mpc_fallbacks"] == plant["mpc_fallbacks"] < 0.01 * plant["mpc_solves"]
 
 
-def when_sim_time_reaches(session, t_s: float) -> threading.Event:
-    """An event set once the plant's poses report simulation time >= t_s."""
-    reached = threading.Event()
-
-    def on_pose(sample):
-        try:
-            if msgspec.msgpack.decode(sample.payload.to_bytes())["t"] >= t_s:
-                reached.set()
-        except Exception:  # noqa: BLE001 - a test observer; ignore what it cannot read
-            pass
-
-    return reached, session.declare_subscriber(wire.key_pose("formation", "m1"), on_pose)
-
-
 def test_killed_agent_vehicle_is_held_then_landed_by_the_plant(swarm, tmp_path):
     out = tmp_path / "out"
     swarm.formation(out, "--duration", "9")
     with client_session(swarm.endpoint) as session:
-        reached, sub = when_sim_time_reaches(session, 2.0)
+        reached, sub = when_time_reaches(session, "formation", "m1", 2.0)
         gone = threading.Event()
 
         def on_alive(sample):
@@ -222,12 +208,13 @@ def test_emergency_stop_lands_every_vehicle_of_the_plant(swarm, tmp_path):
     out = tmp_path / "out"
     swarm.formation(out, "--duration", "8")
     with client_session(swarm.endpoint) as session:
-        reached, sub = when_sim_time_reaches(session, 1.0)
+        reached, sub = when_time_reaches(session, "formation", "m1", 1.0)
         assert reached.wait(120), swarm.logs()
         res = subprocess.run([sys.executable, "-m", "feswarm", "estop", "--scenario",
                               "formation", "--connect", swarm.endpoint], cwd=ROOT,
                              capture_output=True, text=True, timeout=60)
         assert res.returncode == 0, res.stderr
+        assert "acknowledged: 5 vehicle(s) f1, f2, f3, m1, m2" in res.stderr, res.stderr
         sub.undeclare()
     s = finish(swarm, out, timeout=RUN_TIMEOUT_S)
     for v in ("m1", "m2", "f1", "f2", "f3"):
@@ -235,6 +222,17 @@ def test_emergency_stop_lands_every_vehicle_of_the_plant(swarm, tmp_path):
         assert modes == ["land", "landed"], (v, s["safety_events"])
     assert all("emergency" in e["reason"] for e in s["safety_events"] if e["mode"] == "land")
     assert max(p["pos"][2] for p in s["final_positions"]) < 0.02
+
+
+def test_an_emergency_stop_nobody_acts_on_says_so(swarm):
+    """No plant or bridge: the operator is told the stop was not acted on (exit 1), as when
+    access control drops it, instead of "sent"."""
+    swarm.router()
+    res = subprocess.run([sys.executable, "-m", "feswarm", "estop", "--scenario", "formation",
+                          "--connect", swarm.endpoint], cwd=ROOT, capture_output=True,
+                         text=True, timeout=60)
+    assert res.returncode == 1, res.stderr
+    assert "no vehicle of swarm formation reported landing" in res.stderr, res.stderr
 
 
 def test_idealised_lockstep_without_setpoint_delay_converges(swarm, tmp_path):
@@ -280,7 +278,7 @@ def test_stale_and_duplicated_poses_and_setpoints_are_ignored_and_counted(swarm,
     with client_session(swarm.endpoint) as session:
         subs = [session.declare_subscriber(wire.key_setpoint("formation", "f1"), keep("sp")),
                 session.declare_subscriber(wire.key_pose("formation", "m1"), keep("pose"))]
-        reached, sub = when_sim_time_reaches(session, 3.0)
+        reached, sub = when_time_reaches(session, "formation", "m1", 3.0)
         assert reached.wait(120), swarm.logs()
         for s_ in subs:
             s_.undeclare()

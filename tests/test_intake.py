@@ -1,0 +1,62 @@
+"""The intakes' replay checks, message by message: a stale and a duplicated pose or setpoint
+are told apart, counted by kind, and never stored. (The multiprocess replay test can only
+produce stale ones: by the time a replay arrives the original has been superseded.)"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+from agents.process import RECENT_POSES, PoseInbox, pose_at
+from feswarm import wire
+from feswarm.scenario import load_scenario, resolve_scenario
+from feswarm.setpoints import SetpointInbox
+
+
+@dataclass
+class Payload:
+    data: bytes
+
+    def to_bytes(self) -> bytes:
+        return self.data
+
+
+@dataclass
+class Sample:
+    """What the intakes read of a zenoh.Sample (which Python code cannot construct)."""
+
+    key_expr: str
+    payload: Payload
+
+
+def setpoint(seq: int) -> Sample:
+    sp = wire.Setpoint(sender="f1", seq=seq, t=0.0, tick=seq, pos=(0.0, 0.0, 1.0), yaw=0.0)
+    return Sample(wire.key_setpoint("formation", "f1"), Payload(wire.encode(sp)))
+
+
+def pose(tick: int) -> Sample:
+    p = wire.Pose(sender="plant", seq=tick, t=tick * 0.005, tick=tick, pos=(0.0, 0.0, 1.0))
+    return Sample(wire.key_pose("formation", "m1"), Payload(wire.encode(p)))
+
+
+def test_setpoint_replays_are_counted_as_duplicate_or_stale_and_not_stored():
+    rejects = wire.Rejects(logging.getLogger("test"))
+    inbox = SetpointInbox(load_scenario(resolve_scenario("formation")), rejects)
+    for seq in (5, 5, 4, 6, 6):
+        inbox.on_sample(setpoint(seq))
+    assert [sp.seq for sp in inbox.recent.get("f1")] == [5, 6]
+    assert rejects.by_kind == {"Setpoint: duplicate": 2, "Setpoint: stale": 1}
+
+
+def test_pose_replays_are_counted_and_the_last_ticks_kept_for_an_exact_tick():
+    rejects = wire.Rejects(logging.getLogger("test"))
+    inbox = PoseInbox(rejects)
+    for tick in (10, 10, 9, 11, 12, 13, 14, 12):
+        inbox.on_neighbour_pose(pose(tick))
+    recent = inbox.latest.get("m1")
+    assert RECENT_POSES == 4 and [p.tick for p in recent] == [11, 12, 13, 14]
+    assert rejects.by_kind == {"Pose: duplicate": 1, "Pose: stale": 2}
+    assert pose_at(recent, 12).tick == 12  # lockstep: exactly the own tick
+    assert pose_at(recent, 20).tick == 14  # the newest before it
+    assert pose_at(recent, 3).tick == 11  # older than all kept: the oldest
+    assert pose_at(recent, None).tick == 14  # realtime: the newest
