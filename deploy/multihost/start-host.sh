@@ -22,6 +22,10 @@ shift
 here=$(cd "$(dirname "$0")" && pwd)
 zenoh_dir="$here/../zenoh"
 scenario=${SCENARIO:-formation}
+# The project's venv when there is one (make installs feswarm only there), else PATH.
+if [ -z "${FESWARM:-}" ] && [ -x "$here/../../.venv/bin/feswarm" ]; then
+  FESWARM="$here/../../.venv/bin/feswarm"
+fi
 feswarm=${FESWARM:-feswarm}
 logs=${LOGS:-logs/multihost}
 read -r -a extra <<< "${FESWARM_ARGS:-}"
