@@ -145,7 +145,7 @@ def format_table(summary: dict, out: Path, wall: float) -> str:
     else:
         settled = (f"within 1 cm {summary['settle_time_s']:.2f} s after the masters stopped "
                    f"(t_max = {summary['t_max_s']} s), max error after that "
-                   f"{after * 1e3:.1f} mm")
+                   f"{after * 1e3:.2f} mm")
     rows += ["",
              f"all followers: final error {summary['final_error_m'] * 1e3:.3f} mm; {settled}",
              f"samples {summary['samples']}, rejected messages {summary['rejected_messages']}"
