@@ -195,7 +195,7 @@ def run_agent(sc: Scenario, session: zenoh.Session, me: str) -> int:
     own_poses = own_sub.handler
     held.append(session.declare_subscriber(wire.key_run(swarm), inbox.on_run))
     plants = Members()  # whoever publishes the poses: a plant or a bridge
-    for role in ("plant", "bridge"):
+    for role in wire.POSE_PUBLISHERS:
         held.append(session.liveliness().declare_subscriber(wire.key_alive(swarm, role),
                                                             plants.on_sample, history=True))
     held.append(session.liveliness().declare_subscriber(wire.key_alive(swarm, "agent"),

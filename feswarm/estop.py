@@ -5,12 +5,12 @@ the motors instead."""
 from __future__ import annotations
 
 import argparse
-import threading
 import time
 
 import zenoh
 
 from feswarm import wire
+from feswarm.inbox import Latest
 from feswarm.procargs import add_scenario_arguments, scenario_from_args, setup_logging
 from feswarm.session import add_zenoh_arguments, open_client
 
@@ -34,19 +34,17 @@ def main(args: argparse.Namespace) -> int:
     on faith."""
     log = setup_logging("estop")
     sc = scenario_from_args(args)
-    acted: dict[str, str] = {}  # uav -> what its safety layer reported
-    heard = threading.Event()
+    acted: Latest[str] = Latest()  # uav -> what its safety layer reported
 
     def on_uav_status(sample: zenoh.Sample) -> None:
         st = wire.decode(wire.UavStatus, sample.payload.to_bytes(), str(sample.key_expr),
                          wire.Rejects(log))
         if st is not None and st.mode in ("land", "landed") and "emergency" in st.reason:
-            acted[wire.uav_of(str(sample.key_expr))] = st.reason
-            heard.set()
+            acted.put(wire.uav_of(str(sample.key_expr)), st.reason)
 
     with open_client(args) as session:
         carriers = {wire.last_chunk(str(r.ok.key_expr))
-                    for role in ("plant", "bridge")
+                    for role in wire.POSE_PUBLISHERS
                     for r in session.liveliness().get(wire.key_alive(sc.name, role),
                                                       timeout=ACK_TIMEOUT_S) if r.ok}
         sub = session.declare_subscriber(wire.key_uav_status(sc.name), on_uav_status)
@@ -58,18 +56,16 @@ def main(args: argparse.Namespace) -> int:
         log.warning("emergency stop%s sent to swarm %s (plants and bridges alive: %s)",
                     " (kill)" if args.kill else "", sc.name, ", ".join(sorted(carriers))
                     or "none seen")
-        deadline = time.monotonic() + ACK_TIMEOUT_S
-        heard.wait(ACK_TIMEOUT_S)
-        # The other vehicles' reports follow in the same burst: until all are in, or the
-        # deadline (a vehicle already on the ground reports nothing).
-        while len(acted) < len(sc.ids) and time.monotonic() < deadline:
-            time.sleep(0.02)  # polling a condition, with a deadline
+        # Until every vehicle has reported, or the deadline (one already on the ground
+        # reports nothing).
+        acted.wait_for(lambda a: len(a) >= len(sc.ids), ACK_TIMEOUT_S)
         sub.undeclare()
-    if not acted:
+    landing = acted.snapshot()
+    if not landing:
         log.error("no vehicle of swarm %s reported landing on the stop within %.0f s: no "
                   "plant or bridge running, every vehicle already down, or the router's "
                   "access control dropped it (are these this swarm's credentials?)",
                   sc.name, ACK_TIMEOUT_S)
         return 1
-    log.warning("acknowledged: %d vehicle(s) %s", len(acted), ", ".join(sorted(acted)))
+    log.warning("acknowledged: %d vehicle(s) %s", len(landing), ", ".join(sorted(landing)))
     return 0

@@ -347,7 +347,7 @@ def run_monitor(sc: Scenario, session: zenoh.Session, ident: str, out: Path) -> 
 
     held.append(session.liveliness().declare_subscriber(wire.key_alive(swarm, "agent"),
                                                         on_agent_token, history=True))
-    for role in ("plant", "bridge"):  # whoever publishes the poses
+    for role in wire.POSE_PUBLISHERS:
         held.append(session.liveliness().declare_subscriber(wire.key_alive(swarm, role),
                                                             plants.on_sample, history=True))
     held.append(session.liveliness().declare_token(wire.key_alive(swarm, "monitor", ident)))

@@ -171,6 +171,10 @@ def key_run(swarm: str) -> str:
     return f"{PREFIX}/{swarm}/run"
 
 
+#: The roles that publish the poses and fly the setpoints: a simulated plant or a bridge.
+POSE_PUBLISHERS = ("plant", "bridge")
+
+
 def key_alive(swarm: str, role: str = "*", ident: str = "*") -> str:
     return f"{PREFIX}/{swarm}/alive/{role}/{ident}"
 

@@ -77,6 +77,13 @@ class Swarm:
         self.procs[name] = proc
         return proc
 
+    def wait_for_time(self, swarm_name: str, uav: str, t: float, timeout: float = 120) -> None:
+        """Until ``uav``'s poses report time >= ``t`` (seen by a session of the test's own)."""
+        with client_session(self.endpoint) as session:
+            reached, sub = when_time_reaches(session, swarm_name, uav, t)
+            assert reached.wait(timeout), self.logs()
+            sub.undeclare()
+
     def router(self) -> None:
         self.spawn("router", "router", "--listen", self.endpoint, connect=False)
         wait_for_port(self.port, 30)

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from feswarm.scenario import ScenarioError, load_scenario, resolve_scenario
-from tests.conftest import ROOT, client_session, read_summary, when_time_reaches
+from tests.conftest import ROOT, read_summary
 from tests.fake_crazyflie import FakeCrazyflie
 
 pytestmark = pytest.mark.multiprocess
@@ -129,10 +129,7 @@ def test_bridge_gone_mid_run_the_monitor_writes_and_the_agents_end(swarm, tmp_pa
         out = start_on_fakes(swarm, tmp_path, sc, robots,
                              ["--scenario", "formation", "--clock", "realtime", "--duration",
                               "60"])
-        with client_session(swarm.endpoint) as session:
-            reached, sub = when_time_reaches(session, "formation", "m1", 3.0)
-            assert reached.wait(120), swarm.logs()
-            sub.undeclare()
+        swarm.wait_for_time("formation", "m1", 3.0)
         t_kill = time.monotonic()
         swarm.procs["bridge"].kill()
         assert swarm.wait("monitor", 30) == 1, swarm.logs()

@@ -22,10 +22,7 @@ SHORT = ROOT / "tests" / "scenarios" / "cov_short.toml"
 def test_router_killed_and_restarted_the_run_continues_and_converges(swarm, tmp_path):
     out = tmp_path / "out"
     swarm.formation(out, "--duration", "18")
-    with client_session(swarm.endpoint) as session:
-        reached, sub = when_time_reaches(session, "formation", "m1", 5.0)
-        assert reached.wait(120), swarm.logs()
-        sub.undeclare()
+    swarm.wait_for_time("formation", "m1", 5.0)
     t_kill = time.monotonic()
     swarm.procs["router"].kill()
     swarm.procs["router"].wait(10)
@@ -154,10 +151,7 @@ def test_monitor_stopped_mid_run_writes_what_it_recorded(swarm, tmp_path):
     """Ctrl-C or SIGTERM on the monitor: the run so far is evaluated and written, exit 1."""
     out = tmp_path / "out"
     swarm.formation(out, "--duration", "25")
-    with client_session(swarm.endpoint) as session:
-        reached, sub = when_time_reaches(session, "formation", "m1", 3.0)
-        assert reached.wait(120), swarm.logs()
-        sub.undeclare()
+    swarm.wait_for_time("formation", "m1", 3.0)
     swarm.procs["monitor"].send_signal(signal.SIGTERM)
     assert swarm.wait("monitor", 30) == 1, swarm.logs()
     s = read_summary(out)

@@ -207,15 +207,12 @@ def test_killed_agent_vehicle_is_held_then_landed_by_the_plant(swarm, tmp_path):
 def test_emergency_stop_lands_every_vehicle_of_the_plant(swarm, tmp_path):
     out = tmp_path / "out"
     swarm.formation(out, "--duration", "8")
-    with client_session(swarm.endpoint) as session:
-        reached, sub = when_time_reaches(session, "formation", "m1", 1.0)
-        assert reached.wait(120), swarm.logs()
-        res = subprocess.run([sys.executable, "-m", "feswarm", "estop", "--scenario",
-                              "formation", "--connect", swarm.endpoint], cwd=ROOT,
-                             capture_output=True, text=True, timeout=60)
-        assert res.returncode == 0, res.stderr
-        assert "acknowledged: 5 vehicle(s) f1, f2, f3, m1, m2" in res.stderr, res.stderr
-        sub.undeclare()
+    swarm.wait_for_time("formation", "m1", 1.0)
+    res = subprocess.run([sys.executable, "-m", "feswarm", "estop", "--scenario", "formation",
+                          "--connect", swarm.endpoint], cwd=ROOT, capture_output=True,
+                         text=True, timeout=60)
+    assert res.returncode == 0, res.stderr
+    assert "acknowledged: 5 vehicle(s) f1, f2, f3, m1, m2" in res.stderr, res.stderr
     s = finish(swarm, out, timeout=RUN_TIMEOUT_S)
     for v in ("m1", "m2", "f1", "f2", "f3"):
         modes = [e["mode"] for e in s["safety_events"] if e["uav"] == v]
