@@ -11,9 +11,9 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from agents.formation import project_box_ball
-from feswarm.density import GaussianMixture, cell_moments
-from feswarm.voronoi import voronoi_cell
+from feswarm.agents.formation import project_box_ball
+from feswarm.math.density import GaussianMixture, cell_moments
+from feswarm.math.voronoi import voronoi_cell
 
 
 class SensedCell(NamedTuple):

@@ -13,14 +13,14 @@ import threading
 import numpy as np
 import zenoh
 
-from agents.coverage import adjustable_radius_cell, lloyd_step
-from agents.sensing import NeighbourSensing
-from feswarm import wire
-from feswarm.demand import mixture_from_message
-from feswarm.density import GaussianMixture
-from feswarm.inbox import Members
-from feswarm.scenario import Scenario
-from feswarm.voronoi import CoincidentAgents
+from feswarm.agents.coverage import adjustable_radius_cell, lloyd_step
+from feswarm.agents.sensing import NeighbourSensing
+from feswarm.kernel import wire
+from feswarm.kernel.demand import mixture_from_message
+from feswarm.math.density import GaussianMixture
+from feswarm.kernel.inbox import Members
+from feswarm.kernel.scenario import Scenario
+from feswarm.math.voronoi import CoincidentAgents
 
 log = logging.getLogger("agent")
 

@@ -20,16 +20,16 @@ import time
 import numpy as np
 import zenoh
 
-from agents.formation import ppgd_step
-from agents.trajectory import trajectory_point
-from feswarm import wire
-from feswarm.clock import WallTicker
-from feswarm.inbox import Latest, Members
-from feswarm.procargs import (add_scenario_arguments, cpu_ms, scenario_from_args,
+from feswarm.agents.formation import ppgd_step
+from feswarm.agents.trajectory import trajectory_point
+from feswarm.kernel import wire
+from feswarm.kernel.clock import WallTicker
+from feswarm.kernel.inbox import Latest, Members
+from feswarm.kernel.procargs import (add_scenario_arguments, cpu_ms, scenario_from_args,
                               setup_logging, unwind_on_sigterm)
-from feswarm.region import Box
-from feswarm.scenario import Planner, Scenario, Vehicle
-from feswarm.session import add_zenoh_arguments, flush, open_client
+from feswarm.kernel.region import Box
+from feswarm.kernel.scenario import Planner, Scenario, Vehicle
+from feswarm.kernel.session import add_zenoh_arguments, flush, open_client
 
 log = logging.getLogger("agent")
 
@@ -203,7 +203,7 @@ def run_agent(sc: Scenario, session: zenoh.Session, me: str) -> int:
     counters = {"steps": 0, "waits_timed_out": 0}
     if sc.kind == "coverage":
         # Imported here: a formation agent need not load scipy's geometry at start-up.
-        from agents.coverage_planner import CoveragePlanner
+        from feswarm.agents.coverage_planner import CoveragePlanner
 
         planner = CoveragePlanner(sc, session, me, rejects, neighbours, counters, held)
         if not planner.wait_for_density(sc.timing.startup_timeout_s):

@@ -1,11 +1,11 @@
 """Spatial sensing over Zenoh: "detect the agents within r_i" of Algorithm 2.
 
-An agent subscribes to the spatial tiles (feswarm.tiles) that meet a ball around its
+An agent subscribes to the spatial tiles (feswarm.kernel.tiles) that meet a ball around its
 position, somewhat larger than its current sensing radius, and keeps the last few poses of
 every vehicle those tiles bring. ``sense(r)`` answers from that table when the ball of
 radius r is covered by the subscription; when it is not (the radius grew, or the agent
 moved), it subscribes to the new tiles and fills them in at once with a query to the
-plant's or bridge's queryable (feswarm.space). Inbound traffic is counted: it follows the
+plant's or bridge's queryable (feswarm.kernel.space). Inbound traffic is counted: it follows the
 agent's Voronoi neighbourhood, not the swarm's size.
 """
 
@@ -16,10 +16,10 @@ import logging
 import numpy as np
 import zenoh
 
-from feswarm import wire
-from feswarm.inbox import Members
-from feswarm.scenario import Scenario
-from feswarm.tiles import Tile, tile_chunks, tiles_meeting_ball
+from feswarm.kernel import wire
+from feswarm.kernel.inbox import Members
+from feswarm.kernel.scenario import Scenario
+from feswarm.kernel.tiles import Tile, tile_chunks, tiles_meeting_ball
 
 log = logging.getLogger("agent")
 

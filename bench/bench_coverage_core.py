@@ -25,9 +25,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from feswarm import density  # noqa: E402  (after the path set-up, as a script)
-from feswarm.density import GaussianMixture, cell_moments  # noqa: E402
-from feswarm.voronoi import voronoi_cell  # noqa: E402
+from feswarm.math import density  # noqa: E402  (after the path set-up, as a script)
+from feswarm.math.density import GaussianMixture, cell_moments  # noqa: E402
+from feswarm.math.voronoi import voronoi_cell  # noqa: E402
 
 BOXES = {2: (np.array([-2.0, -2.0]), np.array([2.0, 2.0])),
          3: (np.array([-2.0, -2.0, 0.0]), np.array([2.0, 2.0, 2.0]))}

@@ -43,11 +43,11 @@ def one_run(out: Path, scenario: str) -> dict:
 
 
 def isolated_costs() -> dict:
-    from agents.formation import ppgd_step
-    from feswarm.scenario import load_scenario, physics_steps, resolve_scenario
-    from plant.dynamics import hover_state
-    from plant.fleet import LqrController, advance
-    from plant.params import CRAZYFLIE_2
+    from feswarm.agents.formation import ppgd_step
+    from feswarm.kernel.scenario import load_scenario, physics_steps, resolve_scenario
+    from feswarm.plant.dynamics import hover_state
+    from feswarm.plant.fleet import LqrController, advance
+    from feswarm.plant.params import CRAZYFLIE_2
     import msgspec
 
     sc = load_scenario(resolve_scenario("formation"))

@@ -18,11 +18,11 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from plant.dynamics import hover_state  # noqa: E402
-from plant.fleet import LqrController, advance  # noqa: E402
-from plant.lqr import heading_error, saturate_position_error  # noqa: E402
-from plant.mpc import MpcController  # noqa: E402
-from plant.params import CRAZYFLIE_2 as P  # noqa: E402
+from feswarm.plant.dynamics import hover_state  # noqa: E402
+from feswarm.plant.fleet import LqrController, advance  # noqa: E402
+from feswarm.plant.lqr import heading_error, saturate_position_error  # noqa: E402
+from feswarm.plant.mpc import MpcController  # noqa: E402
+from feswarm.plant.params import CRAZYFLIE_2 as P  # noqa: E402
 
 WEIGHTS = dict(q_pos=1000.0, q_vel=20.0, q_att=2.0, q_yaw=1.0, r_thrust=300.0, r_rate=1.0)
 TAU = 0.005

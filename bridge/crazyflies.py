@@ -18,7 +18,7 @@ from pathlib import Path
 
 import yaml
 
-from feswarm.scenario import Scenario, ScenarioError
+from feswarm.kernel.scenario import Scenario, ScenarioError
 
 _ID = re.compile(r"^[A-Za-z0-9_-]{1,32}$")
 _URI = re.compile(r"^(radio|udp|usb|debug)://\S+$")

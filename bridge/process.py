@@ -3,7 +3,7 @@
 Connects to every robot of ``crazyflies.yaml`` in parallel (an unreachable one is reported
 and left out), checks each before take-off (pose updating, battery), takes off with the
 high-level commander, then at ``--pose-hz`` publishes every vehicle's pose on the pose key and
-at ``--setpoint-hz`` streams each agent's setpoint through the safety layer (feswarm.safety:
+at ``--setpoint-hz`` streams each agent's setpoint through the safety layer (feswarm.kernel.safety:
 margin, speed limit, setpoint lease, emergency stop) to its Crazyflie. At the end, on a lease
 expiry or an emergency stop it sends the notify-stop and lands with the high-level commander;
 ``--kill`` makes the emergency stop cut the motors instead.
@@ -27,20 +27,20 @@ import msgspec
 import numpy as np
 import zenoh
 
-from bridge.crazyflies import Robot, load_crazyflies
-from bridge.link import CrazyflieLink, DryRunLink
-from bridge.mocap import MocapSource
-from feswarm import wire
-from feswarm.clock import WallTicker
-from feswarm.inbox import Members
-from feswarm.procargs import (add_scenario_arguments, cpu_ms, scenario_from_args,
+from feswarm.bridge.crazyflies import Robot, load_crazyflies
+from feswarm.bridge.link import CrazyflieLink, DryRunLink
+from feswarm.bridge.mocap import MocapSource
+from feswarm.kernel import wire
+from feswarm.kernel.clock import WallTicker
+from feswarm.kernel.inbox import Members
+from feswarm.kernel.procargs import (add_scenario_arguments, cpu_ms, scenario_from_args,
                               setup_logging, unwind_on_sigterm)
-from feswarm.safety import (FLY, HOLD, LAND, LANDED, MODE_NAMES, SafetyLimits,
+from feswarm.kernel.safety import (FLY, HOLD, LAND, LANDED, MODE_NAMES, SafetyLimits,
                             describe_change, guard, initial_guard)
-from feswarm.scenario import Scenario, ScenarioError
-from feswarm.session import add_zenoh_arguments, open_client
-from feswarm.setpoints import SetpointInbox
-from feswarm.space import SpacePoses
+from feswarm.kernel.scenario import Scenario, ScenarioError
+from feswarm.kernel.session import add_zenoh_arguments, open_client
+from feswarm.host.intake import SetpointInbox
+from feswarm.kernel.space import SpacePoses
 
 log = logging.getLogger("bridge")
 

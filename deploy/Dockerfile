@@ -42,6 +42,7 @@ COPY feswarm /opt/feswarm/src/feswarm
 COPY agents /opt/feswarm/src/agents
 COPY plant /opt/feswarm/src/plant
 COPY bridge /opt/feswarm/src/bridge
+COPY deploy/scenarios /opt/feswarm/src/deploy/scenarios
 RUN cd /opt/feswarm/src \
     && PIP_CERT="${PIP_CERT}" PIP_INDEX_URL="${PIP_INDEX_URL}" \
        sh -c '[ -n "$PIP_CERT" ] || unset PIP_CERT; [ -n "$PIP_INDEX_URL" ] || unset PIP_INDEX_URL; \

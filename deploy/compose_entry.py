@@ -49,7 +49,7 @@ def option(argv: list[str], flag: str) -> str | None:
 
 
 def swarm_ids(argv: list[str]) -> tuple[str, list[str]]:
-    from feswarm.scenario import load_scenario, resolve_scenario
+    from feswarm.kernel.scenario import load_scenario, resolve_scenario
 
     sc = load_scenario(resolve_scenario(option(argv, "--scenario")))
     return sc.name, list(sc.ids)
@@ -111,7 +111,7 @@ def agent_id(argv: list[str], session: zenoh.Session, held: list) -> str:
 
 def wait_monitor_gone(session: zenoh.Session, swarm: str, limit_s: float) -> None:
     """Until no ``fes/v1/<swarm>/alive/monitor/*`` token is up, or ``limit_s``."""
-    from feswarm import wire
+    from feswarm.kernel import wire
 
     deadline = time.monotonic() + limit_s
     while time.monotonic() < deadline:

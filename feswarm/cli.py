@@ -7,7 +7,7 @@ import importlib
 import sys
 from enum import IntEnum
 
-from feswarm.scenario import ScenarioError
+from feswarm.kernel.scenario import ScenarioError
 
 
 class ExitStatus(IntEnum):
@@ -20,15 +20,15 @@ class ExitStatus(IntEnum):
 #: subcommand -> (module with add_arguments/main, help). Modules are imported on demand so
 #: that an agent does not pay for the plant's imports (scipy, matplotlib) at start-up.
 COMMANDS = {
-    "run": ("feswarm.run", "run a whole scenario: embedded router, plant, agents, monitor"),
-    "compare": ("feswarm.compare", "run a scenario once per local controller and compare"),
-    "router": ("feswarm.router", "the swarm's Zenoh router"),
-    "plant": ("plant.process", "the simulated plant: nonlinear quadcopters + local control"),
-    "agent": ("agents.process", "the agent process of one UAV"),
-    "bridge": ("bridge.process", "real Crazyflies (cflib) in place of the simulated plant"),
-    "density": ("feswarm.demand_driver", "the density driver: the coverage demand rho(q, t)"),
-    "monitor": ("feswarm.monitor", "records the run and writes its results"),
-    "estop": ("feswarm.estop", "emergency stop: every vehicle of the swarm lands"),
+    "run": ("feswarm.tools.run", "run a whole scenario: embedded router, plant, agents, monitor"),
+    "compare": ("feswarm.tools.compare", "run a scenario once per local controller and compare"),
+    "router": ("feswarm.tools.router", "the swarm's Zenoh router"),
+    "plant": ("feswarm.plant.process", "the simulated plant: nonlinear quadcopters + local control"),
+    "agent": ("feswarm.agents.process", "the agent process of one UAV"),
+    "bridge": ("feswarm.bridge.process", "real Crazyflies (cflib) in place of the simulated plant"),
+    "density": ("feswarm.tools.density_driver", "the density driver: the coverage demand rho(q, t)"),
+    "monitor": ("feswarm.monitor.process", "records the run and writes its results"),
+    "estop": ("feswarm.tools.estop", "emergency stop: every vehicle of the swarm lands"),
 }
 
 

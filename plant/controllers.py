@@ -7,10 +7,10 @@ import math
 import msgspec
 import numpy as np
 
-from feswarm.scenario import Scenario
-from plant.fleet import Controller, LqrController, MixedController
-from plant.mpc import MpcController, MpcLimits
-from plant.params import QuadParams
+from feswarm.kernel.scenario import Scenario
+from feswarm.plant.fleet import Controller, LqrController, MixedController
+from feswarm.plant.mpc import MpcController, MpcLimits
+from feswarm.plant.params import QuadParams
 
 
 def build_controllers(sc: Scenario, p: QuadParams, period: float

@@ -13,7 +13,7 @@ from functools import lru_cache
 import numpy as np
 from numpy.typing import NDArray
 
-from plant.params import QuadParams
+from feswarm.plant.params import QuadParams
 
 NX = 12
 

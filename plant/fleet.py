@@ -11,9 +11,9 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from plant.dynamics import rk4_step
-from plant.lqr import hover_linearization, lqr_command, lqr_gain, lqr_weights
-from plant.params import QuadParams
+from feswarm.plant.dynamics import rk4_step
+from feswarm.plant.lqr import hover_linearization, lqr_command, lqr_gain, lqr_weights
+from feswarm.plant.params import QuadParams
 
 
 class Controller(Protocol):

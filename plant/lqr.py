@@ -10,8 +10,8 @@ import numpy as np
 import scipy.linalg
 from numpy.typing import NDArray
 
-from plant.dynamics import NX, quadcopter_rhs
-from plant.params import QuadParams
+from feswarm.plant.dynamics import NX, quadcopter_rhs
+from feswarm.plant.params import QuadParams
 
 NXO, NVO = 9, 4  # outer-loop state and input sizes
 

@@ -36,10 +36,10 @@ import scipy.linalg
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
-from plant.lqr import (NVO, NXO, heading_error, hover_linearization, lqr_weights,
+from feswarm.plant.lqr import (NVO, NXO, heading_error, hover_linearization, lqr_weights,
                        saturate_position_error)
-from plant.fleet import Controller
-from plant.params import QuadParams
+from feswarm.plant.fleet import Controller
+from feswarm.plant.params import QuadParams
 
 
 def discretize(a: NDArray, b: NDArray, tau: float, method: str = "zoh") -> tuple[NDArray, NDArray]:

@@ -20,21 +20,21 @@ import msgspec
 import numpy as np
 import zenoh
 
-from feswarm import wire
-from feswarm.clock import WallTicker, tick_count, tick_period
-from feswarm.inbox import Members
-from feswarm.safety import (FLY, LANDED, MODE_NAMES, SafetyLimits, describe_change, guard,
+from feswarm.kernel import wire
+from feswarm.kernel.clock import WallTicker, tick_count, tick_period
+from feswarm.kernel.inbox import Members
+from feswarm.kernel.safety import (FLY, LANDED, MODE_NAMES, SafetyLimits, describe_change, guard,
                             initial_guard)
-from feswarm.procargs import (add_scenario_arguments, cpu_ms, scenario_from_args,
+from feswarm.kernel.procargs import (add_scenario_arguments, cpu_ms, scenario_from_args,
                               setup_logging, unwind_on_sigterm)
-from feswarm.scenario import Scenario, physics_steps
-from feswarm.setpoints import SetpointInbox
-from feswarm.space import SpacePoses
-from feswarm.session import add_zenoh_arguments, open_client
-from plant.dynamics import hover_state
-from plant.controllers import build_controllers
-from plant.fleet import advance
-from plant.params import CRAZYFLIE_2
+from feswarm.kernel.scenario import Scenario, physics_steps
+from feswarm.host.intake import SetpointInbox
+from feswarm.kernel.space import SpacePoses
+from feswarm.kernel.session import add_zenoh_arguments, open_client
+from feswarm.plant.dynamics import hover_state
+from feswarm.plant.controllers import build_controllers
+from feswarm.plant.fleet import advance
+from feswarm.plant.params import CRAZYFLIE_2
 
 log = logging.getLogger("plant")
 
@@ -179,7 +179,7 @@ def run_plant(sc: Scenario, session: zenoh.Session, ident: str, *, wait_monitor:
     sent: dict[int, tuple[list, list[bytes]]] = {}  # the last ticks, for a resend
 
     def send_poses(ys: list, payloads: list[bytes]) -> None:
-        space.publish(ids, ys, payloads)  # first: see feswarm.space on the ordering
+        space.publish(ids, ys, payloads)  # first: see feswarm.kernel.space on the ordering
         for pub, payload in zip(pose_pubs, payloads):
             pub.put(payload)
 

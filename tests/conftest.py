@@ -21,7 +21,7 @@ import pytest
 import zenoh
 from hypothesis import settings
 
-from feswarm import wire
+from feswarm.kernel import wire
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -96,7 +96,7 @@ class Swarm:
                    monitor_args: tuple[str, ...] = ()) -> None:
         """Router, monitor, (density driver,) one agent per vehicle, plant: the run of
         ``feswarm run``."""
-        from feswarm.scenario import load_scenario, resolve_scenario
+        from feswarm.kernel.scenario import load_scenario, resolve_scenario
 
         sc = load_scenario(resolve_scenario(scenario))
         self.router()

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from feswarm.scenario import ScenarioError, load_scenario, resolve_scenario
+from feswarm.kernel.scenario import ScenarioError, load_scenario, resolve_scenario
 from tests.conftest import ROOT, read_summary
 from tests.fake_crazyflie import FakeCrazyflie
 
@@ -227,7 +227,7 @@ def test_unreachable_and_low_battery_crazyflies_are_left_out(swarm, tmp_path):
 
 
 def test_crazyflies_yaml_errors_name_the_field(tmp_path):
-    from bridge.crazyflies import load_crazyflies
+    from feswarm.bridge.crazyflies import load_crazyflies
 
     sc = load_scenario(resolve_scenario("formation"))
     (tmp_path / "a.yaml").write_text("robots:\n  f1:\n    uri: 'bluetooth://x'\n")

@@ -7,11 +7,11 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from scipy.special import erf
 
-import feswarm.voronoi
-from agents.coverage import adjustable_radius_cell, lloyd_step
-from feswarm import density
-from feswarm.density import GaussianMixture, cell_moments, cell_moments_quadrature
-from feswarm.voronoi import CoincidentAgents, voronoi_cell
+import feswarm.math.voronoi
+from feswarm.agents.coverage import adjustable_radius_cell, lloyd_step
+from feswarm.math import density
+from feswarm.math.density import GaussianMixture, cell_moments, cell_moments_quadrature
+from feswarm.math.voronoi import CoincidentAgents, voronoi_cell
 
 BOXES = {2: (np.array([-2.0, -1.0]), np.array([2.0, 1.5])),
          3: (np.array([-2.0, -1.0, 0.0]), np.array([2.0, 1.5, 2.0]))}
@@ -153,7 +153,7 @@ def test_generic_cells_need_no_lp(monkeypatch):
     def no_lp(hs):
         raise AssertionError("Chebyshev LP called for a cell with an interior generator")
 
-    monkeypatch.setattr(feswarm.voronoi, "chebyshev_centre", no_lp)
+    monkeypatch.setattr(feswarm.math.voronoi, "chebyshev_centre", no_lp)
     for d in (2, 3):
         lo, hi = BOXES[d]
         p = np.random.default_rng(d).uniform(lo, hi, size=(11, d))

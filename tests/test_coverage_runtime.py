@@ -9,12 +9,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from feswarm import wire
-from feswarm.coverage_eval import centroids_and_cost, eval_indices, lloyd_truth
-from feswarm.demand import demand_message, density_at, mixture_from_message
-from feswarm.density import GaussianMixture
-from feswarm.scenario import ScenarioError, load_scenario, resolve_scenario, with_overrides
-from feswarm.tiles import grid_shape, tile_of, tiles_meeting_ball
+from feswarm.kernel import wire
+from feswarm.monitor.coverage_eval import centroids_and_cost, eval_indices, lloyd_truth
+from feswarm.kernel.demand import demand_message, density_at, mixture_from_message
+from feswarm.math.density import GaussianMixture
+from feswarm.kernel.scenario import ScenarioError, load_scenario, resolve_scenario, with_overrides
+from feswarm.kernel.tiles import grid_shape, tile_of, tiles_meeting_ball
 
 LO, HI = np.array([-2.0, -2.0, 0.0]), np.array([2.0, 2.0, 2.0])
 

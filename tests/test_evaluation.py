@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from feswarm.evaluation import formation_summary, settle_time, tracking_errors
-from feswarm.scenario import load_scenario, resolve_scenario
+from feswarm.monitor.evaluation import formation_summary, settle_time, tracking_errors
+from feswarm.kernel.scenario import load_scenario, resolve_scenario
 
 
 def test_settle_time_rules():
@@ -39,21 +39,26 @@ def test_errors_vanish_on_the_optimum_and_measure_distance_off_it():
 
 PURE = ["agents/formation.py", "agents/trajectory.py", "agents/coverage.py",
         "plant/dynamics.py", "plant/lqr.py", "plant/fleet.py", "plant/params.py", "plant/mpc.py",
-        "feswarm/optimum.py", "feswarm/graph.py", "feswarm/evaluation.py", "feswarm/region.py",
-        "feswarm/safety.py", "feswarm/voronoi.py", "feswarm/density.py", "feswarm/tiles.py",
-        "feswarm/demand.py", "feswarm/coverage_eval.py"]
+        "feswarm/monitor/evaluation.py", "feswarm/kernel/region.py", "feswarm/kernel/safety.py",
+        "feswarm/kernel/tiles.py", "feswarm/kernel/demand.py", "feswarm/monitor/coverage_eval.py"]
 ROOT = Path(__file__).resolve().parent.parent
+#: The math package is the functional core as a whole.
+PURE += sorted(str(p.relative_to(ROOT)) for p in (ROOT / "feswarm" / "math").rglob("*.py"))
+
+
+def imported_modules(path: Path) -> set[str]:
+    tree = ast.parse(path.read_text())
+    names = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names |= {a.name for a in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.module and not node.level:
+            names.add(node.module)
+    return names
 
 
 def imported_roots(path: Path) -> set[str]:
-    tree = ast.parse(path.read_text())
-    roots = set()
-    for node in ast.walk(tree):
-        if isinstance(node, ast.Import):
-            roots |= {a.name.split(".")[0] for a in node.names}
-        elif isinstance(node, ast.ImportFrom) and node.module:
-            roots.add(node.module.split(".")[0])
-    return roots
+    return {m.split(".")[0] for m in imported_modules(path)}
 
 
 @pytest.mark.parametrize("mod", PURE)
@@ -62,10 +67,28 @@ def test_functional_core_does_no_io(mod):
                                               "subprocess"}
 
 
-@pytest.mark.parametrize("pkg,forbidden", [("agents", {"plant", "bridge"}),
-                                           ("plant", {"agents", "bridge"}),
-                                           ("bridge", {"agents", "plant"})])
-def test_process_kinds_never_import_each_other(pkg, forbidden):
-    for f in (ROOT / pkg).rglob("*.py"):
-        assert not imported_roots(f) & forbidden, f
-    assert importlib.util.find_spec(pkg) is not None
+KINDS = {"agents": "feswarm.agents", "plant": "feswarm.plant", "bridge": "feswarm.bridge"}
+
+
+@pytest.mark.parametrize("folder", sorted(KINDS))
+def test_process_kinds_never_import_each_other(folder):
+    forbidden = {pkg for name, pkg in KINDS.items() if name != folder}
+    for f in (ROOT / folder).rglob("*.py"):
+        bad = {m for m in imported_modules(f) for pkg in forbidden
+               if m == pkg or m.startswith(pkg + ".")}
+        assert not bad, f"{f} imports {bad}"
+    assert importlib.util.find_spec(KINDS[folder]) is not None
+
+
+@pytest.mark.parametrize("path", sorted(str(p.relative_to(ROOT)) for p in (
+    ROOT / "feswarm" / "kernel").rglob("*.py")))
+def test_the_kernel_depends_only_on_the_math(path):
+    mods = {m for m in imported_modules(ROOT / path) if m.startswith("feswarm")}
+    assert all(m.startswith(("feswarm.kernel", "feswarm.math")) or m == "feswarm.scenarios"
+               for m in mods), mods
+
+
+@pytest.mark.parametrize("path", sorted(str(p.relative_to(ROOT)) for p in (
+    ROOT / "feswarm" / "math").rglob("*.py")))
+def test_the_math_depends_on_nothing_of_feswarm(path):
+    assert not {m for m in imported_modules(ROOT / path) if m.startswith("feswarm")}

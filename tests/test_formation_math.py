@@ -6,10 +6,10 @@ import scipy.optimize
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
-from agents.formation import formation_gradient, ppgd_step, project_box_ball
-from feswarm.graph import laplacian, laplacian_blocks
-from feswarm.optimum import optimal_formation
-from feswarm.scenario import load_scenario, resolve_scenario
+from feswarm.agents.formation import formation_gradient, ppgd_step, project_box_ball
+from feswarm.math.graph import laplacian, laplacian_blocks
+from feswarm.math.optimum import optimal_formation
+from feswarm.kernel.scenario import load_scenario, resolve_scenario
 
 LO = np.array([-2.0, -2.0, 0.0])
 HI = np.array([2.0, 2.0, 2.0])
@@ -87,7 +87,7 @@ def test_projection_known_answers():
 
 
 def test_seed_optimum_is_equally_spaced_on_the_master_segment(seed_scenario):
-    l_ii, l_mi = laplacian_blocks(seed_scenario)
+    l_ii, l_mi = laplacian_blocks(seed_scenario.followers, seed_scenario.masters, seed_scenario.graph.edges)
     w = np.array([[-1.0, 0.0, 1.0], [2.0, 3.0, 1.0]])
     h = optimal_formation(l_ii, l_mi, w)
     np.testing.assert_allclose(h, [w[0] + (w[1] - w[0]) * s for s in (0.25, 0.5, 0.75)])
@@ -118,7 +118,7 @@ def test_optimum_matches_a_generic_minimiser_of_the_global_cost(n, m, seed):
 def test_optimum_is_a_fixed_point_of_ppgd(seed_scenario):
     """Assumption 3(i): z = T(z, w) at the solution; one step from there does not move."""
     sc = seed_scenario
-    l_ii, l_mi = laplacian_blocks(sc)
+    l_ii, l_mi = laplacian_blocks(sc.followers, sc.masters, sc.graph.edges)
     w = np.array([[-1.2, 1.5, 1.4], [1.4, -1.3, 0.9]])
     h = optimal_formation(l_ii, l_mi, w)
     pos = dict(zip(sc.followers, h)) | dict(zip(sc.masters, w))
@@ -132,7 +132,7 @@ def test_optimum_is_a_fixed_point_of_ppgd(seed_scenario):
 def test_ppgd_iterated_alone_converges_linearly_to_the_optimum(seed_scenario):
     """With an ideal plant (y = z), Algorithm 1 converges for mu < 2 / lambda_max(L^II)."""
     sc = seed_scenario
-    l_ii, l_mi = laplacian_blocks(sc)
+    l_ii, l_mi = laplacian_blocks(sc.followers, sc.masters, sc.graph.edges)
     assert sc.planner.mu < 2 / np.linalg.eigvalsh(l_ii).max()
     w = np.array([[-1.2, 1.5, 1.4], [1.4, -1.3, 0.9]])
     h = optimal_formation(l_ii, l_mi, w)

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import zenoh
 
-from feswarm import wire
+from feswarm.kernel import wire
 from tests.conftest import ROOT, client_session, finish
 
 pytestmark = pytest.mark.multiprocess

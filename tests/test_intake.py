@@ -7,10 +7,10 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass
 
-from agents.process import RECENT_POSES, PoseInbox, pose_at
-from feswarm import wire
-from feswarm.scenario import load_scenario, resolve_scenario
-from feswarm.setpoints import SetpointInbox
+from feswarm.agents.process import RECENT_POSES, PoseInbox, pose_at
+from feswarm.kernel import wire
+from feswarm.kernel.scenario import load_scenario, resolve_scenario
+from feswarm.host.intake import SetpointInbox
 
 
 @dataclass

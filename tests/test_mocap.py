@@ -4,7 +4,7 @@ import math
 import threading
 import types
 
-from bridge.mocap import MocapSource, yaw_of_quaternion
+from feswarm.bridge.mocap import MocapSource, yaw_of_quaternion
 
 
 class FakeMocap:

@@ -5,12 +5,12 @@ import math
 import numpy as np
 import pytest
 
-from plant.dynamics import hover_state
-from plant.fleet import LqrController, advance
-from plant.lqr import hover_linearization, lqr_gain, lqr_weights
-from plant.mpc import (MpcController, MpcDesign, MpcLimits, MpcProblem, discretize,
+from feswarm.plant.dynamics import hover_state
+from feswarm.plant.fleet import LqrController, advance
+from feswarm.plant.lqr import hover_linearization, lqr_gain, lqr_weights
+from feswarm.plant.mpc import (MpcController, MpcDesign, MpcLimits, MpcProblem, discretize,
                        is_stabilizable, terminal_decrease_margin)
-from plant.params import CRAZYFLIE_2 as P
+from feswarm.plant.params import CRAZYFLIE_2 as P
 
 WEIGHTS = dict(q_pos=1000.0, q_vel=20.0, q_att=2.0, q_yaw=1.0, r_thrust=300.0, r_rate=1.0)
 TAU = 0.005

@@ -11,7 +11,7 @@ from collections.abc import Callable
 
 import pytest
 
-from feswarm.scenario import load_scenario, resolve_scenario
+from feswarm.kernel.scenario import load_scenario, resolve_scenario
 from tests.conftest import ROOT, read_summary
 from tests.netns import Hosts, available
 

@@ -1,10 +1,10 @@
-"""The safety layer (feswarm.safety), on a fake clock: margin, speed limit, lease, e-stop."""
+"""The safety layer (feswarm.kernel.safety), on a fake clock: margin, speed limit, lease, e-stop."""
 
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from feswarm.safety import FLY, HOLD, LAND, LANDED, SafetyLimits, guard, initial_guard
+from feswarm.kernel.safety import FLY, HOLD, LAND, LANDED, SafetyLimits, guard, initial_guard
 
 LO, HI = np.array([-2.0, -2.0, 0.0]), np.array([2.0, 2.0, 2.0])
 LIM = SafetyLimits()

@@ -4,8 +4,8 @@ import re
 
 import pytest
 
-from feswarm.clock import tick_count, tick_period
-from feswarm.scenario import (ScenarioError, load_scenario, physics_steps, resolve_scenario,
+from feswarm.kernel.clock import tick_count, tick_period
+from feswarm.kernel.scenario import (ScenarioError, load_scenario, physics_steps, resolve_scenario,
                               with_overrides)
 
 SEED = resolve_scenario("formation")

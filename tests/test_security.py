@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 import zenoh
 
-from feswarm import wire
+from feswarm.kernel import wire
 from tests.conftest import ROOT, read_summary, wait_for_port
 
 SECURE = ROOT / "deploy" / "zenoh" / "secure"

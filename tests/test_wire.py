@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from feswarm import wire
+from feswarm.kernel import wire
 
 GOOD_POSE = {"sender": "plant", "seq": 3, "t": 0.015, "tick": 3, "pos": [0.1, 0.2, 1.0],
              "vel": [0.0, 0.0, 0.0], "rpy": [0.0, 0.0, 0.1]}

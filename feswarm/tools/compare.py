@@ -16,9 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
-from feswarm.plots import plot_comparison
-from feswarm.procargs import add_scenario_arguments, override_flags, scenario_from_args
-from feswarm.scenario import ScenarioError
+from feswarm.monitor.plots import plot_comparison
+from feswarm.kernel.procargs import add_scenario_arguments, override_flags, scenario_from_args
+from feswarm.kernel.scenario import ScenarioError
 
 CONTROLLERS = ("lqr", "mpc")
 

@@ -12,11 +12,11 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from feswarm.demand import density_at
-from feswarm.density import GaussianMixture, cell_moments
-from feswarm.evaluation import settle_time
-from feswarm.scenario import Scenario
-from feswarm.voronoi import voronoi_cell
+from feswarm.kernel.demand import density_at
+from feswarm.math.density import GaussianMixture, cell_moments
+from feswarm.monitor.evaluation import settle_time
+from feswarm.kernel.scenario import Scenario
+from feswarm.math.voronoi import voronoi_cell
 
 
 def cells(y: NDArray, lo: NDArray, hi: NDArray) -> list[NDArray]:

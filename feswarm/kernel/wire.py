@@ -150,7 +150,7 @@ def key_uav_status(swarm: str, uav: str = "*") -> str:
 
 def key_space(swarm: str, tile: str = "*/*/*", uav: str = "*") -> str:
     """Poses again, under the spatial tile ``<ix>/<iy>/<iz>`` the vehicle is in
-    (feswarm.tiles): what coverage agents sense their neighbours through."""
+    (feswarm.kernel.tiles): what coverage agents sense their neighbours through."""
     return f"{PREFIX}/{swarm}/space/{tile}/{uav}"
 
 

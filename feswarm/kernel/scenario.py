@@ -19,8 +19,9 @@ from typing import Annotated, Literal
 import msgspec
 import numpy as np
 
-from feswarm.region import Box
-from feswarm.wire import Ident
+from feswarm.kernel.region import Box
+from feswarm.math.graph import laplacian_blocks
+from feswarm.kernel.wire import Ident
 
 Pos = Annotated[float, msgspec.Meta(ge=-1e3, le=1e3)]
 Vec3 = tuple[Pos, Pos, Pos]
@@ -60,7 +61,7 @@ class Lqr(Base):
     r_thrust: Positive = 300.0  # 1/N^2
     r_rate: Positive = 1.0  # s^2/rad^2
     #: Position error fed to the law is saturated to this norm: the LQR is local, and a far
-    #: setpoint would otherwise command a flipping tilt (see plant.lqr.lqr_command).
+    #: setpoint would otherwise command a flipping tilt (see feswarm.plant.lqr.lqr_command).
     max_error_m: Positive = 0.3
 
 
@@ -118,7 +119,7 @@ class Coverage(Base):
     #: 3: cells over the whole region; 2: cells in the horizontal plane z = altitude_m.
     dims: Literal[2, 3] = 3
     altitude_m: Pos = 1.0
-    #: Edge of the spatial tiles in the pose keys (feswarm.space): an agent subscribes to
+    #: Edge of the spatial tiles in the pose keys (feswarm.kernel.space): an agent subscribes to
     #: the tiles that meet its sensing ball, so its inbound traffic follows its neighbours.
     tile_m: Annotated[float, msgspec.Meta(ge=0.05, le=100.0)] = 0.5
     r0_m: Positive = 1.0  # first sensing radius of Algorithm 2
@@ -156,7 +157,7 @@ class Demand(Base):
 
 
 class Safety(Base):
-    """The safety layer between planners and vehicles (feswarm.safety), plant and bridge."""
+    """The safety layer between planners and vehicles (feswarm.kernel.safety), plant and bridge."""
 
     margin_m: NonNeg = 0.1  # setpoints stay this far inside every face of the region
     max_speed_mps: Positive = 2.0  # how fast the commanded point may move
@@ -289,9 +290,7 @@ def _check(sc: Scenario, where: str) -> None:
         if a == b:
             fail(f"graph.edges[{k}]", f"self-loop on `{a}`")
     # L^II must be invertible (Lemma 8): every group of followers connected to some master.
-    from feswarm.graph import laplacian_blocks  # local import: graph imports this module
-
-    l_ii, _ = laplacian_blocks(sc)
+    l_ii, _ = laplacian_blocks(sc.followers, sc.masters, sc.graph.edges)
     if np.linalg.matrix_rank(l_ii) < len(sc.followers):
         fail("graph.edges", "some follower has no path to a master: L^II is singular, "
              "the optimal formation (4.6) is not unique")
@@ -342,9 +341,13 @@ def load_scenario(path: str | os.PathLike) -> Scenario:
 
 
 def scenario_dirs() -> list[Path]:
-    """Where a bare scenario name is looked up: $FESWARM_SCENARIOS, then deploy/scenarios."""
+    """Where a bare scenario name is looked up: $FESWARM_SCENARIOS (``:``-separated), then
+    the scenarios shipped with feswarm (package data of ``feswarm.scenarios``; in the
+    repository that is deploy/scenarios)."""
+    import feswarm.scenarios
+
     dirs = [Path(p) for p in os.environ.get("FESWARM_SCENARIOS", "").split(os.pathsep) if p]
-    dirs.append(Path(__file__).resolve().parent.parent / "deploy" / "scenarios")
+    dirs.append(Path(feswarm.scenarios.__file__).resolve().parent)
     return dirs
 
 
@@ -357,8 +360,11 @@ def resolve_scenario(name_or_path: str) -> Path:
         cand = d / f"{name_or_path}.toml"
         if cand.is_file():
             return cand
+    shipped = sorted(p.stem for d in scenario_dirs() for p in d.glob("*.toml"))
     raise ScenarioError(f"no scenario `{name_or_path}`: not a file, and not found in "
-                        + ", ".join(str(d) for d in scenario_dirs()))
+                        + ", ".join(str(d) for d in scenario_dirs())
+                        + f" (known: {', '.join(shipped) or 'none'}; add folders to "
+                        "$FESWARM_SCENARIOS)")
 
 
 def with_overrides(sc: Scenario, *, controller: str | None = None, noise: float | None = None,

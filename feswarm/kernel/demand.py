@@ -12,9 +12,9 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from feswarm import wire
-from feswarm.density import GaussianMixture
-from feswarm.scenario import Demand, Keyframe
+from feswarm.kernel import wire
+from feswarm.math.density import GaussianMixture
+from feswarm.kernel.scenario import Demand, Keyframe
 
 _UPPER = (np.array([0, 0, 0, 1, 1, 2]), np.array([0, 1, 2, 1, 2, 2]))
 

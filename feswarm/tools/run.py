@@ -20,11 +20,11 @@ from pathlib import Path
 
 import zenoh
 
-from feswarm import wire
-from feswarm.procargs import (add_scenario_arguments, override_flags, scenario_from_args,
+from feswarm.kernel import wire
+from feswarm.kernel.procargs import (add_scenario_arguments, override_flags, scenario_from_args,
                               setup_logging)
-from feswarm.scenario import Scenario, resolve_scenario
-from feswarm.session import LEASE_MS, router_config
+from feswarm.kernel.scenario import Scenario, resolve_scenario
+from feswarm.kernel.session import LEASE_MS, router_config
 
 log = logging.getLogger("run")
 

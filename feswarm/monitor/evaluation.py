@@ -9,9 +9,9 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from feswarm.graph import laplacian_blocks
-from feswarm.optimum import optimal_formation
-from feswarm.scenario import Scenario
+from feswarm.math.graph import laplacian_blocks
+from feswarm.math.optimum import optimal_formation
+from feswarm.kernel.scenario import Scenario
 
 SETTLE_TOL_M = 0.01  # "within 1 cm", the issue's and the thesis' notion of converged
 
@@ -24,7 +24,7 @@ def tracking_errors(sc: Scenario, y: NDArray) -> tuple[NDArray, NDArray]:
     index = {v: k for k, v in enumerate(sc.ids)}
     fol = [index[f] for f in sc.followers]
     mas = [index[m] for m in sc.masters]
-    l_ii, l_mi = laplacian_blocks(sc)
+    l_ii, l_mi = laplacian_blocks(sc.followers, sc.masters, sc.graph.edges)
     h = optimal_formation(l_ii, l_mi, y[:, mas])
     return np.linalg.norm(y[:, fol] - h, axis=-1), h
 

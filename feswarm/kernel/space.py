@@ -1,6 +1,6 @@
 """The publishing side of spatial sensing, shared by the plant and the bridge.
 
-Every pose is published a second time under its tile's key (feswarm.tiles), *before* the
+Every pose is published a second time under its tile's key (feswarm.kernel.tiles), *before* the
 vehicle's own pose key: Zenoh delivers one session's messages of one priority in order, so
 when an agent holds its own pose of tick k it already holds the tick-k poses of every
 subscribed tile. A queryable on ``space/**`` answers the poses of the last few ticks, which
@@ -16,9 +16,9 @@ import threading
 import numpy as np
 import zenoh
 
-from feswarm import wire
-from feswarm.scenario import Scenario
-from feswarm.tiles import tile_chunks, tiles_of
+from feswarm.kernel import wire
+from feswarm.kernel.scenario import Scenario
+from feswarm.kernel.tiles import tile_chunks, tiles_of
 
 #: Ticks of history the queryable answers from: with the one-tick setpoint delay the plant
 #: may already have published tick k + 1 while an agent still plans tick k.

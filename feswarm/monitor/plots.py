@@ -12,7 +12,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from numpy.typing import NDArray  # noqa: E402
 
-from feswarm.scenario import Scenario  # noqa: E402
+from feswarm.kernel.scenario import Scenario  # noqa: E402
 
 
 def plot_trajectories(sc: Scenario, y: NDArray, h_final: NDArray, path: Path) -> None:

@@ -10,7 +10,7 @@ import resource
 import signal
 import sys
 
-from feswarm.scenario import Scenario, load_scenario, resolve_scenario, with_overrides
+from feswarm.kernel.scenario import Scenario, load_scenario, resolve_scenario, with_overrides
 
 
 def add_scenario_arguments(parser: argparse.ArgumentParser, *, positional: bool = False) -> None:

@@ -11,8 +11,8 @@ import threading
 
 import zenoh
 
-from feswarm.procargs import setup_logging, unwind_on_sigterm
-from feswarm.session import add_zenoh_arguments, router_config
+from feswarm.kernel.procargs import setup_logging, unwind_on_sigterm
+from feswarm.kernel.session import add_zenoh_arguments, router_config
 
 log = logging.getLogger("router")
 

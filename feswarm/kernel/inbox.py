@@ -13,7 +13,7 @@ from typing import Generic, TypeVar
 
 import zenoh
 
-from feswarm.wire import last_chunk
+from feswarm.kernel.wire import last_chunk
 
 V = TypeVar("V")
 

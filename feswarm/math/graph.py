@@ -2,13 +2,8 @@
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import numpy as np
 from numpy.typing import NDArray
-
-if TYPE_CHECKING:
-    from feswarm.scenario import Scenario
 
 
 def laplacian(n: int, edges: list[tuple[int, int]]) -> NDArray:
@@ -24,11 +19,12 @@ def laplacian(n: int, edges: list[tuple[int, int]]) -> NDArray:
     return lap
 
 
-def laplacian_blocks(sc: "Scenario") -> tuple[NDArray, NDArray]:
+def laplacian_blocks(followers: list[str], masters: list[str],
+                     edges: list[tuple[str, str]]) -> tuple[NDArray, NDArray]:
     """(L^II, L^MI) of (4.5)-(4.6): the follower rows of L, split into follower and master
-    columns, followers and masters in scenario order. Shapes (N, N) and (N, M)."""
-    order = sc.followers + sc.masters
+    columns, followers and masters in the order given. Shapes (N, N) and (N, M)."""
+    order = followers + masters
     index = {v: k for k, v in enumerate(order)}
-    lap = laplacian(len(order), [(index[a], index[b]) for a, b in sc.graph.edges])
-    n = len(sc.followers)
+    lap = laplacian(len(order), [(index[a], index[b]) for a, b in edges])
+    n = len(followers)
     return lap[:n, :n], lap[:n, n:]

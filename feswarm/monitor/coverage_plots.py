@@ -1,4 +1,4 @@
-"""Coverage figures: tracking error (Fig. 5.5 style, via feswarm.plots), the coverage cost
+"""Coverage figures: tracking error (Fig. 5.5 style, via feswarm.monitor.plots), the coverage cost
 H over time, and snapshots of the Voronoi cells over the demand density (2D; a top and a
 side view for 3D)."""
 
@@ -14,10 +14,10 @@ import numpy as np  # noqa: E402
 import scipy.spatial  # noqa: E402
 from numpy.typing import NDArray  # noqa: E402
 
-from feswarm.coverage_eval import cells, coverage_space  # noqa: E402
-from feswarm.demand import density_at  # noqa: E402
-from feswarm.density import GaussianMixture  # noqa: E402
-from feswarm.scenario import Scenario  # noqa: E402
+from feswarm.monitor.coverage_eval import cells, coverage_space  # noqa: E402
+from feswarm.kernel.demand import density_at  # noqa: E402
+from feswarm.math.density import GaussianMixture  # noqa: E402
+from feswarm.kernel.scenario import Scenario  # noqa: E402
 
 
 def plot_cost(sc: Scenario, t: NDArray, cost: NDArray, path: Path) -> None:

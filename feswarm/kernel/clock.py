@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 import time
 
-from feswarm.scenario import Scenario
+from feswarm.kernel.scenario import Scenario
 
 
 def tick_period(sc: Scenario) -> float:

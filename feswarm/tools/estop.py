@@ -9,10 +9,10 @@ import time
 
 import zenoh
 
-from feswarm import wire
-from feswarm.inbox import Latest
-from feswarm.procargs import add_scenario_arguments, scenario_from_args, setup_logging
-from feswarm.session import add_zenoh_arguments, open_client
+from feswarm.kernel import wire
+from feswarm.kernel.inbox import Latest
+from feswarm.kernel.procargs import add_scenario_arguments, scenario_from_args, setup_logging
+from feswarm.kernel.session import add_zenoh_arguments, open_client
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

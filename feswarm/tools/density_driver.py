@@ -17,12 +17,12 @@ import time
 import msgspec
 import zenoh
 
-from feswarm import wire
-from feswarm.demand import demand_message
-from feswarm.procargs import (add_scenario_arguments, scenario_from_args, setup_logging,
+from feswarm.kernel import wire
+from feswarm.kernel.demand import demand_message
+from feswarm.kernel.procargs import (add_scenario_arguments, scenario_from_args, setup_logging,
                               unwind_on_sigterm)
-from feswarm.scenario import ScenarioError, Scenario
-from feswarm.session import add_zenoh_arguments, open_client
+from feswarm.kernel.scenario import ScenarioError, Scenario
+from feswarm.kernel.session import add_zenoh_arguments, open_client
 
 log = logging.getLogger("density")
 

@@ -7,9 +7,9 @@ import msgspec
 import numpy as np
 import zenoh
 
-from feswarm import wire
-from feswarm.inbox import Latest
-from feswarm.scenario import Scenario
+from feswarm.kernel import wire
+from feswarm.kernel.inbox import Latest
+from feswarm.kernel.scenario import Scenario
 
 RECENT_SETPOINTS = 4
 

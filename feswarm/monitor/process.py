@@ -18,16 +18,16 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from feswarm import wire
-from feswarm.coverage_eval import coverage_series, coverage_summary
-from feswarm.coverage_plots import plot_cells, plot_cost
-from feswarm.evaluation import formation_summary, tracking_errors
-from feswarm.inbox import Latest, Members
-from feswarm.plots import plot_tracking_error, plot_trajectories
-from feswarm.procargs import (add_scenario_arguments, scenario_from_args, setup_logging,
+from feswarm.kernel import wire
+from feswarm.monitor.coverage_eval import coverage_series, coverage_summary
+from feswarm.monitor.coverage_plots import plot_cells, plot_cost
+from feswarm.monitor.evaluation import formation_summary, tracking_errors
+from feswarm.kernel.inbox import Latest, Members
+from feswarm.monitor.plots import plot_tracking_error, plot_trajectories
+from feswarm.kernel.procargs import (add_scenario_arguments, scenario_from_args, setup_logging,
                               unwind_on_sigterm)
-from feswarm.scenario import Scenario
-from feswarm.session import add_zenoh_arguments, open_client
+from feswarm.kernel.scenario import Scenario
+from feswarm.kernel.session import add_zenoh_arguments, open_client
 
 log = logging.getLogger("monitor")
 

@@ -1,0 +1,1 @@
+"""The shipped scenario files (``*.toml``), installed as package data of feswarm.scenarios."""

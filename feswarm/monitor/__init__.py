@@ -1,0 +1,1 @@
+"""The monitor: records a run, evaluates the thesis' measure (Sec. 5.2), writes results."""

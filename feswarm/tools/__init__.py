@@ -1,0 +1,1 @@
+"""The launchers and one-shot tools: run, compare, estop, router, the density driver."""
