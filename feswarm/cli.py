@@ -5,16 +5,8 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
-from enum import IntEnum
-
+from feswarm.kernel.exits import ExitStatus
 from feswarm.kernel.scenario import ScenarioError
-
-
-class ExitStatus(IntEnum):
-    SUCCESS = 0
-    ERROR = 1
-    CONFIG = 2
-    CTRL_C = 130
 
 
 #: subcommand -> (module with add_arguments/main, help). Modules are imported on demand so
@@ -59,4 +51,4 @@ def main(argv: list[str] | None = None) -> int:
         print(f"feswarm: {e}", file=sys.stderr)
         return ExitStatus.CONFIG
     except KeyboardInterrupt:
-        return ExitStatus.CTRL_C
+        return ExitStatus.INTERRUPTED

@@ -1,0 +1,20 @@
+"""The exit status of every feswarm process, so that scripts and launchers can tell why a
+process ended without reading its log."""
+
+from __future__ import annotations
+
+from enum import IntEnum
+
+
+class ExitStatus(IntEnum):
+    SUCCESS = 0
+    #: The run failed or was cut short: a process crashed, the plant or bridge vanished, no
+    #: vehicle could take off, nothing was recorded.
+    ERROR = 1
+    #: A configuration error: a bad scenario field, flag or file, or a scenario that differs
+    #: from the run's (the message names the field).
+    CONFIG = 2
+    #: Start-up timed out: the agents, monitor, router or demand it waited for never came.
+    STARTUP_TIMEOUT = 3
+    #: Ctrl-C or SIGTERM (128 + SIGINT, as a shell reports it).
+    INTERRUPTED = 130
