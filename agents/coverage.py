@@ -11,8 +11,8 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from feswarm.agents.formation import project_box_ball
 from feswarm.math.density import GaussianMixture, cell_moments
+from feswarm.math.projection import project_box_ball
 from feswarm.math.voronoi import voronoi_cell
 
 

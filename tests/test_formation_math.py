@@ -6,9 +6,10 @@ import scipy.optimize
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
-from feswarm.agents.formation import formation_gradient, ppgd_step, project_box_ball
+from feswarm.agents.formation import formation_gradient, ppgd_step
 from feswarm.math.graph import laplacian, laplacian_blocks
 from feswarm.math.optimum import optimal_formation
+from feswarm.math.projection import project_box_ball
 from feswarm.kernel.scenario import load_scenario, resolve_scenario
 
 LO = np.array([-2.0, -2.0, 0.0])
@@ -87,7 +88,8 @@ def test_projection_known_answers():
 
 
 def test_seed_optimum_is_equally_spaced_on_the_master_segment(seed_scenario):
-    l_ii, l_mi = laplacian_blocks(seed_scenario.followers, seed_scenario.masters, seed_scenario.graph.edges)
+    l_ii, l_mi = laplacian_blocks(seed_scenario.followers, seed_scenario.masters,
+                                  seed_scenario.graph.edges)
     w = np.array([[-1.0, 0.0, 1.0], [2.0, 3.0, 1.0]])
     h = optimal_formation(l_ii, l_mi, w)
     np.testing.assert_allclose(h, [w[0] + (w[1] - w[0]) * s for s in (0.25, 0.5, 0.75)])
