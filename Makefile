@@ -14,7 +14,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/feswarm run formation --out results/formation
+	$(BIN)/feswarm run formation
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

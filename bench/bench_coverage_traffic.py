@@ -12,7 +12,6 @@ that subscribing to every pose would deliver.
 from __future__ import annotations
 
 import argparse
-import json
 import subprocess
 import sys
 import tempfile
@@ -20,6 +19,8 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+from feswarm.kernel.results import read_summary
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -61,11 +62,11 @@ def main() -> None:
             subprocess.run([sys.executable, "-m", "feswarm", "run", str(path), "--out", str(out),
                             "--no-progress"], check=True, cwd=ROOT, stdout=subprocess.DEVNULL)
             wall = time.monotonic() - t0
-            s = json.loads((out / "summary.json").read_text())
-        rates = np.array(list(s["inbound_pose_msgs_per_s_by_agent"].values()))
-        sensed = np.mean([p["sensed"] for k, p in s["processes"].items()
+            s = read_summary(out)
+        rates = np.array(list(s.coverage.inbound_pose_msgs_per_s_by_agent.values()))
+        sensed = np.mean([p.agent.sensed for k, p in s.processes.items()
                           if k.startswith("agent/")])
-        a2a = s["all_to_all_pose_msgs_per_agent_per_s"]
+        a2a = s.coverage.all_to_all_pose_msgs_per_agent_per_s
         print(f"{n:>4}{np.median(rates):>30.0f}{np.percentile(rates, 90):>8.0f}"
               f"{rates.max():>8.0f}{a2a:>12.0f}{np.median(rates) / a2a:>8.2f}{sensed:>8.1f}"
               f"{wall:>10.1f}", flush=True)

@@ -12,7 +12,6 @@ Runs ``feswarm run formation`` several times as a user would and prints medians 
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import subprocess
 import sys
@@ -26,6 +25,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from feswarm.kernel.results import read_summary  # noqa: E402 - after the path set-up
+
 
 def one_run(out: Path, scenario: str) -> dict:
     t0 = time.perf_counter()
@@ -34,12 +35,12 @@ def one_run(out: Path, scenario: str) -> dict:
     wall = time.perf_counter() - t0
     if res.returncode != 0:
         raise SystemExit(f"run failed:\n{res.stdout}\n{res.stderr}")
-    s = json.loads((out / "summary.json").read_text())
-    plant = s["processes"]["plant/plant"]
-    return {"total_s": wall, "loop_s": plant["wall_ms"] / 1e3,
-            "physics_s": plant["physics_ms"] / 1e3, "wait_s": plant["wait_ms"] / 1e3,
-            "publish_s": plant["publish_ms"] / 1e3, "final_error_m": s["final_error_m"],
-            "settle_s": s["settle_time_s"]}
+    s = read_summary(out)
+    plant = s.processes["plant/plant"].host
+    return {"total_s": wall, "loop_s": plant.wall_ms / 1e3,
+            "physics_s": plant.physics_ms / 1e3, "wait_s": plant.wait_ms / 1e3,
+            "publish_s": plant.publish_ms / 1e3, "final_error_m": s.formation.final_error_m,
+            "settle_s": s.formation.settle_time_s}
 
 
 def isolated_costs() -> dict:

@@ -6,7 +6,6 @@ fixed time: the router is waited for by connecting to its port, processes by the
 
 from __future__ import annotations
 
-import json
 import logging
 import os
 import signal
@@ -22,6 +21,7 @@ import zenoh
 from hypothesis import settings
 
 from feswarm.kernel import wire
+from feswarm.kernel.results import Summary, read_summary  # noqa: F401 - the tests' reader
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -142,12 +142,8 @@ def swarm(tmp_path):
     s.stop()
 
 
-def read_summary(out: Path) -> dict:
-    return json.loads((out / "summary.json").read_text())
-
-
 def finish(swarm: Swarm, out: Path, *, timeout: float = 300, skip: tuple[str, ...] = ()
-           ) -> dict:
+           ) -> Summary:
     """Wait for the monitor, then for every process but the router (and ``skip``) to exit
     with 0; the run's summary."""
     assert swarm.wait("monitor", timeout) == 0, swarm.logs()

@@ -92,8 +92,8 @@ def test_formation_end_to_end_on_fake_crazyflies(swarm, tmp_path):
     finally:
         for f in fakes.values():
             f.__exit__(None, None, None)
-    assert s["final_error_m"] < 0.03, s
-    assert s["processes"]["bridge/bridge"]["flying"] == 5
+    assert s.formation.final_error_m < 0.03, s
+    assert s.processes["bridge/bridge"].host.flying == 5
     for v in sc.vehicles:
         fake = fakes[v.id]
         hl = [(t, p) for t, p in fake.recorded(8, 0)]
@@ -145,7 +145,8 @@ def test_bridge_gone_mid_run_the_monitor_writes_and_the_agents_end(swarm, tmp_pa
     print(f"bridge killed: the monitor wrote after {t_monitor:.1f} s, the agents ended after "
           f"{t_agents:.1f} s")
     s = read_summary(out)
-    assert 3 * 100 <= s["samples"] < 60 * 100
+    assert s.interrupted  # the bridge vanished before the end
+    assert 3 * 100 <= s.samples < 60 * 100
     assert t_monitor < 6 and t_agents < 15  # grace 3 s after the loss; PLANT_GONE_S = 10 s
 
 
@@ -174,12 +175,12 @@ def test_emergency_stop_with_kill_cuts_the_motors(swarm, tmp_path):
     finally:
         for f in fakes.values():
             f.__exit__(None, None, None)
-    events = read_summary(tmp_path / "out")["safety_events"]
+    events = read_summary(tmp_path / "out").safety_events
     for v in sc.ids:
         stops = [t for t, p in fakes[v].recorded(7, 0) if p == b"\x00"]  # stop setpoint
         assert stops, v
         assert [p[0] for _, p in fakes[v].recorded(8, 0)] == [7]  # took off, never "landed"
-        assert any(e["uav"] == v and "motors cut" in e["reason"] for e in events)
+        assert any(e.uav == v and "motors cut" in e.reason for e in events)
 
 
 def test_first_flight_with_one_crazyflie(swarm, tmp_path):
@@ -196,8 +197,8 @@ def test_first_flight_with_one_crazyflie(swarm, tmp_path):
         assert swarm.wait("monitor", 60) == 0, swarm.logs()
         kinds = [p[0] for _, p in fake.recorded(8, 0)]
     s = read_summary(tmp_path / "out")
-    assert s["evaluated"] is False and s["missing_vehicles"] == ["f1", "f2", "f3", "m2"]
-    assert [p["id"] for p in s["final_positions"]] == ["m1"]
+    assert s.evaluated is False and s.missing_vehicles == ["f1", "f2", "f3", "m2"]
+    assert [p.id for p in s.final_positions] == ["m1"]
     assert kinds == [7, 8]  # took off and landed
 
 
@@ -262,8 +263,8 @@ def test_coverage_through_the_bridge_senses_neighbours_by_tile(swarm, tmp_path):
     finally:
         for f in fakes.values():
             f.__exit__(None, None, None)
-    assert s["processes"]["bridge/bridge"]["flying"] == 4
+    assert s.processes["bridge/bridge"].host.flying == 4
     for a in sc.ids:
-        p = s["processes"][f"agent/{a}"]
-        assert p["sensed"] == 3 and p["inbound_poses"] > 0, (a, p)
-    assert s["centroid_gap_m"] < 0.03, s["per_agent"]
+        p = s.processes[f"agent/{a}"]
+        assert p.agent.sensed == 3 and p.agent.inbound_poses > 0, (a, p)
+    assert s.coverage.centroid_gap_m < 0.03, s.coverage.per_agent

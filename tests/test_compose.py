@@ -15,7 +15,6 @@ trusts this machine's CA bundle (mounted, ``PIP_CERT``).
 
 from __future__ import annotations
 
-import json
 import os
 import shutil
 import signal
@@ -23,9 +22,10 @@ import subprocess
 import time
 from pathlib import Path
 
+import msgspec
 import pytest
 
-from tests.conftest import ROOT
+from tests.conftest import ROOT, read_summary
 
 pytestmark = pytest.mark.multiprocess
 
@@ -155,20 +155,21 @@ def test_compose_runs_the_formation_to_the_monitors_summary(tmp_path):
         code = project.up(RUN_TIMEOUT_S)
         assert code == 0, f"podman-compose up exited {code}\n" + project.report()
         assert (results / "summary.json").is_file(), "no summary.json\n" + project.report()
-        s = json.loads((results / "summary.json").read_text())
-        detail = json.dumps({k: s.get(k) for k in ("evaluated", "samples", "final_error_m",
-                                                   "settle_time_s", "rejected_messages")})
-        assert s["scenario"] == "formation" and s["evaluated"], detail
-        assert s["duration_s"] == DURATION_S, detail  # FESWARM_ARGS reached the processes
-        assert s["samples"] == int(DURATION_S * 200) + 1, detail  # every tick, lockstep
-        assert s["final_error_m"] < 0.01, detail
-        assert s["settle_time_s"] is not None, detail
-        assert s["rejected_messages"] == 0, detail
+        s = read_summary(results)
+        m = s.formation
+        detail = msgspec.json.encode({"evaluated": s.evaluated, "samples": s.samples,
+                                      "measure": m, "rejected": s.rejected_messages}).decode()
+        assert s.scenario == "formation" and s.evaluated and m is not None, detail
+        assert s.duration_s == DURATION_S, detail  # FESWARM_ARGS reached the processes
+        assert s.samples == int(DURATION_S * 200) + 1, detail  # every tick, lockstep
+        assert m.final_error_m < 0.01, detail
+        assert m.settle_time_s is not None, detail
+        assert s.rejected_messages == 0, detail
         # Five agent containers, five different UAVs, each of them ran to the end.
-        agents = {n: p for n, p in s["processes"].items() if n.startswith("agent/")}
+        agents = {n: p for n, p in s.processes.items() if n.startswith("agent/")}
         assert set(agents) == {f"agent/{i}" for i in ("m1", "m2", "f1", "f2", "f3")}, agents
-        assert all(p["state"] == "done" for p in agents.values()), agents
-        assert {p["id"] for p in s["final_positions"]} == {"m1", "m2", "f1", "f2", "f3"}
+        assert all(p.state == "done" for p in agents.values()), agents
+        assert {p.id for p in s.final_positions} == {"m1", "m2", "f1", "f2", "f3"}
         assert (results / "timeseries.csv").is_file()
         print(f"build {t_build:.0f} s, compose run {time.monotonic() - t0 - t_build:.0f} s")
     finally:

@@ -12,6 +12,7 @@ import pytest
 import zenoh
 
 from feswarm.kernel import wire
+from feswarm.kernel.exits import ExitStatus
 from tests.conftest import ROOT, client_session, finish, read_summary, when_time_reaches
 
 pytestmark = pytest.mark.multiprocess
@@ -29,12 +30,12 @@ def test_router_killed_and_restarted_the_run_continues_and_converges(swarm, tmp_
     swarm.router()  # the same endpoint, a new process: everyone reconnects by themselves
     print(f"router down for {time.monotonic() - t_kill:.2f} s (kill to listening again)")
     s = finish(swarm, out)
-    plant = s["processes"]["plant/plant"]
-    print(f"the plant's lockstep clock stood still for {plant['router_outage_ms']} ms")
-    assert plant["router_outages"] == 1
-    assert s["final_error_m"] < 0.01
-    assert s["samples"] == 18 * 200 + 1  # no tick lost: the plant resent the one in flight
-    assert not s["safety_events"]  # nobody held or landed: the clock had stopped
+    plant = s.processes["plant/plant"]
+    print(f"the plant's lockstep clock stood still for {plant.host.router_outage_ms} ms")
+    assert plant.host.router_outages == 1
+    assert s.formation.final_error_m < 0.01
+    assert s.samples == 18 * 200 + 1  # no tick lost: the plant resent the one in flight
+    assert not s.safety_events  # nobody held or landed: the clock had stopped
 
 
 def kill_coverage_agent(swarm, uav: str, at_s: float) -> float:
@@ -68,14 +69,14 @@ def test_killed_coverage_agent_the_survivors_repartition_and_converge(swarm, tmp
     print(f"SIGKILL of agent c4 seen through liveliness after {detection * 1e3:.1f} ms")
     assert detection < 0.5
     s = finish(swarm, out)
-    assert s["agents_alive_at_end"] == ["c1", "c2", "c3"]
-    assert 3.0 <= s["per_agent"]["c4"]["lost_at_s"] < 3.5
+    assert s.coverage.agents_alive_at_end == ["c1", "c2", "c3"]
+    assert 3.0 <= s.coverage.per_agent["c4"].lost_at_s < 3.5
     # Three cells now cover the whole region, and the survivors sit at their centroids.
-    assert s["centroid_gap_m"] < 0.01, s["per_agent"]
+    assert s.coverage.centroid_gap_m < 0.01, s.coverage.per_agent
     for a in ("c1", "c2", "c3"):
-        assert s["processes"][f"agent/{a}"]["sensed"] == 2  # c4's vehicle is not a generator
-    modes = [e["mode"] for e in s["safety_events"] if e["uav"] == "c4"]
-    assert modes == ["hold", "land", "landed"], s["safety_events"]
+        assert s.processes[f"agent/{a}"].agent.sensed == 2  # c4's vehicle is not a generator
+    modes = [e.mode for e in s.safety_events if e.uav == "c4"]
+    assert modes == ["hold", "land", "landed"], s.safety_events
     print(f"survivors' centroid gap at the end {s['centroid_gap_m'] * 1e3:.2f} mm, "
           f"settled {s['settle_time_s']} s after the demand stopped")
 
@@ -100,11 +101,11 @@ def test_killed_coverage_agent_restarted_rejoins_and_the_swarm_reconverges(swarm
         watch.undeclare()
     print(f"restarted agent c4 alive again {time.monotonic() - t0:.2f} s after its start")
     s = finish(swarm, out)
-    assert s["agents_alive_at_end"] == ["c1", "c2", "c3", "c4"]
-    assert s["centroid_gap_m"] < 0.01, s["per_agent"]
-    modes = [e["mode"] for e in s["safety_events"] if e["uav"] == "c4"]
-    assert modes == ["hold", "fly"], s["safety_events"]  # held, then flown again
-    t_back = next(e["t_s"] for e in s["safety_events"] if e["mode"] == "fly")
+    assert s.coverage.agents_alive_at_end == ["c1", "c2", "c3", "c4"]
+    assert s.coverage.centroid_gap_m < 0.01, s.coverage.per_agent
+    modes = [e.mode for e in s.safety_events if e.uav == "c4"]
+    assert modes == ["hold", "fly"], s.safety_events  # held, then flown again
+    t_back = next(e.t_s for e in s.safety_events if e.mode == "fly")
     print(f"c4 flying again at t = {t_back:.2f} s; centroid gap at the end "
           f"{s['centroid_gap_m'] * 1e3:.2f} mm")
 
@@ -142,18 +143,20 @@ def test_a_hung_agent_is_seen_gone_when_its_lease_expires(swarm, tmp_path):
     swarm.procs["agent-c4"].wait(10)
     del swarm.procs["agent-c4"]
     s = finish(swarm, out)
-    assert s["agents_alive_at_end"] == ["c1", "c2", "c3"]
+    assert s.coverage.agents_alive_at_end == ["c1", "c2", "c3"]
     for a in ("c1", "c2", "c3"):
-        assert s["processes"][f"agent/{a}"]["sensed"] == 2
+        assert s.processes[f"agent/{a}"].agent.sensed == 2
 
 
 def test_monitor_stopped_mid_run_writes_what_it_recorded(swarm, tmp_path):
-    """Ctrl-C or SIGTERM on the monitor: the run so far is evaluated and written, exit 1."""
+    """Ctrl-C or SIGTERM on the monitor: the run so far is evaluated and written, marked
+    interrupted, exit 130."""
     out = tmp_path / "out"
     swarm.formation(out, "--duration", "25")
     swarm.wait_for_time("formation", "m1", 3.0)
     swarm.procs["monitor"].send_signal(signal.SIGTERM)
-    assert swarm.wait("monitor", 30) == 1, swarm.logs()
+    assert swarm.wait("monitor", 30) == ExitStatus.INTERRUPTED, swarm.logs()
     s = read_summary(out)
-    assert 3 * 200 <= s["samples"] < 25 * 200
+    assert s.interrupted and s.evaluated and s.formation is not None
+    assert 3 * 200 <= s.samples < 25 * 200
     swarm.stop()

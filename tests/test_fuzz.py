@@ -130,21 +130,21 @@ def test_formation_survives_10000_fuzzed_messages_and_counts_each(swarm, tmp_pat
     sent = fuzz(swarm.endpoint, f, targets, seed=1)
     s = finish(swarm, out)
     assert sum(sent.values()) == N_MESSAGES
-    procs = s["processes"]
+    procs = s.processes
     setpoints = sum(n for k, n in sent.items() if k.endswith("/setpoint"))
-    assert procs["plant/plant"]["rejected"] == setpoints + sent[wire.key_estop(f)]
+    assert procs["plant/plant"].rejected == setpoints + sent[wire.key_estop(f)]
     run = sent[wire.key_run(f)]
     pose = {v: sent[wire.key_pose(f, v)] for v in ("m1", "m2", "f1", "f2", "f3")}
     # An agent decodes its own pose, its graph neighbours' poses and the run state.
     for agent, keys in {"f1": ("f1", "m1", "f2"), "f2": ("f2", "f1", "f3"),
                         "f3": ("f3", "f2", "m2"), "m1": ("m1",), "m2": ("m2",)}.items():
-        assert procs[f"agent/{agent}"]["rejected"] == run + sum(pose[k] for k in keys), agent
-    monitor_own = (s["rejected_messages"]
-                   - sum(p["rejected"] for p in procs.values()))
+        assert procs[f"agent/{agent}"].rejected == run + sum(pose[k] for k in keys), agent
+    monitor_own = (s.rejected_messages
+                   - sum(p.rejected for p in procs.values()))
     assert monitor_own == (sum(pose.values()) + run + sent[wire.key_status(f, "agent", "f2")]
                            + sent[wire.key_uav_status(f, "f2")])
-    assert s["final_error_m"] < 0.01
-    assert not s["safety_events"]
+    assert s.formation.final_error_m < 0.01
+    assert not s.safety_events
     print(f"{N_MESSAGES} fuzzed messages on {len(targets)} keys: {s['rejected_messages']} "
           f"rejections counted; final error {s['final_error_m'] * 1e3:.3f} mm")
 
@@ -161,12 +161,12 @@ def test_coverage_survives_10000_fuzzed_messages_and_counts_each(swarm, tmp_path
                (wire.key_setpoint(c, "c3"), wire.Setpoint)]
     sent = fuzz(swarm.endpoint, c, targets, seed=2)
     s = finish(swarm, out)
-    procs = s["processes"]
-    assert procs["plant/plant"]["rejected"] == sent[wire.key_setpoint(c, "c3")]
+    procs = s.processes
+    assert procs["plant/plant"].rejected == sent[wire.key_setpoint(c, "c3")]
     for a in ("c1", "c2", "c3", "c4"):
         p = procs[f"agent/{a}"]
         # Every agent reads the density and (four agents: everyone is in range) the tiles.
-        assert p["rejected"] >= sent[wire.key_density(c)], (a, p)
-    assert procs["agent/c1"]["rejected"] >= sent[wire.key_pose(c, "c1")]
-    assert s["centroid_gap_m"] < 0.01
-    assert s["samples"] == 4001
+        assert p.rejected >= sent[wire.key_density(c)], (a, p)
+    assert procs["agent/c1"].rejected >= sent[wire.key_pose(c, "c1")]
+    assert s.coverage.centroid_gap_m < 0.01
+    assert s.samples == 4001

@@ -103,7 +103,7 @@ def run_lossy(swarm, tmp_path, *, duration_s: int, **delay) -> dict:
 
 
 def holds(s: dict) -> int:
-    return sum(1 for e in s["safety_events"] if e["mode"] == "hold")
+    return sum(1 for e in s.safety_events if e.mode == "hold")
 
 
 def test_formation_converges_across_three_hosts_started_as_the_readme_says(swarm, tmp_path):
@@ -123,8 +123,8 @@ def test_formation_converges_across_three_hosts_started_as_the_readme_says(swarm
             assert swarm.wait(name, 240) == 0, swarm.logs() + host_logs(tmp_path / "logs")
         swarm.stop()
     s = read_summary(tmp_path / "out")
-    assert s["final_error_m"] < 0.01
-    assert s["samples"] == 3601
+    assert s.formation.final_error_m < 0.01
+    assert s.samples == 3601
 
 
 def host_logs(folder) -> str:
@@ -139,8 +139,8 @@ def test_formation_converges_with_packet_loss(swarm, tmp_path):
     s = run_lossy(swarm, tmp_path, duration_s=20)
     print(f"{LOSS_PERCENT} % loss, realtime: final error {s['final_error_m'] * 1e3:.1f} mm, "
           f"{s['samples']} complete samples of 4001, {holds(s)} lease holds")
-    assert not [e for e in s["safety_events"] if e["mode"] == "land"]
-    assert s["final_error_m"] < 0.03
+    assert not [e for e in s.safety_events if e.mode == "land"]
+    assert s.formation.final_error_m < 0.03
 
 
 @pytest.mark.skipif(shutil.which("nft") is None, reason="nftables (nft) is not installed")
@@ -154,5 +154,5 @@ def test_formation_converges_with_loss_delay_and_jitter(swarm, tmp_path):
     print(f"{LOSS_PERCENT} % loss + 20 +- 10 ms each way, realtime: final error "
           f"{s['final_error_m'] * 1e3:.1f} mm, settle {s['settle_time_s']} s, "
           f"{s['samples']} complete samples of 6001, {holds(s)} lease holds")
-    assert not [e for e in s["safety_events"] if e["mode"] == "land"]
-    assert s["final_error_m"] < 0.03
+    assert not [e for e in s.safety_events if e.mode == "land"]
+    assert s.formation.final_error_m < 0.03

@@ -15,7 +15,11 @@ import pytest
 import zenoh
 
 from feswarm.kernel import wire
-from tests.conftest import ROOT, client_session, finish, read_summary, when_time_reaches
+from feswarm.kernel.results import TIME, error_column, formation_columns
+from feswarm.kernel.scenario import load_scenario, resolve_scenario
+from feswarm.kernel.exits import ExitStatus
+from tests.conftest import (ROOT, client_session, finish, free_port, read_summary,
+                            wait_for_port, when_time_reaches)
 
 pytestmark = pytest.mark.multiprocess
 
@@ -26,17 +30,19 @@ def test_formation_converges_below_1cm_lqr_lockstep_no_noise(swarm, tmp_path):
     out = tmp_path / "out"
     swarm.formation(out)
     s = finish(swarm, out, timeout=RUN_TIMEOUT_S)
-    assert s["clock"] == "lockstep" and s["controller"] == "lqr"
-    assert s["samples"] == 5001  # every tick of 25 s at 200 Hz, measured by the monitor
-    assert s["settle_time_s"] is not None and s["settle_time_s"] < s["duration_s"] - s["t_max_s"]
-    assert s["final_error_m"] < 0.01
-    assert s["max_error_after_settle_m"] < 0.01
-    assert s["rejected_messages"] == 0
-    for name, p in s["processes"].items():
+    assert s.clock == "lockstep" and s.controller == "lqr"
+    assert s.samples == 5001  # every tick of 25 s at 200 Hz, measured by the monitor
+    m = s.formation
+    assert s.evaluated and not s.interrupted
+    assert m.settle_time_s is not None and m.settle_time_s < s.duration_s - s.t_max_s
+    assert m.final_error_m < 0.01
+    assert m.max_error_after_settle_m < 0.01
+    assert s.rejected_messages == 0
+    for name, p in s.processes.items():
         if name.startswith("agent/"):
-            assert p["steps"] == 5001, (name, p)  # one step per pose, the last too
+            assert p.agent.steps == 5001, (name, p)  # one step per pose, the last too
     # The followers end on the segment between the masters, equally spaced (Sec. 5.3).
-    pos = {p["id"]: np.array(p["pos"]) for p in s["final_positions"]}
+    pos = {p.id: np.array(p.pos) for p in s.final_positions}
     for k, f in enumerate(["f1", "f2", "f3"], start=1):
         expect = pos["m1"] + (pos["m2"] - pos["m1"]) * k / 4
         assert np.linalg.norm(pos[f] - expect) < 0.01
@@ -48,12 +54,12 @@ def test_formation_with_1mm_noise_stays_within_3cm(swarm, tmp_path):
     out = tmp_path / "out"
     swarm.formation(out, "--noise", "0.001")
     s = finish(swarm, out, timeout=RUN_TIMEOUT_S)
-    assert s["noise_std_m"] == 0.001
-    assert s["final_error_m"] < 0.03
-    err = np.loadtxt(out / "timeseries.csv", delimiter=",", skiprows=1,
-                     usecols=range(2 + 15 + 9, 2 + 15 + 9 + 3))
-    t = np.loadtxt(out / "timeseries.csv", delimiter=",", skiprows=1, usecols=1)
-    assert err[t >= s["t_max_s"] + 5.0].max() < 0.03
+    assert s.noise_std_m == 0.001
+    assert s.formation.final_error_m < 0.03
+    sc = load_scenario(resolve_scenario("formation"))
+    cols = formation_columns(sc.ids, sc.followers).read(out / "timeseries.csv")
+    err = np.column_stack([cols[error_column(f)] for f in sc.followers])
+    assert err[cols[TIME.name] >= s.t_max_s + 5.0].max() < 0.03
 
 
 def test_bad_input_is_rejected_counted_and_the_run_still_converges(swarm, tmp_path):
@@ -98,12 +104,12 @@ def test_bad_input_is_rejected_counted_and_the_run_still_converges(swarm, tmp_pa
             n_setpoint_garbage += 1
         sub.undeclare()
     s = finish(swarm, out, timeout=RUN_TIMEOUT_S)
-    plant = s["processes"]["plant/plant"]
-    assert plant["rejected"] == n_setpoint_garbage
-    assert plant["Setpoint: wrong sender"] == 300
-    assert s["processes"]["agent/f2"]["rejected"] > 0
-    assert s["rejected_messages"] > n_setpoint_garbage
-    assert s["final_error_m"] < 0.01
+    plant = s.processes["plant/plant"]
+    assert plant.rejected == n_setpoint_garbage
+    assert plant.rejects["Setpoint: wrong sender"] == 300
+    assert s.processes["agent/f2"].rejected > 0
+    assert s.rejected_messages > n_setpoint_garbage
+    assert s.formation.final_error_m < 0.01
 
 
 def test_feswarm_run_prints_the_table_and_writes_results(swarm, tmp_path):
@@ -117,11 +123,40 @@ def test_feswarm_run_prints_the_table_and_writes_results(swarm, tmp_path):
     for word in ("follower", "final error", "settle time", "f1", "f2", "f3", str(out)):
         assert word in res.stdout
     s = read_summary(out)
-    assert s["samples"] == 401 and s["duration_s"] == 2.0
+    assert s.samples == 401 and s.duration_s == 2.0
     swarm.formation(tmp_path / "by-hand", "--duration", "2")
     finish(swarm, tmp_path / "by-hand", timeout=RUN_TIMEOUT_S)
     assert ((tmp_path / "by-hand" / "timeseries.csv").read_bytes()
             == (out / "timeseries.csv").read_bytes())
+
+
+def test_feswarm_run_writes_each_run_to_a_new_folder_and_marks_an_interrupted_one(tmp_path):
+    """Without --out: results/<scenario>/<UTC time>/ and a `latest` link; SIGTERM on
+    `feswarm run` mid-run stops the swarm, and the monitor writes what it recorded, marked
+    interrupted."""
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    run = subprocess.Popen([sys.executable, "-m", "feswarm", "run", "formation", "--duration",
+                            "25", "--listen", endpoint, "--no-progress"], cwd=tmp_path,
+                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        wait_for_port(port, 60)
+        with client_session(endpoint) as session:
+            reached, sub = when_time_reaches(session, "formation", "m1", 2.0)
+            assert reached.wait(120)
+            sub.undeclare()
+        run.terminate()
+        output, _ = run.communicate(timeout=120)
+    finally:
+        if run.poll() is None:
+            run.kill()
+    assert run.returncode == ExitStatus.INTERRUPTED, output
+    runs = [p for p in (tmp_path / "results" / "formation").iterdir() if p.name != "latest"]
+    assert len(runs) == 1 and (runs[0] / "logs" / "plant.log").is_file(), output
+    assert (tmp_path / "results" / "formation" / "latest").resolve() == runs[0].resolve()
+    assert f"results/formation/{runs[0].name}/" in output and "INTERRUPTED" in output, output
+    s = read_summary(runs[0])
+    assert s.interrupted and s.evaluated and 2.0 * 200 <= s.samples < 25 * 200
 
 
 def test_realtime_clock_runs_at_the_motion_capture_rate(swarm, tmp_path):
@@ -133,10 +168,10 @@ def test_realtime_clock_runs_at_the_motion_capture_rate(swarm, tmp_path):
     swarm.formation(out, "--clock", "realtime", "--duration", "3",
                     monitor_args=("--zenoh-config", str(tmp_path / "client.json5")))
     s = finish(swarm, out, timeout=RUN_TIMEOUT_S)
-    assert s["clock"] == "realtime"
+    assert s.clock == "realtime"
     # 3 s at 200 Hz: the monitor sees (almost) every tick, the loop kept its pace.
-    assert s["samples"] >= 0.95 * 601
-    assert s["processes"]["plant/plant"]["overruns"] < 60
+    assert s.samples >= 0.95 * 601
+    assert s.processes["plant/plant"].host.overruns < 60
 
 
 @pytest.mark.parametrize("args,needle", [
@@ -155,13 +190,13 @@ def test_formation_with_mpc_converges_like_lqr(swarm, tmp_path):
     out = tmp_path / "out"
     swarm.formation(out, "--controller", "mpc")
     s = finish(swarm, out, timeout=RUN_TIMEOUT_S)
-    assert s["controller"] == "mpc"
-    assert s["settle_time_s"] is not None
-    assert s["final_error_m"] < 0.01
-    assert s["max_error_after_settle_m"] < 0.01
-    plant = s["processes"]["plant/plant"]
-    assert plant["mpc_solves"] == 5 * 5000
-    assert s["mpc_fallbacks"] == plant["mpc_fallbacks"] < 0.01 * plant["mpc_solves"]
+    assert s.controller == "mpc"
+    assert s.formation.settle_time_s is not None
+    assert s.formation.final_error_m < 0.01
+    assert s.formation.max_error_after_settle_m < 0.01
+    plant = s.processes["plant/plant"]
+    assert plant.host.mpc_solves == 5 * 5000
+    assert s.mpc_fallbacks == plant.host.mpc_fallbacks < 0.01 * plant.host.mpc_solves
 
 
 def test_killed_agent_vehicle_is_held_then_landed_by_the_plant(swarm, tmp_path):
@@ -189,19 +224,19 @@ def test_killed_agent_vehicle_is_held_then_landed_by_the_plant(swarm, tmp_path):
     swarm.procs["agent-f3"].wait(10)
     del swarm.procs["agent-f3"]  # its exit code is -9 by design
     s = finish(swarm, out, timeout=RUN_TIMEOUT_S)
-    ev = [e for e in s["safety_events"] if e["uav"] == "f3"]
-    modes = [e["mode"] for e in ev]
+    ev = [e for e in s.safety_events if e.uav == "f3"]
+    modes = [e.mode for e in ev]
     assert modes == ["hold", "land", "landed"], ev
-    t_hold, t_land = ev[0]["t_s"], ev[1]["t_s"]
+    t_hold, t_land = ev[0].t_s, ev[1].t_s
     assert 2.0 < t_hold < 2.0 + 0.25 + 0.1  # lease 0.25 s after the last setpoint
     assert t_land - t_hold == pytest.approx(2.0 - 0.25, abs=0.02)
-    final = {p["id"]: p["pos"] for p in s["final_positions"]}
+    final = {p.id: p.pos for p in s.final_positions}
     assert final["f3"][2] < 0.02  # on the floor
-    assert not [e for e in s["safety_events"] if e["uav"] != "f3"]  # the others fly on
+    assert not [e for e in s.safety_events if e.uav != "f3"]  # the others fly on
     # f3's graph neighbour says the path to m2 is broken instead of diverging quietly.
-    reports = [r for r in s["reports"] if r["from"] == "agent/f2"]
-    assert len(reports) == 1 and "f3" in reports[0]["note"] and "broken" in reports[0]["note"]
-    assert 2.0 <= reports[0]["t_s"] < 2.1
+    reports = [r for r in s.reports if r.sender == "agent/f2"]
+    assert len(reports) == 1 and "f3" in reports[0].note and "broken" in reports[0].note
+    assert 2.0 <= reports[0].t_s < 2.1
 
 
 def test_emergency_stop_lands_every_vehicle_of_the_plant(swarm, tmp_path):
@@ -215,10 +250,10 @@ def test_emergency_stop_lands_every_vehicle_of_the_plant(swarm, tmp_path):
     assert "acknowledged: 5 vehicle(s) f1, f2, f3, m1, m2" in res.stderr, res.stderr
     s = finish(swarm, out, timeout=RUN_TIMEOUT_S)
     for v in ("m1", "m2", "f1", "f2", "f3"):
-        modes = [e["mode"] for e in s["safety_events"] if e["uav"] == v]
-        assert modes == ["land", "landed"], (v, s["safety_events"])
-    assert all("emergency" in e["reason"] for e in s["safety_events"] if e["mode"] == "land")
-    assert max(p["pos"][2] for p in s["final_positions"]) < 0.02
+        modes = [e.mode for e in s.safety_events if e.uav == v]
+        assert modes == ["land", "landed"], (v, s.safety_events)
+    assert all("emergency" in e.reason for e in s.safety_events if e.mode == "land")
+    assert max(p.pos[2] for p in s.final_positions) < 0.02
 
 
 def test_an_emergency_stop_nobody_acts_on_says_so(swarm):
@@ -240,8 +275,8 @@ def test_idealised_lockstep_without_setpoint_delay_converges(swarm, tmp_path):
     out = tmp_path / "out"
     swarm.formation(out, "--duration", "16", scenario=str(scenario))
     s = finish(swarm, out, timeout=RUN_TIMEOUT_S)
-    assert s["samples"] == 3201
-    assert s["final_error_m"] < 0.01
+    assert s.samples == 3201
+    assert s.formation.final_error_m < 0.01
 
 
 def test_a_second_agent_for_the_same_uav_refuses_to_start(swarm, tmp_path):
@@ -286,8 +321,8 @@ def test_stale_and_duplicated_poses_and_setpoints_are_ignored_and_counted(swarm,
         for payload in captured["pose"]:
             session.put(wire.key_pose("formation", "m1"), payload, congestion_control=block)
     s = finish(swarm, out, timeout=RUN_TIMEOUT_S)
-    plant, f1, m1 = (s["processes"][k] for k in ("plant/plant", "agent/f1", "agent/m1"))
-    assert plant["Setpoint: stale"] == 50 and plant["rejected"] == 50
-    assert f1["Pose: stale"] == 50 and f1["rejected"] == 50
-    assert m1["Pose: stale"] == 50 and m1["rejected"] == 50
-    assert s["final_error_m"] < 0.01 and not s["safety_events"]
+    plant, f1, m1 = (s.processes[k] for k in ("plant/plant", "agent/f1", "agent/m1"))
+    assert plant.rejects["Setpoint: stale"] == 50 and plant.rejected == 50
+    assert f1.rejects["Pose: stale"] == 50 and f1.rejected == 50
+    assert m1.rejects["Pose: stale"] == 50 and m1.rejected == 50
+    assert s.formation.final_error_m < 0.01 and not s.safety_events

@@ -155,19 +155,19 @@ def test_intruder_with_agent_f2_credentials_has_no_effect_and_the_swarm_converge
         if name != "router":
             assert swarm.wait(name, 30) == 0, swarm.logs()
     s = read_summary(out)
-    procs = s["processes"]
+    procs = s.processes
     # Every legitimate process could publish its status (and its liveliness token, or the
     # plant would not have started).
     assert {"plant/plant", "agent/m1", "agent/m2", "agent/f1", "agent/f2",
             "agent/f3"} <= procs.keys()
     plant = procs["plant/plant"]
-    assert plant["rejected"] == 0, plant  # no forged setpoint arrived, not even a stale one
-    assert plant["setpoints_clamped"] == 0  # the 1.8 m forgery would have been clamped
+    assert plant.rejected == 0, plant  # no forged setpoint arrived, not even a stale one
+    assert plant.host.setpoints_clamped == 0  # the 1.8 m forgery would have been clamped
     assert not any(k.startswith("safety_") and k != "safety_fly" for k in plant), plant
-    assert s["rejected_messages"] == 0
-    assert s["samples"] == 3201  # 16 s at 200 Hz: the forged "done" ended nothing
-    assert s["final_error_m"] < 0.01
-    pos = {p["id"]: np.array(p["pos"]) for p in s["final_positions"]}
+    assert s.rejected_messages == 0
+    assert s.samples == 3201  # 16 s at 200 Hz: the forged "done" ended nothing
+    assert s.formation.final_error_m < 0.01
+    pos = {p.id: np.array(p.pos) for p in s.final_positions}
     assert np.linalg.norm(pos["f1"] - (pos["m1"] + (pos["m2"] - pos["m1"]) / 4)) < 0.01
 
 
@@ -247,14 +247,16 @@ def test_secure_coverage_run_with_density_driver_and_space_queries(swarm, tmp_pa
         if name != "router":
             assert swarm.wait(name, 30) == 0, swarm.logs()
     s = read_summary(out)
-    assert s["samples"] == 2401 and s["rejected_messages"] == 0
-    assert s["processes"]["plant/plant"]["space_queries"] > 0  # queries in, replies out
-    assert set(s["final_density"]) == {"weights", "means", "covs", "uniform"}
+    assert s.samples == 2401 and s.rejected_messages == 0
+    assert s.processes["plant/plant"].host.space_queries > 0  # queries in, replies out
+    rho = s.coverage.final_density  # the demand at the end, as the density driver sent it
+    assert len(rho.weights) == len(rho.means) == len(rho.covs) > 0
     for v in ("c1", "c2", "c3", "c4"):
-        p = s["processes"][f"agent/{v}"]
-        assert p["state"] == "done" and p["steps"] == 2401, (v, p)
-        assert p["density_updates"] > 0 and p["sensed"] > 0 and p["sensing_misses"] == 0, (v, p)
+        p = s.processes[f"agent/{v}"]
+        assert p.state == "done" and p.agent.steps == 2401, (v, p)
+        a = p.agent
+        assert a.density_updates > 0 and a.sensed > 0 and a.sensing_misses == 0, (v, p)
     # Everyone finished (an agent that left at the end is not taken for a lost one), and
     # the swarm converged under access control too.
-    assert s["agents_alive_at_end"] == ["c1", "c2", "c3", "c4"]
-    assert s["centroid_gap_m"] < 0.01
+    assert s.coverage.agents_alive_at_end == ["c1", "c2", "c3", "c4"]
+    assert s.coverage.centroid_gap_m < 0.01

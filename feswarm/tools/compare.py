@@ -1,14 +1,14 @@
 """``feswarm compare SCENARIO --controllers lqr,mpc``: the same experiment once per local
 controller, then one figure in the style of the thesis' Fig. 5.4 and a table.
 
-Each run is a complete ``feswarm run`` (its own router and processes) into DIR/<controller>/;
-this command only reads their results.
+Each run is a complete ``feswarm run`` (its own router and processes) into DIR/<controller>/,
+DIR a new ``results/compare/<scenario>/<UTC time>/`` (linked as ``latest``) unless ``--out``
+names it; this command only reads their results.
 """
 
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import subprocess
 import sys
@@ -16,9 +16,11 @@ from pathlib import Path
 
 import numpy as np
 
-from feswarm.monitor.plots import plot_comparison
 from feswarm.kernel.procargs import add_scenario_arguments, override_flags, scenario_from_args
-from feswarm.kernel.scenario import ScenarioError
+from feswarm.kernel.results import (error_column, formation_columns, new_run_dir, read_summary,
+                                    TIME)
+from feswarm.kernel.scenario import Scenario, ScenarioError
+from feswarm.monitor.plots import plot_comparison
 
 CONTROLLERS = ("lqr", "mpc")
 
@@ -27,14 +29,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_scenario_arguments(p, positional=True)
     p.add_argument("--controllers", default="lqr,mpc",
                    help="comma-separated local controllers to compare (default: lqr,mpc)")
-    p.add_argument("--out", default=None, help="results folder (default: results/compare)")
+    p.add_argument("--out", default=None,
+                   help="results folder (default: a new results/compare/<scenario>/<UTC "
+                        "time>/, linked as results/compare/<scenario>/latest)")
 
 
-def read_errors(run_dir: Path, followers: list[str]) -> tuple[np.ndarray, np.ndarray]:
-    with open(run_dir / "timeseries.csv") as fh:
-        rows = csv.DictReader(fh)
-        data = [(float(r["t_s"]), [float(r[f"{f}_error_m"]) for f in followers]) for r in rows]
-    return np.array([d[0] for d in data]), np.array([d[1] for d in data])
+def read_errors(run_dir: Path, sc: Scenario) -> tuple[np.ndarray, np.ndarray]:
+    """t (T,) and the followers' tracking errors (T, N) of one run's timeseries.csv."""
+    names = [error_column(f) for f in sc.followers]
+    cols = formation_columns(sc.ids, sc.followers).read(run_dir / "timeseries.csv",
+                                                        [TIME.name, *names])
+    return cols[TIME.name], np.column_stack([cols[n] for n in names])
 
 
 def table(rows: list[dict]) -> str:
@@ -59,7 +64,7 @@ def main(args: argparse.Namespace) -> int:
         raise ScenarioError(f"`--controllers`: unknown {bad or 'empty list'}; "
                             f"choose from {', '.join(CONTROLLERS)}")
     sc = scenario_from_args(args)
-    out = Path(args.out or Path("results") / "compare")
+    out = Path(args.out) if args.out else new_run_dir(Path("results") / "compare" / sc.name)
     runs, rows = {}, []
     for c in controllers:
         print(f"running {sc.name} with {c.upper()} ...", flush=True)
@@ -70,13 +75,17 @@ def main(args: argparse.Namespace) -> int:
             print(f"error: the {c} run failed (exit {res.returncode}); see {out / c}/logs/",
                   file=sys.stderr)
             return 1
-        s = json.loads((out / c / "summary.json").read_text())
-        runs[c] = read_errors(out / c, sc.followers)
-        peaks = [d["peak_tracking_error_m"] for d in s["per_follower"].values()]
-        rows.append({"controller": c, "settle_time_s": s["settle_time_s"],
+        s = read_summary(out / c)
+        m = s.formation
+        if m is None or s.interrupted:
+            print(f"error: the {c} run was not evaluated to its end; see {out / c}/",
+                  file=sys.stderr)
+            return 1
+        runs[c] = read_errors(out / c, sc)
+        peaks = [d.peak_tracking_error_m for d in m.per_follower.values()]
+        rows.append({"controller": c, "settle_time_s": m.settle_time_s,
                      "peak_tracking_error_m": max(peaks) if None not in peaks else None,
-                     "final_error_m": s["final_error_m"],
-                     "mpc_fallbacks": s["mpc_fallbacks"]})
+                     "final_error_m": m.final_error_m, "mpc_fallbacks": s.mpc_fallbacks})
     plot_comparison(sc, runs, out / "comparison.png")
     (out / "comparison.json").write_text(json.dumps(rows, indent=2) + "\n")
     print()

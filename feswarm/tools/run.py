@@ -9,7 +9,6 @@ table. It owns no logic of the run: every number comes from the monitor's ``summ
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import os
 import socket
@@ -21,19 +20,25 @@ from pathlib import Path
 import zenoh
 
 from feswarm.kernel import wire
+from feswarm.kernel.exits import ExitStatus
 from feswarm.kernel.procargs import (add_scenario_arguments, override_flags, scenario_from_args,
-                              setup_logging)
+                                     setup_logging, unwind_on_sigterm)
+from feswarm.kernel.results import (CoverageMeasure, FormationMeasure, Summary, new_run_dir,
+                                    read_summary)
 from feswarm.kernel.scenario import Scenario, resolve_scenario
 from feswarm.kernel.session import LEASE_MS, router_config
 
 log = logging.getLogger("run")
 
 CHILD_EXIT_GRACE_S = 10.0
+#: A SIGTERMed monitor still evaluates and writes what it recorded (coverage: seconds).
+MONITOR_WRITE_S = 60.0
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_scenario_arguments(p, positional=True)
-    p.add_argument("--out", help="results folder (default: results/<scenario>)")
+    p.add_argument("--out", help="results folder (default: a new results/<scenario>/<UTC "
+                   "time>/, linked as results/<scenario>/latest)")
     p.add_argument("--listen", metavar="ENDPOINT",
                    help="endpoint of the embedded router (default: a free 127.0.0.1 port)")
     p.add_argument("--no-progress", action="store_true", help="do not draw the progress bar")
@@ -92,127 +97,155 @@ def child_command(kind: str, scenario: Path, endpoint: str, args: argparse.Names
             "--connect", endpoint, *override_flags(args), *extra]
 
 
-def format_coverage_table(summary: dict, out: Path, wall: float) -> str:
-    rows = [f"{summary['scenario']} · coverage {summary['dims']}D · "
-            f"{summary['controller'].upper()} · {summary['clock']} · "
-            f"{summary['duration_s']:.1f} s simulated in {wall:.1f} s wall",
+def format_coverage_table(s: Summary, m: CoverageMeasure, out: Path, wall: float) -> str:
+    rows = [f"{s.scenario} · coverage {m.dims}D · {s.controller.upper()} · {s.clock} · "
+            f"{s.duration_s:.1f} s simulated in {wall:.1f} s wall",
             "",
             f"{'agent':<10}{'final error [mm]':>18}{'settle time [s]':>17}"
             f"{'centroid gap [mm]':>19}{'inbound poses/s':>17}"]
-    rates = summary["inbound_pose_msgs_per_s_by_agent"]
-    for a, d in summary["per_agent"].items():
+    rates = m.inbound_pose_msgs_per_s_by_agent
+    for a, d in m.per_agent.items():
         rate = f"{rates[a]:.0f}" if a in rates else "-"
-        if d["final_error_m"] is None:
-            rows.append(f"{a:<10}{'agent lost at t = %.2f s' % d['lost_at_s']:>35}")
+        if d.final_error_m is None:
+            rows.append(f"{a:<10}{'agent lost at t = %.2f s' % d.lost_at_s:>35}")
             continue
-        settle = "not settled" if d["settle_time_s"] is None else f"{d['settle_time_s']:.2f}"
-        rows.append(f"{a:<10}{d['final_error_m'] * 1e3:>18.3f}{settle:>17}"
-                    f"{d['final_centroid_gap_m'] * 1e3:>19.3f}{rate:>17}")
-    settled = ("did not settle within 1 cm" if summary["settle_time_s"] is None else
-               f"within 1 cm {summary['settle_time_s']:.2f} s after the demand stopped "
-               f"(t_max = {summary['t_max_s']} s)")
-    mean_rate = summary["inbound_pose_msgs_per_agent_per_s"]
+        settle = "not settled" if d.settle_time_s is None else f"{d.settle_time_s:.2f}"
+        rows.append(f"{a:<10}{d.final_error_m * 1e3:>18.3f}{settle:>17}"
+                    f"{d.final_centroid_gap_m * 1e3:>19.3f}{rate:>17}")
+    settled = ("did not settle within 1 cm" if m.settle_time_s is None else
+               f"within 1 cm {m.settle_time_s:.2f} s after the demand stopped "
+               f"(t_max = {s.t_max_s} s)")
+    mean_rate = m.inbound_pose_msgs_per_agent_per_s
     rows += ["",
-             f"all agents: final error {summary['final_error_m'] * 1e3:.3f} mm; {settled}",
-             f"centroid gap {summary['centroid_gap_m'] * 1e3:.3f} mm, final cost H "
-             f"{summary['final_cost']:.6g}",
+             f"all agents: final error {m.final_error_m * 1e3:.3f} mm; {settled}",
+             f"centroid gap {m.centroid_gap_m * 1e3:.3f} mm, final cost H {m.final_cost:.6g}",
              "inbound neighbour poses per agent: "
              + (f"{mean_rate:.0f}/s" if mean_rate is not None else "-")
-             + f" (all-to-all would be {summary['all_to_all_pose_msgs_per_agent_per_s']:.0f}/s)",
-             f"samples {summary['samples']}, rejected messages {summary['rejected_messages']}",
+             + f" (all-to-all would be {m.all_to_all_pose_msgs_per_agent_per_s:.0f}/s)",
+             f"samples {s.samples}, rejected messages {s.rejected_messages}",
              f"results: {out}/ (summary.json, timeseries.csv, tracking_error.png, cost.png, "
              f"cells.png, logs/)"]
     return "\n".join(rows)
 
 
-def format_table(summary: dict, out: Path, wall: float) -> str:
-    if summary.get("kind") == "coverage":
-        return format_coverage_table(summary, out, wall)
-    rows = [f"{summary['scenario']} · {summary['controller'].upper()} · {summary['clock']} · "
-            f"{summary['duration_s']:.1f} s simulated in {wall:.1f} s wall "
-            f"(noise {summary['noise_std_m'] * 1e3:.1f} mm)",
+def format_formation_table(s: Summary, m: FormationMeasure, out: Path, wall: float) -> str:
+    rows = [f"{s.scenario} · {s.controller.upper()} · {s.clock} · "
+            f"{s.duration_s:.1f} s simulated in {wall:.1f} s wall "
+            f"(noise {s.noise_std_m * 1e3:.1f} mm)",
             "",
             f"{'follower':<10}{'final error [mm]':>18}{'settle time [s]':>17}"]
 
     def settle(v):
         return "not settled" if v is None else f"{v:.2f}"
 
-    for f, d in summary["per_follower"].items():
-        rows.append(f"{f:<10}{d['final_error_m'] * 1e3:>18.3f}{settle(d['settle_time_s']):>17}")
-    after = summary["max_error_after_settle_m"]
-    if summary["settle_time_s"] is None:
+    for f, d in m.per_follower.items():
+        rows.append(f"{f:<10}{d.final_error_m * 1e3:>18.3f}{settle(d.settle_time_s):>17}")
+    if m.settle_time_s is None:
         settled = "did not settle within 1 cm"
     else:
-        settled = (f"within 1 cm {summary['settle_time_s']:.2f} s after the masters stopped "
-                   f"(t_max = {summary['t_max_s']} s), max error after that "
-                   f"{after * 1e3:.2f} mm")
+        settled = (f"within 1 cm {m.settle_time_s:.2f} s after the masters stopped "
+                   f"(t_max = {s.t_max_s} s), max error after that "
+                   f"{m.max_error_after_settle_m * 1e3:.2f} mm")
     rows += ["",
-             f"all followers: final error {summary['final_error_m'] * 1e3:.3f} mm; {settled}",
-             f"samples {summary['samples']}, rejected messages {summary['rejected_messages']}"
-             + (f", MPC fallbacks {summary['mpc_fallbacks']}"
-                if summary["controller"] != "lqr" else ""),
+             f"all followers: final error {m.final_error_m * 1e3:.3f} mm; {settled}",
+             f"samples {s.samples}, rejected messages {s.rejected_messages}"
+             + (f", MPC fallbacks {s.mpc_fallbacks}" if s.controller != "lqr" else ""),
              f"results: {out}/ (summary.json, timeseries.csv, trajectories.png, "
              f"tracking_error.png, logs/)"]
     return "\n".join(rows)
 
 
+def format_table(s: Summary, out: Path, wall: float) -> str:
+    """The results table of a run's summary; an unevaluated or interrupted run says so."""
+    if s.coverage is not None:
+        table = format_coverage_table(s, s.coverage, out, wall)
+    elif s.formation is not None:
+        table = format_formation_table(s, s.formation, out, wall)
+    else:
+        why = (f"no pose of {', '.join(s.missing_vehicles)}" if s.missing_vehicles
+               else "no complete pose sample")
+        table = (f"{s.scenario}: not evaluated ({why}); samples {s.samples}, rejected "
+                 f"messages {s.rejected_messages}\nresults: {out}/ (summary.json, logs/)")
+    if s.interrupted:
+        table = ("INTERRUPTED: the run did not reach its end; these are the numbers of what "
+                 "was recorded\n" + table)
+    return table
+
+
+def launch(sc: Scenario, scenario: Path, endpoint: str, args: argparse.Namespace, out: Path,
+           env: dict[str, str]) -> dict[str, subprocess.Popen]:
+    """Start the run's processes, the monitor first, each with its log in ``out/logs``."""
+    specs = [("monitor", child_command("monitor", scenario, endpoint, args, "--out", str(out)))]
+    if sc.kind == "coverage":
+        specs.append(("density", child_command("density", scenario, endpoint, args)))
+    specs += [(f"agent-{i}", child_command("agent", scenario, endpoint, args, "--id", i))
+              for i in sc.ids]
+    specs.append(("plant", child_command("plant", scenario, endpoint, args)))
+    children: dict[str, subprocess.Popen] = {}
+    try:
+        for name, cmd in specs:
+            with open(out / "logs" / f"{name}.log", "w") as fh:
+                children[name] = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT,
+                                                  stdin=subprocess.DEVNULL, env=env,
+                                                  start_new_session=True)
+    except BaseException:
+        stop_all(children, grace_s=0.0)
+        raise
+    return children
+
+
+def report_failure(out: Path, failed: tuple[str, int]) -> None:
+    name, code = failed
+    log_file = out / "logs" / f"{name}.log"
+    print(f"error: process `{name}` exited with code {code}; its log ({log_file}) ends with:",
+          file=sys.stderr)
+    tail = log_file.read_text(errors="replace").splitlines()[-15:]
+    print("\n".join("  " + ln for ln in tail), file=sys.stderr)
+    if (out / "summary.json").is_file():
+        print(f"what was recorded is in {out}/summary.json", file=sys.stderr)
+
+
 def main(args: argparse.Namespace) -> int:
     setup_logging("run")
+    unwind_on_sigterm()  # SIGTERM stops the swarm like Ctrl-C: the summary says interrupted
     sc = scenario_from_args(args)
     scenario = resolve_scenario(args.scenario).resolve()
-    out = Path(args.out or Path("results") / sc.name)
-    logs = out / "logs"
-    logs.mkdir(parents=True, exist_ok=True)
+    out = Path(args.out) if args.out else new_run_dir(Path("results") / sc.name)
+    (out / "logs").mkdir(parents=True, exist_ok=True)
     endpoint = args.listen or free_local_endpoint()
     rconf = router_config(argparse.Namespace(listen=[endpoint], zenoh_config=None,
                                              multicast_scouting=False, lease_ms=LEASE_MS))
     progress = Progress(sc, enabled=not args.no_progress)
-    children: dict[str, subprocess.Popen] = {}
     who = (f"{len(sc.ids)} agents, coverage in {sc.coverage.dims}D" if sc.kind == "coverage"
            else f"{len(sc.masters)} masters, {len(sc.followers)} followers")
     print(f"feswarm run {sc.name}: {who}, {sc.controller_label.upper()}, {sc.clock} clock, "
-          f"router at {endpoint}", flush=True)
+          f"router at {endpoint}; results in {out}/", flush=True)
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     t0 = time.monotonic()
-    with zenoh.open(rconf) as session:
-        # Zenoh undeclares a subscriber or token when its handle is dropped: hold them.
-        held = []
-        held.append(session.declare_subscriber(wire.key_run(sc.name), progress.on_run))
+    children: dict[str, subprocess.Popen] = {}
+    with zenoh.open(rconf) as session, \
+            session.declare_subscriber(wire.key_run(sc.name), progress.on_run):
         try:
-            specs = [("monitor", child_command("monitor", scenario, endpoint, args,
-                                               "--out", str(out)))]
-            if sc.kind == "coverage":
-                specs.append(("density", child_command("density", scenario, endpoint, args)))
-            specs += [(f"agent-{i}", child_command("agent", scenario, endpoint, args, "--id", i))
-                      for i in sc.ids]
-            specs.append(("plant", child_command("plant", scenario, endpoint, args)))
-            for name, cmd in specs:
-                with open(logs / f"{name}.log", "w") as fh:
-                    children[name] = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT,
-                                                      stdin=subprocess.DEVNULL, env=env,
-                                                      start_new_session=True)
+            children = launch(sc, scenario, endpoint, args, out, env)
             failed = watch(children, progress)
             stop_all(children, grace_s=0.0 if failed else CHILD_EXIT_GRACE_S)
-        except KeyboardInterrupt:
+        except KeyboardInterrupt:  # Ctrl-C, or SIGTERM (unwound as one)
             progress.draw(final=True)
-            print("interrupted; stopping the swarm's processes", file=sys.stderr)
+            print("interrupted; stopping the swarm's processes (the monitor writes what was "
+                  "recorded)", file=sys.stderr)
             stop_all(children, grace_s=0.0)
-            return 130
+            if (out / "summary.json").is_file():
+                print(format_table(read_summary(out), out, time.monotonic() - t0))
+            return ExitStatus.INTERRUPTED
         except BaseException:
             stop_all(children, grace_s=0.0)
             raise
     progress.draw(final=True)
-    wall = time.monotonic() - t0
     if failed:
-        name, code = failed
-        print(f"error: process `{name}` exited with code {code}; its log "
-              f"({logs / (name + '.log')}) ends with:", file=sys.stderr)
-        tail = (logs / f"{name}.log").read_text(errors="replace").splitlines()[-15:]
-        print("\n".join("  " + ln for ln in tail), file=sys.stderr)
-        return 1
-    summary = json.loads((out / "summary.json").read_text())
-    print(format_table(summary, out, wall))
-    return 0
+        report_failure(out, failed)
+        return ExitStatus.ERROR
+    print(format_table(read_summary(out), out, time.monotonic() - t0))
+    return ExitStatus.SUCCESS
 
 
 def watch(children: dict[str, subprocess.Popen], progress: Progress) -> tuple[str, int] | None:
@@ -229,7 +262,8 @@ def watch(children: dict[str, subprocess.Popen], progress: Progress) -> tuple[st
 
 
 def stop_all(children: dict[str, subprocess.Popen], grace_s: float) -> None:
-    """Give processes ``grace_s`` to exit by themselves, then SIGTERM, then SIGKILL."""
+    """Give processes ``grace_s`` to exit by themselves, then SIGTERM, then SIGKILL; the
+    monitor gets MONITOR_WRITE_S after its SIGTERM to evaluate and write what it recorded."""
     deadline = time.monotonic() + grace_s
     for proc in children.values():
         if proc.poll() is None:
@@ -237,10 +271,9 @@ def stop_all(children: dict[str, subprocess.Popen], grace_s: float) -> None:
                 proc.wait(timeout=max(0.0, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
                 proc.terminate()
-    for proc in children.values():
+    for name, proc in children.items():
         try:
-            proc.wait(timeout=5.0)
+            proc.wait(timeout=MONITOR_WRITE_S if name == "monitor" else 5.0)
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait()
-

@@ -1,0 +1,131 @@
+"""What the monitor leaves in a run's folder: ``summary.json`` (one builder for every run,
+evaluated or not), ``timeseries.csv`` (from the column spec of ``feswarm.kernel.results``)
+and the plots. The measure itself is computed by ``evaluation`` and ``coverage_eval``."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import msgspec
+import numpy as np
+
+from feswarm.kernel import wire
+from feswarm.kernel.results import (CoverageMeasure, FinalPosition, FormationMeasure, Region,
+                                    Report, SafetyEvent, Summary, coverage_columns,
+                                    formation_columns, process_status, write_summary)
+from feswarm.kernel.scenario import Scenario
+from feswarm.monitor.coverage_eval import coverage_series, coverage_summary
+from feswarm.monitor.coverage_plots import plot_cells, plot_cost
+from feswarm.monitor.evaluation import formation_summary, tracking_errors
+from feswarm.monitor.plots import plot_tracking_error, plot_trajectories
+
+
+class RunRecord(msgspec.Struct, kw_only=True):
+    """What the monitor knows of a run at its end, whatever the measure."""
+
+    statuses: dict[str, wire.Status]
+    own_rejects: int  # the monitor's own rejections
+    wall_s: float
+    safety_events: list[SafetyEvent]
+    reports: list[Report]
+    interrupted: bool
+
+
+def build_summary(sc: Scenario, rec: RunRecord, *, samples: int,
+                  final: Mapping[str, Sequence[float]], missing: Sequence[str] = (),
+                  formation: FormationMeasure | None = None,
+                  coverage: CoverageMeasure | None = None) -> Summary:
+    """The summary of every run: ``final`` the last position per vehicle recorded, the
+    measure if one was computed (``evaluated``)."""
+    statuses = rec.statuses
+    procs = {name: process_status(st.role, st.state, st.rejected, st.counters)
+             for name, st in sorted(statuses.items())}
+    return Summary(
+        scenario=sc.name, kind=sc.kind, controller=sc.controller_label, clock=sc.clock,
+        duration_s=sc.duration_s, t_max_s=sc.t_max_s,
+        evaluated=formation is not None or coverage is not None,
+        interrupted=rec.interrupted, missing_vehicles=list(missing), samples=samples,
+        rejected_messages=rec.own_rejects + sum(s.rejected for s in statuses.values()),
+        region=Region(lo=list(sc.region.lo), hi=list(sc.region.hi)),
+        final_positions=[FinalPosition(id=v.id, role=v.role, controller=sc.controller_of(v),
+                                       pos=[float(c) for c in final[v.id]])
+                         for v in sc.vehicles if v.id in final],
+        mpc_fallbacks=sum(p.host.mpc_fallbacks for name, p in procs.items()
+                          if name.startswith("plant/") and p.host is not None),
+        safety_events=rec.safety_events, reports=rec.reports,
+        noise_std_m=sc.plant.noise_std_m, inner_loop=sc.plant.inner_loop,
+        monitor_wall_s=round(rec.wall_s, 3), processes=procs,
+        formation=formation, coverage=coverage)
+
+
+def write_unevaluated(sc: Scenario, out: Path, rec: RunRecord, samples: int,
+                      final: Mapping[str, Sequence[float]], missing: Sequence[str]) -> Summary:
+    """The summary of a run without a measure: part of the swarm flown, or nothing
+    complete recorded."""
+    out.mkdir(parents=True, exist_ok=True)
+    summary = build_summary(sc, rec, samples=samples, final=final, missing=missing)
+    write_summary(out / "summary.json", summary)
+    return summary
+
+
+def final_of(sc: Scenario, y: np.ndarray) -> dict[str, list[float]]:
+    """Positions at the last complete sample, by vehicle: ``y`` (T, V, 3)."""
+    return {v: y[-1, k].tolist() for k, v in enumerate(sc.ids)}
+
+
+def write_results(sc: Scenario, out: Path, rec: RunRecord, ticks: np.ndarray, t: np.ndarray,
+                  y: np.ndarray, alive: np.ndarray) -> Summary:
+    """Evaluate the run (``y`` (T, V, 3) at ``ticks``, ``t``) and write its folder."""
+    out.mkdir(parents=True, exist_ok=True)
+    if sc.kind == "coverage":
+        return write_coverage_results(sc, out, rec, ticks, t, y, alive)
+    nums, err = formation_summary(sc, t, y)
+    _, h = tracking_errors(sc, y)
+    measure = msgspec.convert({**nums, "followers": sc.followers}, FormationMeasure)
+    summary = build_summary(sc, rec, samples=len(t), final=final_of(sc, y), formation=measure)
+    write_summary(out / "summary.json", summary)
+    n = len(t)
+    table = np.column_stack([ticks, t, y.reshape(n, -1), h.reshape(n, -1), err])
+    formation_columns(sc.ids, sc.followers).write(out / "timeseries.csv", table.tolist())
+    plot_trajectories(sc, y, h[-1], out / "trajectories.png")
+    plot_tracking_error(sc, t, err, out / "tracking_error.png")
+    return summary
+
+
+def inbound_pose_rates(sc: Scenario, statuses: Mapping[str, wire.Status]) -> dict[str, float]:
+    """Neighbours' poses each agent received per second of the run (its final status)."""
+    out = {}
+    for v in sc.vehicles:
+        st = statuses.get(f"agent/{v.id}")
+        if st is not None and st.t > 0 and "inbound_poses" in st.counters:
+            out[v.id] = st.counters["inbound_poses"] / st.t
+    return out
+
+
+def write_coverage_results(sc: Scenario, out: Path, rec: RunRecord, ticks: np.ndarray,
+                           t: np.ndarray, y: np.ndarray, alive: np.ndarray) -> Summary:
+    series = coverage_series(sc, t, y, alive)
+    rates = inbound_pose_rates(sc, rec.statuses)
+    pose_hz = 1.0 / sc.planner.tau_s if sc.clock == "lockstep" else sc.plant.pose_rate_hz
+    measure = msgspec.convert({
+        **coverage_summary(sc, series),
+        "inbound_pose_msgs_per_agent_per_s": (float(np.mean(list(rates.values())))
+                                              if rates else None),
+        "inbound_pose_msgs_per_s_by_agent": rates,
+        "all_to_all_pose_msgs_per_agent_per_s": (len(sc.ids) - 1) * pose_hz}, CoverageMeasure)
+    summary = build_summary(sc, rec, samples=len(t), final=final_of(sc, y), coverage=measure)
+    write_summary(out / "summary.json", summary)
+    idx = series["index"]
+    s = len(idx)
+    table = np.column_stack([ticks[idx], t[idx], y[idx].reshape(s, -1),
+                             series["truth"].reshape(s, -1), series["error"], series["gap"],
+                             series["cost"]])
+    coverage_columns(sc.ids, sc.coverage.dims).write(out / "timeseries.csv", table.tolist())
+    plot_tracking_error(sc, series["t"], series["error"], out / "tracking_error.png",
+                        truth="ten Lloyd updates of the outputs", stop="demand stops")
+    plot_cost(sc, series["t"], series["cost"], out / "cost.png")
+    picks = sorted({0, int(np.searchsorted(t, sc.t_max_s / 2)),
+                    int(np.searchsorted(t, sc.t_max_s)), len(t) - 1} & set(range(len(t))))
+    plot_cells(sc, t, y, alive, picks, out / "cells.png")
+    return summary

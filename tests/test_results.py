@@ -1,0 +1,126 @@
+"""The results contract (feswarm.kernel.results): counters split into typed Structs and
+rejection kinds, summaries that round-trip and refuse another schema, CSV columns read by
+name, and run folders that never collide."""
+
+from __future__ import annotations
+
+import datetime
+import json
+
+import msgspec
+import numpy as np
+import pytest
+
+from feswarm.kernel import wire
+from feswarm.kernel.results import (SCHEMA_VERSION, AgentCounters, HostCounters, SchemaError,
+                                    coverage_columns, error_column, formation_columns,
+                                    new_run_dir, process_status, read_summary, write_summary)
+from feswarm.kernel.scenario import load_scenario, resolve_scenario
+from feswarm.monitor.writer import RunRecord, build_summary
+
+
+def test_host_counters_go_on_the_wire_flat_and_come_back_typed():
+    host = HostCounters(overruns=3, mpc_fallbacks=2, cpu_ms=10)
+    flat = host.to_wire({"Setpoint: stale": 4, "Pose: invalid": 1})
+    st = wire.Status(sender="plant", seq=0, t=1.0, role="plant", state="done", rejected=5,
+                     counters=flat)
+    back = wire.decode(wire.Status, wire.encode(st), "k", wire.Rejects(None))
+    p = process_status(back.role, back.state, back.rejected, back.counters)
+    assert p.host == host and p.agent is None
+    assert p.rejects == {"Setpoint: stale": 4, "Pose: invalid": 1}
+    assert p.unknown == {}
+
+
+def test_an_undeclared_counter_is_kept_apart_not_lost():
+    p = process_status("agent", "running", 0, {"steps": 7, "brand_new": 1})
+    assert p.agent == AgentCounters(steps=7)
+    assert p.unknown == {"brand_new": 1}
+    other = process_status("density", "done", 0, {"published": 3})
+    assert other.host is None and other.agent is None and other.unknown == {"published": 3}
+
+
+def test_every_counter_is_a_non_negative_int_with_default_0():
+    for cls in (HostCounters, AgentCounters):
+        c = cls()
+        assert all(v == 0 for v in msgspec.structs.asdict(c).values()), cls
+        with pytest.raises(TypeError):
+            cls(1)  # keyword only: a producer names what it counts
+        with pytest.raises(msgspec.ValidationError, match="cpu_ms"):
+            msgspec.convert({"cpu_ms": -1}, cls)
+
+
+def record(sc, **kw) -> RunRecord:
+    return RunRecord(statuses=kw.pop("statuses", {}), own_rejects=2, wall_s=1.23456,
+                     safety_events=[], reports=[], interrupted=kw.pop("interrupted", False))
+
+
+def test_an_unevaluated_summary_has_the_evaluated_ones_common_fields(tmp_path):
+    """One builder: the summary of a partly flown run differs only in its measure."""
+    sc = load_scenario(resolve_scenario("formation"))
+    statuses = {"plant/plant": wire.Status(sender="plant", seq=1, t=2.0, role="plant",
+                                           state="done", rejected=3,
+                                           counters={"mpc_fallbacks": 4})}
+    final = {v: [0.0, 0.0, 1.0] for v in sc.ids}
+    part = build_summary(sc, record(sc, statuses=statuses), samples=10,
+                         final={"m1": [0.0, 0.0, 1.0]}, missing=["f1", "f2", "f3", "m2"])
+    full = build_summary(sc, record(sc, statuses=statuses), samples=10, final=final)
+    assert not part.evaluated and part.formation is None and part.coverage is None
+    assert part.kind == full.kind == "formation"
+    assert [p.controller for p in part.final_positions] == ["lqr"]
+    assert part.rejected_messages == full.rejected_messages == 5
+    assert part.mpc_fallbacks == full.mpc_fallbacks == 4
+    assert part.processes == full.processes
+
+
+def test_summary_round_trips_and_reads_by_attribute(tmp_path):
+    sc = load_scenario(resolve_scenario("formation"))
+    s = build_summary(sc, record(sc, interrupted=True), samples=3,
+                      final={v: [1.0, 2.0, 3.0] for v in sc.ids})
+    write_summary(tmp_path / "summary.json", s)
+    raw = json.loads((tmp_path / "summary.json").read_text())
+    assert raw["schema_version"] == SCHEMA_VERSION and raw["interrupted"] is True
+    back = read_summary(tmp_path)
+    assert back == s and back.interrupted and back.monitor_wall_s == 1.235
+
+
+def test_a_summary_of_another_schema_is_refused_by_name(tmp_path):
+    (tmp_path / "summary.json").write_text(json.dumps({"scenario": "formation"}))
+    with pytest.raises(SchemaError, match="schema_version None"):
+        read_summary(tmp_path)
+    (tmp_path / "summary.json").write_text(json.dumps({"schema_version": SCHEMA_VERSION,
+                                                       "scenario": 3}))
+    with pytest.raises(SchemaError, match="scenario"):
+        read_summary(tmp_path)
+
+
+def test_columns_are_written_and_read_by_name(tmp_path):
+    spec = formation_columns(["m1", "f1"], ["f1"])
+    assert spec.names == ["tick", "t_s", "m1_x_m", "m1_y_m", "m1_z_m", "f1_x_m", "f1_y_m",
+                          "f1_z_m", "f1_opt_x_m", "f1_opt_y_m", "f1_opt_z_m", "f1_error_m"]
+    rows = np.arange(24, dtype=float).reshape(2, 12) / 7
+    spec.write(tmp_path / "t.csv", rows.tolist())
+    first = (tmp_path / "t.csv").read_bytes().split(b"\r\n")[1]
+    assert first.startswith(b"0,0.142857,0.285714,")  # tick an integer, the rest 6 decimals
+    cols = spec.read(tmp_path / "t.csv", [error_column("f1"), "tick"])
+    assert cols["f1_error_m"] == pytest.approx(rows[:, 11], abs=1e-6)
+    assert cols["tick"].tolist() == [0, 1]
+    with pytest.raises(SchemaError, match="missing"):
+        formation_columns(["m1", "f1", "f2"], ["f1"]).read(tmp_path / "t.csv")
+
+
+def test_coverage_columns_follow_the_dimension():
+    names = coverage_columns(["c1", "c2"], 2).names
+    assert "c1_truth_y_m" in names and "c1_truth_z_m" not in names
+    assert names[-1] == "cost" and coverage_columns(["c1"], 2).columns[-1].fmt == ".8g"
+
+
+def test_run_folders_never_collide_and_latest_is_the_newest(tmp_path):
+    now = datetime.datetime(2025, 1, 2, 3, 4, 5, tzinfo=datetime.timezone.utc)
+    a = new_run_dir(tmp_path / "formation", now)
+    b = new_run_dir(tmp_path / "formation", now)
+    c = new_run_dir(tmp_path / "formation", now + datetime.timedelta(seconds=1))
+    assert [a.name, b.name, c.name] == ["20250102T030405Z", "20250102T030405Z-2",
+                                       "20250102T030406Z"]
+    latest = tmp_path / "formation" / "latest"
+    assert latest.is_symlink() and latest.resolve() == c.resolve()
+    assert not latest.readlink().is_absolute()  # the results folder may move
