@@ -77,8 +77,8 @@ def test_killed_coverage_agent_the_survivors_repartition_and_converge(swarm, tmp
         assert s.processes[f"agent/{a}"].agent.sensed == 2  # c4's vehicle is not a generator
     modes = [e.mode for e in s.safety_events if e.uav == "c4"]
     assert modes == ["hold", "land", "landed"], s.safety_events
-    print(f"survivors' centroid gap at the end {s['centroid_gap_m'] * 1e3:.2f} mm, "
-          f"settled {s['settle_time_s']} s after the demand stopped")
+    print(f"survivors' centroid gap at the end {s.coverage.centroid_gap_m * 1e3:.2f} mm, "
+          f"settled {s.coverage.settle_time_s} s after the demand stopped")
 
 
 def test_killed_coverage_agent_restarted_rejoins_and_the_swarm_reconverges(swarm, tmp_path):
@@ -107,7 +107,7 @@ def test_killed_coverage_agent_restarted_rejoins_and_the_swarm_reconverges(swarm
     assert modes == ["hold", "fly"], s.safety_events  # held, then flown again
     t_back = next(e.t_s for e in s.safety_events if e.mode == "fly")
     print(f"c4 flying again at t = {t_back:.2f} s; centroid gap at the end "
-          f"{s['centroid_gap_m'] * 1e3:.2f} mm")
+          f"{s.coverage.centroid_gap_m * 1e3:.2f} mm")
 
 
 def test_a_hung_agent_is_seen_gone_when_its_lease_expires(swarm, tmp_path):

@@ -145,8 +145,8 @@ def test_formation_survives_10000_fuzzed_messages_and_counts_each(swarm, tmp_pat
                            + sent[wire.key_uav_status(f, "f2")])
     assert s.formation.final_error_m < 0.01
     assert not s.safety_events
-    print(f"{N_MESSAGES} fuzzed messages on {len(targets)} keys: {s['rejected_messages']} "
-          f"rejections counted; final error {s['final_error_m'] * 1e3:.3f} mm")
+    print(f"{N_MESSAGES} fuzzed messages on {len(targets)} keys: {s.rejected_messages} "
+          f"rejections counted; final error {s.formation.final_error_m * 1e3:.3f} mm")
 
 
 def test_coverage_survives_10000_fuzzed_messages_and_counts_each(swarm, tmp_path):

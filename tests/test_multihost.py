@@ -137,8 +137,8 @@ def test_formation_converges_with_packet_loss(swarm, tmp_path):
     """20 % of the packets into every host dropped. TCP retransmits them, so on Zenoh's links
     loss turns into latency spikes; in realtime the agents then plan on older poses."""
     s = run_lossy(swarm, tmp_path, duration_s=20)
-    print(f"{LOSS_PERCENT} % loss, realtime: final error {s['final_error_m'] * 1e3:.1f} mm, "
-          f"{s['samples']} complete samples of 4001, {holds(s)} lease holds")
+    print(f"{LOSS_PERCENT} % loss, realtime: final error {s.formation.final_error_m * 1e3:.1f} mm, "
+          f"{s.samples} complete samples of 4001, {holds(s)} lease holds")
     assert not [e for e in s.safety_events if e.mode == "land"]
     assert s.formation.final_error_m < 0.03
 
@@ -152,7 +152,7 @@ def test_formation_converges_with_loss_delay_and_jitter(swarm, tmp_path):
     # and then makes a vehicle hold for a second (seen: 5 holds, 7.9 cm at 20 s).
     s = run_lossy(swarm, tmp_path, duration_s=30, delay_ms=20, jitter_ms=10)
     print(f"{LOSS_PERCENT} % loss + 20 +- 10 ms each way, realtime: final error "
-          f"{s['final_error_m'] * 1e3:.1f} mm, settle {s['settle_time_s']} s, "
-          f"{s['samples']} complete samples of 6001, {holds(s)} lease holds")
+          f"{s.formation.final_error_m * 1e3:.1f} mm, settle {s.formation.settle_time_s} s, "
+          f"{s.samples} complete samples of 6001, {holds(s)} lease holds")
     assert not [e for e in s.safety_events if e.mode == "land"]
     assert s.formation.final_error_m < 0.03
