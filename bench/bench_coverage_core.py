@@ -25,8 +25,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from feswarm.math import density  # noqa: E402  (after the path set-up, as a script)
-from feswarm.math.density import GaussianMixture, cell_moments  # noqa: E402
+from feswarm.math.density import GaussianMixture, cell_moments  # noqa: E402  (a script)
+from feswarm.math.density import moments as assembly  # noqa: E402  (calls the fallback)
 from feswarm.math.voronoi import voronoi_cell  # noqa: E402
 
 BOXES = {2: (np.array([-2.0, -2.0]), np.array([2.0, 2.0])),
@@ -37,14 +37,14 @@ SIGMAS = (0.1, 0.5, 1.0)
 def run(d: int, sigma: float, configs: int, repeat: int, rng: np.random.Generator) -> dict:
     lo, hi = BOXES[d]
     fallbacks = 0
-    real = density.cell_moments_quadrature
+    real = assembly.cell_moments_quadrature
 
     def counted(*args, **kwargs):
         nonlocal fallbacks
         fallbacks += 1
         return real(*args, **kwargs)
 
-    density.cell_moments_quadrature = counted
+    assembly.cell_moments_quadrature = counted
     t_cell, t_mom = [], []
     try:
         for _ in range(configs):
@@ -62,7 +62,7 @@ def run(d: int, sigma: float, configs: int, repeat: int, rng: np.random.Generato
             t_cell.append(best[0])
             t_mom.append(best[1])
     finally:
-        density.cell_moments_quadrature = real
+        assembly.cell_moments_quadrature = real
     t_cell, t_mom = 1e3 * np.array(t_cell), 1e3 * np.array(t_mom)
     return {"cell": t_cell, "moments": t_mom, "sum": t_cell + t_mom,
             "fallbacks": fallbacks // repeat}

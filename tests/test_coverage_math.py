@@ -9,8 +9,8 @@ from scipy.special import erf
 
 import feswarm.math.voronoi
 from feswarm.agents.coverage import adjustable_radius_cell, lloyd_step
-from feswarm.math import density
 from feswarm.math.density import GaussianMixture, cell_moments, cell_moments_quadrature
+from feswarm.math.density import moments as assembly  # where cell_moments finds the fallback
 from feswarm.math.voronoi import CoincidentAgents, voronoi_cell
 
 BOXES = {2: (np.array([-2.0, -1.0]), np.array([2.0, 1.5])),
@@ -247,13 +247,13 @@ def test_thin_cells_fall_back_to_the_quadrature(monkeypatch):
     cell = voronoi_cell(lo, (lo + 1e-7)[None], lo, hi)
     rho = GaussianMixture.single([-1.9, -0.9], np.eye(2) * 0.01)
     calls = []
-    real = density.cell_moments_quadrature
+    real = cell_moments_quadrature
 
     def counted(*args, **kwargs):
         calls.append(1)
         return real(*args, **kwargs)
 
-    monkeypatch.setattr(density, "cell_moments_quadrature", counted)
+    monkeypatch.setattr(assembly, "cell_moments_quadrature", counted)
     got = cell_moments(cell, rho)
     assert calls
     assert_moments_close(got, real(cell, rho, rtol=1e-13, n=10), cell)
