@@ -24,6 +24,7 @@ cannot splice a variable into several arguments of a command), with two addition
 
 from __future__ import annotations
 
+import argparse
 import os
 import re
 import shlex
@@ -31,10 +32,13 @@ import signal
 import socket
 import subprocess
 import sys
-import threading
 import time
+from contextlib import ExitStack
 
 import zenoh
+
+from feswarm.kernel.session import (ZenohOptions, add_zenoh_arguments, client_config,
+                                    interruptible, open_session)
 
 RANK_TIMEOUT_S = 300.0
 
@@ -55,21 +59,19 @@ def swarm_ids(argv: list[str]) -> tuple[str, list[str]]:
     return sc.name, list(sc.ids)
 
 
-def client(argv: list[str]) -> zenoh.Session:
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"client"')
-    conf.insert_json5("connect/endpoints",
-                      f'["{option(argv, "--connect") or "tcp/127.0.0.1:7447"}"]')
-    conf.insert_json5("connect/timeout_ms", "-1")  # wait for the router, like feswarm does
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    return zenoh.open(conf)
+def zenoh_options(argv: list[str]) -> ZenohOptions:
+    """The Zenoh flags of ``feswarm <argv>`` (endpoints, config file, lease), so that this
+    session attaches to the router exactly as the child will."""
+    parser = argparse.ArgumentParser(add_help=False, allow_abbrev=False)
+    add_zenoh_arguments(parser)
+    return ZenohOptions.from_args(parser.parse_known_args(argv[1:])[0])
 
 
 def log(msg: str) -> None:
     print(f"compose_entry[{socket.gethostname()}]: {msg}", file=sys.stderr, flush=True)
 
 
-def replica_number(session: zenoh.Session, swarm: str, held: list) -> int:
+def replica_number(session: zenoh.Session, swarm: str, held: ExitStack) -> int:
     if os.environ.get("FESWARM_REPLICA"):
         return int(os.environ["FESWARM_REPLICA"])
     host = socket.gethostname()
@@ -80,7 +82,7 @@ def replica_number(session: zenoh.Session, swarm: str, held: list) -> int:
         raise SystemExit("compose_entry: set FESWARM_AGENTS (the number of agent replicas) "
                          "or FESWARM_REPLICA")
     prefix = f"feswarm-compose/{swarm}/agent"
-    held.append(session.liveliness().declare_token(f"{prefix}/{host}"))
+    held.enter_context(session.liveliness().declare_token(f"{prefix}/{host}"))
     deadline = time.monotonic() + RANK_TIMEOUT_S
     while True:
         # A set: a get may answer a token twice (this session's own, and the router's).
@@ -95,7 +97,7 @@ def replica_number(session: zenoh.Session, swarm: str, held: list) -> int:
         time.sleep(0.2)  # polling the other replicas' tokens, with a deadline
 
 
-def agent_id(argv: list[str], session: zenoh.Session, held: list) -> str:
+def agent_id(argv: list[str], session: zenoh.Session, held: ExitStack) -> str:
     swarm, ids = swarm_ids(argv)
     listed = [i.strip() for i in os.environ.get("FESWARM_IDS", "").split(",") if i.strip()]
     ids = listed or ids
@@ -122,29 +124,8 @@ def wait_monitor_gone(session: zenoh.Session, swarm: str, limit_s: float) -> Non
     log(f"a monitor is still alive after {limit_s:.0f} s; exiting anyway")
 
 
-def call(fn, *args):
-    """``fn(*args)`` in a thread: Python runs signal handlers in the main thread only, and not
-    while it is inside a blocking Zenoh call (zenoh.open waits for the router without end)."""
-    box: dict = {}
-
-    def target():
-        try:
-            box["value"] = fn(*args)
-        except BaseException as e:  # noqa: BLE001 - re-raised in the main thread
-            box["error"] = e
-
-    t = threading.Thread(target=target, daemon=True)
-    t.start()
-    while t.is_alive():
-        t.join(0.2)
-    if "error" in box:
-        raise box["error"]
-    return box["value"]
-
-
 def main(argv: list[str]) -> int:
     argv = [*argv, *shlex.split(os.environ.get("FESWARM_ARGS", ""))]
-    held: list = []
     child: subprocess.Popen | None = None
     stopping = False
 
@@ -160,17 +141,18 @@ def main(argv: list[str]) -> int:
 
     signal.signal(signal.SIGTERM, forward)
     signal.signal(signal.SIGINT, forward)
-    session = call(client, argv)
-    if argv and argv[0] == "agent" and option(argv, "--id") is None:
-        argv = [*argv, "--id", call(agent_id, argv, session, held)]
-    log("feswarm " + shlex.join(argv))
-    child = subprocess.Popen(["feswarm", *argv])
-    code = child.wait()
-    if code == 0 and not stopping and argv[0] != "monitor":
-        call(wait_monitor_gone, session, swarm_ids(argv)[0],
-             float(os.environ.get("FESWARM_LINGER_S", "600")))
-    del held
-    call(session.close)
+    with ExitStack() as held:
+        session = open_session(client_config(zenoh_options(argv)))
+        # Closed on the helper thread too: a close blocked in Rust would hold back a signal.
+        held.callback(interruptible, session.close)
+        if argv and argv[0] == "agent" and option(argv, "--id") is None:
+            argv = [*argv, "--id", interruptible(agent_id, argv, session, held)]
+        log("feswarm " + shlex.join(argv))
+        child = subprocess.Popen(["feswarm", *argv])
+        code = child.wait()
+        if code == 0 and not stopping and argv[0] != "monitor":
+            interruptible(wait_monitor_gone, session, swarm_ids(argv)[0],
+                          float(os.environ.get("FESWARM_LINGER_S", "600")))
     return code
 
 

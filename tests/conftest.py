@@ -22,6 +22,7 @@ from hypothesis import settings
 
 from feswarm.kernel import wire
 from feswarm.kernel.results import Summary, read_summary  # noqa: F401 - the tests' reader
+from feswarm.kernel.session import ZenohOptions, client_config, open_session
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -155,12 +156,7 @@ def finish(swarm: Swarm, out: Path, *, timeout: float = 300, skip: tuple[str, ..
 
 def client_session(endpoint: str) -> zenoh.Session:
     """A plain client session of the test itself (an observer, an intruder, a replayer)."""
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"client"')
-    conf.insert_json5("connect/endpoints", f'["{endpoint}"]')
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    conf.insert_json5("connect/timeout_ms", "-1")
-    return zenoh.open(conf)
+    return open_session(client_config(ZenohOptions(endpoints=(endpoint,))))
 
 
 def when_time_reaches(session: zenoh.Session, swarm_name: str, uav: str,

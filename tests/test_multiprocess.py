@@ -66,10 +66,6 @@ def test_bad_input_is_rejected_counted_and_the_run_still_converges(swarm, tmp_pa
     """Garbage on the keys the processes subscribe to, during the run: nobody dies."""
     out = tmp_path / "out"
     swarm.formation(out, "--duration", "18")
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"client"')
-    conf.insert_json5("connect/endpoints", f'["{swarm.endpoint}"]')
-    conf.insert_json5("scouting/multicast/enabled", "false")
     running = threading.Event()
 
     def on_run(sample):
@@ -88,7 +84,7 @@ def test_bad_input_is_rejected_counted_and_the_run_still_converges(swarm, tmp_pa
                                            "tick": 10**9, "pos": [1.9, 1.9, 1.9]})
     n_setpoint_garbage = 0
     block = zenoh.CongestionControl.BLOCK  # every injected message arrives: counts are exact
-    with zenoh.open(conf) as session:
+    with client_session(swarm.endpoint) as session:
         sub = session.declare_subscriber(wire.key_run("formation"), on_run)
         assert running.wait(120), swarm.logs()
         for k in range(300):

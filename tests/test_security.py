@@ -22,6 +22,7 @@ import pytest
 import zenoh
 
 from feswarm.kernel import wire
+from feswarm.kernel.session import ZenohOptions, client_config
 from tests.conftest import ROOT, read_summary, wait_for_port
 
 SECURE = ROOT / "deploy" / "zenoh" / "secure"
@@ -45,12 +46,9 @@ def session_config(endpoint: str, user: str | None = None, password: str | None 
                    timeout_ms: int = 3000) -> zenoh.Config:
     """A client config as feswarm builds it, but failing after ``timeout_ms`` instead of
     waiting for the router forever."""
-    conf = (zenoh.Config.from_file(str(SECURE / "clients" / f"{user}.json5")) if user
-            else zenoh.Config())
-    conf.insert_json5("mode", '"client"')
-    conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
-    conf.insert_json5("connect/timeout_ms", json.dumps(timeout_ms))
-    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf = client_config(ZenohOptions(
+        endpoints=(endpoint,), connect_timeout_ms=timeout_ms,
+        config_file=str(SECURE / "clients" / f"{user}.json5") if user else None))
     if password is not None:
         conf.insert_json5("transport/auth/usrpwd/password", json.dumps(password))
     return conf

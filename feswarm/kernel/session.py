@@ -1,9 +1,13 @@
-"""Zenoh session configuration shared by every process, and the CLI flags that set it.
+"""Zenoh session configuration shared by every process, the CLI flags that set it, and the
+one interruptible way to open a session.
 
-Topology (see shared/ZENOH.md): one router, every other process a *client* of it. A router
+Topology (see shared/ZENOH.md): one router, every other process a client of it. A router
 does not relay between peers, and access control lives in the router, so clients it is.
 Multicast scouting is off so that tests and containers are hermetic; a short lease makes a
 hung or cut-off process visible as dead within about a second.
+
+The builder takes plain values (ZenohOptions), so that the processes, the compose entry and
+the tests all build their configs the same way; ``from_args`` reads the CLI flags into one.
 """
 
 from __future__ import annotations
@@ -12,6 +16,9 @@ import argparse
 import json
 import logging
 import threading
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import TypeVar
 
 import zenoh
 
@@ -19,13 +26,67 @@ log = logging.getLogger("session")
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 LEASE_MS = 1000
+MIN_LEASE_MS = 100
 KEEP_ALIVE = 4
+#: A client waits for a router that is not up yet instead of failing at once, so processes
+#: can be started in any order, by hand or by compose.
+WAIT_FOREVER = -1
+
+T = TypeVar("T")
+
+
+@dataclass(frozen=True)
+class ZenohOptions:
+    """What feswarm sets in a Zenoh config, as plain values.
+
+    endpoints: where a client connects, or where a router listens. Empty means the config
+      file's endpoints, or DEFAULT_ENDPOINT without a file.
+    config_file: a Zenoh JSON5 config read first; the settings below go over it.
+    multicast_scouting: off by default, so that runs are hermetic.
+    lease_ms: a silent peer is declared dead after this long [ms]. The lease that counts is
+      the one the dying process announced, so every process sets it.
+    keep_alive: keep-alive messages sent per lease.
+    connect_timeout_ms: how long a client's open waits for a router [ms]; -1 is forever.
+    """
+
+    endpoints: tuple[str, ...] = ()
+    config_file: str | None = None
+    multicast_scouting: bool = False
+    lease_ms: int = LEASE_MS
+    keep_alive: int = KEEP_ALIVE
+    connect_timeout_ms: int = WAIT_FOREVER
+
+    def __post_init__(self) -> None:
+        if isinstance(self.endpoints, str) or not all(isinstance(e, str) and e
+                                                      for e in self.endpoints):
+            raise ValueError(f"ZenohOptions.endpoints: {self.endpoints!r} is not a sequence "
+                             f"of endpoints such as ({DEFAULT_ENDPOINT!r},)")
+        object.__setattr__(self, "endpoints", tuple(self.endpoints))
+        if self.lease_ms < MIN_LEASE_MS:
+            raise ValueError(f"ZenohOptions.lease_ms: {self.lease_ms} ms is too short to be "
+                             f"meaningful (>= {MIN_LEASE_MS})")
+        if self.keep_alive < 1:
+            raise ValueError(f"ZenohOptions.keep_alive: {self.keep_alive} keep-alives per "
+                             f"lease (>= 1)")
+        if self.connect_timeout_ms < WAIT_FOREVER:
+            raise ValueError(f"ZenohOptions.connect_timeout_ms: {self.connect_timeout_ms} "
+                             f"(>= 0 ms, or {WAIT_FOREVER} to wait forever)")
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> ZenohOptions:
+        """The options of the flags ``add_zenoh_arguments`` declares (client or router)."""
+        return cls(endpoints=tuple(getattr(args, "connect", None)
+                                   or getattr(args, "listen", None) or ()),
+                   config_file=getattr(args, "zenoh_config", None),
+                   multicast_scouting=bool(getattr(args, "multicast_scouting", False)),
+                   lease_ms=getattr(args, "lease_ms", LEASE_MS))
 
 
 def _lease(text: str) -> int:
     ms = int(text)
-    if ms < 100:
-        raise argparse.ArgumentTypeError(f"{ms} ms is too short to be meaningful (>= 100)")
+    if ms < MIN_LEASE_MS:
+        raise argparse.ArgumentTypeError(f"{ms} ms is too short to be meaningful "
+                                         f"(>= {MIN_LEASE_MS})")
     return ms
 
 
@@ -48,60 +109,76 @@ def add_zenoh_arguments(parser: argparse.ArgumentParser, *, router: bool = False
                         f"deaths)")
 
 
-def _config(args: argparse.Namespace, mode: str, section: str,
-            endpoints: list[str] | None) -> zenoh.Config:
-    """The file's config (if any) with feswarm's settings over it: mode, endpoints of
-    ``section`` ("connect" or "listen"), multicast scouting, lease and keep-alive."""
-    conf = zenoh.Config.from_file(args.zenoh_config) if args.zenoh_config else zenoh.Config()
-    conf.insert_json5("mode", json.dumps(mode))
-    endpoints = endpoints or ([] if args.zenoh_config else [DEFAULT_ENDPOINT])
+def settings(opts: ZenohOptions, mode: str) -> dict[str, object]:
+    """The config paths feswarm sets, with their values, for a ``mode`` ("client" or
+    "router") session. The endpoints go under connect (client) or listen (router)."""
+    if mode not in ("client", "router"):
+        raise ValueError(f"mode: {mode!r} is neither 'client' nor 'router'")
+    section = "connect" if mode == "client" else "listen"
+    endpoints = opts.endpoints or (() if opts.config_file else (DEFAULT_ENDPOINT,))
+    out: dict[str, object] = {"mode": mode}
     if endpoints:
-        conf.insert_json5(f"{section}/endpoints", json.dumps(endpoints))
-    conf.insert_json5("scouting/multicast/enabled", json.dumps(bool(args.multicast_scouting)))
-    # The lease that counts is the one the dying process announced: set it everywhere.
-    conf.insert_json5("transport/link/tx/lease", json.dumps(getattr(args, "lease_ms", LEASE_MS)))
-    conf.insert_json5("transport/link/tx/keep_alive", json.dumps(KEEP_ALIVE))
+        out[f"{section}/endpoints"] = list(endpoints)
+    if mode == "client":
+        out["connect/timeout_ms"] = opts.connect_timeout_ms
+    out["scouting/multicast/enabled"] = opts.multicast_scouting
+    out["transport/link/tx/lease"] = opts.lease_ms
+    out["transport/link/tx/keep_alive"] = opts.keep_alive
+    return out
+
+
+def _config(opts: ZenohOptions, mode: str) -> zenoh.Config:
+    conf = zenoh.Config.from_file(opts.config_file) if opts.config_file else zenoh.Config()
+    for path, value in settings(opts, mode).items():
+        conf.insert_json5(path, json.dumps(value))
     return conf
 
 
-def client_config(args: argparse.Namespace) -> zenoh.Config:
+def client_config(opts: ZenohOptions) -> zenoh.Config:
     """Config of a process that attaches to the swarm's router."""
-    conf = _config(args, "client", "connect", args.connect)
-    # Wait for a router that is not up yet instead of failing at once, so processes can be
-    # started in any order, by hand or by compose.
-    conf.insert_json5("connect/timeout_ms", json.dumps(-1))
-    return conf
+    return _config(opts, "client")
 
 
-def open_client(args: argparse.Namespace) -> zenoh.Session:
-    """A client session, announced and interruptible. ``zenoh.open`` waits for a router
-    without end (``client_config``) and, blocked in Rust, lets neither Ctrl-C nor SIGTERM
-    through: it runs on a helper thread while this one joins it in short slices, where the
-    signal's exception is raised."""
-    conf = client_config(args)
-    endpoints = json.loads(conf.get_json("connect/endpoints"))
-    log.info("connecting to %s (waiting until a router answers)",
-             ", ".join(endpoints) or "no endpoint")
+def router_config(opts: ZenohOptions) -> zenoh.Config:
+    """Config of the swarm's router."""
+    return _config(opts, "router")
+
+
+def interruptible(fn: Callable[..., T], *args: object) -> T:
+    """``fn(*args)`` on a helper thread, joined in short slices. Python runs signal handlers
+    on the main thread only, and not while it is blocked inside Rust (``zenoh.open`` of a
+    client waits for its router without end): this way Ctrl-C and SIGTERM get through. What
+    ``fn`` raises, SystemExit included, is raised again here."""
     box: dict[str, object] = {}
 
     def target() -> None:
         try:
-            box["session"] = zenoh.open(conf)
-        except Exception as e:  # noqa: BLE001 - re-raised on the caller's thread
+            box["value"] = fn(*args)
+        except BaseException as e:  # noqa: BLE001 - re-raised on the caller's thread
             box["error"] = e
 
-    opener = threading.Thread(target=target, daemon=True, name="zenoh-open")
-    opener.start()
-    while opener.is_alive():
-        opener.join(0.2)
+    helper = threading.Thread(target=target, daemon=True, name="interruptible")
+    helper.start()
+    while helper.is_alive():
+        helper.join(0.2)
     if "error" in box:
         raise box["error"]  # type: ignore[misc]
-    return box["session"]  # type: ignore[return-value]
+    return box["value"]  # type: ignore[return-value]
 
 
-def router_config(args: argparse.Namespace) -> zenoh.Config:
-    """Config of the swarm's router."""
-    return _config(args, "router", "listen", args.listen)
+def open_session(conf: zenoh.Config) -> zenoh.Session:
+    """``zenoh.open(conf)``, interruptible; a client announces where it connects first."""
+    if json.loads(conf.get_json("mode")) == "client":
+        log.info("connecting to %s (waiting until a router answers)",
+                 ", ".join(json.loads(conf.get_json("connect/endpoints"))) or "no endpoint")
+    return interruptible(zenoh.open, conf)
+
+
+def open_client(opts: ZenohOptions | argparse.Namespace) -> zenoh.Session:
+    """A client session of the swarm's router, from options or from the CLI flags."""
+    if isinstance(opts, argparse.Namespace):
+        opts = ZenohOptions.from_args(opts)
+    return open_session(client_config(opts))
 
 
 def flush(session: zenoh.Session, key: str, timeout_s: float = 2.0) -> None:

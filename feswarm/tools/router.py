@@ -1,6 +1,6 @@
-"""``feswarm router``: the swarm's Zenoh router, a Python session in router mode.
+"""feswarm router: the swarm's Zenoh router, a Python session in router mode.
 
-No separate ``zenohd`` is needed. Every other process attaches to it as a client.
+No separate zenohd is needed. Every other process attaches to it as a client.
 """
 
 from __future__ import annotations
@@ -9,10 +9,10 @@ import argparse
 import logging
 import threading
 
-import zenoh
-
+from feswarm.kernel.exits import ExitStatus
 from feswarm.kernel.procargs import setup_logging, unwind_on_sigterm
-from feswarm.kernel.session import add_zenoh_arguments, router_config
+from feswarm.kernel.session import (ZenohOptions, add_zenoh_arguments, open_session,
+                                    router_config)
 
 log = logging.getLogger("router")
 
@@ -24,12 +24,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     setup_logging("router")
     unwind_on_sigterm()
-    conf = router_config(args)
-    with zenoh.open(conf) as session:
+    opts = ZenohOptions.from_args(args)
+    with open_session(router_config(opts)) as session:
         log.info("router %s listening on %s", session.zid(),
-                 ", ".join(args.listen) if args.listen else "the default or config endpoints")
+                 ", ".join(opts.endpoints) or "the default or config endpoints")
         try:
             threading.Event().wait()
         except KeyboardInterrupt:
             log.info("router stopping")
-    return 0
+    return ExitStatus.SUCCESS  # Ctrl-C or SIGTERM is how a router ends

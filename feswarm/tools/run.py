@@ -26,7 +26,7 @@ from feswarm.kernel.procargs import (add_scenario_arguments, override_flags, sce
 from feswarm.kernel.results import (CoverageMeasure, FormationMeasure, Summary, new_run_dir,
                                     read_summary)
 from feswarm.kernel.scenario import Scenario, resolve_scenario
-from feswarm.kernel.session import LEASE_MS, router_config
+from feswarm.kernel.session import ZenohOptions, router_config
 
 log = logging.getLogger("run")
 
@@ -213,8 +213,7 @@ def main(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else new_run_dir(Path("results") / sc.name)
     (out / "logs").mkdir(parents=True, exist_ok=True)
     endpoint = args.listen or free_local_endpoint()
-    rconf = router_config(argparse.Namespace(listen=[endpoint], zenoh_config=None,
-                                             multicast_scouting=False, lease_ms=LEASE_MS))
+    rconf = router_config(ZenohOptions(endpoints=(endpoint,)))
     progress = Progress(sc, enabled=not args.no_progress)
     who = (f"{len(sc.ids)} agents, coverage in {sc.coverage.dims}D" if sc.kind == "coverage"
            else f"{len(sc.masters)} masters, {len(sc.followers)} followers")
