@@ -16,8 +16,7 @@ ARG PIP_INDEX_URL=
 ENV PYTHONUNBUFFERED=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1 \
     PIP_NO_CACHE_DIR=1 \
-    PATH=/opt/feswarm/venv/bin:$PATH \
-    FESWARM_SCENARIOS=/opt/feswarm/scenarios
+    PATH=/opt/feswarm/venv/bin:$PATH
 
 # Python only when the base lacks it (python:3.11-slim has it; a bare Debian does not).
 RUN if ! command -v python3 >/dev/null 2>&1; then \
@@ -37,6 +36,8 @@ RUN cd /opt/feswarm/src \
               pip install --upgrade pip setuptools wheel && pip install -r /tmp/requirements.txt' \
     && rm /tmp/requirements.txt
 
+# What `pip install .` needs, and nothing else (tests/test_install.py installs exactly these):
+# the shipped scenarios are package data (feswarm.scenarios = deploy/scenarios).
 COPY README.md /opt/feswarm/src/
 COPY feswarm /opt/feswarm/src/feswarm
 COPY agents /opt/feswarm/src/agents
@@ -47,10 +48,11 @@ RUN cd /opt/feswarm/src \
     && PIP_CERT="${PIP_CERT}" PIP_INDEX_URL="${PIP_INDEX_URL}" \
        sh -c '[ -n "$PIP_CERT" ] || unset PIP_CERT; [ -n "$PIP_INDEX_URL" ] || unset PIP_INDEX_URL; \
               pip install --no-deps --no-build-isolation .' \
-    && feswarm --help >/dev/null
+    && rm -rf /opt/feswarm/src/build \
+    && cd / && feswarm --version && feswarm --help >/dev/null
 
-# Shipped scenarios (compose mounts deploy/scenarios over them) and the compose helper.
-COPY deploy/scenarios /opt/feswarm/scenarios
+# The compose helper. The shipped scenarios come with the package; compose mounts
+# deploy/scenarios at /scenarios and puts that first ($FESWARM_SCENARIOS).
 COPY deploy/compose_entry.py /opt/feswarm/compose_entry.py
 WORKDIR /opt/feswarm
 CMD ["feswarm", "--help"]
