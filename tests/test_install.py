@@ -13,7 +13,6 @@ run, so the feswarm that is imported is the installed one.
 from __future__ import annotations
 
 import importlib.metadata
-import json
 import os
 import re
 import shutil
@@ -26,6 +25,7 @@ import pytest
 
 import feswarm
 from feswarm import cli
+from feswarm.kernel.results import read_summary
 from tests.conftest import ROOT
 
 INSTALL_TIMEOUT_S = 240  # a pip build with isolation fetches setuptools
@@ -113,10 +113,11 @@ def test_a_non_editable_install_runs_a_shipped_scenario_from_anywhere(tmp_path):
                              capture_output=True, text=True).stdout.strip()
     assert version == f"feswarm {importlib.metadata.version('feswarm')}"
 
-    run = subprocess.run([feswarm_bin, "run", "formation", "--duration", "2", "--no-progress",
-                          "--out", "out"], cwd=elsewhere, env=env, capture_output=True,
-                         text=True, timeout=RUN_TIMEOUT_S, stdin=subprocess.DEVNULL)
+    run = subprocess.run([feswarm_bin, "run", "formation", "--duration", "2", "--no-progress"],
+                         cwd=elsewhere, env=env, capture_output=True, text=True,
+                         timeout=RUN_TIMEOUT_S, stdin=subprocess.DEVNULL)
     assert run.returncode == 0, (run.stdout + run.stderr)[-4000:]
-    summary = json.loads((elsewhere / "out" / "summary.json").read_text())
-    assert summary["scenario"] == "formation"
-    assert summary["duration_s"] == 2.0
+    # The results go under the working directory, as the README's quick start says.
+    summary = read_summary(elsewhere / "results" / "formation" / "latest")
+    assert (summary.scenario, summary.duration_s, summary.interrupted) == ("formation", 2.0,
+                                                                            False)
