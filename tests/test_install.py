@@ -19,6 +19,7 @@ import shutil
 import subprocess
 import sys
 import sysconfig
+import tomllib
 from pathlib import Path
 
 import pytest
@@ -60,6 +61,17 @@ def dockerfile_sources() -> list[tuple[str, str]]:
                            else dst + Path(src).name))
     assert copies, "deploy/Dockerfile copies nothing into /opt/feswarm/src/"
     return copies
+
+
+def source_files() -> set[str]:
+    """The modules and scenarios of the source tree, as paths in site-packages: the
+    package-dir mapping of pyproject.toml (agents/ installs as feswarm/agents/, ...)."""
+    mapping = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+    folders = {"feswarm": "feswarm", **{src: pkg.replace(".", "/")
+                                        for pkg, src in mapping["package-dir"].items()}}
+    return {f"{dest}/{p.relative_to(ROOT / src).as_posix()}"
+            for src, dest in folders.items() for p in (ROOT / src).rglob("*")
+            if p.suffix in (".py", ".toml") and "__pycache__" not in p.parts}
 
 
 def fresh_venv(where: Path) -> Path:
@@ -104,9 +116,11 @@ def test_a_non_editable_install_runs_a_shipped_scenario_from_anywhere(tmp_path):
     site = Path(where[1])
     assert Path(where[0]).is_relative_to(site), f"feswarm imported from {where[0]}"
     assert not {"agents", "plant", "bridge", "deploy"} & {p.stem for p in site.iterdir()}
-    for package in ("agents", "plant", "bridge", "kernel", "math", "host", "monitor", "tools"):
-        assert (site / "feswarm" / package / "__init__.py").is_file(), package
-    assert (site / "feswarm" / "scenarios" / "formation.toml").is_file()
+    # Every module and scenario of the source tree is installed: a package missing from
+    # pyproject.toml's list still imports in an editable install, but not here.
+    installed = {p.relative_to(site).as_posix() for p in (site / "feswarm").rglob("*")
+                 if p.suffix in (".py", ".toml")}
+    assert installed == source_files()
 
     feswarm_bin = str(python.parent / "feswarm")
     version = subprocess.run([feswarm_bin, "--version"], cwd=elsewhere, env=env, check=True,
