@@ -14,6 +14,7 @@ import zenoh
 from feswarm.kernel import wire
 from feswarm.kernel.exits import ExitStatus
 from tests.conftest import ROOT, client_session, finish, read_summary, when_time_reaches
+from tests.observe import LastSetpoint
 
 pytestmark = pytest.mark.multiprocess
 
@@ -38,11 +39,13 @@ def test_router_killed_and_restarted_the_run_continues_and_converges(swarm, tmp_
     assert not s.safety_events  # nobody held or landed: the clock had stopped
 
 
-def kill_coverage_agent(swarm, uav: str, at_s: float) -> float:
+def kill_coverage_agent(swarm, uav: str, at_s: float) -> tuple[float, float]:
     """SIGKILL ``uav``'s agent once the run's time reaches ``at_s``; returns how long its
-    neighbours' liveliness took to show it gone [s]."""
+    neighbours' liveliness took to show it gone [s, wall] and the simulated time of the pose
+    it answered last [s]."""
     with client_session(swarm.endpoint) as session:
         reached, sub = when_time_reaches(session, "covshort", "c1", at_s)
+        last_sp = LastSetpoint(session, "covshort", uav)
         gone = threading.Event()
         watch = session.liveliness().declare_subscriber(
             wire.key_alive("covshort", "agent", uav),
@@ -54,9 +57,10 @@ def kill_coverage_agent(swarm, uav: str, at_s: float) -> float:
         detection = time.monotonic() - t_kill
         watch.undeclare()
         sub.undeclare()
+        last_sp.sub.undeclare()
     swarm.procs[f"agent-{uav}"].wait(10)
     del swarm.procs[f"agent-{uav}"]  # its exit code is -9 by design
-    return detection
+    return detection, last_sp.t()
 
 
 def test_killed_coverage_agent_the_survivors_repartition_and_converge(swarm, tmp_path):
@@ -65,12 +69,20 @@ def test_killed_coverage_agent_the_survivors_repartition_and_converge(swarm, tmp
     # gap fell to 5 mm, rose to 20 mm past an unstable centroidal configuration, and fell
     # again, 14 mm at 20 s).
     swarm.experiment(out, "--dims", "2", "--duration", "30", scenario=str(SHORT))
-    detection = kill_coverage_agent(swarm, "c4", 3.0)
+    detection, t_last = kill_coverage_agent(swarm, "c4", 3.0)
     print(f"SIGKILL of agent c4 seen through liveliness after {detection * 1e3:.1f} ms")
+    # Wall clock, as the behaviour is: a closed socket, no lease (see the formation's
+    # killed-agent test in test_multiprocess.py for the margin measured under load).
     assert detection < 0.5
     s = finish(swarm, out)
     assert s.coverage.agents_alive_at_end == ["c1", "c2", "c3"]
-    assert 3.0 <= s.coverage.per_agent["c4"].lost_at_s < 3.5
+    # Simulated time: the loss is dated by the newest pose the monitor had drained when the
+    # token went (the lockstep plant stalls until the loss is known), and lost_at_s is the
+    # first evaluated sample from then on: within one evaluation period (0.25 s) of c4's
+    # last answer, whenever the kill came.
+    lost_at = s.coverage.per_agent["c4"].lost_at_s
+    print(f"c4's last setpoint answered t = {t_last:.3f} s; lost at {lost_at:.3f} s")
+    assert t_last - 0.25 < lost_at <= t_last + 0.25
     # Three cells now cover the whole region, and the survivors sit at their centroids.
     assert s.coverage.centroid_gap_m < 0.01, s.coverage.per_agent
     for a in ("c1", "c2", "c3"):
@@ -88,7 +100,7 @@ def test_killed_coverage_agent_restarted_rejoins_and_the_swarm_reconverges(swarm
     scenario.write_text(SHORT.read_text() + "\n[safety]\nland_after_s = 60.0\n")
     out = tmp_path / "out"
     swarm.experiment(out, "--dims", "2", "--duration", "16", scenario=str(scenario))
-    kill_coverage_agent(swarm, "c4", 2.0)
+    kill_coverage_agent(swarm, "c4", 2.0)  # its return values: the test above
     t0 = time.monotonic()
     swarm.spawn("agent-c4", "agent", "--scenario", str(scenario), "--dims", "2", "--duration",
                 "16", "--id", "c4")
@@ -138,6 +150,9 @@ def test_a_hung_agent_is_seen_gone_when_its_lease_expires(swarm, tmp_path):
         sub.undeclare()
     print(f"SIGSTOP of agent c4 seen through liveliness after {detection * 1e3:.0f} ms "
           f"(lease 500 ms)")
+    # A lease expiry is wall clock by nature: 500 ms, checked by zenoh a few times per
+    # lease. Measured 495-503 ms idle (README), 578 ms beside two CPU hogs on 2 cores: 1.0 s
+    # leaves 0.42 s over the worst.
     assert detection < 1.0
     swarm.procs["agent-c4"].kill()
     swarm.procs["agent-c4"].wait(10)

@@ -20,6 +20,7 @@ from feswarm.kernel.scenario import load_scenario, resolve_scenario
 from feswarm.kernel.exits import ExitStatus
 from tests.conftest import (ROOT, client_session, finish, free_port, read_summary,
                             wait_for_port, when_time_reaches)
+from tests.observe import LastSetpoint
 
 pytestmark = pytest.mark.multiprocess
 
@@ -165,9 +166,15 @@ def test_realtime_clock_runs_at_the_motion_capture_rate(swarm, tmp_path):
                     monitor_args=("--zenoh-config", str(tmp_path / "client.json5")))
     s = finish(swarm, out, timeout=RUN_TIMEOUT_S)
     assert s.clock == "realtime"
-    # 3 s at 200 Hz: the monitor sees (almost) every tick, the loop kept its pace.
+    # 3 s at 200 Hz: the monitor sees (almost) every tick.
     assert s.samples >= 0.95 * 601
-    assert s.processes["plant/plant"].host.overruns < 60
+    # Never ahead of the wall clock: the ticker sleeps to each deadline, so 600 ticks take
+    # at least 3 s (a clock that did not pace would take what the CPU allows: about 1 s).
+    # How close to 3 s it stays depends on the CPU left to it, so no upper bound: measured
+    # 3.0 s idle, 7.9 s with 540 of 600 ticks late beside two CPU hogs on 2 cores.
+    plant = s.processes["plant/plant"].host
+    print(f"realtime loop: {plant.wall_ms} ms wall for 3 s, {plant.overruns} late ticks")
+    assert plant.wall_ms >= 3000
 
 
 @pytest.mark.parametrize("args,needle", [
@@ -200,6 +207,7 @@ def test_killed_agent_vehicle_is_held_then_landed_by_the_plant(swarm, tmp_path):
     swarm.formation(out, "--duration", "9")
     with client_session(swarm.endpoint) as session:
         reached, sub = when_time_reaches(session, "formation", "m1", 2.0)
+        last_sp = LastSetpoint(session, "formation", "f3")
         gone = threading.Event()
 
         def on_alive(sample):
@@ -214,25 +222,40 @@ def test_killed_agent_vehicle_is_held_then_landed_by_the_plant(swarm, tmp_path):
         assert gone.wait(5), "f3's death never seen through liveliness"
         detection = time.monotonic() - t_kill
         print(f"SIGKILL of agent f3 seen through liveliness after {detection * 1e3:.1f} ms")
+        # Wall clock, as the behaviour is: a closed socket reaches the subscribers at once
+        # (no lease involved). Measured beside two CPU hogs on the 2-core machine: 15 ms
+        # here, 100 ms for test_faults' coverage agent; 0.5 s is 5x the worst, and still
+        # tells a socket close from a lease expiry (0.5 s and more even at `--lease-ms 500`).
         assert detection < 0.5
         watch.undeclare()
         sub.undeclare()
+        last_sp.sub.undeclare()
+        t_last = last_sp.t()  # simulated time of the pose f3 answered last
     swarm.procs["agent-f3"].wait(10)
     del swarm.procs["agent-f3"]  # its exit code is -9 by design
     s = finish(swarm, out, timeout=RUN_TIMEOUT_S)
+    period = 1 / 200
     ev = [e for e in s.safety_events if e.uav == "f3"]
     modes = [e.mode for e in ev]
     assert modes == ["hold", "land", "landed"], ev
     t_hold, t_land = ev[0].t_s, ev[1].t_s
-    assert 2.0 < t_hold < 2.0 + 0.25 + 0.1  # lease 0.25 s after the last setpoint
+    print(f"f3's last setpoint answered t = {t_last:.3f} s; held at {t_hold:.3f} s")
+    # Simulated time: the plant flies f3's last answer one tick later (setpoint delay 1) and
+    # holds on the first tick past the 0.25 s lease after that, whenever the kill came.
+    # Measured 0.260 s (idle and beside two CPU hogs): 0.25 s + 2 ticks.
+    assert t_hold - t_last == pytest.approx(0.25 + 2 * period, abs=period)
     assert t_land - t_hold == pytest.approx(2.0 - 0.25, abs=0.02)
     final = {p.id: p.pos for p in s.final_positions}
     assert final["f3"][2] < 0.02  # on the floor
     assert not [e for e in s.safety_events if e.uav != "f3"]  # the others fly on
-    # f3's graph neighbour says the path to m2 is broken instead of diverging quietly.
+    # f3's graph neighbour says the path to m2 is broken instead of diverging quietly, at
+    # its first step after the loss: the lockstep plant waits for f3's answer until the loss
+    # is known, so no tick passes before f2 can see it (measured: 2 ticks, 0.010 s, beside
+    # two CPU hogs).
     reports = [r for r in s.reports if r.sender == "agent/f2"]
     assert len(reports) == 1 and "f3" in reports[0].note and "broken" in reports[0].note
-    assert 2.0 <= reports[0].t_s < 2.1
+    print(f"f2 reported the loss at t = {reports[0].t_s:.3f} s")
+    assert 0 < reports[0].t_s - t_last <= 3 * period
 
 
 def test_emergency_stop_lands_every_vehicle_of_the_plant(swarm, tmp_path):

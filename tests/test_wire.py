@@ -84,12 +84,35 @@ def test_each_kind_is_logged_once_and_counted_always(caplog):
     assert len([r for r in caplog.records if "rejected" in r.message]) == 2
 
 
+DECODED = (wire.Pose, wire.Setpoint, wire.RunState, wire.Status, wire.UavStatus, wire.EStop,
+           wire.Density)
+
+
 @settings(max_examples=500)
 @given(st.binary(max_size=200))
-def test_random_bytes_never_raise(payload):
+def test_random_bytes_are_rejected_and_counted_or_decode_to_a_valid_message(payload):
+    """Never raises; every payload a decoder does not return is counted once, as malformed
+    or invalid (no other kind: that would be a decoder failing), and what it returns is a
+    valid message of its type."""
     rej = wire.Rejects(logging.getLogger("t"))
-    for cls in (wire.Pose, wire.Setpoint, wire.RunState, wire.Status):
-        wire.decode(cls, payload, "k", rej)
+    try:
+        msgspec.msgpack.decode(payload)
+        well_formed = True
+    except msgspec.DecodeError:
+        well_formed = False
+    accepted = []
+    for cls in DECODED:
+        msg = wire.decode(cls, payload, "k", rej)
+        if msg is not None:
+            assert well_formed and type(msg) is cls
+            assert msgspec.msgpack.decode(wire.encode(msg), type=cls) == msg
+            accepted.append(cls)
+    assert rej.total == len(DECODED) - len(accepted)
+    assert set(rej.by_kind) <= {f"{c.__name__}: {why}" for c in DECODED if c not in accepted
+                                for why in ("malformed", "invalid")}
+    assert all(rej.by_kind.get(f"{c.__name__}: malformed", 0)
+               + rej.by_kind.get(f"{c.__name__}: invalid", 0) == (c not in accepted)
+               for c in DECODED)
 
 
 json_like = st.recursive(
