@@ -4,10 +4,11 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from feswarm.kernel.safety import FLY, HOLD, LAND, LANDED, SafetyLimits, guard, initial_guard
+from feswarm.kernel.safety import FLY, HOLD, LAND, LANDED, guard, initial_guard
+from feswarm.kernel.scenario import Safety
 
 LO, HI = np.array([-2.0, -2.0, 0.0]), np.array([2.0, 2.0, 2.0])
-LIM = SafetyLimits()
+LIM = Safety()
 DT = 0.005
 
 

@@ -90,6 +90,11 @@ class Members:
         with self.cond:
             return set(self.alive)
 
+    def poke(self) -> None:
+        """Wake a waiter to re-evaluate its predicate (something it depends on changed)."""
+        with self.cond:
+            self.cond.notify_all()
+
     def wait_for(self, predicate: Callable[[set[str]], bool], timeout: float) -> bool:
         with self.cond:
             return self.cond.wait_for(lambda: predicate(self.alive), timeout)

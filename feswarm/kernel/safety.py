@@ -18,16 +18,13 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-FLY, HOLD, LAND, LANDED = 0, 1, 2, 3
-MODE_NAMES = ("fly", "hold", "land", "landed")
+from feswarm.kernel.scenario import Safety
+from feswarm.kernel.wire import Cause, Mode
 
-
-class SafetyLimits(NamedTuple):
-    margin_m: float = 0.1  # kept from every face of the flying region
-    max_speed_mps: float = 2.0  # of the commanded point
-    hold_after_s: float = 0.25  # setpoint lease: hold the measured position
-    land_after_s: float = 2.0  # then land
-    land_speed_mps: float = 0.3
+#: The guard keeps each vehicle's mode as a small int, the position of its ``Mode`` in this
+#: tuple, so that it vectorises; the order matters (a code >= LAND is on its way down).
+MODES = (Mode.FLY, Mode.HOLD, Mode.LAND, Mode.LANDED)
+FLY, HOLD, LAND, LANDED = range(len(MODES))
 
 
 class GuardState(NamedTuple):
@@ -44,7 +41,7 @@ def initial_guard(positions: NDArray, t: float) -> GuardState:
 
 
 def guard(state: GuardState, *, t: float, dt: float, wanted: NDArray, fresh: NDArray,
-          measured: NDArray, lo: NDArray, hi: NDArray, limits: SafetyLimits,
+          measured: NDArray, lo: NDArray, hi: NDArray, limits: Safety,
           estop: bool = False) -> tuple[GuardState, NDArray, list[tuple[int, int, int]]]:
     """One tick of the safety layer.
 
@@ -97,12 +94,23 @@ def guard(state: GuardState, *, t: float, dt: float, wanted: NDArray, fresh: NDA
     return GuardState(mode, fresh_t, commanded, hold), commanded, changes
 
 
-def describe_change(old: int, new: int, limits: SafetyLimits, *, estop: bool) -> str:
-    """Why a vehicle changed mode, for the log and the UAV's status key."""
+def change_cause(old: int, new: int, *, estop: bool) -> Cause:
+    """Why ``guard`` moved a vehicle from mode code ``old`` to ``new``."""
     if new == LAND and estop:
-        return "emergency stop: landing"
-    return {(FLY, HOLD): f"no fresh setpoint for {limits.hold_after_s} s: holding the "
-                         "measured position",
-            (HOLD, LAND): f"no fresh setpoint for {limits.land_after_s} s: landing",
-            (HOLD, FLY): "fresh setpoints again: flying",
-            (LAND, LANDED): "landed"}.get((old, new), f"{MODE_NAMES[old]} -> {MODE_NAMES[new]}")
+        return Cause.ESTOP
+    return {(FLY, HOLD): Cause.LEASE_HOLD, (HOLD, LAND): Cause.LEASE_LAND,
+            (HOLD, FLY): Cause.RESUMED, (LAND, LANDED): Cause.TOUCHDOWN}.get((old, new),
+                                                                            Cause.OTHER)
+
+
+def describe(cause: Cause, limits: Safety) -> str:
+    """The words for a cause, for the log and the UAV's status key."""
+    return {Cause.ESTOP: "emergency stop: landing",
+            Cause.ESTOP_KILL: "emergency stop: motors cut",
+            Cause.LEASE_HOLD: f"no fresh setpoint for {limits.hold_after_s} s: holding the "
+                              "measured position",
+            Cause.LEASE_LAND: f"no fresh setpoint for {limits.land_after_s} s: landing",
+            Cause.RESUMED: "fresh setpoints again: flying",
+            Cause.TOUCHDOWN: "landed",
+            Cause.END_OF_RUN: "end of the run: landing",
+            Cause.INTERRUPTED: "interrupted: landing"}.get(cause, cause.value)

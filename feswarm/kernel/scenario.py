@@ -84,6 +84,10 @@ Controller = Literal["lqr", "mpc"]
 
 
 class Plant(Base):
+    #: What the simulated plant flies: the nonlinear quadcopter EoMs (3.1)-(3.2) behind the
+    #: local controller, or an ideal vehicle that is at its (guarded) setpoint one tick later
+    #: (the static map y = u of Sec. 2 with a perfect local controller: planners alone).
+    model: Literal["quadcopter", "ideal"] = "quadcopter"
     controller: Controller = "lqr"
     inner_loop: Literal["rate", "ideal"] = "rate"  # modelled rate loop, or Assumption 4 exactly
     #: Fixed-step RK4 rate; the step count per planner period is rounded up, so the rate

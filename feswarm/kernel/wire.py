@@ -16,6 +16,7 @@ versioned (``fes/v1``) with the swarm name as a partition near the front.
 
 from __future__ import annotations
 
+import enum
 import logging
 from collections import Counter
 from typing import Annotated, Literal, TypeVar
@@ -69,6 +70,10 @@ class Setpoint(Msg, frozen=True):
 Phase = Literal["waiting", "running", "done"]
 
 
+#: A digest of a process' effective scenario (feswarm.kernel.joining): hex, or "" if unknown.
+Digest = Annotated[str, msgspec.Meta(pattern=r"^[0-9a-f]{0,64}$")]
+
+
 class RunState(Msg, frozen=True):
     """Plant -> everyone, on ``key_run``: the run's phase and clock.
 
@@ -78,6 +83,7 @@ class RunState(Msg, frozen=True):
     phase: Phase
     duration: Time
     clock: Literal["lockstep", "realtime"]
+    digest: Digest = ""  # of the host's effective scenario
 
 
 Weight = Annotated[float, msgspec.Meta(gt=0.0, le=1e6)]
@@ -113,13 +119,46 @@ class Status(Msg, frozen=True):
     rejected: Annotated[int, msgspec.Meta(ge=0)] = 0
     counters: dict[str, Annotated[int, msgspec.Meta(ge=0)]] = {}
     note: str = ""
+    digest: Digest = ""  # of the sender's effective scenario
+
+
+class Mode(enum.Enum):
+    """A vehicle's mode as the safety layer and the vehicle host set it; the one vocabulary
+    of the wire, the logs and the results (its value is what travels)."""
+
+    FLY = "fly"  # flying the planner's setpoints
+    HOLD = "hold"  # holding its measured position: the setpoint lease ran out
+    LAND = "land"  # descending to the floor of the flying region
+    LANDED = "landed"
+    REFUSED = "refused"  # never took off (a failed pre-flight check)
+    LOST = "lost"  # unreachable or no pose: landed by the vehicle itself or its commander
+
+
+class Cause(enum.Enum):
+    """Why a vehicle's mode changed: what a receiver decides on (the e-stop tool's
+    acknowledgement, the monitor), where ``reason`` is for people."""
+
+    LEASE_HOLD = "lease_hold"  # no fresh setpoint for hold_after_s
+    LEASE_LAND = "lease_land"  # no fresh setpoint for land_after_s
+    RESUMED = "resumed"  # fresh setpoints again after a hold
+    TOUCHDOWN = "touchdown"  # a landing reached the floor
+    ESTOP = "estop"  # an emergency stop: landing
+    ESTOP_KILL = "estop_kill"  # an emergency stop: motors cut
+    END_OF_RUN = "end_of_run"  # the scenario's duration is over: landing
+    UNREACHABLE = "unreachable"  # no radio link at connect
+    PREFLIGHT = "preflight"  # a pre-flight check failed: no take-off
+    POSE_LOST = "pose_lost"  # no pose for too long: landing
+    INTERRUPTED = "interrupted"  # Ctrl-C or SIGTERM of the host: landing
+    FAILURE = "failure"  # the host failed: landing
+    OTHER = "other"
 
 
 class UavStatus(Msg, frozen=True):
     """Plant or bridge -> everyone, on ``key_uav_status``: a safety action on one vehicle."""
 
-    mode: Literal["fly", "hold", "land", "landed", "refused", "lost"]
+    mode: Mode
     reason: str = ""
+    cause: Cause = Cause.OTHER
 
 
 class EStop(Msg, frozen=True):
@@ -169,6 +208,11 @@ def key_estop(swarm: str) -> str:
 
 def key_run(swarm: str) -> str:
     return f"{PREFIX}/{swarm}/run"
+
+
+def key_scenario(swarm: str) -> str:
+    """The vehicle host's queryable: its effective scenario, for joiners to check theirs."""
+    return f"{PREFIX}/{swarm}/scenario"
 
 
 #: The roles that publish the poses and fly the setpoints: a simulated plant or a bridge.

@@ -1,0 +1,81 @@
+"""The fleet behind a vehicle host: the one thing a simulated plant and a Crazyflie bridge
+do differently.
+
+The host (feswarm.host.host) measures the fleet, publishes the poses, runs the safety layer
+on the planners' setpoints and hands the guarded setpoints to the fleet; the fleet is where
+the local controller of Fig. 2.3 lives, and says which one flies each vehicle. Three fleets
+implement this protocol: ``feswarm.plant.fleets.SimFleet`` (the nonlinear EoMs behind LQR or
+MPC), ``feswarm.plant.fleets.IdealFleet`` (every vehicle at its setpoint one tick later) and
+``feswarm.bridge.fleet.CrazyflieFleet`` (cflib; the firmware's own position controller).
+"""
+
+from __future__ import annotations
+
+import threading
+from typing import NamedTuple, Protocol
+
+from numpy.typing import NDArray
+
+
+class Measurement(NamedTuple):
+    """The fleet's newest measurement, one row per vehicle of ``Fleet.ids``."""
+
+    pos: NDArray  # (N, 3) m, world frame
+    vel: NDArray  # (N, 3) m/s (zeros where the fleet does not measure it)
+    rpy: NDArray  # (N, 3) rad, roll, pitch, yaw
+    fresh: NDArray  # (N,) bool: measured recently; a stale pose is not published as new
+    age_s: NDArray  # (N,) s since each row was measured
+
+
+class Fleet(Protocol):
+    """A fleet of vehicles, each pre-stabilized by a local controller to a position
+    setpoint."""
+
+    #: The vehicles flown, in row order.
+    ids: list[str]
+    #: Whether the run's end lands the vehicles (real ones) or leaves them be (simulated).
+    lands_at_end: bool
+
+    def local_controller(self, uav: str) -> str:
+        """Which local controller flies ``uav``: ``lqr``, ``mpc``, ``ideal`` or the
+        Crazyflie firmware's."""
+        ...
+
+    def measure(self) -> Measurement:
+        """The state as it is (a simulator's truth; a real fleet's newest estimate)."""
+        ...
+
+    def noise(self, shape: tuple[int, ...]) -> NDArray:
+        """Measurement noise to add to the published poses (a simulated sensor's; zeros
+        for a real fleet, whose measurements are what they are)."""
+        ...
+
+    def take_off(self, estop: threading.Event) -> bool:
+        """Bring every vehicle to its start; False if ``estop`` was set meanwhile."""
+        ...
+
+    def fly(self, sp_pos: NDArray, sp_yaw: NDArray, flying: NDArray, dt: float) -> None:
+        """Fly the guarded setpoints for ``dt`` seconds: rows where ``flying`` is False are
+        landing (a fleet may hand those to its own landing, as the Crazyflie's high-level
+        commander does)."""
+        ...
+
+    def land(self, rows: list[int]) -> list[int]:
+        """Land these vehicles by the fleet's own means, once: the rows it started landing
+        now (a simulator has no means of its own: none; the safety layer lands it)."""
+        ...
+
+    def kill(self) -> None:
+        """Stop every motor now (an emergency stop with ``kill``); a simulator lands."""
+        ...
+
+    def landed(self) -> bool:
+        """Whether every vehicle is down (or handed to a landing that is)."""
+        ...
+
+    def finish(self) -> None:
+        """Wait for landings in progress; close nothing a vehicle in the air still needs."""
+        ...
+
+    def counters(self) -> dict[str, int]:
+        ...

@@ -1,0 +1,190 @@
+"""The vehicle host: what every process that publishes poses and flies setpoints does.
+
+A simulated plant and a Crazyflie bridge differ only in their fleet (feswarm.host.backend);
+around it the host owns, once: the setpoint intake (strict decoding, sender and sequence
+checks, the flying region), the emergency stop, the liveliness token and the start
+condition, one sequence number per key, the pose publishers (by vehicle, and by tile for
+coverage), the safety reports, the status and run-state messages, the scenario the joiners
+check theirs against, and the wait for the monitors at the end.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import threading
+import time
+from collections import Counter
+
+import zenoh
+from numpy.typing import NDArray
+
+from feswarm.host.intake import SetpointInbox
+from feswarm.kernel import wire
+from feswarm.kernel.inbox import Members
+from feswarm.kernel.joining import answer_scenario_queries, scenario_digest
+from feswarm.kernel.procargs import cpu_ms
+from feswarm.kernel.safety import MODES, GuardState, change_cause, describe, guard
+from feswarm.kernel.scenario import Scenario
+from feswarm.kernel.space import SpacePoses
+
+log = logging.getLogger("host")
+
+#: Stay this long at the end for the monitors to leave: closing the session drops what is
+#: still queued for a slow or lossy link.
+DONE_LINGER_S = 10.0
+#: While waiting at start-up, say who is still missing this often.
+MISSING_EVERY_S = 5.0
+
+
+class VehicleHost:
+    """The Zenoh side of a fleet. Use as a context manager: every declaration is undone on
+    exit, whatever the exit path."""
+
+    def __init__(self, session: zenoh.Session, sc: Scenario, ident: str, role: str, *,
+                 qos: dict) -> None:
+        self.session, self.sc, self.ident, self.role = session, sc, ident, role
+        self.swarm = sc.name
+        self.digest = scenario_digest(sc)
+        self.rejects = wire.Rejects(logging.getLogger(role))
+        self.counters: Counter[str] = Counter()
+        self.intake = SetpointInbox(sc, self.rejects)
+        # An agent's death can complete a lockstep tick: it is no longer waited for.
+        self.agents = Members(on_change=self.intake.recent.poke)
+        # A monitor's arrival wakes a start-up wait on the agents too.
+        self.monitors = Members(on_change=self.agents.poke)
+        self.estop = threading.Event()
+        self.estop_kill = threading.Event()
+        self._seq: Counter[str] = Counter()  # the next sequence number, per key
+        self._qos = qos
+        self._stack = contextlib.ExitStack()
+        self.space: SpacePoses | None = None
+        self._pose_pubs: dict[str, zenoh.Publisher] = {}
+        self._uav_pubs: dict[str, zenoh.Publisher] = {}
+
+    # -- declarations ------------------------------------------------------------------------
+    def __enter__(self) -> VehicleHost:
+        s, swarm, hold = self.session, self.swarm, self._stack.enter_context
+        self._pose_pubs = {i: hold(s.declare_publisher(wire.key_pose(swarm, i), **self._qos))
+                           for i in self.sc.ids}
+        self.space = SpacePoses(s, self.sc, **self._qos)  # coverage: the poses again, by tile
+        self._run_pub = hold(s.declare_publisher(
+            wire.key_run(swarm), congestion_control=zenoh.CongestionControl.BLOCK))
+        self._status_pub = hold(s.declare_publisher(wire.key_status(swarm, self.role,
+                                                                    self.ident)))
+        self._uav_pubs = {i: hold(s.declare_publisher(wire.key_uav_status(swarm, i)))
+                          for i in self.sc.ids}
+        hold(s.declare_subscriber(wire.key_setpoint(swarm), self.intake.on_sample))
+        hold(s.declare_subscriber(wire.key_estop(swarm), self._on_estop))
+        hold(s.liveliness().declare_subscriber(wire.key_alive(swarm, "agent"),
+                                               self.agents.on_sample, history=True))
+        hold(s.liveliness().declare_subscriber(wire.key_alive(swarm, "monitor"),
+                                               self.monitors.on_sample, history=True))
+        hold(answer_scenario_queries(s, self.sc))  # before the token: joiners ask at once
+        hold(s.liveliness().declare_token(wire.key_alive(swarm, self.role, self.ident)))
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._stack.close()
+
+    def _on_estop(self, sample: zenoh.Sample) -> None:
+        cmd = wire.decode(wire.EStop, sample.payload.to_bytes(), str(sample.key_expr),
+                          self.rejects)
+        if cmd is not None:
+            if cmd.kill:
+                self.estop_kill.set()
+            self.estop.set()
+
+    def _next_seq(self, key: str) -> int:
+        seq = self._seq[key]
+        self._seq[key] += 1
+        return seq
+
+    # -- what the host says ------------------------------------------------------------------
+    def run_state(self, phase: str, t: float) -> None:
+        self._run_pub.put(wire.encode(wire.RunState(
+            sender=self.ident, seq=self._next_seq("run"), t=t, phase=phase,
+            duration=self.sc.duration_s, clock=self.sc.clock, digest=self.digest)))
+
+    def status(self, state: str, t: float, extra: dict[str, int] | None = None) -> None:
+        counters = {**self.counters, "setpoints_clamped": self.intake.clamped,
+                    "cpu_ms": cpu_ms(), "space_queries": self.space.queries,
+                    **(extra or {}), **self.rejects.by_kind}
+        self._status_pub.put(wire.encode(wire.Status(
+            sender=self.ident, seq=self._next_seq("status"), t=t, role=self.role,
+            state=state, rejected=self.rejects.total, counters=counters,
+            digest=self.digest)))
+
+    def vehicle_status(self, uav: str, mode: wire.Mode, cause: wire.Cause, t: float,
+                       reason: str = "") -> None:
+        """A mode change of one vehicle: counted, logged, published on its status key."""
+        reason = reason or describe(cause, self.sc.safety)
+        self.counters[f"safety_{mode.value}"] += 1
+        routine = mode in (wire.Mode.FLY, wire.Mode.LANDED) or cause == wire.Cause.END_OF_RUN
+        (log.info if routine else log.warning)("%s: %s (%s)", uav, mode.value, reason)
+        self._uav_pubs[uav].put(wire.encode(wire.UavStatus(
+            sender=self.ident, seq=self._next_seq(f"uav/{uav}"), t=t, mode=mode,
+            reason=reason, cause=cause)))
+
+    def publish_poses(self, uavs: list[str], positions: list, payloads: list[bytes]) -> None:
+        """One tick of poses: by tile first (see feswarm.kernel.space on the ordering), then
+        on each vehicle's own key."""
+        self.space.publish(uavs, positions, payloads)
+        for uav, payload in zip(uavs, payloads):
+            self._pose_pubs[uav].put(payload)
+
+    # -- the safety layer, between intake and fleet ------------------------------------------
+    def guarded(self, state: GuardState, *, t: float, dt: float, ids: list[str],
+                wanted: NDArray, fresh: NDArray, measured: NDArray, end: bool = False
+                ) -> tuple[GuardState, NDArray]:
+        """One tick of feswarm.kernel.safety for the vehicles ``ids``, its mode changes
+        reported; ``end``: the run is over, land (as an emergency stop would)."""
+        estop = self.estop.is_set()
+        box = self.sc.box
+        state, sp_pos, changes = guard(state, t=t, dt=dt, wanted=wanted, fresh=fresh,
+                                       measured=measured, lo=box.lo, hi=box.hi,
+                                       limits=self.sc.safety, estop=estop or end)
+        for j, old, new in changes:
+            cause = change_cause(old, new, estop=estop or end)
+            if cause == wire.Cause.ESTOP and not estop:
+                cause = wire.Cause.END_OF_RUN
+            self.vehicle_status(ids[j], MODES[new], cause, t)
+        return state, sp_pos
+
+    # -- start and end -----------------------------------------------------------------------
+    def wait_for_start(self, wanted: set[str], *, wait_monitor: bool) -> bool:
+        """Until every agent of ``wanted`` (and a monitor) is alive, saying every
+        MISSING_EVERY_S who is still missing; False at the start-up timeout."""
+        timeout = self.sc.timing.startup_timeout_s
+        deadline = time.monotonic() + timeout
+
+        def missing() -> list[str]:
+            out = sorted(wanted - self.agents.current())
+            return out + (["a monitor"] if wait_monitor and not self.monitors.current()
+                          else [])
+
+        log.info("waiting for agents %s%s", sorted(wanted),
+                 " and a monitor" if wait_monitor else "")
+        while missing():
+            left = deadline - time.monotonic()
+            if left <= 0:
+                log.error("start-up timeout after %.0f s: still missing %s", timeout,
+                          ", ".join(missing()))
+                return False
+            self.agents.wait_for(lambda _alive: not missing(), min(MISSING_EVERY_S, left))
+            if missing() and time.monotonic() < deadline:
+                log.info("still waiting (%.0f s left) for %s", deadline - time.monotonic(),
+                         ", ".join(missing()))
+                self.run_state("waiting", 0.0)  # for joiners that came after the first
+        return True
+
+    def linger(self) -> None:
+        """Stay until the monitors, having seen the end, have gone (or DONE_LINGER_S)."""
+        self.monitors.wait_for(lambda alive: not alive, DONE_LINGER_S)
+
+    def take(self, k: int | None, index: dict[str, int], planned: NDArray, yaw: NDArray,
+             last_seq: list[int]) -> NDArray:
+        """The planners' answers to tick ``k`` (None: the newest) into ``planned``/``yaw``;
+        which rows are fresh (feswarm.host.intake)."""
+        return self.intake.take(k, index, planned, yaw, last_seq)
+

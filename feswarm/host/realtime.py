@@ -1,0 +1,167 @@
+"""The realtime loop of any fleet: the wall clock paces the ticks, and each tick flies the
+newest setpoint each planner has sent.
+
+Per tick: measure, publish the fresh poses (a vehicle whose pose is stale is not published
+as if it were fresh, and is landed), and every ``setpoint_every`` ticks take the newest
+setpoints, run them through the safety layer and fly them. Real vehicles take off first and
+land at the end; an emergency stop lands them (or cuts the motors, where asked and
+possible); an exception or Ctrl-C lands them before it goes on.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+
+import numpy as np
+
+from feswarm.host.backend import Fleet
+from feswarm.host.host import VehicleHost
+from feswarm.kernel import wire
+from feswarm.kernel.clock import WallTicker
+from feswarm.kernel.safety import HOLD, LANDED, initial_guard
+
+log = logging.getLogger("host")
+
+RUNSTATE_EVERY_S = 0.5
+STATUS_EVERY_S = 1.0
+
+
+class RealtimeRun:
+    """One realtime run of ``fleet`` behind ``host``.
+
+    ``ticks``: stop after this many ticks (a simulated fleet's duration), or None to run
+    until the fleet has landed at the end. ``wall_time``: poses carry seconds since the run
+    started, else ``k * period`` (a simulated fleet's own clock).
+    """
+
+    def __init__(self, host: VehicleHost, fleet: Fleet, *, period: float,
+                 setpoint_every: int = 1, ticks: int | None = None, wall_time: bool = False,
+                 kill_on_estop: bool = False) -> None:
+        self.host, self.fleet, self.sc = host, fleet, host.sc
+        self.period, self.every, self.ticks = period, setpoint_every, ticks
+        self.wall_time, self.kill_on_estop = wall_time, kill_on_estop
+        self.ids = fleet.ids
+        self.index = {v: j for j, v in enumerate(self.ids)}
+        self.yaw = np.array([self.sc.vehicle(i).yaw for i in self.ids])
+        self.lost: set[str] = set()
+        self.t = 0.0
+        self.killed = False
+        self.interrupted = False
+        self.overruns = 0
+
+    # -- the run -----------------------------------------------------------------------------
+    def run(self) -> None:
+        """Take off, fly to the end, land; on Ctrl-C or a failure land first, then
+        (failure) re-raise."""
+        host = self.host
+        if not self.fleet.take_off(host.estop):
+            self.on_estop_before_flight()
+            return
+        # The lease and speed limit start from where the vehicles are now, not from the
+        # scenario's numbers: the first setpoint must not jump.
+        now = self.fleet.measure().pos
+        self.state = initial_guard(now, 0.0)
+        self.planned = now.copy()
+        self.last_seq = [-1] * len(self.ids)
+        ticker = WallTicker(self.period)
+        self.t0 = time.monotonic()  # the run's clock starts when the vehicles are up
+        host.run_state("running", 0.0)
+        host.status("running", 0.0, self.fleet.counters())
+        try:
+            k = 0
+            while not self.tick(k):
+                k += 1
+                ticker.wait()
+                self.overruns = ticker.overruns
+        except BaseException as e:  # Ctrl-C, SIGTERM or a bug: never leave vehicles up
+            self.land_all_after(e)
+            if not isinstance(e, KeyboardInterrupt):
+                raise
+            self.interrupted = True
+        finally:
+            self.fleet.finish()
+
+    def clock(self, k: int) -> float:
+        return time.monotonic() - self.t0 if self.wall_time else k * self.period
+
+    def tick(self, k: int) -> bool:
+        """One tick; True when the run is over."""
+        host = self.host
+        t = self.t = self.clock(k)
+        if k % max(1, round(RUNSTATE_EVERY_S / self.period)) == 0:
+            host.run_state("running", t)
+        if k % max(1, round(STATUS_EVERY_S / self.period)) == 0 and k:
+            host.status("running", t, {**self.fleet.counters(), "overruns": self.overruns})
+        self.publish_poses(k, t)
+        if self.ticks is not None and k >= self.ticks:
+            return True
+        if k % self.every:
+            return False
+        if self.kill_requested():
+            self.kill(t)
+            return True
+        fresh = host.take(None, self.index, self.planned, self.yaw, self.last_seq)
+        end = self.fleet.lands_at_end and t >= self.sc.duration_s
+        self.state, sp_pos = host.guarded(
+            self.state, t=t, dt=self.every * self.period, ids=self.ids, wanted=self.planned,
+            fresh=fresh, measured=self.fleet.measure().pos, end=end)
+        flying = (self.state.mode <= HOLD) & np.array([i not in self.lost for i in self.ids])
+        self.fleet.fly(sp_pos, self.yaw, flying, self.every * self.period)
+        return bool(np.all(self.state.mode == LANDED)) or self.fleet.landed()
+
+    def publish_poses(self, k: int, t: float) -> None:
+        m = self.fleet.measure()
+        y = m.pos
+        if self.sc.plant.noise_std_m > 0:
+            y = y + self.fleet.noise(y.shape)
+        rows = np.flatnonzero(m.fresh)
+        for j in np.flatnonzero(~m.fresh):
+            uav = self.ids[j]
+            if uav not in self.lost:
+                self.lost.add(uav)
+                self.host.vehicle_status(uav, wire.Mode.LOST, wire.Cause.POSE_LOST, t,
+                                         f"no pose for {m.age_s[j]:.1f} s: landing")
+                self.fleet.land([int(j)])
+        ys, vs, rs = y[rows].tolist(), m.vel[rows].tolist(), m.rpy[rows].tolist()
+        uavs = [self.ids[j] for j in rows]
+        payloads = [wire.encode(wire.Pose(sender=self.host.ident, seq=k, t=t, tick=k,
+                                          pos=tuple(ys[n]), vel=tuple(vs[n]),
+                                          rpy=tuple(rs[n])))
+                    for n in range(len(uavs))]
+        self.host.publish_poses(uavs, ys, payloads)
+
+    # -- emergencies -------------------------------------------------------------------------
+    def kill_requested(self) -> bool:
+        host = self.host
+        return (not self.killed and host.estop.is_set()
+                and (self.kill_on_estop or host.estop_kill.is_set()))
+
+    def kill(self, t: float) -> bool:
+        """Cut the motors if the fleet can; a fleet that cannot lands through the safety
+        layer (the emergency stop is set)."""
+        self.killed = self.fleet.kill()
+        if self.killed:
+            for uav in self.ids:
+                self.host.vehicle_status(uav, wire.Mode.LANDED, wire.Cause.ESTOP_KILL, t)
+        return self.killed
+
+    def on_estop_before_flight(self) -> None:
+        if self.kill_requested() and self.kill(0.0):
+            return
+        for j in self.fleet.land(list(range(len(self.ids)))):
+            self.host.vehicle_status(self.ids[j], wire.Mode.LAND, wire.Cause.ESTOP, 0.0,
+                                     "emergency stop during take-off: landing")
+        self.fleet.finish()
+
+    def land_all_after(self, e: BaseException) -> None:
+        interrupted = isinstance(e, KeyboardInterrupt)
+        if not interrupted:
+            log.exception("%s failure", self.host.role)
+        if self.killed:
+            return
+        cause = wire.Cause.INTERRUPTED if interrupted else wire.Cause.FAILURE
+        reason = ("interrupted: landing" if interrupted
+                  else f"{self.host.role} failure ({type(e).__name__}): landing")
+        for j in self.fleet.land(list(range(len(self.ids)))):
+            self.host.vehicle_status(self.ids[j], wire.Mode.LAND, cause, self.t, reason)

@@ -1,0 +1,97 @@
+"""Joining a run: every process of a run must fly the same scenario, overrides included.
+
+The vehicle host (plant or bridge) answers a queryable on ``key_scenario`` with its effective
+scenario. Every other process (agent, monitor, density driver) asks it before it declares
+its liveliness token, and refuses to join a host whose scenario differs from its own, naming
+the fields: processes started with different ``--duration`` or ``--clock`` would otherwise run
+together silently, and the results would report the wrong settings. Every process also
+announces ``scenario_digest`` in its Status, and the host in its RunState.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+from typing import Any
+
+import msgspec
+import zenoh
+
+from feswarm.kernel import wire
+from feswarm.kernel.inbox import Members
+from feswarm.kernel.scenario import Scenario, ScenarioError
+
+log = logging.getLogger("joining")
+
+#: How long one query for the host's scenario may take: the host answers from memory.
+QUERY_TIMEOUT_S = 2.0
+
+
+class ScenarioMismatch(ScenarioError):
+    """This process' scenario differs from the host's; the message names the fields."""
+
+
+def scenario_digest(sc: Scenario) -> str:
+    """A short hex digest of the effective scenario: equal digests, equal scenarios."""
+    return hashlib.sha256(msgspec.msgpack.encode(sc)).hexdigest()[:16]
+
+
+def _flatten(value: Any, path: str, out: dict[str, Any]) -> None:
+    if isinstance(value, dict):
+        for k, v in value.items():
+            _flatten(v, f"{path}.{k}", out)
+    elif isinstance(value, list) and value and isinstance(value[0], dict) and "id" in value[0]:
+        for v in value:  # vehicles: by id, so one vehicle too many is one field, not all
+            _flatten(v, f"{path}[{v['id']}]", out)
+    else:
+        out[path] = value
+
+
+def differing_fields(mine: Scenario, theirs: Scenario) -> list[str]:
+    """The fields in which two scenarios differ, in msgspec's path notation, with both
+    values: ``$.duration_s: 5.0 here, 25.0 at the host``."""
+    a: dict[str, Any] = {}
+    b: dict[str, Any] = {}
+    _flatten(msgspec.to_builtins(mine), "$", a)
+    _flatten(msgspec.to_builtins(theirs), "$", b)
+    missing = object()
+    return [f"{k}: {a.get(k, '(absent)')!r} here, {b.get(k, '(absent)')!r} at the host"
+            for k in sorted(a.keys() | b.keys()) if a.get(k, missing) != b.get(k, missing)]
+
+
+def answer_scenario_queries(session: zenoh.Session, sc: Scenario) -> zenoh.Queryable:
+    """The host's side: reply to every query with the effective scenario (msgpack)."""
+    payload = msgspec.msgpack.encode(sc)
+    key = wire.key_scenario(sc.name)
+
+    def on_query(query: zenoh.Query) -> None:
+        query.reply(key, payload)
+
+    return session.declare_queryable(key, on_query)
+
+
+def check_host_scenario(session: zenoh.Session, sc: Scenario, hosts: Members,
+                        timeout_s: float) -> None:
+    """The joiner's side: wait (at most ``timeout_s``) for a plant or bridge, fetch its
+    scenario and raise ScenarioMismatch if it differs from ``sc``. ``hosts`` is a Members
+    fed by the liveliness of ``wire.POSE_PUBLISHERS``. A host that is not up in time is
+    not an error here: the caller's own start-up wait reports it."""
+    if not hosts.wait_for(bool, timeout_s):
+        log.warning("no plant or bridge after %.0f s; scenario not checked", timeout_s)
+        return
+    rejects = wire.Rejects(log)
+    for reply in session.get(wire.key_scenario(sc.name), timeout=QUERY_TIMEOUT_S):
+        if reply.ok is None:
+            continue
+        try:
+            theirs = msgspec.msgpack.decode(reply.ok.payload.to_bytes(), type=Scenario)
+        except msgspec.DecodeError as e:  # ValidationError included
+            rejects.reject("Scenario: invalid", str(reply.ok.key_expr), str(e))
+            continue
+        diff = differing_fields(sc, theirs)
+        if diff:
+            raise ScenarioMismatch(
+                f"this process' scenario `{sc.name}` differs from the running host's in "
+                f"{len(diff)} field(s); start every process of a run with the same scenario "
+                "file and overrides:\n  " + "\n  ".join(diff))
+    log.info("scenario %s (digest %s) matches the host's", sc.name, scenario_digest(sc))

@@ -1,0 +1,110 @@
+"""The simulated fleets behind the plant's vehicle host (feswarm.host.backend.Fleet).
+
+``SimFleet`` is the plant of Fig. 2.3: every vehicle's nonlinear EoMs (3.1)-(3.2) in closed
+loop with its local controller (the LQR of Sec. 3.1.1 or the MPC of Sec. 3.1.2, per vehicle
+as the scenario says), integrated with fixed-step RK4, and a simulated position sensor with
+Gaussian noise. ``IdealFleet`` is the static map y = u of Sec. 2 with a perfect local
+controller: every vehicle is at its guarded setpoint one tick later, for planners alone.
+"""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+from numpy.typing import NDArray
+
+from feswarm.host.backend import Measurement
+from feswarm.kernel.scenario import Scenario, physics_steps
+from feswarm.plant.controllers import build_controllers
+from feswarm.plant.dynamics import hover_state
+from feswarm.plant.fleet import advance
+from feswarm.plant.params import CRAZYFLIE_2, QuadParams
+
+
+class SimFleet:
+    """Nonlinear quadcopters pre-stabilized by LQR or MPC; the state ``x`` is (N, 12)."""
+
+    lands_at_end = False  # a simulation just stops
+
+    def __init__(self, sc: Scenario, period: float, params: QuadParams = CRAZYFLIE_2) -> None:
+        self.sc, self.params = sc, params
+        self.ids = sc.ids
+        self.controller, _, self.mpc = build_controllers(sc, params, period)
+        self.x = hover_state(np.array([v.initial for v in sc.vehicles]),
+                             np.array([v.yaw for v in sc.vehicles]))
+        self.steps = physics_steps(sc, period)
+        self.ideal_inner = sc.plant.inner_loop == "ideal"
+        self.rng = np.random.default_rng(sc.plant.seed)
+
+    def local_controller(self, uav: str) -> str:
+        return self.sc.controller_of(self.sc.vehicle(uav))
+
+    def measure(self) -> Measurement:
+        n = len(self.ids)
+        return Measurement(self.x[:, 0:3], self.x[:, 3:6], self.x[:, 6:9],
+                           np.ones(n, dtype=bool), np.zeros(n))
+
+    def noise(self, shape: tuple[int, ...]) -> NDArray:
+        return self.rng.normal(0.0, self.sc.plant.noise_std_m, size=shape)
+
+    def fly(self, sp_pos: NDArray, sp_yaw: NDArray, flying: NDArray, dt: float) -> None:
+        # Landing rows fly the safety layer's descending setpoints like any other.
+        self.x = advance(self.x, sp_pos, sp_yaw, duration=dt, steps=self.steps,
+                         controller=self.controller, p=self.params,
+                         ideal_inner=self.ideal_inner)
+
+    def take_off(self, estop: threading.Event) -> bool:
+        return True  # the simulation starts at hover
+
+    def land(self, rows: list[int]) -> list[int]:
+        return []
+
+    def kill(self) -> bool:
+        return False  # nothing to disarm: the safety layer lands it
+
+    def landed(self) -> bool:
+        return False
+
+    def finish(self) -> None:
+        pass
+
+    def counters(self) -> dict[str, int]:
+        if self.mpc is None:
+            return {}
+        return {"mpc_solves": sum(p.solves for p in self.mpc.problems),
+                "mpc_fallbacks": self.mpc.fallbacks,
+                "mpc_terminal_outside": self.mpc.terminal_outside}
+
+
+class IdealFleet(SimFleet):
+    """Every vehicle exactly at its guarded setpoint one tick later (y^{k+1} = u^k)."""
+
+    def __init__(self, sc: Scenario, period: float) -> None:
+        self.sc = sc
+        self.ids = sc.ids
+        self.pos = np.array([v.initial for v in sc.vehicles], dtype=float)
+        self.vel = np.zeros_like(self.pos)
+        self.rpy = np.zeros_like(self.pos)
+        self.rpy[:, 2] = [v.yaw for v in sc.vehicles]
+        self.rng = np.random.default_rng(sc.plant.seed)
+        self.mpc = None
+
+    def local_controller(self, uav: str) -> str:
+        return "ideal"
+
+    def measure(self) -> Measurement:
+        n = len(self.ids)
+        return Measurement(self.pos, self.vel, self.rpy, np.ones(n, dtype=bool), np.zeros(n))
+
+    def fly(self, sp_pos: NDArray, sp_yaw: NDArray, flying: NDArray, dt: float) -> None:
+        new = np.array(sp_pos, dtype=float)
+        self.vel = (new - self.pos) / dt
+        self.pos = new
+        self.rpy = self.rpy.copy()
+        self.rpy[:, 2] = sp_yaw
+
+
+def make_fleet(sc: Scenario, period: float) -> SimFleet:
+    """The fleet the scenario's ``plant.model`` asks for."""
+    return IdealFleet(sc, period) if sc.plant.model == "ideal" else SimFleet(sc, period)
