@@ -117,7 +117,7 @@ def test_killed_coverage_agent_restarted_rejoins_and_the_swarm_reconverges(swarm
     assert s.coverage.centroid_gap_m < 0.01, s.coverage.per_agent
     modes = [e.mode for e in s.safety_events if e.uav == "c4"]
     assert modes == ["hold", "fly"], s.safety_events  # held, then flown again
-    t_back = next(e.t_s for e in s.safety_events if e.mode == "fly")
+    t_back = next(e.t_s for e in s.safety_events if e.mode == wire.Mode.FLY)
     print(f"c4 flying again at t = {t_back:.2f} s; centroid gap at the end "
           f"{s.coverage.centroid_gap_m * 1e3:.2f} mm")
 

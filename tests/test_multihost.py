@@ -11,6 +11,7 @@ from collections.abc import Callable
 
 import pytest
 
+from feswarm.kernel import wire
 from feswarm.kernel.scenario import load_scenario, resolve_scenario
 from tests.conftest import ROOT, read_summary
 from tests.netns import Hosts, available
@@ -103,7 +104,7 @@ def run_lossy(swarm, tmp_path, *, duration_s: int, **delay) -> dict:
 
 
 def holds(s: dict) -> int:
-    return sum(1 for e in s.safety_events if e.mode == "hold")
+    return sum(1 for e in s.safety_events if e.mode == wire.Mode.HOLD)
 
 
 def test_formation_converges_across_three_hosts_started_as_the_readme_says(swarm, tmp_path):
@@ -139,7 +140,7 @@ def test_formation_converges_with_packet_loss(swarm, tmp_path):
     s = run_lossy(swarm, tmp_path, duration_s=20)
     print(f"{LOSS_PERCENT} % loss, realtime: final error {s.formation.final_error_m * 1e3:.1f} mm, "
           f"{s.samples} complete samples of 4001, {holds(s)} lease holds")
-    assert not [e for e in s.safety_events if e.mode == "land"]
+    assert not [e for e in s.safety_events if e.mode == wire.Mode.LAND]
     assert s.formation.final_error_m < 0.03
 
 
@@ -154,5 +155,5 @@ def test_formation_converges_with_loss_delay_and_jitter(swarm, tmp_path):
     print(f"{LOSS_PERCENT} % loss + 20 +- 10 ms each way, realtime: final error "
           f"{s.formation.final_error_m * 1e3:.1f} mm, settle {s.formation.settle_time_s} s, "
           f"{s.samples} complete samples of 6001, {holds(s)} lease holds")
-    assert not [e for e in s.safety_events if e.mode == "land"]
+    assert not [e for e in s.safety_events if e.mode == wire.Mode.LAND]
     assert s.formation.final_error_m < 0.03

@@ -271,7 +271,7 @@ def test_emergency_stop_lands_every_vehicle_of_the_plant(swarm, tmp_path):
     for v in ("m1", "m2", "f1", "f2", "f3"):
         modes = [e.mode for e in s.safety_events if e.uav == v]
         assert modes == ["land", "landed"], (v, s.safety_events)
-    assert all("emergency" in e.reason for e in s.safety_events if e.mode == "land")
+    assert all(e.cause == wire.Cause.ESTOP for e in s.safety_events if e.mode == wire.Mode.LAND)
     assert max(p.pos[2] for p in s.final_positions) < 0.02
 
 

@@ -24,6 +24,8 @@ from typing import Annotated, Literal
 import msgspec
 import numpy as np
 
+from feswarm.kernel.wire import Cause, Mode
+
 #: 1: the first typed summary (the measure in ``formation`` or ``coverage``, the counters
 #: typed per role, ``interrupted``).
 SCHEMA_VERSION = 1
@@ -149,9 +151,10 @@ class SafetyEvent(msgspec.Struct):
 
     t_s: float
     uav: str
-    mode: str
+    mode: Mode
     reason: str
     by: str
+    cause: Cause = Cause.OTHER  # what a reader decides on; ``reason`` is for people
 
 
 class Report(msgspec.Struct):

@@ -88,7 +88,8 @@ class Recorder:
             return
         uav, st = got
         self.safety_events.append(SafetyEvent(t_s=st.t, uav=uav, mode=st.mode,
-                                              reason=st.reason, by=st.sender))
+                                              reason=st.reason, by=st.sender,
+                                              cause=st.cause))
 
     def on_status(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)

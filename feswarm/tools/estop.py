@@ -10,6 +10,7 @@ import time
 import zenoh
 
 from feswarm.kernel import wire
+from feswarm.kernel.exits import ExitStatus
 from feswarm.kernel.inbox import Latest
 from feswarm.kernel.procargs import add_scenario_arguments, scenario_from_args, setup_logging
 from feswarm.kernel.session import add_zenoh_arguments, open_client
@@ -39,7 +40,7 @@ def main(args: argparse.Namespace) -> int:
     def on_uav_status(sample: zenoh.Sample) -> None:
         st = wire.decode(wire.UavStatus, sample.payload.to_bytes(), str(sample.key_expr),
                          wire.Rejects(log))
-        if st is not None and st.mode in ("land", "landed") and "emergency" in st.reason:
+        if st is not None and st.cause in (wire.Cause.ESTOP, wire.Cause.ESTOP_KILL):
             acted.put(wire.uav_of(str(sample.key_expr)), st.reason)
 
     with open_client(args) as session:
@@ -66,6 +67,6 @@ def main(args: argparse.Namespace) -> int:
                   "plant or bridge running, every vehicle already down, or the router's "
                   "access control dropped it (are these this swarm's credentials?)",
                   sc.name, ACK_TIMEOUT_S)
-        return 1
+        return ExitStatus.ERROR
     log.warning("acknowledged: %d vehicle(s) %s", len(landing), ", ".join(sorted(landing)))
-    return 0
+    return ExitStatus.SUCCESS
