@@ -13,6 +13,7 @@ In ``lockstep`` the agent answers each pose tick with one setpoint carrying the 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import threading
 import time
@@ -24,7 +25,9 @@ from feswarm.agents.formation import ppgd_step
 from feswarm.agents.trajectory import trajectory_point
 from feswarm.kernel import wire
 from feswarm.kernel.clock import WallTicker
+from feswarm.kernel.exits import ExitStatus
 from feswarm.kernel.inbox import Latest, Members
+from feswarm.kernel.joining import check_host_scenario, scenario_digest
 from feswarm.kernel.procargs import (add_scenario_arguments, cpu_ms, scenario_from_args,
                               setup_logging, unwind_on_sigterm)
 from feswarm.kernel.region import Box
@@ -172,130 +175,172 @@ class FormationPlanner:
         pass
 
 
-def run_agent(sc: Scenario, session: zenoh.Session, me: str) -> int:
-    swarm = sc.name
-    # One agent per UAV: a second one would fight the first for the vehicle. Asked before
-    # anything else is declared (seen here: a get issued after this session's liveliness
-    # subscribers with history missed a token that was up).
-    alive_key = wire.key_alive(swarm, "agent", me)
-    if list(session.liveliness().get(alive_key, timeout=DUPLICATE_CHECK_S)):
-        log.error("an agent for %s is already running in swarm %s (its liveliness token is "
-                  "up): not starting a second one", me, swarm)
-        return 2
-    rejects = wire.Rejects(log)
-    vehicle = sc.vehicle(me)
-    inbox = PoseInbox(rejects)
-    neighbours = Members()
-    # Zenoh undeclares a subscriber or token when its handle is dropped: hold them.
-    held = []
-    # Our own pose comes through a channel read by this thread: one pose, one wake-up, no
-    # Python callback thread in between. Neighbours' poses are stored by a callback.
-    own_sub = session.declare_subscriber(wire.key_pose(swarm, me),
-                                         zenoh.handlers.FifoChannel(OWN_POSE_QUEUE))
-    own_poses = own_sub.handler
-    held.append(session.declare_subscriber(wire.key_run(swarm), inbox.on_run))
-    plants = Members()  # whoever publishes the poses: a plant or a bridge
-    for role in wire.POSE_PUBLISHERS:
-        held.append(session.liveliness().declare_subscriber(wire.key_alive(swarm, role),
-                                                            plants.on_sample, history=True))
-    held.append(session.liveliness().declare_subscriber(wire.key_alive(swarm, "agent"),
-                                                        neighbours.on_sample, history=True))
-    counters = {"steps": 0, "waits_timed_out": 0}
-    if sc.kind == "coverage":
-        # Imported here: a formation agent need not load scipy's geometry at start-up.
-        from feswarm.agents.coverage_planner import CoveragePlanner
+class AgentShell:
+    """One agent's Zenoh side and step loop; ``run`` returns its exit status."""
 
-        planner = CoveragePlanner(sc, session, me, rejects, neighbours, counters, held)
-        if not planner.wait_for_density(sc.timing.startup_timeout_s):
-            log.error("no demand density on %s after %.0f s: is the density driver running?",
-                      wire.key_density(swarm), sc.timing.startup_timeout_s)
-            return 3
-    else:
-        planner = FormationPlanner(sc, session, me, inbox, neighbours, counters, held)
-    sp_pub = session.declare_publisher(wire.key_setpoint(swarm, me),
-                                       congestion_control=zenoh.CongestionControl.BLOCK,
-                                       priority=zenoh.Priority.DATA_HIGH)
-    status_pub = session.declare_publisher(wire.key_status(swarm, "agent", me),
-                                           congestion_control=zenoh.CongestionControl.BLOCK)
-    # The token last: once others see it, this agent's subscriptions are already declared.
-    held.append(session.liveliness().declare_token(alive_key))
-    log.info("%s up (%s)", me, sc.kind)
+    def __init__(self, sc: Scenario, session: zenoh.Session, me: str,
+                 stack: contextlib.ExitStack) -> None:
+        self.sc, self.session, self.me, self.swarm = sc, session, me, sc.name
+        self.alive_key = wire.key_alive(sc.name, "agent", me)
+        self.rejects = wire.Rejects(log)
+        self.vehicle = sc.vehicle(me)
+        self.inbox = PoseInbox(self.rejects)
+        self.neighbours = Members()
+        self.plants = Members()  # whoever publishes the poses: a plant or a bridge
+        self.counters = {"steps": 0, "waits_timed_out": 0}
+        self.lockstep = sc.clock == "lockstep"
+        self.ticker = None if self.lockstep else WallTicker(sc.planner.tau_s)
+        self.status_seq = 0
+        self.digest = scenario_digest(sc)
+        self.stack, self.hold = stack, stack.enter_context
+        # Zenoh undeclares what is dropped: ``held`` keeps what the planners declare.
+        self.held: list = []
+        stack.callback(self.held.clear)
 
-    def close_on_done() -> None:
-        # Undeclaring closes the channel, which ends a blocking recv() with ZError: how the
-        # run's end reaches a thread that waits for a pose that will never come. A plant or
-        # bridge that vanished for good (its last RunState lost with it) ends the run too.
+    def declare(self) -> None:
+        """Subscriptions first, publishers next; the token comes last (``join``)."""
+        s, swarm, hold = self.session, self.swarm, self.hold
+        # Our own pose comes through a channel read by this thread: one pose, one wake-up,
+        # no Python callback thread in between. Neighbours' poses are stored by a callback.
+        self.own_sub = s.declare_subscriber(wire.key_pose(swarm, self.me),
+                                            zenoh.handlers.FifoChannel(OWN_POSE_QUEUE))
+        self.stack.callback(self.close_own_poses)
+        hold(s.declare_subscriber(wire.key_run(swarm), self.inbox.on_run))
+        for role in wire.POSE_PUBLISHERS:
+            hold(s.liveliness().declare_subscriber(wire.key_alive(swarm, role),
+                                                   self.plants.on_sample, history=True))
+        hold(s.liveliness().declare_subscriber(wire.key_alive(swarm, "agent"),
+                                               self.neighbours.on_sample, history=True))
+        self.sp_pub = hold(s.declare_publisher(
+            wire.key_setpoint(swarm, self.me), congestion_control=zenoh.CongestionControl.BLOCK,
+            priority=zenoh.Priority.DATA_HIGH))
+        self.status_pub = hold(s.declare_publisher(
+            wire.key_status(swarm, "agent", self.me),
+            congestion_control=zenoh.CongestionControl.BLOCK))
+
+    def make_planner(self) -> bool:
+        """The formation or coverage planner; False if coverage has no demand in time."""
+        sc = self.sc
+        if sc.kind == "coverage":
+            # Imported here: a formation agent need not load scipy's geometry at start-up.
+            from feswarm.agents.coverage_planner import CoveragePlanner
+
+            self.planner = CoveragePlanner(sc, self.session, self.me, self.rejects,
+                                           self.neighbours, self.counters, self.held)
+            if not self.planner.wait_for_density(sc.timing.startup_timeout_s):
+                log.error("no demand density on %s after %.0f s: is the density driver "
+                          "running?", wire.key_density(self.swarm), sc.timing.startup_timeout_s)
+                return False
+        else:
+            self.planner = FormationPlanner(sc, self.session, self.me, self.inbox,
+                                            self.neighbours, self.counters, self.held)
+        return True
+
+    def run(self) -> ExitStatus:
+        self.declare()
+        # Refuse a host whose scenario differs (raises ScenarioMismatch), before the token.
+        check_host_scenario(self.session, self.sc, self.plants,
+                            self.sc.timing.startup_timeout_s)
+        if not self.make_planner():
+            return ExitStatus.STARTUP_TIMEOUT
+        # The token last: once others see it, this agent's subscriptions are declared.
+        self.hold(self.session.liveliness().declare_token(self.alive_key))
+        log.info("%s up (%s)", self.me, self.sc.kind)
+        threading.Thread(target=self.close_on_done, daemon=True, name="close-on-done").start()
+        own = self.loop()
+        self.publish_status("done", own.t if own is not None else 0.0)
+        # The final status and its counters must not die with the session.
+        flush(self.session, self.alive_key)
+        log.info("%s done after %d steps; %d rejected messages", self.me,
+                 self.counters["steps"], self.rejects.total)
+        return ExitStatus.SUCCESS
+
+    def close_on_done(self) -> None:
+        """Undeclaring closes the channel, which ends a blocking recv() with ZError: how the
+        run's end reaches a thread that waits for a pose that will never come. A plant or
+        bridge that vanished for good (its last RunState lost with it) ends the run too."""
         gone_since = None
+        inbox, plants = self.inbox, self.plants
         while not inbox.done.wait(0.5):
             # Without a router every token is gone: a lost router is not a lost plant.
-            if plants.seen and not plants.current() and list(session.info.routers_zid()):
+            if plants.seen and not plants.current() and list(self.session.info.routers_zid()):
                 gone_since = gone_since or time.monotonic()
                 if time.monotonic() - gone_since > PLANT_GONE_S:
                     log.error("no plant or bridge for %.0f s: ending", PLANT_GONE_S)
                     inbox.done.set()
             else:
                 gone_since = None
-        own_sub.undeclare()
+        self.close_own_poses()
 
-    threading.Thread(target=close_on_done, daemon=True, name="close-on-done").start()
+    def close_own_poses(self) -> None:
+        with contextlib.suppress(zenoh.ZError):  # on the run's end, and again on exit
+            self.own_sub.undeclare()
 
-    status_seq = 0
+    def publish_status(self, state: str, t: float, note: str = "") -> None:
+        self.status_pub.put(wire.encode(wire.Status(
+            sender=self.me, seq=self.status_seq, t=t, role="agent", state=state,
+            rejected=self.rejects.total,
+            counters={**self.counters, **self.planner.counters_now(), "cpu_ms": cpu_ms(),
+                      **self.rejects.by_kind}, note=note, digest=self.digest)))
+        self.status_seq += 1
 
-    def publish_status(state: str, t: float, note: str = "") -> None:
-        nonlocal status_seq
-        status_pub.put(wire.encode(wire.Status(
-            sender=me, seq=status_seq, t=t, role="agent", state=state, rejected=rejects.total,
-            counters={**counters, **planner.counters_now(), "cpu_ms": cpu_ms(),
-                      **rejects.by_kind}, note=note)))
-        status_seq += 1
-
-    def next_own_pose(prev: wire.Pose | None) -> wire.Pose | None:
+    def next_own_pose(self, prev: wire.Pose | None) -> wire.Pose | None:
         """Lockstep: block for the next pose. Realtime: at the period, the newest one."""
-        if lockstep:
-            return inbox.accept(own_poses.recv(), prev) or prev
-        ticker.wait()
+        channel = self.own_sub.handler
+        if self.lockstep:
+            return self.inbox.accept(channel.recv(), prev) or prev
+        self.ticker.wait()
         newest = prev
-        while (sample := own_poses.try_recv()) is not None:
-            newest = inbox.accept(sample, newest) or newest
+        while (sample := channel.try_recv()) is not None:
+            newest = self.inbox.accept(sample, newest) or newest
         return newest
 
-    lockstep = sc.clock == "lockstep"
-    ticker = None if lockstep else WallTicker(sc.planner.tau_s)
-    own: wire.Pose | None = None
-    last_tick = -1
-    # Sequence numbers from the wall clock: a restarted agent continues above its previous
-    # life's, so the plant does not reject it as stale.
-    seq = time.time_ns() // 1000
-    publish_status("starting", 0.0)
-    try:
-        while not inbox.done.is_set():
-            own = next_own_pose(own)
-            if own is None or (lockstep and own.tick <= last_tick):
-                continue
-            target = planner.step(own, lockstep)
-            if target is None:
-                continue
-            sp_pub.put(wire.encode(wire.Setpoint(sender=me, seq=seq, t=own.t, tick=own.tick,
-                                                 pos=tuple(target.tolist()),
-                                                 yaw=vehicle.yaw)))
-            seq += 1
-            last_tick = own.tick
-            counters["steps"] += 1
-            if report := planner.take_report():
-                publish_status("running", own.t, report)
-            elif counters["steps"] % STATUS_EVERY_STEPS == 0:
-                publish_status("running", own.t)
-    except zenoh.ZError:
-        pass  # the own-pose channel was closed: the run is over
-    finally:
-        inbox.done.set()  # releases the closer thread on every exit path
-        planner.close()
-    t = own.t if own is not None else 0.0
-    publish_status("done", t)
-    flush(session, alive_key)  # the final status and its counters must not die with the session
-    log.info("%s done after %d steps; %d rejected messages", me, counters["steps"],
-             rejects.total)
-    return 0
+    def loop(self) -> wire.Pose | None:
+        """Until the run is over: one setpoint per own pose (lockstep) or period; the last
+        own pose."""
+        own: wire.Pose | None = None
+        last_tick = -1
+        # Sequence numbers from the wall clock: a restarted agent continues above its
+        # previous life's, so the plant does not reject it as stale.
+        seq = time.time_ns() // 1000
+        self.publish_status("starting", 0.0)
+        try:
+            while not self.inbox.done.is_set():
+                own = self.next_own_pose(own)
+                if own is None or (self.lockstep and own.tick <= last_tick):
+                    continue
+                target = self.planner.step(own, self.lockstep)
+                if target is None:
+                    continue
+                self.sp_pub.put(wire.encode(wire.Setpoint(
+                    sender=self.me, seq=seq, t=own.t, tick=own.tick,
+                    pos=tuple(target.tolist()), yaw=self.vehicle.yaw)))
+                seq += 1
+                last_tick = own.tick
+                self.counters["steps"] += 1
+                if report := self.planner.take_report():
+                    self.publish_status("running", own.t, report)
+                elif self.counters["steps"] % STATUS_EVERY_STEPS == 0:
+                    self.publish_status("running", own.t)
+        except zenoh.ZError:
+            pass  # the own-pose channel was closed: the run is over
+        finally:
+            self.inbox.done.set()  # releases the closer thread on every exit path
+            self.planner.close()
+        return own
+
+
+def run_agent(sc: Scenario, session: zenoh.Session, me: str) -> ExitStatus:
+    # One agent per UAV: a second one would fight the first for the vehicle. Asked before
+    # anything else is declared (seen here: a get issued after this session's liveliness
+    # subscribers with history missed a token that was up).
+    if list(session.liveliness().get(wire.key_alive(sc.name, "agent", me),
+                                     timeout=DUPLICATE_CHECK_S)):
+        log.error("an agent for %s is already running in swarm %s (its liveliness token is "
+                  "up): not starting a second one", me, sc.name)
+        return ExitStatus.CONFIG
+    with contextlib.ExitStack() as stack:
+        return AgentShell(sc, session, me, stack).run()
 
 
 def main(args: argparse.Namespace) -> int:

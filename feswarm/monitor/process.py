@@ -17,6 +17,7 @@ import zenoh
 from feswarm.kernel import wire
 from feswarm.kernel.exits import ExitStatus
 from feswarm.kernel.inbox import Members
+from feswarm.kernel.joining import check_host_scenario
 from feswarm.kernel.procargs import (add_scenario_arguments, scenario_from_args, setup_logging,
                                      unwind_on_sigterm)
 from feswarm.kernel.results import Summary, new_run_dir
@@ -65,8 +66,11 @@ class Subscriptions:
             live.declare_subscriber(wire.key_alive(swarm, "agent"), self._on_agent(rec),
                                     history=True),
             *(live.declare_subscriber(wire.key_alive(swarm, role), self.plants.on_sample,
-                                      history=True) for role in wire.POSE_PUBLISHERS),
-            live.declare_token(wire.key_alive(swarm, "monitor", ident))]
+                                      history=True) for role in wire.POSE_PUBLISHERS)]
+        # A record of another scenario's run would report the wrong settings: refuse to
+        # join a host whose scenario differs (the token comes after the check).
+        check_host_scenario(session, sc, self.plants, sc.timing.startup_timeout_s)
+        self.held.append(live.declare_token(wire.key_alive(swarm, "monitor", ident)))
 
     def _on_agent(self, rec: Recorder):
         def on_agent_token(sample: zenoh.Sample) -> None:

@@ -19,6 +19,9 @@ import zenoh
 
 from feswarm.kernel import wire
 from feswarm.kernel.demand import demand_message
+from feswarm.kernel.exits import ExitStatus
+from feswarm.kernel.inbox import Members
+from feswarm.kernel.joining import check_host_scenario
 from feswarm.kernel.procargs import (add_scenario_arguments, scenario_from_args, setup_logging,
                               unwind_on_sigterm)
 from feswarm.kernel.scenario import ScenarioError, Scenario
@@ -59,16 +62,22 @@ class Clock:
             self.changed.set()
 
 
-def run_driver(sc: Scenario, session: zenoh.Session, ident: str) -> int:
+def run_driver(sc: Scenario, session: zenoh.Session, ident: str) -> ExitStatus:
     swarm = sc.name
     rejects = wire.Rejects(log)
     clock = Clock(rejects)
+    hosts = Members()
     # Zenoh undeclares a subscriber or token when its handle is dropped: hold them.
     held = [session.declare_subscriber(wire.key_pose(swarm, sc.ids[0]), clock.on_pose),
             session.declare_subscriber(wire.key_run(swarm), clock.on_run)]
+    held += [session.liveliness().declare_subscriber(wire.key_alive(swarm, role),
+                                                     hosts.on_sample, history=True)
+             for role in wire.POSE_PUBLISHERS]
     pub = session.declare_publisher(wire.key_density(swarm),
                                     congestion_control=zenoh.CongestionControl.BLOCK,
                                     priority=zenoh.Priority.DATA_HIGH)
+    # A demand for another scenario's run must not reach its agents.
+    check_host_scenario(session, sc, hosts, sc.timing.startup_timeout_s)
     held.append(session.liveliness().declare_token(wire.key_alive(swarm, "density", ident)))
     seq = version = 0
     last = None
@@ -91,7 +100,7 @@ def run_driver(sc: Scenario, session: zenoh.Session, ident: str) -> int:
         seq += 1
     log.info("run over: %d densities published, last version %d; %d rejected messages",
              seq, version, rejects.total)
-    return 0
+    return ExitStatus.SUCCESS
 
 
 def main(args: argparse.Namespace) -> int:
