@@ -2,14 +2,12 @@
 
 from __future__ import annotations
 
-import math
-
 import msgspec
 import numpy as np
 
 from feswarm.kernel.scenario import Scenario
 from feswarm.plant.fleet import Controller, LqrController, MixedController
-from feswarm.plant.mpc import MpcController, MpcLimits
+from feswarm.plant.mpc import MpcController
 from feswarm.plant.params import QuadParams
 
 
@@ -24,12 +22,10 @@ def build_controllers(sc: Scenario, p: QuadParams, period: float
     if mpc_rows.size == 0:
         return lqr, lqr, None
     m = sc.plant.mpc
-    limits = MpcLimits(tilt_max_rad=math.radians(m.tilt_max_deg), speed_max_mps=m.speed_max_mps,
-                       rate_max_rps=m.rate_max_rps, thrust_min_n=m.thrust_min_n)
     w = {k: v for k, v in weights.items() if k != "max_error_m"}
     mpc = MpcController.from_weights(p, int(mpc_rows.size), lqr, tau=period,
                                      horizon=m.horizon, discretization=m.discretization,
-                                     limits=limits, time_limit_s=m.time_limit_ms / 1e3,
+                                     limits=m, time_limit_s=m.time_limit_ms / 1e3,
                                      max_error_m=weights["max_error_m"], slack_l1=m.slack_l1,
                                      slack_l2=m.slack_l2, **w)
     lqr_rows = np.setdiff1d(np.arange(len(sc.vehicles)), mpc_rows)

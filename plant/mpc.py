@@ -28,7 +28,6 @@ twice as aggressive. The count of solves whose x_J left X_f is in the plant's st
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 import osqp
@@ -36,6 +35,7 @@ import scipy.linalg
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
+from feswarm.kernel.scenario import Mpc
 from feswarm.plant.lqr import (NVO, NXO, heading_error, hover_linearization, lqr_weights,
                        saturate_position_error)
 from feswarm.plant.fleet import Controller
@@ -95,22 +95,11 @@ def terminal_level(p: NDArray, h: NDArray, g: NDArray) -> float:
     return float(np.min(g**2 / np.einsum("ij,jk,ik->i", h, pinv, h)))
 
 
-@dataclass(frozen=True)
-class MpcLimits:
-    """Box constraints of the CFTOC, Crazyflie defaults."""
-
-    tilt_max_rad: float = math.radians(25.0)  # roll and pitch
-    speed_max_mps: float = 1.5  # each axis
-    rate_max_rps: tuple[float, float, float] = (4.0, 4.0, 2.0)  # body rates
-    thrust_min_n: float = 0.05  # total; keeps the rotors spinning
-    thrust_max_n: float | None = None  # total; default 4 x motor limit
-
-
 class MpcDesign:
     """Everything about the MPC that does not change from one solve to the next."""
 
     def __init__(self, p: QuadParams, q: NDArray, r: NDArray, *, tau: float, horizon: int = 20,
-                 limits: MpcLimits = MpcLimits(), discretization: str = "zoh",
+                 limits: Mpc = Mpc(), discretization: str = "zoh",
                  slack_l1: float = 1e3, slack_l2: float = 1e3, max_error_m: float = 0.3) -> None:
         a, b = hover_linearization(p)
         # Stage weights tau Q, tau R: the sampled version of the continuous cost the LQR
@@ -125,13 +114,16 @@ class MpcDesign:
         self.p, self.k_term = dare_terminal(self.ad, self.bd, q, r)
         self.decrease_margin = terminal_decrease_margin(self.ad, self.bd, q, r, self.p,
                                                         self.k_term)
-        thrust_max = limits.thrust_max_n or 4 * p.motor_thrust_max_n
+        # The box constraints are the scenario's (feswarm.kernel.scenario.Mpc); thrust up to
+        # the four motors' limit.
+        thrust_max = 4 * p.motor_thrust_max_n
+        self.tilt_max_rad = math.radians(limits.tilt_max_deg)
         hover = p.hover_thrust_n
         self.v_lo = np.array([limits.thrust_min_n - hover, *(-np.array(limits.rate_max_rps))])
         self.v_hi = np.array([thrust_max - hover, *limits.rate_max_rps])
         # State rows under constraint: roll, pitch, vx, vy, vz.
         self.x_rows = np.array([6, 7, 3, 4, 5])
-        self.x_max = np.array([limits.tilt_max_rad] * 2 + [limits.speed_max_mps] * 3)
+        self.x_max = np.array([self.tilt_max_rad] * 2 + [limits.speed_max_mps] * 3)
         # Terminal set X_f: the largest x'Px <= alpha inside the state box and, under K_J,
         # the input box (Assumption 5 (iv)).
         hx = np.zeros((2 * len(self.x_rows), NXO))
@@ -226,7 +218,7 @@ class MpcController:
     @classmethod
     def from_weights(cls, p: QuadParams, n_vehicles: int, fallback: Controller, *, tau: float,
                      horizon: int = 20, discretization: str = "zoh",
-                     limits: MpcLimits = MpcLimits(), time_limit_s: float = 3e-3,
+                     limits: Mpc = Mpc(), time_limit_s: float = 3e-3,
                      max_error_m: float = 0.3, slack_l1: float = 1e3, slack_l2: float = 1e3,
                      **weights: float) -> "MpcController":
         q, r = lqr_weights(**weights)

@@ -5,10 +5,11 @@ import math
 import numpy as np
 import pytest
 
+from feswarm.kernel.scenario import Mpc
 from feswarm.plant.dynamics import hover_state
 from feswarm.plant.fleet import LqrController, advance
 from feswarm.plant.lqr import hover_linearization, lqr_gain, lqr_weights
-from feswarm.plant.mpc import (MpcController, MpcDesign, MpcLimits, MpcProblem, discretize,
+from feswarm.plant.mpc import (MpcController, MpcDesign, MpcProblem, discretize,
                        is_stabilizable, terminal_decrease_margin)
 from feswarm.plant.params import CRAZYFLIE_2 as P
 
@@ -111,9 +112,11 @@ class _Held:
 
 @pytest.mark.parametrize("step", [[1.5, 0.0, 0.0], [-1.0, 1.0, 0.5], [0.0, 0.0, -0.8]])
 def test_large_setpoint_step_keeps_the_constraints(step):
-    limits = MpcLimits()
+    limits = Mpc()
     lqr = LqrController.from_weights(P, **WEIGHTS)
-    mpc = MpcController.from_weights(P, 1, lqr, tau=TAU, limits=limits, time_limit_s=0.05,
+    # The solver's wall-clock budget is not what is tested here: a generous one, so that a
+    # loaded machine's slow solve does not count as a fallback (bench/bench_mpc.py times it).
+    mpc = MpcController.from_weights(P, 1, lqr, tau=TAU, limits=limits, time_limit_s=10.0,
                                      **WEIGHTS)
     x0 = hover_state(np.array([[0.0, 0.0, 1.0]]))
     sp = x0[:, :3] + np.array(step)
@@ -130,7 +133,7 @@ def test_large_setpoint_step_keeps_the_constraints(step):
     assert np.all(thrust - P.hover_thrust_n >= d.v_lo[0] - tol)
     assert np.all(thrust - P.hover_thrust_n <= d.v_hi[0] + tol)
     assert np.all(np.abs(rates) <= np.array(limits.rate_max_rps) + tol)
-    assert max(tilt) <= limits.tilt_max_rad + 1e-3
+    assert max(tilt) <= math.radians(limits.tilt_max_deg) + 1e-3
     np.testing.assert_allclose(x[0, :3], sp[0], atol=5e-3)
     assert mpc.fallbacks == 0
 
@@ -138,7 +141,7 @@ def test_large_setpoint_step_keeps_the_constraints(step):
 def test_tilt_constraint_holds_along_the_whole_trajectory():
     """Every tick, not only every second: the soft tilt bound is met to solver tolerance."""
     lqr = LqrController.from_weights(P, **WEIGHTS)
-    mpc = MpcController.from_weights(P, 1, lqr, tau=TAU, time_limit_s=0.05, **WEIGHTS)
+    mpc = MpcController.from_weights(P, 1, lqr, tau=TAU, time_limit_s=10.0, **WEIGHTS)
     x = hover_state(np.array([[0.0, 0.0, 1.0]]))
     sp = np.array([[1.5, 1.0, 1.0]])
     worst = 0.0
@@ -147,4 +150,4 @@ def test_tilt_constraint_holds_along_the_whole_trajectory():
         x = advance(x, sp, np.zeros(1), duration=TAU, steps=3, controller=_Held(thrust, rates),
                     p=P, ideal_inner=True)
         worst = max(worst, np.abs(x[0, 6:8]).max())
-    assert worst <= mpc.design.limits.tilt_max_rad + 1e-3
+    assert worst <= mpc.design.tilt_max_rad + 1e-3
