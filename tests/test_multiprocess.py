@@ -15,6 +15,7 @@ import pytest
 import zenoh
 
 from feswarm.kernel import wire
+from feswarm.kernel.session import flush
 from feswarm.kernel.results import TIME, error_column, formation_columns
 from feswarm.kernel.scenario import load_scenario, resolve_scenario
 from feswarm.kernel.exits import ExitStatus
@@ -100,6 +101,9 @@ def test_bad_input_is_rejected_counted_and_the_run_still_converges(swarm, tmp_pa
                         congestion_control=block)
             n_setpoint_garbage += 1
         sub.undeclare()
+        # Closing a session drops what it has not sent yet: every injected message must
+        # have reached the router first, or the exact counts below would depend on load.
+        flush(session, wire.key_alive("formation", "plant", "plant"))
     s = finish(swarm, out, timeout=RUN_TIMEOUT_S)
     plant = s.processes["plant/plant"]
     assert plant.rejected == n_setpoint_garbage
