@@ -28,6 +28,7 @@ from feswarm.kernel.clock import WallTicker
 from feswarm.kernel.exits import ExitStatus
 from feswarm.kernel.inbox import Latest, Members
 from feswarm.kernel.joining import check_host_scenario, scenario_digest
+from feswarm.kernel.results import AgentCounters
 from feswarm.kernel.procargs import (add_scenario_arguments, cpu_ms, scenario_from_args,
                               setup_logging, unwind_on_sigterm)
 from feswarm.kernel.region import Box
@@ -280,8 +281,9 @@ class AgentShell:
         self.status_pub.put(wire.encode(wire.Status(
             sender=self.me, seq=self.status_seq, t=t, role="agent", state=state,
             rejected=self.rejects.total,
-            counters={**self.counters, **self.planner.counters_now(), "cpu_ms": cpu_ms(),
-                      **self.rejects.by_kind}, note=note, digest=self.digest)))
+            counters=AgentCounters(**{**self.counters, **self.planner.counters_now(),
+                                      "cpu_ms": cpu_ms()}).to_wire(self.rejects.by_kind),
+            note=note, digest=self.digest)))
         self.status_seq += 1
 
     def next_own_pose(self, prev: wire.Pose | None) -> wire.Pose | None:

@@ -24,6 +24,7 @@ from feswarm.kernel import wire
 from feswarm.kernel.inbox import Members
 from feswarm.kernel.joining import answer_scenario_queries, scenario_digest
 from feswarm.kernel.procargs import cpu_ms
+from feswarm.kernel.results import HostCounters
 from feswarm.kernel.safety import MODES, GuardState, change_cause, describe, guard
 from feswarm.kernel.scenario import Scenario
 from feswarm.kernel.space import SpacePoses
@@ -107,13 +108,13 @@ class VehicleHost:
             duration=self.sc.duration_s, clock=self.sc.clock, digest=self.digest)))
 
     def status(self, state: str, t: float, extra: dict[str, int] | None = None) -> None:
-        counters = {**self.counters, "setpoints_clamped": self.intake.clamped,
-                    "cpu_ms": cpu_ms(), "space_queries": self.space.queries,
-                    **(extra or {}), **self.rejects.by_kind}
+        counters = HostCounters(**{**self.counters, "setpoints_clamped": self.intake.clamped,
+                                   "cpu_ms": cpu_ms(), "space_queries": self.space.queries,
+                                   **(extra or {})})
         self._status_pub.put(wire.encode(wire.Status(
             sender=self.ident, seq=self._next_seq("status"), t=t, role=self.role,
-            state=state, rejected=self.rejects.total, counters=counters,
-            digest=self.digest)))
+            state=state, rejected=self.rejects.total,
+            counters=counters.to_wire(self.rejects.by_kind), digest=self.digest)))
 
     def vehicle_status(self, uav: str, mode: wire.Mode, cause: wire.Cause, t: float,
                        reason: str = "") -> None:
