@@ -29,8 +29,7 @@ from feswarm.kernel.exits import ExitStatus
 from feswarm.kernel.inbox import Latest, Members
 from feswarm.kernel.joining import check_host_scenario, scenario_digest
 from feswarm.kernel.results import AgentCounters
-from feswarm.kernel.procargs import (add_scenario_arguments, cpu_ms, scenario_from_args,
-                              setup_logging, unwind_on_sigterm)
+from feswarm.kernel.procargs import add_scenario_arguments, cpu_ms, start_process
 from feswarm.kernel.region import Box
 from feswarm.kernel.scenario import Planner, Scenario, Vehicle
 from feswarm.kernel.session import add_zenoh_arguments, flush, open_client
@@ -346,9 +345,7 @@ def run_agent(sc: Scenario, session: zenoh.Session, me: str) -> ExitStatus:
 
 
 def main(args: argparse.Namespace) -> int:
-    setup_logging(f"agent[{args.id}]")
-    unwind_on_sigterm()
-    sc = scenario_from_args(args)
+    sc = start_process("agent", args)
     sc.vehicle(args.id)  # fail early, naming the id, if it is not in the scenario
     with open_client(args) as session:
         return run_agent(sc, session, args.id)

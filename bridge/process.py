@@ -25,8 +25,7 @@ from feswarm.host.host import VehicleHost
 from feswarm.host.realtime import RealtimeRun
 from feswarm.kernel import wire
 from feswarm.kernel.exits import ExitStatus
-from feswarm.kernel.procargs import (add_scenario_arguments, scenario_from_args, setup_logging,
-                                     unwind_on_sigterm)
+from feswarm.kernel.procargs import add_scenario_arguments, start_process
 from feswarm.kernel.scenario import Scenario, ScenarioError
 from feswarm.kernel.session import add_zenoh_arguments, open_client
 
@@ -107,9 +106,7 @@ def run_bridge(sc: Scenario, session: zenoh.Session, fleet: CrazyflieFleet,
 
 
 def main(args: argparse.Namespace) -> int:
-    setup_logging(f"bridge[{args.id}]")
-    unwind_on_sigterm()
-    sc = scenario_from_args(args)
+    sc = start_process("bridge", args)
     if sc.clock != "realtime":
         log.info("real vehicles fly in real time: using the realtime clock")
         sc = msgspec.structs.replace(sc, clock="realtime")

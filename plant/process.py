@@ -23,8 +23,7 @@ from feswarm.host.lockstep import LockstepRun
 from feswarm.host.realtime import RealtimeRun
 from feswarm.kernel.clock import tick_count, tick_period
 from feswarm.kernel.exits import ExitStatus
-from feswarm.kernel.procargs import (add_scenario_arguments, scenario_from_args, setup_logging,
-                                     unwind_on_sigterm)
+from feswarm.kernel.procargs import add_scenario_arguments, start_process
 from feswarm.kernel.scenario import Scenario
 from feswarm.kernel.session import add_zenoh_arguments, open_client
 from feswarm.plant.sim_fleet import SimFleet, make_fleet
@@ -90,8 +89,6 @@ def run_plant(sc: Scenario, session: zenoh.Session, ident: str, *,
 
 
 def main(args: argparse.Namespace) -> int:
-    setup_logging(f"plant[{args.id}]")
-    unwind_on_sigterm()
-    sc = scenario_from_args(args)
+    sc = start_process("plant", args)
     with open_client(args) as session:
         return run_plant(sc, session, args.id, wait_monitor=not args.no_wait_monitor)

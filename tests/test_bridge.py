@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from feswarm.kernel import wire
 from feswarm.kernel.results import TIME, formation_columns
 from feswarm.kernel.scenario import ScenarioError, load_scenario, resolve_scenario
 from tests.conftest import ROOT, read_summary
@@ -190,7 +191,7 @@ def test_emergency_stop_with_kill_cuts_the_motors(swarm, tmp_path):
         stops = [t for t, p in fakes[v].recorded(7, 0) if p == b"\x00"]  # stop setpoint
         assert stops, v
         assert [p[0] for _, p in fakes[v].recorded(8, 0)] == [7]  # took off, never "landed"
-        assert any(e.uav == v and "motors cut" in e.reason for e in events)
+        assert any(e.uav == v and e.cause == wire.Cause.ESTOP_KILL for e in events)
 
 
 def test_first_flight_with_one_crazyflie(swarm, tmp_path):

@@ -87,7 +87,7 @@ def test_killed_coverage_agent_the_survivors_repartition_and_converge(swarm, tmp
     assert s.coverage.centroid_gap_m < 0.01, s.coverage.per_agent
     for a in ("c1", "c2", "c3"):
         assert s.processes[f"agent/{a}"].agent.sensed == 2  # c4's vehicle is not a generator
-    modes = [e.mode for e in s.safety_events if e.uav == "c4"]
+    modes = [e.mode.value for e in s.safety_events if e.uav == "c4"]
     assert modes == ["hold", "land", "landed"], s.safety_events
     print(f"survivors' centroid gap at the end {s.coverage.centroid_gap_m * 1e3:.2f} mm, "
           f"settled {s.coverage.settle_time_s} s after the demand stopped")
@@ -115,7 +115,7 @@ def test_killed_coverage_agent_restarted_rejoins_and_the_swarm_reconverges(swarm
     s = finish(swarm, out)
     assert s.coverage.agents_alive_at_end == ["c1", "c2", "c3", "c4"]
     assert s.coverage.centroid_gap_m < 0.01, s.coverage.per_agent
-    modes = [e.mode for e in s.safety_events if e.uav == "c4"]
+    modes = [e.mode.value for e in s.safety_events if e.uav == "c4"]
     assert modes == ["hold", "fly"], s.safety_events  # held, then flown again
     t_back = next(e.t_s for e in s.safety_events if e.mode == wire.Mode.FLY)
     print(f"c4 flying again at t = {t_back:.2f} s; centroid gap at the end "

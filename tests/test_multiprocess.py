@@ -240,7 +240,7 @@ def test_killed_agent_vehicle_is_held_then_landed_by_the_plant(swarm, tmp_path):
     s = finish(swarm, out, timeout=RUN_TIMEOUT_S)
     period = 1 / 200
     ev = [e for e in s.safety_events if e.uav == "f3"]
-    modes = [e.mode for e in ev]
+    modes = [e.mode.value for e in ev]
     assert modes == ["hold", "land", "landed"], ev
     t_hold, t_land = ev[0].t_s, ev[1].t_s
     print(f"f3's last setpoint answered t = {t_last:.3f} s; held at {t_hold:.3f} s")
@@ -273,7 +273,7 @@ def test_emergency_stop_lands_every_vehicle_of_the_plant(swarm, tmp_path):
     assert "acknowledged: 5 vehicle(s) f1, f2, f3, m1, m2" in res.stderr, res.stderr
     s = finish(swarm, out, timeout=RUN_TIMEOUT_S)
     for v in ("m1", "m2", "f1", "f2", "f3"):
-        modes = [e.mode for e in s.safety_events if e.uav == v]
+        modes = [e.mode.value for e in s.safety_events if e.uav == v]
         assert modes == ["land", "landed"], (v, s.safety_events)
     assert all(e.cause == wire.Cause.ESTOP for e in s.safety_events if e.mode == wire.Mode.LAND)
     assert max(p.pos[2] for p in s.final_positions) < 0.02

@@ -19,6 +19,7 @@ from collections import Counter
 import zenoh
 from numpy.typing import NDArray
 
+from feswarm.host.backend import Fleet
 from feswarm.host.intake import SetpointInbox
 from feswarm.kernel import wire
 from feswarm.kernel.inbox import Members
@@ -126,6 +127,27 @@ class VehicleHost:
         self._uav_pubs[uav].put(wire.encode(wire.UavStatus(
             sender=self.ident, seq=self._next_seq(f"uav/{uav}"), t=t, mode=mode,
             reason=reason, cause=cause)))
+
+    def encode_poses(self, fleet: Fleet, k: int, t: float, rows: NDArray | None = None
+                     ) -> tuple[list[str], list, list[bytes]]:
+        """Tick ``k``'s measurement of ``fleet`` (its ``rows``, default all) as Pose messages,
+        with the simulated sensor's noise: (uavs, positions as lists, payloads). Two list
+        conversions per tick, not three per vehicle."""
+        m = fleet.measure()
+        y = m.pos
+        if self.sc.plant.noise_std_m > 0:
+            y = y + fleet.noise(y.shape)
+        if rows is not None:
+            y, vel, rpy = y[rows], m.vel[rows], m.rpy[rows]
+            uavs = [fleet.ids[j] for j in rows]
+        else:
+            vel, rpy, uavs = m.vel, m.rpy, fleet.ids
+        ys, vs, rs = y.tolist(), vel.tolist(), rpy.tolist()
+        payloads = [wire.encode(wire.Pose(sender=self.ident, seq=k, t=t, tick=k,
+                                          pos=tuple(ys[n]), vel=tuple(vs[n]),
+                                          rpy=tuple(rs[n])))
+                    for n in range(len(uavs))]
+        return uavs, ys, payloads
 
     def publish_poses(self, uavs: list[str], positions: list, payloads: list[bytes]) -> None:
         """One tick of poses: by tile first (see feswarm.kernel.space on the ordering), then

@@ -17,7 +17,6 @@ import numpy as np
 
 from feswarm.host.backend import Fleet
 from feswarm.host.host import VehicleHost
-from feswarm.kernel import wire
 from feswarm.kernel.clock import tick_count, tick_period
 from feswarm.kernel.safety import initial_guard
 
@@ -81,15 +80,7 @@ class LockstepRun:
 
     def publish_poses(self, k: int) -> None:
         tq = time.perf_counter()
-        m = self.fleet.measure()
-        y = m.pos
-        if self.sc.plant.noise_std_m > 0:
-            y = y + self.fleet.noise(y.shape)
-        ys, vs, rs = y.tolist(), m.vel.tolist(), m.rpy.tolist()
-        payloads = [wire.encode(wire.Pose(sender=self.host.ident, seq=k, t=k * self.period,
-                                          tick=k, pos=tuple(ys[j]), vel=tuple(vs[j]),
-                                          rpy=tuple(rs[j])))
-                    for j in range(len(self.ids))]
+        _, ys, payloads = self.host.encode_poses(self.fleet, k, k * self.period)
         self.host.publish_poses(self.ids, ys, payloads)
         self.sent[k] = (ys, payloads)
         self.sent.pop(k - RESEND_TICKS, None)

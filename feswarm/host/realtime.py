@@ -111,11 +111,8 @@ class RealtimeRun:
         return bool(np.all(self.state.mode == LANDED)) or self.fleet.landed()
 
     def publish_poses(self, k: int, t: float) -> None:
+        """The fresh poses; a vehicle whose pose went stale is reported lost and landed."""
         m = self.fleet.measure()
-        y = m.pos
-        if self.sc.plant.noise_std_m > 0:
-            y = y + self.fleet.noise(y.shape)
-        rows = np.flatnonzero(m.fresh)
         for j in np.flatnonzero(~m.fresh):
             uav = self.ids[j]
             if uav not in self.lost:
@@ -123,13 +120,8 @@ class RealtimeRun:
                 self.host.vehicle_status(uav, wire.Mode.LOST, wire.Cause.POSE_LOST, t,
                                          f"no pose for {m.age_s[j]:.1f} s: landing")
                 self.fleet.land([int(j)])
-        ys, vs, rs = y[rows].tolist(), m.vel[rows].tolist(), m.rpy[rows].tolist()
-        uavs = [self.ids[j] for j in rows]
-        payloads = [wire.encode(wire.Pose(sender=self.host.ident, seq=k, t=t, tick=k,
-                                          pos=tuple(ys[n]), vel=tuple(vs[n]),
-                                          rpy=tuple(rs[n])))
-                    for n in range(len(uavs))]
-        self.host.publish_poses(uavs, ys, payloads)
+        self.host.publish_poses(*self.host.encode_poses(self.fleet, k, t,
+                                                        np.flatnonzero(m.fresh)))
 
     # -- emergencies -------------------------------------------------------------------------
     def kill_requested(self) -> bool:

@@ -46,6 +46,14 @@ def scenario_from_args(args: argparse.Namespace) -> Scenario:
                           duration=args.duration, dims=getattr(args, "dims", None))
 
 
+def start_process(kind: str, args: argparse.Namespace) -> Scenario:
+    """What every process of a run does first: log as ``kind[id]``, let SIGTERM unwind like
+    Ctrl-C, and load the effective scenario (file plus overrides)."""
+    setup_logging(f"{kind}[{args.id}]")
+    unwind_on_sigterm()
+    return scenario_from_args(args)
+
+
 def setup_logging(name: str, verbose: bool = False) -> logging.Logger:
     logging.basicConfig(level=logging.DEBUG if verbose else logging.INFO, stream=sys.stderr,
                         format=f"%(asctime)s {name} %(levelname)s %(message)s")

@@ -18,8 +18,7 @@ from feswarm.kernel import wire
 from feswarm.kernel.exits import ExitStatus
 from feswarm.kernel.inbox import Members
 from feswarm.kernel.joining import check_host_scenario
-from feswarm.kernel.procargs import (add_scenario_arguments, scenario_from_args, setup_logging,
-                                     unwind_on_sigterm)
+from feswarm.kernel.procargs import add_scenario_arguments, start_process
 from feswarm.kernel.results import Summary, new_run_dir
 from feswarm.kernel.scenario import Scenario
 from feswarm.kernel.session import add_zenoh_arguments, open_client
@@ -111,11 +110,12 @@ def record(session: zenoh.Session, rec: Recorder, poses: zenoh.Subscriber,
 def wait_for_final_statuses(rec: Recorder, agents: Members) -> None:
     """Each live agent publishes a final status when it sees the end; wait for those
     (bounded). An agent that left on "done" may have had its token loss overtake the run's
-    "done" here: wait for its status too, and its final "done" says it finished, not died."""
+    "done" here: wait for its status too, and its final "done" says it finished, not died.
+    So for an agent whose token went after the end: its status may still be on its way."""
     at_end = {u for t_e, u, up in rec.agent_events if not up and t_e >= rec.last_t - END_S}
     rec.statuses.wait_for(
         lambda st: all(f"agent/{i}" in st and st[f"agent/{i}"].state == "done"
-                       for i in agents.current() | at_end),
+                       for i in agents.current() | at_end | rec.left_after_done),
         FINAL_STATUS_TIMEOUT_S)
 
 
@@ -169,9 +169,7 @@ def run_monitor(sc: Scenario, session: zenoh.Session, ident: str, out: Path) -> 
 
 
 def main(args: argparse.Namespace) -> int:
-    setup_logging(f"monitor[{args.id}]")
-    unwind_on_sigterm()
-    sc = scenario_from_args(args)
+    sc = start_process("monitor", args)
     out = Path(args.out) if args.out else new_run_dir(Path("results") / sc.name)
     with open_client(args) as session:
         return run_monitor(sc, session, args.id, out)

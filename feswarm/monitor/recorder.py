@@ -34,6 +34,10 @@ class Recorder:
         self.agent_events: list[tuple[float, str, bool]] = []
         self.reports: list[Report] = []  # status notes: what a process had to tell
         self.done = threading.Event()
+        #: Agents whose token went after the run's end: they finished (an agent leaves only
+        #: then), and their final status may still be on its way (a token loss can
+        #: overtake a status in the router).
+        self.left_after_done: set[str] = set()
         self.progress = 0.0
         self.last_t = 0.0
 
@@ -67,8 +71,10 @@ class Recorder:
         return {uav: list(pos) for _, uav, _, pos in self.samples}
 
     def on_agent_token(self, sample: zenoh.Sample) -> None:
-        if self.done.is_set():
-            return  # agents leaving because the run is over
+        if self.done.is_set():  # agents leaving because the run is over
+            if sample.kind == zenoh.SampleKind.DELETE:
+                self.left_after_done.add(wire.last_chunk(str(sample.key_expr)))
+            return
         self.agent_events.append((self.last_t, wire.last_chunk(str(sample.key_expr)),
                                   sample.kind == zenoh.SampleKind.PUT))
 

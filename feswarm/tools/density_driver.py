@@ -22,8 +22,7 @@ from feswarm.kernel.demand import demand_message
 from feswarm.kernel.exits import ExitStatus
 from feswarm.kernel.inbox import Members
 from feswarm.kernel.joining import check_host_scenario
-from feswarm.kernel.procargs import (add_scenario_arguments, scenario_from_args, setup_logging,
-                              unwind_on_sigterm)
+from feswarm.kernel.procargs import add_scenario_arguments, start_process
 from feswarm.kernel.scenario import ScenarioError, Scenario
 from feswarm.kernel.session import add_zenoh_arguments, open_client
 
@@ -104,9 +103,7 @@ def run_driver(sc: Scenario, session: zenoh.Session, ident: str) -> ExitStatus:
 
 
 def main(args: argparse.Namespace) -> int:
-    setup_logging(f"density[{args.id}]")
-    unwind_on_sigterm()
-    sc = scenario_from_args(args)
+    sc = start_process("density", args)
     if sc.kind != "coverage":
         raise ScenarioError(f"scenario `{sc.name}` is {sc.kind}: it has no demand density")
     with open_client(args) as session:
