@@ -1,1 +1,3 @@
-"""Crazyflie bridge process (cflib): not implemented yet (issue 5)."""
+"""Real Crazyflies behind the vehicle host: the cflib links, the motion-capture feed,
+``crazyflies.yaml``, and the CrazyflieFleet backend (flown by the firmware's own position
+controller)."""

@@ -77,6 +77,7 @@ def prepare(host: VehicleHost, fleet: CrazyflieFleet, robots: list[Robot]) -> bo
     for uav, why in fleet.preflight().items():
         host.vehicle_status(uav, wire.Mode.REFUSED, wire.Cause.PREFLIGHT, 0.0,
                             f"no take-off: {why}")
+    host.local_controllers = {i: fleet.local_controller(i) for i in fleet.ids}
     log.info("local controller of %s: %s (the firmware's, not the thesis' LQR/MPC)",
              fleet.ids or "no vehicle", LOCAL_CONTROLLER)
     return bool(fleet.ids)

@@ -11,6 +11,16 @@ from feswarm.plant.mpc import MpcController
 from feswarm.plant.params import QuadParams
 
 
+NO_TIME_LIMIT_S = 1e10
+
+
+def solve_time_limit_s(sc: Scenario) -> float:
+    """The MPC's wall-clock budget per solve: the scenario's in realtime; none in lockstep
+    (OSQP's own default, 1e10 s), where a solve runs to convergence or OSQP's iteration cap,
+    so that a lockstep run never depends on the machine's load."""
+    return sc.plant.mpc.time_limit_ms / 1e3 if sc.clock == "realtime" else NO_TIME_LIMIT_S
+
+
 def build_controllers(sc: Scenario, p: QuadParams, period: float
                       ) -> tuple[Controller, LqrController, MpcController | None]:
     """(fleet controller, the LQR, the MPC or None). The LQR is built in every case: it is
@@ -25,7 +35,7 @@ def build_controllers(sc: Scenario, p: QuadParams, period: float
     w = {k: v for k, v in weights.items() if k != "max_error_m"}
     mpc = MpcController.from_weights(p, int(mpc_rows.size), lqr, tau=period,
                                      horizon=m.horizon, discretization=m.discretization,
-                                     limits=m, time_limit_s=m.time_limit_ms / 1e3,
+                                     limits=m, time_limit_s=solve_time_limit_s(sc),
                                      max_error_m=weights["max_error_m"], slack_l1=m.slack_l1,
                                      slack_l2=m.slack_l2, **w)
     lqr_rows = np.setdiff1d(np.arange(len(sc.vehicles)), mpc_rows)

@@ -70,8 +70,9 @@ def run_plant(sc: Scenario, session: zenoh.Session, ident: str, *,
               wait_monitor: bool) -> ExitStatus:
     period = tick_period(sc)
     fleet = make_fleet(sc, period)
-    log.info("local controllers: %s", {i: fleet.local_controller(i) for i in fleet.ids})
     with VehicleHost(session, sc, ident, "plant", qos=POSE_QOS) as host:
+        host.local_controllers = {i: fleet.local_controller(i) for i in fleet.ids}
+        log.info("local controllers: %s", host.local_controllers)
         host.counters.update(step_timeouts=0, overruns=0)
         host.status("starting", 0.0)
         host.run_state("waiting", 0.0)

@@ -4,8 +4,8 @@ do differently.
 The host (feswarm.host.host) measures the fleet, publishes the poses, runs the safety layer
 on the planners' setpoints and hands the guarded setpoints to the fleet; the fleet is where
 the local controller of Fig. 2.3 lives, and says which one flies each vehicle. Three fleets
-implement this protocol: ``feswarm.plant.fleets.SimFleet`` (the nonlinear EoMs behind LQR or
-MPC), ``feswarm.plant.fleets.IdealFleet`` (every vehicle at its setpoint one tick later) and
+implement this protocol: ``feswarm.plant.sim_fleet.SimFleet`` (the nonlinear EoMs behind LQR or
+MPC), ``feswarm.plant.sim_fleet.IdealFleet`` (every vehicle at its setpoint one tick later) and
 ``feswarm.bridge.fleet.CrazyflieFleet`` (cflib; the firmware's own position controller).
 """
 

@@ -58,6 +58,8 @@ class VehicleHost:
         self.estop = threading.Event()
         self.estop_kill = threading.Event()
         self._seq: Counter[str] = Counter()  # the next sequence number, per key
+        #: Which local controller flies each vehicle (the fleet's word), in every status.
+        self.local_controllers: dict[str, str] = {}
         self._qos = qos
         self._stack = contextlib.ExitStack()
         self.space: SpacePoses | None = None
@@ -115,7 +117,8 @@ class VehicleHost:
         self._status_pub.put(wire.encode(wire.Status(
             sender=self.ident, seq=self._next_seq("status"), t=t, role=self.role,
             state=state, rejected=self.rejects.total,
-            counters=counters.to_wire(self.rejects.by_kind), digest=self.digest)))
+            counters=counters.to_wire(self.rejects.by_kind), digest=self.digest,
+            controllers=self.local_controllers)))
 
     def vehicle_status(self, uav: str, mode: wire.Mode, cause: wire.Cause, t: float,
                        reason: str = "") -> None:

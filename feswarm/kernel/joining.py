@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import hashlib
 import logging
+import time
 from typing import Any
 
 import msgspec
@@ -25,6 +26,8 @@ log = logging.getLogger("joining")
 
 #: How long one query for the host's scenario may take: the host answers from memory.
 QUERY_TIMEOUT_S = 2.0
+WAIT_SLICE_S = 0.5
+WAITING_LOG_EVERY_S = 10.0
 
 
 class ScenarioMismatch(ScenarioError):
@@ -72,26 +75,48 @@ def answer_scenario_queries(session: zenoh.Session, sc: Scenario) -> zenoh.Query
 
 def check_host_scenario(session: zenoh.Session, sc: Scenario, hosts: Members,
                         timeout_s: float) -> None:
-    """The joiner's side: wait (at most ``timeout_s``) for a plant or bridge, fetch its
-    scenario and raise ScenarioMismatch if it differs from ``sc``. ``hosts`` is a Members
-    fed by the liveliness of ``wire.POSE_PUBLISHERS``. A host that is not up in time is
-    not an error here: the caller's own start-up wait reports it."""
-    if not hosts.wait_for(bool, timeout_s):
-        log.warning("no plant or bridge after %.0f s; scenario not checked", timeout_s)
-        return
-    rejects = wire.Rejects(log)
-    for reply in session.get(wire.key_scenario(sc.name), timeout=QUERY_TIMEOUT_S):
-        if reply.ok is None:
-            continue
-        try:
-            theirs = msgspec.msgpack.decode(reply.ok.payload.to_bytes(), type=Scenario)
-        except msgspec.DecodeError as e:  # ValidationError included
-            rejects.reject("Scenario: invalid", str(reply.ok.key_expr), str(e))
-            continue
-        diff = differing_fields(sc, theirs)
+    """The joiner's side: wait for a plant or bridge (as long as it takes: processes start
+    in any order), fetch its scenario, and raise ScenarioMismatch if it differs from ``sc``.
+    ``hosts`` is a Members fed by the liveliness of ``wire.POSE_PUBLISHERS``. A host that
+    does not answer within ``timeout_s`` is an error too (ScenarioError): a check that could
+    not be made is not a match (under access control the host must be allowed to reply on
+    ``key_scenario``, as deploy/zenoh/secure allows it)."""
+    waited = 0.0
+    while not hosts.wait_for(bool, WAIT_SLICE_S):  # short slices: Ctrl-C gets through
+        waited += WAIT_SLICE_S
+        if waited % WAITING_LOG_EVERY_S < WAIT_SLICE_S:
+            log.info("waiting for a plant or bridge of swarm %s (%.0f s)", sc.name, waited)
+    deadline = time.monotonic() + timeout_s
+    while True:
+        theirs = fetch_host_scenarios(session, sc.name)
+        if theirs:
+            break
+        if time.monotonic() > deadline:
+            raise ScenarioError(
+                f"the plant or bridge of swarm `{sc.name}` did not answer its scenario on "
+                f"`{wire.key_scenario(sc.name)}` within {timeout_s:.0f} s, so this "
+                "process cannot check that it flies the same run (does the router's access "
+                "control allow the host to reply there? see deploy/zenoh/secure)")
+    for host_sc in theirs:
+        diff = differing_fields(sc, host_sc)
         if diff:
             raise ScenarioMismatch(
                 f"this process' scenario `{sc.name}` differs from the running host's in "
                 f"{len(diff)} field(s); start every process of a run with the same scenario "
                 "file and overrides:\n  " + "\n  ".join(diff))
     log.info("scenario %s (digest %s) matches the host's", sc.name, scenario_digest(sc))
+
+
+def fetch_host_scenarios(session: zenoh.Session, swarm: str) -> list[Scenario]:
+    """The scenarios the hosts of ``swarm`` answer (one per host); undecodable replies are
+    counted and logged, not returned."""
+    rejects = wire.Rejects(log)
+    out = []
+    for reply in session.get(wire.key_scenario(swarm), timeout=QUERY_TIMEOUT_S):
+        if reply.ok is None:
+            continue
+        try:
+            out.append(msgspec.msgpack.decode(reply.ok.payload.to_bytes(), type=Scenario))
+        except msgspec.DecodeError as e:  # ValidationError included
+            rejects.reject("Scenario: invalid", str(reply.ok.key_expr), str(e))
+    return out

@@ -75,7 +75,9 @@ class Mpc(Base):
     speed_max_mps: Positive = 1.5
     rate_max_rps: tuple[Positive, Positive, Positive] = (4.0, 4.0, 2.0)
     thrust_min_n: NonNeg = 0.05
-    time_limit_ms: Positive = 3.0  # a slower solve falls back to the saturated LQR law
+    #: Realtime: a slower solve falls back to the saturated LQR law. Lockstep ignores it (a
+    #: solve runs to convergence or OSQP's iteration cap): results never depend on load.
+    time_limit_ms: Positive = 3.0
     slack_l1: NonNeg = 1e3  # exact-penalty weight of the softened state constraints
     slack_l2: NonNeg = 1e3
 

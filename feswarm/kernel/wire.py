@@ -120,6 +120,9 @@ class Status(Msg, frozen=True):
     counters: dict[str, Annotated[int, msgspec.Meta(ge=0)]] = {}
     note: str = ""
     digest: Digest = ""  # of the sender's effective scenario
+    #: Plant or bridge: the local controller flying each vehicle (``lqr``, ``mpc``,
+    #: ``ideal``, ``crazyflie-firmware-pid``), as its fleet backend says.
+    controllers: dict[Ident, Annotated[str, msgspec.Meta(max_length=64)]] = {}
 
 
 class Mode(enum.Enum):

@@ -32,6 +32,14 @@ class RunRecord(msgspec.Struct, kw_only=True):
     interrupted: bool
 
 
+def flown_by(sc: Scenario, statuses: Mapping[str, wire.Status]) -> dict[str, str]:
+    """The local controller of each vehicle: as its plant's or bridge's fleet reported it,
+    else as the scenario asks (a run whose host said nothing)."""
+    said = {uav: c for st in statuses.values() if st.role in wire.POSE_PUBLISHERS
+            for uav, c in st.controllers.items()}
+    return {v.id: said.get(v.id, sc.controller_of(v)) for v in sc.vehicles}
+
+
 def build_summary(sc: Scenario, rec: RunRecord, *, samples: int,
                   final: Mapping[str, Sequence[float]], missing: Sequence[str] = (),
                   formation: FormationMeasure | None = None,
@@ -41,14 +49,17 @@ def build_summary(sc: Scenario, rec: RunRecord, *, samples: int,
     statuses = rec.statuses
     procs = {name: process_status(st.role, st.state, st.rejected, st.counters)
              for name, st in sorted(statuses.items())}
+    flown = flown_by(sc, statuses)
+    kinds = set(flown.values())
     return Summary(
-        scenario=sc.name, kind=sc.kind, controller=sc.controller_label, clock=sc.clock,
+        scenario=sc.name, kind=sc.kind, clock=sc.clock,
+        controller=kinds.pop() if len(kinds) == 1 else "mixed",
         duration_s=sc.duration_s, t_max_s=sc.t_max_s,
         evaluated=formation is not None or coverage is not None,
         interrupted=rec.interrupted, missing_vehicles=list(missing), samples=samples,
         rejected_messages=rec.own_rejects + sum(s.rejected for s in statuses.values()),
         region=Region(lo=list(sc.region.lo), hi=list(sc.region.hi)),
-        final_positions=[FinalPosition(id=v.id, role=v.role, controller=sc.controller_of(v),
+        final_positions=[FinalPosition(id=v.id, role=v.role, controller=flown[v.id],
                                        pos=[float(c) for c in final[v.id]])
                          for v in sc.vehicles if v.id in final],
         mpc_fallbacks=sum(p.host.mpc_fallbacks for name, p in procs.items()

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from feswarm.kernel.exits import ExitStatus
 from feswarm.kernel.procargs import add_scenario_arguments, override_flags, scenario_from_args
 from feswarm.kernel.results import (error_column, formation_columns, new_run_dir, read_summary,
                                     TIME)
@@ -74,13 +75,13 @@ def main(args: argparse.Namespace) -> int:
         if res.returncode != 0:
             print(f"error: the {c} run failed (exit {res.returncode}); see {out / c}/logs/",
                   file=sys.stderr)
-            return 1
+            return ExitStatus.ERROR
         s = read_summary(out / c)
         m = s.formation
         if m is None or s.interrupted:
             print(f"error: the {c} run was not evaluated to its end; see {out / c}/",
                   file=sys.stderr)
-            return 1
+            return ExitStatus.ERROR
         runs[c] = read_errors(out / c, sc)
         peaks = [d.peak_tracking_error_m for d in m.per_follower.values()]
         rows.append({"controller": c, "settle_time_s": m.settle_time_s,
@@ -93,4 +94,4 @@ def main(args: argparse.Namespace) -> int:
     print(f"(peak error while moving: max over followers in the second half of the masters' "
           f"motion, t in [{sc.t_max_s / 2:g}, {sc.t_max_s:g}] s, past the start-up transient)")
     print(f"\nfigure: {out / 'comparison.png'}; table: {out / 'comparison.json'}")
-    return 0
+    return ExitStatus.SUCCESS

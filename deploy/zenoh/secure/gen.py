@@ -69,8 +69,10 @@ def acl_sections(uavs: list[str]) -> tuple[str, str, str]:
                   [f"{P}/uav/*/pose", f"{P}/uav/*/status", f"{P}/space/**", f"{P}/run"],
                   "the plant or the bridge: measured poses (also per tile), safety "
                   "actions, the run's phase")
-    rules += rule("space-queryable", ["declare_queryable", "reply"], ["ingress"],
-                  [f"{P}/space/**"], "the plant or the bridge answers recent tile poses")
+    rules += rule("host-queryables", ["declare_queryable", "reply"], ["ingress"],
+                  [f"{P}/space/**", f"{P}/scenario"],
+                  "the plant or the bridge answers recent tile poses, and its effective "
+                  "scenario (what every joining process checks its own against)")
     rules += rule("estop", ["put"], ["ingress"], [f"{P}/estop"],
                   "emergency stop (feswarm estop)")
     rules += rule("density-put", ["put"], ["ingress"], [f"{P}/density"],
@@ -93,8 +95,8 @@ def acl_sections(uavs: list[str]) -> tuple[str, str, str]:
 
     policies = "      { id: \"everyone-reads\", subjects: [\"authenticated\"], " \
                "rules: [\"read\", \"subscribe\"] },\n"
-    grants = {"plant": ["vehicles", "space-queryable", "self-plant", "alive-plant"],
-              "bridge": ["vehicles", "space-queryable", "self-bridge", "alive-bridge"],
+    grants = {"plant": ["vehicles", "host-queryables", "self-plant", "alive-plant"],
+              "bridge": ["vehicles", "host-queryables", "self-bridge", "alive-bridge"],
               "monitor": ["self-monitor", "alive-monitor"],
               "density": ["density-put", "self-density", "alive-density"],
               "operator": ["estop"]}
