@@ -304,6 +304,9 @@ def test_idealised_lockstep_without_setpoint_delay_converges(swarm, tmp_path):
 
 def test_a_second_agent_for_the_same_uav_refuses_to_start(swarm, tmp_path):
     swarm.router()
+    # An agent joins once a plant (here one waiting for the rest of its agents) has
+    # confirmed their scenarios agree: only then is its token up.
+    swarm.spawn("plant", "plant", "--scenario", "formation", "--no-wait-monitor")
     first = swarm.spawn("agent-f1", "agent", "--scenario", "formation", "--id", "f1")
     with client_session(swarm.endpoint) as session:
         up = threading.Event()
@@ -312,7 +315,7 @@ def test_a_second_agent_for_the_same_uav_refuses_to_start(swarm, tmp_path):
         assert up.wait(60), swarm.logs()
         watch.undeclare()
     second = swarm.spawn("agent-f1-again", "agent", "--scenario", "formation", "--id", "f1")
-    assert second.wait(60) == 2
+    assert second.wait(60) == ExitStatus.CONFIG
     assert "already running" in (tmp_path / "agent-f1-again.log").read_text()
     assert first.poll() is None  # the first one flies on
 

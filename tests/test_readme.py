@@ -1,0 +1,35 @@
+"""The README's Layout section and the code agree: every module is named there, and every
+module named there exists."""
+
+from __future__ import annotations
+
+import re
+
+from tests.conftest import ROOT
+
+FOLDERS = ("feswarm", "agents", "plant", "bridge")
+
+
+def layout_section() -> str:
+    text = (ROOT / "README.md").read_text()
+    start = text.index("\n## Layout")
+    end = text.index("\n## ", start + 1)
+    return text[start:end]
+
+
+def modules() -> set[str]:
+    return {p.name for d in FOLDERS for p in (ROOT / d).rglob("*.py")
+            if p.name not in ("__init__.py", "__main__.py")}
+
+
+def test_every_module_is_in_the_layout():
+    layout = layout_section()
+    missing = sorted(m for m in modules() if m not in layout)
+    assert not missing, f"README's Layout does not name {missing}"
+
+
+def test_every_module_in_the_layout_exists():
+    named = set(re.findall(r"\b([a-z_0-9]+\.py)\b", layout_section()))
+    extra = sorted(named - modules() - {"netns.py", "delay_relay.py", "fake_crazyflie.py",
+                                        "compose_entry.py", "gen.py"})
+    assert not extra, f"README's Layout names modules that do not exist: {extra}"
