@@ -161,7 +161,8 @@ def test_intruder_with_agent_f2_credentials_has_no_effect_and_the_swarm_converge
     plant = procs["plant/plant"]
     assert plant.rejected == 0, plant  # no forged setpoint arrived, not even a stale one
     assert plant.host.setpoints_clamped == 0  # the 1.8 m forgery would have been clamped
-    assert not any(k.startswith("safety_") and k != "safety_fly" for k in plant), plant
+    h = plant.host
+    assert h.safety_hold == h.safety_land == h.safety_landed == h.safety_lost == 0, plant
     assert s.rejected_messages == 0
     assert s.samples == 3201  # 16 s at 200 Hz: the forged "done" ended nothing
     assert s.formation.final_error_m < 0.01
