@@ -26,7 +26,7 @@ from feswarm.kernel.exits import ExitStatus
 from feswarm.kernel.procargs import add_scenario_arguments, start_process
 from feswarm.kernel.scenario import Scenario
 from feswarm.kernel.session import add_zenoh_arguments, open_client
-from feswarm.plant.sim_fleet import SimFleet, make_fleet
+from feswarm.plant.sim_fleet import SimulatedFleet, make_fleet
 
 log = logging.getLogger("plant")
 
@@ -44,7 +44,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_zenoh_arguments(p)
 
 
-def fly(host: VehicleHost, fleet: SimFleet) -> dict[str, int]:
+def fly(host: VehicleHost, fleet: SimulatedFleet) -> dict[str, int]:
     """The run, lockstep or realtime, to its end; its timing counters."""
     sc, period = host.sc, tick_period(host.sc)
     wall0 = time.monotonic()

@@ -22,20 +22,51 @@ from feswarm.plant.fleet import advance
 from feswarm.plant.params import CRAZYFLIE_2, QuadParams
 
 
-class SimFleet:
-    """Nonlinear quadcopters pre-stabilized by LQR or MPC; the state ``x`` is (N, 12)."""
+class SimulatedFleet:
+    """What both simulated fleets share: a simulated position sensor with Gaussian noise,
+    no take-off (the simulation starts at hover), and landing only through the safety
+    layer's descending setpoints (there is nothing to disarm)."""
 
     lands_at_end = False  # a simulation just stops
 
-    def __init__(self, sc: Scenario, period: float, params: QuadParams = CRAZYFLIE_2) -> None:
-        self.sc, self.params = sc, params
+    def __init__(self, sc: Scenario) -> None:
+        self.sc = sc
         self.ids = sc.ids
+        self.rng = np.random.default_rng(sc.plant.seed)
+
+    def noise(self, shape: tuple[int, ...]) -> NDArray:
+        return self.rng.normal(0.0, self.sc.plant.noise_std_m, size=shape)
+
+    def take_off(self, estop: threading.Event) -> bool:
+        return True
+
+    def land(self, rows: list[int]) -> list[int]:
+        return []
+
+    def kill(self) -> bool:
+        return False
+
+    def landed(self) -> bool:
+        return False
+
+    def finish(self) -> None:
+        pass
+
+    def counters(self) -> dict[str, int]:
+        return {}
+
+
+class SimFleet(SimulatedFleet):
+    """Nonlinear quadcopters pre-stabilized by LQR or MPC; the state ``x`` is (N, 12)."""
+
+    def __init__(self, sc: Scenario, period: float, params: QuadParams = CRAZYFLIE_2) -> None:
+        super().__init__(sc)
+        self.params = params
         self.controller, _, self.mpc = build_controllers(sc, params, period)
         self.x = hover_state(np.array([v.initial for v in sc.vehicles]),
                              np.array([v.yaw for v in sc.vehicles]))
         self.steps = physics_steps(sc, period)
         self.ideal_inner = sc.plant.inner_loop == "ideal"
-        self.rng = np.random.default_rng(sc.plant.seed)
 
     def local_controller(self, uav: str) -> str:
         return self.sc.controller_of(self.sc.vehicle(uav))
@@ -45,29 +76,11 @@ class SimFleet:
         return Measurement(self.x[:, 0:3], self.x[:, 3:6], self.x[:, 6:9],
                            np.ones(n, dtype=bool), np.zeros(n))
 
-    def noise(self, shape: tuple[int, ...]) -> NDArray:
-        return self.rng.normal(0.0, self.sc.plant.noise_std_m, size=shape)
-
     def fly(self, sp_pos: NDArray, sp_yaw: NDArray, flying: NDArray, dt: float) -> None:
         # Landing rows fly the safety layer's descending setpoints like any other.
         self.x = advance(self.x, sp_pos, sp_yaw, duration=dt, steps=self.steps,
                          controller=self.controller, p=self.params,
                          ideal_inner=self.ideal_inner)
-
-    def take_off(self, estop: threading.Event) -> bool:
-        return True  # the simulation starts at hover
-
-    def land(self, rows: list[int]) -> list[int]:
-        return []
-
-    def kill(self) -> bool:
-        return False  # nothing to disarm: the safety layer lands it
-
-    def landed(self) -> bool:
-        return False
-
-    def finish(self) -> None:
-        pass
 
     def counters(self) -> dict[str, int]:
         if self.mpc is None:
@@ -77,18 +90,15 @@ class SimFleet:
                 "mpc_terminal_outside": self.mpc.terminal_outside}
 
 
-class IdealFleet(SimFleet):
+class IdealFleet(SimulatedFleet):
     """Every vehicle exactly at its guarded setpoint one tick later (y^{k+1} = u^k)."""
 
     def __init__(self, sc: Scenario, period: float) -> None:
-        self.sc = sc
-        self.ids = sc.ids
+        super().__init__(sc)
         self.pos = np.array([v.initial for v in sc.vehicles], dtype=float)
         self.vel = np.zeros_like(self.pos)
         self.rpy = np.zeros_like(self.pos)
         self.rpy[:, 2] = [v.yaw for v in sc.vehicles]
-        self.rng = np.random.default_rng(sc.plant.seed)
-        self.mpc = None
 
     def local_controller(self, uav: str) -> str:
         return "ideal"
@@ -105,6 +115,6 @@ class IdealFleet(SimFleet):
         self.rpy[:, 2] = sp_yaw
 
 
-def make_fleet(sc: Scenario, period: float) -> SimFleet:
+def make_fleet(sc: Scenario, period: float) -> SimulatedFleet:
     """The fleet the scenario's ``plant.model`` asks for."""
     return IdealFleet(sc, period) if sc.plant.model == "ideal" else SimFleet(sc, period)

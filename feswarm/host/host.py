@@ -19,7 +19,7 @@ from collections import Counter
 import zenoh
 from numpy.typing import NDArray
 
-from feswarm.host.backend import Fleet
+from feswarm.host.backend import Fleet, Measurement
 from feswarm.host.intake import SetpointInbox
 from feswarm.kernel import wire
 from feswarm.kernel.inbox import Members
@@ -131,12 +131,11 @@ class VehicleHost:
             sender=self.ident, seq=self._next_seq(f"uav/{uav}"), t=t, mode=mode,
             reason=reason, cause=cause)))
 
-    def encode_poses(self, fleet: Fleet, k: int, t: float, rows: NDArray | None = None
-                     ) -> tuple[list[str], list, list[bytes]]:
-        """Tick ``k``'s measurement of ``fleet`` (its ``rows``, default all) as Pose messages,
-        with the simulated sensor's noise: (uavs, positions as lists, payloads). Two list
-        conversions per tick, not three per vehicle."""
-        m = fleet.measure()
+    def encode_poses(self, fleet: Fleet, m: Measurement, k: int, t: float,
+                     rows: NDArray | None = None) -> tuple[list[str], list, list[bytes]]:
+        """Tick ``k``'s measurement ``m`` of ``fleet`` (its ``rows``, default all) as Pose
+        messages, with the simulated sensor's noise: (uavs, positions as lists, payloads).
+        Two list conversions per tick, not three per vehicle."""
         y = m.pos
         if self.sc.plant.noise_std_m > 0:
             y = y + fleet.noise(y.shape)
@@ -171,10 +170,8 @@ class VehicleHost:
                                        measured=measured, lo=box.lo, hi=box.hi,
                                        limits=self.sc.safety, estop=estop or end)
         for j, old, new in changes:
-            cause = change_cause(old, new, estop=estop or end)
-            if cause == wire.Cause.ESTOP and not estop:
-                cause = wire.Cause.END_OF_RUN
-            self.vehicle_status(ids[j], MODES[new], cause, t)
+            self.vehicle_status(ids[j], MODES[new], change_cause(old, new, estop=estop, end=end),
+                                t)
         return state, sp_pos
 
     # -- start and end -----------------------------------------------------------------------
@@ -207,10 +204,3 @@ class VehicleHost:
     def linger(self) -> None:
         """Stay until the monitors, having seen the end, have gone (or DONE_LINGER_S)."""
         self.monitors.wait_for(lambda alive: not alive, DONE_LINGER_S)
-
-    def take(self, k: int | None, index: dict[str, int], planned: NDArray, yaw: NDArray,
-             last_seq: list[int]) -> NDArray:
-        """The planners' answers to tick ``k`` (None: the newest) into ``planned``/``yaw``;
-        which rows are fresh (feswarm.host.intake)."""
-        return self.intake.take(k, index, planned, yaw, last_seq)
-

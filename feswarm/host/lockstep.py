@@ -67,7 +67,7 @@ class LockstepRun:
         if self.delay == 0:
             self.await_answers(k, k)
         # The planners' answers, already clamped onto FR by the intake.
-        fresh = host.take(k - self.delay, self.index, self.planned, self.yaw, self.last_seq)
+        fresh = host.intake.take(k - self.delay, self.index, self.planned, self.yaw, self.last_seq)
         self.guard_state, sp_pos = host.guarded(
             self.guard_state, t=t, dt=self.period, ids=self.ids, wanted=self.planned,
             fresh=fresh, measured=self.fleet.measure().pos)
@@ -80,7 +80,8 @@ class LockstepRun:
 
     def publish_poses(self, k: int) -> None:
         tq = time.perf_counter()
-        _, ys, payloads = self.host.encode_poses(self.fleet, k, k * self.period)
+        _, ys, payloads = self.host.encode_poses(self.fleet, self.fleet.measure(), k,
+                                                 k * self.period)
         self.host.publish_poses(self.ids, ys, payloads)
         self.sent[k] = (ys, payloads)
         self.sent.pop(k - RESEND_TICKS, None)

@@ -101,7 +101,7 @@ class RealtimeRun:
         if self.kill_requested():
             self.kill(t)
             return True
-        fresh = host.take(None, self.index, self.planned, self.yaw, self.last_seq)
+        fresh = host.intake.take(None, self.index, self.planned, self.yaw, self.last_seq)
         end = self.fleet.lands_at_end and t >= self.sc.duration_s
         self.state, sp_pos = host.guarded(
             self.state, t=t, dt=self.every * self.period, ids=self.ids, wanted=self.planned,
@@ -120,7 +120,7 @@ class RealtimeRun:
                 self.host.vehicle_status(uav, wire.Mode.LOST, wire.Cause.POSE_LOST, t,
                                          f"no pose for {m.age_s[j]:.1f} s: landing")
                 self.fleet.land([int(j)])
-        self.host.publish_poses(*self.host.encode_poses(self.fleet, k, t,
+        self.host.publish_poses(*self.host.encode_poses(self.fleet, m, k, t,
                                                         np.flatnonzero(m.fresh)))
 
     # -- emergencies -------------------------------------------------------------------------

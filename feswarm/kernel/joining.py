@@ -26,7 +26,6 @@ log = logging.getLogger("joining")
 
 #: How long one query for the host's scenario may take: the host answers from memory.
 QUERY_TIMEOUT_S = 2.0
-WAIT_SLICE_S = 0.5
 WAITING_LOG_EVERY_S = 10.0
 
 
@@ -81,11 +80,11 @@ def check_host_scenario(session: zenoh.Session, sc: Scenario, hosts: Members,
     does not answer within ``timeout_s`` is an error too (ScenarioError): a check that could
     not be made is not a match (under access control the host must be allowed to reply on
     ``key_scenario``, as deploy/zenoh/secure allows it)."""
-    waited = 0.0
-    while not hosts.wait_for(bool, WAIT_SLICE_S):  # short slices: Ctrl-C gets through
-        waited += WAIT_SLICE_S
-        if waited % WAITING_LOG_EVERY_S < WAIT_SLICE_S:
-            log.info("waiting for a plant or bridge of swarm %s (%.0f s)", sc.name, waited)
+    t0 = time.monotonic()
+    # Slices, so that Ctrl-C gets through and the wait is said at once and then again.
+    while not hosts.wait_for(bool, WAITING_LOG_EVERY_S):
+        log.info("waiting for a plant or bridge of swarm %s (%.0f s)", sc.name,
+                 time.monotonic() - t0)
     deadline = time.monotonic() + timeout_s
     while True:
         theirs = fetch_host_scenarios(session, sc.name)

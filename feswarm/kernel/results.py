@@ -253,6 +253,14 @@ class SchemaError(ValueError):
 _summary_decoder = msgspec.json.Decoder(Summary)
 
 
+class _Versioned(msgspec.Struct):
+    schema_version: int | None = None
+
+
+#: Reads the version alone (msgspec skips every other field) before the typed decode.
+_version_decoder = msgspec.json.Decoder(_Versioned)
+
+
 def write_summary(path: Path, summary: Summary) -> None:
     path.write_bytes(msgspec.json.format(msgspec.json.encode(summary), indent=2) + b"\n")
 
@@ -263,7 +271,10 @@ def read_summary(path: Path) -> Summary:
     if path.is_dir():
         path = path / "summary.json"
     raw = path.read_bytes()
-    version = msgspec.json.decode(raw).get("schema_version")
+    try:
+        version = _version_decoder.decode(raw).schema_version
+    except msgspec.ValidationError:  # not even a number: not a summary of this feswarm
+        version = "unreadable"
     if version != SCHEMA_VERSION:
         raise SchemaError(f"{path}: schema_version {version!r}, this feswarm reads "
                           f"{SCHEMA_VERSION}")

@@ -94,10 +94,13 @@ def guard(state: GuardState, *, t: float, dt: float, wanted: NDArray, fresh: NDA
     return GuardState(mode, fresh_t, commanded, hold), commanded, changes
 
 
-def change_cause(old: int, new: int, *, estop: bool) -> Cause:
-    """Why ``guard`` moved a vehicle from mode code ``old`` to ``new``."""
+def change_cause(old: int, new: int, *, estop: bool, end: bool = False) -> Cause:
+    """Why ``guard`` moved a vehicle from mode code ``old`` to ``new``; ``end``: the run is
+    over (``guard`` was called with ``estop`` to land everyone)."""
     if new == LAND and estop:
         return Cause.ESTOP
+    if new == LAND and end:
+        return Cause.END_OF_RUN
     return {(FLY, HOLD): Cause.LEASE_HOLD, (HOLD, LAND): Cause.LEASE_LAND,
             (HOLD, FLY): Cause.RESUMED, (LAND, LANDED): Cause.TOUCHDOWN}.get((old, new),
                                                                             Cause.OTHER)
