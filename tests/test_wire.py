@@ -141,3 +141,14 @@ def test_keys_are_versioned_and_fixed_depth():
     assert wire.key_setpoint("s") == "fes/v1/s/uav/*/setpoint"
     assert wire.key_alive("s", "agent", "f1") == "fes/v1/s/alive/agent/f1"
     assert wire.uav_of(wire.key_pose("s", "cf-7")) == "cf-7"
+
+
+def test_a_status_counts_only_on_its_own_key():
+    """A well-formed Status claiming another process (an agent posing as the plant, from
+    the one status key access control lets it publish on) is not that process' status."""
+    st = wire.Status(sender="plant", seq=0, t=0.0, role="plant", state="done",
+                     controllers={"f1": "mpc"})
+    assert wire.status_from_its_sender(wire.key_status("s", "plant", "plant"), st)
+    assert not wire.status_from_its_sender(wire.key_status("s", "agent", "f2"), st)
+    assert not wire.status_from_its_sender(wire.key_status("s", "plant", "p2"), st)
+    assert not wire.status_from_its_sender(f"{wire.PREFIX}/s/**", st)

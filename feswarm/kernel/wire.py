@@ -226,6 +226,14 @@ def key_alive(swarm: str, role: str = "*", ident: str = "*") -> str:
     return f"{PREFIX}/{swarm}/alive/{role}/{ident}"
 
 
+def status_from_its_sender(key: str, st: Status) -> bool:
+    """Whether a Status on ``key`` says who sent it: ``.../status/<role>/<id>`` must name its
+    own role and sender. Keys are what access control guards; without this check any
+    process could overwrite another's status (its counters, the local controllers it
+    reports) by content, from the one status key it may publish on."""
+    return key.split("/")[-3:] == ["status", st.role, st.sender]
+
+
 def last_chunk(key: str) -> str:
     return key.rsplit("/", 1)[-1]
 

@@ -100,7 +100,10 @@ class Recorder:
     def on_status(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
         st = wire.decode(wire.Status, sample.payload.to_bytes(), key, self.rejects)
-        if st is not None:
+        if st is not None and not wire.status_from_its_sender(key, st):
+            self.rejects.reject("Status: wrong sender", key,
+                                f"`{st.role}/{st.sender}` may not report on this key")
+        elif st is not None:
             self.statuses.put(f"{st.role}/{st.sender}", st)
             if st.note:
                 self.reports.append(Report(t_s=st.t, sender=f"{st.role}/{st.sender}",
