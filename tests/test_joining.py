@@ -4,7 +4,7 @@ host's refuses to join and names the fields; equal scenarios join."""
 from __future__ import annotations
 
 import pytest
-from tests.conftest import client_session
+from tests.conftest import ROOT, client_session
 
 from feswarm.kernel import wire
 from feswarm.kernel.exits import ExitStatus
@@ -63,3 +63,22 @@ def test_an_agent_with_another_duration_refuses_to_join(swarm):
         assert "f1" not in agents.current()
         sub.undeclare()
     assert "matches the host's" in (swarm.workdir / "agent-f2.log").read_text()
+
+
+@pytest.mark.multiprocess
+def test_a_forged_host_token_without_an_answer_is_refused(swarm, tmp_path):
+    """A plant's liveliness token held by a session that answers no scenario query (a forged
+    or broken host): the agent does not join unchecked; after the start-up timeout it exits
+    with ExitStatus.CONFIG, saying why."""
+    scenario = tmp_path / "short_timeout.toml"
+    text = (ROOT / "deploy/scenarios/formation.toml").read_text()
+    assert "[timing]" not in text
+    scenario.write_text(text + "\n[timing]\nstartup_timeout_s = 3.0\n")
+    swarm.router()
+    with client_session(swarm.endpoint) as session:
+        token = session.liveliness().declare_token(wire.key_alive("formation", "plant", "fake"))
+        swarm.spawn("agent-f1", "agent", "--scenario", str(scenario), "--id", "f1")
+        assert swarm.wait("agent-f1", 60) == ExitStatus.CONFIG, swarm.logs()
+        token.undeclare()
+    log = (swarm.workdir / "agent-f1.log").read_text()
+    assert "did not answer its scenario" in log, log

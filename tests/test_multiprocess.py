@@ -126,7 +126,12 @@ def test_feswarm_run_prints_the_table_and_writes_results(swarm, tmp_path):
     s = read_summary(out)
     assert s.samples == 401 and s.duration_s == 2.0
     swarm.formation(tmp_path / "by-hand", "--duration", "2")
-    finish(swarm, tmp_path / "by-hand", timeout=RUN_TIMEOUT_S)
+    by_hand = finish(swarm, tmp_path / "by-hand", timeout=RUN_TIMEOUT_S)
+    # The same run only while no wall-clock timeout fired: every tick was answered in time.
+    for run in (s, by_hand):
+        for name, p in run.processes.items():
+            counted = p.host.step_timeouts if p.host else p.agent.waits_timed_out
+            assert counted == 0, (name, p)
     assert ((tmp_path / "by-hand" / "timeseries.csv").read_bytes()
             == (out / "timeseries.csv").read_bytes())
 
