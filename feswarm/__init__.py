@@ -1,9 +1,14 @@
 """feswarm: a Zenoh-based distributed runtime for Feedback Equilibrium Seeking on quadcopter
 swarms."""
 
-from importlib.metadata import PackageNotFoundError, version
 
-try:
-    __version__ = version("feswarm")
-except PackageNotFoundError:  # run from a source tree that was never installed
-    __version__ = "0+unknown"
+def __getattr__(name: str) -> str:
+    # importlib.metadata costs a few hundred ms at import (email, zipfile): every agent process
+    # imports this package, and only `feswarm --version` needs the version.
+    if name != "__version__":
+        raise AttributeError(f"module 'feswarm' has no attribute {name!r}")
+    from importlib.metadata import PackageNotFoundError, version
+    try:
+        return version("feswarm")
+    except PackageNotFoundError:  # run from a source tree that was never installed
+        return "0+unknown"

@@ -6,7 +6,7 @@ import argparse
 import importlib
 import sys
 
-from feswarm import __version__
+import feswarm
 from feswarm.kernel.exits import ExitStatus
 from feswarm.kernel.scenario import ScenarioError
 
@@ -32,7 +32,7 @@ def build_parser() -> argparse.ArgumentParser:
     """The top-level parser: --help, --version and the list of commands. A command's own
     flags are declared by its module, imported only once the command is known."""
     parser = argparse.ArgumentParser(prog="feswarm", description=__doc__)
-    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    parser.add_argument("--version", action="version", version=f"%(prog)s {feswarm.__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name, (_, help_) in COMMANDS.items():
         sub.add_parser(name, help=help_)

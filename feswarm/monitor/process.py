@@ -8,9 +8,12 @@ takes no part in the control loop.
 from __future__ import annotations
 
 import argparse
+import importlib
 import logging
+import threading
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import zenoh
 
@@ -23,7 +26,9 @@ from feswarm.kernel.results import Summary, new_run_dir
 from feswarm.kernel.scenario import Scenario
 from feswarm.kernel.session import add_zenoh_arguments, open_client
 from feswarm.monitor.recorder import Recorder, agents_alive, assemble
-from feswarm.monitor.writer import RunRecord, write_results, write_unevaluated
+
+if TYPE_CHECKING:
+    from feswarm.monitor.writer import RunRecord
 
 log = logging.getLogger("monitor")
 
@@ -34,6 +39,16 @@ PLANT_LOSS_GRACE_S = 3.0
 END_S = 0.5
 #: Room for 20 s of 5 vehicles at 2000 ticks/s: far more than one drain period ever holds.
 POSE_QUEUE_DEPTH = 200_000
+#: The evaluation and the plots (scipy, matplotlib) take seconds to import on a busy machine,
+#: and the plant waits for a monitor before its first tick: the monitor joins without them
+#: and imports them beside the run (see ``import_writer_aside``).
+WRITER = "feswarm.monitor.writer"
+
+
+def import_writer_aside() -> None:
+    """Start importing the writer in a thread; a later import of it waits for this one."""
+    threading.Thread(target=importlib.import_module, args=(WRITER,), name="import-writer",
+                     daemon=True).start()
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -121,20 +136,22 @@ def wait_for_final_statuses(rec: Recorder, agents: Members) -> None:
 
 def write_run(sc: Scenario, rec: Recorder, out: Path, run: RunRecord) -> Summary:
     """Evaluate what was recorded and write the run's folder."""
+    writer = importlib.import_module(WRITER)
     seen = {uav for _, uav, _, _ in rec.samples}
     missing = sorted(set(sc.ids) - seen)
     if seen and missing:
         # A bridge flying part of the swarm (a first flight with one Crazyflie): there is no
         # optimum to measure against, but the record and the safety events still count.
         log.warning("no pose of %s: the %s is not evaluated", missing, sc.kind)
-        return write_unevaluated(sc, out, run, len(rec.samples), rec.last_positions(),
-                                 missing)
+        return writer.write_unevaluated(sc, out, run, len(rec.samples),
+                                        rec.last_positions(), missing)
     ticks, t, y = assemble(sc, rec.samples)
     if len(t) == 0:
         log.error("no complete pose sample was recorded; nothing to evaluate")
-        return write_unevaluated(sc, out, run, len(rec.samples), rec.last_positions(),
-                                 missing)
-    summary = write_results(sc, out, run, ticks, t, y, agents_alive(sc, t, rec.agent_events))
+        return writer.write_unevaluated(sc, out, run, len(rec.samples),
+                                        rec.last_positions(), missing)
+    summary = writer.write_results(sc, out, run, ticks, t, y,
+                                   agents_alive(sc, t, rec.agent_events))
     measure = summary.formation or summary.coverage
     log.info("final error %.4f m, settle %s s, %d samples; wrote %s", measure.final_error_m,
              measure.settle_time_s, summary.samples, out)
@@ -145,6 +162,7 @@ def run_monitor(sc: Scenario, session: zenoh.Session, ident: str, out: Path) -> 
     rejects = wire.Rejects(log)
     rec = Recorder(sc, rejects)
     subs = Subscriptions(session, sc, rec, ident)
+    import_writer_aside()
     log.info("recording swarm %s; results go to %s", sc.name, out)
     wall0 = time.monotonic()
     status = ExitStatus.SUCCESS
@@ -159,9 +177,11 @@ def run_monitor(sc: Scenario, session: zenoh.Session, ident: str, out: Path) -> 
     rec.forget_finished_leaving(END_S)
     rec.drain_poses(subs.poses)
     safety_events, reports = rec.events()
-    run = RunRecord(statuses=rec.statuses.snapshot(), own_rejects=rejects.total,
-                    wall_s=time.monotonic() - wall0, safety_events=safety_events,
-                    reports=reports, interrupted=status != ExitStatus.SUCCESS)
+    wall_s = time.monotonic() - wall0
+    writer = importlib.import_module(WRITER)
+    run = writer.RunRecord(statuses=rec.statuses.snapshot(), own_rejects=rejects.total,
+                           wall_s=wall_s, safety_events=safety_events, reports=reports,
+                           interrupted=status != ExitStatus.SUCCESS)
     summary = write_run(sc, rec, out, run)
     if not summary.evaluated and len(summary.missing_vehicles) in (0, len(sc.ids)):
         return ExitStatus.ERROR  # nothing, or no complete sample, was recorded
