@@ -1,11 +1,22 @@
 """The lockstep clock of a simulated fleet (DESIGN.md, Clock): the host is the run's clock.
 
-It publishes the poses of tick k, waits until every live agent has answered tick k (or the
-step timeout passes), then flies the answers to tick k + 1. With a one-tick setpoint delay,
-tick k flies the answer to tick k - 1 while the agents compute the answer to tick k:
-planning and physics overlap, as in the lab, where the setpoint computed from the
-measurement at t_k reaches the vehicle during the next period. The result depends on
-nothing but the scenario: not on load, not on the processes' timing.
+It publishes the poses of tick k, waits until every live agent has answered tick k, then
+flies the answers to tick k + 1. With a one-tick setpoint delay, tick k flies the answer to
+tick k - 1 while the agents compute the answer to tick k: planning and physics overlap, as
+in the lab, where the setpoint computed from the measurement at t_k reaches the vehicle
+during the next period. The result depends on nothing but the scenario: not on load, not on
+the processes' timing.
+
+Who is waited for: every agent whose liveliness token is up. An agent stops being waited
+for when it dies (its token goes: at once when its process is killed, after the lease when
+it hangs whole) or when it has not answered one tick for ``timing.step_timeout_s`` of wall
+clock (alive but stuck: it is then given up on, logged and counted as ``step_timeouts``,
+and waited for again as soon as it answers anything new). Either way its vehicle flies its
+last setpoint into the safety layer's lease. A step timeout is the one way wall-clock
+timing enters a lockstep run: a run with ``step_timeouts`` > 0 is not the reproducible run,
+and says so. While a tick waits longer than WAITING_SAY_S, the host logs who it waits for.
+A lost router is not every agent's death: the clock stops until it and every agent alive
+before it are back.
 """
 
 from __future__ import annotations
@@ -28,6 +39,8 @@ ROUTER_POLL_S = 0.02
 #: After a router outage, resend this many ticks (1 s at 200 Hz): a lagging monitor's queue
 #: in the router is lost with it.
 RESEND_TICKS = 200
+#: While one tick waits longer than this [s of wall clock], say whom it waits for.
+WAITING_SAY_S = 5.0
 
 
 class LockstepRun:
@@ -46,7 +59,12 @@ class LockstepRun:
         self.last_seq = [-1] * len(self.ids)
         self.guard_state = initial_guard(self.planned, 0.0)
         self.sent: dict[int, tuple[list, list[bytes]]] = {}  # the last ticks, for a resend
-        self.alive_before_outage: set[str] = set()
+        # The agents alive when the router was last up: at first, the ones the host waited
+        # for at start-up (every vehicle's), so that an outage on the first tick waits for
+        # them too, instead of for nobody.
+        self.alive_before_outage: set[str] = set(self.ids)
+        #: Agents given up on after a step timeout: id -> the newest tick it had answered.
+        self.unresponsive: dict[str, int] = {}
         self.timing = {"wait": 0.0, "physics": 0.0, "publish": 0.0}  # where the wall goes
 
     def run(self) -> None:
@@ -90,24 +108,65 @@ class LockstepRun:
     def router_up(self) -> bool:
         return bool(list(self.host.session.info.routers_zid()))
 
+    def waited_for(self) -> set[str]:
+        """The agents the clock waits for now: alive, and not given up on."""
+        alive = self.host.agents.current()
+        return alive - self.unresponsive.keys() if self.unresponsive else alive
+
     def await_answers(self, k: int, pose_tick: int) -> None:
-        """Until every agent alive now has answered tick k; a dead agent is not waited for
-        (its vehicle keeps its last setpoint). A lost router is ridden out, not taken for
-        every agent's death."""
+        """Until every agent waited for has answered tick k (see the module's docstring);
+        a lost router is ridden out, not taken for every agent's death."""
         host, intake = self.host, self.host.intake
+        timeout = self.sc.timing.step_timeout_s
         tw = time.perf_counter()
+        if self.unresponsive:
+            self.take_back_answering(intake.recent.snapshot())
+        t0 = time.monotonic()
         while True:
+            left = timeout - (time.monotonic() - t0)
             ok = intake.recent.wait_for(
-                lambda recent: intake.answered(recent, k, host.agents.current()),
-                self.sc.timing.step_timeout_s)
-            if self.router_up():
+                lambda recent: intake.answered(recent, k, self.waited_for()),
+                max(0.0, min(WAITING_SAY_S, left)))
+            if not self.router_up():
+                self.ride_out_outage(pose_tick)
+                t0 = time.monotonic()  # the agents get their full time after an outage
+                continue
+            if ok:
                 self.alive_before_outage = host.agents.current()
                 break
-            self.ride_out_outage(pose_tick)
+            missing = self.missing(k)
+            if time.monotonic() - t0 >= timeout:
+                self.give_up_on(k, missing)
+                break
+            log.info("tick %d: waited %.0f s so far for %s (alive, no answer yet)", k,
+                     time.monotonic() - t0, ", ".join(missing))
         self.timing["wait"] += time.perf_counter() - tw
-        if not ok:
-            host.counters["step_timeouts"] += 1
-            log.warning("tick %d: step timeout, flying the newest setpoints", k)
+
+    def missing(self, k: int) -> list[str]:
+        """The agents waited for that have not answered tick k."""
+        recent = self.host.intake.recent.snapshot()
+        return sorted(u for u in self.waited_for() & set(self.ids)
+                      if u not in recent or recent[u][-1].tick < k)
+
+    def give_up_on(self, k: int, missing: list[str]) -> None:
+        """A step timeout: fly tick k without ``missing``'s answers, and stop waiting for
+        them until they answer again (a stuck agent costs one timeout, not one per tick)."""
+        recent = self.host.intake.recent.snapshot()
+        for u in missing:
+            self.unresponsive[u] = recent[u][-1].tick if u in recent else -1
+        self.host.counters["step_timeouts"] += 1
+        log.warning("tick %d: step timeout (%.1f s): no answer from %s, alive; flying their "
+                    "last setpoints and no longer waiting for them until they answer again. "
+                    "This run now depends on timing: it is not the reproducible lockstep run",
+                    k, self.sc.timing.step_timeout_s, ", ".join(missing))
+
+    def take_back_answering(self, recent: dict) -> None:
+        """Wait again for every agent given up on that has answered a new tick since."""
+        for u, tick in list(self.unresponsive.items()):
+            if u in recent and recent[u][-1].tick > tick:
+                del self.unresponsive[u]
+                log.info("%s answers again (tick %d): waited for again", u,
+                         recent[u][-1].tick)
 
     def ride_out_outage(self, pose_tick: int) -> None:
         """The router is gone: every agent's token went with it, and a lockstep clock that

@@ -11,6 +11,7 @@ import signal
 import sys
 
 from feswarm.kernel.scenario import Scenario, load_scenario, resolve_scenario, with_overrides
+from feswarm.kernel.session import lease_for_clock
 
 
 def add_scenario_arguments(parser: argparse.ArgumentParser, *, positional: bool = False) -> None:
@@ -48,10 +49,14 @@ def scenario_from_args(args: argparse.Namespace) -> Scenario:
 
 def start_process(kind: str, args: argparse.Namespace) -> Scenario:
     """What every process of a run does first: log as ``kind[id]``, let SIGTERM unwind like
-    Ctrl-C, and load the effective scenario (file plus overrides)."""
+    Ctrl-C, and load the effective scenario (file plus overrides). Without ``--lease-ms``
+    its Zenoh lease is the default of the scenario's clock (feswarm.kernel.session)."""
     setup_logging(f"{kind}[{args.id}]")
     unwind_on_sigterm()
-    return scenario_from_args(args)
+    sc = scenario_from_args(args)
+    if getattr(args, "lease_ms", 0) is None:
+        args.lease_ms = lease_for_clock(sc.clock)
+    return sc
 
 
 def setup_logging(name: str, verbose: bool = False) -> logging.Logger:

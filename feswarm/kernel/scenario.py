@@ -176,7 +176,10 @@ class Timing(Base):
     """Lockstep and start-up timeouts; generous defaults so a slow CI machine still runs."""
 
     startup_timeout_s: Positive = 120.0
-    step_timeout_s: Positive = 5.0
+    #: Lockstep: an agent alive but without an answer to one tick for this long is given
+    #: up on (feswarm.host.lockstep). Far above any tick on a crowded machine, so that only
+    #: a stuck process hits it: a run that does is no longer the reproducible one.
+    step_timeout_s: Positive = 30.0
     #: Lockstep: the answer to tick k is flown from tick k + delay on. 1 (default) is the
     #: lab's one-period computational delay and lets planning overlap physics; 0 is the
     #: idealised loop where the plant waits for every answer before it integrates.

@@ -3,8 +3,17 @@ one interruptible way to open a session.
 
 Topology (see shared/ZENOH.md): one router, every other process a client of it. A router
 does not relay between peers, and access control lives in the router, so clients it is.
-Multicast scouting is off so that tests and containers are hermetic; a short lease makes a
-hung or cut-off process visible as dead within about a second.
+Multicast scouting is off so that tests and containers are hermetic.
+
+The lease (how long a silent process lives on) depends on the clock. A killed process is
+seen at once whatever the lease: its socket closes. The lease only decides how soon a *hung*
+or cut-off one is declared dead, and how much CPU starvation it takes to declare a live one
+dead. In realtime a hung planner must be seen quickly (1 s); in lockstep a false death would
+change the run's result, while a hung process only stalls the clock (the step timeout
+bounds that), so the lease is long (10 s) and starvation on a crowded machine never expires
+it. The lease that counts is the one the silent process announced (measured: a hung client
+with 1 s is seen gone after 1 s whatever the router's lease, and the other way round), so
+every process of a run sets it; ``feswarm run`` gives its children and its router the same.
 
 The builder takes plain values (ZenohOptions), so that the processes, the compose entry and
 the tests all build their configs the same way; ``from_args`` reads the CLI flags into one.
@@ -25,8 +34,13 @@ import zenoh
 log = logging.getLogger("session")
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+#: The lease of a realtime process, and of any process that has no clock (a router).
 LEASE_MS = 1000
+#: The lease of a lockstep process: starvation of 64 processes on 2 cores outlasted 1 s.
+LOCKSTEP_LEASE_MS = 10_000
 MIN_LEASE_MS = 100
+#: An hour: beyond it a hung process would never be seen gone in any run.
+MAX_LEASE_MS = 3_600_000
 KEEP_ALIVE = 4
 #: A client waits for a router that is not up yet instead of failing at once, so processes
 #: can be started in any order, by hand or by compose.
@@ -62,9 +76,8 @@ class ZenohOptions:
             raise ValueError(f"ZenohOptions.endpoints: {self.endpoints!r} is not a sequence "
                              f"of endpoints such as ({DEFAULT_ENDPOINT!r},)")
         object.__setattr__(self, "endpoints", tuple(self.endpoints))
-        if self.lease_ms < MIN_LEASE_MS:
-            raise ValueError(f"ZenohOptions.lease_ms: {self.lease_ms} ms is too short to be "
-                             f"meaningful (>= {MIN_LEASE_MS})")
+        if problem := lease_problem(self.lease_ms):
+            raise ValueError(f"ZenohOptions.lease_ms: {problem}")
         if self.keep_alive < 1:
             raise ValueError(f"ZenohOptions.keep_alive: {self.keep_alive} keep-alives per "
                              f"lease (>= 1)")
@@ -74,20 +87,49 @@ class ZenohOptions:
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> ZenohOptions:
-        """The options of the flags ``add_zenoh_arguments`` declares (client or router)."""
+        """The options of the flags ``add_zenoh_arguments`` declares (client or router);
+        without ``--lease-ms``, LEASE_MS (a process with a scenario has had its clock's
+        lease filled in by ``procargs.start_process``)."""
+        lease = getattr(args, "lease_ms", None)
         return cls(endpoints=tuple(getattr(args, "connect", None)
                                    or getattr(args, "listen", None) or ()),
                    config_file=getattr(args, "zenoh_config", None),
                    multicast_scouting=bool(getattr(args, "multicast_scouting", False)),
-                   lease_ms=getattr(args, "lease_ms", LEASE_MS))
+                   lease_ms=LEASE_MS if lease is None else lease)
 
 
-def _lease(text: str) -> int:
-    ms = int(text)
+def lease_for_clock(clock: str) -> int:
+    """The default lease of a process of a ``clock`` ("lockstep" or "realtime") run [ms]."""
+    if clock not in ("lockstep", "realtime"):
+        raise ValueError(f"clock: {clock!r} is neither 'lockstep' nor 'realtime'")
+    return LOCKSTEP_LEASE_MS if clock == "lockstep" else LEASE_MS
+
+
+def lease_problem(ms: int) -> str:
+    """What is wrong with a lease of ``ms`` milliseconds, or "" if nothing."""
     if ms < MIN_LEASE_MS:
-        raise argparse.ArgumentTypeError(f"{ms} ms is too short to be meaningful "
-                                         f"(>= {MIN_LEASE_MS})")
+        return f"{ms} ms is too short to be meaningful (>= {MIN_LEASE_MS})"
+    if ms > MAX_LEASE_MS:
+        return f"{ms} ms is longer than an hour (<= {MAX_LEASE_MS})"
+    return ""
+
+
+def lease_arg(text: str) -> int:
+    """argparse type of ``--lease-ms``: argparse prefixes the error with the flag."""
+    try:
+        ms = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number of "
+                                         f"milliseconds") from None
+    if problem := lease_problem(ms):
+        raise argparse.ArgumentTypeError(problem)
     return ms
+
+
+LEASE_HELP = (f"Zenoh lease: a silent (hung or cut-off) process is declared dead after this "
+              f"long; a killed one is seen at once (default: {LOCKSTEP_LEASE_MS} in lockstep, "
+              f"{LEASE_MS} in realtime, by the scenario's clock; raise it on lossy links, or "
+              f"they cause false deaths)")
 
 
 def add_zenoh_arguments(parser: argparse.ArgumentParser, *, router: bool = False) -> None:
@@ -103,10 +145,11 @@ def add_zenoh_arguments(parser: argparse.ArgumentParser, *, router: bool = False
                    help="a Zenoh config file; the flags above override its endpoints")
     g.add_argument("--multicast-scouting", action="store_true",
                    help="turn multicast scouting on (off by default: hermetic runs)")
-    g.add_argument("--lease-ms", type=_lease, default=LEASE_MS, metavar="MS",
-                   help=f"Zenoh lease: a silent peer is declared dead after this long "
-                        f"(default {LEASE_MS}; raise it on lossy links, or they cause false "
-                        f"deaths)")
+    g.add_argument("--lease-ms", type=lease_arg, default=None, metavar="MS",
+                   help=(f"Zenoh lease of this router: how soon its clients see it gone when "
+                         f"it hangs; a killed router is seen at once (default {LEASE_MS}; "
+                         f"give a lockstep swarm's router its {LOCKSTEP_LEASE_MS})")
+                   if router else LEASE_HELP)
 
 
 def settings(opts: ZenohOptions, mode: str) -> dict[str, object]:
@@ -169,8 +212,9 @@ def interruptible(fn: Callable[..., T], *args: object) -> T:
 def open_session(conf: zenoh.Config) -> zenoh.Session:
     """``zenoh.open(conf)``, interruptible; a client announces where it connects first."""
     if json.loads(conf.get_json("mode")) == "client":
-        log.info("connecting to %s (waiting until a router answers)",
-                 ", ".join(json.loads(conf.get_json("connect/endpoints"))) or "no endpoint")
+        log.info("connecting to %s with a %s ms lease (waiting until a router answers)",
+                 ", ".join(json.loads(conf.get_json("connect/endpoints"))) or "no endpoint",
+                 json.loads(conf.get_json("transport/link/tx/lease")))
     return interruptible(zenoh.open, conf)
 
 

@@ -1,6 +1,11 @@
 """feswarm router: the swarm's Zenoh router, a Python session in router mode.
 
-No separate zenohd is needed. Every other process attaches to it as a client.
+No separate zenohd is needed. Every other process attaches to it as a client. Its lease
+(``--lease-ms``, default 1000 ms) only sets how soon its clients see it gone when it hangs: a
+killed router is seen at once. A router has no clock of its own, so it defaults to the
+realtime lease; under a lockstep run on a crowded machine give it the lockstep one (10000),
+as ``feswarm run`` does, or starvation can cut every client off it (the lockstep plant then
+stops its clock until the router and every agent are back).
 """
 
 from __future__ import annotations
@@ -26,8 +31,8 @@ def main(args: argparse.Namespace) -> int:
     unwind_on_sigterm()
     opts = ZenohOptions.from_args(args)
     with open_session(router_config(opts)) as session:
-        log.info("router %s listening on %s", session.zid(),
-                 ", ".join(opts.endpoints) or "the default or config endpoints")
+        log.info("router %s listening on %s (lease %d ms)", session.zid(),
+                 ", ".join(opts.endpoints) or "the default or config endpoints", opts.lease_ms)
         try:
             threading.Event().wait()
         except KeyboardInterrupt:

@@ -26,7 +26,8 @@ from feswarm.kernel.procargs import (add_scenario_arguments, override_flags, sce
 from feswarm.kernel.results import (CoverageMeasure, FormationMeasure, Summary, new_run_dir,
                                     read_summary)
 from feswarm.kernel.scenario import Scenario, resolve_scenario
-from feswarm.kernel.session import ZenohOptions, router_config
+from feswarm.kernel.session import (LEASE_HELP, ZenohOptions, lease_arg, lease_for_clock,
+                                    router_config)
 
 log = logging.getLogger("run")
 
@@ -41,6 +42,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "time>/, linked as results/<scenario>/latest)")
     p.add_argument("--listen", metavar="ENDPOINT",
                    help="endpoint of the embedded router (default: a free 127.0.0.1 port)")
+    p.add_argument("--lease-ms", type=lease_arg, metavar="MS",
+                   help=LEASE_HELP + "; given to every process of the run and its router")
     p.add_argument("--no-progress", action="store_true", help="do not draw the progress bar")
 
 
@@ -91,10 +94,10 @@ class Progress:
                 sys.stderr.write(line + "\n")
 
 
-def child_command(kind: str, scenario: Path, endpoint: str, args: argparse.Namespace,
-                  *extra: str) -> list[str]:
+def child_command(kind: str, scenario: Path, endpoint: str, lease_ms: int,
+                  args: argparse.Namespace, *extra: str) -> list[str]:
     return [sys.executable, "-m", "feswarm", kind, "--scenario", str(scenario),
-            "--connect", endpoint, *override_flags(args), *extra]
+            "--connect", endpoint, "--lease-ms", str(lease_ms), *override_flags(args), *extra]
 
 
 def format_coverage_table(s: Summary, m: CoverageMeasure, out: Path, wall: float) -> str:
@@ -169,18 +172,35 @@ def format_table(s: Summary, out: Path, wall: float) -> str:
     if s.interrupted:
         table = ("INTERRUPTED: the run did not reach its end; these are the numbers of what "
                  "was recorded\n" + table)
+    if timeouts := lockstep_timeouts(s):
+        table += ("\nNOT REPRODUCIBLE: " + ", ".join(f"{n} {what}" for what, n in timeouts)
+                  + " (a process waited longer than timing.step_timeout_s, and the run went on "
+                  "without what it waited for: this lockstep run depends on timing)")
     return table
 
 
-def launch(sc: Scenario, scenario: Path, endpoint: str, args: argparse.Namespace, out: Path,
-           env: dict[str, str]) -> dict[str, subprocess.Popen]:
+def lockstep_timeouts(s: Summary) -> list[tuple[str, int]]:
+    """The wall-clock timeouts a lockstep run counted (none in a reproducible one): the
+    plant's step timeouts and the agents' waits, by what timed out."""
+    if s.clock != "lockstep":
+        return []
+    steps = sum(p.host.step_timeouts for p in s.processes.values() if p.host)
+    waits = sum(p.agent.waits_timed_out for p in s.processes.values() if p.agent)
+    return [(what, n) for what, n in (("step timeouts of the plant", steps),
+                                      ("waits of agents timed out", waits)) if n]
+
+
+def launch(sc: Scenario, scenario: Path, endpoint: str, lease_ms: int, args: argparse.Namespace,
+           out: Path, env: dict[str, str]) -> dict[str, subprocess.Popen]:
     """Start the run's processes, the monitor first, each with its log in ``out/logs``."""
-    specs = [("monitor", child_command("monitor", scenario, endpoint, args, "--out", str(out)))]
+    def cmd(kind: str, *extra: str) -> list[str]:
+        return child_command(kind, scenario, endpoint, lease_ms, args, *extra)
+
+    specs = [("monitor", cmd("monitor", "--out", str(out)))]
     if sc.kind == "coverage":
-        specs.append(("density", child_command("density", scenario, endpoint, args)))
-    specs += [(f"agent-{i}", child_command("agent", scenario, endpoint, args, "--id", i))
-              for i in sc.ids]
-    specs.append(("plant", child_command("plant", scenario, endpoint, args)))
+        specs.append(("density", cmd("density")))
+    specs += [(f"agent-{i}", cmd("agent", "--id", i)) for i in sc.ids]
+    specs.append(("plant", cmd("plant")))
     children: dict[str, subprocess.Popen] = {}
     try:
         for name, cmd in specs:
@@ -213,19 +233,21 @@ def main(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else new_run_dir(Path("results") / sc.name)
     (out / "logs").mkdir(parents=True, exist_ok=True)
     endpoint = args.listen or free_local_endpoint()
-    rconf = router_config(ZenohOptions(endpoints=(endpoint,)))
+    # One lease for every process and the router: the one a silent process announced counts.
+    lease_ms = args.lease_ms or lease_for_clock(sc.clock)
+    rconf = router_config(ZenohOptions(endpoints=(endpoint,), lease_ms=lease_ms))
     progress = Progress(sc, enabled=not args.no_progress)
     who = (f"{len(sc.ids)} agents, coverage in {sc.coverage.dims}D" if sc.kind == "coverage"
            else f"{len(sc.masters)} masters, {len(sc.followers)} followers")
     print(f"feswarm run {sc.name}: {who}, {sc.controller_label.upper()}, {sc.clock} clock, "
-          f"router at {endpoint}; results in {out}/", flush=True)
+          f"router at {endpoint}, lease {lease_ms} ms; results in {out}/", flush=True)
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     t0 = time.monotonic()
     children: dict[str, subprocess.Popen] = {}
     with zenoh.open(rconf) as session, \
             session.declare_subscriber(wire.key_run(sc.name), progress.on_run):
         try:
-            children = launch(sc, scenario, endpoint, args, out, env)
+            children = launch(sc, scenario, endpoint, lease_ms, args, out, env)
             failed = watch(children, progress)
             stop_all(children, grace_s=0.0 if failed else CHILD_EXIT_GRACE_S)
         except KeyboardInterrupt:  # Ctrl-C, or SIGTERM (unwound as one)
