@@ -10,6 +10,7 @@ controller: every vehicle is at its guarded setpoint one tick later, for planner
 from __future__ import annotations
 
 import threading
+from concurrent.futures import Future, ThreadPoolExecutor
 
 import numpy as np
 from numpy.typing import NDArray
@@ -18,8 +19,17 @@ from feswarm.host.backend import Measurement
 from feswarm.kernel.scenario import Scenario, physics_steps
 from feswarm.plant.controllers import build_controllers
 from feswarm.plant.dynamics import hover_state
-from feswarm.plant.fleet import advance
 from feswarm.plant.params import CRAZYFLIE_2, QuadParams
+
+
+_LOADER = ThreadPoolExecutor(1, thread_name_prefix="load-fused")
+
+
+def _load_fused(params: QuadParams):
+    from feswarm.plant import fused
+
+    fused.warm_up(params)
+    return fused.advance_fused
 
 
 class SimulatedFleet:
@@ -67,6 +77,11 @@ class SimFleet(SimulatedFleet):
                              np.array([v.yaw for v in sc.vehicles]))
         self.steps = physics_steps(sc, period)
         self.ideal_inner = sc.plant.inner_loop == "ideal"
+        # numba and the compiled sample load on a thread of their own (about a second,
+        # mostly in LLVM, which releases the GIL) while the host declares itself and waits
+        # for the agents; the first tick waits for it (its exception, if any, is raised
+        # there). An ideal plant never loads numba.
+        self._fused: Future | None = _LOADER.submit(_load_fused, params)
 
     def local_controller(self, uav: str) -> str:
         return self.sc.controller_of(self.sc.vehicle(uav))
@@ -77,8 +92,11 @@ class SimFleet(SimulatedFleet):
                            np.ones(n, dtype=bool), np.zeros(n))
 
     def fly(self, sp_pos: NDArray, sp_yaw: NDArray, flying: NDArray, dt: float) -> None:
-        # Landing rows fly the safety layer's descending setpoints like any other.
-        self.x = advance(self.x, sp_pos, sp_yaw, duration=dt, steps=self.steps,
+        # Landing rows fly the safety layer's descending setpoints like any other. The
+        # compiled sample; feswarm.plant.fleet.advance is its numpy reference.
+        if self._fused is not None:
+            self._advance, self._fused = self._fused.result(), None
+        self.x = self._advance(self.x, sp_pos, sp_yaw, duration=dt, steps=self.steps,
                          controller=self.controller, p=self.params,
                          ideal_inner=self.ideal_inner)
 
