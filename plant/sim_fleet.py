@@ -9,6 +9,7 @@ controller: every vehicle is at its guarded setpoint one tick later, for planner
 
 from __future__ import annotations
 
+import logging
 import threading
 from concurrent.futures import Future, ThreadPoolExecutor
 
@@ -19,6 +20,7 @@ from feswarm.host.backend import Measurement
 from feswarm.kernel.scenario import Scenario, physics_steps
 from feswarm.plant.controllers import build_controllers
 from feswarm.plant.dynamics import hover_state
+from feswarm.plant.fleet import advance
 from feswarm.plant.params import CRAZYFLIE_2, QuadParams
 
 
@@ -26,8 +28,12 @@ _LOADER = ThreadPoolExecutor(1, thread_name_prefix="load-fused")
 
 
 def _load_fused(params: QuadParams):
-    from feswarm.plant import fused
-
+    try:
+        from feswarm.plant import fused
+    except ImportError as e:  # an environment installed before numba was a dependency
+        logging.getLogger("plant").warning("%s: integrating with numpy (slower; reinstall "
+                                           "feswarm for the compiled plant)", e)
+        return advance
     fused.warm_up(params)
     return fused.advance_fused
 
