@@ -1,14 +1,15 @@
 """The coverage planner of one agent (Sec. 4.2, Algorithm 3): the shell around the core.
 
-Each step: the newest demand density from the density driver, the exact Voronoi cell from
-spatial sensing (Algorithm 2 over agents/sensing.py), one Lloyd step (4.14) at the measured
-position. In 2D the cell lives in the plane z = altitude and the setpoint holds that height.
+Each step: the demand density from the density driver (lockstep: the one valid at the own
+pose's tick; realtime: the newest), the exact Voronoi cell from spatial sensing (Algorithm 2
+over agents/sensing.py), one Lloyd step (4.14) at the measured position. In 2D the cell lives in the plane z = altitude and the setpoint holds that height.
 """
 
 from __future__ import annotations
 
 import logging
 import threading
+from collections.abc import Callable
 
 import numpy as np
 import zenoh
@@ -29,15 +30,26 @@ log = logging.getLogger("agent")
 NEXT_RADIUS_FACTOR = 2.1
 
 
+#: Versions of the demand kept: a lockstep agent plans at most a tick or two behind the
+#: driver (it computes LOOKAHEAD_TICKS ahead of the newest pose).
+KEEP_VERSIONS = 16
+
+
 class DensityInbox:
-    """The newest valid density (by version), strictly decoded and checked."""
+    """The demand as the density driver sends it, strictly decoded and checked, keyed to
+    the pose ticks: the last KEEP_VERSIONS versions with the tick each holds from, and the
+    tick the driver has reached. Each version is turned into a mixture once; a message of
+    the version already held only moves ``reached`` on."""
 
     def __init__(self, dims: int, rejects: wire.Rejects) -> None:
         self.dims, self.rejects = dims, rejects
-        self.rho: GaussianMixture | None = None
+        self.versions: list[tuple[int, GaussianMixture]] = []  # (valid_from, rho), oldest first
         self.version = -1
+        self.reached = -1
         self.updates = 0
         self.ready = threading.Event()
+        self.cond = threading.Condition()
+        self._wanted: int | None = None  # the tick the planner waits for, if it does
 
     def on_sample(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
@@ -48,16 +60,62 @@ class DensityInbox:
             self.rejects.reject("Density: stale", key, f"version {msg.version} after "
                                 f"{self.version}")
             return
-        if msg.version == self.version:
-            return  # the driver's heartbeat
+        if msg.version == self.version:  # the driver's clock moved on (or its heartbeat)
+            if msg.tick > self.reached:
+                self._reach(msg.tick)
+            return
         try:
             rho = mixture_from_message(msg, self.dims)
         except ValueError as e:
             self.rejects.reject("Density: not positive definite", key, str(e))
             return
-        self.rho, self.version = rho, msg.version  # one assignment each: read lock-free
+        with self.cond:
+            self.versions = self.versions[-(KEEP_VERSIONS - 1):] + [(msg.valid_from, rho)]
+            self.version = msg.version
         self.updates += 1
+        self._reach(msg.tick)
         self.ready.set()
+
+    def _reach(self, tick: int) -> None:
+        with self.cond:
+            self.reached = max(self.reached, tick)
+            # Wake the planner only once what it waits for is in: one wake-up, not one per
+            # message (see feswarm.kernel.inbox.Latest).
+            if self._wanted is not None and self.reached >= self._wanted:
+                self.cond.notify_all()
+
+    def poke(self) -> None:
+        """Wake a waiting planner to look again (the driver's token changed)."""
+        with self.cond:
+            self.cond.notify_all()
+
+    @property
+    def rho(self) -> GaussianMixture | None:
+        """The newest version (realtime: plan on what is freshest)."""
+        versions = self.versions
+        return versions[-1][1] if versions else None
+
+    def at(self, tick: int) -> GaussianMixture | None:
+        """The version valid at pose tick ``tick``: the newest one from ``tick`` or before
+        (the oldest kept, for an agent that joined after ``tick``'s version was sent)."""
+        with self.cond:
+            versions = self.versions
+        for valid_from, rho in reversed(versions):
+            if valid_from <= tick:
+                return rho
+        return versions[0][1] if versions else None
+
+    def wait_for_tick(self, tick: int, timeout: float, gone: Callable[[], bool]) -> bool:
+        """Until the driver has reached pose tick ``tick``, or ``gone()`` says it will not
+        (it died); False after ``timeout`` seconds."""
+        with self.cond:
+            if self.reached >= tick:
+                return True
+            self._wanted = tick
+            try:
+                return self.cond.wait_for(lambda: self.reached >= tick or gone(), timeout)
+            finally:
+                self._wanted = None
 
 
 class CoveragePlanner:
@@ -73,17 +131,41 @@ class CoveragePlanner:
         self.counters = counters
         counters.update(radius_enlargements=0, coincident=0, sensed=0)
         self.density = DensityInbox(self.d, rejects)
+        self.session = session
+        self.step_timeout_s = sc.timing.step_timeout_s
         held.append(session.declare_subscriber(wire.key_density(sc.name),
                                                self.density.on_sample))
+        # A dead driver sends no more ticks: plan on its last demand rather than wait.
+        self.drivers = Members(on_change=self.density.poke)
+        held.append(session.liveliness().declare_subscriber(
+            wire.key_alive(sc.name, "density"), self.drivers.on_sample, history=True))
         self.sensing = NeighbourSensing(session, sc, me, rejects, alive)
 
     def wait_for_density(self, timeout: float) -> bool:
         return self.density.ready.wait(timeout)
 
+    def driver_gone(self) -> bool:
+        """The density driver died: it was seen, its token is gone, and the router is up
+        (every token goes with the router, and the driver sends again once it is back)."""
+        return (bool(self.drivers.seen) and not self.drivers.current()
+                and bool(list(self.session.info.routers_zid())))
+
+    def demand_at(self, own: wire.Pose, lockstep: bool) -> GaussianMixture:
+        """Lockstep: the demand valid at the own pose's tick, as formation plans on the
+        neighbours' poses of that tick, so that a run is the same whatever the timing.
+        Realtime: the newest."""
+        if not lockstep:
+            return self.density.rho
+        if not self.density.wait_for_tick(own.tick, self.step_timeout_s, self.driver_gone):
+            self.counters["waits_timed_out"] += 1
+            log.warning("no demand for tick %d after %.0f s: planning on the newest (the run "
+                        "now depends on timing)", own.tick, self.step_timeout_s)
+        return self.density.at(own.tick)
+
     def step(self, own: wire.Pose, lockstep: bool) -> np.ndarray:
         p = np.array(own.pos)
         y = p[:self.d]
-        rho = self.density.rho
+        rho = self.demand_at(own, lockstep)
         try:
             cell = adjustable_radius_cell(
                 y, lambda r: self.sensing.sense(p, r, own, lockstep), self.lo, self.hi,

@@ -101,11 +101,19 @@ class GaussianComponent(msgspec.Struct, frozen=True, array_like=True):
 
 class Density(Msg, frozen=True):
     """Density driver -> agents and monitor, on ``key_density``: the demand rho(q, t) at
-    time ``t``. ``version`` grows whenever the parameters change."""
+    time ``t``. ``version`` grows whenever the parameters change.
+
+    Keyed to the plant's pose ticks, as planning on poses is: this version holds from pose
+    tick ``valid_from`` on, and the driver has computed the demand of every tick up to
+    ``tick`` (its clock). In lockstep an agent answering pose tick k plans on the version
+    valid at k, once a message with ``tick`` >= k is in.
+    """
 
     version: Seq
     components: Annotated[list[GaussianComponent], msgspec.Meta(max_length=64)]
     uniform: Annotated[float, msgspec.Meta(ge=0.0, le=1e6)] = 0.0
+    valid_from: Seq = 0
+    tick: Seq = 0
 
 
 Role = Literal["plant", "agent", "monitor", "bridge", "launcher", "density"]
