@@ -23,7 +23,7 @@ from feswarm.host.lockstep import LockstepRun
 from feswarm.host.realtime import RealtimeRun
 from feswarm.kernel.clock import tick_count, tick_period
 from feswarm.kernel.exits import ExitStatus
-from feswarm.kernel.procargs import add_scenario_arguments, start_process
+from feswarm.kernel.procargs import add_scenario_arguments, cpu_ms, start_process
 from feswarm.kernel.scenario import Scenario
 from feswarm.kernel.session import add_zenoh_arguments, open_client
 from feswarm.plant.sim_fleet import SimulatedFleet, make_fleet
@@ -47,11 +47,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def fly(host: VehicleHost, fleet: SimulatedFleet) -> dict[str, int]:
     """The run, lockstep or realtime, to its end; its timing counters."""
     sc, period = host.sc, tick_period(host.sc)
-    wall0 = time.monotonic()
+    fleet.ready()  # the compiled plant loaded: its start-up is not the loop's
+    wall0, cpu0 = time.monotonic(), cpu_ms()
     if sc.clock == "lockstep":
         run = LockstepRun(host, fleet)
         run.run()
-        extra = run.timing_counters(time.monotonic() - wall0)
+        extra = {**run.timing_counters(time.monotonic() - wall0),
+                 "loop_cpu_ms": cpu_ms() - cpu0}
         log.info("done: %d ticks in %.2f s wall (%.0f ticks/s; %.2f s integrating, %.2f s "
                  "waiting for setpoints, %.2f s publishing); %d rejected messages", run.ticks,
                  extra["wall_ms"] / 1e3, run.ticks / max(extra["wall_ms"] / 1e3, 1e-9),
@@ -63,7 +65,8 @@ def fly(host: VehicleHost, fleet: SimulatedFleet) -> dict[str, int]:
     wall = time.monotonic() - wall0
     log.info("done: %d ticks in %.2f s wall (%d overruns); %d rejected messages",
              tick_count(sc), wall, rt.overruns, host.rejects.total)
-    return {"overruns": rt.overruns, "wall_ms": int(wall * 1e3)}
+    return {"overruns": rt.overruns, "wall_ms": int(wall * 1e3),
+            "loop_cpu_ms": cpu_ms() - cpu0}
 
 
 def run_plant(sc: Scenario, session: zenoh.Session, ident: str, *,

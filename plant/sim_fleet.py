@@ -49,6 +49,12 @@ class SimulatedFleet:
         self.sc = sc
         self.ids = sc.ids
         self.rng = np.random.default_rng(sc.plant.seed)
+        # A simulation measures every vehicle at every tick: the same read-only flags for
+        # every measurement, not two new arrays per tick.
+        self._fresh = np.ones(len(self.ids), dtype=bool)
+        self._age = np.zeros(len(self.ids))
+        self._fresh.setflags(write=False)
+        self._age.setflags(write=False)
 
     def noise(self, shape: tuple[int, ...]) -> NDArray:
         return self.rng.normal(0.0, self.sc.plant.noise_std_m, size=shape)
@@ -70,6 +76,9 @@ class SimulatedFleet:
 
     def counters(self) -> dict[str, int]:
         return {}
+
+    def ready(self) -> None:
+        """Return once the fleet can fly without a start-up cost in its first tick."""
 
 
 class SimFleet(SimulatedFleet):
@@ -93,18 +102,20 @@ class SimFleet(SimulatedFleet):
         return self.sc.controller_of(self.sc.vehicle(uav))
 
     def measure(self) -> Measurement:
-        n = len(self.ids)
-        return Measurement(self.x[:, 0:3], self.x[:, 3:6], self.x[:, 6:9],
-                           np.ones(n, dtype=bool), np.zeros(n))
+        return Measurement(self.x[:, 0:3], self.x[:, 3:6], self.x[:, 6:9], self._fresh,
+                           self._age)
 
     def fly(self, sp_pos: NDArray, sp_yaw: NDArray, flying: NDArray, dt: float) -> None:
         # Landing rows fly the safety layer's descending setpoints like any other. The
         # compiled sample; feswarm.plant.fleet.advance is its numpy reference.
-        if self._fused is not None:
-            self._advance, self._fused = self._fused.result(), None
+        self.ready()
         self.x = self._advance(self.x, sp_pos, sp_yaw, duration=dt, steps=self.steps,
                          controller=self.controller, p=self.params,
                          ideal_inner=self.ideal_inner)
+
+    def ready(self) -> None:
+        if self._fused is not None:
+            self._advance, self._fused = self._fused.result(), None
 
     def counters(self) -> dict[str, int]:
         if self.mpc is None:
@@ -128,8 +139,7 @@ class IdealFleet(SimulatedFleet):
         return "ideal"
 
     def measure(self) -> Measurement:
-        n = len(self.ids)
-        return Measurement(self.pos, self.vel, self.rpy, np.ones(n, dtype=bool), np.zeros(n))
+        return Measurement(self.pos, self.vel, self.rpy, self._fresh, self._age)
 
     def fly(self, sp_pos: NDArray, sp_yaw: NDArray, flying: NDArray, dt: float) -> None:
         new = np.array(sp_pos, dtype=float)

@@ -47,6 +47,7 @@ class VehicleHost:
                  qos: dict) -> None:
         self.session, self.sc, self.ident, self.role = session, sc, ident, role
         self.swarm = sc.name
+        self._box = sc.box  # built once: Scenario.box makes a new Box per call
         self.digest = scenario_digest(sc)
         self.rejects = wire.Rejects(logging.getLogger(role))
         self.counters: Counter[str] = Counter()
@@ -165,7 +166,7 @@ class VehicleHost:
         """One tick of feswarm.kernel.safety for the vehicles ``ids``, its mode changes
         reported; ``end``: the run is over, land (as an emergency stop would)."""
         estop = self.estop.is_set()
-        box = self.sc.box
+        box = self._box
         state, sp_pos, changes = guard(state, t=t, dt=dt, wanted=wanted, fresh=fresh,
                                        measured=measured, lo=box.lo, hi=box.hi,
                                        limits=self.sc.safety, estop=estop or end)

@@ -20,6 +20,7 @@ class SetpointInbox:
     def __init__(self, sc: Scenario, rejects: wire.Rejects) -> None:
         self.ids = set(sc.ids)
         self.box = sc.box  # the safety layer then keeps its margin from it
+        self._lo, self._hi = self.box.lo.tolist(), self.box.hi.tolist()
         #: Per UAV the last few setpoints, oldest first: with a one-tick delay the plant
         #: flies the answer to tick k - 1 while the answer to tick k may already be in.
         self.recent: Latest[tuple[wire.Setpoint, ...]] = Latest()
@@ -42,11 +43,12 @@ class SetpointInbox:
             kind = "Setpoint: stale" if sp.seq < prev[-1].seq else "Setpoint: duplicate"
             self.rejects.reject(kind, key, f"seq {sp.seq} after {prev[-1].seq}")
             return
-        target = np.array(sp.pos)
-        safe = self.box.clamp(target)
-        if not np.array_equal(safe, target):
+        # Box.clamp on three floats, without numpy's per-call cost on this callback thread
+        # (the decoder has already refused NaN, the one case clamp treats apart).
+        safe = tuple(min(max(v, a), b) for v, a, b in zip(sp.pos, self._lo, self._hi))
+        if safe != sp.pos:
             self.clamped += 1  # flown clamped onto FR, never outside it
-            sp = msgspec.structs.replace(sp, pos=tuple(safe.tolist()))
+            sp = msgspec.structs.replace(sp, pos=safe)
         self.recent.put(uav, prev[-(RECENT_SETPOINTS - 1):] + (sp,))
 
     def answered(self, recent: dict[str, tuple[wire.Setpoint, ...]], k: int,

@@ -49,6 +49,9 @@ class HostCounters(Counters, kw_only=True):
     """The plant's or the bridge's counters (a field one of them never counts stays 0)."""
 
     cpu_ms: Count = 0
+    #: The run's loop alone (all threads, from the first tick to the last): cpu_ms less the
+    #: start-up (imports, the compiled plant's load, the wait for the agents) and the end.
+    loop_cpu_ms: Count = 0
     overruns: Count = 0  # ticks that started late (realtime clock)
     setpoints_clamped: Count = 0  # setpoints moved onto the flying region FR
     safety_fly: Count = 0  # safety-mode changes, by the mode entered

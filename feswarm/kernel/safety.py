@@ -59,6 +59,21 @@ def guard(state: GuardState, *, t: float, dt: float, wanted: NDArray, fresh: NDA
     (state, setpoints (N, 3), changes [(vehicle, old mode, new mode)])
     """
     lo_s, hi_s = np.asarray(lo) + limits.margin_m, np.asarray(hi) - limits.margin_m
+    if not estop and fresh.all() and not state.mode.any() and np.isfinite(wanted).all():
+        # Every vehicle flying on a fresh setpoint (FLY is 0), the tick of nearly every
+        # run: no lease runs out and no mode changes, so what is left of the general case
+        # below is the clamp and the speed limit, the same operations on the same values.
+        commanded = _limited(state.commanded, np.clip(wanted, lo_s, hi_s), limits, dt)
+        return (GuardState(state.mode, np.full(len(fresh), float(t)), commanded, state.hold),
+                commanded, [])
+    return _guard(state, t=t, dt=dt, wanted=wanted, fresh=fresh, measured=measured, lo=lo,
+                  lo_s=lo_s, hi_s=hi_s, limits=limits, estop=estop)
+
+
+def _guard(state: GuardState, *, t: float, dt: float, wanted: NDArray, fresh: NDArray,
+           measured: NDArray, lo: NDArray, lo_s: NDArray, hi_s: NDArray, limits: Safety,
+           estop: bool) -> tuple[GuardState, NDArray, list[tuple[int, int, int]]]:
+    """``guard``'s general case: any modes, any freshness, an emergency stop."""
     # A measurement that is not a number never becomes a target: hold the commanded point.
     measured = np.where(np.isfinite(measured), measured, state.commanded)
     wanted = np.where(np.isfinite(wanted), wanted, state.commanded)
@@ -84,14 +99,19 @@ def guard(state: GuardState, *, t: float, dt: float, wanted: NDArray, fresh: NDA
         down = state.commanded[landing].copy()
         down[:, 2] = np.maximum(floor, down[:, 2] - limits.land_speed_mps * dt)
         target[landing] = down
-    step = target - state.commanded
-    norm = np.linalg.norm(step, axis=1)
-    max_step = limits.max_speed_mps * dt
-    scale = np.where(norm > max_step, max_step / np.maximum(norm, 1e-12), 1.0)
-    commanded = state.commanded + step * scale[:, None]
+    commanded = _limited(state.commanded, target, limits, dt)
     mode[(mode == LAND) & (commanded[:, 2] <= floor + 1e-9)] = LANDED
     changes = [(int(i), int(old[i]), int(mode[i])) for i in np.flatnonzero(mode != old)]
     return GuardState(mode, fresh_t, commanded, hold), commanded, changes
+
+
+def _limited(commanded: NDArray, target: NDArray, limits: Safety, dt: float) -> NDArray:
+    """The commanded points moved towards ``target`` by at most ``max_speed_mps * dt``."""
+    step = target - commanded
+    norm = np.linalg.norm(step, axis=1)
+    max_step = limits.max_speed_mps * dt
+    scale = np.where(norm > max_step, max_step / np.maximum(norm, 1e-12), 1.0)
+    return commanded + step * scale[:, None]
 
 
 def change_cause(old: int, new: int, *, estop: bool, end: bool = False) -> Cause:
