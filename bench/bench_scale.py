@@ -1,0 +1,403 @@
+"""Scale benchmark: cost per tick and per agent step against N, beside the messaging floor.
+
+For formation chains (2 masters, n followers on a path) and coverage swarms (2D and 3D) of N
+vehicles it writes each scenario (bench/scale_scenarios.py) to TOML, runs it with
+``feswarm run`` as a user would (one OS process per agent, the plant, the monitor), and
+reads the run's ``summary.json``:
+
+- ms per tick: the plant's lockstep loop, first tick to last (``wall_ms``), per tick;
+- CPU per agent step: ``processes.agent/*.cpu_ms / steps``, median over the agents, net of
+  the CPU an agent spends before its first step (start-up, measured once per kind by a run
+  of 2 ticks: a counter that already leaves start-up out calibrates to about 0);
+- plant CPU per tick (net of its start-up the same way) and physics per tick
+  (``physics_ms``);
+- messages per agent per tick (in / out) and plant puts per tick, where the summary counts
+  them ("n/a" where it does not);
+- realtime: overruns and holds; every run: step timeouts and router outages;
+- the result: formation, the worst follower's final error against the optimum (4.6) the
+  monitor computes, and the spacing along the chain; coverage, the centroid gap and error.
+
+The floor (bench/scale_floor.py) is measured in the same invocation at the same N: N
+minimal agent processes that receive a pose on a FIFO channel, decode it, encode and put an
+answer, and a minimal host that publishes N poses per tick and waits for N answers, through
+one router. It prints a markdown table and writes ``scale.png`` (cost against N, real
+against floor), ``scale.md`` and ``scale.json`` in ``--out``.
+
+    .venv/bin/python bench/bench_scale.py [--sizes 5,10,...] [--kinds formation,coverage]
+        [--clock lockstep,realtime] [--quick] [--out DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import msgspec
+import numpy as np
+
+BENCH = Path(__file__).resolve().parent
+ROOT = BENCH.parent
+sys.path.insert(0, str(BENCH))
+
+from feswarm.kernel.results import ProcessStatus, Summary, read_summary  # noqa: E402
+from scale_floor import measure_floor  # noqa: E402
+from scale_scenarios import (TAU_S, chain_duration_s, chain_order, coverage_swarm,  # noqa: E402
+                             formation_chain)
+
+FORMATION_SIZES = (5, 10, 18, 34, 66)
+COVERAGE_2D_SIZES = (4, 16, 36, 64)
+COVERAGE_3D_SIZES = (4, 16)
+#: Simulated seconds of a coverage run: long enough for the centroid gap to close below 1 cm
+#: from the jittered grid (bench/scale_scenarios.py); more agents, slower slowest mode.
+COVERAGE_DURATION_S = {2: {4: 4.0, 16: 6.0, 36: 8.0, 64: 10.0}, 3: {4: 4.0, 16: 6.0}}
+#: Realtime runs: the wall clock is the run's, so only sizes the machine may keep up with.
+REALTIME_MAX_N = {"formation": 34, "coverage": 16}
+REALTIME_DURATION_S = 3.0
+QUICK = {"formation": (5,), "coverage2": (4,), "coverage3": (4,), "duration_s": 1.0,
+         "floor_ticks": 200}
+FLOOR_TICKS = 1000
+CALIBRATION_S = 2 * TAU_S  # a run of 2 ticks: what a process spends before it steps
+RUN_TIMEOUT_S = 3600.0
+
+#: Message counters: (agent in, agent out, plant puts), the first of each tuple that the
+#: summary holds. Other work adds them; absent ones print "n/a".
+AGENT_IN = ("msgs_in", "messages_in", "msgs_received", "received", "inbound_msgs")
+AGENT_OUT = ("msgs_out", "messages_out", "msgs_sent", "puts", "sent", "outbound_msgs")
+PLANT_PUTS = ("puts", "msgs_out", "messages_out", "pose_puts", "msgs_sent")
+
+
+@dataclass
+class Case:
+    kind: str  # "formation" or "coverage"
+    dims: int  # coverage: 2 or 3; formation: 3
+    n: int  # vehicles, one agent process each
+    clock: str
+    duration_s: float
+
+    @property
+    def label(self) -> str:
+        return "formation" if self.kind == "formation" else f"coverage {self.dims}D"
+
+    @property
+    def name(self) -> str:
+        return (f"chain{self.n}" if self.kind == "formation" else f"cov{self.dims}d{self.n}")
+
+    def toml(self) -> str:
+        if self.kind == "formation":
+            return formation_chain(self.n, self.duration_s, self.name)
+        return coverage_swarm(self.n, self.dims, self.duration_s, self.name)
+
+
+@dataclass
+class Row:
+    case: Case
+    ok: bool
+    exit_code: int
+    wall_s: float  # the whole command
+    ticks: int = 0
+    ms_per_tick: float | None = None
+    agent_cpu_ms_per_step: float | None = None
+    agent_cpu_ms_per_step_raw: float | None = None
+    plant_cpu_ms_per_tick: float | None = None
+    physics_ms_per_tick: float | None = None
+    msgs_in_per_agent_tick: float | None = None
+    msgs_out_per_agent_tick: float | None = None
+    plant_puts_per_tick: float | None = None
+    overruns: int | None = None
+    holds: int = 0
+    step_timeouts: int = 0
+    router_outages: int = 0
+    agents_short: int = 0  # agents that stepped fewer times than there were ticks
+    final_error_m: float | None = None
+    centroid_gap_m: float | None = None
+    spacing_m: float | None = None
+    spacing_spread_m: float | None = None  # max - min of the spacings along the chain
+    floor: dict = field(default_factory=dict)
+
+
+def counters(ps: ProcessStatus) -> dict[str, int]:
+    """Every counter of a process, typed and not yet typed, by name."""
+    typed = ps.agent if ps.agent is not None else ps.host
+    return {**(msgspec.structs.asdict(typed) if typed is not None else {}), **ps.unknown}
+
+
+def first(cs: dict[str, int], names: tuple[str, ...]) -> int | None:
+    return next((cs[k] for k in names if k in cs), None)
+
+
+def agents_of(s: Summary) -> dict[str, ProcessStatus]:
+    return {k.split("/", 1)[1]: p for k, p in s.processes.items() if k.startswith("agent/")}
+
+
+def plant_of(s: Summary) -> ProcessStatus | None:
+    return next((p for k, p in s.processes.items() if k.startswith("plant/")), None)
+
+
+def run_feswarm(case: Case, workdir: Path) -> tuple[int, float, Path]:
+    """``feswarm run`` of the case's scenario; its exit code, wall time and results folder."""
+    workdir.mkdir(parents=True, exist_ok=True)
+    path = workdir / f"{case.name}.toml"
+    path.write_text(case.toml())
+    out = workdir / f"{case.name}-{case.clock}"
+    out.mkdir(parents=True, exist_ok=True)
+    cmd = [sys.executable, "-m", "feswarm", "run", str(path), "--out", str(out),
+           "--no-progress", "--clock", case.clock]
+    t0 = time.monotonic()
+    with open(out / "run.log", "w") as log:
+        code = subprocess.run(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT,
+                              stdin=subprocess.DEVNULL, timeout=RUN_TIMEOUT_S).returncode
+    return code, time.monotonic() - t0, out
+
+
+@dataclass
+class Startup:
+    """CPU a process spends before its first step [ms]: the agents' median, the plant's."""
+
+    agent_ms: float = 0.0
+    plant_ms: float = 0.0
+
+
+def calibrate(kind: str, dims: int, n: int, workdir: Path) -> Startup:
+    code, _, out = run_feswarm(Case(kind, dims, n, "lockstep", CALIBRATION_S), workdir / "cal")
+    if code != 0 or not (out / "summary.json").is_file():
+        raise SystemExit(f"calibration run of {kind} {dims}D at N = {n} failed (exit {code}); "
+                         f"see {out}/run.log")
+    s = read_summary(out)
+    agents = [counters(p) for p in agents_of(s).values()]
+    plant = plant_of(s)
+    return Startup(agent_ms=statistics.median(a["cpu_ms"] for a in agents),
+                   plant_ms=counters(plant)["cpu_ms"] if plant else 0.0)
+
+
+def chain_spacing(s: Summary, n: int) -> tuple[float, float]:
+    """Mean spacing along the chain and its spread (max - min) at the end [m]."""
+    pos = {p.id: np.array(p.pos) for p in s.final_positions}
+    order = chain_order(n)
+    d = [float(np.linalg.norm(pos[b] - pos[a])) for a, b in zip(order, order[1:])]
+    return float(np.mean(d)), max(d) - min(d)
+
+
+def measure(case: Case, workdir: Path, startup: Startup) -> Row:
+    code, wall, out = run_feswarm(case, workdir)
+    row = Row(case=case, ok=code == 0, exit_code=code, wall_s=wall,
+              ticks=round(case.duration_s / TAU_S))
+    if not (out / "summary.json").is_file():
+        row.ok = False
+        return row
+    s = read_summary(out)
+    agents = {a: counters(p) for a, p in agents_of(s).items()}
+    steps = {a: c["steps"] for a, c in agents.items() if c.get("steps")}
+    if steps:
+        row.agent_cpu_ms_per_step = statistics.median(
+            (agents[a]["cpu_ms"] - startup.agent_ms) / steps[a] for a in steps)
+        row.agent_cpu_ms_per_step_raw = statistics.median(
+            agents[a]["cpu_ms"] / steps[a] for a in steps)
+        ins = [first(agents[a], AGENT_IN) for a in steps]
+        outs = [first(agents[a], AGENT_OUT) for a in steps]
+        if None not in ins:
+            row.msgs_in_per_agent_tick = statistics.median(i / steps[a]
+                                                           for i, a in zip(ins, steps))
+        if None not in outs:
+            row.msgs_out_per_agent_tick = statistics.median(o / steps[a]
+                                                            for o, a in zip(outs, steps))
+    row.agents_short = sum(1 for a in agents if steps.get(a, 0) < row.ticks)
+    if (plant := plant_of(s)) is not None:
+        pc = counters(plant)
+        row.plant_cpu_ms_per_tick = (pc["cpu_ms"] - startup.plant_ms) / row.ticks
+        row.physics_ms_per_tick = pc["physics_ms"] / row.ticks if pc["physics_ms"] else None
+        if case.clock == "lockstep":
+            row.ms_per_tick = pc["wall_ms"] / row.ticks
+        else:
+            row.overruns = pc["overruns"]
+        if (puts := first(pc, PLANT_PUTS)) is not None:
+            row.plant_puts_per_tick = puts / row.ticks
+        row.holds = pc["safety_hold"]
+        row.step_timeouts = pc["step_timeouts"]
+        row.router_outages = pc["router_outages"]
+    if s.formation is not None:
+        row.final_error_m = s.formation.final_error_m
+        row.spacing_m, row.spacing_spread_m = chain_spacing(s, case.n)
+    if s.coverage is not None:
+        row.final_error_m = s.coverage.final_error_m
+        row.centroid_gap_m = s.coverage.centroid_gap_m
+    return row
+
+
+# --- output -------------------------------------------------------------------------------
+
+def fmt(v: float | None, spec: str = ".2f") -> str:
+    return "n/a" if v is None else format(v, spec)
+
+
+def result_text(r: Row) -> str:
+    if r.case.kind == "formation" and r.final_error_m is not None:
+        return (f"error {r.final_error_m * 1e3:.2f} mm; spacing {r.spacing_m:.4f} m, spread "
+                f"{r.spacing_spread_m * 1e3:.2f} mm")
+    if r.centroid_gap_m is not None:
+        return (f"gap {r.centroid_gap_m * 1e3:.2f} mm; error {r.final_error_m * 1e3:.2f} mm")
+    return "not evaluated"
+
+
+def markdown(rows: list[Row]) -> str:
+    head = ("| run | N | clock | simulated | ms per tick (floor) | CPU per agent step, ms "
+            "(floor) | plant CPU per tick, ms | physics per tick, ms | msgs in / out per "
+            "agent-tick | plant puts per tick | overruns | holds / timeouts / outages | "
+            "result |")
+    lines = [head, "|" + "---|" * (head.count("|") - 1)]
+    for r in rows:
+        c, f = r.case, r.floor
+        status = "" if r.ok else f" **exit {r.exit_code}**"
+        tick = (f"{fmt(r.ms_per_tick)} ({fmt(f.get('ms_per_tick'))})" if c.clock == "lockstep"
+                else "realtime")
+        over = (f"{r.overruns} of {r.ticks}" if r.overruns is not None else "-")
+        msgs = ("n/a" if r.msgs_in_per_agent_tick is None and r.msgs_out_per_agent_tick is None
+                else f"{fmt(r.msgs_in_per_agent_tick)} / {fmt(r.msgs_out_per_agent_tick)}")
+        short = f", {r.agents_short} agents short" if r.agents_short else ""
+        lines.append(
+            f"| {c.label}{status} | {c.n} | {c.clock} | {c.duration_s:g} s | {tick} | "
+            f"{fmt(r.agent_cpu_ms_per_step, '.3f')} ({fmt(f.get('agent_cpu_ms_per_step'), '.3f')})"
+            f" | {fmt(r.plant_cpu_ms_per_tick)} | {fmt(r.physics_ms_per_tick)} | {msgs} | "
+            f"{fmt(r.plant_puts_per_tick)} | {over} | {r.holds} / {r.step_timeouts} / "
+            f"{r.router_outages}{short} | {result_text(r)} |")
+    return "\n".join(lines)
+
+
+def plot(rows: list[Row], floors: dict[int, dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    panels = (("ms_per_tick", "ms per lockstep tick"),
+              ("agent_cpu_ms_per_step", "CPU per agent step [ms]"))
+    for ax, (key, title) in zip(axes, panels):
+        for label in dict.fromkeys(r.case.label for r in rows):
+            pts = sorted((r.case.n, getattr(r, key)) for r in rows
+                         if r.case.label == label and r.case.clock == "lockstep"
+                         and getattr(r, key) is not None)
+            if pts:
+                ax.plot(*zip(*pts), "o-", label=label)
+        fl = sorted((n, f[key]) for n, f in floors.items())
+        if fl:
+            ax.plot(*zip(*fl), "k--s", label="messaging floor")
+        ax.set_xscale("log", base=2)
+        ax.set_yscale("log")
+        ns = sorted({r.case.n for r in rows} | set(floors))
+        ax.set_xticks(ns, [str(n) for n in ns])
+        ax.minorticks_off()
+        ax.set_xlabel("N (agent processes)")
+        ax.set_title(title)
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+# --- the benchmark ------------------------------------------------------------------------
+
+def cases(args: argparse.Namespace) -> list[Case]:
+    kinds = args.kinds.split(",")
+    clocks = args.clock.split(",")
+    for k in kinds:
+        if k not in ("formation", "coverage"):
+            raise SystemExit(f"--kinds: `{k}` is neither formation nor coverage")
+    for c in clocks:
+        if c not in ("lockstep", "realtime"):
+            raise SystemExit(f"--clock: `{c}` is neither lockstep nor realtime")
+    only = {int(s) for s in args.sizes.split(",")} if args.sizes else None
+    sizes = {"formation": QUICK["formation"] if args.quick else FORMATION_SIZES,
+             "coverage2": QUICK["coverage2"] if args.quick else COVERAGE_2D_SIZES,
+             "coverage3": QUICK["coverage3"] if args.quick else COVERAGE_3D_SIZES}
+    if only is not None:
+        sizes = {k: tuple(sorted(only)) for k in sizes}
+    out: list[Case] = []
+    for clock in clocks:
+        for kind in kinds:
+            groups = [("formation", 3)] if kind == "formation" else [("coverage2", 2),
+                                                                      ("coverage3", 3)]
+            for key, dims in groups:
+                for n in sizes[key]:
+                    if clock == "realtime" and n > REALTIME_MAX_N[kind] and only is None:
+                        continue
+                    if args.quick:
+                        dur = QUICK["duration_s"]
+                    elif clock == "realtime":
+                        dur = REALTIME_DURATION_S
+                    elif kind == "formation":
+                        dur = chain_duration_s(n)
+                    else:
+                        table = COVERAGE_DURATION_S[dims]
+                        dur = table.get(n, max(table.values()))
+                    if kind == "formation" and n < 3:
+                        raise SystemExit(f"--sizes: a formation chain needs 3 vehicles, not {n}")
+                    out.append(Case(kind, dims, n, clock, dur))
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sizes", help="only these N, comma-separated (default: formation "
+                    f"{FORMATION_SIZES}, coverage 2D {COVERAGE_2D_SIZES}, 3D "
+                    f"{COVERAGE_3D_SIZES})")
+    ap.add_argument("--kinds", default="formation,coverage")
+    ap.add_argument("--clock", default="lockstep,realtime",
+                    help="lockstep, realtime or both; realtime runs formation up to N = "
+                         f"{REALTIME_MAX_N['formation']}, coverage up to "
+                         f"{REALTIME_MAX_N['coverage']} unless --sizes names larger N")
+    ap.add_argument("--quick", action="store_true",
+                    help=f"smallest sizes, {QUICK['duration_s']} s simulated (a smoke test)")
+    ap.add_argument("--out", type=Path, default=ROOT / "results" / "bench_scale",
+                    help="where scale.md, scale.json and scale.png go")
+    ap.add_argument("--keep-runs", action="store_true",
+                    help="keep every run's results folder under OUT/runs")
+    args = ap.parse_args(argv)
+    todo = cases(args)
+    args.out.mkdir(parents=True, exist_ok=True)
+    floor_ticks = QUICK["floor_ticks"] if args.quick else FLOOR_TICKS
+    rows: list[Row] = []
+    with tempfile.TemporaryDirectory() as tmp:
+        workdir = args.out / "runs" if args.keep_runs else Path(tmp)
+        floors: dict[int, dict] = {}
+        for n in sorted({c.n for c in todo}):
+            floors[n] = measure_floor(n, floor_ticks, workdir / f"floor{n}")
+            print(f"floor at N = {n}: {floors[n]['ms_per_tick']:.2f} ms per tick, agent "
+                  f"{floors[n]['agent_cpu_ms_per_step']:.3f} ms CPU per step, host "
+                  f"{floors[n]['host_cpu_ms_per_tick']:.2f} ms CPU per tick", flush=True)
+        startups: dict[tuple[str, int], Startup] = {}
+        for c in todo:
+            key = (c.kind, c.dims)
+            if key not in startups:
+                smallest = min(x.n for x in todo if (x.kind, x.dims) == key)
+                startups[key] = calibrate(c.kind, c.dims, smallest, workdir)
+                print(f"start-up CPU, {c.label}: agent {startups[key].agent_ms:.0f} ms, plant "
+                      f"{startups[key].plant_ms:.0f} ms (subtracted)", flush=True)
+            row = measure(c, workdir, startups[key])
+            row.floor = floors[c.n]
+            rows.append(row)
+            print(f"{c.label} N = {c.n} {c.clock} {c.duration_s:g} s: "
+                  f"{'ok' if row.ok else f'exit {row.exit_code}'} in {row.wall_s:.0f} s wall; "
+                  f"{fmt(row.ms_per_tick)} ms per tick, {fmt(row.agent_cpu_ms_per_step, '.3f')}"
+                  f" ms per agent step; {result_text(row)}", flush=True)
+    table = markdown(rows)
+    print()
+    print(table)
+    (args.out / "scale.md").write_text(table + "\n")
+    (args.out / "scale.json").write_text(json.dumps(
+        {"command": " ".join(["bench/bench_scale.py", *(argv or sys.argv[1:])]),
+         "floors": floors, "rows": [asdict(r) for r in rows]}, indent=2) + "\n")
+    plot(rows, floors, args.out / "scale.png")
+    print(f"\nwrote {args.out}/scale.md, scale.json, scale.png")
+    return 0 if all(r.ok for r in rows) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
