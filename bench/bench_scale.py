@@ -55,14 +55,17 @@ FORMATION_SIZES = (5, 10, 18, 34, 66)
 COVERAGE_2D_SIZES = (4, 16, 36, 64)
 COVERAGE_3D_SIZES = (4, 16)
 #: Simulated seconds of a coverage run: long enough for the centroid gap to close below 1 cm
-#: from the jittered grid (bench/scale_scenarios.py); more agents, slower slowest mode.
-COVERAGE_DURATION_S = {2: {4: 4.0, 16: 6.0, 36: 8.0, 64: 10.0}, 3: {4: 4.0, 16: 6.0}}
-#: Realtime runs: the wall clock is the run's, so only sizes the machine may keep up with.
-REALTIME_MAX_N = {"formation": 34, "coverage": 16}
+#: from the jittered grid (bench/scale_scenarios.py). Centralized Lloyd from these starts
+#: needs 8 (N = 16), 32 (36) and 44 (64) updates to a 1 cm gap; with the vehicles' lag the
+#: run takes about 0.36 s per update (16 agents: below 1 cm at 2.9 s), plus a margin.
+COVERAGE_DURATION_S = {2: {4: 3.0, 16: 6.0, 36: 14.0, 64: 20.0}, 3: {4: 3.0, 16: 6.0}}
+#: Realtime runs: the wall clock is the run's, so only sizes the machine may keep up with
+#: (unless --sizes names others).
+REALTIME_MAX_N = {"formation": 34, "coverage 2D": 16, "coverage 3D": 4}
 REALTIME_DURATION_S = 3.0
 QUICK = {"formation": (5,), "coverage2": (4,), "coverage3": (4,), "duration_s": 1.0,
          "floor_ticks": 200}
-FLOOR_TICKS = 1000
+FLOOR_TICKS = 600
 CALIBRATION_S = 2 * TAU_S  # a run of 2 ticks: what a process spends before it steps
 RUN_TIMEOUT_S = 3600.0
 
@@ -207,7 +210,8 @@ def measure(case: Case, workdir: Path, startup: Startup) -> Row:
         if None not in outs:
             row.msgs_out_per_agent_tick = statistics.median(o / steps[a]
                                                             for o, a in zip(outs, steps))
-    row.agents_short = sum(1 for a in agents if steps.get(a, 0) < row.ticks)
+    if case.clock == "lockstep":  # every agent steps on every tick (realtime: on its clock)
+        row.agents_short = sum(1 for a in agents if steps.get(a, 0) < row.ticks)
     if (plant := plant_of(s)) is not None:
         pc = counters(plant)
         row.plant_cpu_ms_per_tick = (pc["cpu_ms"] - startup.plant_ms) / row.ticks
@@ -326,7 +330,8 @@ def cases(args: argparse.Namespace) -> list[Case]:
                                                                       ("coverage3", 3)]
             for key, dims in groups:
                 for n in sizes[key]:
-                    if clock == "realtime" and n > REALTIME_MAX_N[kind] and only is None:
+                    label = "formation" if kind == "formation" else f"coverage {dims}D"
+                    if clock == "realtime" and n > REALTIME_MAX_N[label] and only is None:
                         continue
                     if args.quick:
                         dur = QUICK["duration_s"]
@@ -352,7 +357,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--clock", default="lockstep,realtime",
                     help="lockstep, realtime or both; realtime runs formation up to N = "
                          f"{REALTIME_MAX_N['formation']}, coverage up to "
-                         f"{REALTIME_MAX_N['coverage']} unless --sizes names larger N")
+                         f"{REALTIME_MAX_N['coverage 2D']} (2D) and "
+                         f"{REALTIME_MAX_N['coverage 3D']} (3D) unless --sizes names larger N")
     ap.add_argument("--quick", action="store_true",
                     help=f"smallest sizes, {QUICK['duration_s']} s simulated (a smoke test)")
     ap.add_argument("--out", type=Path, default=ROOT / "results" / "bench_scale",
