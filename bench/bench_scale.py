@@ -6,10 +6,11 @@ vehicles it writes each scenario (bench/scale_scenarios.py) to TOML, runs it wit
 reads the run's ``summary.json``:
 
 - ms per tick: the plant's lockstep loop, first tick to last (``wall_ms``), per tick;
-- CPU per agent step: ``processes.agent/*.cpu_ms / steps``, median over the agents, net of
-  the CPU an agent spends before its first step (start-up, measured once per kind by a run
-  of 2 ticks: a counter that already leaves start-up out calibrates to about 0);
-- plant CPU per tick (net of its start-up the same way) and physics per tick
+- CPU per agent step: ``cpu_ms / steps``, median over the agents, of the agent's loop: the
+  benchmark records every status through the run's router (bench/scale_status.py), and an
+  agent's ``starting`` status, as its loop begins, holds what start-up cost; the summary's
+  ``cpu_ms`` of the whole process is in scale.json as ``agent_cpu_ms_per_step_process``;
+- plant CPU per tick (from its first tick's status the same way) and physics per tick
   (``physics_ms``);
 - messages per agent per tick (in / out) and plant puts per tick, where the summary counts
   them ("n/a" where it does not);
@@ -31,6 +32,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import subprocess
 import sys
@@ -47,7 +49,9 @@ ROOT = BENCH.parent
 sys.path.insert(0, str(BENCH))
 
 from feswarm.kernel.results import ProcessStatus, Summary, read_summary  # noqa: E402
+from feswarm.tools.run import free_local_endpoint  # noqa: E402
 from scale_floor import measure_floor  # noqa: E402
+from scale_status import StatusRecorder, recording  # noqa: E402
 from scale_scenarios import (TAU_S, chain_duration_s, chain_order, coverage_swarm,  # noqa: E402
                              formation_chain)
 
@@ -66,7 +70,6 @@ REALTIME_DURATION_S = 3.0
 QUICK = {"formation": (5,), "coverage2": (4,), "coverage3": (4,), "duration_s": 1.0,
          "floor_ticks": 200}
 FLOOR_TICKS = 600
-CALIBRATION_S = 2 * TAU_S  # a run of 2 ticks: what a process spends before it steps
 RUN_TIMEOUT_S = 3600.0
 
 #: Message counters: (agent in, agent out, plant puts), the first of each tuple that the
@@ -107,7 +110,8 @@ class Row:
     ticks: int = 0
     ms_per_tick: float | None = None
     agent_cpu_ms_per_step: float | None = None
-    agent_cpu_ms_per_step_raw: float | None = None
+    agent_cpu_ms_per_step_process: float | None = None  # start-up included
+    loop_cpu_missing: int = 0  # processes whose loop start the recorder missed
     plant_cpu_ms_per_tick: float | None = None
     physics_ms_per_tick: float | None = None
     msgs_in_per_agent_tick: float | None = None
@@ -139,44 +143,40 @@ def agents_of(s: Summary) -> dict[str, ProcessStatus]:
     return {k.split("/", 1)[1]: p for k, p in s.processes.items() if k.startswith("agent/")}
 
 
+def plant_id(s: Summary) -> str | None:
+    return next((k.split("/", 1)[1] for k in s.processes if k.startswith("plant/")), None)
+
+
 def plant_of(s: Summary) -> ProcessStatus | None:
-    return next((p for k, p in s.processes.items() if k.startswith("plant/")), None)
+    return s.processes.get(f"plant/{plant_id(s)}")
 
 
-def run_feswarm(case: Case, workdir: Path) -> tuple[int, float, Path]:
-    """``feswarm run`` of the case's scenario; its exit code, wall time and results folder."""
+def run_feswarm(case: Case, workdir: Path) -> tuple[int, float, Path, StatusRecorder | None]:
+    """``feswarm run`` of the case's scenario, its statuses recorded through its router; its
+    exit code, wall time, results folder and the recorder (None if it never listened)."""
     workdir.mkdir(parents=True, exist_ok=True)
     path = workdir / f"{case.name}.toml"
     path.write_text(case.toml())
     out = workdir / f"{case.name}-{case.clock}"
     out.mkdir(parents=True, exist_ok=True)
+    endpoint = free_local_endpoint()
     cmd = [sys.executable, "-m", "feswarm", "run", str(path), "--out", str(out),
-           "--no-progress", "--clock", case.clock]
+           "--no-progress", "--clock", case.clock, "--listen", endpoint]
     t0 = time.monotonic()
     with open(out / "run.log", "w") as log:
-        code = subprocess.run(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT,
-                              stdin=subprocess.DEVNULL, timeout=RUN_TIMEOUT_S).returncode
-    return code, time.monotonic() - t0, out
-
-
-@dataclass
-class Startup:
-    """CPU a process spends before its first step [ms]: the agents' median, the plant's."""
-
-    agent_ms: float = 0.0
-    plant_ms: float = 0.0
-
-
-def calibrate(kind: str, dims: int, n: int, workdir: Path) -> Startup:
-    code, _, out = run_feswarm(Case(kind, dims, n, "lockstep", CALIBRATION_S), workdir / "cal")
-    if code != 0 or not (out / "summary.json").is_file():
-        raise SystemExit(f"calibration run of {kind} {dims}D at N = {n} failed (exit {code}); "
-                         f"see {out}/run.log")
-    s = read_summary(out)
-    agents = [counters(p) for p in agents_of(s).values()]
-    plant = plant_of(s)
-    return Startup(agent_ms=statistics.median(a["cpu_ms"] for a in agents),
-                   plant_ms=counters(plant)["cpu_ms"] if plant else 0.0)
+        proc = subprocess.Popen(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT,
+                                stdin=subprocess.DEVNULL)
+        rec = None
+        try:
+            rec = recording(endpoint, case.name, alive=lambda: proc.poll() is None)
+            code = proc.wait(timeout=RUN_TIMEOUT_S)
+        finally:
+            if rec is not None:
+                rec[0].close()
+            if proc.poll() is None:
+                proc.terminate()  # feswarm run stops its children on SIGTERM
+                proc.wait()
+    return code, time.monotonic() - t0, out, rec[1] if rec is not None else None
 
 
 def chain_spacing(s: Summary, n: int) -> tuple[float, float]:
@@ -187,8 +187,12 @@ def chain_spacing(s: Summary, n: int) -> tuple[float, float]:
     return float(np.mean(d)), max(d) - min(d)
 
 
-def measure(case: Case, workdir: Path, startup: Startup) -> Row:
-    code, wall, out = run_feswarm(case, workdir)
+def per(num: int | None, den: int) -> float | None:
+    return None if num is None or den <= 0 else num / den
+
+
+def measure(case: Case, workdir: Path) -> Row:
+    code, wall, out, rec = run_feswarm(case, workdir)
     row = Row(case=case, ok=code == 0, exit_code=code, wall_s=wall,
               ticks=round(case.duration_s / TAU_S))
     if not (out / "summary.json").is_file():
@@ -196,32 +200,34 @@ def measure(case: Case, workdir: Path, startup: Startup) -> Row:
         return row
     s = read_summary(out)
     agents = {a: counters(p) for a, p in agents_of(s).items()}
+    loops = {a: rec.loop_counters(f"agent/{a}") if rec else None for a in agents}
+    row.loop_cpu_missing = sum(1 for a in agents if loops[a] is None)
     steps = {a: c["steps"] for a, c in agents.items() if c.get("steps")}
     if steps:
+        # The loop's CPU where its start was seen; else the whole process' (start-up too).
         row.agent_cpu_ms_per_step = statistics.median(
-            (agents[a]["cpu_ms"] - startup.agent_ms) / steps[a] for a in steps)
-        row.agent_cpu_ms_per_step_raw = statistics.median(
+            (loops[a] or agents[a])["cpu_ms"] / steps[a] for a in steps)
+        row.agent_cpu_ms_per_step_process = statistics.median(
             agents[a]["cpu_ms"] / steps[a] for a in steps)
-        ins = [first(agents[a], AGENT_IN) for a in steps]
-        outs = [first(agents[a], AGENT_OUT) for a in steps]
+        ins = [per(first(agents[a], AGENT_IN), steps[a]) for a in steps]
+        outs = [per(first(agents[a], AGENT_OUT), steps[a]) for a in steps]
         if None not in ins:
-            row.msgs_in_per_agent_tick = statistics.median(i / steps[a]
-                                                           for i, a in zip(ins, steps))
+            row.msgs_in_per_agent_tick = statistics.median(ins)
         if None not in outs:
-            row.msgs_out_per_agent_tick = statistics.median(o / steps[a]
-                                                            for o, a in zip(outs, steps))
+            row.msgs_out_per_agent_tick = statistics.median(outs)
     if case.clock == "lockstep":  # every agent steps on every tick (realtime: on its clock)
         row.agents_short = sum(1 for a in agents if steps.get(a, 0) < row.ticks)
     if (plant := plant_of(s)) is not None:
         pc = counters(plant)
-        row.plant_cpu_ms_per_tick = (pc["cpu_ms"] - startup.plant_ms) / row.ticks
+        loop = rec.loop_counters(f"plant/{plant_id(s)}") if rec else None
+        row.loop_cpu_missing += loop is None
+        row.plant_cpu_ms_per_tick = (loop or pc)["cpu_ms"] / row.ticks
         row.physics_ms_per_tick = pc["physics_ms"] / row.ticks if pc["physics_ms"] else None
         if case.clock == "lockstep":
             row.ms_per_tick = pc["wall_ms"] / row.ticks
         else:
             row.overruns = pc["overruns"]
-        if (puts := first(pc, PLANT_PUTS)) is not None:
-            row.plant_puts_per_tick = puts / row.ticks
+        row.plant_puts_per_tick = per(first(pc, PLANT_PUTS), row.ticks)
         row.holds = pc["safety_hold"]
         row.step_timeouts = pc["step_timeouts"]
         row.router_outages = pc["router_outages"]
@@ -259,11 +265,13 @@ def markdown(rows: list[Row]) -> str:
         c, f = r.case, r.floor
         status = "" if r.ok else f" **exit {r.exit_code}**"
         tick = (f"{fmt(r.ms_per_tick)} ({fmt(f.get('ms_per_tick'))})" if c.clock == "lockstep"
-                else "realtime")
+                else "-")
         over = (f"{r.overruns} of {r.ticks}" if r.overruns is not None else "-")
         msgs = ("n/a" if r.msgs_in_per_agent_tick is None and r.msgs_out_per_agent_tick is None
                 else f"{fmt(r.msgs_in_per_agent_tick)} / {fmt(r.msgs_out_per_agent_tick)}")
         short = f", {r.agents_short} agents short" if r.agents_short else ""
+        if r.loop_cpu_missing:  # their CPU counts their start-up too
+            short += f", {r.loop_cpu_missing} loop starts unseen"
         lines.append(
             f"| {c.label}{status} | {c.n} | {c.clock} | {c.duration_s:g} s | {tick} | "
             f"{fmt(r.agent_cpu_ms_per_step, '.3f')} ({fmt(f.get('agent_cpu_ms_per_step'), '.3f')})"
@@ -370,6 +378,7 @@ def main(argv: list[str] | None = None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     floor_ticks = QUICK["floor_ticks"] if args.quick else FLOOR_TICKS
     rows: list[Row] = []
+    load_before = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as tmp:
         workdir = args.out / "runs" if args.keep_runs else Path(tmp)
         floors: dict[int, dict] = {}
@@ -378,27 +387,24 @@ def main(argv: list[str] | None = None) -> int:
             print(f"floor at N = {n}: {floors[n]['ms_per_tick']:.2f} ms per tick, agent "
                   f"{floors[n]['agent_cpu_ms_per_step']:.3f} ms CPU per step, host "
                   f"{floors[n]['host_cpu_ms_per_tick']:.2f} ms CPU per tick", flush=True)
-        startups: dict[tuple[str, int], Startup] = {}
         for c in todo:
-            key = (c.kind, c.dims)
-            if key not in startups:
-                smallest = min(x.n for x in todo if (x.kind, x.dims) == key)
-                startups[key] = calibrate(c.kind, c.dims, smallest, workdir)
-                print(f"start-up CPU, {c.label}: agent {startups[key].agent_ms:.0f} ms, plant "
-                      f"{startups[key].plant_ms:.0f} ms (subtracted)", flush=True)
-            row = measure(c, workdir, startups[key])
+            row = measure(c, workdir)
             row.floor = floors[c.n]
             rows.append(row)
             print(f"{c.label} N = {c.n} {c.clock} {c.duration_s:g} s: "
                   f"{'ok' if row.ok else f'exit {row.exit_code}'} in {row.wall_s:.0f} s wall; "
                   f"{fmt(row.ms_per_tick)} ms per tick, {fmt(row.agent_cpu_ms_per_step, '.3f')}"
                   f" ms per agent step; {result_text(row)}", flush=True)
-    table = markdown(rows)
+    command = " ".join([".venv/bin/python bench/bench_scale.py",
+                        *(sys.argv[1:] if argv is None else argv)])
+    load = (load_before, os.getloadavg()[0])
+    table = (markdown(rows) + f"\n\n`{command}` on {os.cpu_count()} cores; load average "
+             f"(1 min) {load[0]:.1f} at the start, {load[1]:.1f} at the end")
     print()
     print(table)
     (args.out / "scale.md").write_text(table + "\n")
     (args.out / "scale.json").write_text(json.dumps(
-        {"command": " ".join(["bench/bench_scale.py", *(argv or sys.argv[1:])]),
+        {"command": command, "cpus": os.cpu_count(), "load_average": load,
          "floors": floors, "rows": [asdict(r) for r in rows]}, indent=2) + "\n")
     plot(rows, floors, args.out / "scale.png")
     print(f"\nwrote {args.out}/scale.md, scale.json, scale.png")

@@ -1,0 +1,82 @@
+"""Every status a run's processes publish, recorded beside ``feswarm run``: the counters at
+the start of each process' loop, so that its CPU per step leaves start-up out.
+
+``summary.json`` holds each process' last status only, and ``cpu_ms`` there counts the whole
+process: imports, the Zenoh session, joining, waiting for the others. Over a short run that
+start-up outweighs the steps. An agent publishes a ``starting`` status as its loop begins,
+and the plant a ``running`` status at its first tick; the difference to the final status
+is the loop's own CPU.
+"""
+
+from __future__ import annotations
+
+import socket
+import threading
+import time
+from collections.abc import Callable
+
+import msgspec
+import zenoh
+
+from feswarm.kernel import wire
+from feswarm.kernel.session import ZenohOptions, client_config
+
+_decoder = msgspec.msgpack.Decoder(wire.Status)
+
+
+def wait_for_port(endpoint: str, timeout_s: float, alive: Callable[[], bool]) -> bool:
+    """Until something listens on the tcp ``endpoint``; False if ``alive()`` turns false or
+    the deadline passes first."""
+    host, port = endpoint.removeprefix("tcp/").rsplit(":", 1)
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and alive():
+        try:
+            with socket.create_connection((host, int(port)), timeout=0.2):
+                return True
+        except OSError:
+            time.sleep(0.05)  # polling a condition, with a deadline
+    return False
+
+
+class StatusRecorder:
+    """Subscribes to ``fes/v1/<swarm>/status/**`` through the run's router; keeps, per
+    ``role/id``, the first status of its loop (agent: ``starting``; plant: ``running`` at
+    t = 0) and the last one."""
+
+    def __init__(self, session: zenoh.Session, swarm: str) -> None:
+        self.lock = threading.Lock()
+        self.start: dict[str, wire.Status] = {}
+        self.last: dict[str, wire.Status] = {}
+        self._sub = session.declare_subscriber(wire.key_status(swarm, "*", "*"), self._on)
+
+    def _on(self, sample: zenoh.Sample) -> None:
+        try:
+            st = _decoder.decode(sample.payload.to_bytes())
+        except msgspec.DecodeError:
+            return
+        who = f"{st.role}/{st.sender}"
+        loop_start = (st.state == "starting" if st.role == "agent"
+                      else st.state == "running" and st.t == 0.0)
+        with self.lock:
+            if loop_start and who not in self.start:
+                self.start[who] = st
+            self.last[who] = st
+
+    def loop_counters(self, who: str) -> dict[str, int] | None:
+        """Counters accrued in ``who``'s loop (last minus start; each counter is monotone),
+        or None if its start was not seen."""
+        with self.lock:
+            a, b = self.start.get(who), self.last.get(who)
+        if a is None or b is None:
+            return None
+        return {k: v - a.counters.get(k, 0) for k, v in b.counters.items()}
+
+
+def recording(endpoint: str, swarm: str, alive: Callable[[], bool],
+              timeout_s: float = 60.0) -> tuple[zenoh.Session, StatusRecorder] | None:
+    """A client session of the run's router at ``endpoint`` with a recorder on it, once the
+    router listens; None if the run ended or the router did not come up in time."""
+    if not wait_for_port(endpoint, timeout_s, alive):
+        return None
+    session = zenoh.open(client_config(ZenohOptions(endpoints=(endpoint,))))
+    return session, StatusRecorder(session, swarm)
