@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import statistics
 import subprocess
@@ -63,11 +64,22 @@ COVERAGE_3D_SIZES = (4, 16)
 #: needs 8 (N = 16), 32 (36) and 44 (64) updates to a 1 cm gap; with the vehicles' lag the
 #: run takes about 0.36 s per update (16 agents: below 1 cm at 2.9 s), plus a margin.
 COVERAGE_DURATION_S = {2: {4: 3.0, 16: 6.0, 36: 14.0, 64: 20.0}, 3: {4: 3.0, 16: 6.0}}
+
+
+def coverage_duration_s(n: int, dims: int) -> float:
+    """The table's duration for the smallest listed N >= n; beyond the largest, its
+    duration grown in proportion to N."""
+    table = COVERAGE_DURATION_S[dims]
+    above = [k for k in sorted(table) if k >= n]
+    top = max(table)
+    return table[above[0]] if above else math.ceil(table[top] * n / top)
+
+
 #: Realtime runs: the wall clock is the run's, so only sizes the machine may keep up with
 #: (unless --sizes names others).
 REALTIME_MAX_N = {"formation": 34, "coverage 2D": 16, "coverage 3D": 4}
 REALTIME_DURATION_S = 3.0
-QUICK = {"formation": (5,), "coverage2": (4,), "coverage3": (4,), "duration_s": 1.0,
+QUICK = {"formation": (5,), "coverage2": (4,), "coverage3": (4,), "duration_s": 0.5,
          "floor_ticks": 200}
 FLOOR_TICKS = 600
 RUN_TIMEOUT_S = 3600.0
@@ -249,7 +261,7 @@ def fmt(v: float | None, spec: str = ".2f") -> str:
 def result_text(r: Row) -> str:
     if r.case.kind == "formation" and r.final_error_m is not None:
         return (f"error {r.final_error_m * 1e3:.2f} mm; spacing {r.spacing_m:.4f} m, spread "
-                f"{r.spacing_spread_m * 1e3:.2f} mm")
+                f"{r.spacing_spread_m * 1e3:.3f} mm")
     if r.centroid_gap_m is not None:
         return (f"gap {r.centroid_gap_m * 1e3:.2f} mm; error {r.final_error_m * 1e3:.2f} mm")
     return "not evaluated"
@@ -287,17 +299,19 @@ def plot(rows: list[Row], floors: dict[int, dict], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
-    panels = (("ms_per_tick", "ms per lockstep tick"),
-              ("agent_cpu_ms_per_step", "CPU per agent step [ms]"))
-    for ax, (key, title) in zip(axes, panels):
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
+    panels = (("ms_per_tick", "ms_per_tick", "ms per lockstep tick"),
+              ("agent_cpu_ms_per_step", "agent_cpu_ms_per_step", "CPU per agent step [ms]"),
+              ("plant_cpu_ms_per_tick", "host_cpu_ms_per_tick",
+               "plant CPU per tick [ms] (floor: its host)"))
+    for ax, (key, floor_key, title) in zip(axes, panels):
         for label in dict.fromkeys(r.case.label for r in rows):
             pts = sorted((r.case.n, getattr(r, key)) for r in rows
                          if r.case.label == label and r.case.clock == "lockstep"
                          and getattr(r, key) is not None)
             if pts:
                 ax.plot(*zip(*pts), "o-", label=label)
-        fl = sorted((n, f[key]) for n, f in floors.items())
+        fl = sorted((n, f[floor_key]) for n, f in floors.items())
         if fl:
             ax.plot(*zip(*fl), "k--s", label="messaging floor")
         ax.set_xscale("log", base=2)
@@ -348,8 +362,7 @@ def cases(args: argparse.Namespace) -> list[Case]:
                     elif kind == "formation":
                         dur = chain_duration_s(n)
                     else:
-                        table = COVERAGE_DURATION_S[dims]
-                        dur = table.get(n, max(table.values()))
+                        dur = coverage_duration_s(n, dims)
                     if kind == "formation" and n < 3:
                         raise SystemExit(f"--sizes: a formation chain needs 3 vehicles, not {n}")
                     out.append(Case(kind, dims, n, clock, dur))

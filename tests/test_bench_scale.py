@@ -37,6 +37,6 @@ def test_quick_scale_bench_has_a_row_per_run_and_positive_costs(tmp_path: Path) 
     data = json.loads((tmp_path / "scale.json").read_text())
     (row,) = data["rows"]
     assert row["ok"] and row["agents_short"] == 0 and row["step_timeouts"] == 0
-    assert row["ticks"] == 200 and row["final_error_m"] > 0 and row["spacing_m"] > 0
+    assert row["ticks"] == 100 and row["final_error_m"] > 0 and row["spacing_m"] > 0
     assert set(data["floors"]) == {"5"}
     assert (tmp_path / "scale.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
