@@ -369,7 +369,7 @@ def cases(args: argparse.Namespace) -> list[Case]:
     return out
 
 
-def main(argv: list[str] | None = None) -> int:
+def parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", help="only these N, comma-separated (default: formation "
                     f"{FORMATION_SIZES}, coverage 2D {COVERAGE_2D_SIZES}, 3D "
@@ -386,7 +386,11 @@ def main(argv: list[str] | None = None) -> int:
                     help="where scale.md, scale.json and scale.png go")
     ap.add_argument("--keep-runs", action="store_true",
                     help="keep every run's results folder under OUT/runs")
-    args = ap.parse_args(argv)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
     todo = cases(args)
     args.out.mkdir(parents=True, exist_ok=True)
     floor_ticks = QUICK["floor_ticks"] if args.quick else FLOOR_TICKS

@@ -1,42 +1,74 @@
-"""Smoke test of the scale benchmark: ``bench/bench_scale.py --quick`` at the smallest formation
-chain, one lockstep run beside the messaging floor, prints a table with one row per run and
-positive costs."""
+"""The scale benchmark's scenarios (bench/scale_scenarios.py): every one it runs is a valid
+scenario of this feswarm, the chain starts on the optimum the monitor computes, and the
+chosen durations cover the settle time of the benchmark's own model.
+
+No smoke test of ``bench_scale.py --quick`` here: one run of it (a floor of 5 processes and
+a formation run of 7) took 65-103 s on the shared 2-core machine, above the 60 s a test may
+cost; run it by hand."""
 
 from __future__ import annotations
 
-import json
-import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
-ROOT = Path(__file__).resolve().parent.parent
+from feswarm.kernel.scenario import load_scenario
+from feswarm.math.graph import laplacian_blocks
+from feswarm.math.optimum import optimal_formation
 
-pytestmark = pytest.mark.multiprocess
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "bench"))
+
+import bench_scale  # noqa: E402
+import scale_scenarios as ss  # noqa: E402
 
 
-def table_rows(md: str) -> list[list[str]]:
-    """The body rows of a markdown table, as lists of cell texts."""
-    lines = [ln for ln in md.splitlines() if ln.startswith("|")]
-    return [[c.strip() for c in ln.strip("|").split("|")] for ln in lines[2:]]
+@pytest.mark.parametrize("n", bench_scale.FORMATION_SIZES)
+def test_chain_is_a_valid_scenario_starting_on_the_monitors_optimum(tmp_path: Path,
+                                                                    n: int) -> None:
+    path = tmp_path / "chain.toml"
+    path.write_text(ss.formation_chain(n, ss.chain_duration_s(n), f"chain{n}"))
+    sc = load_scenario(path)
+    assert len(sc.masters) == 2 and len(sc.followers) == n - 2
+    assert sc.t_max_s == ss.MASTERS_MOVE_S
+    l_ii, l_mi = laplacian_blocks(sc.followers, sc.masters, sc.graph.edges)
+    final_w = np.array([sc.vehicle(m).trajectory[-1][1:] for m in sc.masters])
+    start = np.array([sc.vehicle(f).initial for f in sc.followers])
+    # Written to 0.1 mm in the TOML.
+    np.testing.assert_allclose(start, optimal_formation(l_ii, l_mi, final_w), atol=1e-4)
+    assert [sc.vehicle(v).id for v in ss.chain_order(n)] == ss.chain_order(n)
 
 
-def test_quick_scale_bench_has_a_row_per_run_and_positive_costs(tmp_path: Path) -> None:
-    res = subprocess.run([sys.executable, "bench/bench_scale.py", "--quick", "--kinds",
-                          "formation", "--clock", "lockstep", "--out", str(tmp_path)],
-                         cwd=ROOT, capture_output=True, text=True, timeout=280)
-    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
-    rows = table_rows((tmp_path / "scale.md").read_text())
-    assert [r[:3] for r in rows] == [["formation", "5", "lockstep"]]
-    assert (tmp_path / "scale.md").read_text() in res.stdout + "\n"
-    tick, floor_tick = rows[0][4].replace("(", "").replace(")", "").split()
-    cpu, floor_cpu = rows[0][5].replace("(", "").replace(")", "").split()
-    for cell in (tick, floor_tick, cpu, floor_cpu, rows[0][6], rows[0][7]):
-        assert float(cell) > 0
-    data = json.loads((tmp_path / "scale.json").read_text())
-    (row,) = data["rows"]
-    assert row["ok"] and row["agents_short"] == 0 and row["step_timeouts"] == 0
-    assert row["ticks"] == 100 and row["final_error_m"] > 0 and row["spacing_m"] > 0
-    assert set(data["floors"]) == {"5"}
-    assert (tmp_path / "scale.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+@pytest.mark.parametrize("n", [5, 10])
+def test_chain_duration_covers_the_models_settle_time(n: int) -> None:
+    settle = ss.chain_settle_ticks(n - 2) * ss.TAU_S
+    assert ss.MASTERS_MOVE_S < settle < ss.chain_duration_s(n)
+    # Longer chains settle later (the slowest mode decays with lambda_min of the path).
+    assert ss.chain_settle_ticks(n - 2) < ss.chain_settle_ticks(2 * n)
+
+
+@pytest.mark.parametrize(("n", "dims"), [(n, 2) for n in bench_scale.COVERAGE_2D_SIZES]
+                         + [(n, 3) for n in bench_scale.COVERAGE_3D_SIZES])
+def test_coverage_swarm_is_a_valid_scenario(tmp_path: Path, n: int, dims: int) -> None:
+    path = tmp_path / "cov.toml"
+    path.write_text(ss.coverage_swarm(n, dims, bench_scale.coverage_duration_s(n, dims),
+                                      f"cov{dims}d{n}"))
+    sc = load_scenario(path)
+    assert len(sc.vehicles) == n and sc.coverage.dims == dims
+    assert sc.duration_s == bench_scale.COVERAGE_DURATION_S[dims][n]
+
+
+def test_cases_follow_the_options() -> None:
+    def cases(*argv: str) -> list[tuple[str, int, str]]:
+        args = bench_scale.parser().parse_args(list(argv))
+        return [(c.label, c.n, c.clock) for c in bench_scale.cases(args)]
+
+    assert cases("--quick", "--kinds", "formation", "--clock", "lockstep") == [
+        ("formation", 5, "lockstep")]
+    full = cases()
+    assert [n for lbl, n, clk in full if lbl == "formation" and clk == "lockstep"] == list(
+        bench_scale.FORMATION_SIZES)
+    assert max(n for lbl, n, clk in full if lbl == "coverage 3D" and clk == "realtime") == 4
+    with pytest.raises(SystemExit):
+        cases("--kinds", "swarm")
