@@ -6,12 +6,13 @@ vehicles it writes each scenario (bench/scale_scenarios.py) to TOML, runs it wit
 reads the run's ``summary.json``:
 
 - ms per tick: the plant's lockstep loop, first tick to last (``wall_ms``), per tick;
-- CPU per agent step: ``cpu_ms / steps``, median over the agents, of the agent's loop: the
-  benchmark records every status through the run's router (bench/scale_status.py), and an
-  agent's ``starting`` status, as its loop begins, holds what start-up cost; the summary's
-  ``cpu_ms`` of the whole process is in scale.json as ``agent_cpu_ms_per_step_process``;
-- plant CPU per tick (from its first tick's status the same way) and physics per tick
-  (``physics_ms``);
+- CPU per agent step: the CPU of the agent's loop per step, median over the agents: its
+  ``loop_cpu_ms`` counter where it keeps one, else its ``cpu_ms`` less what it had spent
+  when its loop began (the benchmark records every status through the run's router,
+  bench/scale_status.py; an agent publishes ``starting`` as its loop begins). The whole
+  process' ``cpu_ms / steps`` is in scale.json as ``agent_cpu_ms_per_step_process``;
+- plant CPU per tick (``loop_cpu_ms``, or from its first tick's status the same way) and
+  physics per tick (``physics_ms``);
 - messages per agent per tick (in / out) and plant puts per tick, where the summary counts
   them ("n/a" where it does not);
 - realtime: overruns and holds; every run: step timeouts and router outages;
@@ -199,6 +200,16 @@ def chain_spacing(s: Summary, n: int) -> tuple[float, float]:
     return float(np.mean(d)), max(d) - min(d)
 
 
+def loop_cpu(cs: dict[str, int], rec: StatusRecorder | None, who: str) -> int | None:
+    """CPU of a process' loop [ms]: its own ``loop_cpu_ms`` counter where it keeps one, else
+    its final ``cpu_ms`` less the one its loop started with (the recorded statuses), else
+    None (not known)."""
+    if cs.get("loop_cpu_ms"):
+        return cs["loop_cpu_ms"]
+    recorded = rec.loop_counters(who) if rec is not None else None
+    return recorded["cpu_ms"] if recorded is not None else None
+
+
 def per(num: int | None, den: int) -> float | None:
     return None if num is None or den <= 0 else num / den
 
@@ -212,13 +223,13 @@ def measure(case: Case, workdir: Path) -> Row:
         return row
     s = read_summary(out)
     agents = {a: counters(p) for a, p in agents_of(s).items()}
-    loops = {a: rec.loop_counters(f"agent/{a}") if rec else None for a in agents}
+    loops = {a: loop_cpu(c, rec, f"agent/{a}") for a, c in agents.items()}
     row.loop_cpu_missing = sum(1 for a in agents if loops[a] is None)
     steps = {a: c["steps"] for a, c in agents.items() if c.get("steps")}
     if steps:
-        # The loop's CPU where its start was seen; else the whole process' (start-up too).
+        # The loop's CPU where it is known; else the whole process' (start-up too).
         row.agent_cpu_ms_per_step = statistics.median(
-            (loops[a] or agents[a])["cpu_ms"] / steps[a] for a in steps)
+            (agents[a]["cpu_ms"] if loops[a] is None else loops[a]) / steps[a] for a in steps)
         row.agent_cpu_ms_per_step_process = statistics.median(
             agents[a]["cpu_ms"] / steps[a] for a in steps)
         ins = [per(first(agents[a], AGENT_IN), steps[a]) for a in steps]
@@ -231,9 +242,9 @@ def measure(case: Case, workdir: Path) -> Row:
         row.agents_short = sum(1 for a in agents if steps.get(a, 0) < row.ticks)
     if (plant := plant_of(s)) is not None:
         pc = counters(plant)
-        loop = rec.loop_counters(f"plant/{plant_id(s)}") if rec else None
+        loop = loop_cpu(pc, rec, f"plant/{plant_id(s)}")
         row.loop_cpu_missing += loop is None
-        row.plant_cpu_ms_per_tick = (loop or pc)["cpu_ms"] / row.ticks
+        row.plant_cpu_ms_per_tick = (pc["cpu_ms"] if loop is None else loop) / row.ticks
         row.physics_ms_per_tick = pc["physics_ms"] / row.ticks if pc["physics_ms"] else None
         if case.clock == "lockstep":
             row.ms_per_tick = pc["wall_ms"] / row.ticks
