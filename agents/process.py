@@ -185,6 +185,7 @@ class AgentShell:
         self.rejects = wire.Rejects(log)
         self.vehicle = sc.vehicle(me)
         self.inbox = PoseInbox(self.rejects)
+        self.accept_own = self.inbox.accept  # coverage: the sensing's tick marker instead
         self.neighbours = Members()
         self.plants = Members()  # whoever publishes the poses: a plant or a bridge
         self.counters = {"steps": 0, "waits_timed_out": 0}
@@ -202,8 +203,11 @@ class AgentShell:
         s, swarm, hold = self.session, self.swarm, self.hold
         # Our own pose comes through a channel read by this thread: one pose, one wake-up,
         # no Python callback thread in between. Neighbours' poses are stored by a callback.
-        self.own_sub = s.declare_subscriber(wire.key_pose(swarm, self.me),
-                                            zenoh.handlers.FifoChannel(OWN_POSE_QUEUE))
+        # A coverage agent's own pose comes with its tile; the tick marker after the tiles
+        # is its clock (agents/sensing.py, accept_tick).
+        own_key = (wire.key_space_tick(swarm) if self.sc.kind == "coverage"
+                   else wire.key_pose(swarm, self.me))
+        self.own_sub = s.declare_subscriber(own_key, zenoh.handlers.FifoChannel(OWN_POSE_QUEUE))
         self.stack.callback(self.close_own_poses)
         hold(s.declare_subscriber(wire.key_run(swarm), self.inbox.on_run))
         for role in wire.POSE_PUBLISHERS:
@@ -227,6 +231,7 @@ class AgentShell:
 
             self.planner = CoveragePlanner(sc, self.session, self.me, self.rejects,
                                            self.neighbours, self.counters, self.held)
+            self.accept_own = self.planner.sensing.accept_tick
             if not self.planner.wait_for_density(sc.timing.startup_timeout_s):
                 log.error("no demand density on %s after %.0f s: is the density driver "
                           "running?", wire.key_density(self.swarm), sc.timing.startup_timeout_s)
@@ -289,11 +294,11 @@ class AgentShell:
         """Lockstep: block for the next pose. Realtime: at the period, the newest one."""
         channel = self.own_sub.handler
         if self.lockstep:
-            return self.inbox.accept(channel.recv(), prev) or prev
+            return self.accept_own(channel.recv(), prev) or prev
         self.ticker.wait()
         newest = prev
         while (sample := channel.try_recv()) is not None:
-            newest = self.inbox.accept(sample, newest) or newest
+            newest = self.accept_own(sample, newest) or newest
         return newest
 
     def loop(self) -> wire.Pose | None:

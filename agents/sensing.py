@@ -2,11 +2,14 @@
 
 An agent subscribes to the spatial tiles (feswarm.kernel.tiles) that meet a ball around its
 position, somewhat larger than its current sensing radius, and keeps the last few poses of
-every vehicle those tiles bring. ``sense(r)`` answers from that table when the ball of
-radius r is covered by the subscription; when it is not (the radius grew, or the agent
-moved), it subscribes to the new tiles and fills them in at once with a query to the
-plant's or bridge's queryable (feswarm.kernel.space). Inbound traffic is counted: it follows the
-agent's Voronoi neighbourhood, not the swarm's size.
+every vehicle those tiles bring, its own among them: the plant publishes one ``Poses`` per
+occupied tile and tick, then a tick marker, and the marker of tick k is the agent's clock
+(``accept_tick``): by then the tiles hold every subscribed pose of tick k. ``sense(r)``
+answers from that table when the ball of radius r is covered by the subscription; when it
+is not (the radius grew, or the agent moved), it subscribes to the new tiles and fills them
+in at once with a query to the plant's or bridge's queryable (feswarm.kernel.space).
+Inbound traffic is counted: it follows the agent's Voronoi neighbourhood, not the swarm's
+size.
 """
 
 from __future__ import annotations
@@ -50,6 +53,7 @@ class NeighbourSensing:
         self._tile = sc.coverage.tile_m
         self._dims = sc.coverage.dims
         self._table: dict[str, dict[int, wire.Pose]] = {}
+        self._own: dict[int, wire.Pose] = {}  # our own poses, by tick
         self._subs: dict[Tile, zenoh.Subscriber] = {}
         self._centre = np.zeros(3)
         self._radius = -1.0  # nothing subscribed yet
@@ -57,35 +61,63 @@ class NeighbourSensing:
         self.queries = 0
         self.resubscriptions = 0
         self.misses = 0
+        # Our own tile and those around it from the start: the first tick's own pose comes
+        # through them (the tiles are declared before our token, which the plant waits for).
+        self._subscribe(np.array(sc.vehicle(me).initial, dtype=float),
+                        GROW * sc.coverage.r0_m + self._tile / 2, fill=False)
 
     def _drain(self) -> None:
         """Store what the tile channels hold. Zenoh's receive thread fills every channel of a
-        session in arrival order, and the plant publishes a tick's tile poses before the
-        vehicles' own pose keys: once our own pose of tick k is read, the tile poses of
-        tick k are already in these channels (a Python callback would run later, on a
-        thread of its own)."""
+        session in arrival order, and the plant publishes a tick's tiles before its tick
+        marker: once the marker of tick k is read, the tile poses of tick k are already in
+        these channels (a Python callback would run later, on a thread of its own)."""
         for sub in self._subs.values():
             while (sample := sub.handler.try_recv()) is not None:
                 self._store(sample)
 
     def _store(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
-        uav = wire.last_chunk(key)
-        if uav == self._me:
-            return  # our own pose, under our own tile: we have it from uav/<me>/pose
-        pose = wire.decode(wire.Pose, sample.payload.to_bytes(), key, self._rejects)
-        if pose is None:
+        msg = wire.decode(wire.Poses, sample.payload.to_bytes(), key, self._rejects)
+        if msg is None:
             return
-        if uav not in self._ids:
-            self._rejects.reject("Pose: unknown uav", key, f"no vehicle `{uav}` here")
-            return
-        self.inbound += 1
-        recent = self._table.setdefault(uav, {})
-        if pose.tick in recent:
-            return  # the same tick again (a query reply for a subscribed tile)
-        recent[pose.tick] = pose
-        if len(recent) > KEEP_TICKS:
-            del recent[min(recent)]
+        for v in msg.poses:
+            if v.uav == self._me:
+                if msg.tick not in self._own:
+                    self._own[msg.tick] = msg.pose(v)
+                    if len(self._own) > KEEP_TICKS:
+                        del self._own[min(self._own)]
+                continue
+            if v.uav not in self._ids:
+                self._rejects.reject("Poses: unknown uav", key, f"no vehicle `{v.uav}` here")
+                continue
+            self.inbound += 1
+            recent = self._table.setdefault(v.uav, {})
+            if msg.tick in recent:
+                continue  # the same tick again (a query reply for a subscribed tile)
+            recent[msg.tick] = msg.pose(v)
+            if len(recent) > KEEP_TICKS:
+                del recent[min(recent)]
+
+    def accept_tick(self, sample: zenoh.Sample, prev: wire.Pose | None) -> wire.Pose | None:
+        """A tick marker from ``space/tick``: our own pose of that tick (None for a stale or
+        duplicate marker, counted, or if the pose is not to be had)."""
+        key = str(sample.key_expr)
+        marker = wire.decode(wire.Poses, sample.payload.to_bytes(), key, self._rejects)
+        if marker is None:
+            return None
+        if prev is not None and marker.tick <= prev.tick:
+            # The plant resending ticks after a router outage, or a replay: planned once.
+            kind = "Pose: stale" if marker.tick < prev.tick else "Pose: duplicate"
+            self._rejects.reject(kind, key, f"tick {marker.tick} after {prev.tick}")
+            return None
+        self._drain()
+        if marker.tick > max(self._own, default=-1):
+            # Our tile not (yet) subscribed where the router routes from: ask for the tick.
+            # (A marker older than our newest pose is one a realtime agent drains on its
+            # way to the newest: its pose may have been let go, and is not wanted.)
+            self.misses += 1
+            self._query_keys([wire.key_space_all(self._swarm)])
+        return self._own.get(marker.tick)
 
     # -- the planner's side ----------------------------------------------------------------
     def sense(self, p: np.ndarray, r: float, own: wire.Pose, lockstep: bool) -> np.ndarray:
@@ -101,7 +133,7 @@ class NeighbourSensing:
             # ball has no pose of this tick (a tile subscribed to so recently that the
             # router had not applied it when the tick was published). Ask for it by id.
             self.misses += len(missing)
-            self._query_keys([wire.key_space(self._swarm, "*/*/*", u) for u in missing])
+            self._query_keys([wire.key_space_all(self._swarm)])
             found, _ = self._lookup(own, lockstep, alive, p)
         q = np.array(found, dtype=float).reshape(-1, 3)[:, :self._dims]
         return q[np.linalg.norm(q - p[:self._dims], axis=1) <= r]

@@ -26,6 +26,8 @@ EXTREMES = [float("nan"), float("inf"), -float("inf"), 1e300, -1e300, 2**64 - 1,
 SAMPLES = {
     wire.Pose: {"sender": "plant", "seq": 1, "t": 0.1, "tick": 1, "pos": [0.0, 0.0, 1.0],
                 "vel": [0.0, 0.0, 0.0], "rpy": [0.0, 0.0, 0.0]},
+    wire.Poses: {"sender": "plant", "seq": 1, "t": 0.1, "tick": 1,
+                 "poses": [["c2", [0.0, 0.0, 1.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]]},
     wire.Setpoint: {"sender": "f1", "seq": 2**61, "t": 0.1, "tick": 1, "pos": [0.0, 0.0, 1.0],
                     "yaw": 0.0},
     wire.RunState: {"sender": "plant", "seq": 1, "t": 0.1, "phase": "done", "duration": 1.0,
@@ -126,7 +128,8 @@ def test_formation_survives_10000_fuzzed_messages_and_counts_each(swarm, tmp_pat
                + [(wire.key_setpoint(f, v), wire.Setpoint) for v in ("m1", "f1", "f3")]
                + [(wire.key_run(f), wire.RunState), (wire.key_estop(f), wire.EStop),
                   (wire.key_status(f, "agent", "f2"), wire.Status),
-                  (wire.key_uav_status(f, "f2"), wire.UavStatus)])
+                  (wire.key_uav_status(f, "f2"), wire.UavStatus),
+                  (wire.key_space_frame(f), wire.Poses)])
     sent = fuzz(swarm.endpoint, f, targets, seed=1)
     s = finish(swarm, out)
     assert sum(sent.values()) == N_MESSAGES
@@ -141,7 +144,9 @@ def test_formation_survives_10000_fuzzed_messages_and_counts_each(swarm, tmp_pat
         assert procs[f"agent/{agent}"].rejected == run + sum(pose[k] for k in keys), agent
     monitor_own = (s.rejected_messages
                    - sum(p.rejected for p in procs.values()))
-    assert monitor_own == (sum(pose.values()) + run + sent[wire.key_status(f, "agent", "f2")]
+    # The monitor records the frames of all poses, not the vehicles' own keys.
+    assert monitor_own == (sent[wire.key_space_frame(f)] + run
+                           + sent[wire.key_status(f, "agent", "f2")]
                            + sent[wire.key_uav_status(f, "f2")])
     assert s.formation.final_error_m < 0.01
     assert not s.safety_events
@@ -155,9 +160,9 @@ def test_coverage_survives_10000_fuzzed_messages_and_counts_each(swarm, tmp_path
     swarm.experiment(out, "--dims", "2", "--duration", "20", scenario=short)
     c = "covshort"
     targets = [(wire.key_density(c), wire.Density),
-               (wire.key_space(c, "1/1/2", "c2"), wire.Pose),
-               (wire.key_space(c, "6/6/1", "c4"), wire.Pose),
-               (wire.key_pose(c, "c1"), wire.Pose),
+               (wire.key_space(c, "1/1/2"), wire.Poses),
+               (wire.key_space(c, "6/6/1"), wire.Poses),
+               (wire.key_space_tick(c), wire.Poses),
                (wire.key_setpoint(c, "c3"), wire.Setpoint)]
     sent = fuzz(swarm.endpoint, c, targets, seed=2)
     s = finish(swarm, out)
@@ -165,8 +170,8 @@ def test_coverage_survives_10000_fuzzed_messages_and_counts_each(swarm, tmp_path
     assert procs["plant/plant"].rejected == sent[wire.key_setpoint(c, "c3")]
     for a in ("c1", "c2", "c3", "c4"):
         p = procs[f"agent/{a}"]
-        # Every agent reads the density and (four agents: everyone is in range) the tiles.
-        assert p.rejected >= sent[wire.key_density(c)], (a, p)
-    assert procs["agent/c1"].rejected >= sent[wire.key_pose(c, "c1")]
+        # Every agent reads the density, its clock (the tick marker) and (four agents:
+        # everyone is in range) the tiles.
+        assert p.rejected >= sent[wire.key_density(c)] + sent[wire.key_space_tick(c)], (a, p)
     assert s.coverage.centroid_gap_m < 0.01
     assert s.samples == 4001

@@ -60,7 +60,7 @@ def test_coverage_2d_converges_to_a_centroidal_configuration_despite_garbage(swa
         for _ in range(100):
             for payload in bad:
                 session.put(wire.key_density("covshort"), payload, congestion_control=block)
-                session.put(wire.key_space("covshort", "1/1/2", "c2"), payload,
+                session.put(wire.key_space("covshort", "1/1/2"), payload,
                             congestion_control=block)
                 sent += 1
         sub.undeclare()

@@ -104,7 +104,7 @@ def intruder_puts(session: zenoh.Session) -> int:
                                      duration=1.0, clock="lockstep"))
     puts = [(wire.key_setpoint(SWARM, "f1"), forged_setpoint),
             (wire.key_pose(SWARM, "f1"), forged_pose),
-            (wire.key_space(SWARM, "0/0/0", "f1"), forged_pose),
+            (wire.key_space(SWARM, "0/0/0"), forged_pose),
             (wire.key_run(SWARM), done),
             (wire.key_estop(SWARM), wire.encode(wire.EStop(sender="f2", seq=1, t=0.0,
                                                            kill=True))),

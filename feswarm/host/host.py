@@ -3,9 +3,10 @@
 A simulated plant and a Crazyflie bridge differ only in their fleet (feswarm.host.backend);
 around it the host owns, once: the setpoint intake (strict decoding, sender and sequence
 checks, the flying region), the emergency stop, the liveliness token and the start
-condition, one sequence number per key, the pose publishers (by vehicle, and by tile for
-coverage), the safety reports, the status and run-state messages, the scenario the joiners
-check theirs against, and the wait for the monitors at the end.
+condition, one sequence number per key, the pose publishers (by vehicle, by tile for
+coverage, and one frame of all of them for the monitors), the safety reports, the status
+and run-state messages, the scenario the joiners check theirs against, and the wait for the
+monitors at the end.
 """
 
 from __future__ import annotations
@@ -66,13 +67,19 @@ class VehicleHost:
         self.space: SpacePoses | None = None
         self._pose_pubs: dict[str, zenoh.Publisher] = {}
         self._uav_pubs: dict[str, zenoh.Publisher] = {}
+        self._frame_pub: zenoh.Publisher | None = None
+        #: Whether every vehicle's own pose key is put whoever listens: formation agents
+        #: read their neighbours there, from the first tick on.
+        self._by_id = sc.kind != "coverage"
 
     # -- declarations ------------------------------------------------------------------------
     def __enter__(self) -> VehicleHost:
         s, swarm, hold = self.session, self.swarm, self._stack.enter_context
         self._pose_pubs = {i: hold(s.declare_publisher(wire.key_pose(swarm, i), **self._qos))
                            for i in self.sc.ids}
-        self.space = SpacePoses(s, self.sc, **self._qos)  # coverage: the poses again, by tile
+        self.space = SpacePoses(s, self.sc, **self._qos)  # coverage: the poses by tile
+        self._stack.callback(self.space.close)
+        self._frame_pub = hold(s.declare_publisher(wire.key_space_frame(swarm), **self._qos))
         self._run_pub = hold(s.declare_publisher(
             wire.key_run(swarm), congestion_control=zenoh.CongestionControl.BLOCK))
         self._status_pub = hold(s.declare_publisher(wire.key_status(swarm, self.role,
@@ -133,10 +140,10 @@ class VehicleHost:
             reason=reason, cause=cause)))
 
     def encode_poses(self, fleet: Fleet, m: Measurement, k: int, t: float,
-                     rows: NDArray | None = None) -> tuple[list[str], list, list[bytes]]:
-        """Tick ``k``'s measurement ``m`` of ``fleet`` (its ``rows``, default all) as Pose
-        messages, with the simulated sensor's noise: (uavs, positions as lists, payloads).
-        Two list conversions per tick, not three per vehicle."""
+                     rows: NDArray | None = None) -> tuple[list[str], list, wire.Poses]:
+        """Tick ``k``'s measurement ``m`` of ``fleet`` (its ``rows``, default all), with the
+        simulated sensor's noise: (uavs, positions as lists, the tick's poses in one
+        ``Poses``). Three list conversions per tick, not three per vehicle."""
         y = m.pos
         if self.sc.plant.noise_std_m > 0:
             y = y + fleet.noise(y.shape)
@@ -146,18 +153,26 @@ class VehicleHost:
         else:
             vel, rpy, uavs = m.vel, m.rpy, fleet.ids
         ys, vs, rs = y.tolist(), vel.tolist(), rpy.tolist()
-        payloads = [wire.encode(wire.Pose(sender=self.ident, seq=k, t=t, tick=k,
-                                          pos=tuple(ys[n]), vel=tuple(vs[n]),
-                                          rpy=tuple(rs[n])))
-                    for n in range(len(uavs))]
-        return uavs, ys, payloads
+        entries = [wire.VehiclePose(uav, tuple(p), tuple(v), tuple(r))
+                   for uav, p, v, r in zip(uavs, ys, vs, rs)]
+        return uavs, ys, wire.Poses(sender=self.ident, seq=k, t=t, tick=k, poses=entries)
 
-    def publish_poses(self, uavs: list[str], positions: list, payloads: list[bytes]) -> None:
-        """One tick of poses: by tile first (see feswarm.kernel.space on the ordering), then
-        on each vehicle's own key."""
-        self.space.publish(uavs, positions, payloads)
-        for uav, payload in zip(uavs, payloads):
-            self._pose_pubs[uav].put(payload)
+    def publish_poses(self, uavs: list[str], positions: list, frame: wire.Poses) -> None:
+        """One tick of poses (``frame.poses[j]`` is ``uavs[j]``'s): by tile first (see
+        feswarm.kernel.space on the ordering), then on each vehicle's own key, then the
+        whole frame. In coverage a vehicle's own key is for outside observers (the bridge's
+        tools, a density driver, a person's subscriber): put only while one listens, as the
+        monitor's frame is. Formation agents subscribe to their neighbours by id."""
+        puts = self.space.publish(positions, frame)
+        for uav, entry in zip(uavs, frame.poses):
+            pub = self._pose_pubs[uav]
+            if self._by_id or pub.matching_status.matching:
+                pub.put(wire.encode(frame.pose(entry)))
+                puts += 1
+        if self.monitors.current() or self._frame_pub.matching_status.matching:
+            self._frame_pub.put(wire.encode(frame))
+            puts += 1
+        self.counters["pose_puts"] += puts
 
     # -- the safety layer, between intake and fleet ------------------------------------------
     def guarded(self, state: GuardState, *, t: float, dt: float, ids: list[str],

@@ -61,6 +61,9 @@ class HostCounters(Counters, kw_only=True):
     safety_refused: Count = 0  # bridge: no take-off (pre-flight)
     safety_lost: Count = 0  # bridge: link lost
     space_queries: Count = 0  # coverage: queries on the poses by tile
+    #: Puts of poses: by tile and the tick marker (coverage), on the vehicles' own keys (in
+    #: coverage only those someone listens to), and the monitors' frame.
+    pose_puts: Count = 0
     # plant
     step_timeouts: Count = 0  # lockstep ticks flown without every answer
     mpc_solves: Count = 0

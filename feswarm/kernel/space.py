@@ -1,18 +1,23 @@
 """The publishing side of spatial sensing, shared by the plant and the bridge.
 
-Every pose is published a second time under its tile's key (feswarm.kernel.tiles), *before* the
-vehicle's own pose key: Zenoh delivers one session's messages of one priority in order, so
-when an agent holds its own pose of tick k it already holds the tick-k poses of every
-subscribed tile. A queryable on ``space/**`` answers the poses of the last few ticks, which
-is how an agent whose sensing ball just grew fills in the tiles it has not subscribed to yet
-(Algorithm 2 doubles the radius within one step; it cannot wait a tick for a subscription).
+Each tick, the poses of the vehicles in one tile (feswarm.kernel.tiles) travel together: one
+``Poses`` per occupied tile on ``space/<ix>/<iy>/<iz>``, so the plant's puts grow with the
+occupied tiles, not with the vehicles. After the tick's tiles comes one empty ``Poses`` on
+``space/tick``: Zenoh delivers one session's messages of one priority in order, so when an
+agent holds the tick marker of tick k it already holds the tick-k poses of every tile it
+subscribes to (its own pose among them, in its own tile). A queryable on ``space/**`` answers
+the tile poses of the last few ticks, which is how an agent whose sensing ball just grew
+fills in the tiles it has not subscribed to yet (Algorithm 2 doubles the radius within one
+step; it cannot wait a tick for a subscription).
 """
 
 from __future__ import annotations
 
 import collections
+import contextlib
 import threading
 
+import msgspec
 import numpy as np
 import zenoh
 
@@ -35,34 +40,41 @@ class SpacePoses:
         self._lo, self._hi = np.array(sc.region.lo), np.array(sc.region.hi)
         self._tile = sc.coverage.tile_m
         self._qos = qos
-        #: (uav, ix, iy, iz) -> its key and publisher, declared on first use.
+        #: (ix, iy, iz) -> its key and publisher, declared on first use.
         self._pubs: dict[tuple, tuple[str, zenoh.Publisher]] = {}
         self._history: collections.deque[list[tuple[str, bytes]]] = collections.deque(
             maxlen=HISTORY_TICKS)
         self._lock = threading.Lock()
         self.queries = 0
-        self._queryable = (session.declare_queryable(wire.key_space_all(sc.name),
-                                                     self._on_query)
-                           if self.enabled else None)
+        self._queryable = self._tick_pub = None
+        if self.enabled:
+            self._queryable = session.declare_queryable(wire.key_space_all(sc.name),
+                                                        self._on_query)
+            self._tick_pub = session.declare_publisher(wire.key_space_tick(sc.name), **qos)
 
-    def publish(self, uavs: list[str], positions, payloads: list[bytes]) -> None:
-        """Publish one tick: ``payloads[j]`` is the encoded Pose of ``uavs[j]`` at
-        ``positions[j]``."""
-        if not self.enabled or not uavs:
-            return
+    def publish(self, positions, frame: wire.Poses) -> int:
+        """Publish one tick: ``frame.poses[j]`` is the pose of the vehicle at
+        ``positions[j]``; by tile, then the tick marker. Returns the puts made."""
+        if not self.enabled or not frame.poses:
+            return 0
+        groups: dict[tuple, list[wire.VehiclePose]] = {}
+        for t, entry in zip(tiles_of(positions, self._lo, self._hi, self._tile).tolist(),
+                            frame.poses):
+            groups.setdefault(tuple(t), []).append(entry)
         tick = []
-        tiles = tiles_of(positions, self._lo, self._hi, self._tile).tolist()
-        for uav, t, payload in zip(uavs, tiles, payloads):
-            entry = self._pubs.get((uav, *t))
-            if entry is None:  # a vehicle entering a tile for the first time
-                key = wire.key_space(self._swarm, tile_chunks(t), uav)
-                entry = self._pubs[(uav, *t)] = (
-                    key, self._session.declare_publisher(key, **self._qos))
+        for t, entries in groups.items():
+            entry = self._pubs.get(t)
+            if entry is None:  # a tile occupied for the first time
+                key = wire.key_space(self._swarm, tile_chunks(t))
+                entry = self._pubs[t] = (key, self._session.declare_publisher(key, **self._qos))
             key, pub = entry
+            payload = wire.encode(msgspec.structs.replace(frame, poses=entries))
             pub.put(payload)
             tick.append((key, payload))
+        self._tick_pub.put(wire.encode(msgspec.structs.replace(frame, poses=[])))
         with self._lock:
             self._history.append(tick)
+        return len(groups) + 1
 
     def _on_query(self, query: zenoh.Query) -> None:
         with self._lock:
@@ -72,3 +84,9 @@ class SpacePoses:
         for key, payload in recent:
             if wanted.intersects(zenoh.KeyExpr(key)):
                 query.reply(key, payload)
+
+    def close(self) -> None:
+        for d in [pub for _, pub in self._pubs.values()] + [self._tick_pub, self._queryable]:
+            if d is not None:
+                with contextlib.suppress(zenoh.ZError):
+                    d.undeclare()

@@ -59,6 +59,34 @@ class Pose(Msg, frozen=True):
     rpy: tuple[Angle, Angle, Angle] = (0.0, 0.0, 0.0)  # rad, intrinsic ZYX (roll, pitch, yaw)
 
 
+class VehiclePose(msgspec.Struct, frozen=True, array_like=True):
+    """One vehicle's measurement inside ``Poses``: a ``Pose`` without the header."""
+
+    uav: Ident
+    pos: Vec3
+    vel: tuple[Speed, Speed, Speed] = (0.0, 0.0, 0.0)
+    rpy: tuple[Angle, Angle, Angle] = (0.0, 0.0, 0.0)
+
+
+#: More vehicles than any one host flies.
+MAX_BATCH = 4096
+
+
+class Poses(Msg, frozen=True):
+    """Plant or bridge -> coverage agents and monitors: the poses of tick ``tick`` of the
+    vehicles in one tile (on ``key_space``), of every vehicle (on ``key_space_frame``), or of
+    none (on ``key_space_tick``, which says the tick's tiles are all out: see
+    feswarm.kernel.space). ``seq`` is the tick, as in a ``Pose``."""
+
+    tick: Seq
+    poses: Annotated[list[VehiclePose], msgspec.Meta(max_length=MAX_BATCH)] = []
+
+    def pose(self, v: VehiclePose) -> Pose:
+        """Vehicle ``v``'s entry as the ``Pose`` its own key would have carried."""
+        return Pose(sender=self.sender, seq=self.seq, t=self.t, tick=self.tick, pos=v.pos,
+                    vel=v.vel, rpy=v.rpy)
+
+
 class Setpoint(Msg, frozen=True):
     """Agent i -> plant or bridge: the position setpoint u_i = z_i, on ``key_setpoint``."""
 
@@ -198,10 +226,20 @@ def key_uav_status(swarm: str, uav: str = "*") -> str:
     return f"{PREFIX}/{swarm}/uav/{uav}/status"
 
 
-def key_space(swarm: str, tile: str = "*/*/*", uav: str = "*") -> str:
-    """Poses again, under the spatial tile ``<ix>/<iy>/<iz>`` the vehicle is in
-    (feswarm.kernel.tiles): what coverage agents sense their neighbours through."""
-    return f"{PREFIX}/{swarm}/space/{tile}/{uav}"
+def key_space(swarm: str, tile: str = "*/*/*") -> str:
+    """The poses of the vehicles in the spatial tile ``<ix>/<iy>/<iz>`` (feswarm.kernel.tiles),
+    one ``Poses`` per occupied tile and tick: what coverage agents sense through."""
+    return f"{PREFIX}/{swarm}/space/{tile}"
+
+
+def key_space_tick(swarm: str) -> str:
+    """An empty ``Poses`` per tick, after the tick's tiles: a coverage agent's clock."""
+    return f"{PREFIX}/{swarm}/space/tick"
+
+
+def key_space_frame(swarm: str) -> str:
+    """Every vehicle's pose of a tick in one ``Poses``: what a monitor records."""
+    return f"{PREFIX}/{swarm}/space/all"
 
 
 def key_space_all(swarm: str) -> str:
@@ -260,7 +298,7 @@ encode = _encoder.encode
 
 _DECODERS: dict[type, msgspec.msgpack.Decoder] = {
     cls: msgspec.msgpack.Decoder(cls)
-    for cls in (Pose, Setpoint, RunState, Status, UavStatus, EStop, Density)
+    for cls in (Pose, Poses, Setpoint, RunState, Status, UavStatus, EStop, Density)
 }
 
 

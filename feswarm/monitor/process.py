@@ -1,5 +1,6 @@
-"""The monitor process: records every pose, and at the end of the run evaluates the thesis'
-measure (Sec. 5.2) and writes ``summary.json``, ``timeseries.csv`` and the plots.
+"""The monitor process: records every pose (one frame per tick), and at the end of the run
+evaluates the thesis' measure (Sec. 5.2) and writes ``summary.json``, ``timeseries.csv``
+and the plots.
 
 It is the only process that subscribes to every pose; it does so for evaluation only and
 takes no part in the control loop.
@@ -37,7 +38,7 @@ DRAIN_PERIOD_S = 0.05
 PLANT_LOSS_GRACE_S = 3.0
 #: Agents leave when the run is over; a token loss this close to the end may be that.
 END_S = 0.5
-#: Room for 20 s of 5 vehicles at 2000 ticks/s: far more than one drain period ever holds.
+#: Frames (one per tick): room for 100 s at 2000 ticks/s, far more than one drain period holds.
 POSE_QUEUE_DEPTH = 200_000
 #: The evaluation and the plots (scipy, matplotlib) take seconds to import on a busy machine,
 #: and the plant waits for a monitor before its first tick: the monitor joins without them
@@ -69,7 +70,9 @@ class Subscriptions:
                  ident: str) -> None:
         swarm = sc.name
         self.plants, self.agents = Members(), Members()
-        self.poses = session.declare_subscriber(wire.key_pose(swarm),
+        # One frame of every vehicle's pose per tick, not one message per vehicle: the
+        # vehicles' own keys then have no listener here, and a coverage plant skips them.
+        self.poses = session.declare_subscriber(wire.key_space_frame(swarm),
                                                 zenoh.handlers.FifoChannel(POSE_QUEUE_DEPTH))
         live = session.liveliness()
         # Zenoh undeclares a subscriber or token when its handle is dropped: hold them.

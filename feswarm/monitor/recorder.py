@@ -42,16 +42,19 @@ class Recorder:
         self.last_t = 0.0
 
     def drain_poses(self, channel) -> None:
-        """Decode every pose queued in the subscriber's channel (main thread, in batches:
-        the monitor stays off the control loop's critical path)."""
+        """Decode every frame of poses queued in the subscriber's channel (main thread, in
+        batches: the monitor stays off the control loop's critical path)."""
         while (sample := channel.try_recv()) is not None:
-            got = wire.decode_for_uav(wire.Pose, sample.payload.to_bytes(),
-                                      str(sample.key_expr), self.ids, self.rejects)
-            if got is None:
+            key = str(sample.key_expr)
+            frame = wire.decode(wire.Poses, sample.payload.to_bytes(), key, self.rejects)
+            if frame is None:
                 continue
-            uav, pose = got
-            self.samples.append((pose.tick, uav, pose.t, pose.pos))
-            self.last_t = max(self.last_t, pose.t)
+            for v in frame.poses:
+                if v.uav not in self.ids:
+                    self.rejects.reject("Poses: unknown uav", key, f"no vehicle `{v.uav}` here")
+                    continue
+                self.samples.append((frame.tick, v.uav, frame.t, v.pos))
+            self.last_t = max(self.last_t, frame.t)
 
     def forget_finished_leaving(self, end_s: float) -> None:
         """Drop the token losses, in the run's last ``end_s``, of agents whose last status
