@@ -2,7 +2,8 @@
 
 Each step: the demand density from the density driver (lockstep: the one valid at the own
 pose's tick; realtime: the newest), the exact Voronoi cell from spatial sensing (Algorithm 2
-over agents/sensing.py), one Lloyd step (4.14) at the measured position. In 2D the cell lives in the plane z = altitude and the setpoint holds that height.
+over agents/sensing.py), one Lloyd step (4.14) at the measured position. In 2D the cell
+lives in the plane z = altitude and the setpoint holds that height.
 """
 
 from __future__ import annotations
@@ -118,6 +119,32 @@ class DensityInbox:
                 self._wanted = None
 
 
+class Generators:
+    """Whose vehicles are generators of the Voronoi partition (what ``sense`` asks as
+    ``current()``). Realtime: the agents alive now. Lockstep: every agent not known dead
+    (its token seen, then gone with the router up), so that a run is the same whatever the
+    timing: a token is delivered on a callback thread, which on a crowded machine may run
+    after this agent's first steps, and an agent not yet seen alive would leave a hole in
+    the cells it takes part in. (The plant starts only once every agent is up.)"""
+
+    def __init__(self, ids: list[str], alive: Members, session: zenoh.Session,
+                 lockstep: bool) -> None:
+        self.ids, self.alive, self.session, self.lockstep = set(ids), alive, session, lockstep
+        self.last = set(ids)
+
+    def current(self) -> set[str]:
+        if not self.lockstep:
+            return self.alive.current()
+        with self.alive.cond:
+            dead = self.alive.seen - self.alive.alive
+        if not dead:
+            return self.ids
+        # Every token goes with the router: that is no death.
+        if list(self.session.info.routers_zid()):
+            self.last = self.ids - dead
+        return self.last
+
+
 class CoveragePlanner:
     def __init__(self, sc: Scenario, session: zenoh.Session, me: str, rejects: wire.Rejects,
                  alive: Members, counters: dict[str, int], held: list) -> None:
@@ -139,7 +166,9 @@ class CoveragePlanner:
         self.drivers = Members(on_change=self.density.poke)
         held.append(session.liveliness().declare_subscriber(
             wire.key_alive(sc.name, "density"), self.drivers.on_sample, history=True))
-        self.sensing = NeighbourSensing(session, sc, me, rejects, alive)
+        self.sensing = NeighbourSensing(
+            session, sc, me, rejects,
+            Generators(sc.ids, alive, session, sc.clock == "lockstep"))  # type: ignore[arg-type]
 
     def wait_for_density(self, timeout: float) -> bool:
         return self.density.ready.wait(timeout)

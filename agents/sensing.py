@@ -52,6 +52,11 @@ class NeighbourSensing:
         self._lo, self._hi = np.array(sc.region.lo), np.array(sc.region.hi)
         self._tile = sc.coverage.tile_m
         self._dims = sc.coverage.dims
+        # Lockstep: the plant waits for this step, so a query may take what the load makes
+        # it (64 agents' first queries on a crowded machine outlasted 2 s, and an agent that
+        # got no reply planned as if it were alone); realtime cannot wait.
+        self._query_timeout = (sc.timing.step_timeout_s if sc.clock == "lockstep"
+                               else QUERY_TIMEOUT_S)
         self._table: dict[str, dict[int, wire.Pose]] = {}
         self._own: dict[int, wire.Pose] = {}  # our own poses, by tick
         self._subs: dict[Tile, zenoh.Subscriber] = {}
@@ -195,7 +200,7 @@ class NeighbourSensing:
 
     def _query_keys(self, keys: list[str]) -> None:
         pending = [self._session.get(k, consolidation=zenoh.ConsolidationMode.NONE,
-                                     timeout=QUERY_TIMEOUT_S) for k in keys]
+                                     timeout=self._query_timeout) for k in keys]
         self.queries += len(keys)
         for replies in pending:
             for reply in replies:

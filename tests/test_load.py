@@ -10,7 +10,11 @@ byte: twice unloaded, and 64 agents beside a CPU hog against the same run withou
 from __future__ import annotations
 
 import logging
+import subprocess
+import sys
+import time
 from collections import Counter
+from pathlib import Path
 from types import SimpleNamespace
 
 import msgspec
@@ -20,11 +24,15 @@ from feswarm.cli import command_parser
 from feswarm.host.intake import SetpointInbox
 from feswarm.host.lockstep import LockstepRun
 from feswarm.kernel import wire
-from feswarm.kernel.clock import tick_period
+from feswarm.kernel.clock import tick_count, tick_period
 from feswarm.kernel.procargs import start_process
+from feswarm.kernel.results import Summary, read_summary
 from feswarm.kernel.scenario import load_scenario, resolve_scenario
 from feswarm.kernel.session import LEASE_MS, LOCKSTEP_LEASE_MS, ZenohOptions, lease_for_clock
 from feswarm.plant.sim_fleet import IdealFleet
+from tests.conftest import ROOT
+
+SCENARIOS = ROOT / "tests" / "scenarios"
 
 
 # -- leases ----------------------------------------------------------------------------------
@@ -160,3 +168,145 @@ def test_a_dead_agent_is_not_waited_for_and_a_live_one_is():
     run.await_answers(0, 1)
     assert host.counters["step_timeouts"] == 0 and run.alive_before_outage == host.alive
 
+
+
+# -- the demand keyed to the ticks -----------------------------------------------------------
+
+def sample(msg) -> SimpleNamespace:
+    raw = wire.encode(msg)
+    return SimpleNamespace(key_expr="fes/v1/x/density", payload=SimpleNamespace(
+        to_bytes=lambda: raw))
+
+
+def density(version: int, valid_from: int, tick: int, mean: float) -> wire.Density:
+    return wire.Density(sender="density", seq=tick, t=0.0, version=version, components=[
+        wire.GaussianComponent(weight=1.0, mean=(mean, 0.0, 1.0), cov=(1, 0, 0, 1, 0, 1))],
+        valid_from=valid_from, tick=tick)
+
+
+def test_an_agent_plans_on_the_demand_valid_at_its_tick_each_version_decoded_once():
+    from feswarm.agents.coverage_planner import DensityInbox
+
+    rejects = wire.Rejects(logging.getLogger("test"))
+    inbox = DensityInbox(2, rejects)
+    inbox.on_sample(sample(density(1, 0, 0, mean=0.1)))
+    for tick in (1, 2):  # the same version, the driver's clock moving on
+        inbox.on_sample(sample(density(1, 0, tick, mean=0.1)))
+    inbox.on_sample(sample(density(2, 3, 3, mean=0.2)))
+    assert inbox.updates == 2 and inbox.reached == 3
+    assert inbox.at(2).means[0][0] == 0.1 and inbox.at(3).means[0][0] == 0.2
+    assert inbox.rho.means[0][0] == 0.2  # realtime: the newest
+    assert inbox.wait_for_tick(3, 0.0, gone=lambda: False)
+    # Tick 4 is not known yet: wait (here: time out, which the planner counts) ...
+    assert not inbox.wait_for_tick(4, 0.01, gone=lambda: False)
+    # ... unless the driver is gone: then there is nothing to wait for.
+    assert inbox.wait_for_tick(4, 10.0, gone=lambda: True)
+    inbox.on_sample(sample(density(1, 0, 9, mean=0.1)))  # an old version: counted, ignored
+    assert rejects.by_kind["Density: stale"] == 1 and inbox.reached == 3
+
+
+class Clock:
+    def __init__(self, tick: int) -> None:
+        self.tick, self.resent = tick, False
+
+
+def test_the_driver_sends_every_tick_in_order_each_change_valid_from_its_tick():
+    from feswarm.tools.density_driver import LOOKAHEAD_TICKS, Driver
+
+    sc = load_scenario(SCENARIOS / "cov_repro.toml")
+    sent: list[wire.Density] = []
+    pub = SimpleNamespace(put=lambda raw: sent.append(msgspec.msgpack.decode(
+        raw, type=wire.Density)))
+    driver = Driver(sc, "density", pub)
+    driver.step(Clock(-1))  # before the first pose: tick 0 only
+    assert [(m.version, m.valid_from, m.tick) for m in sent] == [(1, 0, 0)]
+    sent.clear()
+    driver.step(Clock(5))  # a driver woken late still keys every tick's change to it
+    ticks = list(range(1, 5 + LOOKAHEAD_TICKS + 1))
+    assert [m.tick for m in sent] == [m.valid_from for m in sent] == ticks  # it moves
+    assert [m.version for m in sent] == [k + 1 for k in ticks]
+    period = tick_period(sc)
+    assert all(m.t == m.tick * period for m in sent)
+    sent.clear()
+    clock = Clock(5)
+    clock.resent = True  # the plant resent old ticks after a router outage
+    driver.step(clock)
+    assert [m.tick for m in sent] == [0, *ticks]
+
+
+# -- whole runs ------------------------------------------------------------------------------
+
+RUN_TIMEOUT_S = 600
+#: The CPU hog's own bound [s]: it ends by itself even if the test is killed before its end.
+HOG_MAX_S = 900
+HOG = ("import time\nend = time.monotonic() + float(__import__('sys').argv[1])\n"
+       "while time.monotonic() < end:\n    pass\n")
+
+
+def feswarm_run(scenario: str, out: Path) -> Summary:
+    """``feswarm run SCENARIO`` to its end (exit 0); its summary."""
+    res = subprocess.run([sys.executable, "-m", "feswarm", "run", scenario, "--out", str(out),
+                          "--no-progress"], cwd=ROOT, capture_output=True, text=True,
+                         timeout=RUN_TIMEOUT_S)
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert "NOT REPRODUCIBLE" not in res.stdout, res.stdout
+    return read_summary(out)
+
+
+def assert_every_agent_stepped_on_every_tick(s: Summary, scenario: str) -> None:
+    """No step timeout, no timed-out wait, no router outage, no vehicle held or lost: the
+    clock waited for every agent on every tick, and every agent answered every pose."""
+    sc = load_scenario(scenario)
+    ticks = tick_count(sc) + 1  # every pose, the last one too
+    assert s.evaluated and not s.interrupted
+    plant = s.processes["plant/plant"].host
+    assert plant.step_timeouts == 0 and plant.router_outages == 0, plant
+    assert plant.safety_hold == 0 and plant.safety_land == 0, plant
+    agents = {n: p.agent for n, p in s.processes.items() if n.startswith("agent/")}
+    assert len(agents) == len(sc.ids)
+    for name, a in agents.items():
+        assert a.steps == ticks and a.waits_timed_out == 0, (name, a)
+    assert s.coverage.agents_alive_at_end == sorted(sc.ids)  # no death, false or real
+    assert all(m.lost_at_s is None for m in s.coverage.per_agent.values())
+    assert not s.safety_events, s.safety_events  # no hold, no landing: nobody skipped
+
+
+@pytest.mark.multiprocess
+@pytest.mark.timeout(2 * RUN_TIMEOUT_S)
+def test_two_lockstep_coverage_runs_under_a_moving_demand_are_the_same_run(tmp_path):
+    """The demand moves on every tick; each agent plans on the version valid at its pose's
+    tick, so two runs agree to the last digit (they differed by up to 0.36 mm when agents
+    planned on the newest version they held)."""
+    scenario = str(SCENARIOS / "cov_repro.toml")
+    runs = [feswarm_run(scenario, tmp_path / f"run{n}") for n in (1, 2)]
+    for s in runs:
+        assert_every_agent_stepped_on_every_tick(s, scenario)
+    first, second = ((tmp_path / f"run{n}" / "timeseries.csv").read_bytes() for n in (1, 2))
+    assert first.count(b"\n") == runs[0].samples // 5 + 2  # header, and every 5th tick
+    assert first == second
+
+
+@pytest.mark.multiprocess
+@pytest.mark.timeout(2 * RUN_TIMEOUT_S)  # two runs of 64 agents: 4-5 min on a busy 2-core box
+def test_64_agents_beside_a_cpu_hog_step_on_every_tick_and_give_the_unloaded_run(tmp_path):
+    """64 agent processes, the plant, the density driver and the monitor on one 2-core
+    machine, with two busy loops beside them: starvation slows the run, and changes
+    nothing in it (no false death, no router loss, no skipped agent, no other result)."""
+    scenario = str(SCENARIOS / "cov64.toml")
+    t0 = time.monotonic()
+    quiet = feswarm_run(scenario, tmp_path / "quiet")
+    t1 = time.monotonic()
+    hogs = [subprocess.Popen([sys.executable, "-c", HOG, str(HOG_MAX_S)]) for _ in range(2)]
+    try:
+        loaded = feswarm_run(scenario, tmp_path / "loaded")
+        assert all(h.poll() is None for h in hogs)  # the load was there to the end
+    finally:
+        for h in hogs:
+            h.kill()
+            h.wait()
+    print(f"64 agents: unloaded run {t1 - t0:.0f} s, beside two CPU hogs "
+          f"{time.monotonic() - t1:.0f} s (wall, whole feswarm run)")
+    for s in (quiet, loaded):
+        assert_every_agent_stepped_on_every_tick(s, scenario)
+    assert ((tmp_path / "quiet" / "timeseries.csv").read_bytes()
+            == (tmp_path / "loaded" / "timeseries.csv").read_bytes())

@@ -225,7 +225,7 @@ def open_client(opts: ZenohOptions | argparse.Namespace) -> zenoh.Session:
     return open_session(client_config(opts))
 
 
-def flush(session: zenoh.Session, key: str, timeout_s: float = 2.0) -> None:
+def flush(session: zenoh.Session, key: str, timeout_s: float = 10.0) -> None:
     """Return once what this session sent before has reached the router: a liveliness query
     on ``key`` (one the process may query under access control: its own token's) is answered
     by the router after everything queued ahead of it on the same link. Closing a session

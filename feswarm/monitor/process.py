@@ -33,7 +33,9 @@ if TYPE_CHECKING:
 
 log = logging.getLogger("monitor")
 
-FINAL_STATUS_TIMEOUT_S = 5.0
+#: The wait for the live agents' final statuses ends as soon as they are in; on a crowded
+#: machine 64 agents took more than 5 s after the end to send theirs.
+FINAL_STATUS_TIMEOUT_S = 30.0
 DRAIN_PERIOD_S = 0.05
 PLANT_LOSS_GRACE_S = 3.0
 #: Agents leave when the run is over; a token loss this close to the end may be that.
