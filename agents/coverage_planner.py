@@ -191,7 +191,7 @@ class CoveragePlanner:
                         "now depends on timing)", own.tick, self.step_timeout_s)
         return self.density.at(own.tick)
 
-    def step(self, own: wire.Pose, lockstep: bool) -> np.ndarray:
+    def step(self, own: wire.Pose, lockstep: bool) -> tuple[float, float, float]:
         p = np.array(own.pos)
         y = p[:self.d]
         rho = self.demand_at(own, lockstep)
@@ -213,8 +213,9 @@ class CoveragePlanner:
         target = lloyd_step(y, cell.vertices, rho, nu=self.nu, lo=self.lo, hi=self.hi)
         return self._setpoint(target)
 
-    def _setpoint(self, target: np.ndarray) -> np.ndarray:
-        return target if self.d == 3 else np.array([target[0], target[1], self.altitude])
+    def _setpoint(self, target: np.ndarray) -> tuple[float, float, float]:
+        x = target.tolist()
+        return (x[0], x[1], x[2] if self.d == 3 else self.altitude)
 
     def counters_now(self) -> dict[str, int]:
         s = self.sensing
@@ -224,6 +225,9 @@ class CoveragePlanner:
 
     def take_report(self) -> str:
         return ""  # a lost neighbour is not news in coverage: the cells re-partition
+
+    def interrupt(self) -> None:
+        """Nothing a coverage step waits for blocks without a timeout: nothing to end."""
 
     def close(self) -> None:
         self.sensing.close()

@@ -1,14 +1,18 @@
 """Projected pseudo-gradient descent on the formation game (Sec. 4.1.2, Algorithm 1).
 
-Pure functions over numpy arrays; no I/O.
+Pure functions, no I/O: ``ppgd_step`` over numpy arrays (the reference), and
+``ppgd_step_floats``, the same step on plain floats, which the agent runs: for one 3-vector
+and two or three neighbours numpy's per-call overhead is nearly all of a step's cost.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 from numpy.typing import NDArray
 
-from feswarm.math.projection import project_box_ball
+from feswarm.math.projection import project_box_ball, project_box_ball_floats
 
 
 def formation_gradient(y_i: NDArray, y_nbr: NDArray) -> NDArray:
@@ -46,3 +50,26 @@ def ppgd_step(y_i: NDArray, y_nbr: NDArray, *, mu: float, nu: float, lo: NDArray
     centre = np.clip(np.asarray(y_i, dtype=float), lo, hi)  # a noisy y_i may poke out of FR
     z_hat = centre - mu * formation_gradient(centre, y_nbr)  # Algorithm 1, gradient step
     return project_box_ball(z_hat, lo, hi, centre, nu)  # exact projection onto U_i ∩ Q
+
+
+def ppgd_step_floats(y_i: Sequence[float], y_nbr: Sequence[Sequence[float]], *, mu: float,
+                     nu: float, lo: Sequence[float], hi: Sequence[float]) -> tuple[float, ...]:
+    r"""``ppgd_step`` on plain floats: Algorithm 1 with gradient (4.5),
+
+    .. math:: z_i^{k+1} = \Pi_{\mathcal{U}_i \cap \mathcal{Q}(y_i^k, \nu)}
+                          \left(y_i^k - \mu \sum_{j \in N_i} (y_i^k - y_j^k)\right)
+
+    at the measured outputs, for the agent's own 3-vector and its neighbours' (masters
+    included). The same operations in the same order as the numpy reference; the two agree
+    to round-off (see ``project_box_ball_floats``).
+    """
+    # A noisy y_i may poke out of FR: clipped by comparisons, as np.clip does.
+    centre = [lk if v < lk else hk if v > hk else v for v, lk, hk in zip(y_i, lo, hi)]
+    grad = None
+    for y_j in y_nbr:  # (4.5): L_i y, summed over the neighbours in order, as numpy does
+        diff = [ck - v for ck, v in zip(centre, y_j)]
+        grad = diff if grad is None else [g + e for g, e in zip(grad, diff)]
+    if grad is None:
+        grad = [0.0] * len(centre)  # no neighbours: no gradient
+    z_hat = [ck - mu * g for ck, g in zip(centre, grad)]  # Algorithm 1, gradient step
+    return project_box_ball_floats(z_hat, lo, hi, centre, nu)  # exact onto U_i ∩ Q

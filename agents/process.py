@@ -18,20 +18,18 @@ import logging
 import threading
 import time
 
-import numpy as np
 import zenoh
 
-from feswarm.agents.formation import ppgd_step
-from feswarm.agents.trajectory import trajectory_point
+from feswarm.agents.formation import ppgd_step_floats
+from feswarm.agents.trajectory import trajectory_point_floats
 from feswarm.kernel import wire
 from feswarm.kernel.clock import WallTicker
 from feswarm.kernel.exits import ExitStatus
-from feswarm.kernel.inbox import Latest, Members
+from feswarm.kernel.inbox import Members
 from feswarm.kernel.joining import check_host_scenario, scenario_digest
 from feswarm.kernel.results import AgentCounters
 from feswarm.kernel.procargs import add_scenario_arguments, cpu_ms, start_process
-from feswarm.kernel.region import Box
-from feswarm.kernel.scenario import Planner, Scenario, Vehicle
+from feswarm.kernel.scenario import Scenario
 from feswarm.kernel.session import add_zenoh_arguments, flush, open_client
 
 log = logging.getLogger("agent")
@@ -51,14 +49,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 #: Poses kept per neighbour. With the one-tick setpoint delay the plant publishes tick k + 1
 #: while agents still answer tick k, so a neighbour's newest pose may be a tick ahead.
 RECENT_POSES = 4
+#: Per neighbour channel: drained every step, so it holds a tick or two.
+NEIGHBOUR_POSE_QUEUE = 1024
 
 
 class PoseInbox:
-    """Strict decode and per-UAV tick check; each neighbour's last RECENT_POSES poses,
-    oldest first."""
+    """Strict decode and per-UAV tick check of poses; the run's end (RunState ``done``)."""
 
     def __init__(self, rejects: wire.Rejects) -> None:
-        self.latest: Latest[tuple[wire.Pose, ...]] = Latest()
         self.rejects = rejects
         self.done = threading.Event()
 
@@ -73,19 +71,64 @@ class PoseInbox:
             return None
         return pose
 
-    def on_neighbour_pose(self, sample: zenoh.Sample) -> None:
-        uav = wire.uav_of(str(sample.key_expr))
-        recent = self.latest.get(uav) or ()
-        pose = self.accept(sample, recent[-1] if recent else None)
-        if pose is not None:
-            self.latest.put(uav, recent[-(RECENT_POSES - 1):] + (pose,))
-
     def on_run(self, sample: zenoh.Sample) -> None:
         run = wire.decode(wire.RunState, sample.payload.to_bytes(), str(sample.key_expr),
                           self.rejects)
         if run is not None and run.phase == "done":
             self.done.set()
-            self.latest.poke()
+
+
+class NeighbourPoses:
+    """The neighbours' poses, each on a FIFO channel of its own, read by the planning thread
+    itself: no Python callback thread, lock or wake-up per pose (a callback per pose cost
+    an agent more than its whole step). Each neighbour's last RECENT_POSES poses, oldest
+    first."""
+
+    def __init__(self, session: zenoh.Session, swarm: str, nbrs: list[str], inbox: PoseInbox,
+                 held: list) -> None:
+        self.inbox = inbox
+        self.subs = {j: session.declare_subscriber(wire.key_pose(swarm, j),
+                                                   zenoh.handlers.FifoChannel(
+                                                       NEIGHBOUR_POSE_QUEUE))
+                     for j in nbrs}
+        held.extend(self.subs.values())
+        self.recent: dict[str, tuple[wire.Pose, ...]] = {j: () for j in nbrs}
+        self.received = 0  # poses taken from the channels, rejected ones included
+        # Closed from the closer thread and again on the way out: one undeclare per
+        # subscriber (two at once fail in Zenoh's bindings: "Already borrowed").
+        self._close_lock = threading.Lock()
+
+    def store(self, j: str, sample: zenoh.Sample) -> None:
+        self.received += 1
+        recent = self.recent[j]
+        pose = self.inbox.accept(sample, recent[-1] if recent else None)
+        if pose is not None:
+            self.recent[j] = recent[-(RECENT_POSES - 1):] + (pose,)
+
+    def drain(self) -> None:
+        """Store what the channels hold, without waiting."""
+        for j, sub in self.subs.items():
+            handler = sub.handler
+            while (sample := handler.try_recv()) is not None:
+                self.store(j, sample)
+
+    def wait_for(self, tick: int) -> None:
+        """Lockstep: until every neighbour's pose of ``tick`` or later is in. The plant
+        publishes a tick's poses in one burst, so this wait ends with the burst the own pose
+        came in, and, like the wait for the own pose, has no timeout of its own (a result
+        that depended on how long a wait took would not be the lockstep run). The run's end
+        ends it: ``close`` undeclares the channels, and a blocking recv() raises ZError."""
+        self.drain()
+        for j, sub in self.subs.items():
+            while not self.recent[j] or self.recent[j][-1].tick < tick:
+                self.store(j, sub.handler.recv())
+
+    def close(self) -> None:
+        with self._close_lock:
+            subs, self.subs = self.subs, {}
+            for sub in subs.values():
+                with contextlib.suppress(zenoh.ZError):
+                    sub.undeclare()
 
 
 def pose_at(recent: tuple[wire.Pose, ...], tick: int | None) -> wire.Pose:
@@ -99,57 +142,55 @@ def pose_at(recent: tuple[wire.Pose, ...], tick: int | None) -> wire.Pose:
     return recent[0]
 
 
-def plan(v: Vehicle, planner: Planner, box: Box, own: wire.Pose,
-         nbr_poses: list[wire.Pose], waypoints: np.ndarray | None) -> np.ndarray:
-    """Setpoint of vehicle ``v`` from the newest poses: Algorithm 1, or the master's w_j(t)."""
-    if v.role == "master":
-        if waypoints is None:
-            return np.array(v.initial)
-        return trajectory_point(waypoints, own.t, smooth=v.interp == "smooth")
-    y_nbr = np.array([p.pos for p in nbr_poses])
-    return ppgd_step(np.array(own.pos), y_nbr, mu=planner.mu, nu=planner.nu, lo=box.lo,
-                     hi=box.hi)
-
-
 class FormationPlanner:
-    """Formation (Sec. 4.1): the graph's neighbours, subscribed to by id."""
+    """Formation (Sec. 4.1): the graph's neighbours, subscribed to by id. A follower runs
+    Algorithm 1 (``ppgd_step_floats``), a master its trajectory w_j(t)."""
 
     def __init__(self, sc: Scenario, session: zenoh.Session, me: str, inbox: PoseInbox,
                  alive: Members, counters: dict[str, int], held: list) -> None:
-        self.sc, self.inbox, self.alive, self.counters = sc, inbox, alive, counters
+        self.alive, self.counters = alive, counters
         self.session, self.me = session, me
         self.report = ""  # something the monitor should hear about now, in a status note
-        self.vehicle = sc.vehicle(me)
-        # A master's keyframes as an array once, not every 5 ms.
-        self.waypoints = (np.array(self.vehicle.trajectory) if self.vehicle.trajectory
-                          else None)
+        self.vehicle = v = sc.vehicle(me)
+        # What a step needs, as plain floats once, not every 5 ms.
+        self.mu, self.nu = sc.planner.mu, sc.planner.nu
+        self.lo, self.hi = tuple(map(float, sc.region.lo)), tuple(map(float, sc.region.hi))
+        self.waypoints = [tuple(map(float, w)) for w in v.trajectory or ()]
+        self.smooth = v.interp == "smooth"
+        self.initial = tuple(map(float, v.initial))
         # A master follows its trajectory and needs no neighbour's pose: subscribe to none.
-        self.nbrs = sc.neighbours(me) if self.vehicle.role == "follower" else []
-        for j in self.nbrs:
-            held.append(session.declare_subscriber(wire.key_pose(sc.name, j),
-                                                   inbox.on_neighbour_pose))
+        self.nbrs = sc.neighbours(me) if v.role == "follower" else []
+        self.poses = NeighbourPoses(session, sc.name, self.nbrs, inbox, held)
         self.alive_before: set[str] = set()
+        self.alive_changes = -1  # the Members change count last looked at
         counters["neighbour_losses"] = 0
-        log.info("%s (%s) neighbours %s", me, self.vehicle.role, self.nbrs)
+        log.info("%s (%s) neighbours %s", me, v.role, self.nbrs)
 
-    def step(self, own: wire.Pose, lockstep: bool) -> np.ndarray | None:
-        nbrs, inbox = self.nbrs, self.inbox
-        if lockstep and nbrs:
-            # The plant publishes a tick's poses in one burst: the neighbours' are due.
-            tick = own.tick
-            if not inbox.latest.wait_for(
-                    lambda lat: inbox.done.is_set() or all(
-                        j in lat and lat[j][-1].tick >= tick for j in nbrs),
-                    self.sc.timing.step_timeout_s):
-                self.counters["waits_timed_out"] += 1
-        recent = inbox.latest.snapshot()
-        if any(j not in recent for j in nbrs):
+    def step(self, own: wire.Pose, lockstep: bool) -> tuple[float, ...] | None:
+        if self.vehicle.role == "master":
+            if not self.waypoints:
+                return self.initial
+            return trajectory_point_floats(self.waypoints, own.t, smooth=self.smooth)
+        nbrs, poses = self.nbrs, self.poses
+        if lockstep:
+            poses.wait_for(own.tick)
+        else:
+            poses.drain()
+        recent = poses.recent
+        if not all(recent[j] for j in nbrs):
             return None  # no measurement of a neighbour yet: nothing to plan from
+        if self.alive.changes != self.alive_changes:
+            self.watch_liveliness()
         # Lockstep: every neighbour as measured at the own pose's tick (Algorithm 1's
         # synchronous y^k), so a run is the same whatever the processes' timing.
         at = own.tick if lockstep else None
-        poses = {j: pose_at(recent[j], at) for j in nbrs}
-        alive_now = self.alive.current() & set(nbrs)
+        return ppgd_step_floats(own.pos, [pose_at(recent[j], at).pos for j in nbrs],
+                                mu=self.mu, nu=self.nu, lo=self.lo, hi=self.hi)
+
+    def watch_liveliness(self) -> None:
+        """On a change of the agents' tokens: a neighbour lost is counted and reported."""
+        self.alive_changes = self.alive.changes
+        alive_now = self.alive.current() & set(self.nbrs)
         lost = self.alive_before - alive_now
         # Every token vanishes with the router too: only a loss with the router up is one.
         if lost and list(self.session.info.routers_zid()):
@@ -161,8 +202,6 @@ class FormationPlanner:
             log.warning("%s", self.report)
         self.alive_before = alive_now
         self.counters["neighbours_alive"] = len(alive_now)
-        return plan(self.vehicle, self.sc.planner, self.sc.box, own,
-                    [poses[j] for j in nbrs], self.waypoints)
 
     def counters_now(self) -> dict[str, int]:
         return {}
@@ -171,8 +210,12 @@ class FormationPlanner:
         report, self.report = self.report, ""
         return report
 
+    def interrupt(self) -> None:
+        """End a blocking wait for the neighbours' poses (the run is over)."""
+        self.poses.close()
+
     def close(self) -> None:
-        pass
+        self.poses.close()
 
 
 class AgentShell:
@@ -192,6 +235,7 @@ class AgentShell:
         self.lockstep = sc.clock == "lockstep"
         self.ticker = None if self.lockstep else WallTicker(sc.planner.tau_s)
         self.status_seq = 0
+        self.loop_cpu0: int | None = None  # cpu_ms at the first own pose
         self.digest = scenario_digest(sc)
         self.stack, self.hold = stack, stack.enter_context
         # Zenoh undeclares what is dropped: ``held`` keeps what the planners declare.
@@ -276,17 +320,21 @@ class AgentShell:
             else:
                 gone_since = None
         self.close_own_poses()
+        self.planner.interrupt()
 
     def close_own_poses(self) -> None:
         with contextlib.suppress(zenoh.ZError):  # on the run's end, and again on exit
             self.own_sub.undeclare()
 
     def publish_status(self, state: str, t: float, note: str = "") -> None:
+        cpu = cpu_ms()
+        loop_cpu = 0 if self.loop_cpu0 is None else cpu - self.loop_cpu0
         self.status_pub.put(wire.encode(wire.Status(
             sender=self.me, seq=self.status_seq, t=t, role="agent", state=state,
             rejected=self.rejects.total,
             counters=AgentCounters(**{**self.counters, **self.planner.counters_now(),
-                                      "cpu_ms": cpu_ms()}).to_wire(self.rejects.by_kind),
+                                      "cpu_ms": cpu, "loop_cpu_ms": loop_cpu}
+                                   ).to_wire(self.rejects.by_kind),
             note=note, digest=self.digest)))
         self.status_seq += 1
 
@@ -315,12 +363,14 @@ class AgentShell:
                 own = self.next_own_pose(own)
                 if own is None or (self.lockstep and own.tick <= last_tick):
                     continue
+                if self.loop_cpu0 is None:
+                    self.loop_cpu0 = cpu_ms()  # the first pose: the start-up is over
                 target = self.planner.step(own, self.lockstep)
                 if target is None:
                     continue
                 self.sp_pub.put(wire.encode(wire.Setpoint(
                     sender=self.me, seq=seq, t=own.t, tick=own.tick,
-                    pos=tuple(target.tolist()), yaw=self.vehicle.yaw)))
+                    pos=target, yaw=self.vehicle.yaw)))
                 seq += 1
                 last_tick = own.tick
                 self.counters["steps"] += 1

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import bisect
+from collections.abc import Sequence
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -24,3 +27,20 @@ def trajectory_point(waypoints: NDArray, t: float, *, smooth: bool = True) -> ND
     if smooth:
         s = s * s * (3.0 - 2.0 * s)
     return (1.0 - s) * wp[k, 1:] + s * wp[k + 1, 1:]
+
+
+def trajectory_point_floats(waypoints: Sequence[Sequence[float]], t: float, *,
+                            smooth: bool = True) -> tuple[float, ...]:
+    """``trajectory_point`` on plain floats, ``waypoints`` as (t, x, y, z) rows: what a
+    master's agent runs every step (the numpy version is the reference; they agree exactly,
+    elementwise the same operations)."""
+    if t <= waypoints[0][0]:
+        return tuple(waypoints[0][1:])
+    if t >= waypoints[-1][0]:
+        return tuple(waypoints[-1][1:])
+    k = bisect.bisect_right([w[0] for w in waypoints], t) - 1
+    a, b = waypoints[k], waypoints[k + 1]
+    s = (t - a[0]) / (b[0] - a[0])
+    if smooth:
+        s = s * s * (3.0 - 2.0 * s)
+    return tuple((1.0 - s) * a[j] + s * b[j] for j in range(1, len(a)))

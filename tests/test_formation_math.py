@@ -6,14 +6,16 @@ import scipy.optimize
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
-from feswarm.agents.formation import formation_gradient, ppgd_step
+from feswarm.agents.formation import formation_gradient, ppgd_step, ppgd_step_floats
+from feswarm.agents.trajectory import trajectory_point, trajectory_point_floats
 from feswarm.math.graph import laplacian, laplacian_blocks
 from feswarm.math.optimum import optimal_formation
-from feswarm.math.projection import project_box_ball
+from feswarm.math.projection import project_box_ball, project_box_ball_floats
 from feswarm.kernel.scenario import load_scenario, resolve_scenario
 
 LO = np.array([-2.0, -2.0, 0.0])
 HI = np.array([2.0, 2.0, 2.0])
+LO_F, HI_F = tuple(LO.tolist()), tuple(HI.tolist())  # as plain floats
 
 coord = st.floats(-5.0, 5.0, allow_nan=False)
 inside = st.tuples(st.floats(-2.0, 2.0), st.floats(-2.0, 2.0), st.floats(0.0, 2.0))
@@ -82,6 +84,57 @@ def test_projection_known_answers():
     c2 = np.array([0.0, 0.0, 0.05])
     np.testing.assert_allclose(project_box_ball([0.3, 0, -5], LO, HI, c2, 0.1),
                                [np.sqrt(0.1**2 - 0.05**2), 0, 0.0])
+
+
+# -- the plain-float projection the agents run, against the numpy reference -----------------
+
+
+def assert_round_off(got: tuple[float, ...], ref: np.ndarray) -> None:
+    """Equal up to the last bits: the two differ only in how a squared norm is rounded."""
+    assert isinstance(got, tuple) and all(type(v) is float for v in got)
+    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-12)
+
+
+@settings(max_examples=500, deadline=None)
+@given(z=st.tuples(coord, coord, coord), c=inside, r=st.floats(1e-3, 3.0))
+@example(z=(2.5, -3.0, 3.0), c=(0.0, 2.0, 1.875), r=2.25)  # two faces met at the same s
+@example(z=(0.0, 0.0, 1.0), c=(0.0, 0.0, 1.0), r=0.1)  # z = c: no direction at all
+@example(z=(0.3, 0.0, -5.0), c=(0.0, 0.0, 0.05), r=0.1)  # a face inside the ball
+def test_projection_on_floats_agrees_with_the_numpy_reference(z, c, r):
+    ref = project_box_ball(np.array(z), LO, HI, np.array(c), r)
+    assert_round_off(project_box_ball_floats(z, LO_F, HI_F, c, r), ref)
+
+
+@settings(max_examples=300, deadline=None)
+@given(z=st.tuples(coord, coord), c=st.tuples(st.floats(-2.0, 2.0), st.floats(-2.0, 2.0)),
+       r=st.floats(1e-3, 3.0))
+def test_projection_on_floats_agrees_with_the_numpy_reference_in_2d(z, c, r):
+    """The Lloyd step of 2D coverage projects a centroid in the plane."""
+    ref = project_box_ball(np.array(z), LO[:2], HI[:2], np.array(c), r)
+    assert_round_off(project_box_ball_floats(z, LO_F[:2], HI_F[:2], c, r), ref)
+
+
+@settings(max_examples=500, deadline=None)
+@given(y=st.tuples(coord, coord, coord),
+       nb=st.lists(st.tuples(coord, coord, coord), min_size=0, max_size=5),
+       mu=st.floats(0.01, 1.0), nu=st.floats(1e-3, 3.0))
+def test_ppgd_step_on_floats_agrees_with_the_numpy_reference(y, nb, mu, nu):
+    """Algorithm 1 as the agents run it, on plain floats, and as numpy computes it: any own
+    position (a noisy one outside FR too), zero to five neighbours, any step and radius."""
+    ref = ppgd_step(np.array(y), np.array(nb).reshape(-1, 3), mu=mu, nu=nu, lo=LO, hi=HI)
+    assert_round_off(ppgd_step_floats(y, nb, mu=mu, nu=nu, lo=LO_F, hi=HI_F), ref)
+
+
+@settings(max_examples=300, deadline=None)
+@given(gaps=st.lists(st.floats(0.01, 5.0), min_size=1, max_size=5),
+       pts=st.lists(st.tuples(coord, coord, coord), min_size=6, max_size=6),
+       t=st.floats(-1.0, 30.0), smooth=st.booleans())
+def test_trajectory_on_floats_equals_the_numpy_reference(gaps, pts, t, smooth):
+    """The masters' w_j(t): the same operations elementwise, so equal to the last bit."""
+    times = np.concatenate([[0.0], np.cumsum(gaps)])
+    wp = [(float(tk), *pts[k]) for k, tk in enumerate(times)]
+    ref = trajectory_point(np.array(wp), t, smooth=smooth)
+    assert trajectory_point_floats(wp, t, smooth=smooth) == tuple(ref.tolist())
 
 
 # -- the optimum (4.6) ------------------------------------------------------------------------

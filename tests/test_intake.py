@@ -7,7 +7,7 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass
 
-from feswarm.agents.process import RECENT_POSES, PoseInbox, pose_at
+from feswarm.agents.process import RECENT_POSES, NeighbourPoses, PoseInbox, pose_at
 from feswarm.kernel import wire
 from feswarm.kernel.scenario import load_scenario, resolve_scenario
 from feswarm.host.intake import SetpointInbox
@@ -48,13 +48,21 @@ def test_setpoint_replays_are_counted_as_duplicate_or_stale_and_not_stored():
     assert rejects.by_kind == {"Setpoint: duplicate": 2, "Setpoint: stale": 1}
 
 
+class NoSession:
+    """Declares nothing: the samples are handed to ``NeighbourPoses.store`` directly."""
+
+    def declare_subscriber(self, key: str, handler: object) -> object:
+        return object()
+
+
 def test_pose_replays_are_counted_and_the_last_ticks_kept_for_an_exact_tick():
     rejects = wire.Rejects(logging.getLogger("test"))
-    inbox = PoseInbox(rejects)
+    poses = NeighbourPoses(NoSession(), "formation", ["m1"], PoseInbox(rejects), [])
     for tick in (10, 10, 9, 11, 12, 13, 14, 12):
-        inbox.on_neighbour_pose(pose(tick))
-    recent = inbox.latest.get("m1")
+        poses.store("m1", pose(tick))
+    recent = poses.recent["m1"]
     assert RECENT_POSES == 4 and [p.tick for p in recent] == [11, 12, 13, 14]
+    assert poses.received == 8
     assert rejects.by_kind == {"Pose: duplicate": 1, "Pose: stale": 2}
     assert pose_at(recent, 12).tick == 12  # lockstep: exactly the own tick
     assert pose_at(recent, 20).tick == 14  # the newest before it

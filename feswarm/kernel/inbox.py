@@ -65,12 +65,14 @@ class Members:
     """Who is alive under a liveliness pattern ``.../alive/<role>/*``: the ids, by token.
 
     ``on_sample`` is the liveliness subscriber's callback: PUT adds, DELETE removes.
-    ``seen`` keeps everyone that was ever alive, so a loss can be told from an absence.
+    ``seen`` keeps everyone that was ever alive, so a loss can be told from an absence;
+    ``changes`` counts the samples, so a reader can look again only when it moved.
     """
 
     def __init__(self, on_change: Callable[[], None] | None = None) -> None:
         self.alive: set[str] = set()
         self.seen: set[str] = set()
+        self.changes = 0
         self.cond = threading.Condition()
         self._on_change = on_change
 
@@ -82,6 +84,7 @@ class Members:
                 self.seen.add(ident)
             else:
                 self.alive.discard(ident)
+            self.changes += 1
             self.cond.notify_all()
         if self._on_change is not None:
             self._on_change()

@@ -85,6 +85,9 @@ class AgentCounters(Counters, kw_only=True):
     """An agent's counters (formation and coverage planners)."""
 
     cpu_ms: Count = 0
+    #: From the first own pose on (all threads): cpu_ms less the start-up (imports, the
+    #: session, the scenario check). loop_cpu_ms / steps is the CPU of one step.
+    loop_cpu_ms: Count = 0
     steps: Count = 0  # planner steps, one per own pose
     waits_timed_out: Count = 0  # lockstep: neighbours' poses not in time
     # formation
