@@ -89,7 +89,7 @@ RUN_TIMEOUT_S = 3600.0
 #: summary holds. Other work adds them; absent ones print "n/a".
 AGENT_IN = ("msgs_in", "messages_in", "msgs_received", "received", "inbound_msgs")
 AGENT_OUT = ("msgs_out", "messages_out", "msgs_sent", "puts", "sent", "outbound_msgs")
-PLANT_PUTS = ("puts", "msgs_out", "messages_out", "pose_puts", "msgs_sent")
+PLANT_PUTS = ("pose_puts", "puts", "msgs_out", "messages_out", "msgs_sent")
 
 
 @dataclass
@@ -322,7 +322,7 @@ def plot(rows: list[Row], floors: dict[int, dict], path: Path) -> None:
                          and getattr(r, key) is not None)
             if pts:
                 ax.plot(*zip(*pts), "o-", label=label)
-        fl = sorted((n, f[floor_key]) for n, f in floors.items())
+        fl = sorted((n, f[floor_key]) for n, f in floors.items() if floor_key in f)
         if fl:
             ax.plot(*zip(*fl), "k--s", label="messaging floor")
         ax.set_xscale("log", base=2)
@@ -337,6 +337,19 @@ def plot(rows: list[Row], floors: dict[int, dict], path: Path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+def write_results(out: Path, rows: list[Row], floors: dict[int, dict], command: str,
+                  load: tuple[float, float]) -> str:
+    """scale.md, scale.json and scale.png in ``out``; the markdown."""
+    table = (markdown(rows) + f"\n\n`{command}` on {os.cpu_count()} cores; load average "
+             f"(1 min) {load[0]:.1f} at the start, {load[1]:.1f} at the end")
+    (out / "scale.md").write_text(table + "\n")
+    (out / "scale.json").write_text(json.dumps(
+        {"command": command, "cpus": os.cpu_count(), "load_average": load,
+         "floors": floors, "rows": [asdict(r) for r in rows]}, indent=2) + "\n")
+    plot(rows, floors, out / "scale.png")
+    return table
 
 
 # --- the benchmark ------------------------------------------------------------------------
@@ -407,11 +420,19 @@ def main(argv: list[str] | None = None) -> int:
     floor_ticks = QUICK["floor_ticks"] if args.quick else FLOOR_TICKS
     rows: list[Row] = []
     load_before = os.getloadavg()[0]
+    command = " ".join([".venv/bin/python bench/bench_scale.py",
+                        *(sys.argv[1:] if argv is None else argv)])
     with tempfile.TemporaryDirectory() as tmp:
         workdir = args.out / "runs" if args.keep_runs else Path(tmp)
         floors: dict[int, dict] = {}
         for n in sorted({c.n for c in todo}):
-            floors[n] = measure_floor(n, floor_ticks, workdir / f"floor{n}")
+            try:
+                floors[n] = measure_floor(n, floor_ticks, workdir / f"floor{n}")
+            except (RuntimeError, SystemExit, subprocess.TimeoutExpired, OSError,
+                    ValueError) as e:  # the floor is a reference: the runs still count
+                print(f"floor at N = {n} failed: {e}", flush=True)
+                floors[n] = {}
+                continue
             print(f"floor at N = {n}: {floors[n]['ms_per_tick']:.2f} ms per tick, agent "
                   f"{floors[n]['agent_cpu_ms_per_step']:.3f} ms CPU per step, host "
                   f"{floors[n]['host_cpu_ms_per_tick']:.2f} ms CPU per tick", flush=True)
@@ -423,18 +444,11 @@ def main(argv: list[str] | None = None) -> int:
                   f"{'ok' if row.ok else f'exit {row.exit_code}'} in {row.wall_s:.0f} s wall; "
                   f"{fmt(row.ms_per_tick)} ms per tick, {fmt(row.agent_cpu_ms_per_step, '.3f')}"
                   f" ms per agent step; {result_text(row)}", flush=True)
-    command = " ".join([".venv/bin/python bench/bench_scale.py",
-                        *(sys.argv[1:] if argv is None else argv)])
-    load = (load_before, os.getloadavg()[0])
-    table = (markdown(rows) + f"\n\n`{command}` on {os.cpu_count()} cores; load average "
-             f"(1 min) {load[0]:.1f} at the start, {load[1]:.1f} at the end")
+            # What is done so far is on disk: a long benchmark stopped midway keeps it.
+            write_results(args.out, rows, floors, command, (load_before, os.getloadavg()[0]))
+    table = write_results(args.out, rows, floors, command, (load_before, os.getloadavg()[0]))
     print()
     print(table)
-    (args.out / "scale.md").write_text(table + "\n")
-    (args.out / "scale.json").write_text(json.dumps(
-        {"command": command, "cpus": os.cpu_count(), "load_average": load,
-         "floors": floors, "rows": [asdict(r) for r in rows]}, indent=2) + "\n")
-    plot(rows, floors, args.out / "scale.png")
     print(f"\nwrote {args.out}/scale.md, scale.json, scale.png")
     return 0 if all(r.ok for r in rows) else 1
 
