@@ -48,11 +48,13 @@ class DensityInbox:
         self.version = -1
         self.reached = -1
         self.updates = 0
+        self.received = 0  # messages, heartbeats and rejected ones included
         self.ready = threading.Event()
         self.cond = threading.Condition()
         self._wanted: int | None = None  # the tick the planner waits for, if it does
 
     def on_sample(self, sample: zenoh.Sample) -> None:
+        self.received += 1
         key = str(sample.key_expr)
         msg = wire.decode(wire.Density, sample.payload.to_bytes(), key, self.rejects)
         if msg is None:
@@ -222,6 +224,11 @@ class CoveragePlanner:
         return {"inbound_poses": s.inbound, "space_queries": s.queries,
                 "resubscriptions": s.resubscriptions, "sensing_misses": s.misses,
                 "density_updates": self.density.updates}
+
+    def messages(self) -> dict[str, int]:
+        """The planner's own messages in and out, by kind (the shell counts its own)."""
+        return {"poses_in": self.sensing.samples, "densities_in": self.density.received,
+                "others_in": self.drivers.changes, "queries_out": self.sensing.queries}
 
     def take_report(self) -> str:
         return ""  # a lost neighbour is not news in coverage: the cells re-partition

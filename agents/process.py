@@ -59,6 +59,7 @@ class PoseInbox:
     def __init__(self, rejects: wire.Rejects) -> None:
         self.rejects = rejects
         self.done = threading.Event()
+        self.run_states = 0  # RunState messages received
 
     def accept(self, sample: zenoh.Sample, prev: wire.Pose | None) -> wire.Pose | None:
         key = str(sample.key_expr)
@@ -72,6 +73,7 @@ class PoseInbox:
         return pose
 
     def on_run(self, sample: zenoh.Sample) -> None:
+        self.run_states += 1
         run = wire.decode(wire.RunState, sample.payload.to_bytes(), str(sample.key_expr),
                           self.rejects)
         if run is not None and run.phase == "done":
@@ -206,6 +208,10 @@ class FormationPlanner:
     def counters_now(self) -> dict[str, int]:
         return {}
 
+    def messages(self) -> dict[str, int]:
+        """The planner's own messages in and out, by kind (the shell counts its own)."""
+        return {"poses_in": self.poses.received}
+
     def take_report(self) -> str:
         report, self.report = self.report, ""
         return report
@@ -236,6 +242,8 @@ class AgentShell:
         self.ticker = None if self.lockstep else WallTicker(sc.planner.tau_s)
         self.status_seq = 0
         self.loop_cpu0: int | None = None  # cpu_ms at the first own pose
+        self.own_in = 0  # samples on the own-pose channel
+        self.setpoints_out = 0
         self.digest = scenario_digest(sc)
         self.stack, self.hold = stack, stack.enter_context
         # Zenoh undeclares what is dropped: ``held`` keeps what the planners declare.
@@ -333,19 +341,38 @@ class AgentShell:
             sender=self.me, seq=self.status_seq, t=t, role="agent", state=state,
             rejected=self.rejects.total,
             counters=AgentCounters(**{**self.counters, **self.planner.counters_now(),
-                                      "cpu_ms": cpu, "loop_cpu_ms": loop_cpu}
+                                      **self.message_counts(), "cpu_ms": cpu,
+                                      "loop_cpu_ms": loop_cpu}
                                    ).to_wire(self.rejects.by_kind),
             note=note, digest=self.digest)))
         self.status_seq += 1
+
+    def message_counts(self) -> dict[str, int]:
+        """Messages in and out by kind, this status included: what grows with the
+        neighbours, not with the swarm."""
+        mine = self.planner.messages()
+        counts = {
+            "poses_in": self.own_in + mine.get("poses_in", 0),
+            "densities_in": mine.get("densities_in", 0),
+            "others_in": (self.inbox.run_states + self.neighbours.changes + self.plants.changes
+                          + mine.get("others_in", 0)),
+            "setpoints_out": self.setpoints_out,
+            "statuses_out": self.status_seq + 1,
+            "queries_out": mine.get("queries_out", 0)}
+        return {**counts, "msgs_in": sum(counts[k] for k in counts if k.endswith("_in")),
+                "msgs_out": sum(counts[k] for k in counts if k.endswith("_out"))}
 
     def next_own_pose(self, prev: wire.Pose | None) -> wire.Pose | None:
         """Lockstep: block for the next pose. Realtime: at the period, the newest one."""
         channel = self.own_sub.handler
         if self.lockstep:
-            return self.accept_own(channel.recv(), prev) or prev
+            sample = channel.recv()
+            self.own_in += 1
+            return self.accept_own(sample, prev) or prev
         self.ticker.wait()
         newest = prev
         while (sample := channel.try_recv()) is not None:
+            self.own_in += 1
             newest = self.accept_own(sample, newest) or newest
         return newest
 
@@ -371,6 +398,7 @@ class AgentShell:
                 self.sp_pub.put(wire.encode(wire.Setpoint(
                     sender=self.me, seq=seq, t=own.t, tick=own.tick,
                     pos=target, yaw=self.vehicle.yaw)))
+                self.setpoints_out += 1
                 seq += 1
                 last_tick = own.tick
                 self.counters["steps"] += 1

@@ -63,6 +63,7 @@ class NeighbourSensing:
         self._centre = np.zeros(3)
         self._radius = -1.0  # nothing subscribed yet
         self.inbound = 0  # neighbours' poses received (subscriptions and query replies)
+        self.samples = 0  # messages that brought them (a tile's poses of a tick, a reply)
         self.queries = 0
         self.resubscriptions = 0
         self.misses = 0
@@ -81,6 +82,7 @@ class NeighbourSensing:
                 self._store(sample)
 
     def _store(self, sample: zenoh.Sample) -> None:
+        self.samples += 1
         key = str(sample.key_expr)
         msg = wire.decode(wire.Poses, sample.payload.to_bytes(), key, self._rejects)
         if msg is None:

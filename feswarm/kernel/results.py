@@ -102,6 +102,15 @@ class AgentCounters(Counters, kw_only=True):
     resubscriptions: Count = 0
     sensing_misses: Count = 0
     density_updates: Count = 0
+    # messages, by kind: a tick's share is the count over ``steps``
+    poses_in: Count = 0  # own pose (coverage: the tick marker), neighbours', tiles, replies
+    densities_in: Count = 0
+    others_in: Count = 0  # run states, liveliness changes
+    msgs_in: Count = 0  # every message above
+    setpoints_out: Count = 0
+    statuses_out: Count = 0
+    queries_out: Count = 0  # coverage: the sensing's gets
+    msgs_out: Count = 0  # every message above
 
 
 class ProcessStatus(msgspec.Struct, kw_only=True, omit_defaults=True):
