@@ -19,7 +19,8 @@ reads the run's ``summary.json``:
 - the result: formation, the worst follower's final error against the optimum (4.6) the
   monitor computes, and the spacing along the chain; coverage, the centroid gap and error.
 
-The floor (bench/scale_floor.py) is measured in the same invocation at the same N: N
+The floor (bench/scale_floor.py) is measured in the same invocation at the same N, just
+before the first run at that N: N
 minimal agent processes that receive a pose on a FIFO channel, decode it, encode and put an
 answer, and a minimal host that publishes N poses per tick and waits for N answers, through
 one router. It prints a markdown table and writes ``scale.png`` (cost against N, real
@@ -413,6 +414,20 @@ def parser() -> argparse.ArgumentParser:
     return ap
 
 
+def floor_at(n: int, ticks: int, workdir: Path) -> dict:
+    """The floor at N, printed; empty if it could not be measured."""
+    try:
+        f = measure_floor(n, ticks, workdir / f"floor{n}")
+    except (RuntimeError, SystemExit, subprocess.TimeoutExpired, OSError,
+            ValueError) as e:  # the floor is a reference: the runs still count
+        print(f"floor at N = {n} failed: {e}", flush=True)
+        return {}
+    print(f"floor at N = {n}: {f['ms_per_tick']:.2f} ms per tick, agent "
+          f"{f['agent_cpu_ms_per_step']:.3f} ms CPU per step, host "
+          f"{f['host_cpu_ms_per_tick']:.2f} ms CPU per tick", flush=True)
+    return f
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     todo = cases(args)
@@ -425,19 +440,13 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         workdir = args.out / "runs" if args.keep_runs else Path(tmp)
         floors: dict[int, dict] = {}
-        for n in sorted({c.n for c in todo}):
-            try:
-                floors[n] = measure_floor(n, floor_ticks, workdir / f"floor{n}")
-            except (RuntimeError, SystemExit, subprocess.TimeoutExpired, OSError,
-                    ValueError) as e:  # the floor is a reference: the runs still count
-                print(f"floor at N = {n} failed: {e}", flush=True)
-                floors[n] = {}
-                continue
-            print(f"floor at N = {n}: {floors[n]['ms_per_tick']:.2f} ms per tick, agent "
-                  f"{floors[n]['agent_cpu_ms_per_step']:.3f} ms CPU per step, host "
-                  f"{floors[n]['host_cpu_ms_per_tick']:.2f} ms CPU per tick", flush=True)
         for c in todo:
-            row = measure(c, workdir)
+            if c.n not in floors:  # just before its first run: the same load, as far as can be
+                floors[c.n] = floor_at(c.n, floor_ticks, workdir)
+            try:
+                row = measure(c, workdir)
+            except subprocess.TimeoutExpired:  # feswarm run was stopped: the next runs count
+                row = Row(case=c, ok=False, exit_code=-1, wall_s=RUN_TIMEOUT_S)
             row.floor = floors[c.n]
             rows.append(row)
             print(f"{c.label} N = {c.n} {c.clock} {c.duration_s:g} s: "
