@@ -140,23 +140,34 @@ def test_a_router_outage_on_the_first_tick_waits_for_every_agent_of_the_start():
 def test_a_step_timeout_gives_a_stuck_agent_up_once_and_takes_it_back_when_it_answers():
     run, host = lockstep_run(step_timeout_s=0.05)
     others = [u for u in run.ids if u != "f1"]
-    for u in others:
+    for u in run.ids:
         host.answer(u, 0)
-    run.await_answers(0, 1)  # f1, alive, never answers: one timeout
-    assert host.counters["step_timeouts"] == 1 and run.unresponsive == {"f1": -1}
+    run.await_answers(0, 1)
     for u in others:
         host.answer(u, 1)
-    run.await_answers(1, 2)  # ... and it is not waited for on every tick after
-    assert host.counters["step_timeouts"] == 1
-    host.answer("f1", 2)  # alive after all: waited for again from its next answer on
+    run.await_answers(1, 2)  # f1, alive, does not answer: one timeout
+    assert host.counters["step_timeouts"] == 1 and run.unresponsive == {"f1": 0}
     for u in others:
         host.answer(u, 2)
-    run.await_answers(2, 3)
-    assert run.unresponsive == {} and host.counters["step_timeouts"] == 1
+    run.await_answers(2, 3)  # ... and it is not waited for on every tick after
+    assert host.counters["step_timeouts"] == 1
+    host.answer("f1", 3)  # alive after all: waited for again from its next answer on
     for u in others:
         host.answer(u, 3)
-    run.await_answers(3, 4)  # waited for again: silent once more, timed out once more
-    assert host.counters["step_timeouts"] == 2 and run.unresponsive == {"f1": 2}
+    run.await_answers(3, 4)
+    assert run.unresponsive == {} and host.counters["step_timeouts"] == 1
+    for u in others:
+        host.answer(u, 4)
+    run.await_answers(4, 5)  # waited for again: silent once more, timed out once more
+    assert host.counters["step_timeouts"] == 2 and run.unresponsive == {"f1": 3}
+
+
+def test_tick_0_waits_as_long_as_the_start_up_for_the_agents_warm_up():
+    from feswarm.host.lockstep import timeout_of
+
+    run, _ = lockstep_run(step_timeout_s=0.05)
+    assert timeout_of(run.sc, 0) == run.sc.timing.startup_timeout_s == 120.0
+    assert timeout_of(run.sc, 1) == 0.05
 
 
 def test_a_dead_agent_is_not_waited_for_and_a_live_one_is():
@@ -164,8 +175,8 @@ def test_a_dead_agent_is_not_waited_for_and_a_live_one_is():
     host.alive.discard("f3")  # its token went with the router up: a death
     for u in run.ids:
         if u != "f3":
-            host.answer(u, 0)
-    run.await_answers(0, 1)
+            host.answer(u, 1)
+    run.await_answers(1, 2)
     assert host.counters["step_timeouts"] == 0 and run.alive_before_outage == host.alive
 
 

@@ -10,7 +10,8 @@ the processes' timing.
 Who is waited for: every agent whose liveliness token is up. An agent stops being waited
 for when it dies (its token goes: at once when its process is killed, after the lease when
 it hangs whole) or when it has not answered one tick for ``timing.step_timeout_s`` of wall
-clock (alive but stuck: it is then given up on, logged and counted as ``step_timeouts``,
+clock (``timing.startup_timeout_s`` for tick 0, whose answers carry every agent's warm-up;
+alive but stuck: it is then given up on, logged and counted as ``step_timeouts``,
 and waited for again as soon as it answers anything new). Either way its vehicle flies its
 last setpoint into the safety layer's lease. A step timeout is the one way wall-clock
 timing enters a lockstep run: a run with ``step_timeouts`` > 0 is not the reproducible run,
@@ -41,6 +42,11 @@ ROUTER_POLL_S = 0.02
 RESEND_TICKS = 200
 #: While one tick waits longer than this [s of wall clock], say whom it waits for.
 WAITING_SAY_S = 5.0
+
+
+def timeout_of(sc, k: int) -> float:
+    """How long tick ``k`` waits for a live agent's answer [s of wall clock]."""
+    return sc.timing.startup_timeout_s if k == 0 else sc.timing.step_timeout_s
 
 
 class LockstepRun:
@@ -117,7 +123,10 @@ class LockstepRun:
         """Until every agent waited for has answered tick k (see the module's docstring);
         a lost router is ridden out, not taken for every agent's death."""
         host, intake = self.host, self.host.intake
-        timeout = self.sc.timing.step_timeout_s
+        # The first answers carry every agent's warm-up (first solver calls, caches), all at
+        # once: 64 agents took 10-15 s for tick 0 on a crowded 2-core machine. It is part of
+        # the start-up, and waits as long.
+        timeout = timeout_of(self.sc, k)
         tw = time.perf_counter()
         if self.unresponsive:
             self.take_back_answering(intake.recent.snapshot())
@@ -158,7 +167,7 @@ class LockstepRun:
         log.warning("tick %d: step timeout (%.1f s): no answer from %s, alive; flying their "
                     "last setpoints and no longer waiting for them until they answer again. "
                     "This run now depends on timing: it is not the reproducible lockstep run",
-                    k, self.sc.timing.step_timeout_s, ", ".join(missing))
+                    k, timeout_of(self.sc, k), ", ".join(missing))
 
     def take_back_answering(self, recent: dict) -> None:
         """Wait again for every agent given up on that has answered a new tick since."""
