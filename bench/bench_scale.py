@@ -20,11 +20,11 @@ reads the run's ``summary.json``:
   monitor computes, and the spacing along the chain; coverage, the centroid gap and error.
 
 The floor (bench/scale_floor.py) is measured in the same invocation at the same N, just
-before the first run at that N: N
-minimal agent processes that receive a pose on a FIFO channel, decode it, encode and put an
-answer, and a minimal host that publishes N poses per tick and waits for N answers, through
-one router. It prints a markdown table and writes ``scale.png`` (cost against N, real
-against floor), ``scale.md`` and ``scale.json`` in ``--out``.
+before the first run at that N: N minimal agent processes that receive a pose on a FIFO
+channel, decode it, encode and put an answer, and a minimal host that publishes N poses per
+tick and waits for N answers, through one router. It prints a markdown table and writes
+``scale.png`` (cost against N, real against floor), ``scale.md`` and ``scale.json`` in
+``--out``.
 
     .venv/bin/python bench/bench_scale.py [--sizes 5,10,...] [--kinds formation,coverage]
         [--clock lockstep,realtime] [--quick] [--out DIR]
