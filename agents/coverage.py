@@ -12,7 +12,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from feswarm.math.density import GaussianMixture, cell_moments
-from feswarm.math.projection import project_box_ball
+from feswarm.math.projection import project_box_ball_floats
 from feswarm.math.voronoi import voronoi_cell
 
 
@@ -67,9 +67,12 @@ def lloyd_step(y_i: NDArray, cell: NDArray, rho: GaussianMixture, *, nu: float, 
 
     the centroid of its Voronoi cell under the density, projected onto the flying region and
     the ball of radius nu around the measurement (so a far centroid does not make it jump).
+    The projection of a 2- or 3-vector runs on plain floats (``project_box_ball_floats``,
+    equal to numpy's to round-off), where numpy's per-call overhead was most of its cost.
     """
     centre = np.clip(np.asarray(y_i, dtype=float), lo, hi)
     m = cell_moments(cell, rho)
     if m.mass <= 0.0:
         return centre  # no demand in the cell: stay
-    return project_box_ball(m.centroid, lo, hi, centre, nu)
+    box = np.asarray(lo, dtype=float).tolist(), np.asarray(hi, dtype=float).tolist()
+    return np.array(project_box_ball_floats(m.centroid.tolist(), *box, centre.tolist(), nu))
