@@ -310,6 +310,7 @@ def plot(rows: list[Row], floors: dict[int, dict], path: Path) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
     panels = (("ms_per_tick", "ms_per_tick", "ms per lockstep tick"),
@@ -327,13 +328,13 @@ def plot(rows: list[Row], floors: dict[int, dict], path: Path) -> None:
         if fl:
             ax.plot(*zip(*fl), "k--s", label="messaging floor")
         ax.set_xscale("log", base=2)
-        ax.set_yscale("log")
         ns = sorted({r.case.n for r in rows} | set(floors))
         ax.set_xticks(ns, [str(n) for n in ns])
-        ax.minorticks_off()
+        ax.xaxis.set_minor_locator(matplotlib.ticker.NullLocator())
+        ax.set_ylim(bottom=0.0)
         ax.set_xlabel("N (agent processes)")
         ax.set_title(title)
-        ax.grid(True, which="both", alpha=0.3)
+        ax.grid(True, alpha=0.3)
         ax.legend()
     fig.tight_layout()
     fig.savefig(path, dpi=120)
@@ -343,6 +344,7 @@ def plot(rows: list[Row], floors: dict[int, dict], path: Path) -> None:
 def write_results(out: Path, rows: list[Row], floors: dict[int, dict], command: str,
                   load: tuple[float, float]) -> str:
     """scale.md, scale.json and scale.png in ``out``; the markdown."""
+    out.mkdir(parents=True, exist_ok=True)
     table = (markdown(rows) + f"\n\n`{command}` on {os.cpu_count()} cores; load average "
              f"(1 min) {load[0]:.1f} at the start, {load[1]:.1f} at the end")
     (out / "scale.md").write_text(table + "\n")
@@ -409,6 +411,9 @@ def parser() -> argparse.ArgumentParser:
                     help=f"smallest sizes, {QUICK['duration_s']} s simulated (a smoke test)")
     ap.add_argument("--out", type=Path, default=ROOT / "results" / "bench_scale",
                     help="where scale.md, scale.json and scale.png go")
+    ap.add_argument("--replot", type=Path, metavar="SCALE.JSON",
+                    help="run nothing: redraw the table and the PNG of an earlier scale.json "
+                         "into --out")
     ap.add_argument("--keep-runs", action="store_true",
                     help="keep every run's results folder under OUT/runs")
     return ap
@@ -428,8 +433,19 @@ def floor_at(n: int, ticks: int, workdir: Path) -> dict:
     return f
 
 
+def replot(path: Path, out: Path) -> str:
+    """The table and the PNG of an earlier ``scale.json``, written into ``out``."""
+    data = json.loads(path.read_text())
+    rows = [Row(**{**r, "case": Case(**r["case"])}) for r in data["rows"]]
+    floors = {int(n): f for n, f in data["floors"].items()}
+    return write_results(out, rows, floors, data["command"], tuple(data["load_average"]))
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
+    if args.replot is not None:
+        print(replot(args.replot, args.out))
+        return 0
     todo = cases(args)
     args.out.mkdir(parents=True, exist_ok=True)
     floor_ticks = QUICK["floor_ticks"] if args.quick else FLOOR_TICKS

@@ -72,3 +72,20 @@ def test_cases_follow_the_options() -> None:
     assert max(n for lbl, n, clk in full if lbl == "coverage 3D" and clk == "realtime") == 4
     with pytest.raises(SystemExit):
         cases("--kinds", "swarm")
+
+
+def test_replot_gives_back_the_table_of_a_written_scale_json(tmp_path: Path) -> None:
+    case = bench_scale.Case("formation", 3, 5, "lockstep", 6.0)
+    row = bench_scale.Row(case=case, ok=True, exit_code=0, wall_s=29.0, ticks=1200,
+                          ms_per_tick=8.2, agent_cpu_ms_per_step=0.51,
+                          plant_cpu_ms_per_tick=2.1, physics_ms_per_tick=0.2,
+                          msgs_in_per_agent_tick=3.0, msgs_out_per_agent_tick=1.0,
+                          final_error_m=9.3e-4, spacing_m=2.55, spacing_spread_m=1e-6,
+                          floor={"ms_per_tick": 5.6, "agent_cpu_ms_per_step": 0.35,
+                                 "host_cpu_ms_per_tick": 0.67})
+    table = bench_scale.write_results(tmp_path / "a", [row], {5: row.floor}, "cmd", (1.0, 2.0))
+    again = bench_scale.replot(tmp_path / "a" / "scale.json", tmp_path / "b")
+    assert again == table
+    assert "| formation | 5 | lockstep | 6 s | 8.20 (5.60) | 0.510 (0.350) |" in table
+    assert "| 3.00 / 1.00 |" in table and "error 0.93 mm" in table
+    assert (tmp_path / "b" / "scale.png").read_bytes()[:4] == b"\x89PNG"
