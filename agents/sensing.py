@@ -124,6 +124,10 @@ class NeighbourSensing:
             # way to the newest: its pose may have been let go, and is not wanted.)
             self.misses += 1
             self._query_keys([wire.key_space_all(self._swarm)])
+            if marker.tick not in self._own:
+                # In lockstep the plant waits for this tick's answer: say why it will not come.
+                log.warning("tick %d: no own pose, not even from the plant's queryable; "
+                            "waiting for the next tick", marker.tick)
         return self._own.get(marker.tick)
 
     # -- the planner's side ----------------------------------------------------------------

@@ -67,13 +67,15 @@ class SpacePoses:
             if entry is None:  # a tile occupied for the first time
                 key = wire.key_space(self._swarm, tile_chunks(t))
                 entry = self._pubs[t] = (key, self._session.declare_publisher(key, **self._qos))
-            key, pub = entry
-            payload = wire.encode(msgspec.structs.replace(frame, poses=entries))
-            pub.put(payload)
-            tick.append((key, payload))
-        self._tick_pub.put(wire.encode(msgspec.structs.replace(frame, poses=[])))
+            tick.append((entry, wire.encode(msgspec.structs.replace(frame, poses=entries))))
+        # Into the history before anything is put: an agent that misses its own pose at the
+        # marker asks for the tick at once, and a reply without it would leave a lockstep
+        # agent waiting for a marker the plant never sends (it waits for that agent).
         with self._lock:
-            self._history.append(tick)
+            self._history.append([(key, payload) for (key, _), payload in tick])
+        for (_, pub), payload in tick:
+            pub.put(payload)
+        self._tick_pub.put(wire.encode(msgspec.structs.replace(frame, poses=[])))
         return len(groups) + 1
 
     def _on_query(self, query: zenoh.Query) -> None:
