@@ -113,6 +113,9 @@ def test_ctrl_c_gets_through_an_open_that_waits_for_an_absent_router():
     """zenoh.open of a client with no router waits forever inside Rust, where a signal
     handler cannot run; on the helper thread the Ctrl-C reaches the caller."""
     conf = client_config(ZenohOptions(endpoints=(f"tcp/127.0.0.1:{free_port()}",)))
+    # Python's own Ctrl-C handler, whatever an earlier test in this process left installed
+    # (a CI run of the whole suite once saw the SIGINT go unanswered here for 60 s).
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
     timer = threading.Timer(0.5, os.kill, (os.getpid(), signal.SIGINT))
     timer.start()
     try:
@@ -120,3 +123,5 @@ def test_ctrl_c_gets_through_an_open_that_waits_for_an_absent_router():
             open_session(conf)
     finally:
         timer.cancel()
+        if previous is not None:  # None: a handler installed outside Python
+            signal.signal(signal.SIGINT, previous)
