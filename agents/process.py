@@ -247,6 +247,8 @@ class AgentShell:
         self.loop_cpu0: int | None = None  # cpu_ms at the first own pose
         self.own_in = 0  # samples on the own-pose channel
         self.setpoints_out = 0
+        self.own_close_lock = threading.Lock()
+        self.own_closed = False
         # Sequence numbers from the wall clock: a restarted agent continues above its
         # previous life's, so the plant does not reject it as stale.
         self.sp_seq = time.time_ns() // 1000
@@ -373,8 +375,14 @@ class AgentShell:
         self.planner.interrupt()
 
     def close_own_poses(self) -> None:
-        with contextlib.suppress(zenoh.ZError):  # on the run's end, and again on exit
-            self.own_sub.undeclare()
+        """Once, from whichever thread comes first (the run's end, or the exit): two threads
+        undeclaring one subscriber at once fail with "Already borrowed"."""
+        with self.own_close_lock:
+            if self.own_closed:
+                return
+            self.own_closed = True
+            with contextlib.suppress(zenoh.ZError):
+                self.own_sub.undeclare()
 
     def publish_status(self, state: str, t: float, note: str = "") -> None:
         cpu = cpu_ms()
