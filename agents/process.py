@@ -18,7 +18,6 @@ import logging
 import threading
 import time
 
-import msgspec
 import zenoh
 
 from feswarm.agents.formation import ppgd_step_floats
@@ -39,8 +38,6 @@ STATUS_EVERY_STEPS = 400
 OWN_POSE_QUEUE = 1024
 PLANT_GONE_S = 10.0
 DUPLICATE_CHECK_S = 2.0
-#: Lockstep: an answer the host has not moved on from after this long is sent again.
-RESEND_AFTER_S = 5.0
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -240,7 +237,7 @@ class AgentShell:
         self.accept_own = self.inbox.accept  # coverage: the sensing's tick marker instead
         self.neighbours = Members()
         self.plants = Members()  # whoever publishes the poses: a plant or a bridge
-        self.counters = {"steps": 0, "waits_timed_out": 0, "setpoints_resent": 0}
+        self.counters = {"steps": 0, "waits_timed_out": 0}
         self.lockstep = sc.clock == "lockstep"
         self.ticker = None if self.lockstep else WallTicker(sc.planner.tau_s)
         self.status_seq = 0
@@ -249,12 +246,6 @@ class AgentShell:
         self.setpoints_out = 0
         self.own_close_lock = threading.Lock()
         self.own_closed = False
-        # Sequence numbers from the wall clock: a restarted agent continues above its
-        # previous life's, so the plant does not reject it as stale.
-        self.sp_seq = time.time_ns() // 1000
-        self.sp_lock = threading.Lock()
-        self.last_sp: wire.Setpoint | None = None
-        self.last_sp_at = 0.0
         self.digest = scenario_digest(sc)
         self.stack, self.hold = stack, stack.enter_context
         # Zenoh undeclares what is dropped: ``held`` keeps what the planners declare.
@@ -315,9 +306,6 @@ class AgentShell:
         self.hold(self.session.liveliness().declare_token(self.alive_key))
         log.info("%s up (%s)", self.me, self.sc.kind)
         threading.Thread(target=self.close_on_done, daemon=True, name="close-on-done").start()
-        if self.lockstep:
-            threading.Thread(target=self.resend_unanswered, daemon=True,
-                             name="resend-unanswered").start()
         own = self.loop()
         self.publish_status("done", own.t if own is not None else 0.0)
         # The final status and its counters must not die with the session.
@@ -325,36 +313,6 @@ class AgentShell:
         log.info("%s done after %d steps; %d rejected messages", self.me,
                  self.counters["steps"], self.rejects.total)
         return ExitStatus.SUCCESS
-
-    def send_setpoint(self, own: wire.Pose, target: tuple[float, float, float]) -> None:
-        """The answer to ``own``'s tick, remembered for ``resend_unanswered``."""
-        with self.sp_lock:
-            sp = wire.Setpoint(sender=self.me, seq=self.sp_seq, t=own.t, tick=own.tick,
-                               pos=target, yaw=self.vehicle.yaw)
-            self.sp_seq += 1
-            self.sp_pub.put(wire.encode(sp))
-            self.setpoints_out += 1
-            self.last_sp, self.last_sp_at = sp, time.monotonic()
-
-    def resend_unanswered(self) -> None:
-        """Lockstep: when no new tick has come for RESEND_AFTER_S since our last answer,
-        send that answer again (same tick and setpoint, a new sequence number). The host
-        waits for it; seen lost in transit with 64 agents starting at once on 2 cores,
-        which hung the run at its first tick. The host flies an answer by its tick, so a
-        repeat changes nothing it flies."""
-        while not self.inbox.done.wait(RESEND_AFTER_S / 2):
-            with self.sp_lock:
-                sp, at = self.last_sp, self.last_sp_at
-                if sp is None or time.monotonic() - at < RESEND_AFTER_S:
-                    continue
-                again = msgspec.structs.replace(sp, seq=self.sp_seq)
-                self.sp_seq += 1
-                with contextlib.suppress(zenoh.ZError):  # the session closing at the end
-                    self.sp_pub.put(wire.encode(again))
-                self.last_sp_at = time.monotonic()
-                self.counters["setpoints_resent"] += 1
-            log.info("tick %d: no next tick %.0f s after our answer; sent it again", sp.tick,
-                     RESEND_AFTER_S)
 
     def close_on_done(self) -> None:
         """Undeclaring closes the channel, which ends a blocking recv() with ZError: how the
@@ -410,8 +368,7 @@ class AgentShell:
             "statuses_out": self.status_seq + 1,
             "queries_out": mine.get("queries_out", 0)}
         return {**counts, "msgs_in": sum(counts[k] for k in counts if k.endswith("_in")),
-                "msgs_out": (sum(counts[k] for k in counts if k.endswith("_out"))
-                             + self.counters["setpoints_resent"])}
+                "msgs_out": sum(counts[k] for k in counts if k.endswith("_out"))}
 
     def next_own_pose(self, prev: wire.Pose | None) -> wire.Pose | None:
         """Lockstep: block for the next pose. Realtime: at the period, the newest one."""
@@ -432,6 +389,9 @@ class AgentShell:
         own pose."""
         own: wire.Pose | None = None
         last_tick = -1
+        # Sequence numbers from the wall clock: a restarted agent continues above its
+        # previous life's, so the plant does not reject it as stale.
+        seq = time.time_ns() // 1000
         self.publish_status("starting", 0.0)
         try:
             while not self.inbox.done.is_set():
@@ -443,7 +403,11 @@ class AgentShell:
                 target = self.planner.step(own, self.lockstep)
                 if target is None:
                     continue
-                self.send_setpoint(own, target)
+                self.sp_pub.put(wire.encode(wire.Setpoint(
+                    sender=self.me, seq=seq, t=own.t, tick=own.tick,
+                    pos=target, yaw=self.vehicle.yaw)))
+                self.setpoints_out += 1
+                seq += 1
                 last_tick = own.tick
                 self.counters["steps"] += 1
                 if report := self.planner.take_report():

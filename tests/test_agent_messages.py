@@ -27,7 +27,7 @@ def test_formation_agents_count_one_pose_per_neighbour_and_one_setpoint_per_tick
         assert a.setpoints_out == ticks and a.densities_in == 0 and a.queries_out == 0
         assert a.statuses_out >= 2  # starting and done, at least
         assert a.msgs_in == a.poses_in + a.others_in
-        assert a.msgs_out == a.setpoints_out + a.statuses_out + a.setpoints_resent
+        assert a.msgs_out == a.setpoints_out + a.statuses_out
         # Run states and liveliness changes: a handful in a whole run, not per tick.
         assert a.others_in < ticks / 10, (v.id, a)
         assert 0 < a.loop_cpu_ms <= a.cpu_ms

@@ -49,13 +49,7 @@ class SetpointInbox:
         if safe != sp.pos:
             self.clamped += 1  # flown clamped onto FR, never outside it
             sp = msgspec.structs.replace(sp, pos=safe)
-        if prev and sp.tick == prev[-1].tick:
-            # The answer to one tick again (a lockstep agent repeating an answer the host
-            # may have lost, a realtime agent stepping twice on one pose): the newer one
-            # stands for that tick, and the answers to earlier ticks stay.
-            self.recent.put(uav, prev[:-1] + (sp,))
-        else:
-            self.recent.put(uav, prev[-(RECENT_SETPOINTS - 1):] + (sp,))
+        self.recent.put(uav, prev[-(RECENT_SETPOINTS - 1):] + (sp,))
 
     def answered(self, recent: dict[str, tuple[wire.Setpoint, ...]], k: int,
                  alive: set[str]) -> bool:

@@ -90,7 +90,6 @@ class AgentCounters(Counters, kw_only=True):
     loop_cpu_ms: Count = 0
     steps: Count = 0  # planner steps, one per own pose
     waits_timed_out: Count = 0  # lockstep: neighbours' poses not in time
-    setpoints_resent: Count = 0  # lockstep: answers sent again, the host not moving on
     # formation
     neighbour_losses: Count = 0
     neighbours_alive: Count = 0
