@@ -158,7 +158,7 @@ class CoveragePlanner:
         self.nu = sc.planner.nu
         self.r = cov.r0_m
         self.counters = counters
-        counters.update(radius_enlargements=0, coincident=0, sensed=0)
+        counters.update(radius_enlargements=0, coincident=0, sensed=0, sensed_most=0)
         self.density = DensityInbox(self.d, rejects)
         self.session = session
         self.step_timeout_s = sc.timing.step_timeout_s
@@ -210,6 +210,7 @@ class CoveragePlanner:
             return self._setpoint(np.clip(y, self.lo, self.hi))
         self.counters["radius_enlargements"] += cell.enlargements
         self.counters["sensed"] = len(cell.neighbours)
+        self.counters["sensed_most"] = max(self.counters["sensed_most"], len(cell.neighbours))
         self.r = NEXT_RADIUS_FACTOR * cell.reach
         self.sensing.settle(p, cell.radius)
         target = lloyd_step(y, cell.vertices, rho, nu=self.nu, lo=self.lo, hi=self.hi)

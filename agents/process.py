@@ -49,7 +49,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 #: Poses kept per neighbour. With the one-tick setpoint delay the plant publishes tick k + 1
 #: while agents still answer tick k, so a neighbour's newest pose may be a tick ahead.
 RECENT_POSES = 4
-#: Per neighbour channel: drained every step, so it holds a tick or two.
+#: Per neighbour channel: drained every step, so it holds a tick or two. A ring, not a FIFO
+#: (here and for the own pose): a full FIFO blocks the session's receive thread, and with it
+#: the pose the planning thread waits for on another channel. 1,800 garbage messages on a
+#: neighbour's key while the agent waited for its own pose deadlocked it for good. A ring
+#: drops its oldest instead: only what a flood pushes out is lost, never the whole agent.
 NEIGHBOUR_POSE_QUEUE = 1024
 
 
@@ -81,7 +85,7 @@ class PoseInbox:
 
 
 class NeighbourPoses:
-    """The neighbours' poses, each on a FIFO channel of its own, read by the planning thread
+    """The neighbours' poses, each on a channel of its own, read by the planning thread
     itself: no Python callback thread, lock or wake-up per pose (a callback per pose cost
     an agent more than its whole step). Each neighbour's last RECENT_POSES poses, oldest
     first."""
@@ -90,7 +94,7 @@ class NeighbourPoses:
                  held: list) -> None:
         self.inbox = inbox
         self.subs = {j: session.declare_subscriber(wire.key_pose(swarm, j),
-                                                   zenoh.handlers.FifoChannel(
+                                                   zenoh.handlers.RingChannel(
                                                        NEIGHBOUR_POSE_QUEUE))
                      for j in nbrs}
         held.extend(self.subs.values())
@@ -261,7 +265,7 @@ class AgentShell:
         # is its clock (agents/sensing.py, accept_tick).
         own_key = (wire.key_space_tick(swarm) if self.sc.kind == "coverage"
                    else wire.key_pose(swarm, self.me))
-        self.own_sub = s.declare_subscriber(own_key, zenoh.handlers.FifoChannel(OWN_POSE_QUEUE))
+        self.own_sub = s.declare_subscriber(own_key, zenoh.handlers.RingChannel(OWN_POSE_QUEUE))
         self.stack.callback(self.close_own_poses)
         hold(s.declare_subscriber(wire.key_run(swarm), self.inbox.on_run))
         for role in wire.POSE_PUBLISHERS:

@@ -54,7 +54,7 @@ def agent(endpoint: str, me: str, ticks: int, out: Path) -> None:
     decoder = msgspec.msgpack.Decoder(wire.Pose)
     with zenoh.open(client_config(ZenohOptions(endpoints=(endpoint,)))) as session:
         sub = session.declare_subscriber(wire.key_pose(SWARM, me),
-                                         zenoh.handlers.FifoChannel(1024))
+                                         zenoh.handlers.RingChannel(1024))
         pub = session.declare_publisher(wire.key_setpoint(SWARM, me), **QOS)
         token = session.liveliness().declare_token(wire.key_alive(SWARM, "agent", me))
         steps, cpu0 = 0, None

@@ -277,5 +277,7 @@ def test_coverage_through_the_bridge_senses_neighbours_by_tile(swarm, tmp_path):
     assert s.processes["bridge/bridge"].host.flying == 4
     for a in sc.ids:
         p = s.processes[f"agent/{a}"]
-        assert p.agent.sensed == 3 and p.agent.inbound_poses > 0, (a, p)
+        # Realtime: a step plans only on poses at most 0.1 s older than its own, and under
+        # load one (the last, in a CI run) may miss a neighbour; they found each other.
+        assert p.agent.sensed_most == 3 and p.agent.inbound_poses > 0, (a, p)
     assert s.coverage.centroid_gap_m < 0.03, s.coverage.per_agent

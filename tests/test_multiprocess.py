@@ -4,6 +4,8 @@ measure (Sec. 5.2): the followers' tracking error to the optimal formation (4.6)
 
 from __future__ import annotations
 
+import os
+import signal
 import subprocess
 import sys
 import threading
@@ -111,6 +113,41 @@ def test_bad_input_is_rejected_counted_and_the_run_still_converges(swarm, tmp_pa
     assert s.processes["agent/f2"].rejected > 0
     assert s.rejected_messages > n_setpoint_garbage
     assert s.formation.final_error_m < 0.01
+
+
+def test_a_flood_on_a_neighbours_key_while_an_agent_waits_never_blocks_it(swarm, tmp_path):
+    """Far more garbage on f2's pose key than a channel holds, sent while f1 and f3 sit
+    waiting for their own next pose (the plant waits for a stopped master): neither agent
+    may stop receiving. With blocking (FIFO) channels the full neighbour channel stalled
+    the agent's whole session, its own pose included, and the plant then waited
+    ``step_timeout_s`` for it (seen in CI: 120 s at tick 0, then a landed vehicle)."""
+    out = tmp_path / "out"
+    swarm.formation(out, "--duration", "14")  # the masters stop at 12.5 s
+    flood = 3 * 1024  # three channels' worth
+    with client_session(swarm.endpoint) as session:
+        reached, sub = when_time_reaches(session, "formation", "m1", 1.0)
+        assert reached.wait(120), swarm.logs()
+        sub.undeclare()
+        master = swarm.procs["agent-m2"]
+        os.kill(master.pid, signal.SIGSTOP)  # the lockstep plant now waits for m2
+        try:
+            # The poses' own priority: the router queues the flood ahead of the plant's next
+            # poses, so what a full channel drops is garbage, never the pose after it. DROP,
+            # or a blocked agent would block this put too.
+            for k in range(flood):
+                session.put(wire.key_pose("formation", "f2"), b"\xc1" * (k % 7 + 1),
+                            priority=zenoh.Priority.DATA_HIGH)
+            flush(session, wire.key_alive("formation", "plant", "plant"))
+        finally:
+            os.kill(master.pid, signal.SIGCONT)
+    s = finish(swarm, out, timeout=RUN_TIMEOUT_S)
+    assert s.processes["plant/plant"].host.step_timeouts == 0
+    assert s.samples == 2801 and s.formation.final_error_m < 0.01
+    for a in ("f1", "f3"):
+        agent = s.processes[f"agent/{a}"]
+        assert agent.agent.steps == 2801, agent
+        # What the channel held was decoded and counted; what a full ring let go was not.
+        assert 0 < agent.rejects["Pose: malformed"] <= flood, agent.rejects
 
 
 def test_feswarm_run_prints_the_table_and_writes_results(swarm, tmp_path):
@@ -257,14 +294,16 @@ def test_killed_agent_vehicle_is_held_then_landed_by_the_plant(swarm, tmp_path):
     final = {p.id: p.pos for p in s.final_positions}
     assert final["f3"][2] < 0.02  # on the floor
     assert not [e for e in s.safety_events if e.uav != "f3"]  # the others fly on
-    # f3's graph neighbour says the path to m2 is broken instead of diverging quietly, at
-    # its first step after the loss: the lockstep plant waits for f3's answer until the loss
-    # is known, so no tick passes before f2 can see it (measured: 2 ticks, 0.010 s, beside
-    # two CPU hogs).
+    # f3's graph neighbour says the path to m2 is broken instead of diverging quietly, within
+    # a few ticks of the loss: the lockstep plant waits for f3's answer until the loss is
+    # known, and f2 sees it at its next step after that. The poses of the tick after f3's
+    # last answer were out before the plant knew (3 ticks, seen in CI), and f2's liveliness
+    # callback thread races its planning thread for the interpreter (one more tick).
+    # Measured: 2 ticks idle and beside two CPU hogs, 3 in a loaded CI run.
     reports = [r for r in s.reports if r.sender == "agent/f2"]
     assert len(reports) == 1 and "f3" in reports[0].note and "broken" in reports[0].note
     print(f"f2 reported the loss at t = {reports[0].t_s:.3f} s")
-    assert 0 < reports[0].t_s - t_last <= 3 * period
+    assert 0 < reports[0].t_s - t_last <= 4 * period + 1e-9
 
 
 def test_emergency_stop_lands_every_vehicle_of_the_plant(swarm, tmp_path):

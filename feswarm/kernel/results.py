@@ -96,7 +96,8 @@ class AgentCounters(Counters, kw_only=True):
     # coverage
     radius_enlargements: Count = 0
     coincident: Count = 0
-    sensed: Count = 0
+    sensed: Count = 0  # agents sensed at the last step
+    sensed_most: Count = 0  # the most agents sensed at one step
     inbound_poses: Count = 0
     space_queries: Count = 0
     resubscriptions: Count = 0
