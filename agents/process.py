@@ -35,6 +35,9 @@ from feswarm.kernel.session import add_zenoh_arguments, flush, open_client
 log = logging.getLogger("agent")
 
 STATUS_EVERY_STEPS = 400
+#: Lockstep: our answers to the last few ticks, to send again when the plant sends a tick
+#: again (its poses of tick k and k + 1: both may have been answered).
+RECENT_ANSWERS = 4
 OWN_POSE_QUEUE = 1024
 PLANT_GONE_S = 10.0
 DUPLICATE_CHECK_S = 2.0
@@ -64,6 +67,8 @@ class PoseInbox:
         self.rejects = rejects
         self.done = threading.Event()
         self.run_states = 0  # RunState messages received
+        #: The tick of the last pose refused as a repeat (a tick sent again), else None.
+        self.replayed: int | None = None
 
     def accept(self, sample: zenoh.Sample, prev: wire.Pose | None) -> wire.Pose | None:
         key = str(sample.key_expr)
@@ -73,6 +78,7 @@ class PoseInbox:
             # on twice, and counted.
             kind = "Pose: stale" if pose.tick < prev.tick else "Pose: duplicate"
             self.rejects.reject(kind, key, f"tick {pose.tick} after {prev.tick}")
+            self.replayed = pose.tick
             return None
         return pose
 
@@ -239,9 +245,11 @@ class AgentShell:
         self.vehicle = sc.vehicle(me)
         self.inbox = PoseInbox(self.rejects)
         self.accept_own = self.inbox.accept  # coverage: the sensing's tick marker instead
+        self.replays = self.inbox  # whose ``replayed`` says a refused own pose's tick
+        self.answers: dict[int, bytes] = {}  # tick -> our setpoint to it, as sent
         self.neighbours = Members()
         self.plants = Members()  # whoever publishes the poses: a plant or a bridge
-        self.counters = {"steps": 0, "waits_timed_out": 0}
+        self.counters = {"steps": 0, "waits_timed_out": 0, "setpoints_again": 0}
         self.lockstep = sc.clock == "lockstep"
         self.ticker = None if self.lockstep else WallTicker(sc.planner.tau_s)
         self.status_seq = 0
@@ -290,6 +298,7 @@ class AgentShell:
             self.planner = CoveragePlanner(sc, self.session, self.me, self.rejects,
                                            self.neighbours, self.counters, self.held)
             self.accept_own = self.planner.sensing.accept_tick
+            self.replays = self.planner.sensing
             if not self.planner.wait_for_density(sc.timing.startup_timeout_s):
                 log.error("no demand density on %s after %.0f s: is the density driver "
                           "running?", wire.key_density(self.swarm), sc.timing.startup_timeout_s)
@@ -306,6 +315,11 @@ class AgentShell:
                             self.sc.timing.startup_timeout_s)
         if not self.make_planner():
             return ExitStatus.STARTUP_TIMEOUT
+        if not self.wait_for_setpoint_subscriber(self.sc.timing.startup_timeout_s):
+            log.error("the plant's setpoint subscription has not reached this agent after "
+                      "%.0f s: its setpoints would be dropped here",
+                      self.sc.timing.startup_timeout_s)
+            return ExitStatus.STARTUP_TIMEOUT
         # The token last: once others see it, this agent's subscriptions are declared.
         self.hold(self.session.liveliness().declare_token(self.alive_key))
         log.info("%s up (%s)", self.me, self.sc.kind)
@@ -317,6 +331,22 @@ class AgentShell:
         log.info("%s done after %d steps; %d rejected messages", self.me,
                  self.counters["steps"], self.rejects.total)
         return ExitStatus.SUCCESS
+
+    def wait_for_setpoint_subscriber(self, timeout: float) -> bool:
+        """Until our setpoint publisher knows of a subscriber (the plant's or the bridge's).
+        A client session drops a put whose key it knows no subscriber for, once its router
+        has answered the publisher's interest: the plant's subscription, declared after this
+        publisher, reaches us later, through the router. With 64 agents starting on 2 cores
+        it had not yet reached some agents when they answered the first ticks, and the plant
+        waited for those answers for good. The token comes after this wait, and the plant
+        publishes its first poses only once every token is up."""
+        matched = threading.Event()
+        listener = self.sp_pub.declare_matching_listener(
+            lambda status: matched.set() if status.matching else None)
+        try:
+            return self.sp_pub.matching_status.matching or matched.wait(timeout)
+        finally:
+            listener.undeclare()
 
     def close_on_done(self) -> None:
         """Undeclaring closes the channel, which ends a blocking recv() with ZError: how the
@@ -380,13 +410,26 @@ class AgentShell:
         if self.lockstep:
             sample = channel.recv()
             self.own_in += 1
-            return self.accept_own(sample, prev) or prev
+            self.replays.replayed = None
+            own = self.accept_own(sample, prev)
+            if own is None and self.replays.replayed is not None:
+                self.answer_again(self.replays.replayed)
+            return own or prev
         self.ticker.wait()
         newest = prev
         while (sample := channel.try_recv()) is not None:
             self.own_in += 1
             newest = self.accept_own(sample, newest) or newest
         return newest
+
+    def answer_again(self, tick: int) -> None:
+        """The plant sent a tick again that we answered: our answer may have been lost with
+        a link that was closed and opened again. The same bytes, so the same sequence
+        number: a plant that has it counts a duplicate, one that lost it flies it."""
+        payload = self.answers.get(tick)
+        if payload is not None:
+            self.sp_pub.put(payload)
+            self.counters["setpoints_again"] += 1
 
     def loop(self) -> wire.Pose | None:
         """Until the run is over: one setpoint per own pose (lockstep) or period; the last
@@ -407,9 +450,13 @@ class AgentShell:
                 target = self.planner.step(own, self.lockstep)
                 if target is None:
                     continue
-                self.sp_pub.put(wire.encode(wire.Setpoint(
+                payload = wire.encode(wire.Setpoint(
                     sender=self.me, seq=seq, t=own.t, tick=own.tick,
-                    pos=target, yaw=self.vehicle.yaw)))
+                    pos=target, yaw=self.vehicle.yaw))
+                self.sp_pub.put(payload)
+                if self.lockstep:
+                    self.answers[own.tick] = payload
+                    self.answers.pop(own.tick - RECENT_ANSWERS, None)
                 self.setpoints_out += 1
                 seq += 1
                 last_tick = own.tick

@@ -67,6 +67,8 @@ class NeighbourSensing:
         self.queries = 0
         self.resubscriptions = 0
         self.misses = 0
+        #: The tick of the last marker refused as a repeat (a tick sent again), else None.
+        self.replayed: int | None = None
         # Our own tile and those around it from the start: the first tick's own pose comes
         # through them (the tiles are declared before our token, which the plant waits for).
         self._subscribe(np.array(sc.vehicle(me).initial, dtype=float),
@@ -116,6 +118,7 @@ class NeighbourSensing:
             # The plant resending ticks after a router outage, or a replay: planned once.
             kind = "Pose: stale" if marker.tick < prev.tick else "Pose: duplicate"
             self._rejects.reject(kind, key, f"tick {marker.tick} after {prev.tick}")
+            self.replayed = marker.tick
             return None
         self._drain()
         if marker.tick > max(self._own, default=-1):

@@ -85,22 +85,25 @@ class Swarm:
             assert reached.wait(timeout), self.logs()
             sub.undeclare()
 
-    def router(self) -> None:
-        self.spawn("router", "router", "--listen", self.endpoint, connect=False)
+    def router(self, *args: str) -> None:
+        self.spawn("router", "router", "--listen", self.endpoint, *args, connect=False)
         wait_for_port(self.port, 30)
 
     def formation(self, out: Path, *overrides: str, scenario: str = "formation",
-                  monitor_args: tuple[str, ...] = ()) -> None:
-        self.experiment(out, *overrides, scenario=scenario, monitor_args=monitor_args)
+                  monitor_args: tuple[str, ...] = (), router_args: tuple[str, ...] = ()
+                  ) -> None:
+        self.experiment(out, *overrides, scenario=scenario, monitor_args=monitor_args,
+                        router_args=router_args)
 
     def experiment(self, out: Path, *overrides: str, scenario: str,
-                   monitor_args: tuple[str, ...] = ()) -> None:
+                   monitor_args: tuple[str, ...] = (), router_args: tuple[str, ...] = ()
+                   ) -> None:
         """Router, monitor, (density driver,) one agent per vehicle, plant: the run of
         ``feswarm run``."""
         from feswarm.kernel.scenario import load_scenario, resolve_scenario
 
         sc = load_scenario(resolve_scenario(scenario))
-        self.router()
+        self.router(*router_args)
         common = ["--scenario", scenario, *overrides]
         self.spawn("monitor", "monitor", *common, "--out", str(out), *monitor_args,
                    connect=not monitor_args)

@@ -150,6 +150,48 @@ def test_a_flood_on_a_neighbours_key_while_an_agent_waits_never_blocks_it(swarm,
         assert 0 < agent.rejects["Pose: malformed"] <= flood, agent.rejects
 
 
+def test_a_tick_that_waits_is_sent_again_and_answered_again_without_changing_the_run(
+        swarm, tmp_path):
+    """A master stopped for longer than the plant's 5 s of patience: the plant sends the tick
+    again (a link closed and opened again loses what was in flight, and nobody sees it die),
+    every agent that had answered answers again with the same setpoint, and the plant counts
+    those as duplicates: the run is the same as without the wait."""
+    out = tmp_path / "out"
+    # Leases longer than the stop, so that the stopped master is not taken for dead and does
+    # not take the router for dead when it wakes (its link would then be closed and opened
+    # again, losing what was in flight: the case this sending again is for, but not this
+    # test's).
+    swarm.formation(out, "--duration", "14", "--lease-ms", "60000",
+                    router_args=("--lease-ms", "60000"))
+    with client_session(swarm.endpoint) as session:
+        reached, sub = when_time_reaches(session, "formation", "m1", 1.0)
+        assert reached.wait(120), swarm.logs()
+        sub.undeclare()
+    master = swarm.procs["agent-m2"]
+    os.kill(master.pid, signal.SIGSTOP)
+    try:
+        deadline = time.monotonic() + 60
+        plant_log = tmp_path / "plant.log"
+        while "sending the tick again" not in plant_log.read_text():
+            assert time.monotonic() < deadline, swarm.logs()
+            time.sleep(0.1)  # polling the plant's log for a condition, with a deadline
+    finally:
+        os.kill(master.pid, signal.SIGCONT)
+    s = finish(swarm, out, timeout=RUN_TIMEOUT_S)
+    plant = s.processes["plant/plant"]
+    assert plant.host.ticks_sent_again >= 1 and plant.host.step_timeouts == 0
+    again = {a: s.processes[f"agent/{a}"].agent.setpoints_again
+             for a in ("f1", "f2", "f3", "m1", "m2")}
+    assert all(again[a] >= 1 for a in ("f1", "f2", "f3", "m1")), again  # they had answered
+    # Every answer sent again reached a plant that had it already: the answer to the last
+    # tick as a duplicate, the one to the tick before it as stale (a newer one is in).
+    repeats = plant.rejects["Setpoint: duplicate"] + plant.rejects["Setpoint: stale"]
+    assert repeats == sum(again.values()) == plant.rejected, plant.rejects
+    assert s.samples == 2801 and s.formation.final_error_m < 0.01
+    for a in ("f1", "f2", "f3", "m1", "m2"):
+        assert s.processes[f"agent/{a}"].agent.steps == 2801
+
+
 def test_feswarm_run_prints_the_table_and_writes_results(swarm, tmp_path):
     """Also: lockstep is deterministic. The same scenario started by hand, with other
     processes' start order and timing, records the same run to the last digit."""
@@ -308,7 +350,9 @@ def test_killed_agent_vehicle_is_held_then_landed_by_the_plant(swarm, tmp_path):
 
 def test_emergency_stop_lands_every_vehicle_of_the_plant(swarm, tmp_path):
     out = tmp_path / "out"
-    swarm.formation(out, "--duration", "8")
+    # The lockstep clock runs on while the stop's own process starts: under load it came at
+    # 7.07 s of an 8 s run, too late to land. 20 s leaves every vehicle time to land.
+    swarm.formation(out, "--duration", "20")
     swarm.wait_for_time("formation", "m1", 1.0)
     res = subprocess.run([sys.executable, "-m", "feswarm", "estop", "--scenario", "formation",
                           "--connect", swarm.endpoint], cwd=ROOT, capture_output=True,

@@ -31,6 +31,12 @@ def test_a_default_client_waits_for_the_default_router_with_the_short_lease():
     assert get(conf, "scouting/multicast/enabled") is False
     assert get(conf, "transport/link/tx/lease") == LEASE_MS == 1000
     assert get(conf, "transport/link/tx/keep_alive") == KEEP_ALIVE == 4
+    # A blocked message waits 6 leases, never less than Zenoh's own 5 s.
+    assert get(conf, "transport/link/tx/queue/congestion_control/block/wait_before_close") \
+        == 6_000_000
+    lockstep = client_config(ZenohOptions(lease_ms=10_000))
+    assert get(lockstep, "transport/link/tx/queue/congestion_control/block/wait_before_close") \
+        == 60_000_000
 
 
 def test_a_router_listens_on_every_endpoint_and_sets_no_connect_timeout():
@@ -40,7 +46,8 @@ def test_a_router_listens_on_every_endpoint_and_sets_no_connect_timeout():
     assert settings(opts, "router") == {
         "mode": "router", "listen/endpoints": ["tcp/0.0.0.0:7447", "tcp/[::]:7448"],
         "scouting/multicast/enabled": True, "transport/link/tx/lease": 500,
-        "transport/link/tx/keep_alive": KEEP_ALIVE}
+        "transport/link/tx/keep_alive": KEEP_ALIVE,
+        "transport/link/tx/queue/congestion_control/block/wait_before_close": 5_000_000}
     conf = router_config(opts)
     assert get(conf, "listen/endpoints") == ["tcp/0.0.0.0:7447", "tcp/[::]:7448"]
     assert get(conf, "transport/link/tx/lease") == 500

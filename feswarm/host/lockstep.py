@@ -15,7 +15,12 @@ alive but stuck: it is then given up on, logged and counted as ``step_timeouts``
 and waited for again as soon as it answers anything new). Either way its vehicle flies its
 last setpoint into the safety layer's lease. A step timeout is the one way wall-clock
 timing enters a lockstep run: a run with ``step_timeouts`` > 0 is not the reproducible run,
-and says so. While a tick waits longer than WAITING_SAY_S, the host logs who it waits for.
+and says so. While a tick waits longer than WAITING_SAY_S, the host logs who it waits for,
+and sends the tick's poses again (``ticks_sent_again``): an agent whose link to the router
+was closed and opened again lost what was in flight, its answer or its pose, and nobody saw
+it die. An agent that has answered a tick answers its poses again with the same setpoint
+(same sequence number, so the intake keeps one); the others count the repeats as
+duplicates. The result stays the run's.
 A lost router is not every agent's death: the clock stops until it and every agent alive
 before it are back.
 """
@@ -147,9 +152,17 @@ class LockstepRun:
             if time.monotonic() - t0 >= timeout:
                 self.give_up_on(k, missing)
                 break
-            log.info("tick %d: waited %.0f s so far for %s (alive, no answer yet)", k,
-                     time.monotonic() - t0, ", ".join(missing))
+            log.info("tick %d: waited %.0f s so far for %s (alive, no answer yet); sending "
+                     "the tick again", k, time.monotonic() - t0, ", ".join(missing))
+            self.send_again(k, pose_tick)
         self.timing["wait"] += time.perf_counter() - tw
+
+    def send_again(self, k: int, pose_tick: int) -> None:
+        """The poses of ticks k and ``pose_tick`` once more, oldest first (see the module's
+        docstring)."""
+        for t in sorted({k, pose_tick} & self.sent.keys()):
+            self.host.publish_poses(self.ids, *self.sent[t])
+        self.host.counters["ticks_sent_again"] += 1
 
     def missing(self, k: int) -> list[str]:
         """The agents waited for that have not answered tick k."""

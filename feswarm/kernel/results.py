@@ -66,6 +66,7 @@ class HostCounters(Counters, kw_only=True):
     pose_puts: Count = 0
     # plant
     step_timeouts: Count = 0  # lockstep ticks flown without every answer
+    ticks_sent_again: Count = 0  # lockstep: a tick's poses sent again after 5 s of waiting
     mpc_solves: Count = 0
     mpc_fallbacks: Count = 0
     mpc_terminal_outside: Count = 0
@@ -109,6 +110,7 @@ class AgentCounters(Counters, kw_only=True):
     others_in: Count = 0  # run states, liveliness changes
     msgs_in: Count = 0  # every message above
     setpoints_out: Count = 0
+    setpoints_again: Count = 0  # lockstep: answers sent again, on a tick's poses sent again
     statuses_out: Count = 0
     queries_out: Count = 0  # coverage: the sensing's gets
     msgs_out: Count = 0  # every message above

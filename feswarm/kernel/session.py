@@ -42,6 +42,15 @@ MIN_LEASE_MS = 100
 #: An hour: beyond it a hung process would never be seen gone in any run.
 MAX_LEASE_MS = 3_600_000
 KEEP_ALIVE = 4
+#: How long a message that must not be lost (CongestionControl.BLOCK) may wait for room in a
+#: full send queue before Zenoh closes the link, in leases. Zenoh's default, 5 s whatever
+#: the lease, closed agents' links under starvation: 64 agents on 2 cores beside two busy
+#: loops, at tick 0 (every agent filling its tiles at once), lost their links, reconnected
+#: at once (so nobody saw them die), and the setpoints they had just sent were gone: the
+#: plant waited for them for good. The lease is the bound on a process that is truly stuck
+#: (it closes the link of a silent peer), so waiting a few leases for a slow one is safe.
+BLOCK_CLOSE_LEASES = 6
+ZENOH_BLOCK_CLOSE_MS = 5000
 #: A client waits for a router that is not up yet instead of failing at once, so processes
 #: can be started in any order, by hand or by compose.
 WAIT_FOREVER = -1
@@ -167,7 +176,15 @@ def settings(opts: ZenohOptions, mode: str) -> dict[str, object]:
     out["scouting/multicast/enabled"] = opts.multicast_scouting
     out["transport/link/tx/lease"] = opts.lease_ms
     out["transport/link/tx/keep_alive"] = opts.keep_alive
+    out["transport/link/tx/queue/congestion_control/block/wait_before_close"] = (
+        block_close_ms(opts.lease_ms) * 1000)  # [us]
     return out
+
+
+def block_close_ms(lease_ms: int) -> int:
+    """How long a BLOCK message may wait for room before its link is closed [ms]: a few
+    leases (BLOCK_CLOSE_LEASES), never less than Zenoh's own 5 s."""
+    return max(ZENOH_BLOCK_CLOSE_MS, BLOCK_CLOSE_LEASES * lease_ms)
 
 
 def _config(opts: ZenohOptions, mode: str) -> zenoh.Config:
@@ -210,7 +227,9 @@ def interruptible(fn: Callable[..., T], *args: object) -> T:
 
 
 def open_session(conf: zenoh.Config) -> zenoh.Session:
-    """``zenoh.open(conf)``, interruptible; a client announces where it connects first."""
+    """``zenoh.open(conf)``, interruptible; a client announces where it connects first.
+    Zenoh's own log goes to stderr when RUST_LOG asks for it (e.g. ``RUST_LOG=zenoh=warn``)."""
+    zenoh.try_init_log_from_env()
     if json.loads(conf.get_json("mode")) == "client":
         log.info("connecting to %s with a %s ms lease (waiting until a router answers)",
                  ", ".join(json.loads(conf.get_json("connect/endpoints"))) or "no endpoint",
