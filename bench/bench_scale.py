@@ -375,8 +375,8 @@ def cases(args: argparse.Namespace) -> list[Case]:
     out: list[Case] = []
     for clock in clocks:
         for kind in kinds:
-            groups = [("formation", 3)] if kind == "formation" else [("coverage2", 2),
-                                                                      ("coverage3", 3)]
+            groups = [("formation", 3)] if kind == "formation" else [
+                (f"coverage{d}", d) for d in (2, 3) if str(d) in args.dims.split(",")]
             for key, dims in groups:
                 for n in sizes[key]:
                     label = "formation" if kind == "formation" else f"coverage {dims}D"
@@ -402,6 +402,7 @@ def parser() -> argparse.ArgumentParser:
                     f"{FORMATION_SIZES}, coverage 2D {COVERAGE_2D_SIZES}, 3D "
                     f"{COVERAGE_3D_SIZES})")
     ap.add_argument("--kinds", default="formation,coverage")
+    ap.add_argument("--dims", default="2,3", help="coverage in 2D, 3D or both (default 2,3)")
     ap.add_argument("--clock", default="lockstep,realtime",
                     help="lockstep, realtime or both; realtime runs formation up to N = "
                          f"{REALTIME_MAX_N['formation']}, coverage up to "
