@@ -34,6 +34,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/bench_mpc.py
 	$(BIN)/python bench/bench_coverage_core.py
 	$(BIN)/python bench/bench_coverage_traffic.py
+	$(BIN)/python bench/bench_plant.py
 	$(BIN)/python bench/bench_scale.py
 
 clean:
