@@ -162,6 +162,36 @@ def test_a_step_timeout_gives_a_stuck_agent_up_once_and_takes_it_back_when_it_an
     assert host.counters["step_timeouts"] == 2 and run.unresponsive == {"f1": 3}
 
 
+def test_a_tick_that_waits_is_sent_again_and_tick_0_only_after_the_warm_up(monkeypatch):
+    """A tick whose answers are missing after SEND_AGAIN_S goes out again (ticks k and
+    k + 1, oldest first); tick 0 only after SEND_AGAIN_TICK0_S, since its answers carry
+    every agent's warm-up."""
+    from feswarm.host import lockstep
+
+    monkeypatch.setattr(lockstep, "WAITING_SAY_S", 0.02)
+    monkeypatch.setattr(lockstep, "SEND_AGAIN_S", 0.05)
+    monkeypatch.setattr(lockstep, "SEND_AGAIN_TICK0_S", 10.0)
+    run, host = lockstep_run(step_timeout_s=0.3)
+    run.sent = {0: (["y0"], [b"p0"]), 1: (["y1"], [b"p1"]), 2: (["y2"], [b"p2"])}
+    sent_of = []
+    host.publish_poses = lambda uavs, ys, payloads: sent_of.append(payloads[0])
+    for u in run.ids:
+        if u != "f1":
+            host.answer(u, 1)
+    run.await_answers(1, 2)  # f1 silent: sent again, then given up on at the step timeout
+    assert sent_of[:2] == [b"p1", b"p2"] and len(sent_of) >= 4
+    assert host.counters["ticks_sent_again"] == len(sent_of) // 2
+    assert host.counters["step_timeouts"] == 1
+    sent_of.clear()
+    run2, host2 = lockstep_run(step_timeout_s=0.3)
+    run2.sc = msgspec.structs.replace(run2.sc, timing=msgspec.structs.replace(
+        run2.sc.timing, startup_timeout_s=0.3))
+    run2.sent = run.sent
+    host2.publish_poses = host.publish_poses
+    run2.await_answers(0, 1)  # nobody answers tick 0 within 0.3 s: warming up, not lost
+    assert sent_of == [] and host2.counters["ticks_sent_again"] == 0
+
+
 def test_tick_0_waits_as_long_as_the_start_up_for_the_agents_warm_up():
     from feswarm.host.lockstep import timeout_of
 

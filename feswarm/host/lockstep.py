@@ -15,8 +15,9 @@ alive but stuck: it is then given up on, logged and counted as ``step_timeouts``
 and waited for again as soon as it answers anything new). Either way its vehicle flies its
 last setpoint into the safety layer's lease. A step timeout is the one way wall-clock
 timing enters a lockstep run: a run with ``step_timeouts`` > 0 is not the reproducible run,
-and says so. While a tick waits longer than WAITING_SAY_S, the host logs who it waits for,
-and sends the tick's poses again (``ticks_sent_again``): an agent whose link to the router
+and says so. While a tick waits longer than WAITING_SAY_S, the host logs who it waits for;
+every SEND_AGAIN_S (tick 0, which waits for every agent's warm-up: SEND_AGAIN_TICK0_S) it
+sends the tick's poses again (``ticks_sent_again``): an agent whose link to the router
 was closed and opened again lost what was in flight, its answer or its pose, and nobody saw
 it die. An agent that has answered a tick answers its poses again with the same setpoint
 (same sequence number, so the intake keeps one); the others count the repeats as
@@ -47,6 +48,11 @@ ROUTER_POLL_S = 0.02
 RESEND_TICKS = 200
 #: While one tick waits longer than this [s of wall clock], say whom it waits for.
 WAITING_SAY_S = 5.0
+#: A tick that waits this long [s of wall clock] is sent again (see the module's docstring).
+SEND_AGAIN_S = 5.0
+#: Tick 0 carries every agent's warm-up (10-15 s for 64 agents on a crowded 2-core
+#: machine): sent again only after this long, not while the agents are still warming up.
+SEND_AGAIN_TICK0_S = 30.0
 
 
 def timeout_of(sc, k: int) -> float:
@@ -136,6 +142,8 @@ class LockstepRun:
         if self.unresponsive:
             self.take_back_answering(intake.recent.snapshot())
         t0 = time.monotonic()
+        again_after = SEND_AGAIN_TICK0_S if k == 0 else SEND_AGAIN_S
+        sent_at = t0
         while True:
             left = timeout - (time.monotonic() - t0)
             ok = intake.recent.wait_for(
@@ -143,7 +151,7 @@ class LockstepRun:
                 max(0.0, min(WAITING_SAY_S, left)))
             if not self.router_up():
                 self.ride_out_outage(pose_tick)
-                t0 = time.monotonic()  # the agents get their full time after an outage
+                t0 = sent_at = time.monotonic()  # the agents' full time after an outage
                 continue
             if ok:
                 self.alive_before_outage = host.agents.current()
@@ -152,9 +160,12 @@ class LockstepRun:
             if time.monotonic() - t0 >= timeout:
                 self.give_up_on(k, missing)
                 break
-            log.info("tick %d: waited %.0f s so far for %s (alive, no answer yet); sending "
-                     "the tick again", k, time.monotonic() - t0, ", ".join(missing))
-            self.send_again(k, pose_tick)
+            log.info("tick %d: waited %.0f s so far for %s (alive, no answer yet)", k,
+                     time.monotonic() - t0, ", ".join(missing))
+            if time.monotonic() - sent_at >= again_after:
+                log.info("tick %d: sending the tick again", k)
+                self.send_again(k, pose_tick)
+                sent_at = time.monotonic()
         self.timing["wait"] += time.perf_counter() - tw
 
     def send_again(self, k: int, pose_tick: int) -> None:
