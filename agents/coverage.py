@@ -39,6 +39,12 @@ def adjustable_radius_cell(p_i: NDArray, sense: Callable[[float], NDArray], lo: 
     new cell's reach is at most the old one's and one enlargement always certifies it, and
     the radius (and so the traffic of spatial sensing) is never more than twice the reach.
 
+    A measured position outside the region (noise near its boundary, or a lying pose) is
+    taken at its nearest point of the region: the partition is of the region, the setpoint
+    is clamped into it anyway, and a generator outside the box has no interior point for the
+    cell's half-space intersection (the agent crashed on one). Sensing then reaches that
+    much farther, so that the cell is still the exact one.
+
     Parameters
     ----------
     p_i : (d,)                          Own (measured) position [m].
@@ -47,10 +53,13 @@ def adjustable_radius_cell(p_i: NDArray, sense: Callable[[float], NDArray], lo: 
     r0 : float                          First radius to try (the previous step's, shrunk).
     """
     r_max = float(np.linalg.norm(np.asarray(hi) - np.asarray(lo))) if r_max is None else r_max
+    measured = np.asarray(p_i, dtype=float)
+    p_i = np.clip(measured, lo, hi)
+    outside = float(np.linalg.norm(measured - p_i))  # 0 inside the region
     r = min(r0, r_max)
     enlargements = 0
     while True:
-        near = np.asarray(sense(r), dtype=float).reshape(-1, len(p_i))
+        near = np.asarray(sense(r + outside), dtype=float).reshape(-1, len(p_i))
         cell = voronoi_cell(p_i, near, lo, hi)
         reach = float(np.linalg.norm(cell - p_i, axis=1).max())  # a vertex is farthest
         if r >= 2 * reach or r >= r_max:

@@ -158,7 +158,8 @@ class CoveragePlanner:
         self.nu = sc.planner.nu
         self.r = cov.r0_m
         self.counters = counters
-        counters.update(radius_enlargements=0, coincident=0, sensed=0, sensed_most=0)
+        counters.update(radius_enlargements=0, coincident=0, cell_failures=0, sensed=0,
+                        sensed_most=0)
         self.density = DensityInbox(self.d, rejects)
         self.session = session
         self.step_timeout_s = sc.timing.step_timeout_s
@@ -207,6 +208,13 @@ class CoveragePlanner:
             self.counters["coincident"] += 1
             if self.counters["coincident"] == 1:
                 log.warning("%s; holding position", e)
+            return self._setpoint(np.clip(y, self.lo, self.hi))
+        except ValueError as e:
+            # A cell the geometry cannot compute (its LP failed): hold rather than crash,
+            # which would land the vehicle. Counted, and said once.
+            self.counters["cell_failures"] += 1
+            if self.counters["cell_failures"] == 1:
+                log.warning("no cell at %s: %s; holding position", y.tolist(), e)
             return self._setpoint(np.clip(y, self.lo, self.hi))
         self.counters["radius_enlargements"] += cell.enlargements
         self.counters["sensed"] = len(cell.neighbours)

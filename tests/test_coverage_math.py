@@ -86,6 +86,37 @@ def test_adjustable_radius_gives_exactly_the_full_knowledge_cell(seed, n, r0, d,
         got.radius >= np.linalg.norm(hi - lo)
 
 
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 10_000), n=st.integers(2, 30), r0=st.floats(0.05, 1.0),
+       d=st.sampled_from([2, 3]), beyond=st.floats(1e-9, 1.0))
+def test_an_agent_measured_outside_the_region_gets_the_cell_of_its_nearest_point(
+        seed, n, r0, d, beyond):
+    """Noise near the boundary, or a lying pose: the agent is up to 1 m outside the box.
+    Its cell is the exact full-knowledge cell of its nearest point of the region (sensing
+    around the measured point reaches that much farther), never an exception."""
+    lo, hi = BOXES[d]
+    rng = np.random.default_rng(seed)
+    p = hard_configuration(seed, n, d)
+    me_in = p[0]
+    away = rng.normal(size=d)
+    away[rng.integers(d)] += np.sign(away[0]) or 1.0  # mostly off one face
+    me = np.clip(me_in + away / np.linalg.norm(away) * (np.linalg.norm(hi - lo)), lo, hi)
+    direction = np.where(me >= hi, 1.0, np.where(me <= lo, -1.0, 0.0))
+    if not direction.any():
+        direction[0] = 1.0
+        me[0] = hi[0]
+    measured = me + direction * beyond  # outside, by up to 1 m along the faces it is on
+    others = p[1:]
+    others = others[np.linalg.norm(others - me, axis=1) > 1e-6]  # not coincident with me
+
+    def sense(r):
+        return others[np.linalg.norm(others - measured, axis=1) <= r]
+
+    got = adjustable_radius_cell(measured, sense, lo, hi, r0=r0)
+    full = voronoi_cell(me, others, lo, hi)
+    assert volume(got.vertices) == pytest.approx(volume(full), rel=1e-9)
+
+
 @settings(max_examples=25, deadline=None)
 @given(seed=st.integers(0, 10_000), n=st.integers(1, 50), d=st.sampled_from([2, 3]))
 def test_cells_of_hard_configurations_tile_the_region(seed, n, d):

@@ -97,6 +97,7 @@ class AgentCounters(Counters, kw_only=True):
     # coverage
     radius_enlargements: Count = 0
     coincident: Count = 0
+    cell_failures: Count = 0  # steps held because the cell could not be computed
     sensed: Count = 0  # agents sensed at the last step
     sensed_most: Count = 0  # the most agents sensed at one step
     inbound_poses: Count = 0
