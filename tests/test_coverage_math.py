@@ -117,6 +117,21 @@ def test_an_agent_measured_outside_the_region_gets_the_cell_of_its_nearest_point
     assert volume(got.vertices) == pytest.approx(volume(full), rel=1e-9)
 
 
+@pytest.mark.parametrize("d", [2, 3])
+def test_the_evaluation_gives_a_vehicle_outside_the_region_its_nearest_points_cell(d):
+    """The monitor's ground truth on a row with a vehicle 0.2 m outside (a lying pose, or
+    noise at the boundary): no exception, and the cell its agent computes."""
+    from feswarm.monitor.coverage_eval import cells, centroids_and_cost
+
+    lo, hi = BOXES[d]
+    y = np.array([hi + 0.2, (lo + hi) / 2, lo + 0.3 * (hi - lo)])
+    got = cells(y, lo, hi)
+    assert volume(got[0]) == pytest.approx(volume(voronoi_cell(hi, y[1:], lo, hi)), rel=1e-12)
+    rho = GaussianMixture.single(np.zeros(d), np.eye(d))
+    centroids, cost = centroids_and_cost(y, rho, lo, hi)
+    assert np.isfinite(centroids).all() and np.isfinite(cost)
+
+
 @settings(max_examples=25, deadline=None)
 @given(seed=st.integers(0, 10_000), n=st.integers(1, 50), d=st.sampled_from([2, 3]))
 def test_cells_of_hard_configurations_tile_the_region(seed, n, d):

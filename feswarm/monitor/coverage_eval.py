@@ -20,8 +20,12 @@ from feswarm.math.voronoi import voronoi_cell
 
 
 def cells(y: NDArray, lo: NDArray, hi: NDArray) -> list[NDArray]:
-    """Every agent's Voronoi cell (vertices) inside [lo, hi], with full knowledge."""
-    return [voronoi_cell(y[i], np.delete(y, i, axis=0), lo, hi) for i in range(len(y))]
+    """Every agent's Voronoi cell (vertices) inside [lo, hi], with full knowledge. A vehicle
+    measured outside the region has the cell of its nearest point of the region, as its
+    agent computes it (feswarm.agents.coverage.adjustable_radius_cell): a generator outside
+    the box has no cell of its own, and the evaluation crashed on one."""
+    inside = np.clip(y, lo, hi)
+    return [voronoi_cell(inside[i], np.delete(y, i, axis=0), lo, hi) for i in range(len(y))]
 
 
 def centroids_and_cost(y: NDArray, rho: GaussianMixture, lo: NDArray,
