@@ -255,9 +255,7 @@ def declare_queued_subscriber(session: zenoh.Session, key: str,
     channel ``depth`` deep. zenoh-python's own queue in front of a Python callback is 256
     deep and drops what does not fit: under load the monitor lost one of 769 malformed
     statuses that it should have counted (a lost final status or "done" would be worse).
-    The thread ends when the subscriber is undeclared (its channel's recv raises), as the
-    session closes. Not a daemon, like Zenoh's own callback threads: a daemon thread still
-    inside the bindings while the interpreter shut down aborted the process (exit -6)."""
+    The thread ends when the subscriber is undeclared (its channel's recv raises)."""
     sub = session.declare_subscriber(key, zenoh.handlers.FifoChannel(depth))
 
     def pump() -> None:
@@ -267,12 +265,9 @@ def declare_queued_subscriber(session: zenoh.Session, key: str,
                 sample = handler.recv()
             except zenoh.ZError:
                 return  # undeclared: the channel is closed
-            try:
-                callback(sample)
-            except Exception:  # noqa: BLE001 - one bad sample must not stop the others
-                log.exception("callback on %s failed", key)
+            callback(sample)
 
-    threading.Thread(target=pump, name=f"queued {key}").start()
+    threading.Thread(target=pump, daemon=True, name=f"queued {key}").start()
     return sub
 
 
