@@ -244,33 +244,6 @@ def open_client(opts: ZenohOptions | argparse.Namespace) -> zenoh.Session:
     return open_session(client_config(opts))
 
 
-#: Depth of a queued subscriber's channel (declare_queued_subscriber).
-QUEUED_DEPTH = 65_536
-
-
-def declare_queued_subscriber(session: zenoh.Session, key: str,
-                              callback: Callable[[zenoh.Sample], None],
-                              depth: int = QUEUED_DEPTH) -> zenoh.Subscriber:
-    """A subscriber whose samples reach ``callback`` on a thread of its own, through a
-    channel ``depth`` deep. zenoh-python's own queue in front of a Python callback is 256
-    deep and drops what does not fit: under load the monitor lost one of 769 malformed
-    statuses that it should have counted (a lost final status or "done" would be worse).
-    The thread ends when the subscriber is undeclared (its channel's recv raises)."""
-    sub = session.declare_subscriber(key, zenoh.handlers.FifoChannel(depth))
-
-    def pump() -> None:
-        handler = sub.handler
-        while True:
-            try:
-                sample = handler.recv()
-            except zenoh.ZError:
-                return  # undeclared: the channel is closed
-            callback(sample)
-
-    threading.Thread(target=pump, daemon=True, name=f"queued {key}").start()
-    return sub
-
-
 def flush(session: zenoh.Session, key: str, timeout_s: float = 10.0) -> None:
     """Return once what this session sent before has reached the router: a liveliness query
     on ``key`` (one the process may query under access control: its own token's) is answered

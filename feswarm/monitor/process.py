@@ -25,7 +25,7 @@ from feswarm.kernel.joining import check_host_scenario
 from feswarm.kernel.procargs import add_scenario_arguments, start_process
 from feswarm.kernel.results import Summary, new_run_dir
 from feswarm.kernel.scenario import Scenario
-from feswarm.kernel.session import add_zenoh_arguments, declare_queued_subscriber, open_client
+from feswarm.kernel.session import add_zenoh_arguments, open_client
 from feswarm.monitor.recorder import Recorder, agents_alive, assemble
 
 if TYPE_CHECKING:
@@ -79,11 +79,9 @@ class Subscriptions:
         live = session.liveliness()
         # Zenoh undeclares a subscriber or token when its handle is dropped: hold them.
         self.held = [
-            # Deep queues, not zenoh-python's 256 in front of a callback: none is lost.
-            declare_queued_subscriber(session, wire.key_run(swarm), rec.on_run),
-            declare_queued_subscriber(session, wire.key_status(swarm), rec.on_status),
-            declare_queued_subscriber(session, wire.key_uav_status(swarm),
-                                      rec.on_uav_status),
+            session.declare_subscriber(wire.key_run(swarm), rec.on_run),
+            session.declare_subscriber(wire.key_status(swarm), rec.on_status),
+            session.declare_subscriber(wire.key_uav_status(swarm), rec.on_uav_status),
             live.declare_subscriber(wire.key_alive(swarm, "agent"), self._on_agent(rec),
                                     history=True),
             *(live.declare_subscriber(wire.key_alive(swarm, role), self.plants.on_sample,
