@@ -202,18 +202,14 @@ class CoveragePlanner:
             cell = adjustable_radius_cell(
                 y, lambda r: self.sensing.sense(p, r, own, lockstep), self.lo, self.hi,
                 r0=self.r)
-        except CoincidentAgents as e:
-            # Two vehicles at one point have no cells: hold, and let the plant's or the
-            # bridge's safety layer keep them apart; the next step will see them apart.
-            self.counters["coincident"] += 1
-            if self.counters["coincident"] == 1:
-                log.warning("%s; holding position", e)
-            return self._setpoint(np.clip(y, self.lo, self.hi))
         except ValueError as e:
-            # A cell the geometry cannot compute (its LP failed): hold rather than crash,
-            # which would land the vehicle. Counted, and said once.
-            self.counters["cell_failures"] += 1
-            if self.counters["cell_failures"] == 1:
+            # No cell to plan on: two vehicles at one point (CoincidentAgents; the plant's
+            # or the bridge's safety layer keeps them apart, the next step sees them apart),
+            # or a cell's LP that failed. Hold rather than crash, which would land the
+            # vehicle; counted by kind, and said once.
+            kind = "coincident" if isinstance(e, CoincidentAgents) else "cell_failures"
+            self.counters[kind] += 1
+            if self.counters[kind] == 1:
                 log.warning("no cell at %s: %s; holding position", y.tolist(), e)
             return self._setpoint(np.clip(y, self.lo, self.hi))
         self.counters["radius_enlargements"] += cell.enlargements

@@ -315,11 +315,6 @@ class AgentShell:
                             self.sc.timing.startup_timeout_s)
         if not self.make_planner():
             return ExitStatus.STARTUP_TIMEOUT
-        if not self.wait_for_setpoint_subscriber(self.sc.timing.startup_timeout_s):
-            log.error("the plant's setpoint subscription has not reached this agent after "
-                      "%.0f s: its setpoints would be dropped here",
-                      self.sc.timing.startup_timeout_s)
-            return ExitStatus.STARTUP_TIMEOUT
         # The token last: once others see it, this agent's subscriptions are declared.
         self.hold(self.session.liveliness().declare_token(self.alive_key))
         log.info("%s up (%s)", self.me, self.sc.kind)
@@ -331,22 +326,6 @@ class AgentShell:
         log.info("%s done after %d steps; %d rejected messages", self.me,
                  self.counters["steps"], self.rejects.total)
         return ExitStatus.SUCCESS
-
-    def wait_for_setpoint_subscriber(self, timeout: float) -> bool:
-        """Until our setpoint publisher knows of a subscriber (the plant's or the bridge's).
-        A client session drops a put whose key it knows no subscriber for, once its router
-        has answered the publisher's interest: the plant's subscription, declared after this
-        publisher, reaches us later, through the router. With 64 agents starting on 2 cores
-        it had not yet reached some agents when they answered the first ticks, and the plant
-        waited for those answers for good. The token comes after this wait, and the plant
-        publishes its first poses only once every token is up."""
-        matched = threading.Event()
-        listener = self.sp_pub.declare_matching_listener(
-            lambda status: matched.set() if status.matching else None)
-        try:
-            return self.sp_pub.matching_status.matching or matched.wait(timeout)
-        finally:
-            listener.undeclare()
 
     def close_on_done(self) -> None:
         """Undeclaring closes the channel, which ends a blocking recv() with ZError: how the
@@ -456,7 +435,8 @@ class AgentShell:
                 self.sp_pub.put(payload)
                 if self.lockstep:
                     self.answers[own.tick] = payload
-                    self.answers.pop(own.tick - RECENT_ANSWERS, None)
+                    if len(self.answers) > RECENT_ANSWERS:  # the oldest: dicts keep order
+                        del self.answers[next(iter(self.answers))]
                 self.setpoints_out += 1
                 seq += 1
                 last_tick = own.tick

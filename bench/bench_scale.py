@@ -363,6 +363,9 @@ def cases(args: argparse.Namespace) -> list[Case]:
     for k in kinds:
         if k not in ("formation", "coverage"):
             raise SystemExit(f"--kinds: `{k}` is neither formation nor coverage")
+    for d in args.dims.split(","):
+        if d not in ("2", "3"):
+            raise SystemExit(f"--dims: `{d}` is neither 2 nor 3")
     for c in clocks:
         if c not in ("lockstep", "realtime"):
             raise SystemExit(f"--clock: `{c}` is neither lockstep nor realtime")

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Iterable
 
 import numpy as np
 
@@ -171,8 +172,7 @@ class LockstepRun:
     def send_again(self, k: int, pose_tick: int) -> None:
         """The poses of ticks k and ``pose_tick`` once more, oldest first (see the module's
         docstring)."""
-        for t in sorted({k, pose_tick} & self.sent.keys()):
-            self.host.publish_poses(self.ids, *self.sent[t])
+        self.publish_again({k, pose_tick})
         self.host.counters["ticks_sent_again"] += 1
 
     def missing(self, k: int) -> list[str]:
@@ -224,8 +224,12 @@ class LockstepRun:
         host.counters["router_outage_ms"] += int(outage * 1e3)
         log.info("router back after %.2f s, agents %s alive; resending ticks %d..%d", outage,
                  sorted(host.agents.current()), min(self.sent), max(self.sent))
-        for k in sorted(self.sent):
-            host.publish_poses(self.ids, *self.sent[k])
+        self.publish_again(self.sent.keys())
+
+    def publish_again(self, ticks: Iterable[int]) -> None:
+        """The poses of ``ticks`` (those still kept) once more, oldest first."""
+        for t in sorted(self.sent.keys() & set(ticks)):
+            self.host.publish_poses(self.ids, *self.sent[t])
 
     def timing_counters(self, wall_s: float) -> dict[str, int]:
         return {"wall_ms": int(wall_s * 1e3),
