@@ -132,3 +132,21 @@ def test_ctrl_c_gets_through_an_open_that_waits_for_an_absent_router():
         timer.cancel()
         if previous is not None:  # None: a handler installed outside Python
             signal.signal(signal.SIGINT, previous)
+
+
+def test_rust_log_shows_zenohs_own_log_on_stderr():
+    """What the README promises for diagnosing Zenoh itself: RUST_LOG brings its log to the
+    process' output (standard output, so into each process' log file under `feswarm
+    run`), and without it Zenoh says nothing."""
+    import subprocess
+    import sys
+
+    code = ("from feswarm.kernel.session import open_session, router_config, ZenohOptions; "
+            f"open_session(router_config(ZenohOptions(endpoints=('tcp/127.0.0.1:{free_port()}',"
+            ")))).close()")
+    without = {k: v for k, v in os.environ.items() if k != "RUST_LOG"}
+    for env, shown in (({**without, "RUST_LOG": "zenoh=info"}, True), (without, False)):
+        res = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env,
+                             capture_output=True, text=True, timeout=60)
+        assert res.returncode == 0, res.stderr
+        assert ("zenoh::net::runtime" in res.stdout) is shown, res.stdout

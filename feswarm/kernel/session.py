@@ -228,7 +228,8 @@ def interruptible(fn: Callable[..., T], *args: object) -> T:
 
 def open_session(conf: zenoh.Config) -> zenoh.Session:
     """``zenoh.open(conf)``, interruptible; a client announces where it connects first.
-    Zenoh's own log goes to stderr when RUST_LOG asks for it (e.g. ``RUST_LOG=zenoh=warn``)."""
+    Zenoh's own log goes to standard output when RUST_LOG asks for it (e.g.
+    ``RUST_LOG=zenoh=warn``)."""
     zenoh.try_init_log_from_env()
     if json.loads(conf.get_json("mode")) == "client":
         log.info("connecting to %s with a %s ms lease (waiting until a router answers)",
