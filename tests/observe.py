@@ -4,7 +4,6 @@ simulated time instead of in the test's wall-clock reaction."""
 from __future__ import annotations
 
 import logging
-import threading
 
 import zenoh
 
@@ -13,22 +12,25 @@ from feswarm.kernel import wire
 
 class LastSetpoint:
     """The newest setpoint one vehicle's agent published (its time, the time of the pose it
-    answers), held while the subscriber is."""
+    answers), as far as this session has received when :meth:`t` is asked.
+
+    A ring, not a callback: Zenoh's receive thread puts each sample into the ring before it
+    handles anything the router sent later on the same link, such as the liveliness delete
+    of the agent's token. A callback runs on a thread of its own behind a queue, so a test
+    that reacted to the delete could read the setpoint before the callback had seen the last
+    one (a CI run read a hold 0.265 s after the last answer instead of 0.260 s)."""
 
     def __init__(self, session: zenoh.Session, swarm_name: str, uav: str) -> None:
-        self._lock = threading.Lock()
         self._rejects = wire.Rejects(logging.getLogger("test"))
         self.last: wire.Setpoint | None = None
-        self.sub = session.declare_subscriber(wire.key_setpoint(swarm_name, uav), self._on)
-
-    def _on(self, sample: zenoh.Sample) -> None:
-        sp = wire.decode(wire.Setpoint, sample.payload.to_bytes(), "", self._rejects)
-        if sp is not None:
-            with self._lock:
-                if self.last is None or sp.seq > self.last.seq:
-                    self.last = sp
+        self.sub = session.declare_subscriber(wire.key_setpoint(swarm_name, uav),
+                                              zenoh.handlers.RingChannel(64))
 
     def t(self) -> float:
-        with self._lock:
-            assert self.last is not None, "no setpoint seen"
-            return self.last.t
+        """Call before undeclaring :attr:`sub`: it drains the ring."""
+        while (sample := self.sub.handler.try_recv()) is not None:
+            sp = wire.decode(wire.Setpoint, sample.payload.to_bytes(), "", self._rejects)
+            if sp is not None and (self.last is None or sp.seq > self.last.seq):
+                self.last = sp
+        assert self.last is not None, "no setpoint seen"
+        return self.last.t

@@ -57,10 +57,11 @@ def kill_coverage_agent(swarm, uav: str, at_s: float) -> tuple[float, float]:
         detection = time.monotonic() - t_kill
         watch.undeclare()
         sub.undeclare()
+        t_last = last_sp.t()
         last_sp.sub.undeclare()
     swarm.procs[f"agent-{uav}"].wait(10)
     del swarm.procs[f"agent-{uav}"]  # its exit code is -9 by design
-    return detection, last_sp.t()
+    return detection, t_last
 
 
 def test_killed_coverage_agent_the_survivors_repartition_and_converge(swarm, tmp_path):

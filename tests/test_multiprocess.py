@@ -317,8 +317,8 @@ def test_killed_agent_vehicle_is_held_then_landed_by_the_plant(swarm, tmp_path):
         assert detection < 0.5
         watch.undeclare()
         sub.undeclare()
-        last_sp.sub.undeclare()
         t_last = last_sp.t()  # simulated time of the pose f3 answered last
+        last_sp.sub.undeclare()
     swarm.procs["agent-f3"].wait(10)
     del swarm.procs["agent-f3"]  # its exit code is -9 by design
     s = finish(swarm, out, timeout=RUN_TIMEOUT_S)
