@@ -18,9 +18,11 @@ import zenoh
 from feswarm.agents.coverage import adjustable_radius_cell, lloyd_step
 from feswarm.agents.sensing import NeighbourSensing
 from feswarm.kernel import wire
+from feswarm.kernel.clock import tick_limit
 from feswarm.kernel.demand import mixture_from_message
 from feswarm.math.density import GaussianMixture
 from feswarm.kernel.inbox import Members
+from feswarm.kernel.order import CounterOrder, admit
 from feswarm.kernel.scenario import Scenario
 from feswarm.math.voronoi import CoincidentAgents
 
@@ -42,16 +44,27 @@ class DensityInbox:
     tick the driver has reached. Each version is turned into a mixture once; a message of
     the version already held only moves ``reached`` on."""
 
-    def __init__(self, dims: int, rejects: wire.Rejects) -> None:
+    def __init__(self, dims: int, rejects: wire.Rejects, limit: int) -> None:
         self.dims, self.rejects = dims, rejects
-        self.versions: list[tuple[int, GaussianMixture]] = []  # (valid_from, rho), oldest first
-        self.version = -1
-        self.reached = -1
+        #: (version, valid_from, rho), oldest first.
+        self.versions: list[tuple[int, int, GaussianMixture]] = []
+        #: The version held, and the driver's clock (the tick it has reached): one message
+        #: that lies about either costs at most itself (feswarm.kernel.order).
+        self.version_order = CounterOrder(limit)
+        self.clock_order = CounterOrder(limit)
         self.updates = 0
         self.received = 0  # messages, heartbeats and rejected ones included
         self.ready = threading.Event()
         self.cond = threading.Condition()
         self._wanted: int | None = None  # the tick the planner waits for, if it does
+
+    @property
+    def version(self) -> int:
+        return self.version_order.last
+
+    @property
+    def reached(self) -> int:
+        return self.clock_order.last
 
     def on_sample(self, sample: zenoh.Sample) -> None:
         self.received += 1
@@ -59,13 +72,21 @@ class DensityInbox:
         msg = wire.decode(wire.Density, sample.payload.to_bytes(), key, self.rejects)
         if msg is None:
             return
-        if msg.version < self.version:
-            self.rejects.reject("Density: stale", key, f"version {msg.version} after "
-                                f"{self.version}")
-            return
         if msg.version == self.version:  # the driver's clock moved on (or its heartbeat)
-            if msg.tick > self.reached:
-                self._reach(msg.tick)
+            self._reach(msg.tick, key)
+            return
+        order = self.version_order
+        if any(v == msg.version for v, _, _ in self.versions):
+            # The driver repeats its current version (a heartbeat): one below the newest
+            # held means that the newer ones were not its own. Undo them.
+            with self.cond:
+                self.rejects.reject("Density: jump undone", key,
+                                    f"{msg.version} after {order.last}: {order.last} refused")
+                order.back_to(msg.version)
+                self.versions = [x for x in self.versions if x[0] <= msg.version]
+            return
+        verdict = admit(order, msg.version, self.rejects, "Density", key, take=False)
+        if not verdict.accepted:
             return
         try:
             rho = mixture_from_message(msg, self.dims)
@@ -73,15 +94,20 @@ class DensityInbox:
             self.rejects.reject("Density: not positive definite", key, str(e))
             return
         with self.cond:
-            self.versions = self.versions[-(KEEP_VERSIONS - 1):] + [(msg.valid_from, rho)]
-            self.version = msg.version
+            order.take(msg.version, verdict)
+            # A version below the newest undoes the jump to it (feswarm.kernel.order).
+            kept = [x for x in self.versions if x[0] < msg.version]
+            self.versions = kept[-(KEEP_VERSIONS - 1):] + [(msg.version, msg.valid_from, rho)]
         self.updates += 1
-        self._reach(msg.tick)
+        self._reach(msg.tick, key)
         self.ready.set()
 
-    def _reach(self, tick: int) -> None:
+    def _reach(self, tick: int, key: str) -> None:
         with self.cond:
-            self.reached = max(self.reached, tick)
+            if tick == self.reached:
+                return  # the driver's heartbeat
+            if not admit(self.clock_order, tick, self.rejects, "Density tick", key).accepted:
+                return
             # Wake the planner only once what it waits for is in: one wake-up, not one per
             # message (see feswarm.kernel.inbox.Latest).
             if self._wanted is not None and self.reached >= self._wanted:
@@ -96,17 +122,17 @@ class DensityInbox:
     def rho(self) -> GaussianMixture | None:
         """The newest version (realtime: plan on what is freshest)."""
         versions = self.versions
-        return versions[-1][1] if versions else None
+        return versions[-1][2] if versions else None
 
     def at(self, tick: int) -> GaussianMixture | None:
         """The version valid at pose tick ``tick``: the newest one from ``tick`` or before
         (the oldest kept, for an agent that joined after ``tick``'s version was sent)."""
         with self.cond:
             versions = self.versions
-        for valid_from, rho in reversed(versions):
+        for _, valid_from, rho in reversed(versions):
             if valid_from <= tick:
                 return rho
-        return versions[0][1] if versions else None
+        return versions[0][2] if versions else None
 
     def wait_for_tick(self, tick: int, timeout: float, gone: Callable[[], bool]) -> bool:
         """Until the driver has reached pose tick ``tick``, or ``gone()`` says it will not
@@ -160,7 +186,7 @@ class CoveragePlanner:
         self.counters = counters
         counters.update(radius_enlargements=0, coincident=0, cell_failures=0, sensed=0,
                         sensed_most=0)
-        self.density = DensityInbox(self.d, rejects)
+        self.density = DensityInbox(self.d, rejects, tick_limit(sc))
         self.session = session
         self.step_timeout_s = sc.timing.step_timeout_s
         held.append(session.declare_subscriber(wire.key_density(sc.name),

@@ -23,10 +23,11 @@ import zenoh
 from feswarm.agents.formation import ppgd_step_floats
 from feswarm.agents.trajectory import trajectory_point_floats
 from feswarm.kernel import wire
-from feswarm.kernel.clock import WallTicker
+from feswarm.kernel.clock import WallTicker, tick_limit
 from feswarm.kernel.exits import ExitStatus
 from feswarm.kernel.inbox import Members
 from feswarm.kernel.joining import check_host_scenario, scenario_digest
+from feswarm.kernel.order import CounterOrder, Verdict, admit
 from feswarm.kernel.results import AgentCounters
 from feswarm.kernel.procargs import add_scenario_arguments, cpu_ms, start_process
 from feswarm.kernel.scenario import Scenario
@@ -61,33 +62,68 @@ NEIGHBOUR_POSE_QUEUE = 1024
 
 
 class PoseInbox:
-    """Strict decode and per-UAV tick check of poses; the run's end (RunState ``done``)."""
+    """Strict decode and per-stream tick order of poses (feswarm.kernel.order: one pose
+    that lies about its tick costs at most itself); the run's end (RunState ``done``)."""
 
-    def __init__(self, rejects: wire.Rejects) -> None:
+    def __init__(self, rejects: wire.Rejects, tick_limit: int) -> None:
         self.rejects = rejects
+        self.tick_limit = tick_limit
         self.done = threading.Event()
         self.run_states = 0  # RunState messages received
         #: The tick of the last pose refused as a repeat (a tick sent again), else None.
         self.replayed: int | None = None
 
-    def accept(self, sample: zenoh.Sample, prev: wire.Pose | None) -> wire.Pose | None:
+    def order(self) -> CounterOrder:
+        """The tick order of one more stream of poses."""
+        return CounterOrder(self.tick_limit)
+
+    def accept(self, sample: zenoh.Sample, order: CounterOrder) -> wire.Pose | None:
         key = str(sample.key_expr)
         pose = wire.decode(wire.Pose, sample.payload.to_bytes(), key, self.rejects)
-        if pose is not None and prev is not None and pose.tick <= prev.tick:
-            # A replay, or the plant resending a tick after a router outage: never planned
-            # on twice, and counted.
-            kind = "Pose: stale" if pose.tick < prev.tick else "Pose: duplicate"
-            self.rejects.reject(kind, key, f"tick {pose.tick} after {prev.tick}")
-            self.replayed = pose.tick
+        if pose is None:
             return None
-        return pose
+        verdict = admit(order, pose.tick, self.rejects, "Pose", key)
+        if verdict in (Verdict.STALE, Verdict.DUPLICATE):
+            # A replay, or the plant sending a tick again: never planned on twice, counted.
+            self.replayed = pose.tick
+        return pose if verdict.accepted else None
+
+    def watch_the_end(self, plants: Members, duration_s: float) -> None:
+        """Believe a "done" only from a pose publisher (``plants``), at the run's end or
+        with that publisher's own status saying so too: one forged RunState used to end
+        every agent mid-run."""
+        self.plants, self.duration_s = plants, duration_s
+        self._claimed: str | None = None  # an early "done" from this pose publisher
+        self._host_done: set[str] = set()  # pose publishers whose own status says "done"
+        self._end_lock = threading.Lock()
 
     def on_run(self, sample: zenoh.Sample) -> None:
         self.run_states += 1
-        run = wire.decode(wire.RunState, sample.payload.to_bytes(), str(sample.key_expr),
-                          self.rejects)
-        if run is not None and run.phase == "done":
-            self.done.set()
+        key = str(sample.key_expr)
+        run = wire.decode(wire.RunState, sample.payload.to_bytes(), key, self.rejects)
+        if run is None or run.phase != "done":
+            return
+        if run.sender not in self.plants.seen:
+            self.rejects.reject("RunState: not from a pose publisher", key,
+                                f"`{run.sender}` holds no plant or bridge token")
+            return
+        with self._end_lock:
+            # An early end (an emergency stop that landed every vehicle) is the host's own
+            # only if its status says so; the two come on separate callback threads.
+            if run.t >= self.duration_s - 1e-6 or run.sender in self._host_done:
+                self.done.set()
+            else:
+                self._claimed = run.sender
+
+    def on_host_status(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        st = wire.decode(wire.Status, sample.payload.to_bytes(), key, self.rejects)
+        if st is None or st.state != "done" or not wire.status_from_its_sender(key, st):
+            return
+        with self._end_lock:
+            self._host_done.add(st.sender)
+            if self._claimed == st.sender:
+                self.done.set()
 
 
 class NeighbourPoses:
@@ -105,6 +141,7 @@ class NeighbourPoses:
                      for j in nbrs}
         held.extend(self.subs.values())
         self.recent: dict[str, tuple[wire.Pose, ...]] = {j: () for j in nbrs}
+        self.orders = {j: inbox.order() for j in nbrs}
         self.received = 0  # poses taken from the channels, rejected ones included
         # Closed from the closer thread and again on the way out: one undeclare per
         # subscriber (two at once fail in Zenoh's bindings: "Already borrowed").
@@ -112,9 +149,10 @@ class NeighbourPoses:
 
     def store(self, j: str, sample: zenoh.Sample) -> None:
         self.received += 1
-        recent = self.recent[j]
-        pose = self.inbox.accept(sample, recent[-1] if recent else None)
+        pose = self.inbox.accept(sample, self.orders[j])
         if pose is not None:
+            # Older ticks only: a pose accepted below the newest undoes the jump to it.
+            recent = tuple(p for p in self.recent[j] if p.tick < pose.tick)
             self.recent[j] = recent[-(RECENT_POSES - 1):] + (pose,)
 
     def drain(self) -> None:
@@ -124,16 +162,27 @@ class NeighbourPoses:
             while (sample := handler.try_recv()) is not None:
                 self.store(j, sample)
 
-    def wait_for(self, tick: int) -> None:
+    def wait_for(self, tick: int) -> bool:
         """Lockstep: until every neighbour's pose of ``tick`` or later is in. The plant
         publishes a tick's poses in one burst, so this wait ends with the burst the own pose
         came in, and, like the wait for the own pose, has no timeout of its own (a result
         that depended on how long a wait took would not be the lockstep run). The run's end
-        ends it: ``close`` undeclares the channels, and a blocking recv() raises ZError."""
+        ends it: ``close`` undeclares the channels, and a blocking recv() raises ZError.
+
+        False, without waiting, for an own pose more than a tick ahead of a neighbour's
+        newest: the session receives a burst in order, so every neighbour's pose of the tick
+        before is in by then. Such an own pose is a lie, and the wait for it would never end.
+        """
         self.drain()
         for j, sub in self.subs.items():
-            while not self.recent[j] or self.recent[j][-1].tick < tick:
+            while not self.recent[j]:
                 self.store(j, sub.handler.recv())
+        if any(tick > self.recent[j][-1].tick + 1 for j in self.subs):
+            return False
+        for j, sub in self.subs.items():
+            while self.recent[j][-1].tick < tick:
+                self.store(j, sub.handler.recv())
+        return True
 
     def close(self) -> None:
         with self._close_lock:
@@ -176,6 +225,7 @@ class FormationPlanner:
         self.alive_before: set[str] = set()
         self.alive_changes = -1  # the Members change count last looked at
         counters["neighbour_losses"] = 0
+        counters["own_ahead_of_neighbours"] = 0
         log.info("%s (%s) neighbours %s", me, v.role, self.nbrs)
 
     def step(self, own: wire.Pose, lockstep: bool) -> tuple[float, ...] | None:
@@ -185,7 +235,11 @@ class FormationPlanner:
             return trajectory_point_floats(self.waypoints, own.t, smooth=self.smooth)
         nbrs, poses = self.nbrs, self.poses
         if lockstep:
-            poses.wait_for(own.tick)
+            if not poses.wait_for(own.tick):
+                self.counters["own_ahead_of_neighbours"] += 1
+                log.warning("own pose of tick %d is ahead of the neighbours': not planned on "
+                            "(a pose that lies about its tick)", own.tick)
+                return None
         else:
             poses.drain()
         recent = poses.recent
@@ -243,12 +297,14 @@ class AgentShell:
         self.alive_key = wire.key_alive(sc.name, "agent", me)
         self.rejects = wire.Rejects(log)
         self.vehicle = sc.vehicle(me)
-        self.inbox = PoseInbox(self.rejects)
+        self.inbox = PoseInbox(self.rejects, tick_limit(sc))
+        self.own_order = self.inbox.order()
         self.accept_own = self.inbox.accept  # coverage: the sensing's tick marker instead
         self.replays = self.inbox  # whose ``replayed`` says a refused own pose's tick
         self.answers: dict[int, bytes] = {}  # tick -> our setpoint to it, as sent
         self.neighbours = Members()
         self.plants = Members()  # whoever publishes the poses: a plant or a bridge
+        self.inbox.watch_the_end(self.plants, sc.duration_s)
         self.counters = {"steps": 0, "waits_timed_out": 0, "setpoints_again": 0}
         self.lockstep = sc.clock == "lockstep"
         self.ticker = None if self.lockstep else WallTicker(sc.planner.tau_s)
@@ -276,6 +332,8 @@ class AgentShell:
         self.own_sub = s.declare_subscriber(own_key, zenoh.handlers.RingChannel(OWN_POSE_QUEUE))
         self.stack.callback(self.close_own_poses)
         hold(s.declare_subscriber(wire.key_run(swarm), self.inbox.on_run))
+        for role in wire.POSE_PUBLISHERS:
+            hold(s.declare_subscriber(wire.key_status(swarm, role), self.inbox.on_host_status))
         for role in wire.POSE_PUBLISHERS:
             hold(s.liveliness().declare_subscriber(wire.key_alive(swarm, role),
                                                    self.plants.on_sample, history=True))
@@ -390,7 +448,7 @@ class AgentShell:
             sample = channel.recv()
             self.own_in += 1
             self.replays.replayed = None
-            own = self.accept_own(sample, prev)
+            own = self.accept_own(sample, self.own_order)
             if own is None and self.replays.replayed is not None:
                 self.answer_again(self.replays.replayed)
             return own or prev
@@ -398,7 +456,7 @@ class AgentShell:
         newest = prev
         while (sample := channel.try_recv()) is not None:
             self.own_in += 1
-            newest = self.accept_own(sample, newest) or newest
+            newest = self.accept_own(sample, self.own_order) or newest
         return newest
 
     def answer_again(self, tick: int) -> None:
@@ -414,7 +472,7 @@ class AgentShell:
         """Until the run is over: one setpoint per own pose (lockstep) or period; the last
         own pose."""
         own: wire.Pose | None = None
-        last_tick = -1
+        planned: wire.Pose | None = None  # the own pose last planned on
         # Sequence numbers from the wall clock: a restarted agent continues above its
         # previous life's, so the plant does not reject it as stale.
         seq = time.time_ns() // 1000
@@ -422,7 +480,9 @@ class AgentShell:
         try:
             while not self.inbox.done.is_set():
                 own = self.next_own_pose(own)
-                if own is None or (self.lockstep and own.tick <= last_tick):
+                # Lockstep: each pose once. Not "a tick above the last": a pose that undoes a
+                # lying jump (feswarm.kernel.order) is older than the lie, and new.
+                if own is None or (self.lockstep and own is planned):
                     continue
                 if self.loop_cpu0 is None:
                     self.loop_cpu0 = cpu_ms()  # the first pose: the start-up is over
@@ -439,7 +499,7 @@ class AgentShell:
                         del self.answers[next(iter(self.answers))]
                 self.setpoints_out += 1
                 seq += 1
-                last_tick = own.tick
+                planned = own
                 self.counters["steps"] += 1
                 if report := self.planner.take_report():
                     self.publish_status("running", own.t, report)

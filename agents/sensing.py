@@ -20,7 +20,9 @@ import numpy as np
 import zenoh
 
 from feswarm.kernel import wire
+from feswarm.kernel.clock import tick_limit
 from feswarm.kernel.inbox import Members
+from feswarm.kernel.order import CounterOrder, Verdict, admit
 from feswarm.kernel.scenario import Scenario
 from feswarm.kernel.tiles import Tile, tile_chunks, tiles_meeting_ball
 
@@ -52,6 +54,7 @@ class NeighbourSensing:
         self._lo, self._hi = np.array(sc.region.lo), np.array(sc.region.hi)
         self._tile = sc.coverage.tile_m
         self._dims = sc.coverage.dims
+        self._tick_limit = tick_limit(sc)
         # Lockstep: the plant waits for this step, so a query may take what the load makes
         # it (64 agents' first queries on a crowded machine outlasted 2 s, and an agent that
         # got no reply planned as if it were alone); realtime cannot wait.
@@ -89,12 +92,17 @@ class NeighbourSensing:
         msg = wire.decode(wire.Poses, sample.payload.to_bytes(), key, self._rejects)
         if msg is None:
             return
+        if msg.tick > self._tick_limit:
+            # Kept by tick, the oldest let go first: a lie far ahead would stay for good.
+            self._rejects.reject("Poses: beyond the run", key,
+                                 f"tick {msg.tick} > {self._tick_limit}")
+            return
         for v in msg.poses:
             if v.uav == self._me:
                 if msg.tick not in self._own:
                     self._own[msg.tick] = msg.pose(v)
                     if len(self._own) > KEEP_TICKS:
-                        del self._own[min(self._own)]
+                        del self._own[next(iter(self._own))]  # the first received
                 continue
             if v.uav not in self._ids:
                 self._rejects.reject("Poses: unknown uav", key, f"no vehicle `{v.uav}` here")
@@ -105,23 +113,25 @@ class NeighbourSensing:
                 continue  # the same tick again (a query reply for a subscribed tile)
             recent[msg.tick] = msg.pose(v)
             if len(recent) > KEEP_TICKS:
-                del recent[min(recent)]
+                # The first received, not the lowest tick: a lie about the tick then ages
+                # out after KEEP_TICKS real ticks, as the real ones do.
+                del recent[next(iter(recent))]
 
-    def accept_tick(self, sample: zenoh.Sample, prev: wire.Pose | None) -> wire.Pose | None:
-        """A tick marker from ``space/tick``: our own pose of that tick (None for a stale or
-        duplicate marker, counted, or if the pose is not to be had)."""
+    def accept_tick(self, sample: zenoh.Sample, order: CounterOrder) -> wire.Pose | None:
+        """A tick marker from ``space/tick``: our own pose of that tick (None for a marker
+        ``order`` refuses, counted, or if the pose is not to be had)."""
         key = str(sample.key_expr)
         marker = wire.decode(wire.Poses, sample.payload.to_bytes(), key, self._rejects)
         if marker is None:
             return None
-        if prev is not None and marker.tick <= prev.tick:
-            # The plant resending ticks after a router outage, or a replay: planned once.
-            kind = "Pose: stale" if marker.tick < prev.tick else "Pose: duplicate"
-            self._rejects.reject(kind, key, f"tick {marker.tick} after {prev.tick}")
+        verdict = admit(order, marker.tick, self._rejects, "Pose", key)
+        if verdict in (Verdict.STALE, Verdict.DUPLICATE):
+            # The plant sending a tick again, or a replay: planned once.
             self.replayed = marker.tick
+        if not verdict.accepted:
             return None
         self._drain()
-        if marker.tick > max(self._own, default=-1):
+        if marker.tick > next(reversed(self._own), -1):  # beyond the own pose received last
             # Our tile not (yet) subscribed where the router routes from: ask for the tick.
             # (A marker older than our newest pose is one a realtime agent drains on its
             # way to the newest: its pose may have been let go, and is not wanted.)
@@ -159,7 +169,7 @@ class NeighbourSensing:
         for uav, recent in self._table.items():
             if uav not in alive:
                 continue  # its agent is gone: its vehicle no longer covers (holds, lands)
-            newest = recent[max(recent)]
+            newest = next(reversed(recent.values()))  # the last received
             if lockstep:
                 pose = recent.get(own.tick)
                 if pose is None and newest.tick >= own.tick - KEEP_TICKS and np.linalg.norm(

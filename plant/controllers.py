@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import msgspec
 import numpy as np
+import osqp
 
-from feswarm.kernel.scenario import Scenario
+from feswarm.kernel.scenario import Scenario, ScenarioError
 from feswarm.plant.fleet import Controller, LqrController, MixedController
 from feswarm.plant.mpc import MpcController
 from feswarm.plant.params import QuadParams
@@ -24,20 +25,34 @@ def solve_time_limit_s(sc: Scenario) -> float:
 def build_controllers(sc: Scenario, p: QuadParams, period: float
                       ) -> tuple[Controller, LqrController, MpcController | None]:
     """(fleet controller, the LQR, the MPC or None). The LQR is built in every case: it is
-    the MPC's fallback when a solve does not finish in time."""
+    the MPC's fallback when a solve does not finish in time. Weights or limits the
+    controllers cannot be built from are a ScenarioError naming the fields, not a
+    traceback from the solver."""
     weights = msgspec.structs.asdict(sc.plant.lqr)
-    lqr = LqrController.from_weights(p, **weights)
+    try:
+        lqr = LqrController.from_weights(p, **weights)
+    except (ValueError, np.linalg.LinAlgError) as e:
+        raise ScenarioError(f"`plant.lqr`: no stabilizing LQR for these weights "
+                            f"({type(e).__name__}: {e})") from None
     mpc_rows = np.array([k for k, v in enumerate(sc.vehicles) if sc.controller_of(v) == "mpc"],
                         dtype=int)
     if mpc_rows.size == 0:
         return lqr, lqr, None
     m = sc.plant.mpc
+    if m.thrust_min_n >= p.hover_thrust_n:
+        raise ScenarioError(f"`plant.mpc.thrust_min_n`: {m.thrust_min_n} N is not below the "
+                            f"hover thrust of the vehicle, {p.hover_thrust_n:.3f} N: the MPC "
+                            "could not even hover")
     w = {k: v for k, v in weights.items() if k != "max_error_m"}
-    mpc = MpcController.from_weights(p, int(mpc_rows.size), lqr, tau=period,
-                                     horizon=m.horizon, discretization=m.discretization,
-                                     limits=m, time_limit_s=solve_time_limit_s(sc),
-                                     max_error_m=weights["max_error_m"], slack_l1=m.slack_l1,
-                                     slack_l2=m.slack_l2, **w)
+    try:
+        mpc = MpcController.from_weights(p, int(mpc_rows.size), lqr, tau=period,
+                                         horizon=m.horizon, discretization=m.discretization,
+                                         limits=m, time_limit_s=solve_time_limit_s(sc),
+                                         max_error_m=weights["max_error_m"],
+                                         slack_l1=m.slack_l1, slack_l2=m.slack_l2, **w)
+    except (ValueError, np.linalg.LinAlgError, osqp.OSQPException) as e:
+        raise ScenarioError(f"`plant.mpc`, `plant.lqr`: no MPC for these weights and limits "
+                            f"({type(e).__name__}: {e})") from None
     lqr_rows = np.setdiff1d(np.arange(len(sc.vehicles)), mpc_rows)
     if lqr_rows.size == 0:
         return mpc, lqr, mpc

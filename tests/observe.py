@@ -34,3 +34,22 @@ class LastSetpoint:
                 self.last = sp
         assert self.last is not None, "no setpoint seen"
         return self.last.t
+
+
+class NewestPose:
+    """The newest pose of one vehicle this session has received when :meth:`get` is asked
+    (a ring, drained then: see LastSetpoint)."""
+
+    def __init__(self, session: zenoh.Session, swarm_name: str, uav: str) -> None:
+        self._rejects = wire.Rejects(logging.getLogger("test"))
+        self.last: wire.Pose | None = None
+        self.sub = session.declare_subscriber(wire.key_pose(swarm_name, uav),
+                                              zenoh.handlers.RingChannel(64))
+
+    def get(self) -> wire.Pose:
+        while (sample := self.sub.handler.try_recv()) is not None:
+            pose = wire.decode(wire.Pose, sample.payload.to_bytes(), "", self._rejects)
+            if pose is not None and (self.last is None or pose.tick > self.last.tick):
+                self.last = pose
+        assert self.last is not None, "no pose seen"
+        return self.last

@@ -29,19 +29,37 @@ class Sample:
     payload: Payload
 
 
-def setpoint(seq: int) -> Sample:
-    sp = wire.Setpoint(sender="f1", seq=seq, t=0.0, tick=seq, pos=(0.0, 0.0, 1.0), yaw=0.0)
+def setpoint(seq: int, tick: int | None = None) -> Sample:
+    sp = wire.Setpoint(sender="f1", seq=seq, t=0.0, tick=seq if tick is None else tick,
+                       pos=(0.0, 0.0, 1.0), yaw=0.0)
     return Sample(wire.key_setpoint("formation", "f1"), Payload(wire.encode(sp)))
 
 
+def test_a_setpoint_that_lies_about_its_tick_or_seq_costs_at_most_its_tick():
+    """Issue 12, row 1: one setpoint with seq 2^62 made every real one after it stale."""
+    rejects = wire.Rejects(logging.getLogger("test"))
+    inbox = SetpointInbox(load_scenario(resolve_scenario("formation")), rejects)
+    inbox.published = 10
+    inbox.on_sample(setpoint(1_000, tick=10))  # the real answer to tick 10
+    inbox.on_sample(setpoint(2**62, tick=10))  # a lie within tick 10: flown for it
+    inbox.on_sample(setpoint(5, tick=2**62))  # an answer to a tick not yet published
+    inbox.on_sample(setpoint(1_001, tick=10))  # the real agent, still within tick 10
+    inbox.published = 11
+    inbox.on_sample(setpoint(1_002, tick=11))  # the real agent's next answer is flown
+    assert [(sp.tick, sp.seq) for sp in inbox.recent.get("f1")] == [
+        (10, 1_000), (10, 2**62), (11, 1_002)]
+    assert rejects.by_kind == {"Setpoint: tick ahead": 1, "Setpoint: stale": 1}
+
+
 def pose(tick: int) -> Sample:
-    p = wire.Pose(sender="plant", seq=tick, t=tick * 0.005, tick=tick, pos=(0.0, 0.0, 1.0))
+    p = wire.Pose(sender="plant", seq=tick, t=tick % 10**6 * 0.005, tick=tick, pos=(0.0, 0.0, 1.0))
     return Sample(wire.key_pose("formation", "m1"), Payload(wire.encode(p)))
 
 
 def test_setpoint_replays_are_counted_as_duplicate_or_stale_and_not_stored():
     rejects = wire.Rejects(logging.getLogger("test"))
     inbox = SetpointInbox(load_scenario(resolve_scenario("formation")), rejects)
+    inbox.published = 6
     for seq in (5, 5, 4, 6, 6):
         inbox.on_sample(setpoint(seq))
     assert [sp.seq for sp in inbox.recent.get("f1")] == [5, 6]
@@ -57,14 +75,24 @@ class NoSession:
 
 def test_pose_replays_are_counted_and_the_last_ticks_kept_for_an_exact_tick():
     rejects = wire.Rejects(logging.getLogger("test"))
-    poses = NeighbourPoses(NoSession(), "formation", ["m1"], PoseInbox(rejects), [])
-    for tick in (10, 10, 9, 11, 12, 13, 14, 12):
+    poses = NeighbourPoses(NoSession(), "formation", ["m1"], PoseInbox(rejects, 10**6), [])
+    for tick in (9, 10, 10, 9, 11, 12, 13, 14, 12):
         poses.store("m1", pose(tick))
     recent = poses.recent["m1"]
     assert RECENT_POSES == 4 and [p.tick for p in recent] == [11, 12, 13, 14]
-    assert poses.received == 8
+    assert poses.received == 9
     assert rejects.by_kind == {"Pose: duplicate": 1, "Pose: stale": 2}
     assert pose_at(recent, 12).tick == 12  # lockstep: exactly the own tick
     assert pose_at(recent, 20).tick == 14  # the newest before it
     assert pose_at(recent, 3).tick == 11  # older than all kept: the oldest
     assert pose_at(recent, None).tick == 14  # realtime: the newest
+
+
+def test_a_pose_that_lies_about_its_tick_costs_at_most_itself():
+    """Issue 12, row 2: one pose with tick 2^62 made every real pose after it stale."""
+    rejects = wire.Rejects(logging.getLogger("test"))
+    poses = NeighbourPoses(NoSession(), "formation", ["m1"], PoseInbox(rejects, 1_000), [])
+    for tick in (10, 11, 2**62, 12, 900, 13, 14):
+        poses.store("m1", pose(tick))
+    assert [p.tick for p in poses.recent["m1"]] == [11, 12, 13, 14]
+    assert rejects.by_kind == {"Pose: beyond the run": 1, "Pose: jump undone": 1}

@@ -229,7 +229,7 @@ def test_an_agent_plans_on_the_demand_valid_at_its_tick_each_version_decoded_onc
     from feswarm.agents.coverage_planner import DensityInbox
 
     rejects = wire.Rejects(logging.getLogger("test"))
-    inbox = DensityInbox(2, rejects)
+    inbox = DensityInbox(2, rejects, 10**6)
     inbox.on_sample(sample(density(1, 0, 0, mean=0.1)))
     for tick in (1, 2):  # the same version, the driver's clock moving on
         inbox.on_sample(sample(density(1, 0, tick, mean=0.1)))
@@ -242,8 +242,17 @@ def test_an_agent_plans_on_the_demand_valid_at_its_tick_each_version_decoded_onc
     assert not inbox.wait_for_tick(4, 0.01, gone=lambda: False)
     # ... unless the driver is gone: then there is nothing to wait for.
     assert inbox.wait_for_tick(4, 10.0, gone=lambda: True)
-    inbox.on_sample(sample(density(1, 0, 9, mean=0.1)))  # an old version: counted, ignored
-    assert rejects.by_kind["Density: stale"] == 1 and inbox.reached == 3
+    # An older version again: the driver only ever repeats its newest, so either this one or
+    # the newer ones were not its own. Planned on until the driver's next heartbeat, which
+    # brings the newest back: one message costs at most a heartbeat's time.
+    inbox.on_sample(sample(density(1, 0, 9, mean=0.1)))
+    assert rejects.by_kind["Density: jump undone"] == 1 and inbox.reached == 3
+    assert inbox.rho.means[0][0] == 0.1
+    inbox.on_sample(sample(density(2, 3, 4, mean=0.2)))  # the driver's heartbeat
+    assert inbox.rho.means[0][0] == 0.2 and inbox.reached == 4
+    inbox.on_sample(sample(density(2**62, 0, 5, mean=0.3)))  # more versions than ticks
+    assert rejects.by_kind["Density: beyond the run"] == 1
+    assert inbox.rho.means[0][0] == 0.2 and inbox.version == 2
 
 
 class Clock:

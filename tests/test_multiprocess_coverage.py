@@ -6,6 +6,7 @@ traffic of spatial sensing against all-to-all."""
 from __future__ import annotations
 
 import threading
+import time
 
 import msgspec
 import numpy as np
@@ -14,6 +15,9 @@ import zenoh
 
 from feswarm.kernel import wire
 from tests.conftest import ROOT, client_session, finish
+
+#: Messages per second a test sends into a Python callback's queue (see test_fuzz).
+PACE_PER_S = 2_500
 
 pytestmark = pytest.mark.multiprocess
 
@@ -48,7 +52,9 @@ def test_coverage_2d_converges_to_a_centroidal_configuration_despite_garbage(swa
     good = msgspec.msgpack.encode({"sender": "plant", "seq": 0, "t": 0.0, "tick": 0,
                                    "pos": [0.0, 0.0, 1.0]})
     bad = [b"", b"\xc1", good[:-3], msgspec.msgpack.encode([1, "two", None]),
-           msgspec.msgpack.encode({"sender": "density", "seq": 1, "t": 0.0, "version": 10**6,
+           # A version within the run's (feswarm.kernel.order), so that the covariance is
+           # what refuses it.
+           msgspec.msgpack.encode({"sender": "density", "seq": 1, "t": 0.0, "version": 10**4,
                                    "components": [[1.0, [0.0, 0.0, 1.0], [1, 5, 0, 1, 0, 1]]]})]
     sent = 0
     block = zenoh.CongestionControl.BLOCK
@@ -57,12 +63,19 @@ def test_coverage_2d_converges_to_a_centroidal_configuration_despite_garbage(swa
                                          lambda s: b"running" in s.payload.to_bytes()
                                          and running.set())
         assert running.wait(120), swarm.logs()
-        for _ in range(100):
+        t0 = time.monotonic()
+        for n in range(100):
             for payload in bad:
                 session.put(wire.key_density("covshort"), payload, congestion_control=block)
                 session.put(wire.key_space("covshort", "1/1/2"), payload,
                             congestion_control=block)
                 sent += 1
+            # Paced (as in test_fuzz): a burst overflows the 256-deep queue zenoh-python puts
+            # in front of the agents' density callback, which drops what does not fit before
+            # any code of ours could count it (a CI run counted 62 of 100).
+            ahead = t0 + (n + 1) * len(bad) * 2 / PACE_PER_S - time.monotonic()
+            if ahead > 0:
+                time.sleep(ahead)  # rate control of the sender, not a wait for a state
         sub.undeclare()
     s = finish(swarm, out)
     check_converged(s, 2)

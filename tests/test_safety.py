@@ -1,10 +1,11 @@
 """The safety layer (feswarm.kernel.safety), on a fake clock: margin, speed limit, lease, e-stop."""
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from feswarm.kernel.safety import FLY, HOLD, LAND, LANDED, guard, initial_guard
+from feswarm.kernel.safety import FLY, HOLD, LAND, LANDED, guard, initial_guard, separated
 from feswarm.kernel.scenario import Safety
 
 LO, HI = np.array([-2.0, -2.0, 0.0]), np.array([2.0, 2.0, 2.0])
@@ -87,3 +88,52 @@ def test_emergency_stop_lands_every_vehicle():
     assert sorted(i for t, i, old, new in log if new == LAND) == [0, 1, 2]
     assert all(abs(t - 1.0) <= DT for t, i, old, new in log if new == LAND)
     assert np.all(state.mode == LANDED)
+
+
+# -- separation (issue 12, row 10) -----------------------------------------------------------
+
+points = st.lists(st.tuples(*[st.floats(-2.0, 2.0)] * 3), min_size=2, max_size=12)
+
+
+@given(points, st.data())
+@settings(deadline=None)
+def test_separation_never_lets_two_movable_vehicles_close_below_the_minimum(before, data):
+    """Whatever the commanded moves: every pair of movable vehicles ends at least
+    min(d, its distance before) apart, and only the vehicles kept are changed."""
+    before = np.array(before)
+    moves = np.array(data.draw(st.lists(st.tuples(*[st.floats(-0.5, 0.5)] * 3),
+                                        min_size=len(before), max_size=len(before))))
+    after = before + moves
+    d = 0.3
+    out, kept = separated(before, after, d, np.ones(len(before), dtype=bool))
+    assert np.array_equal(out[~kept], after[~kept]) and np.array_equal(out[kept], before[kept])
+    for a in range(len(out)):
+        for b in range(a):
+            was = np.linalg.norm(before[a] - before[b])
+            assert np.linalg.norm(out[a] - out[b]) >= min(d, was) - 1e-12
+
+
+def test_a_vehicle_steered_onto_a_hovering_one_is_stopped_and_the_other_is_not():
+    limits = Safety(min_separation_m=0.3, margin_m=0.1)
+    state = initial_guard(np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 1.0]]), 0.0)
+    wanted = np.array([[1.0, 0.0, 1.0], [1.0, 0.0, 1.0]])  # 0 onto 1, which stays put
+    for k in range(400):
+        state, sp, _ = guard(state, t=(k + 1) * DT, dt=DT, wanted=wanted,
+                             fresh=np.ones(2, dtype=bool), measured=state.commanded,
+                             lo=LO, hi=HI, limits=limits)
+    assert np.linalg.norm(sp[0] - sp[1]) >= 0.3
+    assert np.linalg.norm(sp[0] - sp[1]) < 0.3 + limits.max_speed_mps * DT  # stopped there
+    assert state.stopped[0] and not state.stopped[1]
+    assert np.array_equal(sp[1], wanted[1])
+
+
+def test_a_landing_vehicle_is_never_stopped_by_the_separation():
+    limits = Safety(min_separation_m=0.3)
+    state = initial_guard(np.array([[0.0, 0.0, 1.0], [0.0, 0.0, 0.75]]), 0.0)
+    for k in range(100):  # an emergency stop: both go straight down
+        state, sp, _ = guard(state, t=(k + 1) * DT, dt=DT, wanted=state.commanded,
+                             fresh=np.ones(2, dtype=bool), measured=state.commanded,
+                             lo=LO, hi=HI, limits=limits, estop=True)
+    # Both went straight down at the landing speed: 0.25 m apart, and neither kept.
+    assert sp[:, 2] == pytest.approx([1.0 - 100 * DT * 0.3, 0.75 - 100 * DT * 0.3])
+    assert not state.stopped.any()

@@ -2,11 +2,12 @@
 
 import re
 
+import msgspec
 import pytest
 
 from feswarm.kernel.clock import tick_count, tick_period
 from feswarm.kernel.scenario import (ScenarioError, load_scenario, physics_steps, resolve_scenario,
-                              with_overrides)
+                                     scenario_from_builtins, with_overrides)
 
 SEED = resolve_scenario("formation")
 
@@ -70,3 +71,43 @@ def test_overrides_are_validated():
         with_overrides(sc, noise=-1.0)
     with pytest.raises(ScenarioError, match="no vehicle `zz`"):
         sc.vehicle("zz")
+
+
+# -- configuration that cannot fly unsafely (issue 12, rows 11-13) ---------------------------
+
+@pytest.mark.parametrize("override, field", [
+    ({"safety": {"max_speed_mps": 1e6}}, "max_speed_mps"),
+    ({"planner": {"nu": 1e6}}, "planner.nu"),
+    ({"plant": {"lqr": {"max_error_m": 1e6}}}, "max_error_m"),
+    ({"plant": {"lqr": {"q_pos": 1e-300}}}, "q_pos"),
+    ({"plant": {"lqr": {"r_rate": 1e-300}}}, "r_rate"),
+    ({"plant": {"mpc": {"thrust_min_n": 1e6}}}, "thrust_min_n"),
+    ({"safety": {"hold_after_s": 1e6}}, "hold_after_s"),
+    ({"safety": {"hold_after_s": 0.5, "land_after_s": 0.4}}, "safety.land_after_s"),
+    ({"safety": {"land_speed_mps": 1e6}}, "land_speed_mps"),
+    ({"safety": {"min_separation_m": 0.9}}, "vehicles[4].initial`: 0.866 m from vehicles[1]"),
+])
+def test_a_configuration_out_of_physical_bounds_is_refused_naming_the_field(override, field):
+    """Each value of rows 11-13, which the plant took silently (and flew 103 m outside the
+    region, or raised from the Riccati solver or OSQP)."""
+    raw = msgspec.to_builtins(load_scenario(SEED))
+    for section, values in override.items():
+        for k, v in values.items():
+            if isinstance(v, dict):
+                raw[section][k].update(v)
+            else:
+                raw[section][k] = v
+    with pytest.raises(ScenarioError, match=re.escape(field)):
+        scenario_from_builtins(raw, "test")
+
+
+def test_mpc_weights_the_plant_cannot_build_from_are_a_scenario_error_not_a_traceback():
+    from feswarm.plant.controllers import build_controllers
+    from feswarm.plant.params import CRAZYFLIE_2
+
+    sc = load_scenario(resolve_scenario("formation"))
+    sc = msgspec.structs.replace(sc, plant=msgspec.structs.replace(
+        sc.plant, controller="mpc",
+        mpc=msgspec.structs.replace(sc.plant.mpc, thrust_min_n=0.5)))
+    with pytest.raises(ScenarioError, match="plant.mpc.thrust_min_n"):
+        build_controllers(sc, CRAZYFLIE_2, sc.planner.tau_s)

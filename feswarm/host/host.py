@@ -17,6 +17,7 @@ import threading
 import time
 from collections import Counter
 
+import numpy as np
 import zenoh
 from numpy.typing import NDArray
 
@@ -60,6 +61,7 @@ class VehicleHost:
         self.estop = threading.Event()
         self.estop_kill = threading.Event()
         self._seq: Counter[str] = Counter()  # the next sequence number, per key
+        self._separation_said: set[str] = set()  # vehicles whose separation stop was logged
         #: Which local controller flies each vehicle (the fleet's word), in every status.
         self.local_controllers: dict[str, str] = {}
         self._qos = qos
@@ -163,6 +165,8 @@ class VehicleHost:
         whole frame. In coverage a vehicle's own key is for outside observers (the bridge's
         tools, a density driver, a person's subscriber): put only while one listens, as the
         monitor's frame is. Formation agents subscribe to their neighbours by id."""
+        # Before the first put: an answer to this tick may come back before the last one.
+        self.intake.published = max(self.intake.published, frame.tick)
         puts = self.space.publish(positions, frame)
         for uav, entry in zip(uavs, frame.poses):
             pub = self._pose_pubs[uav]
@@ -182,9 +186,19 @@ class VehicleHost:
         reported; ``end``: the run is over, land (as an emergency stop would)."""
         estop = self.estop.is_set()
         box = self._box
+        before = state.stopped
         state, sp_pos, changes = guard(state, t=t, dt=dt, wanted=wanted, fresh=fresh,
                                        measured=measured, lo=box.lo, hi=box.hi,
                                        limits=self.sc.safety, estop=estop or end)
+        if state.stopped.any():
+            self.counters["separation_stops"] += int(state.stopped.sum())
+            for j in np.flatnonzero(state.stopped & ~before):
+                if ids[j] not in self._separation_said:
+                    self._separation_said.add(ids[j])
+                    log.warning("%s: stopped %.2f m from another vehicle (min_separation_m): "
+                                "its setpoints would bring it closer (further stops are "
+                                "counted as separation_stops, not logged)", ids[j],
+                                self.sc.safety.min_separation_m)
         for j, old, new in changes:
             self.vehicle_status(ids[j], MODES[new], change_cause(old, new, estop=estop, end=end),
                                 t)

@@ -1,5 +1,6 @@
 """The intake of setpoints at a plant or a bridge: strict decoding, who may command which
-vehicle, stale sequence numbers, and the flying region, before the safety layer."""
+vehicle, stale and impossible ticks and sequence numbers, and the flying region, before the
+safety layer."""
 
 from __future__ import annotations
 
@@ -26,6 +27,9 @@ class SetpointInbox:
         self.recent: Latest[tuple[wire.Setpoint, ...]] = Latest()
         self.rejects = rejects
         self.clamped = 0
+        #: The newest pose tick this host has published: an answer to a later one is a lie
+        #: (one setpoint with tick or seq 2^62 used to lock its vehicle's agent out).
+        self.published = -1
 
     def on_sample(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
@@ -38,10 +42,20 @@ class SetpointInbox:
             self.rejects.reject("Setpoint: wrong sender", key,
                                 f"sender `{sp.sender}` may not command `{uav}`")
             return
+        if sp.tick > self.published:
+            self.rejects.reject("Setpoint: tick ahead", key,
+                                f"answers tick {sp.tick}; the newest published is "
+                                f"{self.published}")
+            return
         prev = self.recent.get(uav) or ()
-        if prev and sp.seq <= prev[-1].seq:
-            kind = "Setpoint: stale" if sp.seq < prev[-1].seq else "Setpoint: duplicate"
-            self.rejects.reject(kind, key, f"seq {sp.seq} after {prev[-1].seq}")
+        # Ordered by the tick answered, then by sequence within it: the tick is bounded by
+        # what this host published, so a lie costs at most the tick it names.
+        if prev and (sp.tick, sp.seq) <= (prev[-1].tick, prev[-1].seq):
+            last = prev[-1]
+            kind = ("Setpoint: duplicate" if (sp.tick, sp.seq) == (last.tick, last.seq)
+                    else "Setpoint: stale")
+            self.rejects.reject(kind, key, f"tick {sp.tick} seq {sp.seq} after tick "
+                                f"{last.tick} seq {last.seq}")
             return
         # Box.clamp on three floats, without numpy's per-call cost on this callback thread
         # (the decoder has already refused NaN, the one case clamp treats apart).

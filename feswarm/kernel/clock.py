@@ -24,6 +24,14 @@ def tick_count(sc: Scenario) -> int:
     return math.ceil(sc.duration_s / tick_period(sc) - 1e-9)
 
 
+def tick_limit(sc: Scenario) -> int:
+    """The highest tick (or demand version, at most one a tick) the run can reach: a
+    realtime run ticks on while its vehicles land after the end. Twice the run and a minute
+    more is far beyond any landing, and far below a lie such as 2^62
+    (feswarm.kernel.order)."""
+    return 2 * tick_count(sc) + round(60.0 / tick_period(sc))
+
+
 class WallTicker:
     """Sleeps until successive deadlines ``start + k * period``; counts overruns.
 

@@ -54,6 +54,8 @@ class HostCounters(Counters, kw_only=True):
     loop_cpu_ms: Count = 0
     overruns: Count = 0  # ticks that started late (realtime clock)
     setpoints_clamped: Count = 0  # setpoints moved onto the flying region FR
+    #: Vehicle-ticks kept at their last commanded point by the separation rule.
+    separation_stops: Count = 0
     safety_fly: Count = 0  # safety-mode changes, by the mode entered
     safety_hold: Count = 0
     safety_land: Count = 0
@@ -94,6 +96,7 @@ class AgentCounters(Counters, kw_only=True):
     # formation
     neighbour_losses: Count = 0
     neighbours_alive: Count = 0
+    own_ahead_of_neighbours: Count = 0  # own poses not planned on: a tick that lies
     # coverage
     radius_enlargements: Count = 0
     coincident: Count = 0

@@ -2,7 +2,8 @@
 simulated plant and the Crazyflie bridge.
 
 Every setpoint is, in order: clamped onto the flying region minus a margin; limited in its
-change per tick (a speed limit on the commanded point); and subject to a *lease*: a vehicle
+change per tick (a speed limit on the commanded point); kept from coming closer than
+``min_separation_m`` to another vehicle's commanded point; and subject to a *lease*: a vehicle
 whose planner has sent nothing fresh for ``hold_after_s`` holds its last measured position,
 and after ``land_after_s`` lands. An emergency stop lands every vehicle. Landing descends at
 ``land_speed_mps`` to the floor of the region, where the vehicle counts as landed.
@@ -17,6 +18,7 @@ from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.spatial import cKDTree
 
 from feswarm.kernel.scenario import Safety
 from feswarm.kernel.wire import Cause, Mode
@@ -32,12 +34,14 @@ class GuardState(NamedTuple):
     fresh_t: NDArray  # (N,) time of the last fresh setpoint [s]
     commanded: NDArray  # (N, 3) last setpoint flown [m]
     hold: NDArray  # (N, 3) where a holding vehicle stays [m]
+    stopped: NDArray  # (N,) bool: kept at its last commanded point by the separation rule
 
 
 def initial_guard(positions: NDArray, t: float) -> GuardState:
     """Every vehicle flying, its lease fresh at ``t``, commanded where it is."""
     p = np.array(positions, dtype=float)
-    return GuardState(np.full(len(p), FLY), np.full(len(p), float(t)), p.copy(), p.copy())
+    return GuardState(np.full(len(p), FLY), np.full(len(p), float(t)), p.copy(), p.copy(),
+                      np.zeros(len(p), dtype=bool))
 
 
 def guard(state: GuardState, *, t: float, dt: float, wanted: NDArray, fresh: NDArray,
@@ -64,8 +68,10 @@ def guard(state: GuardState, *, t: float, dt: float, wanted: NDArray, fresh: NDA
         # run: no lease runs out and no mode changes, so what is left of the general case
         # below is the clamp and the speed limit, the same operations on the same values.
         commanded = _limited(state.commanded, np.clip(wanted, lo_s, hi_s), limits, dt)
-        return (GuardState(state.mode, np.full(len(fresh), float(t)), commanded, state.hold),
-                commanded, [])
+        commanded, stopped = separated(state.commanded, commanded, limits.min_separation_m,
+                                       np.ones(len(commanded), dtype=bool))
+        return (GuardState(state.mode, np.full(len(fresh), float(t)), commanded, state.hold,
+                           stopped), commanded, [])
     return _guard(state, t=t, dt=dt, wanted=wanted, fresh=fresh, measured=measured, lo=lo,
                   lo_s=lo_s, hi_s=hi_s, limits=limits, estop=estop)
 
@@ -100,9 +106,12 @@ def _guard(state: GuardState, *, t: float, dt: float, wanted: NDArray, fresh: ND
         down[:, 2] = np.maximum(floor, down[:, 2] - limits.land_speed_mps * dt)
         target[landing] = down
     commanded = _limited(state.commanded, target, limits, dt)
+    # A vehicle on its way down is never stopped: an emergency stop must land it.
+    commanded, stopped = separated(state.commanded, commanded, limits.min_separation_m,
+                                   ~landing)
     mode[(mode == LAND) & (commanded[:, 2] <= floor + 1e-9)] = LANDED
     changes = [(int(i), int(old[i]), int(mode[i])) for i in np.flatnonzero(mode != old)]
-    return GuardState(mode, fresh_t, commanded, hold), commanded, changes
+    return GuardState(mode, fresh_t, commanded, hold, stopped), commanded, changes
 
 
 def _limited(commanded: NDArray, target: NDArray, limits: Safety, dt: float) -> NDArray:
@@ -112,6 +121,46 @@ def _limited(commanded: NDArray, target: NDArray, limits: Safety, dt: float) -> 
     max_step = limits.max_speed_mps * dt
     scale = np.where(norm > max_step, max_step / np.maximum(norm, 1e-12), 1.0)
     return commanded + step * scale[:, None]
+
+
+def separated(before: NDArray, after: NDArray, d: float, movable: NDArray
+              ) -> tuple[NDArray, NDArray]:
+    """The commanded points ``after`` (N, 3), with ``movable`` vehicles kept at ``before``
+    wherever their moves brought a pair closer than ``d``; returns (points, which were kept).
+
+    Not a rule of the thesis, whose planners keep vehicles apart only when they are right:
+    the last line against a planner, or a message, that steers one vehicle onto another.
+    Of a pair below ``d`` that came closer, the vehicle that closed on the other's new point
+    is kept (a hijacked one flying at a hovering one: only the hijacked one), or both if
+    neither did alone. A pair that was already closer than ``d`` (started so, or pushed by a
+    landing vehicle, which is never kept) may still part. Keeping one vehicle can bring
+    another pair below ``d``: repeated until none is left, at most once per vehicle. So for
+    every pair of movable vehicles, the distance after is at least min(d, the one before).
+    """
+    n = len(after)
+    kept = np.zeros(n, dtype=bool)
+    if d <= 0 or n < 2:
+        return after, kept
+    out = after
+    for _ in range(n):
+        pairs = cKDTree(out).query_pairs(d, output_type="ndarray")
+        if not len(pairs):
+            break
+        i, j = pairs[:, 0], pairs[:, 1]
+        now = np.linalg.norm(out[i] - out[j], axis=1)
+        closer = now < np.linalg.norm(before[i] - before[j], axis=1)
+        free_i, free_j = movable[i] & ~kept[i], movable[j] & ~kept[j]
+        by_i = free_i & closer & (now < np.linalg.norm(before[i] - out[j], axis=1))
+        by_j = free_j & closer & (now < np.linalg.norm(before[j] - out[i], axis=1))
+        both = closer & ~by_i & ~by_j
+        back = np.union1d(i[by_i | (both & free_i)], j[by_j | (both & free_j)])
+        if not len(back):
+            break
+        if out is after:
+            out = after.copy()
+        out[back] = before[back]
+        kept[back] = True
+    return out, kept
 
 
 def change_cause(old: int, new: int, *, estop: bool, end: bool = False) -> Cause:

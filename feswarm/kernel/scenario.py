@@ -27,6 +27,9 @@ Pos = Annotated[float, msgspec.Meta(ge=-1e3, le=1e3)]
 Vec3 = tuple[Pos, Pos, Pos]
 Positive = Annotated[float, msgspec.Meta(gt=0.0, le=1e6)]
 NonNeg = Annotated[float, msgspec.Meta(ge=0.0, le=1e6)]
+#: A weight of the LQR's cost: within twelve orders of magnitude of each other, so that the
+#: Riccati equation stays well posed in double precision (1e-300 made it singular).
+Weight = Annotated[float, msgspec.Meta(ge=1e-6, le=1e6)]
 
 
 class ScenarioError(ValueError):
@@ -47,22 +50,31 @@ class Planner(Base):
 
     algorithm: Literal["ppgd"] = "ppgd"
     mu: Positive = 0.5  # step size; Lemma 9 bounds it by the spectrum of L^II
-    nu: Positive = 0.1  # m, radius of the ball around y_i that bounds one step
+    #: m, radius of the ball around y_i that bounds one step; at most the region's smallest
+    #: side (checked with the region).
+    nu: Positive = 0.1
     tau_s: Annotated[float, msgspec.Meta(ge=1e-4, le=10.0)] = 0.005  # s, planner period
 
 
 class Lqr(Base):
     """Diagonal weights of the outer LQR (3.3)-(3.4), state (p, v, rpy), input (f, omega)."""
 
-    q_pos: Positive = 1000.0  # 1/m^2
-    q_vel: Positive = 20.0  # s^2/m^2
-    q_att: Positive = 2.0  # 1/rad^2, roll and pitch
-    q_yaw: Positive = 1.0
-    r_thrust: Positive = 300.0  # 1/N^2
-    r_rate: Positive = 1.0  # s^2/rad^2
+    q_pos: Weight = 1000.0  # 1/m^2
+    q_vel: Weight = 20.0  # s^2/m^2
+    q_att: Weight = 2.0  # 1/rad^2, roll and pitch
+    q_yaw: Weight = 1.0
+    r_thrust: Weight = 300.0  # 1/N^2
+    r_rate: Weight = 1.0  # s^2/rad^2
     #: Position error fed to the law is saturated to this norm: the LQR is local, and a far
     #: setpoint would otherwise command a flipping tilt (see feswarm.plant.lqr.lqr_command).
-    max_error_m: Positive = 0.3
+    max_error_m: Annotated[float, msgspec.Meta(gt=0.0, le=1.0)] = 0.3
+
+
+#: The fastest a commanded point or a planned state may move [m/s]: a Crazyflie 2.x flies
+#: about 3 m/s at most; a setpoint that outruns its vehicle only drags it into overshoot.
+MAX_SPEED_MPS = 4.0
+#: Body rates [rad/s]: the Crazyflie firmware's rate loop is limited to a few hundred deg/s.
+Rate = Annotated[float, msgspec.Meta(gt=0.0, le=20.0)]
 
 
 class Mpc(Base):
@@ -72,9 +84,11 @@ class Mpc(Base):
     #: "zoh" is exact for the plant's held command; "euler" is the thesis' (3.5).
     discretization: Literal["zoh", "euler"] = "zoh"
     tilt_max_deg: Annotated[float, msgspec.Meta(gt=0.0, le=60.0)] = 25.0
-    speed_max_mps: Positive = 1.5
-    rate_max_rps: tuple[Positive, Positive, Positive] = (4.0, 4.0, 2.0)
-    thrust_min_n: NonNeg = 0.05
+    speed_max_mps: Annotated[float, msgspec.Meta(gt=0.0, le=MAX_SPEED_MPS)] = 1.5
+    rate_max_rps: tuple[Rate, Rate, Rate] = (4.0, 4.0, 2.0)
+    #: Below the hover thrust (the plant checks against its vehicle's weight): else the
+    #: problem has no feasible point.
+    thrust_min_n: Annotated[float, msgspec.Meta(ge=0.0, le=1.0)] = 0.05
     #: Realtime: a slower solve falls back to the saturated LQR law. Lockstep ignores it (a
     #: solve runs to convergence or OSQP's iteration cap): results never depend on load.
     time_limit_ms: Positive = 3.0
@@ -165,11 +179,22 @@ class Demand(Base):
 class Safety(Base):
     """The safety layer between planners and vehicles (feswarm.kernel.safety), plant and bridge."""
 
-    margin_m: NonNeg = 0.1  # setpoints stay this far inside every face of the region
-    max_speed_mps: Positive = 2.0  # how fast the commanded point may move
-    hold_after_s: Positive = 0.25  # setpoint lease: no fresh setpoint -> hold position
-    land_after_s: Positive = 2.0  # ... -> land
-    land_speed_mps: Positive = 0.3
+    #: Setpoints stay this far inside every face of the region: room for the overshoot of
+    #: a vehicle whose commanded point stops at the face.
+    margin_m: Annotated[float, msgspec.Meta(ge=0.0, le=10.0)] = 0.1
+    #: How fast the commanded point may move [m/s].
+    max_speed_mps: Annotated[float, msgspec.Meta(gt=0.0, le=MAX_SPEED_MPS)] = 2.0
+    #: Setpoint lease: no fresh setpoint for this long -> hold position. At most 1 s: a
+    #: vehicle on a dead planner's last setpoint must not fly on for long.
+    hold_after_s: Annotated[float, msgspec.Meta(gt=0.0, le=1.0)] = 0.25
+    #: ... -> land; longer than ``hold_after_s`` (checked), at most a minute.
+    land_after_s: Annotated[float, msgspec.Meta(gt=0.0, le=60.0)] = 2.0
+    #: A Crazyflie's own landing descends at a few tenths of a metre per second.
+    land_speed_mps: Annotated[float, msgspec.Meta(gt=0.0, le=1.0)] = 0.3
+    #: No commanded point comes closer than this to another vehicle's (0: no such rule).
+    #: A Crazyflie 2.x is 92 mm across its motors; 0.3 m keeps one out of another's
+    #: downwash at the same height.
+    min_separation_m: Annotated[float, msgspec.Meta(ge=0.0, le=5.0)] = 0.3
 
 
 class Timing(Base):
@@ -268,6 +293,13 @@ def _check(sc: Scenario, where: str) -> None:
         safe = box.shrunk(sc.safety.margin_m)
     except ValueError as e:
         fail("region", str(e))
+    lim = sc.safety
+    if lim.land_after_s <= lim.hold_after_s:
+        fail("safety.land_after_s", f"{lim.land_after_s} s is not after hold_after_s "
+             f"({lim.hold_after_s} s): a vehicle must hold before it lands")
+    if sc.planner.nu > float(np.min(box.hi - box.lo)):
+        fail("planner.nu", f"{sc.planner.nu} m is larger than the region's smallest side "
+             f"({float(np.min(box.hi - box.lo))} m)")
     seen: set[str] = set()
     for i, v in enumerate(sc.vehicles):
         if v.id in seen:
@@ -285,6 +317,13 @@ def _check(sc: Scenario, where: str) -> None:
             if not safe.contains(np.array(w[1:])):
                 fail(f"vehicles[{i}].trajectory[{j}]",
                      f"{list(w[1:])} is outside the region minus the safety margin, {safe}")
+    initial = np.array([v.initial for v in sc.vehicles], dtype=float)
+    for i in range(len(initial)):
+        for j in range(i):
+            gap = float(np.linalg.norm(initial[i] - initial[j]))
+            if gap < lim.min_separation_m:
+                fail(f"vehicles[{i}].initial", f"{gap:.3f} m from vehicles[{j}]: closer than "
+                     f"safety.min_separation_m ({lim.min_separation_m} m)")
     if sc.kind == "coverage":
         _check_coverage(sc, fail)
         return
@@ -396,9 +435,15 @@ def with_overrides(sc: Scenario, *, controller: str | None = None, noise: float 
             raise ScenarioError(f"command-line override: `--dims` applies to coverage "
                                 f"scenarios, and `{sc.name}` is {sc.kind}")
         raw["coverage"]["dims"] = dims
+    return scenario_from_builtins(raw, "command-line override")
+
+
+def scenario_from_builtins(raw: dict, where: str) -> Scenario:
+    """A scenario from plain dicts and lists (a decoded file), strictly validated and
+    checked as a file is; errors name ``where`` and the field."""
     try:
         out = msgspec.convert(raw, type=Scenario)
     except msgspec.ValidationError as e:
-        raise ScenarioError(f"command-line override: {e}") from None
-    _check(out, "command-line override")
+        raise ScenarioError(f"{where}: {e}") from None
+    _check(out, where)
     return out

@@ -13,6 +13,7 @@ import importlib
 import logging
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -42,6 +43,8 @@ PLANT_LOSS_GRACE_S = 3.0
 END_S = 0.5
 #: Frames (one per tick): room for 100 s at 2000 ticks/s, far more than one drain period holds.
 POSE_QUEUE_DEPTH = 200_000
+#: Run states and statuses: far more than a drain period brings, even under a flood.
+STATE_QUEUE_DEPTH = 65_536
 #: The evaluation and the plots (scipy, matplotlib) take seconds to import on a busy machine,
 #: and the plant waits for a monitor before its first tick: the monitor joins without them
 #: and imports them beside the run (see ``import_writer_aside``).
@@ -64,24 +67,33 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 class Subscriptions:
-    """The monitor's declarations: every pose (a deep channel, drained every
-    DRAIN_PERIOD_S, instead of a Python callback per pose), the run state, the statuses,
-    the pose publishers' and the agents' liveliness, and its own token."""
+    """The monitor's declarations: every pose, the run state, the statuses (deep channels,
+    drained every DRAIN_PERIOD_S by ``drain``), the pose publishers' and the agents'
+    liveliness, and its own token."""
 
     def __init__(self, session: zenoh.Session, sc: Scenario, rec: Recorder,
                  ident: str) -> None:
         swarm = sc.name
-        self.plants, self.agents = Members(), Members()
+        self.rec = rec
+        self.plants, self.agents = rec.plants, Members()
         # One frame of every vehicle's pose per tick, not one message per vehicle: the
         # vehicles' own keys then have no listener here, and a coverage plant skips them.
         self.poses = session.declare_subscriber(wire.key_space_frame(swarm),
                                                 zenoh.handlers.FifoChannel(POSE_QUEUE_DEPTH))
+        # Rings, not callbacks: zenoh-python puts a 256-deep queue in front of a Python
+        # callback and drops what does not fit (a CI run lost one of 769 malformed statuses
+        # the monitor should have counted), and each callback runs on a thread of its own,
+        # so a "done" could overtake the status sent before it. The session's receive
+        # thread fills the channels in arrival order; ``drain`` keeps the plant's order.
+        ring = zenoh.handlers.RingChannel
+        self.runs = session.declare_subscriber(wire.key_run(swarm), ring(STATE_QUEUE_DEPTH))
+        self.statuses = session.declare_subscriber(wire.key_status(swarm),
+                                                   ring(STATE_QUEUE_DEPTH))
+        self.uav_statuses = session.declare_subscriber(wire.key_uav_status(swarm),
+                                                       ring(STATE_QUEUE_DEPTH))
         live = session.liveliness()
         # Zenoh undeclares a subscriber or token when its handle is dropped: hold them.
         self.held = [
-            session.declare_subscriber(wire.key_run(swarm), rec.on_run),
-            session.declare_subscriber(wire.key_status(swarm), rec.on_status),
-            session.declare_subscriber(wire.key_uav_status(swarm), rec.on_uav_status),
             live.declare_subscriber(wire.key_alive(swarm, "agent"), self._on_agent(rec),
                                     history=True),
             *(live.declare_subscriber(wire.key_alive(swarm, role), self.plants.on_sample,
@@ -91,6 +103,10 @@ class Subscriptions:
         check_host_scenario(session, sc, self.plants, sc.timing.startup_timeout_s)
         self.held.append(live.declare_token(wire.key_alive(swarm, "monitor", ident)))
 
+    def drain(self) -> None:
+        self.rec.drain(self.statuses.handler, self.uav_statuses.handler, self.runs.handler,
+                       self.poses.handler)
+
     def _on_agent(self, rec: Recorder):
         def on_agent_token(sample: zenoh.Sample) -> None:
             self.agents.on_sample(sample)
@@ -98,13 +114,12 @@ class Subscriptions:
         return on_agent_token
 
 
-def record(session: zenoh.Session, rec: Recorder, poses: zenoh.Subscriber,
-           plants: Members) -> bool:
+def record(session: zenoh.Session, subs: Subscriptions) -> bool:
     """Record until the run's end (True), or until the plant or bridge is gone before it
     (False)."""
+    rec, plants = subs.rec, subs.plants
     router_lost = False
-    while not rec.done.wait(DRAIN_PERIOD_S):
-        rec.drain_poses(poses)
+    while not drained_until(subs, lambda: rec.done.is_set(), DRAIN_PERIOD_S):
         if not list(session.info.routers_zid()):
             # Every token vanishes with the router; that is not the plant's death. Clients
             # reconnect by themselves: wait.
@@ -118,7 +133,8 @@ def record(session: zenoh.Session, rec: Recorder, poses: zenoh.Subscriber,
             plants.wait_for(bool, PLANT_LOSS_GRACE_S)
         # The plant's last RunState and its liveliness loss travel separately; give the
         # former a moment before calling the run aborted.
-        if plants.seen and not plants.current() and not rec.done.wait(PLANT_LOSS_GRACE_S):
+        if (plants.seen and not plants.current()
+                and not drained_until(subs, lambda: rec.done.is_set(), PLANT_LOSS_GRACE_S)):
             if not list(session.info.routers_zid()):
                 continue
             log.error("the plant or bridge is gone before the run ended; writing what was "
@@ -127,16 +143,33 @@ def record(session: zenoh.Session, rec: Recorder, poses: zenoh.Subscriber,
     return True
 
 
-def wait_for_final_statuses(rec: Recorder, agents: Members) -> None:
+def drained_until(subs: Subscriptions, done: Callable[[], bool], timeout: float) -> bool:
+    """Drain every DRAIN_PERIOD_S until ``done()`` (True) or ``timeout`` s (False)."""
+    deadline = time.monotonic() + timeout
+    while True:
+        subs.drain()
+        if done():
+            return True
+        left = deadline - time.monotonic()
+        if left <= 0:
+            return False
+        time.sleep(min(DRAIN_PERIOD_S, left))  # polling the channels, with a deadline
+
+
+def wait_for_final_statuses(subs: Subscriptions) -> None:
     """Each live agent publishes a final status when it sees the end; wait for those
     (bounded). An agent that left on "done" may have had its token loss overtake the run's
     "done" here: wait for its status too, and its final "done" says it finished, not died.
     So for an agent whose token went after the end: its status may still be on its way."""
+    rec, agents = subs.rec, subs.agents
     at_end = {u for t_e, u, up in rec.agent_events if not up and t_e >= rec.last_t - END_S}
-    rec.statuses.wait_for(
-        lambda st: all(f"agent/{i}" in st and st[f"agent/{i}"].state == "done"
-                       for i in agents.current() | at_end | rec.left_after_done),
-        FINAL_STATUS_TIMEOUT_S)
+
+    def all_in() -> bool:
+        st = rec.statuses.snapshot()
+        return all(f"agent/{i}" in st and st[f"agent/{i}"].state == "done"
+                   for i in agents.current() | at_end | rec.left_after_done)
+
+    drained_until(subs, all_in, FINAL_STATUS_TIMEOUT_S)
 
 
 def write_run(sc: Scenario, rec: Recorder, out: Path, run: RunRecord) -> Summary:
@@ -165,22 +198,22 @@ def write_run(sc: Scenario, rec: Recorder, out: Path, run: RunRecord) -> Summary
 
 def run_monitor(sc: Scenario, session: zenoh.Session, ident: str, out: Path) -> int:
     rejects = wire.Rejects(log)
-    rec = Recorder(sc, rejects)
+    rec = Recorder(sc, rejects, Members())
     subs = Subscriptions(session, sc, rec, ident)
     import_writer_aside()
     log.info("recording swarm %s; results go to %s", sc.name, out)
     wall0 = time.monotonic()
     status = ExitStatus.SUCCESS
     try:
-        if not record(session, rec, subs.poses, subs.plants):
+        if not record(session, subs):
             status = ExitStatus.ERROR
         else:  # without a plant the agents end only after PLANT_GONE_S: not waited for
-            wait_for_final_statuses(rec, subs.agents)
+            wait_for_final_statuses(subs)
     except KeyboardInterrupt:  # Ctrl-C or SIGTERM: what was recorded is still written
         log.warning("interrupted before the run ended; writing what was recorded")
         status = ExitStatus.INTERRUPTED
+    subs.drain()
     rec.forget_finished_leaving(END_S)
-    rec.drain_poses(subs.poses)
     safety_events, reports = rec.events()
     wall_s = time.monotonic() - wall0
     writer = importlib.import_module(WRITER)

@@ -1,5 +1,11 @@
-"""The monitor's callback side: every pose, the run state, the newest status per process and
-the events of the run, as received; and the arrays the measure is computed on."""
+"""What the monitor records: every pose, the run state, the newest status per process and
+the events of the run, as received and checked; and the arrays the measure is computed on.
+
+Nothing here believes a message for what it says of itself alone (issue 12): a status
+counts for the process its key names, the run ends on the plant's or bridge's own "done",
+and a frame of poses counts only from a pose publisher, within the run's ticks and time,
+in tick order (feswarm.kernel.order: a frame that lies about its tick is undone by the
+next real one)."""
 
 from __future__ import annotations
 
@@ -10,7 +16,9 @@ import numpy as np
 import zenoh
 
 from feswarm.kernel import wire
-from feswarm.kernel.inbox import Latest
+from feswarm.kernel.clock import tick_count, tick_limit
+from feswarm.kernel.inbox import Latest, Members
+from feswarm.kernel.order import CounterOrder, Verdict, admit
 from feswarm.kernel.results import Report, SafetyEvent
 from feswarm.kernel.scenario import Scenario
 
@@ -21,11 +29,18 @@ Sample = tuple[int, str, float, tuple[float, float, float]]
 
 
 class Recorder:
-    """Callback side: every decoded pose, the run state, and the newest status per process."""
+    """Every decoded pose, the run state, and the newest status per process; ``drain`` takes
+    them from the subscribers' channels, on the monitor's main thread."""
 
-    def __init__(self, sc: Scenario, rejects: wire.Rejects) -> None:
+    def __init__(self, sc: Scenario, rejects: wire.Rejects, plants: Members) -> None:
         self.ids = set(sc.ids)
         self.rejects = rejects
+        self.plants = plants  # the pose publishers' tokens: who may say the run is done
+        # A lockstep run has exactly its ticks; a realtime one ticks on while it lands.
+        self.frames = CounterOrder(tick_count(sc) if sc.clock == "lockstep" else tick_limit(sc))
+        #: A "done" from a pose publisher, until its own status (on its own key) says so.
+        self.done_claimed: wire.RunState | None = None
+        self.end_t: float | None = None  # the run's end on its clock, once it is done
         self.samples: list[Sample] = []
         self.statuses: Latest[wire.Status] = Latest()
         self.safety_events: list[SafetyEvent] = []
@@ -41,6 +56,16 @@ class Recorder:
         self.progress = 0.0
         self.last_t = 0.0
 
+    def drain(self, statuses, uav_statuses, runs, poses) -> None:
+        """Take what the subscribers' channels hold, in the order that keeps the plant's
+        own order: its final status before its "done", and that before its last frames."""
+        for channel, on in ((uav_statuses, self.on_uav_status), (statuses, self.on_status),
+                            (runs, self.on_run)):
+            while (sample := channel.try_recv()) is not None:
+                on(sample)
+        self.check_done()
+        self.drain_poses(poses)
+
     def drain_poses(self, channel) -> None:
         """Decode every frame of poses queued in the subscriber's channel (main thread, in
         batches: the monitor stays off the control loop's critical path)."""
@@ -48,6 +73,19 @@ class Recorder:
             key = str(sample.key_expr)
             frame = wire.decode(wire.Poses, sample.payload.to_bytes(), key, self.rejects)
             if frame is None:
+                continue
+            if frame.sender not in self.plants.seen:
+                self.rejects.reject("Poses: not from a pose publisher", key,
+                                    f"`{frame.sender}` holds no plant or bridge token")
+                continue
+            if self.end_t is not None and frame.t > self.end_t + 1e-6:
+                self.rejects.reject("Poses: after the end", key,
+                                    f"t {frame.t} after the run's end at {self.end_t}")
+                continue
+            verdict = admit(self.frames, frame.tick, self.rejects, "Poses", key)
+            if verdict is Verdict.BACK:
+                self.samples = [s for s in self.samples if s[0] < frame.tick]
+            if not verdict.accepted:
                 continue
             for v in frame.poses:
                 if v.uav not in self.ids:
@@ -82,12 +120,33 @@ class Recorder:
                                   sample.kind == zenoh.SampleKind.PUT))
 
     def on_run(self, sample: zenoh.Sample) -> None:
-        run = wire.decode(wire.RunState, sample.payload.to_bytes(), str(sample.key_expr),
-                          self.rejects)
+        key = str(sample.key_expr)
+        run = wire.decode(wire.RunState, sample.payload.to_bytes(), key, self.rejects)
         if run is None:
+            return
+        if run.sender not in self.plants.seen:
+            self.rejects.reject("RunState: not from a pose publisher", key,
+                                f"`{run.sender}` holds no plant or bridge token")
             return
         self.progress = run.t
         if run.phase == "done":
+            self.done_claimed = run
+        elif self.done_claimed is not None and self.done_claimed.sender == run.sender:
+            # The plant runs on: the "done" before was not its own.
+            self.rejects.reject("RunState: done before the plant's own", key,
+                                f"`done` at t = {self.done_claimed.t}, then `{run.phase}` "
+                                f"at t = {run.t}")
+            self.done_claimed = None
+
+    def check_done(self) -> None:
+        """The run is over once a pose publisher that said so has said so on its own status
+        key too (which access control gives to it alone); it sends that status first."""
+        run = self.done_claimed
+        if run is None or self.done.is_set():
+            return
+        own = [self.statuses.get(f"{role}/{run.sender}") for role in wire.POSE_PUBLISHERS]
+        if any(st is not None and st.state == "done" for st in own):
+            self.end_t = run.t
             self.done.set()
 
     def on_uav_status(self, sample: zenoh.Sample) -> None:

@@ -1,0 +1,175 @@
+"""Trust nothing (issue 12): well-formed messages that lie, sent into real multiprocess
+runs. Each costs at most a bounded, counted degradation: no lock-out, no hang, no crash, no
+falsified result, no vehicle outside the region."""
+
+from __future__ import annotations
+
+import logging
+import signal
+
+import numpy as np
+import pytest
+import zenoh
+
+from feswarm.kernel import wire
+from feswarm.kernel.results import AXES, TIME, formation_columns, pos_column
+from feswarm.kernel.scenario import load_scenario, resolve_scenario
+from feswarm.kernel.session import flush
+from tests.conftest import client_session, finish, when_time_reaches
+from tests.observe import NewestPose
+
+pytestmark = pytest.mark.multiprocess
+
+RUN_TIMEOUT_S = 240
+
+
+def test_one_message_that_lies_about_its_counter_costs_at_most_itself(swarm, tmp_path):
+    """Rows 1 and 2: a setpoint with seq 2^62 locked its vehicle's agent out for good (the
+    lockstep plant then waited a step timeout on every tick); a pose with tick 2^62 made the
+    neighbours reject every real pose after it, and the vehicle landed. Now each lie is
+    refused, or undone by the next real message, and the run is the unattacked one within
+    1 cm (unattacked: 0.3 mm), without a step timeout or a safety event."""
+    out = tmp_path / "out"
+    f = "formation"
+    swarm.formation(out, "--duration", "16")
+    block = zenoh.CongestionControl.BLOCK
+    with client_session(swarm.endpoint) as session:
+        f1 = NewestPose(session, f, "f1")
+        reached, sub = when_time_reaches(session, f, "m1", 2.0)
+        assert reached.wait(120), swarm.logs()
+        now = f1.get()
+        k, t, pos = now.tick, now.t, now.pos
+
+        def pose(tick: int) -> bytes:
+            return wire.encode(wire.Pose(sender="plant", seq=tick, t=t, tick=tick, pos=pos))
+
+        lies = [
+            # Row 1: f1's own answer to tick k, with a sequence number no agent reaches.
+            (wire.key_setpoint(f, "f1"),
+             wire.encode(wire.Setpoint(sender="f1", seq=2**62, t=t, tick=k, pos=pos))),
+            # An answer to a tick that no pose has had yet.
+            (wire.key_setpoint(f, "f1"),
+             wire.encode(wire.Setpoint(sender="f1", seq=1, t=t, tick=2**62, pos=pos))),
+            # Row 2: f2's pose (read by f2, f1 and f3) beyond any tick the run reaches, then
+            # one far ahead within it; f1's own pose far ahead.
+            (wire.key_pose(f, "f2"), pose(2**62)),
+            (wire.key_pose(f, "f2"), pose(k + 1000)),
+            (wire.key_pose(f, "f1"), pose(k + 1000)),
+        ]
+        for key, payload in lies:
+            session.put(key, payload, congestion_control=block)
+        flush(session, wire.key_alive(f, "plant", "plant"))
+        sub.undeclare()
+        f1.sub.undeclare()
+    s = finish(swarm, out, timeout=RUN_TIMEOUT_S)
+    procs = s.processes
+    plant = procs["plant/plant"]
+    assert plant.rejects["Setpoint: tick ahead"] == 1, plant
+    # f1's real answer to tick k may come after the lie (stale then), or before it.
+    assert plant.rejected - plant.rejects["Setpoint: stale"] == 1 >= plant.rejects[
+        "Setpoint: stale"], plant
+    assert plant.host.step_timeouts == 0
+    # Whose pose lied: f2's (read by f2, f1 and f3) and f1's (read by f1 and f2).
+    expected = {"f1": {"Pose: beyond the run": 1, "Pose: jump undone": 2},
+                "f2": {"Pose: beyond the run": 1, "Pose: jump undone": 2},
+                "f3": {"Pose: beyond the run": 1, "Pose: jump undone": 1}}
+    for uav, kinds in expected.items():
+        agent = procs[f"agent/{uav}"]
+        assert dict(agent.rejects) == kinds, (uav, agent)
+    # An own pose ahead of the neighbours' is not planned on (the wait for them would never
+    # end): f1's, and f2's.
+    assert procs["agent/f1"].agent.own_ahead_of_neighbours == 1
+    assert procs["agent/f2"].agent.own_ahead_of_neighbours == 1
+    assert not s.safety_events
+    assert s.formation.final_error_m < 0.01
+    assert s.formation.max_error_after_settle_m < 0.01
+
+
+def test_a_hijacked_setpoint_stream_steering_one_vehicle_onto_another_stops_at_the_separation(
+        swarm, tmp_path):
+    """Row 10: valid setpoints for f1, one per tick, each aimed at f2's pose, brought f1 to
+    6.0 cm from f2 (the safety layer had no separation rule). Here f1's agent is stopped
+    (SIGSTOP) and a forger answers every tick for it in lockstep: f1 now stops at
+    ``min_separation_m`` (0.3 m), counted, f2 flies on undisturbed, and once the agent is
+    back the formation converges again."""
+    out = tmp_path / "out"
+    f = "formation"
+    swarm.formation(out, "--duration", "16")
+    block = zenoh.CongestionControl.BLOCK
+    hijacked = 0
+    agent = swarm.procs["agent-f1"]
+    with client_session(swarm.endpoint) as session:
+        f2 = session.declare_subscriber(wire.key_pose(f, "f2"), zenoh.handlers.RingChannel(64))
+        reached, sub = when_time_reaches(session, f, "m1", 1.0)
+        assert reached.wait(120), swarm.logs()
+        agent.send_signal(signal.SIGSTOP)
+        try:
+            rejects = wire.Rejects(logging.getLogger("test"))
+            while True:  # every tick's f2 pose: the forged answer of f1 to that tick
+                pose = wire.decode(wire.Pose, f2.handler.recv().payload.to_bytes(), "",
+                                   rejects)
+                if pose is None or pose.t < 1.0:
+                    continue
+                if pose.t >= 3.0:
+                    break
+                # Sequence numbers above the real agent's, and growing: each answer fresh.
+                session.put(wire.key_setpoint(f, "f1"), wire.encode(wire.Setpoint(
+                    sender="f1", seq=2**61 + pose.tick, t=pose.t, tick=pose.tick,
+                    pos=pose.pos)), congestion_control=block)
+                hijacked += 1
+        finally:
+            agent.send_signal(signal.SIGCONT)
+        f2.undeclare()
+        sub.undeclare()
+    s = finish(swarm, out, timeout=RUN_TIMEOUT_S)
+    plant = s.processes["plant/plant"]
+    sc = load_scenario(resolve_scenario(f))
+    cols = formation_columns(sc.ids, sc.followers).read(out / "timeseries.csv")
+    pos = {v: np.column_stack([cols[pos_column(v, a)] for a in AXES]) for v in ("f1", "f2")}
+    gap = np.linalg.norm(pos["f1"] - pos["f2"], axis=1)
+    print(f"{hijacked} forged setpoints; closest f1 came to f2: {gap.min() * 1e3:.1f} mm; "
+          f"separation stops {plant.host.separation_stops}")
+    assert hijacked >= 390  # 2 s of ticks
+    assert plant.host.separation_stops > 0
+    # The commanded points stay 0.3 m apart; the vehicles track them within millimetres.
+    assert gap.min() > 0.3 - 0.01
+    assert not s.safety_events  # every tick was answered: no lease ran out
+    assert s.formation.final_error_m < 0.01
+
+
+def test_a_monitor_is_not_lied_to_by_a_done_or_a_frame_of_poses(swarm, tmp_path):
+    """Row 7: one RunState "done" made the monitor write a "valid" result of 402 of 3201
+    samples; a frame of poses after the end gave a final error of 7.7e-16 with fake
+    positions. Now the run ends on the plant's own "done" (its own status says so too),
+    and a frame counts only within the run's ticks and in tick order: the record is the
+    unattacked one, every sample of it."""
+    out = tmp_path / "out"
+    f = "formation"
+    swarm.formation(out, "--duration", "16")
+    block = zenoh.CongestionControl.BLOCK
+    sc = load_scenario(resolve_scenario(f))
+    with client_session(swarm.endpoint) as session:
+        m1 = NewestPose(session, f, "m1")
+        reached, sub = when_time_reaches(session, f, "m1", 2.0)
+        assert reached.wait(120), swarm.logs()
+        k, t = m1.get().tick, m1.get().t
+
+        def frame(tick: int) -> bytes:
+            return wire.encode(wire.Poses(sender="plant", seq=tick, t=t, tick=tick, poses=[
+                wire.VehiclePose(v, (0.0, 0.0, 0.5)) for v in sc.ids]))
+
+        lies = [(wire.key_run(f), wire.encode(wire.RunState(
+                    sender="plant", seq=10**6, t=t, phase="done", duration=16.0,
+                    clock="lockstep"))),
+                (wire.key_space_frame(f), frame(10**6)),  # beyond the run's ticks
+                (wire.key_space_frame(f), frame(k + 500))]  # within them, ahead
+        for key, payload in lies:
+            session.put(key, payload, congestion_control=block)
+        flush(session, wire.key_alive(f, "plant", "plant"))
+        sub.undeclare()
+        m1.sub.undeclare()
+    s = finish(swarm, out, timeout=RUN_TIMEOUT_S)
+    assert s.samples == 16 * 200 + 1
+    monitor_own = s.rejected_messages - sum(p.rejected for p in s.processes.values())
+    assert monitor_own == 3
+    assert s.formation.final_error_m < 0.01
