@@ -305,7 +305,8 @@ class AgentShell:
         self.neighbours = Members()
         self.plants = Members()  # whoever publishes the poses: a plant or a bridge
         self.inbox.watch_the_end(self.plants, sc.duration_s)
-        self.counters = {"steps": 0, "waits_timed_out": 0, "setpoints_again": 0}
+        self.counters = {"steps": 0, "waits_timed_out": 0, "setpoints_again": 0,
+                         "step_failures": 0}
         self.lockstep = sc.clock == "lockstep"
         self.ticker = None if self.lockstep else WallTicker(sc.planner.tau_s)
         self.status_seq = 0
@@ -459,6 +460,25 @@ class AgentShell:
             newest = self.accept_own(sample, self.own_order) or newest
         return newest
 
+    def step(self, own: wire.Pose) -> tuple[float, ...] | None:
+        """The planner's step; a step that raises (a bug, or a state no test foresaw) holds
+        the vehicle where it was measured (so that a lockstep plant is answered and goes
+        on), is counted as ``step_failures``, logged and reported once: the agent lives
+        on, and plans again on the next pose."""
+        try:
+            return self.planner.step(own, self.lockstep)
+        except zenoh.ZError:
+            raise  # the run's end closing a channel a wait was blocked on
+        except Exception as e:
+            self.counters["step_failures"] += 1
+            if self.counters["step_failures"] == 1:
+                log.exception("step at tick %d failed; holding at the measured position "
+                              "(further failures counted as step_failures)", own.tick)
+                self.publish_status("running", own.t, f"step failed at tick {own.tick}: "
+                                    f"{type(e).__name__}: {e}; holding")
+            lo, hi = self.sc.region.lo, self.sc.region.hi
+            return tuple(min(max(float(v), a), b) for v, a, b in zip(own.pos, lo, hi))
+
     def answer_again(self, tick: int) -> None:
         """The plant sent a tick again that we answered: our answer may have been lost with
         a link that was closed and opened again. The same bytes, so the same sequence
@@ -486,7 +506,7 @@ class AgentShell:
                     continue
                 if self.loop_cpu0 is None:
                     self.loop_cpu0 = cpu_ms()  # the first pose: the start-up is over
-                target = self.planner.step(own, self.lockstep)
+                target = self.step(own)
                 if target is None:
                     continue
                 payload = wire.encode(wire.Setpoint(

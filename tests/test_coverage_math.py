@@ -337,3 +337,46 @@ def test_pdf_includes_the_uniform_part_and_integrates_to_one():
     np.testing.assert_allclose(rho.pdf(q), ref, rtol=1e-13)
     big = np.array([[-30.0, -30.0], [30.0, -30.0], [30.0, 30.0], [-30.0, 30.0]])
     assert cell_moments(big, rho).mass == pytest.approx(1.0 + 0.01 * 3600, rel=1e-12)
+
+
+# -- no crash on any state (issue 12, item 4) ------------------------------------------------
+
+any_points = st.integers(2, 3).flatmap(lambda d: st.tuples(st.just(d), st.lists(
+    st.tuples(*[st.sampled_from([-3.0, -2.0, -1.0, 0.0, 0.5, 1.0, 1.5, 2.0, 3.0])
+                | st.floats(-3.0, 3.0)] * d), min_size=1, max_size=8)))
+
+
+@settings(max_examples=60, deadline=None)
+@given(any_points)
+def test_the_evaluation_takes_any_positions_inside_or_outside_the_region(case):
+    """The monitor's ground truth on arbitrary rows, vehicles outside the region and on top
+    of each other included: finite centroids and cost, never an exception."""
+    from feswarm.monitor.coverage_eval import centroids_and_cost
+
+    d, pts = case
+    lo, hi = BOXES[d]
+    y = np.array(pts, dtype=float)
+    rho = GaussianMixture.single(np.zeros(d), np.eye(d))
+    centroids, cost = centroids_and_cost(y, rho, lo, hi)
+    assert np.isfinite(centroids).all() and np.isfinite(cost)
+
+
+@settings(max_examples=60, deadline=None)
+@given(any_points)
+def test_an_agents_cell_from_any_positions_is_one_or_a_named_refusal(case):
+    """Algorithm 2 for the first vehicle among arbitrary others: a cell inside the region
+    with a finite Lloyd step, or CoincidentAgents / ValueError, which the planner holds on
+    (agents/coverage_planner.py); never anything else."""
+    d, pts = case
+    lo, hi = BOXES[d]
+    y = np.array(pts, dtype=float)
+    me, others = y[0], y[1:]
+    rho = GaussianMixture.single(np.zeros(d), np.eye(d))
+    try:
+        cell = adjustable_radius_cell(
+            me, lambda r: others[np.linalg.norm(others - me, axis=1) <= r], lo, hi, r0=0.5)
+    except (CoincidentAgents, ValueError):
+        return
+    assert (cell.vertices >= lo - 1e-9).all() and (cell.vertices <= hi + 1e-9).all()
+    step = lloyd_step(np.clip(me, lo, hi), cell.vertices, rho, nu=0.1, lo=lo, hi=hi)
+    assert np.isfinite(step).all()

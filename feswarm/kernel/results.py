@@ -92,6 +92,7 @@ class AgentCounters(Counters, kw_only=True):
     #: session, the scenario check). loop_cpu_ms / steps is the CPU of one step.
     loop_cpu_ms: Count = 0
     steps: Count = 0  # planner steps, one per own pose
+    step_failures: Count = 0  # steps that raised: the vehicle held at its measured position
     waits_timed_out: Count = 0  # lockstep: neighbours' poses not in time
     # formation
     neighbour_losses: Count = 0

@@ -19,13 +19,24 @@ from feswarm.kernel.scenario import Scenario
 from feswarm.math.voronoi import voronoi_cell
 
 
+#: Closer than this to a vehicle's point, another vehicle is taken to be at it.
+COINCIDENT_M = 1e-6
+
+
 def cells(y: NDArray, lo: NDArray, hi: NDArray) -> list[NDArray]:
     """Every agent's Voronoi cell (vertices) inside [lo, hi], with full knowledge. A vehicle
     measured outside the region has the cell of its nearest point of the region, as its
     agent computes it (feswarm.agents.coverage.adjustable_radius_cell): a generator outside
-    the box has no cell of its own, and the evaluation crashed on one."""
+    the box has no cell of its own, and the evaluation crashed on one. Vehicles at one
+    point (a lie, or a collision) share that point's cell: the partition is undefined
+    there, and the evaluation must not die of a row that the run survived."""
     inside = np.clip(y, lo, hi)
-    return [voronoi_cell(inside[i], np.delete(y, i, axis=0), lo, hi) for i in range(len(y))]
+    out = []
+    for i in range(len(y)):
+        others = np.delete(y, i, axis=0)
+        apart = np.linalg.norm(others - inside[i], axis=1) > COINCIDENT_M
+        out.append(voronoi_cell(inside[i], others[apart], lo, hi))
+    return out
 
 
 def centroids_and_cost(y: NDArray, rho: GaussianMixture, lo: NDArray,
