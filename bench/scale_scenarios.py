@@ -101,6 +101,10 @@ def chain_duration_s(n_vehicles: int) -> float:
     return math.ceil((settle + CHAIN_MARGIN_S) * 2.0) / 2.0
 
 
+#: The separation rule in the chain scenarios [m] (see ``formation_chain``).
+CHAIN_MIN_SEPARATION_M = 0.1
+
+
 def formation_chain(n_vehicles: int, duration_s: float, name: str) -> str:
     """The chain scenario of issue 11 with ``n_vehicles`` (2 masters, n - 2 followers)."""
     if n_vehicles < 3:
@@ -110,7 +114,11 @@ def formation_chain(n_vehicles: int, duration_s: float, name: str) -> str:
              'clock = "lockstep"', "",
              "[region]", "lo = [-6.0, -6.0, 0.0]", "hi = [6.0, 6.0, 3.0]", "",
              "[planner]", f"mu = {MU}", f"nu = {NU}", f"tau_s = {TAU_S}", "",
-             "[timing]", "startup_timeout_s = 900.0", ""]
+             "[timing]", "startup_timeout_s = 900.0", "",
+             # Spacing along the chain: 0.16 m at N = 66, below a Crazyflie's 0.3 m. The
+             # rule still runs (its cost is part of what is measured), at a distance the
+             # chain keeps.
+             "[safety]", f"min_separation_m = {CHAIN_MIN_SEPARATION_M}", ""]
     for m, (a, b) in MASTERS.items():
         lines += ["[[vehicles]]", f'id = "{m}"', 'role = "master"', f"initial = {_vec(a)}",
                   f"trajectory = [[0.0, {_vec(a)[1:-1]}], [{MASTERS_MOVE_S}, {_vec(b)[1:-1]}]]",
