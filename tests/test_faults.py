@@ -39,6 +39,29 @@ def test_router_killed_and_restarted_the_run_continues_and_converges(swarm, tmp_
     assert not s.safety_events  # nobody held or landed: the clock had stopped
 
 
+def test_router_restart_in_realtime_loses_no_sample_and_no_safety_action(swarm, tmp_path):
+    """Row 15 of issue 12: a realtime plant does not send a tick again, and its safety
+    actions were published once: a router restart cost the record 203 samples and the five
+    hold events the plant had counted. The monitor now asks the plant's history
+    (feswarm.host.history) after the outage and at the end."""
+    out = tmp_path / "out"
+    swarm.formation(out, "--clock", "realtime", "--duration", "8")
+    swarm.wait_for_time("formation", "m1", 3.0)
+    swarm.procs["router"].kill()
+    swarm.procs["router"].wait(10)
+    swarm.router()
+    s = finish(swarm, out)
+    plant = s.processes["plant/plant"]
+    holds = [e for e in s.safety_events if e.mode == wire.Mode.HOLD]
+    print(f"{len(holds)} holds recorded; the plant counted {plant.host.safety_hold}; "
+          f"{s.samples} samples")
+    assert plant.host.router_outages == 0  # realtime: the clock ran on
+    assert len(holds) == plant.host.safety_hold
+    assert len(s.safety_events) == sum(getattr(plant.host, f"safety_{m.value}")
+                                       for m in wire.Mode)
+    assert s.samples == 8 * 200 + 1  # every tick the plant published
+
+
 def kill_coverage_agent(swarm, uav: str, at_s: float) -> tuple[float, float]:
     """SIGKILL ``uav``'s agent once the run's time reaches ``at_s``; returns how long its
     neighbours' liveliness took to show it gone [s, wall] and the simulated time of the pose

@@ -137,12 +137,14 @@ def test_a_hijacked_setpoint_stream_steering_one_vehicle_onto_another_stops_at_t
     assert s.formation.final_error_m < 0.01
 
 
-def test_a_monitor_is_not_lied_to_by_a_done_or_a_frame_of_poses(swarm, tmp_path):
+def test_a_monitor_is_not_lied_to_by_a_done_a_frame_of_poses_or_a_status(swarm, tmp_path):
     """Row 7: one RunState "done" made the monitor write a "valid" result of 402 of 3201
     samples; a frame of poses after the end gave a final error of 7.7e-16 with fake
-    positions. Now the run ends on the plant's own "done" (its own status says so too),
-    and a frame counts only within the run's ticks and in tick order: the record is the
-    unattacked one, every sample of it."""
+    positions. Row 6: a status claiming to be the plant's, on an agent's key, replaced the
+    plant's entry in summary.json. Now the run ends on the plant's own "done" (its own
+    status says so too), a frame counts only within the run's ticks and in tick order, and
+    a status only for the process its key names: the record is the unattacked one, every
+    sample of it, and the plant's entry the plant's."""
     out = tmp_path / "out"
     f = "formation"
     swarm.formation(out, "--duration", "16")
@@ -162,7 +164,11 @@ def test_a_monitor_is_not_lied_to_by_a_done_or_a_frame_of_poses(swarm, tmp_path)
                     sender="plant", seq=10**6, t=t, phase="done", duration=16.0,
                     clock="lockstep"))),
                 (wire.key_space_frame(f), frame(10**6)),  # beyond the run's ticks
-                (wire.key_space_frame(f), frame(k + 500))]  # within them, ahead
+                (wire.key_space_frame(f), frame(k + 500)),  # within them, ahead
+                # Row 6: the plant's status, on an agent's key (which the ACL gives f2).
+                (wire.key_status(f, "agent", "f2"), wire.encode(wire.Status(
+                    sender="plant", seq=10**6, t=t, role="plant", state="done",
+                    counters={"step_timeouts": 99})))]
         for key, payload in lies:
             session.put(key, payload, congestion_control=block)
         flush(session, wire.key_alive(f, "plant", "plant"))
@@ -171,5 +177,7 @@ def test_a_monitor_is_not_lied_to_by_a_done_or_a_frame_of_poses(swarm, tmp_path)
     s = finish(swarm, out, timeout=RUN_TIMEOUT_S)
     assert s.samples == 16 * 200 + 1
     monitor_own = s.rejected_messages - sum(p.rejected for p in s.processes.values())
-    assert monitor_own == 3
+    assert monitor_own == 4
+    plant = s.processes["plant/plant"]
+    assert plant.host.step_timeouts == 0 and plant.host.wall_ms > 0  # the plant's own
     assert s.formation.final_error_m < 0.01

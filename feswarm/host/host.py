@@ -22,6 +22,7 @@ import zenoh
 from numpy.typing import NDArray
 
 from feswarm.host.backend import Fleet, Measurement
+from feswarm.host.history import History
 from feswarm.host.intake import SetpointInbox
 from feswarm.kernel import wire
 from feswarm.kernel.inbox import Members
@@ -70,6 +71,7 @@ class VehicleHost:
         self._pose_pubs: dict[str, zenoh.Publisher] = {}
         self._uav_pubs: dict[str, zenoh.Publisher] = {}
         self._frame_pub: zenoh.Publisher | None = None
+        self.history = History(self.swarm, role, ident)
         #: Whether every vehicle's own pose key is put whoever listens: formation agents
         #: read their neighbours there, from the first tick on.
         self._by_id = sc.kind != "coverage"
@@ -95,6 +97,7 @@ class VehicleHost:
         hold(s.liveliness().declare_subscriber(wire.key_alive(swarm, "monitor"),
                                                self.monitors.on_sample, history=True))
         hold(answer_scenario_queries(s, self.sc))  # before the token: joiners ask at once
+        hold(s.declare_queryable(f"{self.history.base}/**", self.history.answer))
         hold(s.liveliness().declare_token(wire.key_alive(swarm, self.role, self.ident)))
         return self
 
@@ -137,9 +140,11 @@ class VehicleHost:
         self.counters[f"safety_{mode.value}"] += 1
         routine = mode in (wire.Mode.FLY, wire.Mode.LANDED) or cause == wire.Cause.END_OF_RUN
         (log.info if routine else log.warning)("%s: %s (%s)", uav, mode.value, reason)
-        self._uav_pubs[uav].put(wire.encode(wire.UavStatus(
+        payload = wire.encode(wire.UavStatus(
             sender=self.ident, seq=self._next_seq(f"uav/{uav}"), t=t, mode=mode,
-            reason=reason, cause=cause)))
+            reason=reason, cause=cause))
+        self.history.event(uav, payload)
+        self._uav_pubs[uav].put(payload)
 
     def encode_poses(self, fleet: Fleet, m: Measurement, k: int, t: float,
                      rows: NDArray | None = None) -> tuple[list[str], list, wire.Poses]:
@@ -173,9 +178,13 @@ class VehicleHost:
             if self._by_id or pub.matching_status.matching:
                 pub.put(wire.encode(frame.pose(entry)))
                 puts += 1
-        if self.monitors.current() or self._frame_pub.matching_status.matching:
-            self._frame_pub.put(wire.encode(frame))
-            puts += 1
+        # Kept for a monitor ever seen: one cut off by a router outage asks for them after.
+        if self.monitors.seen or self._frame_pub.matching_status.matching:
+            payload = wire.encode(frame)
+            self.history.frame(frame.tick, payload)
+            if self.monitors.current() or self._frame_pub.matching_status.matching:
+                self._frame_pub.put(payload)
+                puts += 1
         self.counters["pose_puts"] += puts
 
     # -- the safety layer, between intake and fleet ------------------------------------------

@@ -264,6 +264,13 @@ def key_scenario(swarm: str) -> str:
     return f"{PREFIX}/{swarm}/scenario"
 
 
+def key_history(swarm: str, role: str = "*", ident: str = "*") -> str:
+    """A vehicle host's queryable of what it has said: every safety action, on
+    ``<this>/uav/<id>/status``, and its recent frames of poses, on ``<this>/frame/<tick>``;
+    what a monitor asks for after an outage and at the end (feswarm.host.history)."""
+    return f"{PREFIX}/{swarm}/history/{role}/{ident}"
+
+
 #: The roles that publish the poses and fly the setpoints: a simulated plant or a bridge.
 POSE_PUBLISHERS = ("plant", "bridge")
 

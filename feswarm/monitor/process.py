@@ -39,6 +39,8 @@ log = logging.getLogger("monitor")
 FINAL_STATUS_TIMEOUT_S = 30.0
 DRAIN_PERIOD_S = 0.05
 PLANT_LOSS_GRACE_S = 3.0
+#: How long a query of the hosts' history (feswarm.host.history) may take.
+HISTORY_TIMEOUT_S = 5.0
 #: Agents leave when the run is over; a token loss this close to the end may be that.
 END_S = 0.5
 #: Frames (one per tick): room for 100 s at 2000 ticks/s, far more than one drain period holds.
@@ -73,7 +75,7 @@ class Subscriptions:
 
     def __init__(self, session: zenoh.Session, sc: Scenario, rec: Recorder,
                  ident: str) -> None:
-        swarm = sc.name
+        swarm = self.swarm = sc.name
         self.rec = rec
         self.plants, self.agents = rec.plants, Members()
         # One frame of every vehicle's pose per tick, not one message per vehicle: the
@@ -131,6 +133,7 @@ def record(session: zenoh.Session, subs: Subscriptions) -> bool:
             log.info("router back")
             router_lost = False
             plants.wait_for(bool, PLANT_LOSS_GRACE_S)
+            rec.fill_from_history(session, subs.swarm, HISTORY_TIMEOUT_S, frames=True)
         # The plant's last RunState and its liveliness loss travel separately; give the
         # former a moment before calling the run aborted.
         if (plants.seen and not plants.current()
@@ -213,6 +216,11 @@ def run_monitor(sc: Scenario, session: zenoh.Session, ident: str, out: Path) -> 
         log.warning("interrupted before the run ended; writing what was recorded")
         status = ExitStatus.INTERRUPTED
     subs.drain()
+    rec.fill_from_history(session, sc.name, HISTORY_TIMEOUT_S, frames=rec.has_gaps())
+    if any(rec.from_history.values()):
+        log.info("from the hosts' history: %d frames and %d safety actions the "
+                 "subscriptions had missed", rec.from_history["frames"],
+                 rec.from_history["events"])
     rec.forget_finished_leaving(END_S)
     safety_events, reports = rec.events()
     wall_s = time.monotonic() - wall0

@@ -41,6 +41,10 @@ class Recorder:
         #: A "done" from a pose publisher, until its own status (on its own key) says so.
         self.done_claimed: wire.RunState | None = None
         self.end_t: float | None = None  # the run's end on its clock, once it is done
+        self.ticks: set[int] = set()  # the ticks recorded
+        self._events_seen: set[tuple[str, str, int]] = set()  # (uav, sender, seq)
+        #: What the hosts' history brought that the subscriptions had not (feswarm.host.history).
+        self.from_history = {"frames": 0, "events": 0}
         self.samples: list[Sample] = []
         self.statuses: Latest[wire.Status] = Latest()
         self.safety_events: list[SafetyEvent] = []
@@ -85,14 +89,54 @@ class Recorder:
             verdict = admit(self.frames, frame.tick, self.rejects, "Poses", key)
             if verdict is Verdict.BACK:
                 self.samples = [s for s in self.samples if s[0] < frame.tick]
-            if not verdict.accepted:
+                self.ticks = {k for k in self.ticks if k < frame.tick}
+            if verdict.accepted and frame.tick not in self.ticks:  # not from the history
+                self.record_frame(frame, key)
+
+    def record_frame(self, frame: wire.Poses, key: str) -> None:
+        self.ticks.add(frame.tick)
+        for v in frame.poses:
+            if v.uav not in self.ids:
+                self.rejects.reject("Poses: unknown uav", key, f"no vehicle `{v.uav}` here")
                 continue
-            for v in frame.poses:
-                if v.uav not in self.ids:
-                    self.rejects.reject("Poses: unknown uav", key, f"no vehicle `{v.uav}` here")
-                    continue
-                self.samples.append((frame.tick, v.uav, frame.t, v.pos))
-            self.last_t = max(self.last_t, frame.t)
+            self.samples.append((frame.tick, v.uav, frame.t, v.pos))
+        self.last_t = max(self.last_t, frame.t)
+
+    def fill_from_history(self, session: zenoh.Session, swarm: str, timeout_s: float, *,
+                          frames: bool) -> None:
+        """Ask the pose publishers what they said (feswarm.host.history) and keep the safety
+        actions and (if ``frames``) the frames of ticks not recorded: what an outage, or a
+        queue the router dropped, took from the subscriptions."""
+        what = "**" if frames else "uav/**"
+        # Every reply: a vehicle's actions share one key, and Zenoh's default consolidation
+        # would keep only the newest of them.
+        replies = session.get(f"{wire.key_history(swarm)}/{what}", timeout=timeout_s,
+                              consolidation=zenoh.ConsolidationMode.NONE)
+        for reply in replies:
+            if reply.ok is None:
+                continue
+            sample = reply.ok
+            key = str(sample.key_expr)
+            parts = key.split("/")
+            if len(parts) < 7 or parts[4] not in wire.POSE_PUBLISHERS:
+                continue
+            if parts[-1] == "status":
+                if self.on_uav_status(sample):
+                    self.from_history["events"] += 1
+                continue
+            if not parts[-1].isdigit() or int(parts[-1]) in self.ticks:
+                continue  # recorded already: not even decoded
+            frame = wire.decode(wire.Poses, sample.payload.to_bytes(), key, self.rejects)
+            if (frame is None or frame.tick in self.ticks or frame.tick > self.frames.limit
+                    or frame.sender != parts[5] or frame.sender not in self.plants.seen
+                    or (self.end_t is not None and frame.t > self.end_t + 1e-6)):
+                continue
+            self.record_frame(frame, key)
+            self.from_history["frames"] += 1
+
+    def has_gaps(self) -> bool:
+        """Whether a tick between the first and the last recorded is missing."""
+        return bool(self.ticks) and len(self.ticks) < max(self.ticks) - min(self.ticks) + 1
 
     def forget_finished_leaving(self, end_s: float) -> None:
         """Drop the token losses, in the run's last ``end_s``, of agents whose last status
@@ -149,15 +193,21 @@ class Recorder:
             self.end_t = run.t
             self.done.set()
 
-    def on_uav_status(self, sample: zenoh.Sample) -> None:
+    def on_uav_status(self, sample: zenoh.Sample) -> bool:
+        """Record a safety action once (the host's history brings it again); whether it was
+        new."""
         got = wire.decode_for_uav(wire.UavStatus, sample.payload.to_bytes(),
                                   str(sample.key_expr), self.ids, self.rejects)
         if got is None:
-            return
+            return False
         uav, st = got
+        if (uav, st.sender, st.seq) in self._events_seen:
+            return False
+        self._events_seen.add((uav, st.sender, st.seq))
         self.safety_events.append(SafetyEvent(t_s=st.t, uav=uav, mode=st.mode,
                                               reason=st.reason, by=st.sender,
                                               cause=st.cause))
+        return True
 
     def on_status(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)

@@ -70,9 +70,10 @@ def acl_sections(uavs: list[str]) -> tuple[str, str, str]:
                   "the plant or the bridge: measured poses (also per tile), safety "
                   "actions, the run's phase")
     rules += rule("host-queryables", ["declare_queryable", "reply"], ["ingress"],
-                  [f"{P}/space/**", f"{P}/scenario"],
-                  "the plant or the bridge answers recent tile poses, and its effective "
-                  "scenario (what every joining process checks its own against)")
+                  [f"{P}/space/**", f"{P}/scenario", f"{P}/history/**"],
+                  "the plant or the bridge answers recent tile poses, its effective "
+                  "scenario (what every joining process checks its own against), and its "
+                  "history (what a monitor asks after an outage)")
     rules += rule("estop", ["put"], ["ingress"], [f"{P}/estop"],
                   "emergency stop (feswarm estop)")
     rules += rule("density-put", ["put"], ["ingress"], [f"{P}/density"],
