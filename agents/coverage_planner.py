@@ -259,7 +259,7 @@ class CoveragePlanner:
     def messages(self) -> dict[str, int]:
         """The planner's own messages in and out, by kind (the shell counts its own)."""
         return {"poses_in": self.sensing.samples, "densities_in": self.density.received,
-                "others_in": self.drivers.changes, "queries_out": self.sensing.queries}
+                "others_in": self.drivers.samples, "queries_out": self.sensing.queries}
 
     def take_report(self) -> str:
         return ""  # a lost neighbour is not news in coverage: the cells re-partition

@@ -294,7 +294,7 @@ class AgentShell:
     def __init__(self, sc: Scenario, session: zenoh.Session, me: str,
                  stack: contextlib.ExitStack) -> None:
         self.sc, self.session, self.me, self.swarm = sc, session, me, sc.name
-        self.alive_key = wire.key_alive(sc.name, "agent", me)
+        self.alive_key = wire.key_alive(sc.name, "agent", me)  # our token's, any session's
         self.rejects = wire.Rejects(log)
         self.vehicle = sc.vehicle(me)
         self.inbox = PoseInbox(self.rejects, tick_limit(sc))
@@ -375,7 +375,10 @@ class AgentShell:
         if not self.make_planner():
             return ExitStatus.STARTUP_TIMEOUT
         # The token last: once others see it, this agent's subscriptions are declared.
-        self.hold(self.session.liveliness().declare_token(self.alive_key))
+        self.hold(self.session.liveliness().declare_token(
+            wire.key_token(self.swarm, "agent", self.me, self.session)))
+        if not self.only_holder():
+            return ExitStatus.CONFIG
         log.info("%s up (%s)", self.me, self.sc.kind)
         threading.Thread(target=self.close_on_done, daemon=True, name="close-on-done").start()
         own = self.loop()
@@ -385,6 +388,25 @@ class AgentShell:
         log.info("%s done after %d steps; %d rejected messages", self.me,
                  self.counters["steps"], self.rejects.total)
         return ExitStatus.SUCCESS
+
+    def only_holder(self) -> bool:
+        """Whether ours is the one token for our id: the check before the token
+        (``run_agent``) misses an agent for the same vehicle started at the same instant
+        (both ran, 3 times in 6 trials). After declaring, wait up to DUPLICATE_CHECK_S for
+        another session's token for our id: one seen, both withdraw (the stack undeclares
+        the token) and exit, and neither flies. A session sees its own token at once, before
+        the router's order of the two, so which came first cannot be told here; an agent
+        started later still sees the running one's token (held, or from the check before)
+        and is the one that exits."""
+        me, zid = self.me, str(self.session.info.zid())
+        others = self.neighbours.wait_for_tokens(me, lambda zids: bool(zids - {zid}),
+                                                 DUPLICATE_CHECK_S)
+        if others or self.neighbours.holder(me) not in (zid, None):
+            log.error("another agent for %s is running in swarm %s (sessions %s hold its "
+                      "token): not starting", me, self.swarm,
+                      ", ".join(sorted(self.neighbours.holders(me) - {zid})) or "?")
+            return False
+        return True
 
     def close_on_done(self) -> None:
         """Undeclaring closes the channel, which ends a blocking recv() with ZError: how the
@@ -434,7 +456,7 @@ class AgentShell:
         counts = {
             "poses_in": self.own_in + mine.get("poses_in", 0),
             "densities_in": mine.get("densities_in", 0),
-            "others_in": (self.inbox.run_states + self.neighbours.changes + self.plants.changes
+            "others_in": (self.inbox.run_states + self.neighbours.samples + self.plants.samples
                           + mine.get("others_in", 0)),
             "setpoints_out": self.setpoints_out,
             "statuses_out": self.status_seq + 1,

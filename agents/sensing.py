@@ -131,7 +131,8 @@ class NeighbourSensing:
         if not verdict.accepted:
             return None
         self._drain()
-        if marker.tick > next(reversed(self._own), -1):  # beyond the own pose received last
+        # (A lie about the tick in a tile's poses ages out of ``_own`` after KEEP_TICKS.)
+        if marker.tick not in self._own and marker.tick > max(self._own, default=-1):
             # Our tile not (yet) subscribed where the router routes from: ask for the tick.
             # (A marker older than our newest pose is one a realtime agent drains on its
             # way to the newest: its pose may have been let go, and is not wanted.)

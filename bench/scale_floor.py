@@ -56,7 +56,7 @@ def agent(endpoint: str, me: str, ticks: int, out: Path) -> None:
         sub = session.declare_subscriber(wire.key_pose(SWARM, me),
                                          zenoh.handlers.RingChannel(1024))
         pub = session.declare_publisher(wire.key_setpoint(SWARM, me), **QOS)
-        token = session.liveliness().declare_token(wire.key_alive(SWARM, "agent", me))
+        token = session.liveliness().declare_token(wire.key_token(SWARM, "agent", me, session))
         steps, cpu0 = 0, None
         while True:
             sample = sub.recv()

@@ -76,7 +76,8 @@ def test_a_forged_host_token_without_an_answer_is_refused(swarm, tmp_path):
     scenario.write_text(text + "\n[timing]\nstartup_timeout_s = 3.0\n")
     swarm.router()
     with client_session(swarm.endpoint) as session:
-        token = session.liveliness().declare_token(wire.key_alive("formation", "plant", "fake"))
+        token = session.liveliness().declare_token(
+            wire.key_token("formation", "plant", "fake", session))
         swarm.spawn("agent-f1", "agent", "--scenario", str(scenario), "--id", "f1")
         assert swarm.wait("agent-f1", 60) == ExitStatus.CONFIG, swarm.logs()
         token.undeclare()

@@ -6,12 +6,14 @@ from __future__ import annotations
 
 import logging
 import signal
+import time
 
 import numpy as np
 import pytest
 import zenoh
 
 from feswarm.kernel import wire
+from feswarm.kernel.exits import ExitStatus
 from feswarm.kernel.results import AXES, TIME, formation_columns, pos_column
 from feswarm.kernel.scenario import load_scenario, resolve_scenario
 from feswarm.kernel.session import flush
@@ -66,8 +68,8 @@ def test_one_message_that_lies_about_its_counter_costs_at_most_itself(swarm, tmp
     plant = procs["plant/plant"]
     assert plant.rejects["Setpoint: tick ahead"] == 1, plant
     # f1's real answer to tick k may come after the lie (stale then), or before it.
-    assert plant.rejected - plant.rejects["Setpoint: stale"] == 1 >= plant.rejects[
-        "Setpoint: stale"], plant
+    stale = plant.rejects.get("Setpoint: stale", 0)
+    assert plant.rejected - stale == 1 >= stale, plant
     assert plant.host.step_timeouts == 0
     # Whose pose lied: f2's (read by f2, f1 and f3) and f1's (read by f1 and f2).
     expected = {"f1": {"Pose: beyond the run": 1, "Pose: jump undone": 2},
@@ -181,3 +183,61 @@ def test_a_monitor_is_not_lied_to_by_a_done_a_frame_of_poses_or_a_status(swarm, 
     plant = s.processes["plant/plant"]
     assert plant.host.step_timeouts == 0 and plant.host.wall_ms > 0  # the plant's own
     assert s.formation.final_error_m < 0.01
+
+
+def test_a_rogue_token_for_an_agent_does_not_hide_the_real_agents_death(swarm, tmp_path):
+    """Row 3: a liveliness token for f1 from another client kept f1 "alive" after the real
+    agent's SIGKILL, and the plant waited a step timeout per tick. Tokens are bound to the
+    session that declared them first: the rogue one is ignored and counted, and the real
+    agent's death is seen at once."""
+    out = tmp_path / "out"
+    f = "formation"
+    swarm.formation(out, "--duration", "8")
+    with client_session(swarm.endpoint) as session:
+        reached, sub = when_time_reaches(session, f, "m1", 2.0)
+        assert reached.wait(120), swarm.logs()
+        # After the real agent's (one before it would hold the id, and the real agent
+        # would refuse to start: the first holder is the only one the swarm can tell).
+        rogue = session.liveliness().declare_token(wire.key_token(f, "agent", "f1", session))
+        flush(session, wire.key_alive(f, "agent", "f1"))
+        swarm.procs["agent-f1"].kill()
+        swarm.procs["agent-f1"].wait(10)
+        del swarm.procs["agent-f1"]
+        s = finish(swarm, out, timeout=RUN_TIMEOUT_S)
+        rogue.undeclare()
+        sub.undeclare()
+    plant = s.processes["plant/plant"]
+    assert plant.host.impostor_tokens == 1
+    assert plant.host.step_timeouts == 0
+    assert [e.mode.value for e in s.safety_events if e.uav == "f1"] == ["hold", "land",
+                                                                          "landed"]
+
+
+def test_two_agents_for_one_vehicle_started_at_once_never_both_fly(swarm, tmp_path):
+    """Row 5: two agents with the same id started at the same instant both ran (3 of 6
+    trials): the duplicate check ran before the token. Now each declares its token, then
+    watches for another session's token for its id: seen, it withdraws and exits 2. Of a
+    pair started at once, never both stay; three trials, each with a fresh pair."""
+    swarm.router()
+    swarm.spawn("plant", "plant", "--scenario", "formation", "--no-wait-monitor")
+    for trial in range(3):
+        names = [f"agent-f1-{trial}-{n}" for n in range(2)]
+        pair = [swarm.spawn(name, "agent", "--scenario", "formation", "--id", "f1")
+                for name in names]
+
+        def settled(name: str, proc) -> bool:  # exited, or past its check ("up")
+            return (proc.poll() is not None
+                    or " up (formation)" in (tmp_path / f"{name}.log").read_text())
+
+        deadline = time.monotonic() + 120
+        while not all(settled(n, p) for n, p in zip(names, pair)):
+            assert time.monotonic() < deadline, swarm.logs()
+            time.sleep(0.05)  # polling the processes' state, with a deadline
+        running = [p for p in pair if p.poll() is None]
+        exited = [p for p in pair if p.poll() is not None]
+        print(f"trial {trial}: {len(running)} running, {len(exited)} refused")
+        assert len(running) <= 1, swarm.logs()
+        assert all(p.returncode == ExitStatus.CONFIG for p in exited), swarm.logs()
+        for p in running:
+            p.terminate()
+            p.wait(30)

@@ -127,7 +127,8 @@ def test_intruder_with_agent_f2_credentials_has_no_effect_and_the_swarm_converge
     # agent f1 would refuse to start as a duplicate and the run would never begin.
     intruder = zenoh.open(session_config(swarm.endpoint, "f2"))
     try:
-        forged_token = intruder.liveliness().declare_token(wire.key_alive(SWARM, "agent", "f1"))
+        forged_token = intruder.liveliness().declare_token(
+            wire.key_token(SWARM, "agent", "f1", intruder))
         running = threading.Event()
 
         def on_run(sample):  # reading is allowed to every authenticated user

@@ -139,7 +139,8 @@ def test_random_structures_never_raise(obj):
 def test_keys_are_versioned_and_fixed_depth():
     assert wire.key_pose("s", "f1") == "fes/v1/s/uav/f1/pose"
     assert wire.key_setpoint("s") == "fes/v1/s/uav/*/setpoint"
-    assert wire.key_alive("s", "agent", "f1") == "fes/v1/s/alive/agent/f1"
+    assert wire.key_alive("s", "agent", "f1") == "fes/v1/s/alive/agent/f1/*"
+    assert wire.token_of("fes/v1/s/alive/agent/f1/0a1b") == ("f1", "0a1b")
     assert wire.uav_of(wire.key_pose("s", "cf-7")) == "cf-7"
 
 

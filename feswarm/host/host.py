@@ -98,7 +98,7 @@ class VehicleHost:
                                                self.monitors.on_sample, history=True))
         hold(answer_scenario_queries(s, self.sc))  # before the token: joiners ask at once
         hold(s.declare_queryable(f"{self.history.base}/**", self.history.answer))
-        hold(s.liveliness().declare_token(wire.key_alive(swarm, self.role, self.ident)))
+        hold(s.liveliness().declare_token(wire.key_token(swarm, self.role, self.ident, s)))
         return self
 
     def __exit__(self, *exc) -> None:
@@ -125,6 +125,8 @@ class VehicleHost:
 
     def status(self, state: str, t: float, extra: dict[str, int] | None = None) -> None:
         counters = HostCounters(**{**self.counters, "setpoints_clamped": self.intake.clamped,
+                                   "impostor_tokens": (self.agents.impostors
+                                                       + self.monitors.impostors),
                                    "cpu_ms": cpu_ms(), "space_queries": self.space.queries,
                                    **(extra or {})})
         self._status_pub.put(wire.encode(wire.Status(

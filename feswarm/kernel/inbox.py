@@ -7,13 +7,16 @@ on a condition. Liveliness membership is tracked the same way.
 
 from __future__ import annotations
 
+import logging
 import threading
 from collections.abc import Callable
 from typing import Generic, TypeVar
 
 import zenoh
 
-from feswarm.kernel.wire import last_chunk
+from feswarm.kernel.wire import token_of
+
+log = logging.getLogger("feswarm")
 
 V = TypeVar("V")
 
@@ -62,32 +65,78 @@ class Latest(Generic[V]):
 
 
 class Members:
-    """Who is alive under a liveliness pattern ``.../alive/<role>/*``: the ids, by token.
+    """Who is alive under a liveliness pattern ``.../alive/<role>/*/*``: the ids, each bound
+    to the session that declared its token first (``wire.key_token``).
 
-    ``on_sample`` is the liveliness subscriber's callback: PUT adds, DELETE removes.
-    ``seen`` keeps everyone that was ever alive, so a loss can be told from an absence;
-    ``changes`` counts the samples, so a reader can look again only when it moved.
+    ``on_sample`` is the liveliness subscriber's callback: a PUT of an id nobody holds makes
+    its session the holder; a PUT from another session while the id is held is ignored and
+    counted (``impostors``: a rogue token, or a second process for the id); only the
+    holder's DELETE ends the id, whoever else still holds a token for it. ``seen`` keeps
+    everyone that was ever alive, so a loss can be told from an absence; ``changes`` counts
+    the changes, so a reader can look again only when it moved, and ``samples`` every
+    sample.
     """
 
     def __init__(self, on_change: Callable[[], None] | None = None) -> None:
         self.alive: set[str] = set()
         self.seen: set[str] = set()
         self.changes = 0
+        self.samples = 0  # liveliness samples received, whatever they changed
+        self.impostors = 0
         self.cond = threading.Condition()
+        self._holder: dict[str, str] = {}  # id -> the Zenoh id of its session
+        self._present: dict[str, set[str]] = {}  # id -> the sessions with a token for it
         self._on_change = on_change
 
-    def on_sample(self, sample: zenoh.Sample) -> None:
-        ident = last_chunk(str(sample.key_expr))
+    def on_sample(self, sample: zenoh.Sample) -> bool:
+        """Apply one liveliness sample; whether it changed who is alive."""
+        ident, zid = token_of(str(sample.key_expr))
         with self.cond:
+            self.samples += 1
+            holder = self._holder.get(ident)
+            present = self._present.setdefault(ident, set())
             if sample.kind == zenoh.SampleKind.PUT:
-                self.alive.add(ident)
-                self.seen.add(ident)
+                present.add(zid)
+                if holder is None:
+                    self._holder[ident] = zid
+                    self.alive.add(ident)
+                    self.seen.add(ident)
+                    changed = True
+                else:
+                    changed = False
+                    if holder != zid:
+                        self.impostors += 1
+                        log.warning("a second liveliness token for `%s`, from session %s: "
+                                    "ignored (it is held by session %s)", ident, zid, holder)
             else:
-                self.alive.discard(ident)
-            self.changes += 1
-            self.cond.notify_all()
-        if self._on_change is not None:
+                present.discard(zid)
+                changed = holder == zid
+                if changed:
+                    del self._holder[ident]
+                    self.alive.discard(ident)
+            if changed:
+                self.changes += 1
+            self.cond.notify_all()  # a waiter may watch the tokens present, not only who is
+        if changed and self._on_change is not None:
             self._on_change()
+        return changed
+
+    def holders(self, ident: str) -> set[str]:
+        """The Zenoh ids of every session with a token for ``ident`` now."""
+        with self.cond:
+            return set(self._present.get(ident, ()))
+
+    def wait_for_tokens(self, ident: str, predicate: Callable[[set[str]], bool],
+                        timeout: float) -> bool:
+        """Until ``predicate(holders(ident))``, or ``timeout`` s (False)."""
+        with self.cond:
+            return self.cond.wait_for(
+                lambda: predicate(set(self._present.get(ident, ()))), timeout)
+
+    def holder(self, ident: str) -> str | None:
+        """The Zenoh id of the session ``ident`` is bound to, if it is alive."""
+        with self.cond:
+            return self._holder.get(ident)
 
     def current(self) -> set[str]:
         with self.cond:

@@ -56,6 +56,8 @@ class HostCounters(Counters, kw_only=True):
     setpoints_clamped: Count = 0  # setpoints moved onto the flying region FR
     #: Vehicle-ticks kept at their last commanded point by the separation rule.
     separation_stops: Count = 0
+    #: Liveliness tokens for an id another session held already: ignored.
+    impostor_tokens: Count = 0
     safety_fly: Count = 0  # safety-mode changes, by the mode entered
     safety_hold: Count = 0
     safety_land: Count = 0

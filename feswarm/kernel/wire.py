@@ -19,9 +19,12 @@ from __future__ import annotations
 import enum
 import logging
 from collections import Counter
-from typing import Annotated, Literal, TypeVar
+from typing import TYPE_CHECKING, Annotated, Literal, TypeVar
 
 import msgspec
+
+if TYPE_CHECKING:
+    import zenoh
 
 PREFIX = "fes/v1"
 
@@ -276,7 +279,23 @@ POSE_PUBLISHERS = ("plant", "bridge")
 
 
 def key_alive(swarm: str, role: str = "*", ident: str = "*") -> str:
-    return f"{PREFIX}/{swarm}/alive/{role}/{ident}"
+    """The liveliness tokens of ``role``/``ident``, whichever session holds them: what a
+    liveliness subscriber or query asks for (see ``key_token``)."""
+    return f"{PREFIX}/{swarm}/alive/{role}/{ident}/*"
+
+
+def key_token(swarm: str, role: str, ident: str, session: zenoh.Session) -> str:
+    """The liveliness token of ``role``/``ident`` held by ``session``: its Zenoh id is the
+    last chunk, so that a second token for an id held already, from another session, can
+    be told apart and ignored (feswarm.kernel.inbox.Members), and the id's first holder is
+    known (the duplicate-agent check)."""
+    return f"{PREFIX}/{swarm}/alive/{role}/{ident}/{session.info.zid()}"
+
+
+def token_of(key: str) -> tuple[str, str]:
+    """(ident, holder's Zenoh id) of a ``key_token`` key."""
+    parts = key.rsplit("/", 2)
+    return (parts[-2], parts[-1]) if len(parts) == 3 else ("", "")
 
 
 def status_from_its_sender(key: str, st: Status) -> bool:

@@ -103,7 +103,7 @@ class Subscriptions:
         # A record of another scenario's run would report the wrong settings: refuse to
         # join a host whose scenario differs (the token comes after the check).
         check_host_scenario(session, sc, self.plants, sc.timing.startup_timeout_s)
-        self.held.append(live.declare_token(wire.key_alive(swarm, "monitor", ident)))
+        self.held.append(live.declare_token(wire.key_token(swarm, "monitor", ident, session)))
 
     def drain(self) -> None:
         self.rec.drain(self.statuses.handler, self.uav_statuses.handler, self.runs.handler,
@@ -111,8 +111,8 @@ class Subscriptions:
 
     def _on_agent(self, rec: Recorder):
         def on_agent_token(sample: zenoh.Sample) -> None:
-            self.agents.on_sample(sample)
-            rec.on_agent_token(sample)
+            if self.agents.on_sample(sample):  # an impostor's token changes nothing
+                rec.on_agent_token(sample)
         return on_agent_token
 
 

@@ -158,9 +158,9 @@ class Recorder:
     def on_agent_token(self, sample: zenoh.Sample) -> None:
         if self.done.is_set():  # agents leaving because the run is over
             if sample.kind == zenoh.SampleKind.DELETE:
-                self.left_after_done.add(wire.last_chunk(str(sample.key_expr)))
+                self.left_after_done.add(wire.token_of(str(sample.key_expr))[0])
             return
-        self.agent_events.append((self.last_t, wire.last_chunk(str(sample.key_expr)),
+        self.agent_events.append((self.last_t, wire.token_of(str(sample.key_expr))[0],
                                   sample.kind == zenoh.SampleKind.PUT))
 
     def on_run(self, sample: zenoh.Sample) -> None:

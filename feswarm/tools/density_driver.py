@@ -178,7 +178,8 @@ def run_driver(sc: Scenario, session: zenoh.Session, ident: str) -> ExitStatus:
                                     priority=zenoh.Priority.DATA_HIGH)
     # A demand for another scenario's run must not reach its agents.
     check_host_scenario(session, sc, hosts, sc.timing.startup_timeout_s)
-    held.append(session.liveliness().declare_token(wire.key_alive(swarm, "density", ident)))
+    held.append(session.liveliness().declare_token(wire.key_token(swarm, "density", ident,
+                                                                  session)))
     driver = Driver(sc, ident, pub)
     log.info("driving the demand of %s (%d components, until t = %.1f s, %s)", swarm,
              len(sc.density.components), sc.t_max_s,

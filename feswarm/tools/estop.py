@@ -44,7 +44,7 @@ def main(args: argparse.Namespace) -> int:
             acted.put(wire.uav_of(str(sample.key_expr)), st.reason)
 
     with open_client(args) as session:
-        carriers = {wire.last_chunk(str(r.ok.key_expr))
+        carriers = {wire.token_of(str(r.ok.key_expr))[0]
                     for role in wire.POSE_PUBLISHERS
                     for r in session.liveliness().get(wire.key_alive(sc.name, role),
                                                       timeout=ACK_TIMEOUT_S) if r.ok}

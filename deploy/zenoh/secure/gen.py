@@ -82,13 +82,13 @@ def acl_sections(uavs: list[str]) -> tuple[str, str, str]:
         rules += rule(f"self-{user}", ["put"], ["ingress"], [f"{P}/status/{role}/{ident}"],
                       f"{user}: its own status")
         rules += rule(f"alive-{user}", ["liveliness_token"], ["ingress"],
-                      [f"{P}/alive/{role}/{ident}"], f"{user}: its own liveliness token")
+                      [f"{P}/alive/{role}/{ident}/*"], f"{user}: its own liveliness token")
     for u in uavs:
         rules += rule(f"agent-{u}", ["put"], ["ingress"],
                       [f"{P}/uav/{u}/setpoint", f"{P}/status/agent/{u}"],
                       f"agent {u}: {u}'s setpoint and its own status, nothing else")
         rules += rule(f"alive-agent-{u}", ["liveliness_token"], ["ingress"],
-                      [f"{P}/alive/agent/{u}"], f"agent {u}: its own liveliness token")
+                      [f"{P}/alive/agent/{u}/*"], f"agent {u}: its own liveliness token")
 
     users = [*SERVICES, "operator", *uavs]
     subjects = "".join(f"      {{ id: {q(u)}, usernames: [{q(u)}] }},\n" for u in users)
