@@ -42,6 +42,10 @@ RECENT_ANSWERS = 4
 OWN_POSE_QUEUE = 1024
 PLANT_GONE_S = 10.0
 DUPLICATE_CHECK_S = 2.0
+#: After declaring the token: how long another session's token for our id is watched for.
+#: It need only outlast the token's way through the router (milliseconds; an agent
+#: started later sees ours instead), and every run's first tick waits for it.
+TOKEN_SETTLE_S = 0.5
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -392,7 +396,7 @@ class AgentShell:
     def only_holder(self) -> bool:
         """Whether ours is the one token for our id: the check before the token
         (``run_agent``) misses an agent for the same vehicle started at the same instant
-        (both ran, 3 times in 6 trials). After declaring, wait up to DUPLICATE_CHECK_S for
+        (both ran, 3 times in 6 trials). After declaring, wait up to TOKEN_SETTLE_S for
         another session's token for our id: one seen, both withdraw (the stack undeclares
         the token) and exit, and neither flies. A session sees its own token at once, before
         the router's order of the two, so which came first cannot be told here; an agent
@@ -400,7 +404,7 @@ class AgentShell:
         and is the one that exits."""
         me, zid = self.me, str(self.session.info.zid())
         others = self.neighbours.wait_for_tokens(me, lambda zids: bool(zids - {zid}),
-                                                 DUPLICATE_CHECK_S)
+                                                 TOKEN_SETTLE_S)
         if others or self.neighbours.holder(me) not in (zid, None):
             log.error("another agent for %s is running in swarm %s (sessions %s hold its "
                       "token): not starting", me, self.swarm,

@@ -7,7 +7,9 @@ tick) it times ``SimFleet.fly``, the plant's whole physics of one tick (LQR comm
 loop, saturation, EoMs, RK4), in the process, with the setpoints 0.3 m away from the
 vehicles, and prints the median CPU and wall time per tick over ``--ticks`` ticks, and the
 real-time factor (the 5 ms tick over the CPU it costs). The numpy reference
-(feswarm.plant.fleet.advance) runs the same ticks. Then, in fresh interpreters, numba's first
+(feswarm.plant.fleet.advance) runs the same ticks. Beside it, the safety layer's tick
+(feswarm.kernel.safety.guard: clamp, speed limit and the separation rule, every vehicle
+fresh and flying), which the plant adds to every tick. Then, in fresh interpreters, numba's first
 compile of the kernel (an empty cache) and a later run's load of it.
 
     .venv/bin/python bench/bench_plant.py [--sizes 5,34,1000] [--ticks 200]
@@ -31,6 +33,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 
 from feswarm.kernel.clock import tick_period  # noqa: E402  (a script)
+from feswarm.kernel.safety import guard, initial_guard  # noqa: E402
 from feswarm.kernel.scenario import load_scenario  # noqa: E402
 from feswarm.plant.fleet import advance  # noqa: E402
 from feswarm.plant.sim_fleet import SimFleet  # noqa: E402
@@ -65,6 +68,23 @@ def time_ticks(fly, fleet: SimFleet, ticks: int) -> tuple[float, float]:
     return statistics.median(cpu) * 1e3, statistics.median(wall) * 1e3
 
 
+def guard_ms(fleet: SimFleet, ticks: int) -> float:
+    """Median CPU of the safety layer's tick [ms], the chain's own separation rule on."""
+    sc = fleet.sc
+    pos = fleet.x[:, 0:3].copy()
+    state = initial_guard(pos, 0.0)
+    fresh = np.ones(len(pos), dtype=bool)
+    box = sc.box
+    dt = tick_period(sc)
+    cpu = []
+    for k in range(ticks):
+        c = time.process_time()
+        state, _, _ = guard(state, t=k * dt, dt=dt, wanted=pos + 0.3, fresh=fresh,
+                            measured=pos, lo=box.lo, hi=box.hi, limits=sc.safety)
+        cpu.append(time.process_time() - c)
+    return statistics.median(cpu) * 1e3
+
+
 def numpy_fly(fleet: SimFleet):
     def fly(sp_pos, sp_yaw, flying, dt):
         fleet.x = advance(fleet.x, sp_pos, sp_yaw, duration=dt, steps=fleet.steps,
@@ -88,8 +108,8 @@ def main() -> None:
     print(f"load average {os.getloadavg()[0]:.1f}; median of {args.ticks} ticks of 5 ms "
           f"(3 RK4 steps each)")
     print("| N | compiled CPU per tick, ms | wall, ms | real time | numpy CPU per tick, ms "
-          "| compiled / numpy |")
-    print("|---|---|---|---|---|---|")
+          "| compiled / numpy | safety layer CPU per tick, ms |")
+    print("|---|---|---|---|---|---|---|")
     with tempfile.TemporaryDirectory() as tmp:
         for n in (int(s) for s in args.sizes.split(",")):
             fleet = fleet_of(n, Path(tmp))
@@ -99,7 +119,7 @@ def main() -> None:
             ref = fleet_of(n, Path(tmp))
             ref_cpu, _ = time_ticks(numpy_fly(ref), ref, max(10, args.ticks // 10))
             print(f"| {n} | {cpu:.3f} | {wall:.3f} | {period_ms / cpu:.1f}x | {ref_cpu:.2f} "
-                  f"| {cpu / ref_cpu:.3f} |")
+                  f"| {cpu / ref_cpu:.3f} | {guard_ms(fleet, args.ticks):.3f} |")
         cache = str(Path(tmp) / "numba-cache")
         first = start_up(cache)
         later = [start_up(cache) for _ in range(3)]

@@ -101,8 +101,11 @@ def chain_duration_s(n_vehicles: int) -> float:
     return math.ceil((settle + CHAIN_MARGIN_S) * 2.0) / 2.0
 
 
-#: The separation rule in the chain scenarios [m] (see ``formation_chain``).
-CHAIN_MIN_SEPARATION_M = 0.1
+def chain_min_separation_m(n_vehicles: int) -> float:
+    """The separation rule of a chain scenario [m]: a third of its spacing, at most the
+    default 0.3 m (see ``formation_chain``)."""
+    spacing = 10.0 / (n_vehicles - 1)
+    return round(min(0.3, spacing / 3), 6)
 
 
 def formation_chain(n_vehicles: int, duration_s: float, name: str) -> str:
@@ -115,10 +118,10 @@ def formation_chain(n_vehicles: int, duration_s: float, name: str) -> str:
              "[region]", "lo = [-6.0, -6.0, 0.0]", "hi = [6.0, 6.0, 3.0]", "",
              "[planner]", f"mu = {MU}", f"nu = {NU}", f"tau_s = {TAU_S}", "",
              "[timing]", "startup_timeout_s = 900.0", "",
-             # Spacing along the chain: 0.16 m at N = 66, below a Crazyflie's 0.3 m. The
-             # rule still runs (its cost is part of what is measured), at a distance the
-             # chain keeps.
-             "[safety]", f"min_separation_m = {CHAIN_MIN_SEPARATION_M}", ""]
+             # The spacing along the chain is 10 m / (N - 1): 0.16 m at N = 66, below a
+             # Crazyflie's 0.3 m. The rule still runs (its cost is part of what is
+             # measured), at a distance the chain keeps.
+             "[safety]", f"min_separation_m = {chain_min_separation_m(n_vehicles)}", ""]
     for m, (a, b) in MASTERS.items():
         lines += ["[[vehicles]]", f'id = "{m}"', 'role = "master"', f"initial = {_vec(a)}",
                   f"trajectory = [[0.0, {_vec(a)[1:-1]}], [{MASTERS_MOVE_S}, {_vec(b)[1:-1]}]]",
