@@ -25,6 +25,14 @@ pytestmark = pytest.mark.multiprocess
 RUN_TIMEOUT_S = 240
 
 
+def tell(session: zenoh.Session, swarm_name: str, lies: list[tuple[str, bytes]]) -> None:
+    """Put each (key, payload), delivered (BLOCK), and return once the router has them all
+    (closing the session could drop what is still queued)."""
+    for key, payload in lies:
+        session.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
+    flush(session, wire.key_alive(swarm_name, "plant", "plant"))
+
+
 def test_one_message_that_lies_about_its_counter_costs_at_most_itself(swarm, tmp_path):
     """Rows 1 and 2: a setpoint with seq 2^62 locked its vehicle's agent out for good (the
     lockstep plant then waited a step timeout on every tick); a pose with tick 2^62 made the
@@ -34,7 +42,6 @@ def test_one_message_that_lies_about_its_counter_costs_at_most_itself(swarm, tmp
     out = tmp_path / "out"
     f = "formation"
     swarm.formation(out, "--duration", "16")
-    block = zenoh.CongestionControl.BLOCK
     with client_session(swarm.endpoint) as session:
         f1 = NewestPose(session, f, "f1")
         reached, sub = when_time_reaches(session, f, "m1", 2.0)
@@ -58,9 +65,7 @@ def test_one_message_that_lies_about_its_counter_costs_at_most_itself(swarm, tmp
             (wire.key_pose(f, "f2"), pose(k + 1000)),
             (wire.key_pose(f, "f1"), pose(k + 1000)),
         ]
-        for key, payload in lies:
-            session.put(key, payload, congestion_control=block)
-        flush(session, wire.key_alive(f, "plant", "plant"))
+        tell(session, f, lies)
         sub.undeclare()
         f1.sub.undeclare()
     s = finish(swarm, out, timeout=RUN_TIMEOUT_S)
@@ -150,7 +155,6 @@ def test_a_monitor_is_not_lied_to_by_a_done_a_frame_of_poses_or_a_status(swarm, 
     out = tmp_path / "out"
     f = "formation"
     swarm.formation(out, "--duration", "16")
-    block = zenoh.CongestionControl.BLOCK
     sc = load_scenario(resolve_scenario(f))
     with client_session(swarm.endpoint) as session:
         m1 = NewestPose(session, f, "m1")
@@ -171,9 +175,7 @@ def test_a_monitor_is_not_lied_to_by_a_done_a_frame_of_poses_or_a_status(swarm, 
                 (wire.key_status(f, "agent", "f2"), wire.encode(wire.Status(
                     sender="plant", seq=10**6, t=t, role="plant", state="done",
                     counters={"step_timeouts": 99})))]
-        for key, payload in lies:
-            session.put(key, payload, congestion_control=block)
-        flush(session, wire.key_alive(f, "plant", "plant"))
+        tell(session, f, lies)
         sub.undeclare()
         m1.sub.undeclare()
     s = finish(swarm, out, timeout=RUN_TIMEOUT_S)
