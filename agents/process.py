@@ -155,8 +155,10 @@ class NeighbourPoses:
         self.received += 1
         pose = self.inbox.accept(sample, self.orders[j])
         if pose is not None:
-            # Older ticks only: a pose accepted below the newest undoes the jump to it.
-            recent = tuple(p for p in self.recent[j] if p.tick < pose.tick)
+            recent = self.recent[j]
+            if recent and pose.tick < recent[-1].tick:
+                # A pose accepted below the newest undoes the jump to it.
+                recent = tuple(p for p in recent if p.tick < pose.tick)
             self.recent[j] = recent[-(RECENT_POSES - 1):] + (pose,)
 
     def drain(self) -> None:

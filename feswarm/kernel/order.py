@@ -69,7 +69,10 @@ class CounterOrder:
     def take(self, value: int, verdict: Verdict) -> None:
         """Remember ``value``, accepted as ``verdict`` (``judge``'s)."""
         if verdict.accepted:
-            kept = tuple(v for v in self.accepted if v < value) + (value,)
+            # NEW, the case of nearly every message: everything kept is below it already.
+            below = (self.accepted if verdict is Verdict.NEW
+                     else tuple(v for v in self.accepted if v < value))
+            kept = below + (value,)
             if len(kept) > KEEP:
                 self.floor = kept[-KEEP - 1]
             self.accepted = kept[-KEEP:]

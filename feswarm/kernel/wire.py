@@ -306,10 +306,6 @@ def status_from_its_sender(key: str, st: Status) -> bool:
     return key.split("/")[-3:] == ["status", st.role, st.sender]
 
 
-def last_chunk(key: str) -> str:
-    return key.rsplit("/", 1)[-1]
-
-
 def uav_of(key: str) -> str:
     """The uav id of a ``.../uav/<id>/<leaf>`` key."""
     parts = key.rsplit("/", 2)

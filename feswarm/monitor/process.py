@@ -121,7 +121,7 @@ def record(session: zenoh.Session, subs: Subscriptions) -> bool:
     (False)."""
     rec, plants = subs.rec, subs.plants
     router_lost = False
-    while not drained_until(subs, lambda: rec.done.is_set(), DRAIN_PERIOD_S):
+    while not drained_until(subs, rec.done.is_set, DRAIN_PERIOD_S):
         if not list(session.info.routers_zid()):
             # Every token vanishes with the router; that is not the plant's death. Clients
             # reconnect by themselves: wait.
@@ -137,7 +137,7 @@ def record(session: zenoh.Session, subs: Subscriptions) -> bool:
         # The plant's last RunState and its liveliness loss travel separately; give the
         # former a moment before calling the run aborted.
         if (plants.seen and not plants.current()
-                and not drained_until(subs, lambda: rec.done.is_set(), PLANT_LOSS_GRACE_S)):
+                and not drained_until(subs, rec.done.is_set, PLANT_LOSS_GRACE_S)):
             if not list(session.info.routers_zid()):
                 continue
             log.error("the plant or bridge is gone before the run ended; writing what was "
