@@ -42,7 +42,14 @@ class DensityInbox:
     """The demand as the density driver sends it, strictly decoded and checked, keyed to
     the pose ticks: the last KEEP_VERSIONS versions with the tick each holds from, and the
     tick the driver has reached. Each version is turned into a mixture once; a message of
-    the version already held only moves ``reached`` on."""
+    the version already held only moves ``reached`` on.
+
+    The driver's messages can be lost (feswarm.kernel.qos: nothing blocks). Its versions
+    are consecutive, so a version held without the one before it means one was lost:
+    ``reached`` then stays where it was until the lost one is in (counted in ``gaps``), so
+    that a lockstep agent never plans a tick on the version before the right one. The
+    driver sends its recent messages again when the plant sends a tick again, and the
+    plant does while an answer is missing."""
 
     def __init__(self, dims: int, rejects: wire.Rejects, limit: int) -> None:
         self.dims, self.rejects = dims, rejects
@@ -53,6 +60,7 @@ class DensityInbox:
         self.version_order = CounterOrder(limit)
         self.clock_order = CounterOrder(limit)
         self.updates = 0
+        self.gaps = 0  # versions found missing (a lost message, or a lie about one)
         self.received = 0  # messages, heartbeats and rejected ones included
         self.ready = threading.Event()
         self.cond = threading.Condition()
@@ -98,14 +106,21 @@ class DensityInbox:
             # A version below the newest undoes the jump to it (feswarm.kernel.order).
             kept = [x for x in self.versions if x[0] < msg.version]
             self.versions = kept[-(KEEP_VERSIONS - 1):] + [(msg.version, msg.valid_from, rho)]
+            if self.lacks_a_version():
+                self.gaps += 1
         self.updates += 1
         self._reach(msg.tick, key)
         self.ready.set()
 
+    def lacks_a_version(self) -> bool:
+        """Whether a version between two held ones is missing (call with ``cond`` held)."""
+        v = self.versions
+        return any(b[0] != a[0] + 1 for a, b in zip(v, v[1:]))
+
     def _reach(self, tick: int, key: str) -> None:
         with self.cond:
-            if tick == self.reached:
-                return  # the driver's heartbeat
+            if tick == self.reached or self.lacks_a_version():
+                return  # the driver's heartbeat; or the driver is ahead of what is here
             if not admit(self.clock_order, tick, self.rejects, "Density tick", key).accepted:
                 return
             # Wake the planner only once what it waits for is in: one wake-up, not one per
@@ -254,7 +269,7 @@ class CoveragePlanner:
         s = self.sensing
         return {"inbound_poses": s.inbound, "space_queries": s.queries,
                 "resubscriptions": s.resubscriptions, "sensing_misses": s.misses,
-                "density_updates": self.density.updates}
+                "density_updates": self.density.updates, "density_gaps": self.density.gaps}
 
     def messages(self) -> dict[str, int]:
         """The planner's own messages in and out, by kind (the shell counts its own)."""

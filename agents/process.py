@@ -22,7 +22,7 @@ import zenoh
 
 from feswarm.agents.formation import ppgd_step_floats
 from feswarm.agents.trajectory import trajectory_point_floats
-from feswarm.kernel import wire
+from feswarm.kernel import qos, wire
 from feswarm.kernel.clock import WallTicker, tick_limit
 from feswarm.kernel.exits import ExitStatus
 from feswarm.kernel.inbox import Members
@@ -346,12 +346,9 @@ class AgentShell:
                                                    self.plants.on_sample, history=True))
         hold(s.liveliness().declare_subscriber(wire.key_alive(swarm, "agent"),
                                                self.neighbours.on_sample, history=True))
-        self.sp_pub = hold(s.declare_publisher(
-            wire.key_setpoint(swarm, self.me), congestion_control=zenoh.CongestionControl.BLOCK,
-            priority=zenoh.Priority.DATA_HIGH))
-        self.status_pub = hold(s.declare_publisher(
-            wire.key_status(swarm, "agent", self.me),
-            congestion_control=zenoh.CongestionControl.BLOCK))
+        self.sp_pub = hold(s.declare_publisher(wire.key_setpoint(swarm, self.me), **qos.STREAM))
+        self.status_pub = hold(s.declare_publisher(wire.key_status(swarm, "agent", self.me),
+                                                   **qos.STATE))
 
     def make_planner(self) -> bool:
         """The formation or coverage planner; False if coverage has no demand in time."""
@@ -388,12 +385,25 @@ class AgentShell:
         log.info("%s up (%s)", self.me, self.sc.kind)
         threading.Thread(target=self.close_on_done, daemon=True, name="close-on-done").start()
         own = self.loop()
-        self.publish_status("done", own.t if own is not None else 0.0)
+        self.linger(own.t if own is not None else 0.0)
         # The final status and its counters must not die with the session.
         flush(self.session, self.alive_key)
         log.info("%s done after %d steps; %d rejected messages", self.me,
                  self.counters["steps"], self.rejects.total)
         return ExitStatus.SUCCESS
+
+    def linger(self, t: float) -> None:
+        """The final status, and again every qos.SAY_AGAIN_S until the plant or bridge has
+        gone (at most qos.LINGER_S): it stays until the monitors, which wait for this
+        status, have left, and a status is sent without blocking (feswarm.kernel.qos)."""
+        deadline = time.monotonic() + qos.LINGER_S
+        while True:
+            self.publish_status("done", t)
+            left = deadline - time.monotonic()
+            if (left <= 0 or not list(self.session.info.routers_zid())
+                    or self.plants.wait_for(lambda alive: not alive,
+                                            min(qos.SAY_AGAIN_S, left))):
+                return
 
     def only_holder(self) -> bool:
         """Whether ours is the one token for our id: the check before the token

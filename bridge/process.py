@@ -23,18 +23,13 @@ from feswarm.bridge.crazyflies import Robot, load_crazyflies
 from feswarm.bridge.fleet import LOCAL_CONTROLLER, CrazyflieFleet, LinkOptions, connect_all
 from feswarm.host.host import VehicleHost
 from feswarm.host.realtime import RealtimeRun
-from feswarm.kernel import wire
+from feswarm.kernel import qos, wire
 from feswarm.kernel.exits import ExitStatus
 from feswarm.kernel.procargs import add_scenario_arguments, start_process
 from feswarm.kernel.scenario import Scenario, ScenarioError
 from feswarm.kernel.session import add_zenoh_arguments, open_client
 
 log = logging.getLogger("bridge")
-
-#: Poses: a lossy radio link upstream is no reason to drop them downstream as well.
-POSE_QOS = dict(congestion_control=zenoh.CongestionControl.BLOCK,
-                priority=zenoh.Priority.DATA_HIGH)
-
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -85,7 +80,7 @@ def prepare(host: VehicleHost, fleet: CrazyflieFleet, robots: list[Robot]) -> bo
 
 def run_bridge(sc: Scenario, session: zenoh.Session, fleet: CrazyflieFleet,
                robots: list[Robot], args: argparse.Namespace) -> ExitStatus:
-    with VehicleHost(session, sc, args.id, "bridge", qos=POSE_QOS) as host:
+    with VehicleHost(session, sc, args.id, "bridge", qos=qos.STREAM) as host:
         host.counters.update(connected=len(fleet.links), robots=len(robots))
         if not prepare(host, fleet, robots):
             log.error("no vehicle may take off; nothing to do")
@@ -98,11 +93,9 @@ def run_bridge(sc: Scenario, session: zenoh.Session, fleet: CrazyflieFleet,
                           setpoint_every=max(1, int(round(args.pose_hz / args.setpoint_hz))),
                           wall_time=True, kill_on_estop=args.kill)
         run.run()
-        host.status("done", run.t, {**fleet.counters(), "overruns": run.overruns})
-        host.run_state("done", run.t)
         fleet.close()
         log.info("done after %.1f s; %d rejected messages", run.t, host.rejects.total)
-        host.linger()
+        host.end(run.t, {**fleet.counters(), "overruns": run.overruns})
     return ExitStatus.INTERRUPTED if run.interrupted else ExitStatus.SUCCESS
 
 

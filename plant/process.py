@@ -21,6 +21,7 @@ import zenoh
 from feswarm.host.host import VehicleHost
 from feswarm.host.lockstep import LockstepRun
 from feswarm.host.realtime import RealtimeRun
+from feswarm.kernel import qos
 from feswarm.kernel.clock import tick_count, tick_period
 from feswarm.kernel.exits import ExitStatus
 from feswarm.kernel.procargs import add_scenario_arguments, cpu_ms, start_process
@@ -30,9 +31,6 @@ from feswarm.plant.sim_fleet import SimulatedFleet, make_fleet
 
 log = logging.getLogger("plant")
 
-#: Poses and their tiles: a lockstep tick must never lose one (shared/ZENOH.md).
-POSE_QOS = dict(congestion_control=zenoh.CongestionControl.BLOCK,
-                priority=zenoh.Priority.DATA_HIGH, express=False)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -73,7 +71,7 @@ def run_plant(sc: Scenario, session: zenoh.Session, ident: str, *,
               wait_monitor: bool) -> ExitStatus:
     period = tick_period(sc)
     fleet = make_fleet(sc, period)
-    with VehicleHost(session, sc, ident, "plant", qos=POSE_QOS) as host:
+    with VehicleHost(session, sc, ident, "plant", qos=qos.STREAM) as host:
         host.local_controllers = {i: fleet.local_controller(i) for i in fleet.ids}
         log.info("local controllers: %s", host.local_controllers)
         host.counters.update(step_timeouts=0, overruns=0)
@@ -86,9 +84,7 @@ def run_plant(sc: Scenario, session: zenoh.Session, ident: str, *,
         host.run_state("running", 0.0)
         extra = fly(host, fleet)
         t_end = tick_count(sc) * period
-        host.status("done", t_end, {**fleet.counters(), **extra})
-        host.run_state("done", t_end)
-        host.linger()
+        host.end(t_end, {**fleet.counters(), **extra})
     return ExitStatus.SUCCESS
 
 

@@ -202,3 +202,48 @@ def test_monitor_stopped_mid_run_writes_what_it_recorded(swarm, tmp_path):
     assert s.interrupted and s.evaluated and s.formation is not None
     assert 3 * 200 <= s.samples < 25 * 200
     swarm.stop()
+
+
+def test_a_monitor_killed_mid_run_leaves_its_record_until_then(swarm, tmp_path):
+    """Row 14 of issue 12: a SIGKILLed monitor wrote nothing, having kept everything for
+    the end. Now it appends every pose held for good to ``poses.csv`` and rewrites
+    ``summary.json`` every CHECKPOINT_S. The plant is stopped at t >= 6 s and the monitor
+    killed once its file has every tick up to then: the folder holds a valid summary
+    (not evaluated, interrupted) and every vehicle's pose of every tick from 0, once."""
+    import csv
+
+    out = tmp_path / "out"
+    swarm.formation(out, "--duration", "16")
+    swarm.wait_for_time("formation", "m1", 6.0)
+    plant = swarm.procs["plant"]
+    plant.send_signal(signal.SIGSTOP)
+    try:
+        poses = out / "poses.csv"
+        # The plant stopped at tick >= 1200; the monitor's floor is a few ticks below.
+        deadline = time.monotonic() + 60
+        while not (poses.exists() and poses.read_text().count("\n") > 5 * 1150):
+            assert time.monotonic() < deadline, swarm.logs()
+            time.sleep(0.1)  # polling a condition, with a deadline
+        swarm.procs["monitor"].kill()
+        assert swarm.wait("monitor", 10) == -signal.SIGKILL
+    finally:
+        plant.send_signal(signal.SIGCONT)
+    # The rest of the run goes on without a monitor, and ends.
+    for name in swarm.procs:
+        if name not in ("router", "monitor"):
+            assert swarm.wait(name, 120) == 0, swarm.logs()
+    s = read_summary(out)
+    assert s.interrupted and not s.evaluated
+    with poses.open() as f:
+        rows = list(csv.DictReader(f))
+    ticks: dict[str, list[int]] = {}
+    for r in rows:
+        ticks.setdefault(r["uav"], []).append(int(r["tick"]))
+    assert sorted(ticks) == sorted(["m1", "m2", "f1", "f2", "f3"])
+    last = max(ticks["m1"])
+    assert last >= 1150
+    for uav, ks in ticks.items():
+        assert sorted(ks) == list(range(len(ks))), uav  # from tick 0, none twice, no gap
+        assert max(ks) >= last - 1, uav
+    assert s.samples >= len(rows)
+    assert {p.id for p in s.final_positions} == set(ticks)

@@ -163,14 +163,16 @@ def test_a_step_timeout_gives_a_stuck_agent_up_once_and_takes_it_back_when_it_an
 
 
 def test_a_tick_that_waits_is_sent_again_and_tick_0_only_after_the_warm_up(monkeypatch):
-    """A tick whose answers are missing after SEND_AGAIN_S goes out again (ticks k and
-    k + 1, oldest first); tick 0 only after SEND_AGAIN_TICK0_S, since its answers carry
-    every agent's warm-up."""
+    """A tick whose answers are missing after SEND_AGAIN_FIRST_S goes out again (ticks k
+    and k + 1, oldest first), then after twice as long each time up to SEND_AGAIN_S;
+    tick 0 only after SEND_AGAIN_TICK0_FIRST_S, since its answers carry every agent's
+    warm-up."""
     from feswarm.host import lockstep
 
     monkeypatch.setattr(lockstep, "WAITING_SAY_S", 0.02)
-    monkeypatch.setattr(lockstep, "SEND_AGAIN_S", 0.05)
-    monkeypatch.setattr(lockstep, "SEND_AGAIN_TICK0_S", 10.0)
+    monkeypatch.setattr(lockstep, "SEND_AGAIN_FIRST_S", 0.02)
+    monkeypatch.setattr(lockstep, "SEND_AGAIN_S", 0.08)
+    monkeypatch.setattr(lockstep, "SEND_AGAIN_TICK0_FIRST_S", 10.0)
     run, host = lockstep_run(step_timeout_s=0.3)
     run.sent = {0: (["y0"], [b"p0"]), 1: (["y1"], [b"p1"]), 2: (["y2"], [b"p2"])}
     sent_of = []
@@ -180,7 +182,10 @@ def test_a_tick_that_waits_is_sent_again_and_tick_0_only_after_the_warm_up(monke
             host.answer(u, 1)
     run.await_answers(1, 2)  # f1 silent: sent again, then given up on at the step timeout
     assert sent_of[:2] == [b"p1", b"p2"] and len(sent_of) >= 4
-    assert host.counters["ticks_sent_again"] == len(sent_of) // 2
+    sends = host.counters["ticks_sent_again"]
+    assert sends == len(sent_of) // 2
+    # at 0.02, 0.06, 0.14, 0.22 s, ...: at most 0.3 / 0.08 + 3 sends, not one per 0.02 s
+    assert 2 <= sends <= 6
     assert host.counters["step_timeouts"] == 1
     sent_of.clear()
     run2, host2 = lockstep_run(step_timeout_s=0.3)

@@ -24,7 +24,7 @@ from numpy.typing import NDArray
 from feswarm.host.backend import Fleet, Measurement
 from feswarm.host.history import History
 from feswarm.host.intake import SetpointInbox
-from feswarm.kernel import wire
+from feswarm.kernel import qos, wire
 from feswarm.kernel.inbox import Members
 from feswarm.kernel.joining import answer_scenario_queries, scenario_digest
 from feswarm.kernel.procargs import cpu_ms
@@ -35,9 +35,6 @@ from feswarm.kernel.space import SpacePoses
 
 log = logging.getLogger("host")
 
-#: Stay this long at the end for the monitors to leave: closing the session drops what is
-#: still queued for a slow or lossy link.
-DONE_LINGER_S = 10.0
 #: While waiting at start-up, say who is still missing this often.
 MISSING_EVERY_S = 5.0
 
@@ -84,11 +81,11 @@ class VehicleHost:
         self.space = SpacePoses(s, self.sc, **self._qos)  # coverage: the poses by tile
         self._stack.callback(self.space.close)
         self._frame_pub = hold(s.declare_publisher(wire.key_space_frame(swarm), **self._qos))
-        self._run_pub = hold(s.declare_publisher(
-            wire.key_run(swarm), congestion_control=zenoh.CongestionControl.BLOCK))
-        self._status_pub = hold(s.declare_publisher(wire.key_status(swarm, self.role,
-                                                                    self.ident)))
-        self._uav_pubs = {i: hold(s.declare_publisher(wire.key_uav_status(swarm, i)))
+        self._run_pub = hold(s.declare_publisher(wire.key_run(swarm), **qos.STATE))
+        self._status_pub = hold(s.declare_publisher(
+            wire.key_status(swarm, self.role, self.ident), **qos.STATE))
+        self._uav_pubs = {i: hold(s.declare_publisher(wire.key_uav_status(swarm, i),
+                                                      **qos.STATE))
                           for i in self.sc.ids}
         hold(s.declare_subscriber(wire.key_setpoint(swarm), self.intake.on_sample))
         hold(s.declare_subscriber(wire.key_estop(swarm), self._on_estop))
@@ -242,6 +239,16 @@ class VehicleHost:
                 self.run_state("waiting", 0.0)  # for joiners that came after the first
         return True
 
-    def linger(self) -> None:
-        """Stay until the monitors, having seen the end, have gone (or DONE_LINGER_S)."""
-        self.monitors.wait_for(lambda alive: not alive, DONE_LINGER_S)
+    def end(self, t: float, extra: dict[str, int]) -> None:
+        """Say that the run is over (the status "done", then the run state, with the final
+        counters ``extra``), and again every qos.SAY_AGAIN_S until the monitors, having seen
+        it, have gone (at most qos.LINGER_S): a message that ends a process is sent
+        without blocking, and may be lost (feswarm.kernel.qos)."""
+        deadline = time.monotonic() + qos.LINGER_S
+        while True:
+            self.status("done", t, extra)
+            self.run_state("done", t)
+            left = deadline - time.monotonic()
+            if (left <= 0 or self.monitors.wait_for(lambda alive: not alive,
+                                                    min(qos.SAY_AGAIN_S, left))):
+                return

@@ -15,13 +15,17 @@ alive but stuck: it is then given up on, logged and counted as ``step_timeouts``
 and waited for again as soon as it answers anything new). Either way its vehicle flies its
 last setpoint into the safety layer's lease. A step timeout is the one way wall-clock
 timing enters a lockstep run: a run with ``step_timeouts`` > 0 is not the reproducible run,
-and says so. While a tick waits longer than WAITING_SAY_S, the host logs who it waits for;
-every SEND_AGAIN_S (tick 0, which waits for every agent's warm-up: SEND_AGAIN_TICK0_S) it
-sends the tick's poses again (``ticks_sent_again``): an agent whose link to the router
-was closed and opened again lost what was in flight, its answer or its pose, and nobody saw
-it die. An agent that has answered a tick answers its poses again with the same setpoint
-(same sequence number, so the intake keeps one); the others count the repeats as
-duplicates. The result stays the run's.
+and says so. While a tick waits longer than WAITING_SAY_S, the host logs who it waits for.
+
+A lost message costs time, never a tick. Every message is sent without blocking
+(feswarm.kernel.qos: a slow subscriber must not stall the router), so a queue that a
+starved process let fill drops what does not fit; and a link closed and opened again loses
+what was in flight. So while a tick waits, the host sends its poses again
+(``ticks_sent_again``): after SEND_AGAIN_FIRST_S, then after twice as long each time, up
+to SEND_AGAIN_S between sends (tick 0, which waits for every agent's warm-up, from
+SEND_AGAIN_TICK0_FIRST_S up to SEND_AGAIN_TICK0_S). An agent that has answered a tick
+answers its poses again with the same setpoint (same sequence number, so the intake keeps
+one); the others count the repeats as duplicates. The result stays the run's.
 A lost router is not every agent's death: the clock stops until it and every agent alive
 before it are back.
 """
@@ -49,10 +53,14 @@ ROUTER_POLL_S = 0.02
 RESEND_TICKS = 200
 #: While one tick waits longer than this [s of wall clock], say whom it waits for.
 WAITING_SAY_S = 5.0
-#: A tick that waits this long [s of wall clock] is sent again (see the module's docstring).
+#: A tick that waits this long [s of wall clock] is sent again, then after twice as long,
+#: up to SEND_AGAIN_S (see the module's docstring). A seed tick takes ~1 ms; 64 agents on
+#: 2 cores answer one in ~0.1 s.
+SEND_AGAIN_FIRST_S = 0.5
 SEND_AGAIN_S = 5.0
 #: Tick 0 carries every agent's warm-up (10-15 s for 64 agents on a crowded 2-core
-#: machine): sent again only after this long, not while the agents are still warming up.
+#: machine): sent again less often while the agents are still warming up.
+SEND_AGAIN_TICK0_FIRST_S = 5.0
 SEND_AGAIN_TICK0_S = 30.0
 
 
@@ -83,6 +91,7 @@ class LockstepRun:
         self.alive_before_outage: set[str] = set(self.ids)
         #: Agents given up on after a step timeout: id -> the newest tick it had answered.
         self.unresponsive: dict[str, int] = {}
+        self.sends_of_tick = 0  # how often the tick waited for now was sent again
         self.timing = {"wait": 0.0, "physics": 0.0, "publish": 0.0}  # where the wall goes
 
     def run(self) -> None:
@@ -140,33 +149,40 @@ class LockstepRun:
         # the start-up, and waits as long.
         timeout = timeout_of(self.sc, k)
         tw = time.perf_counter()
+        self.sends_of_tick = 0
         if self.unresponsive:
             self.take_back_answering(intake.recent.snapshot())
         t0 = time.monotonic()
-        again_after = SEND_AGAIN_TICK0_S if k == 0 else SEND_AGAIN_S
-        sent_at = t0
+        first, most = ((SEND_AGAIN_TICK0_FIRST_S, SEND_AGAIN_TICK0_S) if k == 0
+                       else (SEND_AGAIN_FIRST_S, SEND_AGAIN_S))
+        again_after, sent_at, said_at = first, t0, t0
         while True:
-            left = timeout - (time.monotonic() - t0)
+            now = time.monotonic()
+            wake = min(t0 + timeout, sent_at + again_after, said_at + WAITING_SAY_S)
             ok = intake.recent.wait_for(
                 lambda recent: intake.answered(recent, k, self.waited_for()),
-                max(0.0, min(WAITING_SAY_S, left)))
+                max(0.0, wake - now))
             if not self.router_up():
                 self.ride_out_outage(pose_tick)
-                t0 = sent_at = time.monotonic()  # the agents' full time after an outage
+                t0 = sent_at = said_at = time.monotonic()  # the agents' full time after it
+                again_after = first
                 continue
             if ok:
                 self.alive_before_outage = host.agents.current()
                 break
-            missing = self.missing(k)
-            if time.monotonic() - t0 >= timeout:
-                self.give_up_on(k, missing)
+            now = time.monotonic()
+            if now - t0 >= timeout:
+                self.give_up_on(k, self.missing(k))
                 break
-            log.info("tick %d: waited %.0f s so far for %s (alive, no answer yet)", k,
-                     time.monotonic() - t0, ", ".join(missing))
-            if time.monotonic() - sent_at >= again_after:
-                log.info("tick %d: sending the tick again", k)
+            if now - said_at >= WAITING_SAY_S:
+                log.info("tick %d: waited %.0f s so far for %s (alive, no answer yet; the "
+                         "tick was sent again %d times)", k, now - t0,
+                         ", ".join(self.missing(k)), self.sends_of_tick)
+                said_at = now
+            if now - sent_at >= again_after:
                 self.send_again(k, pose_tick)
-                sent_at = time.monotonic()
+                sent_at = now
+                again_after = min(2 * again_after, most)
         self.timing["wait"] += time.perf_counter() - tw
 
     def send_again(self, k: int, pose_tick: int) -> None:
@@ -174,6 +190,7 @@ class LockstepRun:
         docstring)."""
         self.publish_again({k, pose_tick})
         self.host.counters["ticks_sent_again"] += 1
+        self.sends_of_tick += 1
 
     def missing(self, k: int) -> list[str]:
         """The agents waited for that have not answered tick k."""

@@ -111,6 +111,7 @@ class AgentCounters(Counters, kw_only=True):
     resubscriptions: Count = 0
     sensing_misses: Count = 0
     density_updates: Count = 0
+    density_gaps: Count = 0  # versions found missing: planning waited for them
     # messages, by kind: a tick's share is the count over ``steps``
     poses_in: Count = 0  # own pose (coverage: the tick marker), neighbours', tiles, replies
     densities_in: Count = 0
@@ -290,7 +291,11 @@ _version_decoder = msgspec.json.Decoder(_Versioned)
 
 
 def write_summary(path: Path, summary: Summary) -> None:
-    path.write_bytes(msgspec.json.format(msgspec.json.encode(summary), indent=2) + b"\n")
+    """Written whole or not at all: the monitor rewrites it while the run goes on, and a
+    reader, or a monitor killed in the middle, never sees half of one."""
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_bytes(msgspec.json.format(msgspec.json.encode(summary), indent=2) + b"\n")
+    os.replace(tmp, path)
 
 
 def read_summary(path: Path) -> Summary:

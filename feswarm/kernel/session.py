@@ -31,6 +31,8 @@ from typing import TypeVar
 
 import zenoh
 
+from feswarm.kernel import qos
+
 log = logging.getLogger("session")
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
@@ -178,6 +180,7 @@ def settings(opts: ZenohOptions, mode: str) -> dict[str, object]:
     out["transport/link/tx/keep_alive"] = opts.keep_alive
     out["transport/link/tx/queue/congestion_control/block/wait_before_close"] = (
         block_close_ms(opts.lease_ms) * 1000)  # [us]
+    out["transport/link/tx/queue/size/data_high"] = qos.STREAM_QUEUE_BATCHES
     return out
 
 

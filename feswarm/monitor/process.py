@@ -27,6 +27,7 @@ from feswarm.kernel.procargs import add_scenario_arguments, start_process
 from feswarm.kernel.results import Summary, new_run_dir
 from feswarm.kernel.scenario import Scenario
 from feswarm.kernel.session import add_zenoh_arguments, open_client
+from feswarm.monitor.checkpoint import Checkpoint
 from feswarm.monitor.recorder import Recorder, agents_alive, assemble
 
 if TYPE_CHECKING:
@@ -39,8 +40,10 @@ log = logging.getLogger("monitor")
 FINAL_STATUS_TIMEOUT_S = 30.0
 DRAIN_PERIOD_S = 0.05
 PLANT_LOSS_GRACE_S = 3.0
-#: How long a query of the hosts' history (feswarm.host.history) may take.
+#: How long a query of the hosts' history (feswarm.host.history) may take: after an outage,
+#: and at the end, for every frame a queue dropped (a few thousand, on a crowded machine).
 HISTORY_TIMEOUT_S = 5.0
+FINAL_HISTORY_TIMEOUT_S = 30.0
 #: Agents leave when the run is over; a token loss this close to the end may be that.
 END_S = 0.5
 #: Frames (one per tick): room for 100 s at 2000 ticks/s, far more than one drain period holds.
@@ -77,6 +80,7 @@ class Subscriptions:
                  ident: str) -> None:
         swarm = self.swarm = sc.name
         self.rec = rec
+        self.checkpoint: Checkpoint | None = None  # the record as it grows, once set
         self.plants, self.agents = rec.plants, Members()
         # One frame of every vehicle's pose per tick, not one message per vehicle: the
         # vehicles' own keys then have no listener here, and a coverage plant skips them.
@@ -108,6 +112,8 @@ class Subscriptions:
     def drain(self) -> None:
         self.rec.drain(self.statuses.handler, self.uav_statuses.handler, self.runs.handler,
                        self.poses.handler)
+        if self.checkpoint is not None and self.checkpoint.due():
+            self.checkpoint.save(self.rec.held_for_good())
 
     def _on_agent(self, rec: Recorder):
         def on_agent_token(sample: zenoh.Sample) -> None:
@@ -206,6 +212,18 @@ def run_monitor(sc: Scenario, session: zenoh.Session, ident: str, out: Path) -> 
     import_writer_aside()
     log.info("recording swarm %s; results go to %s", sc.name, out)
     wall0 = time.monotonic()
+
+    def summary_so_far() -> None:
+        writer = importlib.import_module(WRITER)
+        safety_events, reports = rec.events()
+        run = writer.RunRecord(statuses=rec.statuses.snapshot(), own_rejects=rejects.total,
+                               wall_s=time.monotonic() - wall0, safety_events=safety_events,
+                               reports=reports, interrupted=True)
+        final = rec.last_positions()
+        writer.write_unevaluated(sc, out, run, len(rec.samples), final,
+                                 sorted(set(sc.ids) - final.keys()))
+
+    subs.checkpoint = Checkpoint(out, summary_so_far)
     status = ExitStatus.SUCCESS
     try:
         if not record(session, subs):
@@ -216,7 +234,7 @@ def run_monitor(sc: Scenario, session: zenoh.Session, ident: str, out: Path) -> 
         log.warning("interrupted before the run ended; writing what was recorded")
         status = ExitStatus.INTERRUPTED
     subs.drain()
-    rec.fill_from_history(session, sc.name, HISTORY_TIMEOUT_S, frames=rec.has_gaps())
+    rec.fill_from_history(session, sc.name, FINAL_HISTORY_TIMEOUT_S, frames=True)
     if any(rec.from_history.values()):
         log.info("from the hosts' history: %d frames and %d safety actions the "
                  "subscriptions had missed", rec.from_history["frames"],
@@ -229,6 +247,7 @@ def run_monitor(sc: Scenario, session: zenoh.Session, ident: str, out: Path) -> 
                            wall_s=wall_s, safety_events=safety_events, reports=reports,
                            interrupted=status != ExitStatus.SUCCESS)
     summary = write_run(sc, rec, out, run)
+    subs.checkpoint.append(rec.held_for_good(end=True))
     if not summary.evaluated and len(summary.missing_vehicles) in (0, len(sc.ids)):
         return ExitStatus.ERROR  # nothing, or no complete sample, was recorded
     return status

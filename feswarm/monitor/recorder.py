@@ -15,6 +15,7 @@ import threading
 import numpy as np
 import zenoh
 
+from feswarm.host.history import TICKS, TickRanges, frame_ticks_parameter
 from feswarm.kernel import wire
 from feswarm.kernel.clock import tick_count, tick_limit
 from feswarm.kernel.inbox import Latest, Members
@@ -46,6 +47,8 @@ class Recorder:
         #: What the hosts' history brought that the subscriptions had not (feswarm.host.history).
         self.from_history = {"frames": 0, "events": 0}
         self.samples: list[Sample] = []
+        #: Samples not yet in the checkpoint's file (feswarm.monitor.checkpoint).
+        self.pending: list[Sample] = []
         self.statuses: Latest[wire.Status] = Latest()
         self.safety_events: list[SafetyEvent] = []
         #: (t, uav, alive?) per agent liveliness change, t the newest recorded pose time:
@@ -89,6 +92,7 @@ class Recorder:
             verdict = admit(self.frames, frame.tick, self.rejects, "Poses", key)
             if verdict is Verdict.BACK:
                 self.samples = [s for s in self.samples if s[0] < frame.tick]
+                self.pending = [s for s in self.pending if s[0] < frame.tick]
                 self.ticks = {k for k in self.ticks if k < frame.tick}
             if verdict.accepted and frame.tick not in self.ticks:  # not from the history
                 self.record_frame(frame, key)
@@ -100,17 +104,21 @@ class Recorder:
                 self.rejects.reject("Poses: unknown uav", key, f"no vehicle `{v.uav}` here")
                 continue
             self.samples.append((frame.tick, v.uav, frame.t, v.pos))
+            self.pending.append((frame.tick, v.uav, frame.t, v.pos))
         self.last_t = max(self.last_t, frame.t)
 
     def fill_from_history(self, session: zenoh.Session, swarm: str, timeout_s: float, *,
                           frames: bool) -> None:
         """Ask the pose publishers what they said (feswarm.host.history) and keep the safety
-        actions and (if ``frames``) the frames of ticks not recorded: what an outage, or a
-        queue the router dropped, took from the subscriptions."""
-        what = "**" if frames else "uav/**"
+        actions and (if ``frames``) the frames of the ticks not recorded: what an outage, or
+        a queue the router dropped, took from the subscriptions."""
+        selector = f"{wire.key_history(swarm)}/uav/**"
+        if frames:
+            selector = (f"{wire.key_history(swarm)}/**?{TICKS}="
+                        f"{frame_ticks_parameter(self.missing_ticks())}")
         # Every reply: a vehicle's actions share one key, and Zenoh's default consolidation
         # would keep only the newest of them.
-        replies = session.get(f"{wire.key_history(swarm)}/{what}", timeout=timeout_s,
+        replies = session.get(selector, timeout=timeout_s,
                               consolidation=zenoh.ConsolidationMode.NONE)
         for reply in replies:
             if reply.ok is None:
@@ -134,9 +142,28 @@ class Recorder:
             self.record_frame(frame, key)
             self.from_history["frames"] += 1
 
-    def has_gaps(self) -> bool:
-        """Whether a tick between the first and the last recorded is missing."""
-        return bool(self.ticks) and len(self.ticks) < max(self.ticks) - min(self.ticks) + 1
+    def held_for_good(self, *, end: bool = False) -> list[Sample]:
+        """Take the pending samples that no later frame can undo (all of them at the
+        ``end``): those of ticks no higher than the frames' floor (feswarm.kernel.order)."""
+        if end:
+            out, self.pending = self.pending, []
+            return out
+        floor = self.frames.floor
+        out = [s for s in self.pending if s[0] <= floor]
+        if out:
+            self.pending = [s for s in self.pending if s[0] > floor]
+        return out
+
+    def missing_ticks(self) -> TickRanges:
+        """The ticks not recorded, as ranges from tick 0: the gaps, and every tick after
+        the newest recorded (open-ended: a realtime run's last tick is not known ahead)."""
+        out: TickRanges = []
+        nxt = 0
+        for k in sorted(self.ticks):
+            if k > nxt:
+                out.append((nxt, k - 1))
+            nxt = k + 1
+        return out + [(nxt, None)]
 
     def forget_finished_leaving(self, end_s: float) -> None:
         """Drop the token losses, in the run's last ``end_s``, of agents whose last status

@@ -27,7 +27,7 @@ import time
 import msgspec
 import zenoh
 
-from feswarm.kernel import wire
+from feswarm.kernel import qos, wire
 from feswarm.kernel.clock import tick_period
 from feswarm.kernel.demand import demand_message
 from feswarm.kernel.exits import ExitStatus
@@ -173,9 +173,7 @@ def run_driver(sc: Scenario, session: zenoh.Session, ident: str) -> ExitStatus:
     held += [session.liveliness().declare_subscriber(wire.key_alive(swarm, role),
                                                      hosts.on_sample, history=True)
              for role in wire.POSE_PUBLISHERS]
-    pub = session.declare_publisher(wire.key_density(swarm),
-                                    congestion_control=zenoh.CongestionControl.BLOCK,
-                                    priority=zenoh.Priority.DATA_HIGH)
+    pub = session.declare_publisher(wire.key_density(swarm), **qos.STREAM)
     # A demand for another scenario's run must not reach its agents.
     check_host_scenario(session, sc, hosts, sc.timing.startup_timeout_s)
     held.append(session.liveliness().declare_token(wire.key_token(swarm, "density", ident,

@@ -9,7 +9,7 @@ import time
 
 import zenoh
 
-from feswarm.kernel import wire
+from feswarm.kernel import qos, wire
 from feswarm.kernel.exits import ExitStatus
 from feswarm.kernel.inbox import Latest
 from feswarm.kernel.procargs import add_scenario_arguments, scenario_from_args, setup_logging
@@ -49,17 +49,21 @@ def main(args: argparse.Namespace) -> int:
                     for r in session.liveliness().get(wire.key_alive(sc.name, role),
                                                       timeout=ACK_TIMEOUT_S) if r.ok}
         sub = session.declare_subscriber(wire.key_uav_status(sc.name), on_uav_status)
-        session.put(wire.key_estop(sc.name),
-                    wire.encode(wire.EStop(sender=args.id, seq=int(time.time() * 1e3),
-                                           t=0.0, kill=args.kill)),
-                    congestion_control=zenoh.CongestionControl.BLOCK,
-                    priority=zenoh.Priority.REAL_TIME)
+        stop = wire.encode(wire.EStop(sender=args.id, seq=int(time.time() * 1e3), t=0.0,
+                                      kill=args.kill))
+        session.put(wire.key_estop(sc.name), stop, **qos.ESTOP)
         log.warning("emergency stop%s sent to swarm %s (plants and bridges alive: %s)",
                     " (kill)" if args.kill else "", sc.name, ", ".join(sorted(carriers))
                     or "none seen")
-        # Until every vehicle has reported, or the deadline (one already on the ground
-        # reports nothing).
-        acted.wait_for(lambda a: len(a) >= len(sc.ids), ACK_TIMEOUT_S)
+        # Sent again until every vehicle has reported, or the deadline (one already on the
+        # ground reports nothing): it is sent without blocking (feswarm.kernel.qos), so
+        # that a slow subscriber cannot hold it up, and may be lost on a congested link.
+        deadline = time.monotonic() + ACK_TIMEOUT_S
+        while not acted.wait_for(lambda a: len(a) >= len(sc.ids),
+                                 min(qos.SAY_AGAIN_S, max(0.0, deadline - time.monotonic()))):
+            if time.monotonic() >= deadline:
+                break
+            session.put(wire.key_estop(sc.name), stop, **qos.ESTOP)
         sub.undeclare()
     landing = acted.snapshot()
     if not landing:
