@@ -575,10 +575,14 @@ def run_agent(sc: Scenario, session: zenoh.Session, me: str) -> ExitStatus:
     # One agent per UAV: a second one would fight the first for the vehicle. Asked before
     # anything else is declared (seen here: a get issued after this session's liveliness
     # subscribers with history missed a token that was up).
-    if list(session.liveliness().get(wire.key_alive(sc.name, "agent", me),
-                                     timeout=DUPLICATE_CHECK_S)):
-        log.error("an agent for %s is already running in swarm %s (its liveliness token is "
-                  "up): not starting a second one", me, sc.name)
+    up = [r.ok for r in session.liveliness().get(wire.key_alive(sc.name, "agent", me),
+                                                 timeout=DUPLICATE_CHECK_S) if r.ok]
+    if up:
+        # Without access control any client may hold an id's token: name the holder's
+        # session, for an operator to find (every feswarm process logs its Zenoh id).
+        log.error("another agent for %s is already running in swarm %s (session %s holds "
+                  "its liveliness token): not starting a second one", me, sc.name,
+                  ", ".join(sorted(wire.token_of(str(s.key_expr))[1] for s in up)))
         return ExitStatus.CONFIG
     with contextlib.ExitStack() as stack:
         return AgentShell(sc, session, me, stack).run()

@@ -17,7 +17,7 @@ from feswarm.kernel.exits import ExitStatus
 from feswarm.kernel.results import AXES, TIME, formation_columns, pos_column
 from feswarm.kernel.scenario import load_scenario, resolve_scenario
 from feswarm.kernel.session import flush
-from tests.conftest import client_session, finish, when_time_reaches
+from tests.conftest import ROOT, client_session, finish, read_summary, when_time_reaches
 from tests.observe import NewestPose
 
 pytestmark = pytest.mark.multiprocess
@@ -243,3 +243,51 @@ def test_two_agents_for_one_vehicle_started_at_once_never_both_fly(swarm, tmp_pa
         for p in running:
             p.terminate()
             p.wait(30)
+
+
+def test_tokens_for_every_agent_and_the_monitor_before_the_start_cost_a_bounded_start(
+        swarm, tmp_path):
+    """Row 4: a client that declares the tokens of every agent and of the monitor before
+    the run starts holds those ids (without access control, the first holder is the only
+    one the swarm can tell; under it only an id's credentials may declare its token). The
+    real agents refuse to start as duplicates (exit 2, naming the holder's session), and the
+    plant used to run one tick per 5 s. Now it waits the start-up timeout once for the
+    silent holders, flies on without them (their vehicles hold, then land, inside the
+    region), ends, and every process exits; the summary says what happened: no agent
+    status, one step timeout, the real monitor's second token counted."""
+    sc_text = (ROOT / "deploy" / "scenarios" / "formation.toml").read_text()
+    scenario = tmp_path / "formation.toml"
+    scenario.write_text(sc_text + "\n[timing]\nstartup_timeout_s = 10.0\n")
+    sc = load_scenario(resolve_scenario(str(scenario)))
+    out = tmp_path / "out"
+    f = "formation"
+    swarm.router()
+    with client_session(swarm.endpoint) as session:
+        held = [session.liveliness().declare_token(wire.key_token(f, "agent", v, session))
+                for v in sc.ids]
+        held.append(session.liveliness().declare_token(
+            wire.key_token(f, "monitor", "monitor", session)))
+        flush(session, wire.key_alive(f, "monitor", "monitor"))
+        swarm.experiment(out, "--duration", "4", scenario=str(scenario))
+        for v in sc.ids:
+            assert swarm.wait(f"agent-{v}", 120) == ExitStatus.CONFIG, swarm.logs()
+            assert "another agent for" in (tmp_path / f"agent-{v}.log").read_text()
+        assert swarm.wait("plant", 120) == 0, swarm.logs()
+        assert swarm.wait("monitor", 120) == 0, swarm.logs()
+        for token in held:
+            token.undeclare()
+    s = read_summary(out)
+    plant = s.processes["plant/plant"]
+    print(f"plant: {plant.host.step_timeouts} step timeout(s), {plant.host.impostor_tokens} "
+          f"second tokens; {len(s.safety_events)} safety events")
+    assert not [name for name in s.processes if name.startswith("agent/")]
+    assert plant.host.step_timeouts == 1  # once, at tick 0; not once per tick
+    # The real monitor's token, second for its id (the real agents never declare theirs:
+    # they see the held ones first); the real monitor records all the same.
+    assert plant.host.impostor_tokens == 1
+    assert s.samples == 4 * 200 + 1  # the plant ran every tick
+    modes = {v: [e.mode.value for e in s.safety_events if e.uav == v] for v in sc.ids}
+    assert all(m[:2] == ["hold", "land"] for m in modes.values()), modes
+    lo, hi = np.array(sc.region.lo), np.array(sc.region.hi)
+    for p in s.final_positions:
+        assert np.all(lo <= np.array(p.pos)) and np.all(np.array(p.pos) <= hi), p

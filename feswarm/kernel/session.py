@@ -238,7 +238,10 @@ def open_session(conf: zenoh.Config) -> zenoh.Session:
         log.info("connecting to %s with a %s ms lease (waiting until a router answers)",
                  ", ".join(json.loads(conf.get_json("connect/endpoints"))) or "no endpoint",
                  json.loads(conf.get_json("transport/link/tx/lease")))
-    return interruptible(zenoh.open, conf)
+    session = interruptible(zenoh.open, conf)
+    # The id every token of this process carries (wire.key_token): what names a holder.
+    log.info("session %s open", session.info.zid())
+    return session
 
 
 def open_client(opts: ZenohOptions | argparse.Namespace) -> zenoh.Session:
