@@ -38,22 +38,31 @@ def build_controllers(sc: Scenario, p: QuadParams, period: float
                         dtype=int)
     if mpc_rows.size == 0:
         return lqr, lqr, None
+    mpc = build_mpc(sc, p, period, lqr, int(mpc_rows.size), solve_time_limit_s(sc))
+    lqr_rows = np.setdiff1d(np.arange(len(sc.vehicles)), mpc_rows)
+    if lqr_rows.size == 0:
+        return mpc, lqr, mpc
+    return MixedController([(lqr_rows, lqr), (mpc_rows, mpc)]), lqr, mpc
+
+
+def build_mpc(sc: Scenario, p: QuadParams, period: float, lqr: LqrController, n: int,
+              time_limit_s: float) -> MpcController:
+    """The scenario's MPC for ``n`` vehicles, the LQR its fallback; a ScenarioError if it
+    cannot be built."""
     m = sc.plant.mpc
     if m.thrust_min_n >= p.hover_thrust_n:
         raise ScenarioError(f"`plant.mpc.thrust_min_n`: {m.thrust_min_n} N is not below the "
                             f"hover thrust of the vehicle, {p.hover_thrust_n:.3f} N: the MPC "
                             "could not even hover")
+    weights = msgspec.structs.asdict(sc.plant.lqr)
     w = {k: v for k, v in weights.items() if k != "max_error_m"}
     try:
-        mpc = MpcController.from_weights(p, int(mpc_rows.size), lqr, tau=period,
-                                         horizon=m.horizon, discretization=m.discretization,
-                                         limits=m, time_limit_s=solve_time_limit_s(sc),
-                                         max_error_m=weights["max_error_m"],
-                                         slack_l1=m.slack_l1, slack_l2=m.slack_l2, **w)
+        return MpcController.from_weights(p, n, lqr, tau=period, horizon=m.horizon,
+                                          discretization=m.discretization, limits=m,
+                                          time_limit_s=time_limit_s,
+                                          max_error_m=weights["max_error_m"],
+                                          slack_l1=m.slack_l1, slack_l2=m.slack_l2, **w)
     except (ValueError, np.linalg.LinAlgError, osqp.OSQPException) as e:
         raise ScenarioError(f"`plant.mpc`, `plant.lqr`: no MPC for these weights and limits "
                             f"({type(e).__name__}: {e})") from None
-    lqr_rows = np.setdiff1d(np.arange(len(sc.vehicles)), mpc_rows)
-    if lqr_rows.size == 0:
-        return mpc, lqr, mpc
-    return MixedController([(lqr_rows, lqr), (mpc_rows, mpc)]), lqr, mpc
+

@@ -71,6 +71,9 @@ def run_plant(sc: Scenario, session: zenoh.Session, ident: str, *,
               wait_monitor: bool) -> ExitStatus:
     period = tick_period(sc)
     fleet = make_fleet(sc, period)
+    worst = fleet.check_excursion()  # a ScenarioError before anyone is told the plant is up
+    log.info("worst overshoot past a commanded point: %.1f mm (safety.margin_m: %.0f mm)",
+             worst * 1e3, sc.safety.margin_m * 1e3)
     with VehicleHost(session, sc, ident, "plant", qos=qos.STREAM) as host:
         host.local_controllers = {i: fleet.local_controller(i) for i in fleet.ids}
         log.info("local controllers: %s", host.local_controllers)

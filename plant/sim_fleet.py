@@ -20,6 +20,7 @@ from feswarm.host.backend import Measurement
 from feswarm.kernel.scenario import Scenario, physics_steps
 from feswarm.plant.controllers import build_controllers
 from feswarm.plant.dynamics import hover_state
+from feswarm.plant.excursion import check_excursion
 from feswarm.plant.fleet import advance
 from feswarm.plant.params import CRAZYFLIE_2, QuadParams
 
@@ -80,6 +81,12 @@ class SimulatedFleet:
     def ready(self) -> None:
         """Return once the fleet can fly without a start-up cost in its first tick."""
 
+    def check_excursion(self) -> float:
+        """The worst overshoot of a vehicle past its commanded point [m]; a ScenarioError
+        if ``safety.margin_m`` cannot hold it (feswarm.plant.excursion). None here: a
+        vehicle is where it was told."""
+        return 0.0
+
 
 class SimFleet(SimulatedFleet):
     """Nonlinear quadcopters pre-stabilized by LQR or MPC; the state ``x`` is (N, 12)."""
@@ -87,7 +94,8 @@ class SimFleet(SimulatedFleet):
     def __init__(self, sc: Scenario, period: float, params: QuadParams = CRAZYFLIE_2) -> None:
         super().__init__(sc)
         self.params = params
-        self.controller, _, self.mpc = build_controllers(sc, params, period)
+        self.controller, self.lqr, self.mpc = build_controllers(sc, params, period)
+        self.period = period
         self.x = hover_state(np.array([v.initial for v in sc.vehicles]),
                              np.array([v.yaw for v in sc.vehicles]))
         self.steps = physics_steps(sc, period)
@@ -116,6 +124,11 @@ class SimFleet(SimulatedFleet):
     def ready(self) -> None:
         if self._fused is not None:
             self._advance, self._fused = self._fused.result(), None
+
+    def check_excursion(self) -> float:
+        # On the compiled sample: ~0.1 s, against seconds in numpy.
+        self.ready()
+        return check_excursion(self.sc, self.params, self.period, self.lqr, self._advance)
 
     def counters(self) -> dict[str, int]:
         if self.mpc is None:
