@@ -61,6 +61,8 @@ class DensityInbox:
         self.clock_order = CounterOrder(limit)
         self.updates = 0
         self.gaps = 0  # versions found missing (a lost message, or a lie about one)
+        self.restarts = 0  # drivers of another session that took over
+        self.previous: GaussianMixture | None = None  # the newest demand before a restart
         self.received = 0  # messages, heartbeats and rejected ones included
         self.ready = threading.Event()
         self.cond = threading.Condition()
@@ -112,6 +114,20 @@ class DensityInbox:
         self._reach(msg.tick, key)
         self.ready.set()
 
+    def restart(self) -> None:
+        """A driver of another session took over (a restart): its versions and ticks start
+        again, so the windows over the last one's are let go (an agent is never locked out
+        by what it did not send). Its newest demand stays the one planned on until the new
+        driver's first."""
+        with self.cond:
+            if self.versions:
+                self.previous = self.versions[-1][2]
+            self.versions = []
+            self.version_order = CounterOrder(self.version_order.limit)
+            self.clock_order = CounterOrder(self.clock_order.limit)
+            self.restarts += 1
+            self.cond.notify_all()
+
     def lacks_a_version(self) -> bool:
         """Whether a version between two held ones is missing (call with ``cond`` held)."""
         v = self.versions
@@ -137,7 +153,7 @@ class DensityInbox:
     def rho(self) -> GaussianMixture | None:
         """The newest version (realtime: plan on what is freshest)."""
         versions = self.versions
-        return versions[-1][2] if versions else None
+        return versions[-1][2] if versions else self.previous
 
     def at(self, tick: int) -> GaussianMixture | None:
         """The version valid at pose tick ``tick``: the newest one from ``tick`` or before
@@ -147,7 +163,7 @@ class DensityInbox:
         for _, valid_from, rho in reversed(versions):
             if valid_from <= tick:
                 return rho
-        return versions[0][2] if versions else None
+        return versions[0][2] if versions else self.previous
 
     def wait_for_tick(self, tick: int, timeout: float, gone: Callable[[], bool]) -> bool:
         """Until the driver has reached pose tick ``tick``, or ``gone()`` says it will not
@@ -207,7 +223,8 @@ class CoveragePlanner:
         held.append(session.declare_subscriber(wire.key_density(sc.name),
                                                self.density.on_sample))
         # A dead driver sends no more ticks: plan on its last demand rather than wait.
-        self.drivers = Members(on_change=self.density.poke)
+        self.drivers = Members(on_change=self.on_driver_change)
+        self._driver_sessions: set[str] = set()  # the sessions whose demand is held
         held.append(session.liveliness().declare_subscriber(
             wire.key_alive(sc.name, "density"), self.drivers.on_sample, history=True))
         self.sensing = NeighbourSensing(
@@ -216,6 +233,18 @@ class CoveragePlanner:
 
     def wait_for_density(self, timeout: float) -> bool:
         return self.density.ready.wait(timeout)
+
+    def on_driver_change(self) -> None:
+        """A driver token came or went. One from a session whose demand is not the one held
+        is a restart (DensityInbox.restart)."""
+        sessions = {z for i in self.drivers.current() if (z := self.drivers.holder(i))}
+        if sessions - self._driver_sessions and self._driver_sessions:
+            log.info("a density driver of another session (%s) took over: its versions "
+                     "start again", ", ".join(sorted(sessions - self._driver_sessions)))
+            self.density.restart()
+        if sessions:
+            self._driver_sessions = sessions
+        self.density.poke()
 
     def driver_gone(self) -> bool:
         """The density driver died: it was seen, its token is gone, and the router is up
@@ -269,7 +298,8 @@ class CoveragePlanner:
         s = self.sensing
         return {"inbound_poses": s.inbound, "space_queries": s.queries,
                 "resubscriptions": s.resubscriptions, "sensing_misses": s.misses,
-                "density_updates": self.density.updates, "density_gaps": self.density.gaps}
+                "density_updates": self.density.updates, "density_gaps": self.density.gaps,
+                "density_restarts": self.density.restarts}
 
     def messages(self) -> dict[str, int]:
         """The planner's own messages in and out, by kind (the shell counts its own)."""

@@ -247,3 +247,25 @@ def test_a_monitor_killed_mid_run_leaves_its_record_until_then(swarm, tmp_path):
         assert max(ks) >= last - 1, uav
     assert s.samples >= len(rows)
     assert {p.id for p in s.final_positions} == set(ticks)
+
+
+def test_a_restarted_density_driver_is_followed_not_refused_as_stale(swarm, tmp_path):
+    """Issue 12, item 1: a sender's restart resets its window. The density driver is
+    killed while the demand moves (t >= 2 s of 4) and started again: its versions start at 1
+    again, which every agent refused as stale, planning to the end on the demand of t = 2 s.
+    Now an agent takes a driver of another session as a restart (``density_restarts``), and
+    the swarm covers the real demand."""
+    out = tmp_path / "out"
+    swarm.experiment(out, "--dims", "2", scenario=str(SHORT))
+    swarm.wait_for_time("covshort", "c1", 2.0)
+    swarm.procs["density"].kill()
+    swarm.procs["density"].wait(10)
+    swarm.spawn("density", "density", "--scenario", str(SHORT), "--dims", "2")
+    s = finish(swarm, out)
+    restarts = {n: p.agent.density_restarts for n, p in s.processes.items()
+                if n.startswith("agent/")}
+    print(f"restarts seen {restarts}; final error {s.coverage.final_error_m * 1e3:.2f} mm, "
+          f"centroid gap {s.coverage.centroid_gap_m * 1e3:.2f} mm")
+    assert set(restarts.values()) == {1}, restarts
+    assert s.coverage.final_error_m < 0.01, s.coverage.per_agent
+    assert s.coverage.centroid_gap_m < 0.01, s.coverage.per_agent

@@ -112,6 +112,7 @@ class AgentCounters(Counters, kw_only=True):
     sensing_misses: Count = 0
     density_updates: Count = 0
     density_gaps: Count = 0  # versions found missing: planning waited for them
+    density_restarts: Count = 0  # drivers of another session that took over
     # messages, by kind: a tick's share is the count over ``steps``
     poses_in: Count = 0  # own pose (coverage: the tick marker), neighbours', tiles, replies
     densities_in: Count = 0

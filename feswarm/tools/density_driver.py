@@ -148,6 +148,11 @@ class Driver:
         # that subscribes late in the start-up gets it before it declares itself up, and
         # the versions of later ticks once the plant ticks, by when every agent listens.
         target = clock.tick + LOOKAHEAD_TICKS if clock.tick >= 0 else 0
+        if target - self.reached > RESEND_TICKS:
+            # Joined a run under way (a restart): from its clock on, not a burst of every
+            # tick since 0 (agents take a driver of a new session as a restart).
+            log.info("joining the run at tick %d", clock.tick)
+            self.reached = clock.tick - 1
         if target <= self.reached:
             if time.monotonic() - self.last_sent >= HEARTBEAT_S and self.current is not None:
                 self.put(self.current, self.reached, self.reached * self.period)
