@@ -291,3 +291,36 @@ def test_tokens_for_every_agent_and_the_monitor_before_the_start_cost_a_bounded_
     lo, hi = np.array(sc.region.lo), np.array(sc.region.hi)
     for p in s.final_positions:
         assert np.all(lo <= np.array(p.pos)) and np.all(np.array(p.pos) <= hi), p
+
+
+def test_a_forged_history_adds_no_safety_event_and_no_frame(swarm, tmp_path):
+    """The monitor asks the plant's history (feswarm.host.history) at the end for the safety
+    actions and frames it missed. Without access control anyone may declare a queryable on
+    those keys: here a forger answers with a landing of f1 and a frame of every vehicle at a
+    corner. Replies count only from the session that holds the plant's token: the summary
+    has neither, and counts the forger's replies."""
+    out = tmp_path / "out"
+    f = "formation"
+    swarm.formation(out, "--duration", "4")
+    base = wire.key_history(f, "plant", "plant")
+    forged_event = wire.encode(wire.UavStatus(
+        sender="plant", seq=10**6, t=1.0, mode=wire.Mode.LAND, reason="forged",
+        cause=wire.Cause.ESTOP))
+
+    def answer(query: zenoh.Query) -> None:
+        query.reply(f"{base}/uav/f1/status", forged_event)
+        query.reply(f"{base}/frame/{4 * 200}", wire.encode(wire.Poses(
+            sender="plant", seq=4 * 200, t=4.0, tick=4 * 200,
+            poses=[wire.VehiclePose(v, (1.8, 1.8, 1.8), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+                   for v in ("m1", "m2", "f1", "f2", "f3")])))
+
+    with client_session(swarm.endpoint) as session:
+        forger = session.declare_queryable(f"{base}/**", answer)
+        s = finish(swarm, out, timeout=RUN_TIMEOUT_S)
+        forger.undeclare()
+    assert not [e for e in s.safety_events if e.reason == "forged"], s.safety_events
+    monitor_rejects = s.rejected_messages - sum(p.rejected for p in s.processes.values())
+    assert monitor_rejects >= 2, s  # the forged event and frame, at least once each
+    pos = {p.id: p.pos for p in s.final_positions}
+    assert pos["f1"] != [1.8, 1.8, 1.8]
+    assert s.samples == 4 * 200 + 1  # every tick, each the plant's

@@ -25,7 +25,7 @@ def test_a_stream_in_order_is_accepted_whole_and_its_resends_are_not(stream):
 
 @given(real_streams, st.data())
 def test_each_lie_costs_at_most_one_real_message(stream, data):
-    n_lies = data.draw(st.integers(1, KEEP - 1))
+    n_lies = data.draw(st.integers(1, 3 * KEEP))  # more lies in a row than are kept, too
     lies = data.draw(st.lists(st.integers(0, 2**62), min_size=n_lies, max_size=n_lies))
     at = data.draw(st.integers(0, len(stream)))  # where the lies come, in a row
     order = CounterOrder(LIMIT)

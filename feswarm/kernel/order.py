@@ -14,8 +14,8 @@ A receiver used to accept any counter above the last it had accepted. One pose w
   (``BACK``), and the accepted ones above it are forgotten: a publisher's own messages
   arrive in order, so a value inside a jump means that the jump, or this message, was not
   the publisher's. Either way the receiver loses one message per lie, and a real stream that
-  goes on after up to KEEP - 1 lies takes over again at its next message, instead of being
-  refused for good.
+  goes on after any number of lies in a row takes over again at its next message (its next
+  value is above the floor, which is its own last), instead of being refused for good.
 """
 
 from __future__ import annotations

@@ -118,7 +118,9 @@ class Recorder:
                         f"{frame_ticks_parameter(self.missing_ticks())}")
         # Every reply: a vehicle's actions share one key, and Zenoh's default consolidation
         # would keep only the newest of them.
-        replies = session.get(selector, timeout=timeout_s,
+        # Every queryable: another one on these keys (without access control anyone may
+        # declare one) must not hide the host's own.
+        replies = session.get(selector, timeout=timeout_s, target=zenoh.QueryTarget.ALL,
                               consolidation=zenoh.ConsolidationMode.NONE)
         for reply in replies:
             if reply.ok is None:
@@ -127,6 +129,16 @@ class Recorder:
             key = str(sample.key_expr)
             parts = key.split("/")
             if len(parts) < 7 or parts[4] not in wire.POSE_PUBLISHERS:
+                continue
+            # A reply counts only from the session that holds the named host's token: a
+            # forger's history would otherwise fill the record's gaps, or its safety events.
+            holder = self.plants.holder(parts[5])
+            replier = reply.replier_id
+            by = str(replier.zid) if replier is not None else None
+            if holder is None or by != holder:
+                self.rejects.reject("History: not from its host", key,
+                                    f"replied by session {by}, not by `{parts[5]}`'s "
+                                    f"({holder})")
                 continue
             if parts[-1] == "status":
                 if self.on_uav_status(sample):
