@@ -152,8 +152,8 @@ def test_a_flood_on_a_neighbours_key_while_an_agent_waits_never_blocks_it(swarm,
 
 def test_a_tick_that_waits_is_sent_again_and_answered_again_without_changing_the_run(
         swarm, tmp_path):
-    """A master stopped for longer than the plant's 5 s of patience: the plant sends the tick
-    again (a link closed and opened again loses what was in flight, and nobody sees it die),
+    """A master stopped for longer than the plant's patience (1 s, then 2, 4, 5, 5...): the
+    plant sends the tick again (a link closed and opened again loses what was in flight, and nobody sees it die),
     every agent that had answered answers again with the same setpoint, and the plant counts
     those as duplicates: the run is the same as without the wait."""
     out = tmp_path / "out"

@@ -47,7 +47,8 @@ def test_a_router_listens_on_every_endpoint_and_sets_no_connect_timeout():
         "mode": "router", "listen/endpoints": ["tcp/0.0.0.0:7447", "tcp/[::]:7448"],
         "scouting/multicast/enabled": True, "transport/link/tx/lease": 500,
         "transport/link/tx/keep_alive": KEEP_ALIVE,
-        "transport/link/tx/queue/congestion_control/block/wait_before_close": 5_000_000}
+        "transport/link/tx/queue/congestion_control/block/wait_before_close": 5_000_000,
+        "transport/link/tx/queue/size/data_high": 16}
     conf = router_config(opts)
     assert get(conf, "listen/endpoints") == ["tcp/0.0.0.0:7447", "tcp/[::]:7448"]
     assert get(conf, "transport/link/tx/lease") == 500

@@ -55,8 +55,8 @@ RESEND_TICKS = 200
 WAITING_SAY_S = 5.0
 #: A tick that waits this long [s of wall clock] is sent again, then after twice as long,
 #: up to SEND_AGAIN_S (see the module's docstring). A seed tick takes ~1 ms; 64 agents on
-#: 2 cores answer one in ~0.1 s.
-SEND_AGAIN_FIRST_S = 0.5
+#: 2 cores answer one in ~0.1 s, and the answers sent again count as duplicates.
+SEND_AGAIN_FIRST_S = 1.0
 SEND_AGAIN_S = 5.0
 #: Tick 0 carries every agent's warm-up (10-15 s for 64 agents on a crowded 2-core
 #: machine): sent again less often while the agents are still warming up.
@@ -188,6 +188,7 @@ class LockstepRun:
     def send_again(self, k: int, pose_tick: int) -> None:
         """The poses of ticks k and ``pose_tick`` once more, oldest first (see the module's
         docstring)."""
+        log.info("tick %d: sending the tick again", k)
         self.publish_again({k, pose_tick})
         self.host.counters["ticks_sent_again"] += 1
         self.sends_of_tick += 1
