@@ -108,7 +108,14 @@ def test_bad_input_is_rejected_counted_and_the_run_still_converges(swarm, tmp_pa
         flush(session, wire.key_alive("formation", "plant", "plant"))
     s = finish(swarm, out, timeout=RUN_TIMEOUT_S)
     plant = s.processes["plant/plant"]
-    assert plant.rejected == n_setpoint_garbage
+    # Every garbage setpoint, and the real answers sent again: the garbage fills the plant's
+    # queue in the router, which drops (feswarm.kernel.qos) what does not fit, real answers
+    # too; the plant then sends the tick again, and the agents answer again.
+    again = sum(p.agent.setpoints_again for n, p in s.processes.items()
+                if n.startswith("agent/"))
+    repeats = plant.rejects.get("Setpoint: stale", 0) + plant.rejects.get("Setpoint: duplicate", 0)
+    assert repeats <= again
+    assert plant.rejected - repeats == n_setpoint_garbage, plant.rejects
     assert plant.rejects["Setpoint: wrong sender"] == 300
     assert s.processes["agent/f2"].rejected > 0
     assert s.rejected_messages > n_setpoint_garbage

@@ -74,8 +74,12 @@ def test_a_subscriber_reading_one_message_per_second_changes_nothing(swarm, tmp_
     print(f"{clock}, {'acl' if acl else 'open'}: the reader read {read} messages; final error "
           f"{s.formation.final_error_m * 1e3:.3f} mm, {s.samples} samples, "
           f"{plant.host.ticks_sent_again} ticks sent again")
-    routine = {wire.Cause.END_OF_RUN, wire.Cause.TOUCHDOWN}  # a realtime run lands at its end
-    assert not [e for e in s.safety_events if e.cause not in routine], s.safety_events
+    # A realtime run lands at its end; its agents' first answers (their warm-up) may come
+    # after the setpoint lease's 0.25 s, and the vehicles then hold until they do.
+    routine = {wire.Cause.END_OF_RUN, wire.Cause.TOUCHDOWN}
+    start_up = {wire.Cause.LEASE_HOLD, wire.Cause.RESUMED}
+    assert not [e for e in s.safety_events if e.cause not in routine
+                and not (e.cause in start_up and e.t_s < 1.0)], s.safety_events
     assert plant.host.step_timeouts == 0
     # A lockstep plant held up in a put for longer than an agent's step timeout would show
     # here: the agents' waits for their neighbours' poses timing out.
