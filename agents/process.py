@@ -26,7 +26,7 @@ from feswarm.kernel import qos, wire
 from feswarm.kernel.clock import WallTicker, tick_limit
 from feswarm.kernel.exits import ExitStatus
 from feswarm.kernel.inbox import Members
-from feswarm.kernel.joining import check_host_scenario, scenario_digest
+from feswarm.kernel.joining import TOKEN_SETTLE_S, check_host_scenario, scenario_digest
 from feswarm.kernel.order import CounterOrder, Verdict, admit
 from feswarm.kernel.results import AgentCounters
 from feswarm.kernel.procargs import add_scenario_arguments, cpu_ms, start_process
@@ -42,10 +42,6 @@ RECENT_ANSWERS = 4
 OWN_POSE_QUEUE = 1024
 PLANT_GONE_S = 10.0
 DUPLICATE_CHECK_S = 2.0
-#: After declaring the token: how long another session's token for our id is watched for.
-#: It need only outlast the token's way through the router (milliseconds; an agent
-#: started later sees ours instead), and every run's first tick waits for it.
-TOKEN_SETTLE_S = 0.5
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

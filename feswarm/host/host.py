@@ -26,7 +26,8 @@ from feswarm.host.history import History
 from feswarm.host.intake import SetpointInbox
 from feswarm.kernel import qos, wire
 from feswarm.kernel.inbox import Members
-from feswarm.kernel.joining import answer_scenario_queries, scenario_digest
+from feswarm.kernel.joining import (START_SLACK_S, TOKEN_SETTLE_S, answer_scenario_queries,
+                                    scenario_digest)
 from feswarm.kernel.procargs import cpu_ms
 from feswarm.kernel.results import HostCounters
 from feswarm.kernel.safety import MODES, GuardState, change_cause, describe, guard
@@ -237,6 +238,13 @@ class VehicleHost:
                 log.info("still waiting (%.0f s left) for %s", deadline - time.monotonic(),
                          ", ".join(missing()))
                 self.run_state("waiting", 0.0)  # for joiners that came after the first
+        if self.sc.clock == "realtime":
+            # The agents' own duplicate check runs after their tokens are up (see
+            # TOKEN_SETTLE_S): a clock started before it ends would outrun the lease.
+            settle = TOKEN_SETTLE_S + START_SLACK_S - (time.monotonic()
+                                                       - self.agents.changed_at)
+            if settle > 0:
+                time.sleep(settle)  # a bounded wait for the agents' check, not a poll
         return True
 
     def end(self, t: float, extra: dict[str, int]) -> None:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
 from collections.abc import Callable
 from typing import Generic, TypeVar
 
@@ -81,6 +82,7 @@ class Members:
         self.alive: set[str] = set()
         self.seen: set[str] = set()
         self.changes = 0
+        self.changed_at = time.monotonic()  # when ``changes`` last grew
         self.samples = 0  # liveliness samples received, whatever they changed
         self.impostors = 0
         self.cond = threading.Condition()
@@ -116,6 +118,7 @@ class Members:
                     self.alive.discard(ident)
             if changed:
                 self.changes += 1
+                self.changed_at = time.monotonic()
             self.cond.notify_all()  # a waiter may watch the tokens present, not only who is
         if changed and self._on_change is not None:
             self._on_change()

@@ -26,6 +26,14 @@ log = logging.getLogger("joining")
 
 #: How long one query for the host's scenario may take: the host answers from memory.
 QUERY_TIMEOUT_S = 2.0
+#: After declaring its token, an agent watches this long for another session's token for
+#: its id before it plans (agents/process.py, ``only_holder``). It need only outlast the
+#: token's way through the router (milliseconds; an agent started later sees ours
+#: instead). A realtime host starts its clock only this long (and START_SLACK_S) after the
+#: last agent's token came: started at once, every vehicle held at the start, its first
+#: setpoints later than the lease.
+TOKEN_SETTLE_S = 0.5
+START_SLACK_S = 0.25
 WAITING_LOG_EVERY_S = 10.0
 
 
