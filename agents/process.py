@@ -392,14 +392,11 @@ class AgentShell:
         """The final status, and again every qos.SAY_AGAIN_S until the plant or bridge has
         gone (at most qos.LINGER_S): it stays until the monitors, which wait for this
         status, have left, and a status is sent without blocking (feswarm.kernel.qos)."""
-        deadline = time.monotonic() + qos.LINGER_S
-        while True:
-            self.publish_status("done", t)
-            left = deadline - time.monotonic()
-            if (left <= 0 or not list(self.session.info.routers_zid())
-                    or self.plants.wait_for(lambda alive: not alive,
-                                            min(qos.SAY_AGAIN_S, left))):
-                return
+        def gone(timeout: float) -> bool:  # without a router nobody hears it: leave
+            return (not list(self.session.info.routers_zid())
+                    or self.plants.wait_for(lambda alive: not alive, timeout))
+
+        qos.say_until(lambda: self.publish_status("done", t), gone)
 
     def only_holder(self) -> bool:
         """Whether ours is the one token for our id: the check before the token

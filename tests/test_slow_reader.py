@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import time
 
 import pytest
 
@@ -38,7 +39,6 @@ def start_slow_reader(swarm, *config: str) -> subprocess.Popen:
 
 def wait_until_logged(swarm, path, text: str, proc: subprocess.Popen, timeout: float = 60
                       ) -> None:
-    import time
     deadline = time.monotonic() + timeout
     while text not in path.read_text(errors="replace"):
         assert proc.poll() is None and time.monotonic() < deadline, swarm.logs()

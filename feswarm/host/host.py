@@ -252,11 +252,9 @@ class VehicleHost:
         counters ``extra``), and again every qos.SAY_AGAIN_S until the monitors, having seen
         it, have gone (at most qos.LINGER_S): a message that ends a process is sent
         without blocking, and may be lost (feswarm.kernel.qos)."""
-        deadline = time.monotonic() + qos.LINGER_S
-        while True:
+        def say() -> None:
             self.status("done", t, extra)
             self.run_state("done", t)
-            left = deadline - time.monotonic()
-            if (left <= 0 or self.monitors.wait_for(lambda alive: not alive,
-                                                    min(qos.SAY_AGAIN_S, left))):
-                return
+
+        qos.say_until(say, lambda timeout: self.monitors.wait_for(lambda alive: not alive,
+                                                                  timeout))

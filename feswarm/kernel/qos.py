@@ -31,6 +31,9 @@ Realtime poses and setpoints are superseded every tick: a lost one is the next o
 
 from __future__ import annotations
 
+import time
+from collections.abc import Callable
+
 import zenoh
 
 #: Poses, tiles, frames, setpoints, the demand: the control loop's streams.
@@ -45,6 +48,20 @@ ESTOP = dict(congestion_control=zenoh.CongestionControl.DROP,
 SAY_AGAIN_S = 0.25
 #: ... until its listeners have gone, or for at most this long [s].
 LINGER_S = 10.0
+
+
+def say_until(say: Callable[[], None], gone: Callable[[float], bool]) -> None:
+    """``say()``, and again every SAY_AGAIN_S until ``gone(timeout)`` (a wait for the
+    listeners to leave, True once they have) or LINGER_S in all: how a message that ends a
+    process is made to arrive without blocking."""
+    deadline = time.monotonic() + LINGER_S
+    while True:
+        say()
+        left = deadline - time.monotonic()
+        if left <= 0 or gone(min(SAY_AGAIN_S, left)):
+            return
+
+
 #: Each link's send queue for STREAM, in batches (Zenoh's maximum; its default is 2): a
 #: process the machine starves for a few hundred milliseconds (64 agents on 2 cores) loses
 #: nothing from its queue in the router, and a lost message costs a tick sent again.

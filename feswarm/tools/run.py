@@ -126,8 +126,8 @@ def format_coverage_table(s: Summary, m: CoverageMeasure, out: Path, wall: float
              + (f"{mean_rate:.0f}/s" if mean_rate is not None else "-")
              + f" (all-to-all would be {m.all_to_all_pose_msgs_per_agent_per_s:.0f}/s)",
              f"samples {s.samples}, rejected messages {s.rejected_messages}",
-             f"results: {out}/ (summary.json, timeseries.csv, tracking_error.png, cost.png, "
-             f"cells.png, logs/)"]
+             f"results: {out}/ (summary.json, timeseries.csv, poses.csv, tracking_error.png, "
+             f"cost.png, cells.png, logs/)"]
     return "\n".join(rows)
 
 
@@ -153,7 +153,7 @@ def format_formation_table(s: Summary, m: FormationMeasure, out: Path, wall: flo
              f"all followers: final error {m.final_error_m * 1e3:.3f} mm; {settled}",
              f"samples {s.samples}, rejected messages {s.rejected_messages}"
              + (f", MPC fallbacks {s.mpc_fallbacks}" if s.controller != "lqr" else ""),
-             f"results: {out}/ (summary.json, timeseries.csv, trajectories.png, "
+             f"results: {out}/ (summary.json, timeseries.csv, poses.csv, trajectories.png, "
              f"tracking_error.png, logs/)"]
     return "\n".join(rows)
 
