@@ -63,6 +63,6 @@ def say_until(say: Callable[[], None], gone: Callable[[float], bool]) -> None:
 
 
 #: Each link's send queue for STREAM, in batches (Zenoh's maximum; its default is 2): a
-#: process the machine starves for a few hundred milliseconds (64 agents on 2 cores) loses
-#: nothing from its queue in the router, and a lost message costs a tick sent again.
+#: process the machine starves for a while (64 agents on 2 cores) loses less from its queue
+#: in the router (not measured), and what it loses costs a tick sent again.
 STREAM_QUEUE_BATCHES = 16
