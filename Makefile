@@ -32,6 +32,7 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python bench/bench_formation.py
 	$(BIN)/python bench/bench_mpc.py
+	$(BIN)/python bench/bench_mpc_solvers.py
 	$(BIN)/python bench/bench_coverage_core.py
 	$(BIN)/python bench/bench_coverage_traffic.py
 	$(BIN)/python bench/bench_plant.py

@@ -12,14 +12,11 @@ from feswarm.plant.mpc import MpcController
 from feswarm.plant.params import QuadParams
 
 
-NO_TIME_LIMIT_S = 1e10
-
-
-def solve_time_limit_s(sc: Scenario) -> float:
-    """The MPC's wall-clock budget per solve: the scenario's in realtime; none in lockstep
-    (OSQP's own default, 1e10 s), where a solve runs to convergence or OSQP's iteration cap,
-    so that a lockstep run never depends on the machine's load."""
-    return sc.plant.mpc.time_limit_ms / 1e3 if sc.clock == "realtime" else NO_TIME_LIMIT_S
+def solve_time_limit_s(sc: Scenario) -> float | None:
+    """The MPC's wall-clock budget per solve: the scenario's in realtime; none in lockstep,
+    where a solve runs to its end or the solver's iteration cap, so that a lockstep run never
+    depends on the machine's load."""
+    return sc.plant.mpc.time_limit_ms / 1e3 if sc.clock == "realtime" else None
 
 
 def build_controllers(sc: Scenario, p: QuadParams, period: float
@@ -46,7 +43,7 @@ def build_controllers(sc: Scenario, p: QuadParams, period: float
 
 
 def build_mpc(sc: Scenario, p: QuadParams, period: float, lqr: LqrController, n: int,
-              time_limit_s: float) -> MpcController:
+              time_limit_s: float | None) -> MpcController:
     """The scenario's MPC for ``n`` vehicles, the LQR its fallback; a ScenarioError if it
     cannot be built."""
     m = sc.plant.mpc
@@ -59,7 +56,7 @@ def build_mpc(sc: Scenario, p: QuadParams, period: float, lqr: LqrController, n:
     try:
         return MpcController.from_weights(p, n, lqr, tau=period, horizon=m.horizon,
                                           discretization=m.discretization, limits=m,
-                                          time_limit_s=time_limit_s,
+                                          time_limit_s=time_limit_s, solver=m.solver,
                                           max_error_m=weights["max_error_m"],
                                           slack_l1=m.slack_l1, slack_l2=m.slack_l2, **w)
     except (ValueError, np.linalg.LinAlgError, osqp.OSQPException) as e:

@@ -1,21 +1,26 @@
-"""Nominal linear MPC of the outer loop (Sec. 3.1.2): the CFTOC (3.6) solved by OSQP.
+"""Nominal linear MPC of the outer loop (Sec. 3.1.2): the CFTOC (3.6), solved exactly.
 
 The model is the hover linearization (2.5) discretized with the sampling period tau (3.5);
 the state x = (p, v, rpy) is the deviation from hover at the setpoint, expressed in the heading
-frame as for the LQR. Pure math (matrices, sets, checks) lives in functions; ``MpcProblem``
-holds one OSQP workspace, set up once and then only updated, warm-started.
+frame as for the LQR. Pure math (matrices, sets, checks) lives in functions; the solvers'
+workspaces are in ``feswarm.plant.mpc_solvers``, the condensed problem they mostly solve in
+``feswarm.plant.mpc_condensed``.
 
-Formulation (sparse, variables z = (x_0..x_J, v_0..v_{J-1}, s (5))):
+Formulation (variables x_0..x_J, v_0..v_{J-1} and five slacks s):
 
-    min  sum_j x_j'Q x_j + v_j'R v_j + x_J'P x_J + rho_1 sum s + rho_2 s's
-    s.t. x_0 = x(k)                                   initial state: an equality, always feasible
+    min  1/2 (sum_{j<J} x_j'Q x_j + v_j'R v_j + x_J'P x_J + rho_2 s's) + rho_1 1's
+    s.t. x_0 = x(k)                                   initial state
          x_{j+1} = Ad x_j + Bd v_j                    (3.5)
          |roll|, |pitch| <= tilt_max + s,  |v_i| <= v_max + s        softened state box, j >= 1
          f_min - mg <= delta f <= f_max - mg,  |w| <= w_max           hard input box
+         s >= 0
 
 with Q, R the LQR's weights times tau and P the DARE solution, so that without active
-constraints the first input is the discrete LQR's, K_J x (a test checks it). The terminal set of
-Assumption 5 (iv), the largest sub-level set {x'Px <= alpha} on which K_J meets every
+constraints the first input is the discrete LQR's, K_J x. The default solver meets this to
+the arithmetic's precision: it applies K_J's rollout wherever that meets every constraint
+(then it is the exact optimum) and solves the QP with DAQP's active-set method otherwise;
+tests/test_mpc.py checks both against an independent high-precision solve. The terminal set
+of Assumption 5 (iv), the largest sub-level set {x'Px <= alpha} on which K_J meets every
 constraint, is computed (``MpcDesign.alpha``) and every solve reports whether the predicted
 x_J lies in it; it is *not* imposed in the QP. With J = 20 at 200 Hz the horizon is 0.1 s,
 shorter than the vehicle's time constants, so from most measured states x_J cannot reach
@@ -30,15 +35,15 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import osqp
 import scipy.linalg
-import scipy.sparse as sp
 from numpy.typing import NDArray
 
 from feswarm.kernel.scenario import Mpc
 from feswarm.plant.lqr import (NVO, NXO, heading_error, hover_linearization, lqr_weights,
                        saturate_position_error)
 from feswarm.plant.fleet import Controller
+from feswarm.plant.mpc_condensed import CondensedMpc, condense
+from feswarm.plant.mpc_solvers import SOLVERS, DaqpProblem, OsqpProblem
 from feswarm.plant.params import QuadParams
 
 
@@ -135,114 +140,87 @@ class MpcDesign:
         self.alpha = terminal_level(self.p, np.vstack([hx, hv]), np.concatenate([gx, gv]))
         self.slack_l1, self.slack_l2 = slack_l1, slack_l2
         self.max_error_m = max_error_m
+        self.condensed: CondensedMpc = condense(self.ad, self.bd, q, r, self.p, horizon,
+                                                self.x_rows, self.x_max, self.v_lo, self.v_hi,
+                                                slack_l1, slack_l2)
+        c = self.condensed
+        law_terminal = c.terminal[:, :NXO] + c.terminal[:, NXO:NXO + c.n_inputs] @ c.law
+        self.law_terminal_cost = law_terminal.T @ self.p @ law_terminal
 
     def in_terminal_set(self, x: NDArray) -> bool:
         return float(x @ self.p @ x) <= self.alpha
 
 
-class MpcProblem:
-    """One vehicle's OSQP workspace for (3.6): set up once, then ``solve(x0)`` updates only the
-    initial-state bounds and warm-starts from the previous solution."""
-
-    def __init__(self, d: MpcDesign, *, time_limit_s: float = 3e-3, eps: float = 1e-4) -> None:
-        self.d = d
-        jh, nx, nv = d.horizon, NXO, NVO
-        ns = len(d.x_rows)
-        self.nx_all = nx * (jh + 1)
-        self.nv_all = nv * jh
-        self.iv = self.nx_all  # index of v_0
-        # One slack per constrained state component bounds its violation over the whole
-        # horizon (an exact penalty with rho_1 large enough): 5 slacks, not 5 J.
-        hess = sp.block_diag([d.q] * jh + [d.p] + [d.r] * jh + [sp.eye(ns) * d.slack_l2],
-                             format="csc")
-        q = np.concatenate([np.zeros(self.nx_all + self.nv_all), np.full(ns, d.slack_l1)])
-        ad, bd = sp.csc_matrix(d.ad), sp.csc_matrix(d.bd)
-        # Dynamics: -x_0 = -x(k); Ad x_j + Bd v_j - x_{j+1} = 0.
-        dyn_x = sp.kron(sp.eye(jh + 1), -sp.eye(nx)) + sp.kron(sp.eye(jh + 1, k=-1), ad)
-        dyn_v = sp.kron(sp.vstack([sp.csc_matrix((1, jh)), sp.eye(jh)]), bd)
-        dyn = sp.hstack([dyn_x, dyn_v, sp.csc_matrix((self.nx_all, ns))])
-        # Softened state box on stages 1..J: x_i - s <= x_max and x_i + s >= -x_max.
-        sel = sp.csc_matrix((np.ones(ns), (np.arange(ns), d.x_rows)), shape=(ns, nx))
-        st_x = sp.kron(sp.hstack([sp.csc_matrix((jh, 1)), sp.eye(jh)]), sel)
-        st_s = sp.kron(np.ones((jh, 1)), sp.eye(ns))
-        zero_v = sp.csc_matrix((ns * jh, self.nv_all))
-        upper = sp.hstack([st_x, zero_v, -st_s])
-        lower = sp.hstack([st_x, zero_v, st_s])
-        inputs = sp.hstack([sp.csc_matrix((self.nv_all, self.nx_all)), sp.eye(self.nv_all),
-                            sp.csc_matrix((self.nv_all, ns))])
-        slack_pos = sp.hstack([sp.csc_matrix((ns, self.nx_all + self.nv_all)), sp.eye(ns)])
-        a_mat = sp.vstack([dyn, upper, lower, inputs, slack_pos], format="csc")
-        xm = np.tile(d.x_max, jh)
-        self.l = np.concatenate([np.zeros(self.nx_all), np.full(ns * jh, -np.inf), -xm,
-                                 np.tile(d.v_lo, jh), np.zeros(ns)])
-        self.u = np.concatenate([np.zeros(self.nx_all), xm, np.full(ns * jh, np.inf),
-                                 np.tile(d.v_hi, jh), np.full(ns, np.inf)])
-        self.solver = osqp.OSQP()
-        # eps 1e-4 and a termination check every 5 iterations: measured 4x faster than
-        # OSQP's defaults (1e-3 / 25 would stop early; 1e-5 is finer than any actuator).
-        self.solver.setup(hess, q, a_mat, self.l, self.u, verbose=False, warm_starting=True,
-                          eps_abs=eps, eps_rel=eps, check_termination=5, polishing=False,
-                          time_limit=time_limit_s, max_iter=4000)
-        self.solves = 0
-        self.terminal_outside = 0
-
-    def solve(self, x0: NDArray) -> tuple[NDArray, bool]:
-        """First input v_0 for the deviation state ``x0`` (9,), and whether OSQP returned
-        "solved" within its time limit (otherwise v_0 is meaningless)."""
-        self.l[:NXO] = -x0  # the first dynamics rows read -x_0 = -x(k)
-        self.u[:NXO] = -x0
-        self.solver.update(l=self.l, u=self.u)
-        res = self.solver.solve(raise_error=False)
-        self.solves += 1
-        if res.info.status_val != 1:  # anything but OSQP_SOLVED
-            return np.zeros(NVO), False
-        x_terminal = res.x[self.nx_all - NXO:self.nx_all]
-        if not self.d.in_terminal_set(x_terminal):
-            self.terminal_outside += 1
-        return np.asarray(res.x[self.iv:self.iv + NVO]), True
-
-
 class MpcController:
-    """The MPC as a fleet controller: one warm-started problem per vehicle; a solve that does
-    not return "solved" in time falls back to the LQR law, saturated, and is counted."""
+    """The MPC as a fleet controller: one solver workspace per vehicle.
+
+    With ``daqp`` the whole fleet's unconstrained law is checked at once and only the
+    vehicles whose constraints would be active reach the QP solver. A solve that returns no
+    solution (DAQP's iteration cap, or in realtime the wall-clock budget) falls back to the
+    LQR law, saturated, and is counted. ``time_limit_s`` None means no wall-clock limit, as in
+    lockstep: the result then never depends on the machine's load."""
 
     def __init__(self, p: QuadParams, design: MpcDesign, n_vehicles: int, fallback: Controller,
-                 *, time_limit_s: float = 3e-3) -> None:
+                 *, time_limit_s: float | None = None, solver: str = "daqp") -> None:
+        if solver not in SOLVERS:
+            raise ValueError(f"MPC solver must be one of {SOLVERS}, not {solver!r}")
         self.params = p
         self.design = design
-        self.problems = [MpcProblem(design, time_limit_s=time_limit_s) for _ in
-                         range(n_vehicles)]
+        self.solver = solver
+        if solver == "daqp":
+            self.problems: list = [DaqpProblem(design.condensed, time_limit_s=time_limit_s)
+                                   for _ in range(n_vehicles)]
+        else:
+            self.problems = [OsqpProblem(design, time_limit_s=time_limit_s)
+                             for _ in range(n_vehicles)]
         self.fallback = fallback
+        self.solves = 0
+        self.qp_solves = 0  # solves that needed the QP solver (some constraint active)
         self.fallbacks = 0
+        self.terminal_outside = 0
 
     @classmethod
     def from_weights(cls, p: QuadParams, n_vehicles: int, fallback: Controller, *, tau: float,
                      horizon: int = 20, discretization: str = "zoh",
-                     limits: Mpc = Mpc(), time_limit_s: float = 3e-3,
-                     max_error_m: float = 0.3, slack_l1: float = 1e3, slack_l2: float = 1e3,
-                     **weights: float) -> "MpcController":
+                     limits: Mpc = Mpc(), time_limit_s: float | None = None,
+                     solver: str = "daqp", max_error_m: float = 0.3, slack_l1: float = 1e3,
+                     slack_l2: float = 1e3, **weights: float) -> "MpcController":
         q, r = lqr_weights(**weights)
         design = MpcDesign(p, q, r, tau=tau, horizon=horizon, limits=limits,
                            discretization=discretization, max_error_m=max_error_m,
                            slack_l1=slack_l1, slack_l2=slack_l2)
-        return cls(p, design, n_vehicles, fallback, time_limit_s=time_limit_s)
+        return cls(p, design, n_vehicles, fallback, time_limit_s=time_limit_s, solver=solver)
 
-    @property
-    def terminal_outside(self) -> int:
-        return sum(p.terminal_outside for p in self.problems)
+    def first_inputs(self, dx: NDArray) -> tuple[NDArray, NDArray]:
+        """v_0 (n, 4) for the deviation states ``dx`` (n, 9), and where it is valid (n,)."""
+        d, n = self.design, dx.shape[0]
+        self.solves += n
+        if self.solver == "daqp":
+            v, ok = d.condensed.unconstrained_is_optimal(dx)
+            v = v.copy()
+            free = dx[ok]
+            # x_J'P x_J of the law's prediction, a quadratic form in x_0.
+            self.terminal_outside += int(np.sum(np.einsum("ij,jk,ik->i", free,
+                                                          d.law_terminal_cost, free)
+                                                > d.alpha))
+            todo = np.flatnonzero(~ok)
+            self.qp_solves += todo.size
+        else:
+            v, ok, todo = np.zeros((n, NVO)), np.zeros(n, dtype=bool), np.arange(n)
+        for i in todo:
+            v[i], x_term, ok[i] = self.problems[i].solve(dx[i])
+            if ok[i] and not d.in_terminal_set(x_term):
+                self.terminal_outside += 1
+        return v, ok
 
     def command(self, x: NDArray, sp_pos: NDArray, sp_yaw: NDArray) -> tuple[NDArray, NDArray]:
         d = self.design
         # The linear model is local, as for the LQR: a far setpoint is seen max_error_m away.
         dx = saturate_position_error(heading_error(x, sp_pos, sp_yaw), d.max_error_m)
-        v = np.empty((x.shape[0], NVO))
-        failed = []
-        for i, prob in enumerate(self.problems):
-            v[i], ok = prob.solve(dx[i])
-            if not ok:
-                failed.append(i)
-        if failed:
-            self.fallbacks += len(failed)
+        v, ok = self.first_inputs(dx)
+        failed = np.flatnonzero(~ok)
+        if failed.size:
+            self.fallbacks += failed.size
             thrust, rates = self.fallback.command(x[failed], sp_pos[failed], sp_yaw[failed])
             v[failed, 0] = thrust - self.params.hover_thrust_n
             v[failed, 1:] = rates

@@ -133,7 +133,7 @@ class SimFleet(SimulatedFleet):
     def counters(self) -> dict[str, int]:
         if self.mpc is None:
             return {}
-        return {"mpc_solves": sum(p.solves for p in self.mpc.problems),
+        return {"mpc_solves": self.mpc.solves, "mpc_qp_solves": self.mpc.qp_solves,
                 "mpc_fallbacks": self.mpc.fallbacks,
                 "mpc_terminal_outside": self.mpc.terminal_outside}
 

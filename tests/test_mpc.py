@@ -4,13 +4,15 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from feswarm.kernel.scenario import Mpc
 from feswarm.plant.dynamics import hover_state
 from feswarm.plant.fleet import LqrController, advance
 from feswarm.plant.lqr import hover_linearization, lqr_gain, lqr_weights
-from feswarm.plant.mpc import (MpcController, MpcDesign, MpcProblem, discretize,
-                       is_stabilizable, terminal_decrease_margin)
+from feswarm.plant.mpc import (MpcController, MpcDesign, discretize, is_stabilizable,
+                               terminal_decrease_margin)
 from feswarm.plant.params import CRAZYFLIE_2 as P
 
 WEIGHTS = dict(q_pos=1000.0, q_vel=20.0, q_att=2.0, q_yaw=1.0, r_thrust=300.0, r_rate=1.0)
@@ -82,15 +84,6 @@ def test_terminal_set_satisfies_the_constraints_under_k_j(design):
     assert design.alpha > 0
 
 
-def test_first_input_is_the_unconstrained_discrete_lqr_when_no_constraint_is_active(design):
-    prob = MpcProblem(design, time_limit_s=1.0, eps=1e-9)
-    rng = np.random.default_rng(2)
-    for x0 in rng.normal(scale=[0.01] * 3 + [0.01] * 3 + [0.005] * 3, size=(20, 9)):
-        v, ok = prob.solve(x0)
-        assert ok
-        np.testing.assert_allclose(v, design.k_term @ x0, rtol=1e-4, atol=1e-7)
-
-
 def fly(ctrl, x, sp, seconds, *, ideal, record):
     for _ in range(int(round(seconds / TAU))):
         thrust, rates = ctrl.command(x, sp, np.zeros(len(x)))
@@ -114,10 +107,9 @@ class _Held:
 def test_large_setpoint_step_keeps_the_constraints(step):
     limits = Mpc()
     lqr = LqrController.from_weights(P, **WEIGHTS)
-    # The solver's wall-clock budget is not what is tested here: a generous one, so that a
-    # loaded machine's slow solve does not count as a fallback (bench/bench_mpc.py times it).
-    mpc = MpcController.from_weights(P, 1, lqr, tau=TAU, limits=limits, time_limit_s=10.0,
-                                     **WEIGHTS)
+    # No wall-clock budget (lockstep's): a loaded machine's slow solve must not count as a
+    # fallback here (bench/bench_mpc_solvers.py times the solves).
+    mpc = MpcController.from_weights(P, 1, lqr, tau=TAU, limits=limits, **WEIGHTS)
     x0 = hover_state(np.array([[0.0, 0.0, 1.0]]))
     sp = x0[:, :3] + np.array(step)
     commands = []
@@ -129,7 +121,7 @@ def test_large_setpoint_step_keeps_the_constraints(step):
     d = mpc.design
     thrust = np.array([c[0][0] for c in commands])
     rates = np.array([c[1][0] for c in commands])
-    tol = 1e-3  # OSQP's eps_abs = eps_rel = 1e-4 on rows of order 1
+    tol = 1e-6  # DAQP's primal tolerance
     assert np.all(thrust - P.hover_thrust_n >= d.v_lo[0] - tol)
     assert np.all(thrust - P.hover_thrust_n <= d.v_hi[0] + tol)
     assert np.all(np.abs(rates) <= np.array(limits.rate_max_rps) + tol)
@@ -141,7 +133,7 @@ def test_large_setpoint_step_keeps_the_constraints(step):
 def test_tilt_constraint_holds_along_the_whole_trajectory():
     """Every tick, not only every second: the soft tilt bound is met to solver tolerance."""
     lqr = LqrController.from_weights(P, **WEIGHTS)
-    mpc = MpcController.from_weights(P, 1, lqr, tau=TAU, time_limit_s=10.0, **WEIGHTS)
+    mpc = MpcController.from_weights(P, 1, lqr, tau=TAU, **WEIGHTS)
     x = hover_state(np.array([[0.0, 0.0, 1.0]]))
     sp = np.array([[1.5, 1.0, 1.0]])
     worst = 0.0
@@ -151,3 +143,169 @@ def test_tilt_constraint_holds_along_the_whole_trajectory():
                     p=P, ideal_inner=True)
         worst = max(worst, np.abs(x[0, 6:8]).max())
     assert worst <= mpc.design.tilt_max_rad + 1e-3
+
+
+# -- the production solver (issue 13): exact, at the settings the plant uses -----------------
+
+INPUT_TOL = 1e-9  # of each input's range: the README's claim for the unconstrained case
+EXACT_TOL = 1e-6  # of each input's range: against an independent solve, constraints active
+
+
+def production_mpc(n: int = 1, clock: str = "lockstep"):
+    """The MPC the plant builds for the seed formation flown by MPC, for ``n`` vehicles."""
+    import msgspec
+
+    from feswarm.kernel.scenario import load_scenario, resolve_scenario, with_overrides
+    from feswarm.plant.controllers import build_mpc, solve_time_limit_s
+
+    sc = with_overrides(load_scenario(resolve_scenario("formation")), controller="mpc")
+    sc = msgspec.structs.replace(sc, clock=clock)
+    lqr = LqrController.from_weights(P, **msgspec.structs.asdict(sc.plant.lqr))
+    return build_mpc(sc, P, sc.planner.tau_s, lqr, n, solve_time_limit_s(sc))
+
+
+def input_error(v, ref, d):
+    """The largest first-input error as a fraction of that input's range."""
+    return float(np.max(np.abs(np.asarray(v) - ref) / (d.v_hi - d.v_lo)))
+
+
+def test_first_input_is_the_discrete_lqr_when_no_constraint_is_active():
+    mpc = production_mpc(20)
+    d = mpc.design
+    assert mpc.solver == "daqp"
+    x0 = np.random.default_rng(2).normal(scale=[0.01] * 3 + [0.01] * 3 + [0.005] * 3,
+                                         size=(20, 9))
+    v, ok = mpc.first_inputs(x0)
+    assert ok.all() and mpc.qp_solves == 0
+    assert input_error(v, x0 @ d.k_term.T, d) <= INPUT_TOL
+    # ... and where a constraint is active the solution is not the LQR's: the check can fail.
+    tilted = np.zeros((1, 9))
+    tilted[0, 0], tilted[0, 3] = -0.3, 1.4  # far behind at speed: the speed bound bites
+    v, ok = mpc.first_inputs(tilted)
+    assert ok.all() and mpc.qp_solves == 1
+    assert input_error(v, tilted @ d.k_term.T, d) > 1e-2
+
+
+def certified_first_input(d, x0, q):
+    """The exact first input of (3.6) from ``x0``, certified independently of the solver
+    (``q``: the sparse problem).
+
+    DAQP's solution only names the active set. The sparse problem (states kept, as OSQP had
+    it) is then solved with those rows as equalities, by numpy from its KKT system, and the
+    result is accepted only if it is feasible and every multiplier has the sign of its bound:
+    the KKT conditions, sufficient for this convex QP. A wrong active set fails one of the
+    two, so the test cannot pass on the solver's word."""
+    from feswarm.plant.mpc_condensed import prediction
+    from feswarm.plant.mpc_solvers import DaqpProblem
+
+    c = d.condensed
+    prob = DaqpProblem(c)
+    _, _, ok = prob.solve(x0)
+    assert ok
+    vs, s = prob.z[:c.n_inputs], prob.z[c.n_inputs:]
+    phi, gamma = prediction(d.ad, d.bd, d.horizon)
+    z = np.concatenate([x0, phi @ x0 + gamma @ vs, vs, s])
+    lo, hi = q.l.copy(), q.u.copy()
+    lo[:9] = hi[:9] = -x0
+    a = q.a.toarray()
+    az = a @ z
+    at_lo, at_hi = np.abs(az - lo) <= 1e-8, np.abs(az - hi) <= 1e-8
+    rows = np.flatnonzero(at_lo | at_hi)
+    b = np.where(at_hi, hi, lo)[rows]
+    n, m = q.h.shape[0], rows.size
+    kkt = np.block([[q.h.toarray(), a[rows].T], [a[rows], np.zeros((m, m))]])
+    sol = np.linalg.solve(kkt, np.concatenate([-q.q, b]))  # active rows are independent
+    zk, lam = sol[:n], sol[n:]
+    assert np.allclose(kkt @ sol, np.concatenate([-q.q, b]), atol=1e-9)
+    azk = a @ zk
+    assert np.all(azk >= lo - 1e-7) and np.all(azk <= hi + 1e-7), "not feasible"
+    # L = 1/2 z'Hz + q'z + lam'(A z - b): a bound only holds back, so lam >= 0 on an upper
+    # bound and <= 0 on a lower one (an equality either).
+    upper_only = at_hi[rows] & ~at_lo[rows]
+    lower_only = at_lo[rows] & ~at_hi[rows]
+    scale = max(1.0, float(np.abs(lam).max()))
+    assert np.all(lam[upper_only] >= -1e-7 * scale), "a multiplier of the wrong sign"
+    assert np.all(lam[lower_only] <= 1e-7 * scale), "a multiplier of the wrong sign"
+    return zk[q.iv:q.iv + 4]
+
+
+def test_first_input_is_exact_on_captured_qps_with_active_constraints():
+    """Issue 13: the production controller's first input against an exact solve, on the QPs
+    it met along closed-loop flights: steps of 1.5 m and more, up, down and diagonal (the
+    tilt, speed, thrust and rate bounds switching), and the start of the seed formation;
+    every QP checked has a constraint active."""
+    import sys
+
+    sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parent.parent
+                           / "bench"))
+    import mpc_captures as mc
+
+    steps = mc.fly_single(production_mpc(1), mc.corner_setpoint, 1200).captured()
+    _, form = mc.fly_formation(mc.seed_formation_mpc(), production_mpc(5), duration_s=1.0)
+    states = np.concatenate(steps + form.captured())
+    d = production_mpc(1).design
+    _, free = d.condensed.unconstrained_is_optimal(states)
+    active = states[~free]
+    assert len(active) >= 50  # the flights do reach the constraints
+    from feswarm.plant.mpc_solvers import sparse_problem
+
+    worst, q = 0.0, sparse_problem(d)
+    solver = production_mpc(1)
+    for x0 in active:
+        v, ok = solver.first_inputs(x0[None, :])
+        assert ok[0]
+        worst = max(worst, input_error(v[0], certified_first_input(d, x0, q), d))
+    assert solver.qp_solves == len(active)
+    assert worst <= EXACT_TOL, f"first input off by {worst:.2e} of the input range"
+
+
+@given(st.lists(st.floats(-1.0, 1.0), min_size=9, max_size=9),
+       st.lists(st.floats(-1.0, 1.0), min_size=8, max_size=8))
+@settings(max_examples=40, deadline=None)
+def test_the_condensed_prediction_is_the_dynamics_rolled_out(x0, v):
+    """X = Phi x_0 + Gamma V is (3.5) applied J times."""
+    from feswarm.plant.mpc_condensed import prediction
+
+    q, r = lqr_weights(**WEIGHTS)
+    ad, bd = discretize(*hover_linearization(P), TAU, "zoh")
+    phi, gamma = prediction(ad, bd, 2)
+    x0, vs = np.array(x0), np.array(v).reshape(2, 4)
+    x1 = ad @ x0 + bd @ vs[0]
+    x2 = ad @ x1 + bd @ vs[1]
+    np.testing.assert_allclose(phi @ x0 + gamma @ vs.ravel(), np.concatenate([x1, x2]),
+                               atol=1e-12)
+
+
+@given(st.floats(1e-4, 0.5), st.integers(0, 2**31 - 1))
+@settings(max_examples=30, deadline=None)
+def test_the_shortcut_and_daqp_agree_on_any_state(scale, seed):
+    """Where the unconstrained law meets every constraint the controller applies it without a
+    QP; DAQP on the same problem must then find that same point, and elsewhere the
+    controller's answer is DAQP's."""
+    from feswarm.plant.mpc_solvers import DaqpProblem
+
+    mpc = production_mpc(1)
+    d = mpc.design
+    x0 = np.random.default_rng(seed).normal(size=9) * scale * np.array([1, 1, 1, 3, 3, 3, .5,
+                                                                          .5, .5])
+    v, ok = mpc.first_inputs(x0[None, :])
+    v_qp, _, ok_qp = DaqpProblem(d.condensed).solve(x0)
+    assert ok[0] and ok_qp
+    assert input_error(v[0], v_qp, d) <= 1e-7
+
+
+def test_the_scenario_chooses_the_solver():
+    import msgspec
+
+    from feswarm.kernel.scenario import ScenarioError, scenario_from_builtins
+    from feswarm.plant.mpc_solvers import OsqpProblem
+
+    mpc = production_mpc(2)
+    assert mpc.solver == "daqp"
+    osqp_design = MpcController(P, mpc.design, 2, mpc.fallback, solver="osqp")
+    assert all(isinstance(p, OsqpProblem) for p in osqp_design.problems)
+    raw = msgspec.toml.decode((__import__("pathlib").Path(__file__).resolve().parent.parent
+                               / "deploy" / "scenarios" / "formation.toml").read_bytes())
+    raw["plant"]["mpc"] = {"solver": "cvxpy"}
+    with pytest.raises(ScenarioError, match="plant.mpc.solver"):
+        scenario_from_builtins(raw, "test")

@@ -21,7 +21,7 @@ from feswarm.kernel.session import flush
 from feswarm.kernel.results import TIME, error_column, formation_columns
 from feswarm.kernel.scenario import load_scenario, resolve_scenario
 from feswarm.kernel.exits import ExitStatus
-from tests.conftest import (ROOT, client_session, finish, free_port, read_summary,
+from tests.conftest import (ROOT, Swarm, client_session, finish, free_port, read_summary,
                             wait_for_port, when_time_reaches)
 from tests.observe import LastSetpoint
 
@@ -285,16 +285,36 @@ def test_configuration_errors_name_the_bad_field_and_exit_2(args, needle):
 
 
 def test_formation_with_mpc_converges_like_lqr(swarm, tmp_path):
+    """The exact MPC (issue 13) ends where the LQR does, at round-off from the optimum; the
+    inexact OSQP solves it replaced ended 0.17 mm away."""
     out = tmp_path / "out"
     swarm.formation(out, "--controller", "mpc")
     s = finish(swarm, out, timeout=RUN_TIMEOUT_S)
     assert s.controller == "mpc"
     assert s.formation.settle_time_s is not None
-    assert s.formation.final_error_m < 0.01
+    assert s.formation.final_error_m < 1e-6
     assert s.formation.max_error_after_settle_m < 0.01
     plant = s.processes["plant/plant"]
     assert plant.host.mpc_solves == 5 * 5000
-    assert s.mpc_fallbacks == plant.host.mpc_fallbacks < 0.01 * plant.host.mpc_solves
+    assert s.mpc_fallbacks == plant.host.mpc_fallbacks == 0
+
+
+def test_two_lockstep_mpc_runs_give_the_same_timeseries(tmp_path):
+    """Issue 13: no wall-clock limit in lockstep, and a solver that always ends, so the
+    result never depends on the machine's load; a 3 s run twice, the CSVs byte for byte."""
+    runs = []
+    for k in range(2):
+        work = tmp_path / f"run{k}"
+        work.mkdir()
+        swarm = Swarm(work)
+        try:
+            swarm.formation(work / "out", "--controller", "mpc", "--duration", "3")
+            s = finish(swarm, work / "out", timeout=RUN_TIMEOUT_S)
+        finally:
+            swarm.stop()
+        assert s.mpc_fallbacks == 0
+        runs.append((work / "out" / "timeseries.csv").read_bytes())
+    assert len(runs[0]) > 10_000 and runs[0] == runs[1]
 
 
 def test_killed_agent_vehicle_is_held_then_landed_by_the_plant(swarm, tmp_path):

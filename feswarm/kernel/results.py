@@ -72,6 +72,7 @@ class HostCounters(Counters, kw_only=True):
     step_timeouts: Count = 0  # lockstep ticks flown without every answer
     ticks_sent_again: Count = 0  # lockstep: a tick's poses sent again after 5 s of waiting
     mpc_solves: Count = 0
+    mpc_qp_solves: Count = 0  # solves with a constraint active (the others: K_J exactly)
     mpc_fallbacks: Count = 0
     mpc_terminal_outside: Count = 0
     router_outages: Count = 0

@@ -89,8 +89,12 @@ class Mpc(Base):
     #: Below the hover thrust (the plant checks against its vehicle's weight): else the
     #: problem has no feasible point.
     thrust_min_n: Annotated[float, msgspec.Meta(ge=0.0, le=1.0)] = 0.05
+    #: "daqp": the exact solution (the unconstrained law where it meets every constraint,
+    #: DAQP's active-set method otherwise); "osqp": OSQP's ADMM to a 1e-4 tolerance, kept for
+    #: comparison (bench/bench_mpc_solvers.py).
+    solver: Literal["daqp", "osqp"] = "daqp"
     #: Realtime: a slower solve falls back to the saturated LQR law. Lockstep ignores it (a
-    #: solve runs to convergence or OSQP's iteration cap): results never depend on load.
+    #: solve runs to its end or the solver's iteration cap): results never depend on load.
     time_limit_ms: Positive = 3.0
     slack_l1: NonNeg = 1e3  # exact-penalty weight of the softened state constraints
     slack_l2: NonNeg = 1e3

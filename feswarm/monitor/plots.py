@@ -65,20 +65,36 @@ def plot_tracking_error(sc: Scenario, t: NDArray, err: NDArray, path: Path, *,
 
 
 def plot_comparison(sc: Scenario, runs: dict[str, tuple[NDArray, NDArray]], path: Path) -> None:
-    """Fig. 5.4 style: tracking error per follower over time, one panel per controller, side
-    by side on a shared axis, t_max marked."""
-    fig, axes = plt.subplots(1, len(runs), figsize=(5.5 * len(runs), 4), sharey=True,
-                             squeeze=False)
-    for ax, (name, (t, err)) in zip(axes[0], runs.items()):
-        for n, f in enumerate(sc.followers):
-            ax.plot(t, err[:, n], lw=1.2, label=f)
-        ax.axvline(sc.t_max_s, color="k", ls="--", lw=1, label="$t_{max}$")
-        ax.set_title(name.upper())
-        ax.set_xlabel("t [s]")
-        ax.grid(alpha=0.3)
+    """``comparison_figure`` saved to ``path``."""
+    fig = comparison_figure(sc, runs)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def comparison_figure(sc: Scenario, runs: dict[str, tuple[NDArray, NDArray]]):
+    """Fig. 5.4 style: tracking error per follower over time, one column per controller on a
+    shared axis, t_max marked; the lower row is the same on a log scale, where a
+    sub-millimetre difference between controllers (a limit cycle, a residual) shows."""
+    fig, axes = plt.subplots(2, len(runs), figsize=(5.5 * len(runs), 7), sharey="row",
+                             sharex=True, squeeze=False)
+    for col, (name, (t, err)) in enumerate(runs.items()):
+        for row in (0, 1):
+            ax = axes[row][col]
+            for n, f in enumerate(sc.followers):
+                ax.plot(t, err[:, n], lw=1.2, label=f)
+            ax.axvline(sc.t_max_s, color="k", ls="--", lw=1, label="$t_{max}$")
+            ax.grid(alpha=0.3, which="both" if row else "major")
+        axes[0][col].set_title(name.upper())
+        axes[1][col].set_yscale("log")
+        axes[1][col].set_xlabel("t [s]")
+    floor = min((float(e[e > 0].min()) for _, e in runs.values() if np.any(e > 0)),
+                default=1e-12)
+    # The floor is the smallest error the runs reached, not a fixed clip: an exact solve
+    # ends near 1e-9 m and must show as such.
+    axes[1][0].set_ylim(bottom=max(floor / 2, 1e-15))
     axes[0][0].set_ylabel(r"$\|y_i - h(\bar u_i, w)\|$ [m]")
+    axes[1][0].set_ylabel(r"$\|y_i - h(\bar u_i, w)\|$ [m], log scale")
     axes[0][0].legend(fontsize=8)
     fig.suptitle(f"{sc.name}: tracking error to the optimal formation, by local controller")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    return fig

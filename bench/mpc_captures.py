@@ -1,0 +1,155 @@
+"""Closed-loop flights that capture the MPC's QPs, for bench/bench_mpc_solvers.py and
+tests/test_mpc.py.
+
+The QP (3.6) of one solve is the design (weights, limits, horizon: the scenario's) and the
+deviation state x_0 it is solved from; a capture is, per vehicle, the sequence of x_0 in the
+order the controller met them, so that a solver replaying it sees the same successive
+problems (and warm starts) as in flight. Four flights:
+
+- ``formation``: the seed formation (deploy/scenarios/formation.toml) with every vehicle on
+  the MPC, its planners run in process: the masters' trajectories and the followers' PPGD
+  steps (Algorithm 1) on the measured positions, one tick per planner period as in lockstep;
+- ``steps``: one vehicle, setpoint steps of 1.5 m every 2 s, so that the tilt, speed and
+  rate constraints keep switching on and off;
+- ``corners``: one vehicle, steps of 1.5 m to 2.1 m sideways, diagonal, down and up;
+- ``hover``: one vehicle holding its setpoint under 1 cm of position noise on its
+  measurement (the motion-capture noise of the seed's noisy scenario is 0 to 2 cm).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+from numpy.typing import NDArray
+
+from feswarm.agents.formation import ppgd_step
+from feswarm.agents.trajectory import trajectory_point
+from feswarm.kernel.scenario import Scenario, load_scenario, resolve_scenario, with_overrides
+from feswarm.monitor.evaluation import formation_summary
+from feswarm.plant.controllers import build_controllers
+from feswarm.plant.dynamics import hover_state
+from feswarm.plant.fleet import Controller, advance
+from feswarm.plant.lqr import heading_error, saturate_position_error
+from feswarm.plant.params import CRAZYFLIE_2 as P
+
+
+class Recording:
+    """A controller that records every deviation state x_0 the MPC sees, then lets the
+    wrapped controller fly."""
+
+    def __init__(self, inner: Controller, max_error_m: float) -> None:
+        self.inner, self.max_error_m = inner, max_error_m
+        self.states: list[NDArray] = []
+
+    def command(self, x: NDArray, sp_pos: NDArray, sp_yaw: NDArray):
+        dx = saturate_position_error(heading_error(x, sp_pos, sp_yaw), self.max_error_m)
+        self.states.append(dx.copy())
+        return self.inner.command(x, sp_pos, sp_yaw)
+
+    def captured(self) -> list[NDArray]:
+        """Per vehicle, its (T, 9) sequence of x_0."""
+        s = np.array(self.states)
+        return [s[:, i] for i in range(s.shape[1])]
+
+
+def seed_formation_mpc() -> Scenario:
+    return with_overrides(load_scenario(resolve_scenario("formation")), controller="mpc")
+
+
+def fly_formation(sc: Scenario, controller: Controller | None = None, *,
+                  duration_s: float | None = None) -> tuple[dict, Recording]:
+    """The formation scenario closed loop in process: (formation summary of the monitor's
+    evaluation, the recording of the MPC's states). ``controller`` replaces the scenario's
+    (it is then wrapped for the recording)."""
+    tau = sc.planner.tau_s
+    fleet, lqr, mpc = build_controllers(sc, P, tau)
+    rec = Recording(controller if controller is not None else fleet, sc.plant.lqr.max_error_m)
+    ids = sc.ids
+    index = {v: k for k, v in enumerate(ids)}
+    x = hover_state(np.array([v.initial for v in sc.vehicles]),
+                    np.array([v.yaw for v in sc.vehicles]))
+    lo, hi = np.array(sc.region.lo), np.array(sc.region.hi)
+    nbrs = {f: [index[j] for j in sc.neighbours(f)] for f in sc.followers}
+    smooth = {v.id: v.interp == "smooth" for v in sc.vehicles}
+    ticks = int(round((duration_s or sc.duration_s) / tau))
+    ys, ts = [], []
+    steps = int(np.ceil(sc.plant.physics_hz * tau - 1e-9))
+    for k in range(ticks + 1):
+        t = k * tau
+        y = x[:, :3].copy()
+        ys.append(y)
+        ts.append(t)
+        if k == ticks:
+            break
+        sp = np.empty_like(y)
+        for v in sc.vehicles:
+            i = index[v.id]
+            if v.role == "master":
+                sp[i] = trajectory_point(np.array(v.trajectory), t, smooth=smooth[v.id])
+            else:
+                sp[i] = ppgd_step(y[i], y[nbrs[v.id]], mu=sc.planner.mu, nu=sc.planner.nu,
+                                  lo=lo, hi=hi)
+        x = advance(x, sp, np.array([v.yaw for v in sc.vehicles]), duration=tau, steps=steps,
+                    controller=rec, p=P, ideal_inner=sc.plant.inner_loop == "ideal")
+    summary, _ = formation_summary(sc, np.array(ts), np.array(ys))
+    return summary, rec
+
+
+def fly_single(controller: Controller, setpoint: Callable[[int], NDArray], ticks: int, *,
+               tau: float = 0.005, noise_m: float = 0.0, seed: int = 0,
+               max_error_m: float = 0.3) -> Recording:
+    """One vehicle from hover at (0, 0, 1) flying ``setpoint(k)``; its measured position
+    carries Gaussian noise of ``noise_m``."""
+    rng = np.random.default_rng(seed)
+    rec = Recording(controller, max_error_m)
+    x = hover_state(np.array([[0.0, 0.0, 1.0]]))
+    for k in range(ticks):
+        sp = setpoint(k)[None, :]
+        measured = x.copy()
+        measured[:, :3] += rng.normal(0.0, noise_m, size=3) if noise_m else 0.0
+        thrust, rates = rec.command(measured, sp, np.zeros(1))
+        x = advance(x, sp, np.zeros(1), duration=tau, steps=3,
+                    controller=_Held(thrust, rates), p=P, ideal_inner=False)
+    return rec
+
+
+def step_setpoint(k: int, step_m: float = 1.5, every: int = 400) -> NDArray:
+    """A new setpoint every ``every`` ticks (2 s at 200 Hz), alternating."""
+    return np.array([step_m * (k // every % 2), 0.0, 1.0])
+
+
+CORNERS = np.array([[0.0, 0.0, 1.0], [1.5, 0.0, 1.0], [1.5, 1.5, 0.4], [0.0, 0.0, 1.8]])
+
+
+def corner_setpoint(k: int, every: int = 300) -> NDArray:
+    """Steps of 1.5 m and more, sideways, diagonal and down, then up: the thrust bounds
+    become active as well as the tilt, speed and rate ones."""
+    return CORNERS[k // every % len(CORNERS)]
+
+
+def hover_setpoint(k: int) -> NDArray:
+    return np.array([0.0, 0.0, 1.0])
+
+
+class _Held:
+    """Replays one command, so that the recorded command is the one flown."""
+
+    def __init__(self, thrust, rates):
+        self.cmd = (thrust, rates)
+
+    def command(self, x, sp_pos, sp_yaw):
+        return self.cmd
+
+
+def capture_all(mpc_factory: Callable[[int], Controller], formation_s: float | None = None,
+                ticks: int = 2000) -> dict[str, list[NDArray]]:
+    """The four captures, flown by the controllers ``mpc_factory(n_vehicles)`` makes."""
+    sc = seed_formation_mpc()
+    _, rec = fly_formation(sc, mpc_factory(len(sc.vehicles)), duration_s=formation_s)
+    return {
+        "formation": rec.captured(),
+        "steps": fly_single(mpc_factory(1), step_setpoint, ticks).captured(),
+        "corners": fly_single(mpc_factory(1), corner_setpoint, ticks).captured(),
+        "hover": fly_single(mpc_factory(1), hover_setpoint, ticks, noise_m=0.01).captured(),
+    }
