@@ -56,12 +56,14 @@ def solve_times(step_m: float, ticks: int = 2000) -> tuple[np.ndarray, MpcContro
     return np.array(timed.times) * 1e3, mpc
 
 
-def fleet_tick_ms(n: int, step_m: float, ticks: int = 400) -> tuple[float, float, int, int]:
+def fleet_tick_ms(n: int, step_m: float, ticks: int = 400, controller: str = "mpc"
+                  ) -> tuple[float, float, int, int]:
     """Median and p99 wall time of one plant tick for ``n`` MPC vehicles, fallbacks, QP
     solves. ``step_m`` 0: a planner moving the setpoints by ~2 mm a tick; else every
     vehicle's setpoint jumps by ``step_m`` every second, so all of them hit constraints."""
     lqr = LqrController.from_weights(P, **WEIGHTS)
     mpc = MpcController.from_weights(P, n, lqr, tau=TAU, **WEIGHTS)
+    ctrl = mpc if controller == "mpc" else lqr
     rng = np.random.default_rng(0)
     x = hover_state(rng.uniform([-1, -1, 0.5], [1, 1, 1.5], size=(n, 3)))
     home = x[:, :3].copy()
@@ -71,7 +73,7 @@ def fleet_tick_ms(n: int, step_m: float, ticks: int = 400) -> tuple[float, float
         if step_m:
             sp = home + np.array([step_m * (k // 200 % 2), 0.0, 0.0])
         t0 = time.perf_counter()
-        x = advance_fused(x, sp, np.zeros(n), duration=TAU, steps=3, controller=mpc, p=P,
+        x = advance_fused(x, sp, np.zeros(n), duration=TAU, steps=3, controller=ctrl, p=P,
                           ideal_inner=False)
         times.append(time.perf_counter() - t0)
         if not step_m:
@@ -90,8 +92,9 @@ def main() -> None:
               "(budget: median <= 0.1 ms, p99 <= 1 ms)")
     print("one plant process, MPC + physics per 5 ms tick (200 Hz real time needs < 5 ms):")
     for n in (1, 8, 16, 34, 48, 64):
-        for label, step in (("planner moving", 0.0), ("1.5 m steps", 1.5)):
-            med, p99, fb, qp = fleet_tick_ms(n, step)
+        for label, step, ctrl in (("LQR (floor)", 0.0, "lqr"), ("planner moving", 0.0, "mpc"),
+                                  ("1.5 m steps", 1.5, "mpc")):
+            med, p99, fb, qp = fleet_tick_ms(n, step, controller=ctrl)
             print(f"  {n:3d} vehicles, {label:14}: median {med:.2f} ms, p99 {p99:.2f} ms per "
                   f"tick ({'fits' if p99 < 5.0 else 'too slow'}), {qp} QP solves, {fb} "
                   "fallbacks")

@@ -16,9 +16,10 @@ starts see the successive problems they see in flight. For each it prints
   3 ms or without a solution);
 - the seed formation flown closed loop with it: final error and settle time.
 
-The reference is DAQP from a cold start on the condensed problem, checked against PIQP
-(an interior-point method) at 1e-10 on the sparse problem: the largest disagreement of the
-two is printed. Budget (issue 13): error <= 1e-3 on every QP, median <= 0.1 ms, p99 <= 1 ms,
+The reference is DAQP from a cold start on the condensed problem; on every QP with an active
+constraint it is replaced by the solution certified by the KKT conditions of the sparse
+problem (mpc_captures.certified_first_input), and the gaps to it, and to PIQP (an
+interior-point method) at 1e-10, are printed. Budget (issue 13): error <= 1e-3 on every QP, median <= 0.1 ms, p99 <= 1 ms,
 no fallback.
 """
 
@@ -223,19 +224,30 @@ CANDIDATES = [
 
 # -- the measurement -------------------------------------------------------------------------
 
-def references(d, states):
-    """Exact first inputs of every QP, and the largest disagreement of the two methods."""
-    c = d.condensed
-    ipm = piqp_sparse(1e-10)(d)
-    exact, worst = [], 0.0
-    for x0 in states:
+def references(d, states, active):
+    """Exact first inputs of every QP: DAQP from a cold start, and on the QPs with an active
+    constraint the KKT-certified solution (mpc_captures.certified_first_input); the largest
+    gap between the two, and between DAQP and PIQP at 1e-10 (None without PIQP)."""
+    c, q = d.condensed, sparse_problem(d)
+    try:
+        ipm = piqp_sparse(1e-10)(d)
+    except ImportError:
+        ipm = None
+    rng = d.v_hi - d.v_lo
+    exact, gap_kkt, gap_ipm = [], 0.0, 0.0
+    for x0, act in zip(states, active):
         lo, hi = c.bounds(x0)
         z, _, flag, _ = daqp.solve(c.h, c.cost_vector(x0), c.a, hi, lo)
         assert flag >= 0, flag
-        v2 = ipm(x0)
-        worst = max(worst, float(np.max(np.abs(z[:NVO] - v2) / (d.v_hi - d.v_lo))))
-        exact.append(z[:NVO])
-    return np.array(exact), worst
+        v = z[:NVO]
+        if act:
+            cert = mc.certified_first_input(d, x0, q)
+            gap_kkt = max(gap_kkt, float(np.max(np.abs(v - cert) / rng)))
+            v = cert
+        if ipm is not None:
+            gap_ipm = max(gap_ipm, float(np.max(np.abs(v - ipm(x0)) / rng)))
+        exact.append(v)
+    return np.array(exact), gap_kkt, (gap_ipm if ipm is not None else None)
 
 
 @contextlib.contextmanager
@@ -282,11 +294,13 @@ def main() -> None:
     _, active = d.condensed.unconstrained_is_optimal(flat)
     active = ~active
     t0 = time.perf_counter()
-    exact, disagreement = references(d, flat)
-    print(f"captured QPs: {', '.join(f'{k} {sum(len(s) for s in v)}' for k, v in captures.items())}"
-          f"; {active.sum()} with an active constraint. Reference: DAQP cold vs PIQP 1e-10, "
-          f"largest disagreement {disagreement:.1e} of the input range "
-          f"({time.perf_counter() - t0:.0f} s)")
+    exact, gap_kkt, gap_ipm = references(d, flat, active)
+    counts = ", ".join(f"{k} {sum(len(s) for s in v)}" for k, v in captures.items())
+    print(f"captured QPs: {counts}; {active.sum()} with an active constraint")
+    print(f"reference: DAQP from a cold start; on the active ones KKT-certified, DAQP within "
+          f"{gap_kkt:.1e} of it; PIQP at 1e-10 within "
+          + ("(not installed)" if gap_ipm is None else f"{gap_ipm:.1e}")
+          + f" (of the input range; {time.perf_counter() - t0:.0f} s)")
     print(f"{'solver':40} {'form':10} {'err med':>8} {'err max':>8} {'max act.':>8} "
           f"{'med ms':>7} {'p99 ms':>7} {'fb@3ms':>6} {'final mm':>9} {'settle s':>8}")
     for name, make, form in CANDIDATES:

@@ -186,49 +186,6 @@ def test_first_input_is_the_discrete_lqr_when_no_constraint_is_active():
     assert input_error(v, tilted @ d.k_term.T, d) > 1e-2
 
 
-def certified_first_input(d, x0, q):
-    """The exact first input of (3.6) from ``x0``, certified independently of the solver
-    (``q``: the sparse problem).
-
-    DAQP's solution only names the active set. The sparse problem (states kept, as OSQP had
-    it) is then solved with those rows as equalities, by numpy from its KKT system, and the
-    result is accepted only if it is feasible and every multiplier has the sign of its bound:
-    the KKT conditions, sufficient for this convex QP. A wrong active set fails one of the
-    two, so the test cannot pass on the solver's word."""
-    from feswarm.plant.mpc_condensed import prediction
-    from feswarm.plant.mpc_solvers import DaqpProblem
-
-    c = d.condensed
-    prob = DaqpProblem(c)
-    _, _, ok = prob.solve(x0)
-    assert ok
-    vs, s = prob.z[:c.n_inputs], prob.z[c.n_inputs:]
-    phi, gamma = prediction(d.ad, d.bd, d.horizon)
-    z = np.concatenate([x0, phi @ x0 + gamma @ vs, vs, s])
-    lo, hi = q.l.copy(), q.u.copy()
-    lo[:9] = hi[:9] = -x0
-    a = q.a.toarray()
-    az = a @ z
-    at_lo, at_hi = np.abs(az - lo) <= 1e-8, np.abs(az - hi) <= 1e-8
-    rows = np.flatnonzero(at_lo | at_hi)
-    b = np.where(at_hi, hi, lo)[rows]
-    n, m = q.h.shape[0], rows.size
-    kkt = np.block([[q.h.toarray(), a[rows].T], [a[rows], np.zeros((m, m))]])
-    sol = np.linalg.solve(kkt, np.concatenate([-q.q, b]))  # active rows are independent
-    zk, lam = sol[:n], sol[n:]
-    assert np.allclose(kkt @ sol, np.concatenate([-q.q, b]), atol=1e-9)
-    azk = a @ zk
-    assert np.all(azk >= lo - 1e-7) and np.all(azk <= hi + 1e-7), "not feasible"
-    # L = 1/2 z'Hz + q'z + lam'(A z - b): a bound only holds back, so lam >= 0 on an upper
-    # bound and <= 0 on a lower one (an equality either).
-    upper_only = at_hi[rows] & ~at_lo[rows]
-    lower_only = at_lo[rows] & ~at_hi[rows]
-    scale = max(1.0, float(np.abs(lam).max()))
-    assert np.all(lam[upper_only] >= -1e-7 * scale), "a multiplier of the wrong sign"
-    assert np.all(lam[lower_only] <= 1e-7 * scale), "a multiplier of the wrong sign"
-    return zk[q.iv:q.iv + 4]
-
-
 def test_first_input_is_exact_on_captured_qps_with_active_constraints():
     """Issue 13: the production controller's first input against an exact solve, on the QPs
     it met along closed-loop flights: steps of 1.5 m and more, up, down and diagonal (the
@@ -250,6 +207,7 @@ def test_first_input_is_exact_on_captured_qps_with_active_constraints():
     from feswarm.plant.mpc_solvers import sparse_problem
 
     worst, q = 0.0, sparse_problem(d)
+    certified_first_input = mc.certified_first_input
     solver = production_mpc(1)
     for x0 in active:
         v, ok = solver.first_inputs(x0[None, :])
