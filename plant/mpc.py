@@ -156,9 +156,10 @@ class MpcController:
 
     With ``daqp`` the whole fleet's unconstrained law is checked at once and only the
     vehicles whose constraints would be active reach the QP solver. A solve that returns no
-    solution (DAQP's iteration cap, or in realtime the wall-clock budget) falls back to the
-    LQR law, saturated, and is counted. ``time_limit_s`` None means no wall-clock limit, as in
-    lockstep: the result then never depends on the machine's load."""
+    solution (DAQP's iteration cap; OSQP's, or its wall-clock budget ``time_limit_s``) falls
+    back to the LQR law, saturated, and is counted. ``time_limit_s`` None means no wall-clock
+    limit, as in lockstep: the result then never depends on the machine's load. DAQP has no
+    wall-clock limit in either clock (feswarm.plant.mpc_solvers.DaqpProblem)."""
 
     def __init__(self, p: QuadParams, design: MpcDesign, n_vehicles: int, fallback: Controller,
                  *, time_limit_s: float | None = None, solver: str = "daqp") -> None:
@@ -168,8 +169,7 @@ class MpcController:
         self.design = design
         self.solver = solver
         if solver == "daqp":
-            self.problems: list = [DaqpProblem(design.condensed, time_limit_s=time_limit_s)
-                                   for _ in range(n_vehicles)]
+            self.problems: list = [DaqpProblem(design.condensed) for _ in range(n_vehicles)]
         else:
             self.problems = [OsqpProblem(design, time_limit_s=time_limit_s)
                              for _ in range(n_vehicles)]

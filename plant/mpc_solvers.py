@@ -25,15 +25,10 @@ from feswarm.plant.mpc_condensed import CondensedMpc
 
 SOLVERS = ("daqp", "osqp")
 
-#: DAQP's time limit 0 means none.
-NO_LIMIT = 0.0
-
-
 class DaqpProblem:
     """One vehicle's DAQP workspace on the condensed (3.6)."""
 
-    def __init__(self, c: CondensedMpc, *, time_limit_s: float | None = None,
-                 iter_limit: int = 2000) -> None:
+    def __init__(self, c: CondensedMpc, *, iter_limit: int = 2000) -> None:
         self.c = c
         self.model = daqp.Model()
         lo, hi = c.bounds(np.zeros(NXO))
@@ -42,10 +37,10 @@ class DaqpProblem:
             raise ValueError(f"DAQP could not set up the MPC's QP (exit flag {flag}): the "
                              "condensed Hessian is not positive definite")
         settings = self.model.settings
-        # A deterministic cap on the work (an active-set step is one rank update), and in
-        # realtime the wall-clock budget as well.
+        # A deterministic cap on the work (an active-set step is one rank update). No wall
+        # clock: DAQP's wheels do not enforce their time_limit setting (a 1 us limit did
+        # not stop a 17-step solve), so the cap is what bounds a solve.
         settings["iter_limit"] = iter_limit
-        settings["time_limit"] = NO_LIMIT if time_limit_s is None else time_limit_s
         self.model.settings = settings
         self.iterations = 0
         self.z = np.zeros(c.h.shape[0])

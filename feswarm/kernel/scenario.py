@@ -93,8 +93,9 @@ class Mpc(Base):
     #: DAQP's active-set method otherwise); "osqp": OSQP's ADMM to a 1e-4 tolerance, kept for
     #: comparison (bench/bench_mpc_solvers.py).
     solver: Literal["daqp", "osqp"] = "daqp"
-    #: Realtime: a slower solve falls back to the saturated LQR law. Lockstep ignores it (a
-    #: solve runs to its end or the solver's iteration cap): results never depend on load.
+    #: "osqp" in realtime: a slower solve falls back to the saturated LQR law. Lockstep
+    #: ignores it (a solve runs to its end or the solver's iteration cap): results never
+    #: depend on load. "daqp" ends within its iteration cap and has no wall-clock limit.
     time_limit_ms: Positive = 3.0
     slack_l1: NonNeg = 1e3  # exact-penalty weight of the softened state constraints
     slack_l2: NonNeg = 1e3
