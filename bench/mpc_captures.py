@@ -177,7 +177,9 @@ def certified_first_input(d, x0, q):
     lo[:9] = hi[:9] = -x0
     a = q.a.toarray()
     az = a @ z
-    at_lo, at_hi = np.abs(az - lo) <= 1e-8, np.abs(az - hi) <= 1e-8
+    # At or beyond a bound: DAQP holds the bounds to its primal tolerance (1e-6), so an
+    # active row may be a little past it.
+    at_lo, at_hi = az <= lo + 1e-8, az >= hi - 1e-8
     rows = np.flatnonzero(at_lo | at_hi)
     b = np.where(at_hi, hi, lo)[rows]
     n, m = q.h.shape[0], rows.size
