@@ -82,6 +82,37 @@ def fleet_tick_ms(n: int, step_m: float, ticks: int = 400, controller: str = "mp
     return float(np.median(t)), float(np.percentile(t, 99)), mpc.fallbacks, mpc.qp_solves
 
 
+def paced_run(n: int, step_m: float, seconds: float = 10.0) -> tuple[int, int, float, int]:
+    """``n`` MPC vehicles flown at 200 Hz against the wall clock, as the realtime plant's loop
+    paces its ticks: (ticks, ticks whose MPC + physics ended past their 5 ms deadline, the
+    worst tick [ms], fallbacks)."""
+    lqr = LqrController.from_weights(P, **WEIGHTS)
+    mpc = MpcController.from_weights(P, n, lqr, tau=TAU, **WEIGHTS)
+    rng = np.random.default_rng(1)
+    x = hover_state(rng.uniform([-1, -1, 0.5], [1, 1, 1.5], size=(n, 3)))
+    home = x[:, :3].copy()
+    sp = home.copy()
+    ticks, late, worst = int(seconds / TAU), 0, 0.0
+    start = time.perf_counter()
+    for k in range(ticks):
+        deadline = start + (k + 1) * TAU
+        t0 = time.perf_counter()
+        if step_m:
+            sp = home + np.array([step_m * (k // 200 % 2), 0.0, 0.0])
+        else:
+            sp = sp + rng.normal(0, 0.002, size=(n, 3))
+        x = advance_fused(x, sp, np.zeros(n), duration=TAU, steps=3, controller=mpc, p=P,
+                          ideal_inner=False)
+        done = time.perf_counter()
+        worst = max(worst, done - t0)
+        if done > deadline:
+            late += 1
+            start += done - deadline  # as the plant does: a late tick does not queue others
+        else:
+            time.sleep(deadline - done)
+    return ticks, late, worst * 1e3, mpc.fallbacks
+
+
 def main() -> None:
     warm_up(P)
     for name, step in (("small steps (0.05 m)", 0.05), ("large steps (1.5 m)", 1.5)):
@@ -98,6 +129,11 @@ def main() -> None:
             print(f"  {n:3d} vehicles, {label:14}: median {med:.2f} ms, p99 {p99:.2f} ms per "
                   f"tick ({'fits' if p99 < 5.0 else 'too slow'}), {qp} QP solves, {fb} "
                   "fallbacks")
+    print("34 MPC vehicles paced at 200 Hz by the wall clock for 10 s:")
+    for label, step in (("planner moving", 0.0), ("1.5 m steps every second", 1.5)):
+        ticks, late, worst, fb = paced_run(34, step)
+        print(f"  {label}: {late} of {ticks} ticks past their deadline, worst tick "
+              f"{worst:.2f} ms, {fb} fallbacks")
 
 
 if __name__ == "__main__":

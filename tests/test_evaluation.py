@@ -92,3 +92,22 @@ def test_the_kernel_depends_only_on_the_math(path):
     ROOT / "feswarm" / "math").rglob("*.py")))
 def test_the_math_depends_on_nothing_of_feswarm(path):
     assert not {m for m in imported_modules(ROOT / path) if m.startswith("feswarm")}
+
+
+def test_the_comparison_figure_shows_sub_millimetre_errors_on_a_log_scale():
+    """Issue 13: on a linear axis a 0.17 mm limit cycle beside a 1e-9 m convergence looks
+    the same; the lower row is logarithmic and reaches down to the smallest error drawn."""
+    from feswarm.kernel.scenario import load_scenario, resolve_scenario
+    from feswarm.monitor.plots import comparison_figure
+
+    sc = load_scenario(resolve_scenario("formation"))
+    t = np.linspace(0.0, 25.0, 501)
+    exact = np.column_stack([0.1 * np.exp(-t)] * 3) + 1e-9
+    cycle = exact + 1.7e-4 * (1 + np.sin(t))[:, None]
+    fig = comparison_figure(sc, {"lqr": (t, exact), "mpc": (t, cycle)})
+    axes = np.array(fig.axes).reshape(2, 2)
+    assert [a.get_yscale() for a in axes[0]] == ["linear", "linear"]
+    assert [a.get_yscale() for a in axes[1]] == ["log", "log"]
+    bottom, top = axes[1][0].get_ylim()
+    assert bottom <= 1e-9 and top >= 0.1
+    assert len(axes[1][1].get_lines()) == len(sc.followers) + 1  # the followers and t_max
