@@ -21,7 +21,7 @@ import time
 import zenoh
 
 from feswarm.agents.formation import ppgd_step_floats
-from feswarm.agents.trajectory import trajectory_point_floats
+from feswarm.math.trajectory import trajectory_point_floats
 from feswarm.kernel import qos, wire
 from feswarm.kernel.clock import WallTicker, tick_limit
 from feswarm.kernel.exits import ExitStatus

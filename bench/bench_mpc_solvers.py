@@ -124,7 +124,7 @@ def proxsuite_dense(d):
 def proxsuite_sparse(d):
     import proxsuite
     q = sparse_problem(d)
-    n, m = q.h.shape[0], q.a.shape[0]
+    n = q.h.shape[0]
     eq = np.flatnonzero(q.l == q.u)
     ineq = np.flatnonzero(q.l != q.u)
     a_eq, c_in = q.a[eq], q.a[ineq]

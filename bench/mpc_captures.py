@@ -20,11 +20,10 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+import msgspec
 import numpy as np
 from numpy.typing import NDArray
 
-from feswarm.agents.formation import ppgd_step
-from feswarm.agents.trajectory import trajectory_point
 from feswarm.kernel.scenario import Scenario, load_scenario, resolve_scenario, with_overrides
 from feswarm.monitor.evaluation import formation_summary
 from feswarm.plant.controllers import build_controllers
@@ -34,6 +33,7 @@ from feswarm.plant.lqr import heading_error, saturate_position_error
 from feswarm.plant.mpc_condensed import prediction
 from feswarm.plant.mpc_solvers import DaqpProblem
 from feswarm.plant.params import CRAZYFLIE_2 as P
+from feswarm.tools import sampled_data
 
 
 class Recording:
@@ -61,40 +61,15 @@ def seed_formation_mpc() -> Scenario:
 
 def fly_formation(sc: Scenario, controller: Controller | None = None, *,
                   duration_s: float | None = None) -> tuple[dict, Recording]:
-    """The formation scenario closed loop in process: (formation summary of the monitor's
-    evaluation, the recording of the MPC's states). ``controller`` replaces the scenario's
-    (it is then wrapped for the recording)."""
-    tau = sc.planner.tau_s
-    fleet, lqr, mpc = build_controllers(sc, P, tau)
+    """The formation scenario closed loop in process (feswarm.tools.sampled_data's flight):
+    (formation summary of the monitor's evaluation, the recording of the MPC's states).
+    ``controller`` replaces the scenario's (it is then wrapped for the recording)."""
+    if duration_s is not None:
+        sc = msgspec.structs.replace(sc, duration_s=duration_s)
+    fleet, _, _ = build_controllers(sc, P, sc.planner.tau_s)
     rec = Recording(controller if controller is not None else fleet, sc.plant.lqr.max_error_m)
-    ids = sc.ids
-    index = {v: k for k, v in enumerate(ids)}
-    x = hover_state(np.array([v.initial for v in sc.vehicles]),
-                    np.array([v.yaw for v in sc.vehicles]))
-    lo, hi = np.array(sc.region.lo), np.array(sc.region.hi)
-    nbrs = {f: [index[j] for j in sc.neighbours(f)] for f in sc.followers}
-    smooth = {v.id: v.interp == "smooth" for v in sc.vehicles}
-    ticks = int(round((duration_s or sc.duration_s) / tau))
-    ys, ts = [], []
-    steps = int(np.ceil(sc.plant.physics_hz * tau - 1e-9))
-    for k in range(ticks + 1):
-        t = k * tau
-        y = x[:, :3].copy()
-        ys.append(y)
-        ts.append(t)
-        if k == ticks:
-            break
-        sp = np.empty_like(y)
-        for v in sc.vehicles:
-            i = index[v.id]
-            if v.role == "master":
-                sp[i] = trajectory_point(np.array(v.trajectory), t, smooth=smooth[v.id])
-            else:
-                sp[i] = ppgd_step(y[i], y[nbrs[v.id]], mu=sc.planner.mu, nu=sc.planner.nu,
-                                  lo=lo, hi=hi)
-        x = advance(x, sp, np.array([v.yaw for v in sc.vehicles]), duration=tau, steps=steps,
-                    controller=rec, p=P, ideal_inner=sc.plant.inner_loop == "ideal")
-    summary, _ = formation_summary(sc, np.array(ts), np.array(ys))
+    t, y = sampled_data.fly_formation(sc, rec)
+    summary, _ = formation_summary(sc, t, y)
     return summary, rec
 
 

@@ -27,7 +27,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from feswarm.agents.trajectory import trajectory_point
+from feswarm.math.trajectory import trajectory_point
 
 TAU_S = 0.005
 MU, NU = 0.4, 0.1

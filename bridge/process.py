@@ -24,6 +24,8 @@ from feswarm.bridge.fleet import LOCAL_CONTROLLER, CrazyflieFleet, LinkOptions, 
 from feswarm.host.host import VehicleHost
 from feswarm.host.realtime import RealtimeRun
 from feswarm.kernel import qos, wire
+from feswarm.kernel.assumptions import game_checks
+from feswarm.kernel.certificate import certificate, refuse_failing
 from feswarm.kernel.exits import ExitStatus
 from feswarm.kernel.procargs import add_scenario_arguments, start_process
 from feswarm.kernel.scenario import Scenario, ScenarioError
@@ -52,6 +54,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--connect-timeout", type=float, default=10.0, help="per robot, seconds")
     p.add_argument("--no-wait-monitor", action="store_true",
                    help="start without waiting for a monitor to be alive")
+    p.add_argument("--force", action="store_true",
+                   help="fly a scenario whose pre-flight certificate fails (feswarm check)")
     add_zenoh_arguments(p)
 
 
@@ -119,6 +123,11 @@ def main(args: argparse.Namespace) -> int:
                             "the firmware's setpoint watchdog needs one every 500 ms")
     if args.takeoff_s <= 0:
         raise ScenarioError("`--takeoff-s`: must be positive")
+    # The game's checks only: the firmware's controller flies, not the plant's LQR or MPC.
+    refused = refuse_failing(certificate(sc.name, game_checks(sc), static_only=True),
+                             args.force)
+    if refused is not None:
+        return refused
     fleet = CrazyflieFleet(sc, connect_all(robots, sc, link_options(args)), link_options(args))
     if not fleet.links:
         log.error("no Crazyflie reachable")

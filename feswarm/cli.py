@@ -14,6 +14,8 @@ from feswarm.kernel.scenario import ScenarioError
 #: that an agent does not pay for the plant's imports (scipy, matplotlib) at start-up.
 COMMANDS = {
     "run": ("feswarm.tools.run", "run a whole scenario: embedded router, plant, agents, monitor"),
+    "check": ("feswarm.tools.check",
+              "the pre-flight certificate: the thesis' assumptions for a scenario"),
     "compare": ("feswarm.tools.compare", "run a scenario once per local controller and compare"),
     "router": ("feswarm.tools.router", "the swarm's Zenoh router"),
     "plant": ("feswarm.plant.process",

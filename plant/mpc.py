@@ -117,6 +117,9 @@ class MpcDesign:
         if not self.stabilizable:
             raise ValueError("(Ad, Bd) is not stabilizable: Assumption 5 (i) fails")
         self.p, self.k_term = dare_terminal(self.ad, self.bd, q, r)
+        if limits.terminal_cost == "stage":
+            self.p = q.copy()
+            self.k_term = -np.linalg.solve(self.bd.T @ q @ self.bd + r, self.bd.T @ q @ self.ad)
         self.decrease_margin = terminal_decrease_margin(self.ad, self.bd, q, r, self.p,
                                                         self.k_term)
         # The box constraints are the scenario's (feswarm.kernel.scenario.Mpc); thrust up to

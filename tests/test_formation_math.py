@@ -7,7 +7,7 @@ from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from feswarm.agents.formation import formation_gradient, ppgd_step, ppgd_step_floats
-from feswarm.agents.trajectory import trajectory_point, trajectory_point_floats
+from feswarm.math.trajectory import trajectory_point, trajectory_point_floats
 from feswarm.math.graph import laplacian, laplacian_blocks
 from feswarm.math.optimum import optimal_formation
 from feswarm.math.projection import project_box_ball, project_box_ball_floats

@@ -211,6 +211,10 @@ def test_feswarm_run_prints_the_table_and_writes_results(swarm, tmp_path):
         assert word in res.stdout
     s = read_summary(out)
     assert s.samples == 401 and s.duration_s == 2.0
+    # The static certificate is in the summary: the game's checks and the plant's.
+    assert s.certificate.passed and s.certificate.static_only
+    assert {"Lemma 9", "Assumption 6 (ii)", "Lemma 5"} <= {
+        c.assumption for c in s.certificate.checks}
     swarm.formation(tmp_path / "by-hand", "--duration", "2")
     by_hand = finish(swarm, tmp_path / "by-hand", timeout=RUN_TIMEOUT_S)
     # The same run only while no wall-clock timeout fired: every tick was answered in time.

@@ -16,5 +16,8 @@ class ExitStatus(IntEnum):
     CONFIG = 2
     #: Start-up timed out: the agents, monitor, router or demand it waited for never came.
     STARTUP_TIMEOUT = 3
+    #: The pre-flight certificate failed: an assumption of the theory does not hold for the
+    #: scenario (`feswarm check`; `run` and `bridge` refuse it unless --force).
+    CERTIFICATE = 4
     #: Ctrl-C or SIGTERM (128 + SIGINT, as a shell reports it).
     INTERRUPTED = 130

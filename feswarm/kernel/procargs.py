@@ -41,10 +41,13 @@ def override_flags(args: argparse.Namespace) -> list[str]:
     return out
 
 
-def scenario_from_args(args: argparse.Namespace) -> Scenario:
-    sc = load_scenario(resolve_scenario(args.scenario))
+def scenario_from_args(args: argparse.Namespace, *, assumptions: bool = True) -> Scenario:
+    """The effective scenario (file plus overrides); ``assumptions`` False leaves to the
+    certificate what it reports (feswarm.kernel.scenario._check)."""
+    sc = load_scenario(resolve_scenario(args.scenario), assumptions=assumptions)
     return with_overrides(sc, controller=args.controller, noise=args.noise, clock=args.clock,
-                          duration=args.duration, dims=getattr(args, "dims", None))
+                          duration=args.duration, dims=getattr(args, "dims", None),
+                          assumptions=assumptions)
 
 
 def start_process(kind: str, args: argparse.Namespace) -> Scenario:

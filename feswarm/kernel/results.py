@@ -24,6 +24,7 @@ from typing import Annotated, Literal
 import msgspec
 import numpy as np
 
+from feswarm.kernel.certificate import Certificate
 from feswarm.kernel.wire import Cause, Mode
 
 #: 1: the first typed summary (the measure in ``formation`` or ``coverage``, the counters
@@ -275,6 +276,9 @@ class Summary(msgspec.Struct, kw_only=True):
     processes: dict[str, ProcessStatus]
     formation: FormationMeasure | None = None
     coverage: CoverageMeasure | None = None
+    #: The static pre-flight certificate of the scenario (`feswarm check --static`): the
+    #: game's checks, and the simulated plant's when a plant flew the run.
+    certificate: Certificate | None = None
 
 
 class SchemaError(ValueError):

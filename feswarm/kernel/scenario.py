@@ -97,6 +97,10 @@ class Mpc(Base):
     #: ignores it (a solve runs to its end or the solver's iteration cap): results never
     #: depend on load. "daqp" ends within its iteration cap and has no wall-clock limit.
     time_limit_ms: Positive = 3.0
+    #: The terminal cost l_J = x'Px of (3.6): "dare", the discrete ARE's P, meets Assumption 5
+    #: (iv) by construction; "stage", P = Q (a common untuned choice), does not: the
+    #: certificate (`feswarm check`) shows the failing decrease condition.
+    terminal_cost: Literal["dare", "stage"] = "dare"
     slack_l1: NonNeg = 1e3  # exact-penalty weight of the softened state constraints
     slack_l2: NonNeg = 1e3
 
@@ -289,7 +293,11 @@ def physics_steps(sc: Scenario, period: float) -> int:
     return max(1, math.ceil(sc.plant.physics_hz * period - 1e-9))
 
 
-def _check(sc: Scenario, where: str) -> None:
+def _check(sc: Scenario, where: str, *, assumptions: bool = True) -> None:
+    """Every field and the geometry; ``assumptions`` False leaves out the two checks that
+    the pre-flight certificate (``feswarm check``, feswarm.kernel.assumptions) reports as
+    assumptions of the theory instead: the masters' keyframes inside the region minus the
+    margin, and L^II invertible."""
     def fail(field: str, why: str) -> None:
         raise ScenarioError(f"{where}: `{field}`: {why}")
 
@@ -318,7 +326,7 @@ def _check(sc: Scenario, where: str) -> None:
         times = [w[0] for w in v.trajectory]
         if any(b <= a for a, b in zip(times, times[1:])):
             fail(f"vehicles[{i}].trajectory", "waypoint times must increase strictly")
-        for j, w in enumerate(v.trajectory):
+        for j, w in enumerate(v.trajectory if assumptions else []):
             if not safe.contains(np.array(w[1:])):
                 fail(f"vehicles[{i}].trajectory[{j}]",
                      f"{list(w[1:])} is outside the region minus the safety margin, {safe}")
@@ -342,6 +350,8 @@ def _check(sc: Scenario, where: str) -> None:
                 fail(f"graph.edges[{k}]", f"unknown vehicle `{end}`")
         if a == b:
             fail(f"graph.edges[{k}]", f"self-loop on `{a}`")
+    if not assumptions:
+        return
     # L^II must be invertible (Lemma 8): every group of followers connected to some master.
     l_ii, _ = laplacian_blocks(sc.followers, sc.masters, sc.graph.edges)
     if np.linalg.matrix_rank(l_ii) < len(sc.followers):
@@ -376,8 +386,9 @@ def _check_coverage(sc: Scenario, fail) -> None:
                      f"{d}D coverage space: their Voronoi cells are undefined")
 
 
-def load_scenario(path: str | os.PathLike) -> Scenario:
-    """Read and check a scenario file; raises ScenarioError naming the file and the field."""
+def load_scenario(path: str | os.PathLike, *, assumptions: bool = True) -> Scenario:
+    """Read and check a scenario file; raises ScenarioError naming the file and the field.
+    ``assumptions`` False: as ``_check`` says, for the certificate to report them."""
     path = Path(path)
     try:
         data = path.read_bytes()
@@ -389,7 +400,7 @@ def load_scenario(path: str | os.PathLike) -> Scenario:
         raise ScenarioError(f"{path}: {e}") from None
     except msgspec.DecodeError as e:
         raise ScenarioError(f"{path}: not valid TOML: {e}") from None
-    _check(sc, str(path))
+    _check(sc, str(path), assumptions=assumptions)
     return sc
 
 
@@ -422,8 +433,9 @@ def resolve_scenario(name_or_path: str) -> Path:
 
 def with_overrides(sc: Scenario, *, controller: str | None = None, noise: float | None = None,
                    clock: str | None = None, duration: float | None = None,
-                   dims: int | None = None) -> Scenario:
-    """The scenario with the command-line overrides applied, re-validated through msgspec."""
+                   dims: int | None = None, assumptions: bool = True) -> Scenario:
+    """The scenario with the command-line overrides applied, re-validated through msgspec
+    (``assumptions``: as ``_check`` says)."""
     raw = msgspec.to_builtins(sc)
     if controller is not None:  # every vehicle, whatever the file says per vehicle
         raw["plant"]["controller"] = controller
@@ -440,15 +452,15 @@ def with_overrides(sc: Scenario, *, controller: str | None = None, noise: float 
             raise ScenarioError(f"command-line override: `--dims` applies to coverage "
                                 f"scenarios, and `{sc.name}` is {sc.kind}")
         raw["coverage"]["dims"] = dims
-    return scenario_from_builtins(raw, "command-line override")
+    return scenario_from_builtins(raw, "command-line override", assumptions=assumptions)
 
 
-def scenario_from_builtins(raw: dict, where: str) -> Scenario:
+def scenario_from_builtins(raw: dict, where: str, *, assumptions: bool = True) -> Scenario:
     """A scenario from plain dicts and lists (a decoded file), strictly validated and
     checked as a file is; errors name ``where`` and the field."""
     try:
         out = msgspec.convert(raw, type=Scenario)
     except msgspec.ValidationError as e:
         raise ScenarioError(f"{where}: {e}") from None
-    _check(out, where)
+    _check(out, where, assumptions=assumptions)
     return out

@@ -28,3 +28,72 @@ def laplacian_blocks(followers: list[str], masters: list[str],
     lap = laplacian(len(order), [(index[a], index[b]) for a, b in edges])
     n = len(followers)
     return lap[:n, :n], lap[:n, n:]
+
+
+def components(nodes: list[str], edges: list[tuple[str, str]]) -> list[list[str]]:
+    """Connected components of the undirected graph on ``nodes`` (edges between other nodes
+    are left out), each in the order of ``nodes``."""
+    parent = {v: v for v in nodes}
+
+    def root(v: str) -> str:
+        while parent[v] != v:
+            parent[v] = parent[parent[v]]
+            v = parent[v]
+        return v
+
+    for a, b in edges:
+        if a in parent and b in parent:
+            parent[root(a)] = root(b)
+    groups: dict[str, list[str]] = {}
+    for v in nodes:
+        groups.setdefault(root(v), []).append(v)
+    return list(groups.values())
+
+
+def on_master_path(follower: str, masters: list[str], edges: list[tuple[str, str]]) -> bool:
+    """Assumption 6 (ii) for one follower: some simple path between two masters runs
+    through it. By Menger's theorem that holds iff two paths leave the follower, disjoint
+    but for it, and end at two different masters: a unit-capacity flow of 2 from the
+    follower to a sink joined to every master, each vertex split so it carries one path."""
+    if follower in masters:
+        raise ValueError(f"{follower} is a master")
+    adj: dict[str, set[str]] = {}
+    for a, b in edges:
+        adj.setdefault(a, set()).add(b)
+        adj.setdefault(b, set()).add(a)
+    master_set = set(masters)
+    # Residual capacities on the split graph: node v is (v, "in") -> (v, "out").
+    cap: dict[tuple, dict[tuple, int]] = {}
+
+    def arc(u: tuple, v: tuple, c: int) -> None:
+        cap.setdefault(u, {})[v] = cap.get(u, {}).get(v, 0) + c
+        cap.setdefault(v, {}).setdefault(u, 0)
+
+    source, sink = (follower, "out"), ("sink",)
+    for v in adj:
+        if v != follower:
+            arc((v, "in"), (v, "out"), 1)
+        for w in adj[v]:
+            if w != follower:
+                arc((v, "out"), (w, "in"), 1)
+        if v in master_set:
+            arc((v, "out"), sink, 1)
+    flow = 0
+    while flow < 2:
+        prev = {source: None}
+        queue = [source]
+        for u in queue:  # breadth-first search for an augmenting path
+            for v, c in cap.get(u, {}).items():
+                if c > 0 and v not in prev:
+                    prev[v] = u
+                    queue.append(v)
+        if sink not in prev:
+            break
+        v = sink
+        while prev[v] is not None:
+            u = prev[v]
+            cap[u][v] -= 1
+            cap[v][u] += 1
+            v = u
+        flow += 1
+    return flow >= 2

@@ -11,6 +11,8 @@ import msgspec
 import numpy as np
 
 from feswarm.kernel import wire
+from feswarm.kernel.assumptions import game_checks
+from feswarm.kernel.certificate import Certificate, certificate
 from feswarm.kernel.results import (CoverageMeasure, FinalPosition, FormationMeasure, Region,
                                     Report, SafetyEvent, Summary, coverage_columns,
                                     formation_columns, process_status, write_summary)
@@ -19,6 +21,7 @@ from feswarm.monitor.coverage_eval import coverage_series, coverage_summary
 from feswarm.monitor.coverage_plots import plot_cells, plot_cost
 from feswarm.monitor.evaluation import formation_summary, tracking_errors
 from feswarm.monitor.plots import plot_tracking_error, plot_trajectories
+from feswarm.plant.assumptions import plant_checks
 
 
 class RunRecord(msgspec.Struct, kw_only=True):
@@ -67,7 +70,16 @@ def build_summary(sc: Scenario, rec: RunRecord, *, samples: int,
         safety_events=rec.safety_events, reports=rec.reports,
         noise_std_m=sc.plant.noise_std_m, inner_loop=sc.plant.inner_loop,
         monitor_wall_s=round(rec.wall_s, 3), processes=procs,
-        formation=formation, coverage=coverage)
+        formation=formation, coverage=coverage, certificate=run_certificate(sc, procs))
+
+
+def run_certificate(sc: Scenario, procs: Mapping[str, object]) -> Certificate:
+    """The scenario's static certificate: the plant's checks only if a plant flew it (a
+    bridge's vehicles fly the firmware's controller)."""
+    checks = game_checks(sc)
+    if any(name.startswith("plant/") for name in procs):
+        checks += plant_checks(sc)
+    return certificate(sc.name, checks, static_only=True)
 
 
 def write_unevaluated(sc: Scenario, out: Path, rec: RunRecord, samples: int,

@@ -20,6 +20,7 @@ from pathlib import Path
 import zenoh
 
 from feswarm.kernel import wire
+from feswarm.kernel.certificate import refuse_failing
 from feswarm.kernel.exits import ExitStatus
 from feswarm.kernel.procargs import (add_scenario_arguments, override_flags, scenario_from_args,
                                      setup_logging, unwind_on_sigterm)
@@ -28,6 +29,7 @@ from feswarm.kernel.results import (CoverageMeasure, FormationMeasure, Summary, 
 from feswarm.kernel.scenario import Scenario, resolve_scenario
 from feswarm.kernel.session import (LEASE_HELP, ZenohOptions, lease_arg, lease_for_clock,
                                     router_config)
+from feswarm.tools.check import static_certificate
 
 log = logging.getLogger("run")
 
@@ -45,6 +47,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--lease-ms", type=lease_arg, metavar="MS",
                    help=LEASE_HELP + "; given to every process of the run and its router")
     p.add_argument("--no-progress", action="store_true", help="do not draw the progress bar")
+    p.add_argument("--force", action="store_true",
+                   help="run a scenario whose pre-flight certificate fails (feswarm check)")
 
 
 def free_local_endpoint() -> str:
@@ -229,6 +233,9 @@ def main(args: argparse.Namespace) -> int:
     setup_logging("run")
     unwind_on_sigterm()  # SIGTERM stops the swarm like Ctrl-C: the summary says interrupted
     sc = scenario_from_args(args)
+    refused = refuse_failing(static_certificate(sc), args.force)
+    if refused is not None:
+        return refused
     scenario = resolve_scenario(args.scenario).resolve()
     out = Path(args.out) if args.out else new_run_dir(Path("results") / sc.name)
     (out / "logs").mkdir(parents=True, exist_ok=True)

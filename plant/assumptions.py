@@ -1,0 +1,79 @@
+"""The local controllers' assumptions for one scenario, as certificate checks
+(feswarm.kernel.certificate): what Lemmas 5 and 7 need of the LQR and of the MPC.
+
+The LQR (Sec. 3.1.1): (A, B) of the hover linearization (2.5) stabilizable (PBH) and the
+closed-loop spectrum of A - BK. The MPC (Sec. 3.1.2), for the scenario's weights, limits and
+period: Assumption 5 (i)-(iv), with (iv)'s decrease condition as the largest eigenvalue of
+(A + BK_J)'P(A + BK_J) - P + Q + K_J'RK_J and the terminal set's level alpha.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from feswarm.kernel.certificate import Check
+from feswarm.kernel.scenario import Scenario, ScenarioError
+from feswarm.plant.controllers import build_controllers
+from feswarm.plant.lqr import hover_linearization
+from feswarm.plant.params import CRAZYFLIE_2, QuadParams
+
+#: Assumption 5 (iv)'s decrease may exceed 0 by round-off: this much of P's largest eigenvalue.
+DECREASE_TOL = 1e-9
+
+
+def pbh_margin(a: NDArray, b: NDArray, *, discrete: bool) -> float:
+    """The PBH test as a number: the smallest singular value of [A - lambda I, B] over the
+    eigenvalues lambda of A that are not strictly stable (inf when there are none). It is
+    zero exactly where the pair is not stabilizable."""
+    n = a.shape[0]
+    worst = np.inf
+    for lam in np.linalg.eigvals(a):
+        if (abs(lam) >= 1 - 1e-9) if discrete else (lam.real >= -1e-9):
+            sv = np.linalg.svd(np.hstack([a - lam * np.eye(n), b]), compute_uv=False)
+            worst = min(worst, float(sv[-1]) if len(sv) >= n else 0.0)
+    return worst
+
+
+def plant_checks(sc: Scenario, p: QuadParams = CRAZYFLIE_2) -> list[Check]:
+    part = "plant"
+    a, b = hover_linearization(p)
+    out = [Check(part=part, assumption="Lemma 5", relation=">", limit=1e-9,
+                 what="(A, B) of the hover linearization stabilizable: the PBH margin",
+                 value=pbh_margin(a, b, discrete=False))]
+    try:
+        _, lqr, mpc = build_controllers(sc, p, sc.planner.tau_s)
+    except ScenarioError as e:
+        out.append(Check(part=part, assumption="Lemma 5", relation=">", limit=0.0,
+                         what="the controllers can be built", value=float("nan"),
+                         detail=str(e)))
+        return out
+    eig = lqr.closed_loop_eig
+    slowest = float(np.max(eig.real))
+    out.append(Check(part=part, assumption="Lemma 5", relation="<", limit=0.0, unit="1/s",
+                     what="the LQR's closed loop A - BK stable: its largest real part",
+                     value=slowest, detail=f"slowest time constant {-1 / slowest:.3g} s; "
+                     f"fastest pole {float(np.min(eig.real)):.3g} 1/s"))
+    if mpc is None:
+        return out
+    d = mpc.design
+    out.append(Check(part=part, assumption="Assumption 5 (i)", relation=">", limit=1e-9,
+                     what="(Ad, Bd) stabilizable: the PBH margin",
+                     value=pbh_margin(d.ad, d.bd, discrete=True)))
+    interior = float(min(np.min(d.v_hi), np.min(-d.v_lo), np.min(d.x_max)))
+    out.append(Check(part=part, assumption="Assumption 5 (ii)", relation=">", limit=0.0,
+                     what="the origin inside the state and input sets: the closest bound",
+                     value=interior))
+    out.append(Check(part=part, assumption="Assumption 5 (iii)", relation=">", limit=0.0,
+                     what="Q and R positive definite: their smallest eigenvalue",
+                     value=float(min(np.linalg.eigvalsh(d.q).min(),
+                                     np.linalg.eigvalsh(d.r).min()))))
+    tol = DECREASE_TOL * float(np.linalg.eigvalsh(d.p).max())
+    out.append(Check(part=part, assumption="Assumption 5 (iv)", relation="<=", limit=tol,
+                     what="l_J(x+) - l_J(x) <= -l(x, K_J x): the largest eigenvalue of "
+                     "(A+BK_J)'P(A+BK_J) - P + Q + K_J'RK_J", value=d.decrease_margin,
+                     detail=f"terminal cost `{sc.plant.mpc.terminal_cost}`"))
+    out.append(Check(part=part, assumption="Assumption 5 (iv)", relation=">", limit=0.0,
+                     what="the terminal set {x'Px <= alpha} inside the constraints under K_J: "
+                     "its level alpha", value=float(d.alpha)))
+    return out
