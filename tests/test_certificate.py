@@ -188,3 +188,21 @@ def test_feswarm_check_exits_non_zero_and_run_refuses_unless_forced(tmp_path):
     assert s["certificate"]["passed"] is False
     assert [c["assumption"] for c in s["certificate"]["checks"] if c["passed"] is False] == [
         "Lemma 9"]
+
+
+def test_feswarm_sweep_maps_tau_and_mu_with_the_lemma_9_bound(tmp_path):
+    """A small grid: the seed's own cell converges, a step size three times Lemma 9's bound
+    does not, and a 0.2 s period loses the vehicles whatever the step size."""
+    out = tmp_path / "sweep"
+    res = subprocess.run([sys.executable, "-m", "feswarm", "sweep", "formation", "--taus",
+                          "0.005,0.2", "--mus", "0.5,1.757", "--out", str(out)], cwd=ROOT,
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stdout + res.stderr
+    table = msgspec.json.decode((out / "sweep.json").read_bytes())
+    assert table["lemma9_bound"] == pytest.approx(0.5858, abs=1e-4)
+    assert table["taus_s"] == [0.005, 0.2] and table["mus"] == [0.5, 1.757]
+    (seed, big_mu), (slow, slow_big) = table["final_error_m"]
+    assert seed < 1e-6 and table["settle_time_s"][0][0] < 2.0
+    assert big_mu > 0.01 and table["settle_time_s"][0][1] is None
+    assert slow is None and slow_big is None  # diverged
+    assert (out / "sweep.png").stat().st_size > 10_000

@@ -329,7 +329,10 @@ class Column(msgspec.Struct, frozen=True):
     """One CSV column: its name (unit last) and the format spec of its values."""
 
     name: str
-    fmt: str  # "d": an integer; ".6f": metres and seconds to the micrometre; ".8g": the cost
+    #: "d": an integer; ".6f": positions and times to the micrometre and microsecond; ".6e":
+    #: errors to 7 significant digits (a log-scale figure read from the file resolves an
+    #: error of 1e-9 m); ".8g": the cost
+    fmt: str
 
 
 class ColumnSpec(msgspec.Struct, frozen=True):
@@ -395,12 +398,16 @@ def _m(names: Iterable[str]) -> list[Column]:
     return [Column(n, ".6f") for n in names]
 
 
+def _e(names: Iterable[str]) -> list[Column]:
+    return [Column(n, ".6e") for n in names]
+
+
 def formation_columns(ids: Sequence[str], followers: Sequence[str]) -> ColumnSpec:
     """Per recorded tick: every vehicle's position y, each follower's optimum h (4.6) and
     tracking error ||y_i - h_i||."""
     return ColumnSpec((TICK, TIME, *_m(pos_column(v, a) for v in ids for a in AXES),
                        *_m(opt_column(f, a) for f in followers for a in AXES),
-                       *_m(error_column(f) for f in followers)))
+                       *_e(error_column(f) for f in followers)))
 
 
 def coverage_columns(ids: Sequence[str], dims: int) -> ColumnSpec:
@@ -408,8 +415,8 @@ def coverage_columns(ids: Sequence[str], dims: int) -> ColumnSpec:
     each agent's error and centroid gap, and the cost H (4.7)."""
     return ColumnSpec((TICK, TIME, *_m(pos_column(v, a) for v in ids for a in AXES),
                        *_m(truth_column(v, a) for v in ids for a in AXES[:dims]),
-                       *_m(error_column(v) for v in ids),
-                       *_m(gap_column(v) for v in ids), Column("cost", ".8g")))
+                       *_e(error_column(v) for v in ids),
+                       *_e(gap_column(v) for v in ids), Column("cost", ".8g")))
 
 
 # --- run folders --------------------------------------------------------------------------

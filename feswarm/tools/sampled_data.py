@@ -93,13 +93,23 @@ def fly_formation(sc: Scenario, controller: Controller | None = None) -> tuple[N
     return np.array(ts), np.array(ys)
 
 
+def diverged(sc: Scenario, t: NDArray, y: NDArray) -> bool:
+    """Whether ``fly_formation`` stopped early, or its last sample is not finite."""
+    return len(t) < int(round(sc.duration_s / sc.planner.tau_s)) + 1 or not np.all(
+        np.isfinite(y[-1]))
+
+
+def flight_summary(sc: Scenario) -> dict | None:
+    """The monitor's formation numbers of one flight (feswarm.monitor.evaluation), None if
+    it diverged."""
+    t, y = fly_formation(sc)
+    return None if diverged(sc, t, y) else formation_summary(sc, t, y)[0]
+
+
 def final_error(sc: Scenario) -> float:
     """The worst follower's distance to the optimum at the end [m]; inf if it diverged."""
-    t, y = fly_formation(sc)
-    if t[-1] < sc.duration_s - 1e-9 or not np.all(np.isfinite(y[-1])):
-        return math.inf
-    summary, _ = formation_summary(sc, t, y)
-    return summary["final_error_m"]
+    summary = flight_summary(sc)
+    return math.inf if summary is None else summary["final_error_m"]
 
 
 def tau_margin(sc: Scenario) -> tuple[float, list[tuple[float, float]]]:
