@@ -6,6 +6,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from feswarm.monitor.evaluation import formation_summary, settle_time, tracking_errors
 from feswarm.kernel.scenario import load_scenario, resolve_scenario
@@ -37,7 +39,8 @@ def test_errors_vanish_on_the_optimum_and_measure_distance_off_it():
     assert summary["per_follower"]["f1"]["settle_time_s"] == 0.0
 
 
-PURE = ["agents/formation.py", "agents/trajectory.py", "agents/coverage.py",
+PURE = ["agents/formation.py", "agents/coverage.py", "plant/assumptions.py",
+        "feswarm/kernel/assumptions.py", "feswarm/kernel/certificate.py",
         "plant/dynamics.py", "plant/lqr.py", "plant/fleet.py", "plant/params.py", "plant/mpc.py",
         "feswarm/monitor/evaluation.py", "feswarm/kernel/region.py", "feswarm/kernel/safety.py",
         "feswarm/kernel/tiles.py", "feswarm/kernel/demand.py", "feswarm/monitor/coverage_eval.py"]
@@ -111,3 +114,27 @@ def test_the_comparison_figure_shows_sub_millimetre_errors_on_a_log_scale():
     bottom, top = axes[1][0].get_ylim()
     assert bottom <= 1e-9 and top >= 0.1
     assert len(axes[1][1].get_lines()) == len(sc.followers) + 1  # the followers and t_max
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(0, 2), st.floats(0.1, 0.9))
+def test_a_cells_section_lies_in_the_cell_and_on_the_plane(seed, axis, where):
+    """The 3D cells figure cuts each cell by a plane: the section's points are on the plane
+    and inside the cell (its hull), and a plane that misses the cell gives none."""
+    import scipy.spatial
+
+    from feswarm.monitor.coverage_eval import cells
+    from feswarm.monitor.coverage_plots import section
+
+    rng = np.random.default_rng(seed)
+    lo, hi = np.zeros(3), np.ones(3)
+    for cell in cells(rng.uniform(lo, hi, size=(6, 3)), lo, hi):
+        pts = section(cell, axis, where)
+        inside = cell[:, axis].min() < where < cell[:, axis].max()
+        assert (pts is not None) == inside
+        if pts is None:
+            continue
+        assert np.allclose(pts[:, axis], where)
+        hull = scipy.spatial.Delaunay(cell)
+        assert np.all(hull.find_simplex(pts, tol=1e-9) >= 0)
+    assert section(np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1.0]]), 2, 2.0) is None
