@@ -16,6 +16,8 @@ COMMANDS = {
     "run": ("feswarm.tools.run", "run a whole scenario: embedded router, plant, agents, monitor"),
     "check": ("feswarm.tools.check",
               "the pre-flight certificate: the thesis' assumptions for a scenario"),
+    "figures": ("feswarm.tools.figures",
+                "the thesis' Figs. 5.2-5.5 from runs it makes, and its claims checked"),
     "sweep": ("feswarm.tools.sweep",
               "a formation's final error and settle time over a grid of tau and mu"),
     "new": ("feswarm.tools.new", "write a commented scenario file to start from"),

@@ -138,3 +138,26 @@ def test_a_cells_section_lies_in_the_cell_and_on_the_plane(seed, axis, where):
         hull = scipy.spatial.Delaunay(cell)
         assert np.all(hull.find_simplex(pts, tol=1e-9) >= 0)
     assert section(np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1.0]]), 2, 2.0) is None
+
+
+def test_feswarm_figures_writes_every_figure_and_its_claims(tmp_path):
+    """Short runs (3 s): every figure and the claims table are written; the claims are
+    decided by the runs' numbers, so a formation that has not converged yet says NO."""
+    import json
+    import subprocess
+    import sys
+
+    out = tmp_path / "figs"
+    res = subprocess.run([sys.executable, "-m", "feswarm", "figures", "--out", str(out),
+                          "--duration", "3", "--coverage-dims", "2"], cwd=ROOT,
+                         capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    for name in ("fig5_2a_trajectories_lqr", "fig5_2b_positions_lqr", "fig5_3a_trajectories_mpc",
+                 "fig5_3b_positions_mpc", "fig5_4a_tracking_error_lqr",
+                 "fig5_4b_tracking_error_mpc", "fig5_5_coverage_tracking_mpc"):
+        assert (out / f"{name}.png").stat().st_size > 10_000, name
+    rows = json.loads((out / "claims.json").read_text())
+    assert [r["figure"] for r in rows] == ["5.2", "5.4a", "5.3", "5.4b", "5.4", "5.5"]
+    converged = {r["controller"]: r["holds"] for r in rows if r["figure"] in ("5.2", "5.3")}
+    assert converged == {"lqr": False, "mpc": False}  # 3 s: the masters still move
+    assert "| 5.5 | mpc |" in (out / "claims.md").read_text()

@@ -18,8 +18,8 @@ import numpy as np
 
 from feswarm.kernel.exits import ExitStatus
 from feswarm.kernel.procargs import add_scenario_arguments, override_flags, scenario_from_args
-from feswarm.kernel.results import (error_column, formation_columns, new_run_dir, read_summary,
-                                    TIME)
+from feswarm.kernel.results import (TIME, Summary, error_column, formation_columns, new_run_dir,
+                                    read_summary)
 from feswarm.kernel.scenario import Scenario, ScenarioError
 from feswarm.monitor.plots import plot_comparison
 
@@ -56,6 +56,25 @@ def table(rows: list[dict]) -> str:
     return "\n".join(out)
 
 
+def run_and_read(scenario: str, controller: str, out: Path, flags: list[str]) -> Summary | None:
+    """``feswarm run`` of ``scenario`` with ``controller`` into ``out``, and its summary;
+    None (the error said) if the run failed or was not evaluated to its end."""
+    print(f"running {scenario} with {controller.upper()} ...", flush=True)
+    res = subprocess.run([sys.executable, "-m", "feswarm", "run", scenario, "--controller",
+                          controller, "--out", str(out), "--no-progress", *flags],
+                         stdin=subprocess.DEVNULL)
+    if res.returncode != 0:
+        print(f"error: the {controller} run failed (exit {res.returncode}); see {out}/logs/",
+              file=sys.stderr)
+        return None
+    s = read_summary(out)
+    if not s.evaluated or s.interrupted:
+        print(f"error: the {controller} run was not evaluated to its end; see {out}/",
+              file=sys.stderr)
+        return None
+    return s
+
+
 def main(args: argparse.Namespace) -> int:
     if args.controller is not None:
         raise ScenarioError("`--controller` does not apply to compare; use `--controllers`")
@@ -65,23 +84,16 @@ def main(args: argparse.Namespace) -> int:
         raise ScenarioError(f"`--controllers`: unknown {bad or 'empty list'}; "
                             f"choose from {', '.join(CONTROLLERS)}")
     sc = scenario_from_args(args)
+    if sc.kind != "formation":
+        raise ScenarioError(f"`{args.scenario}`: compare tabulates a formation's measure; "
+                            f"this scenario is {sc.kind}")
     out = Path(args.out) if args.out else new_run_dir(Path("results") / "compare" / sc.name)
     runs, rows = {}, []
     for c in controllers:
-        print(f"running {sc.name} with {c.upper()} ...", flush=True)
-        res = subprocess.run([sys.executable, "-m", "feswarm", "run", args.scenario,
-                              "--controller", c, "--out", str(out / c), "--no-progress",
-                              *override_flags(args)], stdin=subprocess.DEVNULL)
-        if res.returncode != 0:
-            print(f"error: the {c} run failed (exit {res.returncode}); see {out / c}/logs/",
-                  file=sys.stderr)
+        s = run_and_read(args.scenario, c, out / c, override_flags(args))
+        if s is None:
             return ExitStatus.ERROR
-        s = read_summary(out / c)
         m = s.formation
-        if m is None or s.interrupted:
-            print(f"error: the {c} run was not evaluated to its end; see {out / c}/",
-                  file=sys.stderr)
-            return ExitStatus.ERROR
         runs[c] = read_errors(out / c, sc)
         peaks = [d.peak_tracking_error_m for d in m.per_follower.values()]
         rows.append({"controller": c, "settle_time_s": m.settle_time_s,
