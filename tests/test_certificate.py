@@ -206,3 +206,12 @@ def test_feswarm_sweep_maps_tau_and_mu_with_the_lemma_9_bound(tmp_path):
     assert big_mu > 0.01 and table["settle_time_s"][0][1] is None
     assert slow is None and slow_big is None  # diverged
     assert (out / "sweep.png").stat().st_size > 10_000
+
+
+def test_the_2d_coverage_seed_passes_its_sampled_data_margin():
+    """Coverage's sweep flies the agents' Lloyd steps on their exact cells: the seed ends
+    within 1 cm up to 16 times its period, and a 0.16 s period loses the vehicles."""
+    sc = load_scenario(resolve_scenario("coverage2d"), assumptions=False)
+    (tau, time_scales) = sampled_data_checks(sc)
+    assert tau.passed and tau.value == 0.005 and tau.limit == pytest.approx(0.08)
+    assert "tau 0.16: diverged" in tau.detail and time_scales.passed is None

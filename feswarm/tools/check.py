@@ -1,8 +1,9 @@
 """``feswarm check SCENARIO``: the pre-flight certificate (feswarm.kernel.certificate).
 
 The static part (the game's assumptions, the local controllers') takes well under a second;
-the sampled-data part flies the formation in process for other periods and step sizes
-(about 15 s for the seed). ``feswarm run`` and ``feswarm bridge`` run the static part
+the sampled-data part flies the scenario in process for other periods (and a formation's
+for other step sizes): about 5 s for the seed formation, 26 s for the 2D coverage, on 2
+cores. ``feswarm run`` and ``feswarm bridge`` run the static part
 before anything starts (``refuse_failing``).
 """
 

@@ -1,29 +1,36 @@
-"""The sampled-data margin of a formation scenario, found empirically: the closed loop of
-Fig. 2.3 flown in process for other planner periods tau and step sizes mu.
+"""The sampled-data margin of a scenario, found empirically: the closed loop of Fig. 2.3
+flown in process for other planner periods tau (and, for a formation, step sizes mu).
 
 A flight is what a lockstep ``feswarm run`` does, without the processes: every tick the
-masters' agents read their trajectories, the followers take one PPGD step (Algorithm 1) on
-the measured positions, and the plant holds the local controller's command over the tick
-(the controllers are built for the period tau, as the plant builds them) while the compiled
-physics integrates. The inner rate loop is ideal (Assumption 4), so that what the sweep
-finds is the interplay of the planner's period and the outer loop, not the rate loop's lag.
-Convergence is the thesis' measure: every follower within 1 cm of the optimum (4.6) at the
-end of the run.
+masters' agents read their trajectories and the followers take one PPGD step (Algorithm 1),
+or every coverage agent one Lloyd step (4.14) of its exact Voronoi cell (the cell Algorithm
+2's sensing certifies) under the demand at that tick, on the measured positions; the plant
+holds the local controller's command over the tick (the controllers are built for the
+period tau, as the plant builds them) while the compiled physics integrates. The inner rate
+loop is ideal (Assumption 4), so that what the sweep finds is the interplay of the planner's
+period and the outer loop, not the rate loop's lag. Convergence is the thesis' measure:
+every follower within 1 cm of the optimum (4.6), or every agent within 1 cm of ten Lloyd
+updates of the outputs, at the end of the run.
 """
 
 from __future__ import annotations
 
 import math
+import os
+from concurrent.futures import ProcessPoolExecutor
 
 import msgspec
 import numpy as np
 from numpy.typing import NDArray
 
+from feswarm.agents.coverage import lloyd_step
 from feswarm.agents.formation import ppgd_step_floats
 from feswarm.kernel.certificate import Check
+from feswarm.kernel.demand import density_at
 from feswarm.kernel.scenario import Scenario, physics_steps, scenario_from_builtins
 from feswarm.math.graph import laplacian_blocks
 from feswarm.math.trajectory import trajectory_point_floats
+from feswarm.monitor.coverage_eval import cells, coverage_series, coverage_space
 from feswarm.monitor.evaluation import formation_summary
 from feswarm.plant.controllers import build_controllers
 from feswarm.plant.dynamics import hover_state
@@ -93,6 +100,36 @@ def fly_formation(sc: Scenario, controller: Controller | None = None) -> tuple[N
     return np.array(ts), np.array(ys)
 
 
+def fly_coverage(sc: Scenario) -> tuple[NDArray, NDArray]:
+    """The coverage closed loop in process: sample times (T,) and measured positions
+    (T, N, 3); it stops early, as ``fly_formation`` does, once a vehicle has diverged."""
+    tau = sc.planner.tau_s
+    fleet = build_controllers(sc, P, tau)[0]
+    yaw = np.array([v.yaw for v in sc.vehicles])
+    x = hover_state(np.array([v.initial for v in sc.vehicles]), yaw)
+    d = sc.coverage.dims
+    lo, hi = coverage_space(sc)
+    ticks, steps = int(round(sc.duration_s / tau)), physics_steps(sc, tau)
+    ideal = sc.plant.inner_loop == "ideal"
+    ts, ys = [], []
+    for k in range(ticks + 1):
+        y = x[:, :3].copy()
+        ts.append(k * tau)
+        ys.append(y)
+        if k == ticks or not np.all(np.abs(y) < DIVERGED_M):
+            break
+        rho = density_at(sc.density, k * tau, d)
+        sp = y.copy()
+        for i, cell in enumerate(cells(y[:, :d], lo, hi)):
+            sp[i, :d] = lloyd_step(y[i, :d], cell, rho, nu=sc.planner.nu, lo=lo, hi=hi)
+        if d == 2:
+            sp[:, 2] = sc.coverage.altitude_m
+        with np.errstate(all="ignore"):
+            x = advance_fused(x, sp, yaw, duration=tau, steps=steps, controller=fleet, p=P,
+                              ideal_inner=ideal)
+    return np.array(ts), np.array(ys)
+
+
 def diverged(sc: Scenario, t: NDArray, y: NDArray) -> bool:
     """Whether ``fly_formation`` stopped early, or its last sample is not finite."""
     return len(t) < int(round(sc.duration_s / sc.planner.tau_s)) + 1 or not np.all(
@@ -107,22 +144,36 @@ def flight_summary(sc: Scenario) -> dict | None:
 
 
 def final_error(sc: Scenario) -> float:
-    """The worst follower's distance to the optimum at the end [m]; inf if it diverged."""
-    summary = flight_summary(sc)
-    return math.inf if summary is None else summary["final_error_m"]
+    """The worst follower's (agent's) distance to the optimum (its truth) at the end [m];
+    inf if it diverged. Coverage evaluates the first and the last sample only."""
+    if sc.kind == "formation":
+        summary = flight_summary(sc)
+        return math.inf if summary is None else summary["final_error_m"]
+    t, y = fly_coverage(sc)
+    if diverged(sc, t, y):
+        return math.inf
+    ends = msgspec.structs.replace(sc, coverage=msgspec.structs.replace(
+        sc.coverage, eval_period_s=sc.duration_s))
+    return float(np.nanmax(coverage_series(ends, t, y)["error"][-1]))
+
+
+def final_errors(scs: list[Scenario]) -> list[float]:
+    """``final_error`` of each scenario, the flights spread over every core."""
+    if len(scs) < 2 or (os.cpu_count() or 1) < 2:
+        return [final_error(v) for v in scs]
+    with ProcessPoolExecutor(max_workers=os.cpu_count()) as pool:
+        return list(pool.map(final_error, scs))
 
 
 def tau_margin(sc: Scenario) -> tuple[float, list[tuple[float, float]]]:
     """The largest period on the TAU_FACTORS grid up to which every period converges (nan
-    when the scenario's own does not), and every (tau, final error) tried. Periods that leave
-    fewer than 4 ticks after the masters stop are not tried."""
+    when the scenario's own does not), and every (tau, final error) up to the first that
+    does not. Periods that leave fewer than 4 ticks after t_max are not tried."""
+    taus = [sc.planner.tau_s * f for f in TAU_FACTORS
+            if (sc.duration_s - sc.t_max_s) / (sc.planner.tau_s * f) >= 4]
     tried: list[tuple[float, float]] = []
     best = math.nan
-    for f in TAU_FACTORS:
-        tau = sc.planner.tau_s * f
-        if (sc.duration_s - sc.t_max_s) / tau < 4:
-            break
-        err = final_error(variant(sc, tau=tau))
+    for tau, err in zip(taus, final_errors([variant(sc, tau=tau) for tau in taus])):
         tried.append((tau, err))
         if not err < CONVERGED_M:
             break
@@ -133,7 +184,8 @@ def tau_margin(sc: Scenario) -> tuple[float, list[tuple[float, float]]]:
 def mu_margin(sc: Scenario, bound: float) -> tuple[float, list[tuple[float, float]]]:
     """The largest step size on the MU_FRACTIONS grid of Lemma 9's ``bound`` that converges
     at the scenario's period, and every (mu, final error) tried."""
-    tried = [(bound * f, final_error(variant(sc, mu=bound * f))) for f in MU_FRACTIONS]
+    mus = [bound * f for f in MU_FRACTIONS]
+    tried = list(zip(mus, final_errors([variant(sc, mu=mu) for mu in mus])))
     ok = [mu for mu, err in tried if err < CONVERGED_M]
     return (max(ok) if ok else math.nan), tried
 
@@ -144,12 +196,8 @@ def _listing(tried: list[tuple[float, float]], name: str) -> str:
 
 
 def sampled_data_checks(sc: Scenario) -> list[Check]:
-    """The certificate's sampled-data part. Formation only: coverage's sweep is not built."""
+    """The certificate's sampled-data part: the margin of tau, and for a formation of mu."""
     part = "sampled-data"
-    if sc.kind != "formation":
-        return [Check(part=part, assumption="Sec. 2.3", relation="info", value=math.nan,
-                      what="the empirical margin of tau", detail="not computed for coverage "
-                      "scenarios yet; the static checks above still apply")]
     tau = sc.planner.tau_s
     best, tried = tau_margin(sc)
     out = [Check(part=part, assumption="Sec. 2.3, sampled-data loop", relation="<=",
@@ -160,7 +208,7 @@ def sampled_data_checks(sc: Scenario) -> list[Check]:
                                                  if best == tried[-1][0] and len(tried) ==
                                                  len(TAU_FACTORS) else ""))]
     l_ii, _ = laplacian_blocks(sc.followers, sc.masters, [tuple(e) for e in sc.graph.edges])
-    eig = np.linalg.eigvalsh(l_ii)
+    eig = np.linalg.eigvalsh(l_ii) if sc.kind == "formation" else np.zeros(1)
     if eig[0] > 1e-9:
         bound = 2.0 / float(eig[-1])
         mu_best, mu_tried = mu_margin(sc, bound)
