@@ -24,7 +24,7 @@ def plot_cost(sc: Scenario, t: NDArray, cost: NDArray, path: Path) -> None:
     ax.plot(t, cost, lw=1.5)
     ax.axvline(sc.t_max_s, color="k", ls="--", lw=1, label="$t_{max}$ (demand stops)")
     ax.set_xlabel("t [s]")
-    ax.set_ylabel("H(y) (4.7)")
+    ax.set_ylabel("coverage cost H(y) (4.7) [m^2]")
     ax.set_title(f"{sc.name}: coverage cost")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
