@@ -455,7 +455,7 @@ class AgentShell:
                                       **self.message_counts(), "cpu_ms": cpu,
                                       "loop_cpu_ms": loop_cpu}
                                    ).to_wire(self.rejects.by_kind),
-            note=note, digest=self.digest)))
+            note=note, digest=self.digest, host=wire.HOST)))
         self.status_seq += 1
 
     def message_counts(self) -> dict[str, int]:

@@ -131,7 +131,7 @@ class VehicleHost:
             sender=self.ident, seq=self._next_seq("status"), t=t, role=self.role,
             state=state, rejected=self.rejects.total,
             counters=counters.to_wire(self.rejects.by_kind), digest=self.digest,
-            controllers=self.local_controllers)))
+            controllers=self.local_controllers, host=wire.HOST)))
 
     def vehicle_status(self, uav: str, mode: wire.Mode, cause: wire.Cause, t: float,
                        reason: str = "") -> None:

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import enum
 import logging
+import socket
 from collections import Counter
 from typing import TYPE_CHECKING, Annotated, Literal, TypeVar
 
@@ -27,6 +28,8 @@ if TYPE_CHECKING:
     import zenoh
 
 PREFIX = "fes/v1"
+#: This machine's name, as a Status says where its sender runs.
+HOST = socket.gethostname()[:255]
 
 #: An identifier that is one key-expression chunk: no ``/``, ``*``, ``$``, ``?``, ``#``, ``@``.
 Ident = Annotated[str, msgspec.Meta(pattern=r"^[A-Za-z0-9_-]{1,32}$")]
@@ -162,6 +165,8 @@ class Status(Msg, frozen=True):
     #: Plant or bridge: the local controller flying each vehicle (``lqr``, ``mpc``,
     #: ``ideal``, ``crazyflie-firmware-pid``), as its fleet backend says.
     controllers: dict[Ident, Annotated[str, msgspec.Meta(max_length=64)]] = {}
+    #: The sender's host name, so that `feswarm ls` says where each process runs.
+    host: Annotated[str, msgspec.Meta(max_length=255)] = ""
 
 
 class Mode(enum.Enum):
@@ -304,6 +309,25 @@ def status_from_its_sender(key: str, st: Status) -> bool:
     process could overwrite another's status (its counters, the local controllers it
     reports) by content, from the one status key it may publish on."""
     return key.split("/")[-3:] == ["status", st.role, st.sender]
+
+
+def message_type(key: str) -> type[Msg] | None:
+    """The message type a key of the swarm carries (None for a key that carries none: the
+    liveliness tokens, the queryables' replies, or a key of no swarm): what a generic reader
+    (``feswarm echo``) decodes a payload with."""
+    parts = key.split("/")
+    if parts[:2] != PREFIX.split("/") or len(parts) < 4:
+        return None
+    rest = parts[3:]
+    if rest[0] == "uav" and len(rest) == 3:
+        return {"pose": Pose, "setpoint": Setpoint, "status": UavStatus}.get(rest[2])
+    if rest[0] == "status" and len(rest) == 3:
+        return Status
+    if rest[0] == "space":
+        return Poses
+    if len(rest) == 1:
+        return {"density": Density, "estop": EStop, "run": RunState}.get(rest[0])
+    return None
 
 
 def uav_of(key: str) -> str:

@@ -1,0 +1,83 @@
+"""`feswarm ls`, `echo` and `hz`: the swarm seen from the command line, on a real run."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import msgspec
+import pytest
+
+from feswarm.kernel import wire
+from feswarm.tools.echo import line
+from feswarm.tools.ls import listing, table, token_parts
+from tests.conftest import ROOT
+
+
+@pytest.mark.parametrize("key,cls", [
+    ("fes/v1/s/uav/f1/pose", wire.Pose), ("fes/v1/s/uav/f1/setpoint", wire.Setpoint),
+    ("fes/v1/s/uav/f1/status", wire.UavStatus), ("fes/v1/s/status/agent/f1", wire.Status),
+    ("fes/v1/s/space/1/2/0", wire.Poses), ("fes/v1/s/space/tick", wire.Poses),
+    ("fes/v1/s/space/all", wire.Poses), ("fes/v1/s/density", wire.Density),
+    ("fes/v1/s/estop", wire.EStop), ("fes/v1/s/run", wire.RunState),
+    ("fes/v1/s/alive/agent/f1/abc", None), ("fes/v1/s/scenario", None),
+    ("other/v1/s/run", None), ("fes/v1", None),
+])
+def test_every_key_names_its_message_type(key, cls):
+    assert wire.message_type(key) is cls
+
+
+def test_echo_decodes_strictly_and_says_what_did_not_decode():
+    pose = wire.Pose(sender="plant", seq=3, t=0.015, tick=3, pos=(1.0, 2.0, 0.5))
+    out = json.loads(line("fes/v1/s/uav/f1/pose", wire.encode(pose))[0])
+    assert out["type"] == "Pose" and out["msg"]["pos"] == [1.0, 2.0, 0.5]
+    text, ok = line("fes/v1/s/uav/f1/pose", msgspec.msgpack.encode({"sender": "x"}))
+    assert not ok and json.loads(text)["error"]
+    text, ok = line("fes/v1/s/alive/agent/f1/abc", b"")
+    assert ok and json.loads(text) == {"key": "fes/v1/s/alive/agent/f1/abc", "type": None,
+                                       "bytes": 0}
+
+
+def test_ls_lists_tokens_with_their_statuses():
+    st = wire.Status(sender="f1", seq=0, t=1.0, role="agent", state="running",
+                     digest="abcd", host="lab1")
+    rows = listing(["fes/v1/s/alive/agent/f1/z1", "fes/v1/s/alive/plant/plant/z2",
+                    "junk/key"], {("s", "agent", "f1"): st,
+                                  ("s", "monitor", "monitor"): st})
+    assert [(r["role"], r["id"], r["host"], r["state"]) for r in rows] == [
+        ("agent", "f1", "lab1", "running"), ("monitor", "monitor", "lab1", "running (gone)"),
+        ("plant", "plant", "?", "?")]
+    assert token_parts("fes/v1/s/alive/agent/f1/z1") == ("s", "agent", "f1", "z1")
+    assert "HOST" in table(rows) and table([]).startswith("no feswarm process")
+
+
+def test_ls_echo_and_hz_on_a_running_swarm(swarm, tmp_path):
+    swarm.formation(tmp_path / "out", "--duration", "600")
+    swarm.wait_for_time("formation", "f1", 0.5)
+    connect = ["--connect", swarm.endpoint]
+
+    def feswarm(*args, timeout=60):
+        res = subprocess.run([sys.executable, "-m", "feswarm", *args, *connect], cwd=ROOT,
+                             capture_output=True, text=True, timeout=timeout)
+        assert res.returncode == 0, res.stdout + res.stderr
+        return res.stdout
+
+    rows = [json.loads(r) for r in feswarm("ls", "--json", "--wait", "3").splitlines()]
+    who = {(r["role"], r["id"]): r for r in rows}
+    assert {("plant", "plant"), ("monitor", "monitor"), *(("agent", v) for v in
+                                                          ("m1", "m2", "f1", "f2", "f3"))} \
+        <= set(who)
+    plant = who[("plant", "plant")]
+    assert plant["state"] == "running" and plant["host"] == wire.HOST
+    digests = {r["digest"] for r in rows if r["digest"] != "?"}
+    assert len(digests) == 1  # every process runs the same scenario
+    lines = feswarm("echo", "fes/v1/formation/uav/f1/pose", "--count", "5").splitlines()
+    poses = [json.loads(x) for x in lines]
+    assert len(poses) == 5 and {p["type"] for p in poses} == {"Pose"}
+    ticks = [p["msg"]["tick"] for p in poses]
+    assert ticks == sorted(ticks) and poses[0]["msg"]["sender"] == "plant"
+    out = feswarm("hz", "fes/v1/formation/uav/*/pose", "--duration", "3")
+    rates = [x for x in out.splitlines() if "average rate" in x]
+    assert {x.split(":")[0] for x in rates} == {f"fes/v1/formation/uav/{v}/pose" for v in
+                                                ("m1", "m2", "f1", "f2", "f3")}
