@@ -37,6 +37,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/bench_coverage_traffic.py
 	$(BIN)/python bench/bench_plant.py
 	$(BIN)/python bench/bench_scale.py
+	$(BIN)/python bench/bench_record.py
 
 clean:
 	rm -rf $(VENV) results .pytest_cache

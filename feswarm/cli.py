@@ -32,6 +32,8 @@ COMMANDS = {
                 "the density driver: the coverage demand rho(q, t)"),
     "monitor": ("feswarm.monitor.process", "records the run and writes its results"),
     "estop": ("feswarm.tools.estop", "emergency stop: every vehicle of the swarm lands"),
+    "record": ("feswarm.tools.record",
+               "every message of a swarm into an MCAP file, with a Foxglove 3D scene"),
     "ls": ("feswarm.tools.ls", "the processes of the swarms on a router: roles, ids, hosts, "
            "states, scenario digests"),
     "echo": ("feswarm.tools.echo", "the messages on a key expression, decoded, as JSON lines"),

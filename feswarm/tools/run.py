@@ -49,6 +49,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-progress", action="store_true", help="do not draw the progress bar")
     p.add_argument("--force", action="store_true",
                    help="run a scenario whose pre-flight certificate fails (feswarm check)")
+    p.add_argument("--record", metavar="FILE.mcap",
+                   help="record every message of the run into this MCAP file (feswarm record)")
 
 
 def free_local_endpoint() -> str:
@@ -218,6 +220,31 @@ def launch(sc: Scenario, scenario: Path, endpoint: str, lease_ms: int, args: arg
     return children
 
 
+#: How long `--record` waits for its recorder to be subscribed before the run starts.
+RECORDER_START_S = 60.0
+
+
+def start_recorder(session: zenoh.Session, sc: Scenario, scenario: Path, endpoint: str,
+                   lease_ms: int, args: argparse.Namespace, out: Path,
+                   env: dict[str, str]) -> dict[str, subprocess.Popen]:
+    """``feswarm record`` into ``args.record``, up (its token seen: its subscriptions are
+    declared before its token) before anything else starts, so that it misses nothing."""
+    cmd = child_command("record", scenario, endpoint, lease_ms, args, "--out", args.record)
+    with open(out / "logs" / "record.log", "w") as fh:
+        proc = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT,
+                                stdin=subprocess.DEVNULL, env=env, start_new_session=True)
+    children = {"record": proc}
+    deadline = time.monotonic() + RECORDER_START_S
+    key = wire.key_alive(sc.name, "recorder", "recorder")
+    while not list(session.liveliness().get(key, timeout=1.0)):
+        if proc.poll() is not None or time.monotonic() > deadline:
+            stop_all(children, grace_s=0.0)
+            raise RuntimeError(f"the recorder did not start (exit {proc.poll()}); see "
+                               f"{out}/logs/record.log")
+        time.sleep(0.1)
+    return children
+
+
 def report_failure(out: Path, failed: tuple[str, int]) -> None:
     name, code = failed
     log_file = out / "logs" / f"{name}.log"
@@ -254,7 +281,10 @@ def main(args: argparse.Namespace) -> int:
     with zenoh.open(rconf) as session, \
             session.declare_subscriber(wire.key_run(sc.name), progress.on_run):
         try:
-            children = launch(sc, scenario, endpoint, lease_ms, args, out, env)
+            if args.record:
+                children = start_recorder(session, sc, scenario, endpoint, lease_ms, args,
+                                          out, env)
+            children.update(launch(sc, scenario, endpoint, lease_ms, args, out, env))
             failed = watch(children, progress)
             stop_all(children, grace_s=0.0 if failed else CHILD_EXIT_GRACE_S)
         except KeyboardInterrupt:  # Ctrl-C, or SIGTERM (unwound as one)

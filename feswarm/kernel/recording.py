@@ -1,0 +1,66 @@
+"""The recording's file format: MCAP (https://mcap.dev), written by ``feswarm record``.
+
+Two layers in one file:
+
+- **raw**: every sample on the swarm's keys as it arrived, bytes unchanged. The topic is the
+  Zenoh key; the channel's message encoding ``msgpack``; its schema the key's message type
+  (``wire.message_type``) as ``feswarm.<Type>``, a JSON Schema from msgspec, or
+  ``feswarm.raw`` (no schema) for a key of no known type. A message's ``log_time`` is its
+  arrival (ns since the Unix epoch, the recorder's clock); its ``publish_time`` the
+  sender's ``t`` (the run's clock, ns), or the arrival for a payload that does not decode.
+  Liveliness changes are on ``<token key>`` with schema ``feswarm.Liveliness`` (JSON:
+  ``{"alive": true|false}``).
+- **visual**: Foxglove's well-known schemas (protobuf), from ``feswarm.monitor.scene``:
+  ``/scene`` (``foxglove.SceneUpdate``: region, vehicles, setpoints, trails, graph, cells,
+  demand) and ``/error`` (JSON: ``{"t": s, "error_m": {id: m}, "max_m": m}``, a series
+  Foxglove's Plot panel draws), at the recorder's scene rate on the run's clock.
+
+The scenario is attached as ``scenario.msgpack`` (the effective Scenario struct, msgpack),
+and the metadata record ``feswarm`` names the swarm and the feswarm version.
+"""
+
+from __future__ import annotations
+
+import json
+
+import msgspec
+
+PROFILE = "feswarm"
+RAW_ENCODING = "msgpack"
+SCENARIO_ATTACHMENT = "scenario.msgpack"
+LIVELINESS_SCHEMA = "feswarm.Liveliness"
+RAW_SCHEMA = "feswarm.raw"
+ERROR_TOPIC, SCENE_TOPIC = "/error", "/scene"
+ERROR_SCHEMA = "feswarm.Error"
+
+
+def schema_name(cls: type | None) -> str:
+    return RAW_SCHEMA if cls is None else f"feswarm.{cls.__name__}"
+
+
+def schema_data(cls: type | None) -> bytes:
+    """The JSON Schema of a wire type (b"" for raw bytes)."""
+    return b"" if cls is None else json.dumps(msgspec.json.schema(cls)).encode()
+
+
+def liveliness_schema() -> bytes:
+    return json.dumps({"type": "object", "properties": {"alive": {"type": "boolean"}},
+                       "required": ["alive"]}).encode()
+
+
+def error_schema() -> bytes:
+    return json.dumps({"type": "object", "properties": {
+        "t": {"type": "number"}, "max_m": {"type": "number"},
+        "error_m": {"type": "object", "additionalProperties": {"type": "number"}}},
+        "required": ["t", "error_m", "max_m"]}).encode()
+
+
+def publish_time_ns(cls: type | None, payload: bytes, arrival_ns: int) -> int:
+    """The sender's ``t`` in ns, or the arrival for what does not decode."""
+    if cls is None:
+        return arrival_ns
+    try:
+        return int(round(msgspec.msgpack.decode(payload, type=cls).t * 1e9))
+    except (msgspec.DecodeError, msgspec.ValidationError):
+        return arrival_ns
+
