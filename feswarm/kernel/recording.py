@@ -53,14 +53,3 @@ def error_schema() -> bytes:
         "t": {"type": "number"}, "max_m": {"type": "number"},
         "error_m": {"type": "object", "additionalProperties": {"type": "number"}}},
         "required": ["t", "error_m", "max_m"]}).encode()
-
-
-def publish_time_ns(cls: type | None, payload: bytes, arrival_ns: int) -> int:
-    """The sender's ``t`` in ns, or the arrival for what does not decode."""
-    if cls is None:
-        return arrival_ns
-    try:
-        return int(round(msgspec.msgpack.decode(payload, type=cls).t * 1e9))
-    except (msgspec.DecodeError, msgspec.ValidationError):
-        return arrival_ns
-

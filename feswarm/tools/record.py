@@ -16,14 +16,13 @@ import argparse
 import collections
 import json
 import logging
-import threading
 import time
 from pathlib import Path
 
 import msgspec
 import numpy as np
 import zenoh
-from mcap.writer import Writer
+from mcap.writer import CompressionType, Writer
 
 import feswarm
 from feswarm.kernel import recording as rf
@@ -37,6 +36,7 @@ from feswarm.monitor import scene
 
 log = logging.getLogger("record")
 TRAIL_S = 3.0  # how much of each vehicle's path its trail shows [s]
+POLL_S = 0.02  # the writer's look at the queue when it is empty [s]
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -54,13 +54,15 @@ class Recorder:
     def __init__(self, path: Path, sc, scene_hz: float) -> None:
         self.sc = sc
         self.fh = open(path, "wb")
-        self.w = Writer(self.fh)
+        # LZ4 chunks: a fraction of zstd's CPU for a recorder that shares the run's cores.
+        self.w = Writer(self.fh, compression=CompressionType.LZ4)
         self.w.start(profile=rf.PROFILE, library=f"feswarm {feswarm.__version__}")
         self.w.add_metadata("feswarm", {"swarm": sc.name, "version": feswarm.__version__})
         self.w.add_attachment(time.time_ns(), time.time_ns(), rf.SCENARIO_ATTACHMENT,
                               "application/msgpack", msgspec.msgpack.encode(sc))
         self.schemas: dict[str, int] = {}
         self.channels: dict[str, int] = {}
+        self.types: dict[str, type | None] = {}
         self.period = 1.0 / scene_hz if scene_hz > 0 else None
         self.next_scene = 0.0
         self.setpoints: dict[str, np.ndarray] = {}
@@ -92,24 +94,29 @@ class Recorder:
         return self.channels[key]
 
     def sample(self, key: str, payload: bytes, arrival_ns: int) -> None:
-        cls = wire.message_type(key)
-        self.w.add_message(self._channel(key, cls), arrival_ns, payload,
-                           rf.publish_time_ns(cls, payload, arrival_ns))
+        channel = self.channels.get(key)
+        cls = self.types.get(key) if channel is not None else wire.message_type(key)
+        if channel is None:
+            channel, self.types[key] = self._channel(key, cls), cls
+        msg = None
+        if cls is not None:
+            try:
+                msg = msgspec.msgpack.decode(payload, type=cls)
+            except (msgspec.DecodeError, msgspec.ValidationError):
+                pass  # recorded raw all the same; the scene shows only what decodes
+        publish = arrival_ns if msg is None else int(round(msg.t * 1e9))
+        self.w.add_message(channel, arrival_ns, payload, publish)
         self.messages += 1
-        if self.period is not None and cls is not None:
-            self._follow(key, cls, payload, arrival_ns)
+        if self.period is not None and msg is not None:
+            self._follow(key, cls, msg, arrival_ns)
 
     def liveliness(self, key: str, alive: bool, arrival_ns: int) -> None:
         self.w.add_message(self._channel(key, rf.LIVELINESS_SCHEMA, "json"), arrival_ns,
                            json.dumps({"alive": alive}).encode(), arrival_ns)
         self.messages += 1
 
-    def _follow(self, key: str, cls, payload: bytes, arrival_ns: int) -> None:
+    def _follow(self, key: str, cls, msg, arrival_ns: int) -> None:
         """The visual layer's state; a scene at every period of the run's clock."""
-        try:
-            msg = msgspec.msgpack.decode(payload, type=cls)
-        except (msgspec.DecodeError, msgspec.ValidationError):
-            return  # recorded raw; the scene only shows what decodes
         if cls is wire.Setpoint:
             self.setpoints[wire.uav_of(key)] = np.array(msg.pos)
         elif cls is wire.Density:
@@ -146,13 +153,12 @@ def main(args: argparse.Namespace) -> int:
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     queue: collections.deque = collections.deque()
-    ready = threading.Condition()
     state = {"done": False, "host_gone": False}
 
     def on_sample(sample: zenoh.Sample) -> None:
+        # Only an append (atomic on a deque): the writer polls every POLL_S, so that a
+        # sample costs Zenoh's thread no lock.
         queue.append(("s", str(sample.key_expr), sample.payload.to_bytes(), time.time_ns()))
-        with ready:
-            ready.notify()
 
     def on_token(sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
@@ -161,8 +167,6 @@ def main(args: argparse.Namespace) -> int:
         parts = key.split("/")
         if not alive and len(parts) > 4 and parts[4] in wire.POSE_PUBLISHERS:
             state["host_gone"] = True
-        with ready:
-            ready.notify()
 
     rec = Recorder(out, sc, args.scene_hz)
     try:
@@ -174,8 +178,8 @@ def main(args: argparse.Namespace) -> int:
                 wire.key_token(sc.name, "recorder", args.id, session))
             log.info("recording swarm %s into %s", sc.name, out)
             while True:
-                with ready:
-                    ready.wait_for(lambda: queue, timeout=0.5)
+                if not queue:
+                    time.sleep(POLL_S)
                 while queue:
                     kind, key, data, arrival = queue.popleft()
                     if kind == "s":
