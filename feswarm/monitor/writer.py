@@ -73,13 +73,20 @@ def build_summary(sc: Scenario, rec: RunRecord, *, samples: int,
         formation=formation, coverage=coverage, certificate=run_certificate(sc, procs))
 
 
+#: Certificates computed, by (scenario, a plant flew): a checkpoint every 2 s would
+#: otherwise rebuild the controllers each time (46 ms with an MPC).
+_CERTIFICATES: dict[tuple[bytes, bool], Certificate] = {}
+
+
 def run_certificate(sc: Scenario, procs: Mapping[str, object]) -> Certificate:
     """The scenario's static certificate: the plant's checks only if a plant flew it (a
     bridge's vehicles fly the firmware's controller)."""
-    checks = game_checks(sc)
-    if any(name.startswith("plant/") for name in procs):
-        checks += plant_checks(sc)
-    return certificate(sc.name, checks, static_only=True)
+    plant = any(name.startswith("plant/") for name in procs)
+    key = (msgspec.msgpack.encode(sc), plant)
+    if key not in _CERTIFICATES:
+        checks = game_checks(sc) + (plant_checks(sc) if plant else [])
+        _CERTIFICATES[key] = certificate(sc.name, checks, static_only=True)
+    return _CERTIFICATES[key]
 
 
 def write_unevaluated(sc: Scenario, out: Path, rec: RunRecord, samples: int,
