@@ -27,6 +27,12 @@ SAMPLE_S = 0.01
 MIN_DEMAND_INSIDE = 0.5
 
 
+def lemma9_bound(sc: Scenario) -> float:
+    """Lemma 9's step-size bound 2 / lambda_max(L^II) of a formation."""
+    l_ii, _ = laplacian_blocks(sc.followers, sc.masters, [tuple(e) for e in sc.graph.edges])
+    return 2.0 / float(np.linalg.eigvalsh(l_ii)[-1])
+
+
 def game_checks(sc: Scenario) -> list[Check]:
     return formation_checks(sc) if sc.kind == "formation" else coverage_checks(sc)
 
@@ -46,6 +52,18 @@ def master_positions(sc: Scenario, times: NDArray) -> NDArray:
 def depth_in_box(p: NDArray, lo: NDArray, hi: NDArray) -> NDArray:
     """How far each point (..., 3) is inside the box [m]; negative outside."""
     return np.minimum(p - lo, hi - p).min(axis=-1)
+
+
+def deepest_exit(p: NDArray, names: list[str], times: NDArray, lo: NDArray, hi: NDArray,
+                 what: str) -> Check:
+    """(4.6)'s region check of positions ``p`` (T, K, 3) over ``times``: the least depth
+    inside [lo, hi], and who and when."""
+    depth = depth_in_box(p, lo, hi)
+    k, n = np.unravel_index(int(np.argmin(depth)), depth.shape)
+    return Check(part="formation", assumption="(4.6), U = FR", relation=">=", limit=0.0,
+                 unit="m", what=what, value=float(depth[k, n]),
+                 detail=f"closest: {names[n]} at t = {times[k]:.2f} s, "
+                 f"{np.round(p[k, n], 3).tolist()}")
 
 
 def formation_checks(sc: Scenario) -> list[Check]:
@@ -91,21 +109,12 @@ def formation_checks(sc: Scenario) -> list[Check]:
     safe_hi = np.array(sc.region.hi) - sc.safety.margin_m
     times = np.arange(0.0, sc.t_max_s + SAMPLE_S, SAMPLE_S)
     w = master_positions(sc, times)
-    worst_w = depth_in_box(w, safe_lo, safe_hi)  # (T, M)
-    k, m = np.unravel_index(int(np.argmin(worst_w)), worst_w.shape)
-    out.append(Check(part=f, assumption="(4.6), U = FR", relation=">=", limit=0.0, unit="m",
-                     what="the masters inside the region minus the safety margin, along "
-                     "their trajectories (depth)", value=float(worst_w[k, m]),
-                     detail=f"closest: {masters[m]} at t = {times[k]:.2f} s, "
-                     f"{np.round(w[k, m], 3).tolist()}"))
-    z = optimal_formation(l_ii, l_mi, w)  # (T, N, 3)
-    depth = depth_in_box(z, safe_lo, safe_hi)
-    k, n = np.unravel_index(int(np.argmin(depth)), depth.shape)
-    out.append(Check(part=f, assumption="(4.6), U = FR", relation=">=", limit=0.0, unit="m",
-                     what="the optimum inside the region minus the safety margin, along the "
-                     "masters' trajectories (depth)", value=float(depth[k, n]),
-                     detail=f"closest: {followers[n]} at t = {times[k]:.2f} s, "
-                     f"{np.round(z[k, n], 3).tolist()}"))
+    out.append(deepest_exit(w, masters, times, safe_lo, safe_hi,
+                            "the masters inside the region minus the safety margin, along "
+                            "their trajectories (depth)"))
+    out.append(deepest_exit(optimal_formation(l_ii, l_mi, w), followers, times, safe_lo,
+                            safe_hi, "the optimum inside the region minus the safety margin, "
+                            "along the masters' trajectories (depth)"))
     return out
 
 

@@ -5,7 +5,7 @@ A passive process: it subscribes to ``fes/v1/<swarm>/**`` and the liveliness tok
 nothing waits for it. Samples are queued as they arrive (the Zenoh callback only appends)
 and written by one thread, so that a slow disk never blocks Zenoh; nothing is dropped. The
 visual layer follows the pose frames (``space/all``) at ``--scene-hz`` of the run's clock.
-It stops when the run is done and the host's token is gone, or on Ctrl-C / SIGTERM, and
+It stops when the run is done and every host's token is gone, or on Ctrl-C / SIGTERM, and
 closes the file either way. ``feswarm run --record FILE.mcap`` starts one before the rest
 of the run and waits for its token.
 """
@@ -16,6 +16,7 @@ import argparse
 import collections
 import json
 import logging
+import threading
 import time
 from pathlib import Path
 
@@ -118,7 +119,8 @@ class Recorder:
     def _follow(self, key: str, cls, msg, arrival_ns: int) -> None:
         """The visual layer's state; a scene at every period of the run's clock."""
         if cls is wire.Setpoint:
-            self.setpoints[wire.uav_of(key)] = np.array(msg.pos)
+            if msg.sender == wire.uav_of(key):  # an agent plans for its own vehicle only
+                self.setpoints[msg.sender] = np.array(msg.pos)
         elif cls is wire.Density:
             try:
                 self.rho = mixture_from_message(msg, self.sc.coverage.dims)
@@ -153,7 +155,9 @@ def main(args: argparse.Namespace) -> int:
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     queue: collections.deque = collections.deque()
-    state = {"done": False, "host_gone": False}
+    state = {"done": False}
+    hosts: set[str] = set()  # the pose publishers' tokens up now
+    hosts_seen = threading.Event()
 
     def on_sample(sample: zenoh.Sample) -> None:
         # Only an append (atomic on a deque): the writer polls every POLL_S, so that a
@@ -165,8 +169,11 @@ def main(args: argparse.Namespace) -> int:
         alive = sample.kind == zenoh.SampleKind.PUT
         queue.append(("l", key, alive, time.time_ns()))
         parts = key.split("/")
-        if not alive and len(parts) > 4 and parts[4] in wire.POSE_PUBLISHERS:
-            state["host_gone"] = True
+        if len(parts) > 4 and parts[4] in wire.POSE_PUBLISHERS:
+            # The end needs every host's token gone, not one delete: an intruder's own
+            # token for a host id, come and gone, does not end the recording.
+            (hosts.add if alive else hosts.discard)(key)
+            hosts_seen.set()
 
     rec = Recorder(out, sc, args.scene_hz)
     try:
@@ -190,7 +197,7 @@ def main(args: argparse.Namespace) -> int:
                             state["done"] = run is not None and run.phase == "done"
                     else:
                         rec.liveliness(key, data, arrival)
-                if state["done"] and state["host_gone"]:
+                if state["done"] and hosts_seen.is_set() and not hosts:
                     break
             token.undeclare()
     except KeyboardInterrupt:

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 
 import msgspec
@@ -25,6 +26,7 @@ from numpy.typing import NDArray
 
 from feswarm.agents.coverage import lloyd_step
 from feswarm.agents.formation import ppgd_step_floats
+from feswarm.kernel.assumptions import lemma9_bound
 from feswarm.kernel.certificate import Check
 from feswarm.kernel.demand import density_at
 from feswarm.kernel.scenario import Scenario, physics_steps, scenario_from_builtins
@@ -61,19 +63,16 @@ def variant(sc: Scenario, *, tau: float | None = None, mu: float | None = None,
     return scenario_from_builtins(raw, "sampled-data sweep", assumptions=False)
 
 
-def fly_formation(sc: Scenario, controller: Controller | None = None) -> tuple[NDArray, NDArray]:
-    """The formation closed loop in process: sample times (T,) and measured positions
-    (T, N + M, 3) in the scenario's vehicle order; it stops early, its last sample far
-    away, once a vehicle is DIVERGED_M out. ``controller`` replaces the scenario's."""
+def fly(sc: Scenario, fleet: Controller, plan: Callable[[int, NDArray], NDArray]
+        ) -> tuple[NDArray, NDArray]:
+    """The lockstep loop in process: every tick ``plan(k, y)`` gives the setpoints (V, 3)
+    for the measured positions y, the plant holds the fleet's command over the tick while
+    the compiled physics integrates. Sample times (T,) and positions (T, V, 3) in the
+    scenario's vehicle order; it stops early, its last sample far away, once a vehicle is
+    DIVERGED_M out."""
     tau = sc.planner.tau_s
-    fleet = controller if controller is not None else build_controllers(sc, P, tau)[0]
-    index = {v.id: k for k, v in enumerate(sc.vehicles)}
     yaw = np.array([v.yaw for v in sc.vehicles])
     x = hover_state(np.array([v.initial for v in sc.vehicles]), yaw)
-    lo, hi = list(sc.region.lo), list(sc.region.hi)
-    nbrs = {f: [index[j] for j in sc.neighbours(f)] for f in sc.followers}
-    paths = {v.id: ([list(w) for w in v.trajectory], v.interp == "smooth")
-             for v in sc.vehicles if v.role == "master" and v.trajectory}
     ticks, steps = int(round(sc.duration_s / tau)), physics_steps(sc, tau)
     ideal = sc.plant.inner_loop == "ideal"
     ts, ys = [], []
@@ -83,6 +82,24 @@ def fly_formation(sc: Scenario, controller: Controller | None = None) -> tuple[N
         ys.append(y)
         if k == ticks or not np.all(np.abs(y) < DIVERGED_M):
             break
+        with np.errstate(all="ignore"):
+            x = advance_fused(x, plan(k, y), yaw, duration=tau, steps=steps, controller=fleet,
+                              p=P, ideal_inner=ideal)
+    return np.array(ts), np.array(ys)
+
+
+def fly_formation(sc: Scenario, controller: Controller | None = None) -> tuple[NDArray, NDArray]:
+    """``fly`` with the masters on their trajectories and the followers' PPGD steps;
+    ``controller`` replaces the scenario's."""
+    tau = sc.planner.tau_s
+    fleet = controller if controller is not None else build_controllers(sc, P, tau)[0]
+    index = {v.id: k for k, v in enumerate(sc.vehicles)}
+    lo, hi = list(sc.region.lo), list(sc.region.hi)
+    nbrs = {f: [index[j] for j in sc.neighbours(f)] for f in sc.followers}
+    paths = {v.id: ([list(w) for w in v.trajectory], v.interp == "smooth")
+             for v in sc.vehicles if v.role == "master" and v.trajectory}
+
+    def plan(k: int, y: NDArray) -> NDArray:
         sp = y.copy()
         rows = y.tolist()  # the agents' own float arithmetic (agents/formation.py)
         for v in sc.vehicles:
@@ -94,40 +111,27 @@ def fly_formation(sc: Scenario, controller: Controller | None = None) -> tuple[N
             else:
                 sp[i] = ppgd_step_floats(rows[i], [rows[j] for j in nbrs[v.id]],
                                          mu=sc.planner.mu, nu=sc.planner.nu, lo=lo, hi=hi)
-        with np.errstate(all="ignore"):
-            x = advance_fused(x, sp, yaw, duration=tau, steps=steps, controller=fleet, p=P,
-                              ideal_inner=ideal)
-    return np.array(ts), np.array(ys)
+        return sp
+
+    return fly(sc, fleet, plan)
 
 
 def fly_coverage(sc: Scenario) -> tuple[NDArray, NDArray]:
-    """The coverage closed loop in process: sample times (T,) and measured positions
-    (T, N, 3); it stops early, as ``fly_formation`` does, once a vehicle has diverged."""
+    """``fly`` with every agent's Lloyd step on its exact cell under the demand of the tick."""
     tau = sc.planner.tau_s
-    fleet = build_controllers(sc, P, tau)[0]
-    yaw = np.array([v.yaw for v in sc.vehicles])
-    x = hover_state(np.array([v.initial for v in sc.vehicles]), yaw)
     d = sc.coverage.dims
     lo, hi = coverage_space(sc)
-    ticks, steps = int(round(sc.duration_s / tau)), physics_steps(sc, tau)
-    ideal = sc.plant.inner_loop == "ideal"
-    ts, ys = [], []
-    for k in range(ticks + 1):
-        y = x[:, :3].copy()
-        ts.append(k * tau)
-        ys.append(y)
-        if k == ticks or not np.all(np.abs(y) < DIVERGED_M):
-            break
+
+    def plan(k: int, y: NDArray) -> NDArray:
         rho = density_at(sc.density, k * tau, d)
         sp = y.copy()
         for i, cell in enumerate(cells(y[:, :d], lo, hi)):
             sp[i, :d] = lloyd_step(y[i, :d], cell, rho, nu=sc.planner.nu, lo=lo, hi=hi)
         if d == 2:
             sp[:, 2] = sc.coverage.altitude_m
-        with np.errstate(all="ignore"):
-            x = advance_fused(x, sp, yaw, duration=tau, steps=steps, controller=fleet, p=P,
-                              ideal_inner=ideal)
-    return np.array(ts), np.array(ys)
+        return sp
+
+    return fly(sc, build_controllers(sc, P, tau)[0], plan)
 
 
 def diverged(sc: Scenario, t: NDArray, y: NDArray) -> bool:
@@ -208,9 +212,8 @@ def sampled_data_checks(sc: Scenario) -> list[Check]:
                                                  if best == tried[-1][0] and len(tried) ==
                                                  len(TAU_FACTORS) else ""))]
     l_ii, _ = laplacian_blocks(sc.followers, sc.masters, [tuple(e) for e in sc.graph.edges])
-    eig = np.linalg.eigvalsh(l_ii) if sc.kind == "formation" else np.zeros(1)
-    if eig[0] > 1e-9:
-        bound = 2.0 / float(eig[-1])
+    if sc.kind == "formation" and np.linalg.eigvalsh(l_ii)[0] > 1e-9:
+        bound = lemma9_bound(sc)
         mu_best, mu_tried = mu_margin(sc, bound)
         out.append(Check(part=part, assumption="Lemma 9, empirically", relation="info",
                          value=mu_best, what="the largest step size that converges at this "

@@ -21,11 +21,11 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from feswarm.kernel.assumptions import lemma9_bound  # noqa: E402
 from feswarm.kernel.exits import ExitStatus  # noqa: E402
 from feswarm.kernel.procargs import add_scenario_arguments, scenario_from_args  # noqa: E402
 from feswarm.kernel.results import new_run_dir  # noqa: E402
 from feswarm.kernel.scenario import Scenario, ScenarioError  # noqa: E402
-from feswarm.math.graph import laplacian_blocks  # noqa: E402
 
 #: Default grid: periods as multiples of the scenario's, step sizes as fractions of the bound.
 TAU_FACTORS = (1, 2, 4, 8, 12, 16, 20, 24, 32)
@@ -55,11 +55,6 @@ def floats(text: str, flag: str) -> list[float]:
     if not values or any(not v > 0 for v in values):
         raise ScenarioError(f"`{flag}`: {text!r}: every value must be positive")
     return sorted(values)
-
-
-def lemma9_bound(sc: Scenario) -> float:
-    l_ii, _ = laplacian_blocks(sc.followers, sc.masters, [tuple(e) for e in sc.graph.edges])
-    return 2.0 / float(np.linalg.eigvalsh(l_ii)[-1])
 
 
 def fly_cell(job: tuple[Scenario, float, float, bool]) -> tuple[float, float | None]:
