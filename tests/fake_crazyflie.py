@@ -4,21 +4,44 @@ block, flies a crude point-mass toward the commands it gets, and records every C
 The radio is the true edge of the bridge; this replaces only the vehicle behind it, so the
 bridge runs the real cflib stack down to its packets. Facts from shared/CFLIB.md.
 
+Two transports. **UDP** (the default): one vehicle per port, cflib's ``udp://`` link, one
+datagram per CRTP packet. **Radio**: the vehicle is built with ``port=None`` and put on an
+``Air`` (``air.add(vehicle, channel, address)``), the 2.4 GHz side of the stand-in
+Crazyradios of tests/crazyradio_usb.py, so that cflib's real radio driver talks to it through
+``radio://N/CHANNEL/2M/ADDRESS``. On the air the vehicle answers as its nRF51 radio chip does
+(bitcraze/crazyflie2-nrf-firmware src/esb.c, read at 0807843): every packet it receives is
+acknowledged, and the ACK carries its next queued downlink packet, or a one-byte empty ACK
+(``0xF3`` with the safelink bit: the null packet); the safelink handshake (``0xFF 0x05 0x01``,
+echoed, counters reset) and its 1-bit counters (header bit 3 up: a repeated bit is a
+duplicate, not delivered; bit 2 down: the host's bit equal to the vehicle's asks the last
+ACK payload again, else the next one goes). What ``_send`` sends waits in a bounded queue
+(``TX_QUEUE``, crazyflie-firmware src/modules/src/crtp.c@2a18fc29 CRTP_TX_QUEUE_SIZE 200),
+one packet per ACK; a full queue drops it, counted (the firmware's log task sends with
+``crtpSendPacket``, which does not wait: log.c@2a18fc29; its services would wait instead).
+The packets received go through the same ``_answer`` as on UDP, on the vehicle's own thread
+(a bounded receive queue, ``RX_QUEUE``, as the nRF51's RXQ_LEN 16), so that a slow vehicle
+never holds the air.
+
 Run alone: ``python -m tests.fake_crazyflie --port 19850 --start 0 0 0 [--vbat 4.1]``;
-``--record FILE`` writes the recorded packets as JSON lines on exit.
+``--record FILE`` writes the recorded packets as JSON lines on exit. On the air:
+``--air PORT --radio CHANNEL ADDRESS`` (address as in the URI, e.g. E7E7E7E701).
 """
 
 from __future__ import annotations
 
 import argparse
+import binascii
 import json
 import math
+import queue
+import random
 import signal
 import socket
 import struct
 import threading
 import time
 import zlib
+from collections import deque
 
 LOG_VARS = [("stateEstimate", "x"), ("stateEstimate", "y"), ("stateEstimate", "z"),
             ("stateEstimate", "yaw"), ("pm", "vbat")]
@@ -27,6 +50,9 @@ FLOAT, UINT8 = 0x07, 0x08
 PORT_LINK, PORT_PLATFORM, PORT_LOG, PORT_MEM, PORT_PARAM = 15, 13, 5, 4, 2
 PORT_COMMANDER_GENERIC, PORT_HL = 7, 8
 WATCHDOG_OFF_S = 2.0  # crazyflie-firmware supervisor.c: no setpoint for 2 s, motors off
+TX_QUEUE = 200  # crazyflie-firmware src/modules/src/crtp.c@2a18fc29: CRTP_TX_QUEUE_SIZE
+RX_QUEUE = 16  # crazyflie2-nrf-firmware src/esb.c: RXQ_LEN, packets received, not yet taken
+NULL_HEADER = 0xF3  # port 15, channel 3: the null packet (cflib's 0xFF, the nRF's empty ACK)
 
 
 def header(port: int, channel: int) -> int:
@@ -44,17 +70,23 @@ class FakeCrazyflie:
     # cflib's TOC cache is keyed by CRC: another TOC must have another CRC.
     log_crc, param_crc = 0x10C0FFEE, 0x0BADCAFE
 
-    def __init__(self, port: int, start=(0.0, 0.0, 0.0), *, vbat: float = 4.1,
+    def __init__(self, port: int | None, start=(0.0, 0.0, 0.0), *, vbat: float = 4.1,
                  tau_s: float = 0.15, freeze_pose: bool = False,
                  params: list[tuple[str, str, int]] | None = None) -> None:
+        """``port``: its UDP port on 127.0.0.1; None for a vehicle on an ``Air``."""
         if params is not None:  # another parameter TOC (uint8 values), this vehicle only
             self.params = params
             # cflib caches a TOC by its CRC: another TOC needs another CRC.
             self.param_crc = zlib.crc32(repr([(g, n) for g, n, _ in params]).encode())
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", port))
-        self.sock.settimeout(0.05)
+        self.sock: socket.socket | None = None
+        if port is not None:
+            self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            self.sock.bind(("127.0.0.1", port))
+            self.sock.settimeout(0.05)
         self.port = port
+        #: On an Air: its radio (set by ``Air.add``), and what it received, not yet taken.
+        self.radio: RadioEnd | None = None
+        self.rx: queue.Queue[bytes] = queue.Queue(RX_QUEUE)
         self.client = None
         self.packets: list[tuple[float, int, int, bytes]] = []
         self.pos = list(start)
@@ -83,14 +115,29 @@ class FakeCrazyflie:
         self.stop.set()
         for t in self.threads:
             t.join(2)
-        self.sock.close()
+        if self.sock is not None:
+            self.sock.close()
 
     # -- link ------------------------------------------------------------------------------
     def _send(self, port: int, channel: int, payload: bytes) -> None:
-        if self.client is not None and not self.silent.is_set():
+        if self.silent.is_set():
+            return
+        if self.radio is not None:  # queued, out one per ACK
+            self.radio.queue(bytes([header(port, channel)]) + payload[:30])
+        elif self.client is not None and self.sock is not None:
             self.sock.sendto(bytes([header(port, channel)]) + payload, self.client)
 
+    def _receive(self, data: bytes) -> None:
+        """One CRTP packet from the host, by either transport."""
+        port, channel, payload = data[0] >> 4, data[0] & 0x03, data[1:]
+        with self.lock:
+            self.packets.append((time.monotonic(), port, channel, payload))
+        self._answer(port, channel, payload)
+
     def _serve(self) -> None:
+        if self.sock is None:
+            self._serve_air()
+            return
         while not self.stop.is_set():
             try:
                 data, addr = self.sock.recvfrom(64)
@@ -102,10 +149,16 @@ class FakeCrazyflie:
                 self.sock.sendto(b"\xff", addr)
                 continue
             self.client = addr
-            port, channel, payload = data[0] >> 4, data[0] & 0x03, data[1:]
-            with self.lock:
-                self.packets.append((time.monotonic(), port, channel, payload))
-            self._answer(port, channel, payload)
+            self._receive(data)
+
+    def _serve_air(self) -> None:
+        """The packets the radio received, one at a time, as the firmware's CRTP task."""
+        while not self.stop.is_set():
+            try:
+                data = self.rx.get(timeout=0.05)
+            except queue.Empty:
+                continue
+            self._receive(data)
 
     def _toc(self, port: int, items: list[bytes], crc: int, payload: bytes) -> None:
         if payload[0] == 3:  # TOC info v2
@@ -231,23 +284,227 @@ class FakeCrazyflie:
             return [(t, p) for t, pt, ch, p in self.packets if pt == port and ch == channel]
 
 
+def radio_address(address: str | int | bytes) -> bytes:
+    """A radio address as the dongle is given it: ``"E7E7E7E701"`` (a URI's last field,
+    zero-padded to 10 hex digits as cflib's ``RadioDriver.parse_uri`` does), an int, or the
+    5 bytes themselves."""
+    if isinstance(address, bytes):
+        if len(address) != 5:
+            raise ValueError(f"radio address: 5 bytes, got {len(address)}")
+        return address
+    text = f"{address:010X}" if isinstance(address, int) else f"{address:0>10}"
+    try:
+        out = binascii.unhexlify(text)
+    except (binascii.Error, ValueError):
+        raise ValueError(f"radio address {address!r}: not hexadecimal") from None
+    if len(out) != 5:
+        raise ValueError(f"radio address {address!r}: more than 5 bytes")
+    return out
+
+
+class RadioEnd:
+    """One vehicle's radio chip on the air: what its ACKs carry, safelink, its queues.
+
+    Behaviour from crazyflie2-nrf-firmware src/esb.c (0807843), as facts: the safelink
+    request ``(0xF3 mask) 0x05 on/off`` is answered by its echo and resets both counters to
+    1; a packet whose up bit (header bit 3) equals the last one received is a duplicate and
+    is not delivered; a packet whose down bit (bit 2) differs from the vehicle's counter
+    releases the last ACK payload and the next queued packet (or the empty ACK ``0xF3`` with
+    the counter's bit) goes, else the last one goes again; no room in the receive queue: the
+    packet is not acknowledged at all (the host retransmits)."""
+
+    def __init__(self, vehicle: "FakeCrazyflie", key: tuple[int, bytes, int]) -> None:
+        self.vehicle, self.key = vehicle, key
+        self.tx: deque[bytes] = deque()
+        self._lock = threading.Lock()  # log threads queue while the air takes
+        self.safelink = False
+        self.curr_up = self.curr_down = 1
+        self.last: bytes | None = None  # the last ACK payload sent: a retry sends it again
+        self.received = self.delivered = self.duplicates = 0
+        self.tx_dropped = self.rx_full = self.acks_with_data = 0
+
+    def queue(self, packet: bytes) -> None:
+        """A downlink packet from the vehicle (``_send``): out with a coming ACK."""
+        with self._lock:
+            if len(self.tx) >= TX_QUEUE:
+                self.tx_dropped += 1
+            else:
+                self.tx.append(packet)
+
+    def pending(self) -> int:
+        with self._lock:
+            return len(self.tx)
+
+    def exchange(self, packet: bytes) -> bytes | None:
+        """The ACK payload for one received ``packet``, or None: not acknowledged."""
+        if not packet:
+            return None
+        h = packet[0]
+        with self._lock:
+            self.received += 1
+            if len(packet) == 3 and h & 0xF3 == 0xF3 and packet[1] == 0x05:
+                self.safelink, self.curr_up, self.curr_down = bool(packet[2]), 1, 1
+                self.last = packet[:3]
+                return self.last
+            new = not self.safelink or (h >> 3) & 1 != self.curr_up
+            wanted = new and not (len(packet) == 1 and h & 0xF3 == NULL_HEADER)
+            if wanted and self.vehicle.rx.full():
+                self.rx_full += 1
+                return None
+            if new and self.safelink:
+                self.curr_up ^= 1
+            if not new:
+                self.duplicates += 1
+            if not self.safelink or (h >> 2) & 1 != self.curr_down:
+                if self.safelink:
+                    self.curr_down ^= 1
+                bit = self.curr_down << 2 if self.safelink else 0
+                if self.tx:
+                    nxt = self.tx.popleft()
+                    self.last = bytes([(nxt[0] & 0xF3) | bit if self.safelink else nxt[0]]) + (
+                        nxt[1:])
+                else:
+                    self.last = bytes([NULL_HEADER | bit])
+            elif self.last is None:
+                self.last = bytes([NULL_HEADER | self.curr_down << 2])
+            ack = self.last
+            self.acks_with_data += len(ack) > 1 or ack[0] & 0xF3 != NULL_HEADER
+        if wanted:
+            self.delivered += 1
+            self.vehicle.rx.put_nowait(packet)
+        return ack
+
+
+class Air:
+    """The 2.4 GHz air of this process: one UDP socket on 127.0.0.1 that the stand-in
+    Crazyradios (tests/crazyradio_usb.py) send their transmissions to, and the vehicles on it,
+    each at a (channel, address, data rate).
+
+    A transmission is tried up to ARC + 1 times, as the radio's auto-retransmit does: each
+    try is lost with probability ``loss`` on the way up, and its ACK with ``loss`` on the way
+    back (the vehicle took the packet: safelink keeps it from being taken twice); no vehicle
+    at that channel and address, or a ``silent`` one: no ACK. The answer is the status byte
+    as the Crazyradio reports it and the ACK payload (tests.crazyradio_usb.AIR_REPLY)."""
+
+    def __init__(self, port: int = 0, *, loss: float = 0.0, seed: int = 0,
+                 host: str = "127.0.0.1") -> None:
+        if not 0.0 <= loss < 1.0:
+            raise ValueError(f"loss: a probability in [0, 1), got {loss}")
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind((host, port))
+        self.sock.settimeout(0.05)
+        self.port = self.sock.getsockname()[1]
+        self.address = (host, self.port)
+        self.loss = loss
+        self.rng = random.Random(seed)
+        self.ends: dict[tuple[int, bytes, int], RadioEnd] = {}
+        self.requests = self.acked = self.unanswered = self.lost = self.malformed = 0
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, daemon=True, name="air")
+
+    def add(self, vehicle: "FakeCrazyflie", channel: int, address: str | int | bytes,
+            datarate: int = 2) -> "FakeCrazyflie":
+        """Put ``vehicle`` (built with ``port=None``) on the air at ``channel`` (0-125),
+        ``address`` (e.g. ``"E7E7E7E701"``) and ``datarate`` (0 250K, 1 1M, 2 2M, cflib's
+        Crazyradio.DR_*). Two vehicles on one channel and address would answer together:
+        refused."""
+        if not 0 <= channel <= 125:
+            raise ValueError(f"channel: 0-125, got {channel}")
+        if datarate not in (0, 1, 2):
+            raise ValueError(f"datarate: 0, 1 or 2, got {datarate}")
+        key = (channel, radio_address(address), datarate)
+        if key in self.ends:
+            raise ValueError(f"channel {channel} address {key[1].hex().upper()}: taken")
+        if vehicle.sock is not None:
+            raise ValueError("a vehicle on the air is built with port=None")
+        vehicle.radio = self.ends[key] = RadioEnd(vehicle, key)
+        return vehicle
+
+    def __enter__(self) -> "Air":
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop.set()
+        self.thread.join(2)
+        self.sock.close()
+
+    def _run(self) -> None:
+        from tests.crazyradio_usb import AIR_REPLY, AIR_VERSION, parse_air_request
+
+        while not self.stop.is_set():
+            try:
+                data, addr = self.sock.recvfrom(256)
+            except (socket.timeout, OSError):
+                continue
+            request = parse_air_request(data)
+            if request is None:
+                self.malformed += 1
+                continue
+            seq, channel, address, datarate, arc, packet = request
+            status, payload = self.transmit(channel, address, datarate, arc, packet)
+            try:
+                self.sock.sendto(AIR_REPLY.pack(AIR_VERSION, seq, status) + payload, addr)
+            except OSError:
+                pass
+
+    def transmit(self, channel: int, address: bytes, datarate: int, arc: int,
+                 packet: bytes) -> tuple[int, bytes]:
+        """One transmission with its retransmissions: (status byte, ACK payload)."""
+        from tests.crazyradio_usb import ack_status
+
+        self.requests += 1
+        end = self.ends.get((channel, address, datarate))
+        for attempt in range(arc + 1):
+            if end is None or end.vehicle.silent.is_set():
+                break  # nobody there: every try goes unanswered
+            if self.loss and self.rng.random() < self.loss:
+                self.lost += 1
+                continue  # lost on the way up
+            ack = end.exchange(packet)
+            if ack is None:
+                continue
+            if self.loss and self.rng.random() < self.loss:
+                self.lost += 1
+                continue  # the ACK lost on the way back
+            self.acked += 1
+            return ack_status(True, attempt), ack
+        self.unanswered += 1
+        return ack_status(False, arc), b""
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--port", type=int, required=True)
+    ap.add_argument("--port", type=int, help="its UDP port (or --air)")
+    ap.add_argument("--air", type=int, help="on the air at this UDP port instead")
+    ap.add_argument("--radio", nargs=2, metavar=("CHANNEL", "ADDRESS"),
+                    default=("80", "E7E7E7E7E7"), help="on the air: channel and address")
     ap.add_argument("--start", type=float, nargs=3, default=(0.0, 0.0, 0.0))
     ap.add_argument("--vbat", type=float, default=4.1)
     ap.add_argument("--record", help="write the recorded packets here (JSON lines) on exit")
     args = ap.parse_args()
+    if (args.port is None) == (args.air is None):
+        ap.error("one of --port and --air")
     done = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: done.set())
     signal.signal(signal.SIGINT, lambda *_: done.set())
-    with FakeCrazyflie(args.port, args.start, vbat=args.vbat) as cf:
-        print(f"fake crazyflie on udp://127.0.0.1:{args.port}", flush=True)
+    air = Air(args.air) if args.air is not None else None
+    cf = FakeCrazyflie(args.port, args.start, vbat=args.vbat)
+    if air is not None:
+        air.add(cf, int(args.radio[0]), args.radio[1])
+        air.__enter__()
+    with cf:
+        where = (f"udp://127.0.0.1:{args.port}" if air is None else
+                 f"the air at 127.0.0.1:{air.port}, channel {args.radio[0]} address "
+                 f"{args.radio[1]}")
+        print(f"fake crazyflie on {where}", flush=True)
         done.wait()
-        if args.record:
-            with open(args.record, "w") as fh:
-                for t, port, ch, payload in cf.packets:
-                    fh.write(json.dumps([t, port, ch, payload.hex()]) + "\n")
+    if air is not None:
+        air.__exit__(None, None, None)
+    if args.record:
+        with open(args.record, "w") as fh:
+            for t, port, ch, payload in cf.packets:
+                fh.write(json.dumps([t, port, ch, payload.hex()]) + "\n")
 
 
 if __name__ == "__main__":
