@@ -5,6 +5,11 @@ The LQR (Sec. 3.1.1): (A, B) of the hover linearization (2.5) stabilizable (PBH)
 closed-loop spectrum of A - BK. The MPC (Sec. 3.1.2), for the scenario's weights, limits and
 period: Assumption 5 (i)-(iv), with (iv)'s decrease condition as the largest eigenvalue of
 (A + BK_J)'P(A + BK_J) - P + Q + K_J'RK_J and the terminal set's level alpha.
+
+Rates mode (``rates_checks``): the same laws flown off-board, sampled, behind a delay and a
+motor lag, on the firmware's rate loop, where Assumption 4 holds only approximately: the
+sampled, delayed loop stable at the declared latency, and the declared latency at most half
+the delay margin (feswarm.control.delay_margin).
 """
 
 from __future__ import annotations
@@ -15,8 +20,12 @@ from numpy.typing import NDArray
 from feswarm.kernel.certificate import Check
 from feswarm.kernel.scenario import Scenario, ScenarioError
 from feswarm.control.controllers import build_controllers
+from feswarm.control.delay_margin import (BRIDGE_VELOCITY_TAU_S, RESOLUTION_S, controllers_flown,
+                                          first_unstable_latency, latency_limit_s, rates_loop)
 from feswarm.control.lqr import hover_linearization
 from feswarm.control.params import CRAZYFLIE_2, QuadParams
+
+__all__ = ["controller_checks", "latency_limit_s", "pbh_margin", "rates_checks"]
 
 #: Assumption 5 (iv)'s decrease may exceed 0 by round-off: this much of P's largest eigenvalue.
 DECREASE_TOL = 1e-9
@@ -76,4 +85,53 @@ def controller_checks(sc: Scenario, p: QuadParams = CRAZYFLIE_2) -> list[Check]:
     out.append(Check(part=part, assumption="Assumption 5 (iv)", relation=">", limit=0.0,
                      what="the terminal set {x'Px <= alpha} inside the constraints under K_J: "
                      "its level alpha", value=float(d.alpha)))
+    return out
+
+
+def rates_checks(sc: Scenario, period_s: float = 0.01, p: QuadParams = CRAZYFLIE_2, *,
+                 velocity_tau_s: float | None = None) -> list[Check]:
+    """Rates mode's checks (part "rates"), per local controller the scenario flies, at the
+    bridge's pose period ``period_s`` with the scenario's ``rates.motor_lag_s``: the sampled,
+    delayed loop about hover stable at the declared ``rates.latency_s`` (its spectral radius
+    below 1), and that latency at most half the loop's delay margin (the bridge's in-flight
+    limit, ``latency_limit_s``). ``velocity_tau_s`` None: the velocity measured, as the
+    thesis' law has it; the margin behind the bridge's velocity filter
+    (``BRIDGE_VELOCITY_TAU_S``) is reported beside it for information."""
+    part, r = "rates", sc.rates
+    lag_ms, hz = r.motor_lag_s * 1e3, 1.0 / period_s
+    velocity = ("velocity measured" if velocity_tau_s is None
+                else f"velocity filtered, tau {velocity_tau_s * 1e3:.3g} ms")
+    out: list[Check] = []
+    for kind in controllers_flown(sc):
+        name = kind.upper()
+        law = "Lemma 5" if kind == "lqr" else "Lemma 7"
+        try:
+            loop = rates_loop(sc, controller=kind, motor_lag_s=r.motor_lag_s, period_s=period_s,
+                              p=p, velocity_tau_s=velocity_tau_s)
+            filtered = rates_loop(sc, controller=kind, motor_lag_s=r.motor_lag_s,
+                                  period_s=period_s, p=p, velocity_tau_s=BRIDGE_VELOCITY_TAU_S)
+        except ScenarioError as e:
+            out.append(Check(part=part, assumption=f"{law}, Assumption 4", relation="<",
+                             limit=1.0, what=f"the {name} can be built for rates mode",
+                             value=float("nan"), detail=str(e)))
+            continue
+        rho = loop.spectral_radius(r.latency_s)
+        margin = first_unstable_latency(loop)
+        where = (f"{name} sampled at {hz:.4g} Hz, motor lag {lag_ms:.3g} ms, {velocity}, "
+                 f"rate loop {p.rate_loop_bandwidth_rps:.3g} 1/s")
+        out.append(Check(part=part, assumption=f"{law}, Assumption 4", relation="<", limit=1.0,
+                         what=f"the {name}'s sampled loop with its delay stable at the declared "
+                         "latency `rates.latency_s`: its spectral radius", value=rho,
+                         detail=f"{where}; latency {r.latency_s * 1e3:.3g} ms"))
+        out.append(Check(part=part, assumption="delay margin", relation="<=", limit=margin / 2,
+                         unit="s", what=f"the declared latency `rates.latency_s` at most half "
+                         f"the {name}'s delay margin", value=r.latency_s,
+                         detail=f"delay margin {margin * 1e3:.4g} ms (to "
+                         f"{RESOLUTION_S * 1e3:.2g} ms): the loop's spectral radius reaches 1 "
+                         f"there; {where}"))
+        if velocity_tau_s != BRIDGE_VELOCITY_TAU_S:
+            out.append(Check(part=part, assumption="delay margin", relation="info", unit="s",
+                             what=f"the {name}'s delay margin behind the bridge's velocity "
+                             f"filter (tau {BRIDGE_VELOCITY_TAU_S * 1e3:.3g} ms)",
+                             value=first_unstable_latency(filtered)))
     return out

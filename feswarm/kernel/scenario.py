@@ -125,6 +125,20 @@ class Plant(Base):
     mpc: Mpc = Mpc()
 
 
+class Rates(Base):
+    """Rates mode (the bridge flies the local controller off-board, the firmware's rate loop
+    and motors fly its command): what the pre-flight certificate's delay margin
+    (feswarm.control.delay_margin) is computed for and held against."""
+
+    #: Time constant of the motors' first-order response to a commanded thrust [s]: 30-50 ms
+    #: for a Crazyflie 2.x's brushed motors and propellers.
+    motor_lag_s: Annotated[float, msgspec.Meta(ge=0.0, le=0.5)] = 0.03
+    #: The declared total delay from a pose (its capture) to the motors' command [s]: motion
+    #: capture, the wait for the bridge's tick, the radio, the attitude log's age. Rates mode
+    #: is refused when it is more than half the closed loop's delay margin.
+    latency_s: Annotated[float, msgspec.Meta(ge=0.0, le=1.0)] = 0.02
+
+
 Waypoint = tuple[NonNeg, Pos, Pos, Pos]  # (t [s], x, y, z [m])
 
 
@@ -302,6 +316,7 @@ class Scenario(Base, kw_only=True):
     region: Region
     planner: Planner = Planner()
     plant: Plant = Plant()
+    rates: Rates = Rates()
     timing: Timing = Timing()
     safety: Safety = Safety()
     vehicles: list[Vehicle]

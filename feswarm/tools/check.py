@@ -5,6 +5,10 @@ the sampled-data part flies the scenario in process for other periods (and a for
 for other step sizes): about 5 s for the seed formation, 26 s for the 2D coverage, on 2
 cores. ``feswarm run`` and ``feswarm bridge`` run the static part
 before anything starts (``refuse_failing``).
+
+Rates mode's part (feswarm.control.assumptions.rates_checks) is in the certificate too, at
+``--pose-hz``, and a table of the delay margin over motor lags of 20, 30 and 50 ms for each
+controller the scenario flies (feswarm.control.delay_margin) is printed before it.
 """
 
 from __future__ import annotations
@@ -19,8 +23,12 @@ from feswarm.kernel.assumptions import game_checks
 from feswarm.kernel.certificate import Certificate, certificate, render
 from feswarm.kernel.exits import ExitStatus
 from feswarm.kernel.procargs import add_scenario_arguments, scenario_from_args
-from feswarm.kernel.scenario import Scenario
-from feswarm.control.assumptions import controller_checks
+from feswarm.kernel.scenario import Scenario, ScenarioError
+from feswarm.control.assumptions import controller_checks, rates_checks
+from feswarm.control.delay_margin import BRIDGE_VELOCITY_TAU_S, controllers_flown, delay_margin_s
+
+#: The motor lags of the delay-margin table [s]: a Crazyflie 2.x's brushed motors, 30-50 ms.
+TABLE_LAGS_S = (0.02, 0.03, 0.05)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -28,6 +36,34 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--static", action="store_true",
                    help="only the static checks: leave out the sampled-data sweep")
     p.add_argument("--json", metavar="FILE", help="also write the certificate as JSON")
+    p.add_argument("--pose-hz", type=float, default=100.0, metavar="HZ",
+                   help="rates mode's pose (and control) rate for the delay margin, as "
+                   "`feswarm bridge --pose-hz` [100]")
+
+
+def margin_table(sc: Scenario, period_s: float) -> str:
+    """The delay margin [ms] per motor lag (columns) and controller (rows: the LQR, and the
+    MPC when the scenario flies one; each on measured and on the bridge's filtered velocity),
+    with the scenario's declared motor lag and latency beneath."""
+    r = sc.rates
+    head = "  controller       " + "".join(f"  lag {lag * 1e3:3.0f} ms" for lag in TABLE_LAGS_S)
+    lines = [f"rates mode: delay margin [ms] of the sampled loop at {1 / period_s:.4g} Hz "
+             "(feswarm.control.delay_margin)", head]
+    # The LQR always (it is the MPC's fallback too), and the MPC when some vehicle flies it.
+    kinds = ["lqr"] + (["mpc"] if "mpc" in controllers_flown(sc) else [])
+    for kind in kinds:
+        for velocity_tau_s, label in ((None, ""), (BRIDGE_VELOCITY_TAU_S, ", v filtered")):
+            cells = []
+            for lag in TABLE_LAGS_S:
+                m = delay_margin_s(sc, controller=kind, motor_lag_s=lag, period_s=period_s,
+                                   velocity_tau_s=velocity_tau_s)
+                cells.append(f"{m * 1e3:11.1f}")
+            lines.append(f"  {kind.upper() + label:16} " + "".join(cells))
+    lines.append(f"  (v filtered: the bridge's velocity estimate, tau "
+                 f"{BRIDGE_VELOCITY_TAU_S * 1e3:.3g} ms, instead of the measured velocity)")
+    lines.append(f"  declared: motor lag {r.motor_lag_s * 1e3:.3g} ms, latency "
+                 f"{r.latency_s * 1e3:.3g} ms (`[rates]`); rates mode asks latency <= margin / 2")
+    return "\n".join(lines)
 
 
 def static_certificate(sc: Scenario) -> Certificate:
@@ -39,7 +75,17 @@ def main(args: argparse.Namespace) -> int:
     # The two checks the loader would refuse (masters' keyframes in the region, L^II
     # invertible) are the certificate's to report here, with their numbers.
     sc = scenario_from_args(args, assumptions=False)
+    if not 1.0 <= args.pose_hz <= 1000.0:
+        print(f"feswarm check: `--pose-hz`: {args.pose_hz} is not in [1, 1000] Hz",
+              file=sys.stderr)
+        return ExitStatus.CONFIG
+    period_s = 1.0 / args.pose_hz
     checks = game_checks(sc) + controller_checks(sc)
+    try:
+        print(margin_table(sc, period_s))
+        checks += rates_checks(sc, period_s)
+    except ScenarioError:
+        pass  # controller_checks has reported the controllers that cannot be built
     if not args.static:
         from feswarm.tools.sampled_data import sampled_data_checks  # compiles the physics
 
