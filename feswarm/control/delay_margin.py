@@ -64,6 +64,7 @@ import math
 from dataclasses import dataclass
 from typing import Literal
 
+import msgspec
 import numpy as np
 import scipy.linalg
 from numpy.typing import NDArray
@@ -73,13 +74,14 @@ from feswarm.control.lqr import NVO, NXO, LqrController, hover_linearization
 from feswarm.control.params import CRAZYFLIE_2, QuadParams
 from feswarm.kernel.scenario import Scenario, ScenarioError
 
-import msgspec
-
 ControllerKind = Literal["lqr", "mpc"]
 
 #: The bridge's velocity filter (feswarm.bridge.rates.VELOCITY_TAU_S; tests/test_delay_margin.py
 #: holds the two equal): the certificate's loop is the one the bridge flies.
 BRIDGE_VELOCITY_TAU_S = 0.015
+#: A motor lag shorter than this [s] is taken as none: its pole, beyond 1e6 1/s, would only
+#: make the matrix exponential stiff, and changes a held command's effect by T_m / T < 1e-3.
+MIN_LAG_S = 1e-6
 #: The scan's step [s]: at most this, and at most a tenth of the period.
 SCAN_STEP_S = 1e-3
 #: The bisection's resolution [s]: the margin is within this of the crossing the scan found.
@@ -110,11 +112,12 @@ def vehicle_model(p: QuadParams, *, motor_lag_s: float, ideal_inner: bool = Fals
     States: (p, v, rpy, w) with the rate loop; then, with ``motor_lag_s`` > 0, the produced
     thrust deviation delta f and the angular accelerations tau / J the rotors give. With
     ``ideal_inner`` (Assumption 4) the rates are w_ref and the lag acts on the thrust only.
+    A lag under ``MIN_LAG_S`` is none.
     """
     if motor_lag_s < 0.0 or not math.isfinite(motor_lag_s):
         raise ValueError(f"motor_lag_s: {motor_lag_s} is not a finite time >= 0")
     a9, b9 = hover_linearization(p)  # (2.5a): x' = A x + B (delta f, w)
-    lag = motor_lag_s > 0.0
+    lag = motor_lag_s >= MIN_LAG_S
     if ideal_inner:
         if not lag:
             return a9, b9
