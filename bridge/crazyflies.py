@@ -14,6 +14,7 @@ Crazyswarm2's format (``crazyflie/config/crazyflies.yaml``, fileversion 3)::
       cf21:
         battery: {voltage_warning: 3.8, voltage_critical: 3.7}
         firmware_params: {...}
+        propellers: 2.1+           # feswarm's own key (also per robot): see below
     all:
       firmware_params: {stabilizer: {estimator: 2}}
 
@@ -24,6 +25,10 @@ as in Crazyswarm2's server: ``all`` < ``robot_types.<type>`` < ``robots.<name>``
 ``--min-vbat``), ``voltage_warning`` is a warning at pre-flight, ``connection`` other than
 ``crazyflie`` marks robots the bridge cannot fly (Crazyswarm2's tracked-only objects). Every
 other key is returned in ``ignored``, for the bridge to say so once at start-up.
+
+``propellers`` (feswarm's key, on a robot type or a robot; default ``2.1+``): ``2.1+``,
+``thrust-upgrade-kit`` or ``legacy``, the firmware build's propeller choice. The vehicle
+cannot tell it, and rates mode reads its thrust through it (feswarm.bridge.platforms).
 """
 
 from __future__ import annotations
@@ -34,6 +39,7 @@ from pathlib import Path
 
 import yaml
 
+from feswarm.bridge.platforms import DEFAULT_PROPELLERS, PROPELLERS
 from feswarm.kernel.scenario import Scenario, ScenarioError
 
 _ID = re.compile(r"^[A-Za-z0-9_-]{1,32}$")
@@ -44,8 +50,8 @@ CONTROLLERS = {0: "auto select (the PID)", 1: "PID", 2: "Mellinger", 3: "INDI",
                4: "Brescianini", 5: "Lee"}
 #: Keys the bridge reads; everything else in the file is reported as ignored.
 _TOP_USED = {"fileversion", "robots", "robot_types", "all"}
-_ROBOT_USED = {"enabled", "uri", "initial_position", "type", "firmware_params"}
-_TYPE_USED = {"battery", "firmware_params", "connection"}
+_ROBOT_USED = {"enabled", "uri", "initial_position", "type", "firmware_params", "propellers"}
+_TYPE_USED = {"battery", "firmware_params", "connection", "propellers"}
 _ALL_USED = {"firmware_params"}
 
 
@@ -70,6 +76,7 @@ class Robot:
     #: A spare (``--spare``): connected, checked and kept on the ground until ``feswarm
     #: swap`` brings it into a slot; its ``id`` is then ``SPARE_ID`` of its name.
     spare: bool = False
+    propellers: str = DEFAULT_PROPELLERS  # feswarm.bridge.platforms.PROPELLERS
 
     @property
     def label(self) -> str:
@@ -149,6 +156,16 @@ class _Type:
     flies: bool
     vbat_critical: float | None
     vbat_warning: float | None
+    propellers: str | None
+
+
+def _propellers(doc: dict, where: str) -> str | None:
+    v = doc.get("propellers")
+    if v is None:
+        return None
+    if not isinstance(v, str) or v not in PROPELLERS:
+        raise ScenarioError(f"{where}.propellers: {v!r} is not one of {sorted(PROPELLERS)}")
+    return v
 
 
 def _robot_type(name, doc, ignored: list[str]) -> _Type:
@@ -177,7 +194,7 @@ def _robot_type(name, doc, ignored: list[str]) -> _Type:
     return _Type(_firmware_params(doc.get("firmware_params"), f"robot_types.{name}"
                                   ".firmware_params"),
                  connection == "crazyflie", volts.get("voltage_critical"),
-                 volts.get("voltage_warning"))
+                 volts.get("voltage_warning"), _propellers(doc, where))
 
 
 def parse_crazyflies(doc, sc: Scenario, names: dict[str, str] | None = None,
@@ -283,9 +300,11 @@ def parse_crazyflies(doc, sc: Scenario, names: dict[str, str] | None = None,
                 notes.append(f"robots.{name}: {ctl.source} sets stabilizer.controller = "
                              f"{ctl.value:g} ({CONTROLLERS.get(int(ctl.value), 'unknown')}): "
                              "the firmware then flies with that controller, not its PID")
+            props = (_propellers(r, where) or (t.propellers if t else None)
+                     or DEFAULT_PROPELLERS)
             out.append(Robot(ident, uri, pos, name, kind, params,
                              t.vbat_critical if t else None, t.vbat_warning if t else None,
-                             spare=name in spares))
+                             spare=name in spares, propellers=props))
     except ScenarioError as e:
         raise ScenarioError(f"{src}: {e}") from None
     if not any(not r.spare for r in out):

@@ -5,17 +5,28 @@ firmware's own cascaded PID position controller (the commander's ``send_position
 **Rates**: the thesis' chain (Sec. 2.2, 5.1): the bridge runs the scenario's LQR or MPC per
 vehicle off-board (feswarm.bridge.rates, the same feswarm.control as the plant's) from the
 measured pose at every pose tick, and sends collective thrust and body rates to the
-firmware's rate loop, whose rate-mode parameters it sets at connect time and resets on the
-way out. A pose later than ``POSE_LATE_PERIODS`` ticks or a planner setpoint the safety
-layer holds hands the vehicle back to the firmware's position hold (a position setpoint: the
-last pose, or the held point) until both are fresh again; the safety layer's leases then
-land it as in position mode. Both modes take off and land with the firmware's high-level
-commander.
+firmware's rate loop as MANUAL setpoints with the rate flag. Before take-off each vehicle's
+platform and firmware release are read and its thrust map chosen (feswarm.bridge.platforms:
+an unknown combination is refused, named), and its controller set to the PID and confirmed
+(the only one that flies rate setpoints as rates; a robot whose crazyflies.yaml insists on
+another is refused, naming the field), put back at close. After the take-off the firmware's
+PID hovers for HOVER_SETTLE_S and its thrust command gives the vehicle's hover thrust, which
+the off-board controller then flies with. A pose older than the latency limit (half the
+certified delay margin, or ``POSE_LATE_PERIODS`` ticks), a command latency whose recent
+median passes it, a lost link or a planner setpoint the safety layer holds hands the vehicle
+back to the firmware's position hold (a position setpoint: the last pose, or the held point)
+until all are fine again; the safety layer's leases then land it as in position mode.
+
+Both modes arm the vehicles that need it (a 2.1 Brushless, a Bolt) just before take-off (one
+that does not arm stays on the ground, reported, the others fly) and disarm them at close,
+and take off and land with the firmware's high-level commander. Streamed commands go out on
+each dongle's sender (feswarm.bridge.senders), so that a congested radio never stalls the
+tick or the motion-capture forwarding.
 
 Connects to every robot in parallel (an unreachable one is reported and left out), checks
 each before take-off (pose updating, battery), and measures each by cflib's logging of the
 on-board estimate or by a motion-capture system (whose poses then also go to the vehicles as
-external position).
+external pose).
 """
 
 from __future__ import annotations
@@ -33,10 +44,13 @@ from numpy.typing import NDArray
 from feswarm.bridge.crazyflies import CONTROLLERS, Robot
 from feswarm.bridge.link import VBAT_LOG_MS
 from feswarm.bridge.mocap import MocapSource
-from feswarm.bridge.radio import FlightLog
-from feswarm.bridge.rates import (DEFAULT_MODE, RATE_MODE, RatesPilot, filtered_velocity,
-                                  setpoint_args)
+from feswarm.bridge.platforms import DEFAULT_PROPELLERS, Platform, thrust_map_for
+from feswarm.bridge.radio import FlightLog, LatencyLog
+from feswarm.bridge.rates import (PID_CONTROLLER, RatesPilot, filtered_velocity,
+                                  manual_rate_setpoint)
+from feswarm.bridge.thrust import thrust_of_command
 from feswarm.host.backend import Measurement
+from feswarm.kernel.results import vehicle_key
 from feswarm.kernel.scenario import Scenario
 
 log = logging.getLogger("bridge")
@@ -49,6 +63,11 @@ LOCAL_CONTROLLER = "crazyflie-firmware-pid"
 RATES_CONTROLLER = "{}+crazyflie-rate-loop"  # the off-board LQR or MPC, the firmware's rate loop
 POSE_LATE_PERIODS = 5  # rates mode: a pose this many ticks old hands back to position hold
 TIMESTAMP_WRAP = 1 << 24  # cflib's log timestamps: 24-bit milliseconds
+#: Rates mode: after the take-off the firmware's PID hovers this long, and the hover command
+#: is the mean of its ``controller.cmd_thrust`` over the last HOVER_WINDOW_S of it.
+HOVER_SETTLE_S, HOVER_WINDOW_S = 1.5, 0.6
+LATENCY_WINDOW = 20  # sends: the command latency's median over these is held to the limit
+PLATFORM_POSITION_S = 0.5  # position mode: how long the platform service is waited for
 
 
 @dataclass
@@ -64,6 +83,14 @@ class Measured:
     roll_pitch: dict[str, tuple[float, float]] = field(default_factory=dict)
     vel: dict[str, NDArray] = field(default_factory=dict)
     stamp_ms: dict[str, float] = field(default_factory=dict)
+    attitude_at: dict[str, float] = field(default_factory=dict)  # monotonic, its arrival
+    #: Rates mode: the firmware controller's thrust command, (monotonic time, value).
+    cmd_thrust: dict[str, list[tuple[float, float]]] = field(default_factory=dict)
+
+    def on_cmd_thrust(self, ident: str, value: float) -> None:
+        if math.isfinite(value):
+            self.cmd_thrust.setdefault(ident, []).append((time.monotonic(), value))
+            del self.cmd_thrust[ident][:-200]
 
     def on_pose(self, ident: str, t_ms: float, pos, yaw_rad: float, vbat: float | None) -> None:
         pos = tuple(float(c) for c in pos)
@@ -90,6 +117,7 @@ class Measured:
     def on_attitude(self, ident: str, roll_rad: float, pitch_rad: float) -> None:
         if math.isfinite(roll_rad) and math.isfinite(pitch_rad):
             self.roll_pitch[ident] = (roll_rad, pitch_rad)
+            self.attitude_at[ident] = time.monotonic()
 
 
 @dataclass(frozen=True)
@@ -106,6 +134,12 @@ class LinkOptions:
     mode: str = "position"  # or "rates"
     cache_dir: str = ""  # cflib's TOC cache (feswarm.bridge.connect); "" for its default
     answer_timeout_s: float = 1.0  # the start waits no longer for a robot that never answered
+    #: Rates mode: fly a firmware whose version is no release tag as this release
+    #: (feswarm.bridge.platforms.release_of).
+    assume_firmware: str | None = None
+    #: Rates mode: the most command latency a vehicle may fly with (None: POSE_LATE_PERIODS
+    #: ticks); the bridge sets half the certified delay margin.
+    latency_limit_s: float | None = None
 
 
 def preflight_failure(samples: int, vbat: float | None, min_vbat: float) -> str | None:
@@ -138,10 +172,19 @@ class CrazyflieFleet:
         # Built before any vehicle flies: a scenario whose controllers cannot be built is a
         # ScenarioError naming the field, not a failure in the air.
         self.pilot = (RatesPilot(sc, self.ids, 1.0 / opts.pose_hz) if self.rates else None)
-        self.pose_late_s = POSE_LATE_PERIODS / opts.pose_hz
-        self.sent = self.handbacks = 0
+        self.pose_late_s = (opts.latency_limit_s if opts.latency_limit_s is not None
+                            else POSE_LATE_PERIODS / opts.pose_hz)
+        self.sent = self.handbacks = self.latency_handbacks = 0
         self.handed_back: set[str] = set()  # rates mode: in the firmware's position hold now
-        self.rate_mode_set: set[str] = set()
+        #: Rates mode: the controller value each vehicle had at connect, put back at close.
+        self.controller_before: dict[str, str] = {}
+        self.platforms: dict[str, Platform] = {}  # what each vehicle said it is
+        self.armed: set[str] = set()  # armed by the bridge: disarmed at close
+        self.arming_failed = 0
+        #: Vehicles left on the ground at take-off, and why (the bridge reports them).
+        self.grounded: dict[str, str] = {}
+        self.latency = LatencyLog()
+        self.senders = None  # feswarm.bridge.senders.DongleSenders, once wired
         self.flight = FlightLog()  # each vehicle's achieved rates (feswarm.bridge.radio)
         #: Called on every setpoint tick (the run's thread): the bridge reports stragglers.
         self.on_tick = None
@@ -176,47 +219,96 @@ class CrazyflieFleet:
         return refused
 
     def _prepare(self, links: dict) -> dict[str, str]:
-        refused = self._set_firmware_params(links)
-        if not self.rates:
-            return refused
-        for i in list(links):
-            link = links[i]
-            problems = link.param_problems(RATE_MODE)
-            if not problems and link.set_params(RATE_MODE):
-                self.rate_mode_set.add(i)
-                link.unlock_thrust()
-            else:
-                refused[i] = ("; ".join(f"rate-mode parameter `{name}`: {why}"
-                                        for name, why in problems)
-                              or "rate-mode parameters not confirmed")
-                links.pop(i).close()
-        return refused
+        """Each vehicle's platform read; then crazyflies.yaml's firmware parameters; in rates
+        mode its thrust map chosen and the PID controller set (feswarm.bridge.platforms,
+        .rates). In parallel: each waits on its own vehicle's answers."""
+        refused: dict[str, str] = {}
 
-    def _set_firmware_params(self, links: dict) -> dict[str, str]:
-        """Each robot's ``firmware_params`` (crazyflies.yaml), each value logged once the
-        vehicle confirmed it; a name its TOC lacks, or no confirmation, refuses it."""
-        refused = {}
-        for i in list(links):
-            params = self.robots[i].firmware_params if i in self.robots else {}
-            if not params:
-                continue
-            values = {k: p.value for k, p in params.items()}
-            problems = links[i].param_problems(values)
-            if problems:
-                why = "; ".join(f"firmware parameter `{name}` ({params[name].source}): {why}"
-                                for name, why in problems)
-            elif not links[i].set_params(values):
-                why = "firmware parameters not confirmed"
-            else:
-                why = None
+        def prepare_one(i: str, link) -> None:
+            try:
+                why = self._prepare_one(i, link)
+            except Exception as e:  # noqa: BLE001 - one vehicle's failure spares the others
+                why = f"preparing it failed: {type(e).__name__}: {e}"
             if why is not None:
                 refused[i] = why
-                links.pop(i).close()
-                continue
-            for k, p in params.items():
-                log.info("%s: firmware parameter %s = %s set (%s), confirmed",
-                         self.robots[i].label, k, f"{p.value:g}", p.source)
+
+        threads = [threading.Thread(target=prepare_one, args=item, name=f"prepare-{item[0]}")
+                   for item in links.items()]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        for i in refused:
+            links.pop(i).close()
         return refused
+
+    def _prepare_one(self, i: str, link) -> str | None:
+        """Why vehicle ``i`` may not fly in this mode, or None (it is prepared)."""
+        robot = self.robots.get(i)
+        label = robot.label if robot is not None else i
+        platform = link.read_platform() if self.rates else link.read_platform(
+            PLATFORM_POSITION_S)
+        if isinstance(platform, str):
+            if self.rates:
+                return f"platform unknown: {platform}"
+            log.warning("%s: %s; taken as a vehicle that needs no arming", label, platform)
+        else:
+            self.platforms[i] = platform
+            log.info("%s: %s, firmware %s, CRTP protocol %d", label, platform.device_type,
+                     platform.firmware, platform.protocol)
+        if self.rates:
+            props = robot.propellers if robot is not None else DEFAULT_PROPELLERS
+            m = thrust_map_for(platform, props, self.opts.assume_firmware)
+            if isinstance(m, str):
+                return m
+            self.pilot.maps[i] = m
+            ctl = robot.firmware_params.get("stabilizer.controller") if robot else None
+            if ctl is not None and int(ctl.value) != 1 and not ctl.source.startswith("all."):
+                return (f"{ctl.source}: stabilizer.controller = {ctl.value:g} "
+                        f"({CONTROLLERS.get(int(ctl.value), 'unknown')}): rates mode flies "
+                        "only under the PID (1), whose rate loop flies rate setpoints as "
+                        "rates; drop the key for this robot or fly position mode")
+            if ctl is not None and int(ctl.value) != 1:
+                log.warning("%s: rates mode sets stabilizer.controller = 1 (PID) over %s's "
+                            "%g (%s)", label, ctl.source, ctl.value,
+                            CONTROLLERS.get(int(ctl.value), "unknown"))
+        why = self._set_firmware_params(i, link)
+        if why is not None or not self.rates:
+            return why
+        problems = link.param_problems(PID_CONTROLLER)
+        if problems:
+            return "; ".join(f"parameter `{name}`: {why}" for name, why in problems)
+        before = link.param_value("stabilizer.controller")
+        if not link.set_params(PID_CONTROLLER):
+            return "stabilizer.controller = 1 (PID) not confirmed"
+        if before is not None:
+            self.controller_before[i] = before
+        log.info("%s: rates mode: thrust map %s (%.4f N per motor at full scale, floor "
+                 "%.4f N); stabilizer.controller = 1 (PID) confirmed (was %s)", label,
+                 self.pilot.maps[i].label, self.pilot.maps[i].thrust_max_n,
+                 self.pilot.maps[i].thrust_min_n, before)
+        return None
+
+    def _set_firmware_params(self, i: str, link) -> str | None:
+        """The robot's ``firmware_params`` (crazyflies.yaml), each value logged once the
+        vehicle confirmed it; a name its TOC lacks, or no confirmation, refuses it. In rates
+        mode ``stabilizer.controller`` is the rates mode's to set (``_prepare_one``)."""
+        params = dict(self.robots[i].firmware_params) if i in self.robots else {}
+        if self.rates:
+            params.pop("stabilizer.controller", None)
+        if not params:
+            return None
+        values = {k: p.value for k, p in params.items()}
+        problems = link.param_problems(values)
+        if problems:
+            return "; ".join(f"firmware parameter `{name}` ({params[name].source}): {why}"
+                             for name, why in problems)
+        if not link.set_params(values):
+            return "firmware parameters not confirmed"
+        for k, p in params.items():
+            log.info("%s: firmware parameter %s = %s set (%s), confirmed",
+                     self.robots[i].label, k, f"{p.value:g}", p.source)
+        return None
 
     def start_measuring(self) -> None:
         """Pose source: the on-board estimate by cflib logging, or the motion-capture
@@ -235,17 +327,31 @@ class CrazyflieFleet:
                 m.on_pose(ident_of[body], time.monotonic() * 1e3, pos, yaw, vbat)
 
             self.mocap = MocapSource(self.opts.mocap, self.opts.mocap_host, list(ident_of),
-                                     on_frame, forward={self.body(i): link.send_extpos
-                                                       for i, link in every.items()})
+                                     on_frame, forward={self.body(i): self._forwarder(i, link)
+                                                        for i, link in every.items()})
             self.mocap.start()
         for link in every.values():
             if self.rates:
                 link.start_state_log(period_ms, None if self.mocap else m.on_pose,
-                                     m.on_attitude, m.on_vbat)
+                                     m.on_attitude, m.on_vbat, m.on_cmd_thrust)
             elif self.mocap is None:
                 link.start_pose_log(period_ms, m.on_pose)
             else:  # the battery only: the radio's downlink is not spent on a pose unused
                 link.start_pose_log(VBAT_LOG_MS, m.on_vbat)
+
+    def _forwarder(self, uav: str, link):
+        """A motion-capture frame to the vehicle as external pose, sent by its dongle's
+        sender: the camera thread never waits on a radio."""
+        def forward(pos, quat) -> None:
+            self._submit(uav, "extpos", lambda: link.send_extpos(pos, quat))
+        return forward
+
+    def _submit(self, uav: str, kind: str, send) -> None:
+        """``send`` on ``uav``'s dongle's sender (latest wins per kind), or now."""
+        if self.senders is None:
+            send()
+        else:
+            self.senders.submit(uav, kind, send)
 
     def body(self, uav: str) -> str:
         """The motion-capture rigid body of a vehicle: its robot's name."""
@@ -328,11 +434,71 @@ class CrazyflieFleet:
         return np.zeros(shape)
 
     def take_off(self, estop: threading.Event) -> bool:
-        for i in self.ids:
+        """Arm the vehicles that need it (a vehicle that does not arm stays down, the others
+        fly: ``grounded``), take off with the high-level commander; in rates mode let the
+        firmware's PID hover and measure each vehicle's hover thrust (``calibrate``)."""
+        self._arm([i for i in self.ids if i in self.platforms
+                   and self.platforms[i].needs_arming])
+        up = [i for i in self.ids if i not in self.grounded]
+        for i in up:
             self.links[i].takeoff(float(self.sc.vehicle(i).initial[2]), self.opts.takeoff_s)
-        log.info("taking off %s in %.1f s", self.ids, self.opts.takeoff_s)
+        log.info("taking off %s in %.1f s", up, self.opts.takeoff_s)
         # The high-level commander's take-off; an emergency stop is heard meanwhile.
-        return not estop.wait(self.opts.takeoff_s + 0.5)
+        settle = HOVER_SETTLE_S if self.rates else 0.5
+        if estop.wait(self.opts.takeoff_s + settle):
+            return False
+        if self.rates:
+            self.calibrate(up)
+        return True
+
+    def _arm(self, ids: list[str]) -> None:
+        """Arm ``ids`` in parallel (cflib's supervisor; the firmware disarms a vehicle armed
+        and not flown within its timeout, so this is done just before the take-off)."""
+        ok: dict[str, bool] = {}
+
+        def arm(i: str) -> None:
+            try:
+                ok[i] = self.links[i].arm(True)
+            except Exception as e:  # noqa: BLE001 - one vehicle's failure spares the others
+                log.error("%s: arming: %s", i, e)
+                ok[i] = False
+
+        threads = [threading.Thread(target=arm, args=(i,), name=f"arm-{i}") for i in ids]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        for i in ids:
+            if ok[i]:
+                self.armed.add(i)
+                log.info("%s: armed (%s)", i, self.platforms[i].device_type)
+                continue
+            self.arming_failed += 1
+            self.grounded[i] = (f"not armed: the {self.platforms[i].device_type} needs an "
+                                "arming request, and its supervisor did not confirm it")
+            self.killed_rows.add(i)  # its motors never ran: nothing to land
+            log.error("%s: %s; it stays on the ground", i, self.grounded[i])
+
+    def calibrate(self, ids: list[str]) -> None:
+        """Each vehicle's hover thrust: the mean of its firmware PID's ``cmd_thrust`` over the
+        last HOVER_WINDOW_S of the hover after take-off, read through its thrust map (the
+        PID's integrator has taken up a heavier or lighter vehicle by then)."""
+        now = time.monotonic()
+        for i in ids:
+            samples = [v for t, v in self.measured.cmd_thrust.get(i, [])
+                       if t >= now - HOVER_WINDOW_S]
+            if not samples:
+                log.warning("%s: no controller.cmd_thrust after take-off: flying with the "
+                            "nominal hover thrust %.3f N", i, self.pilot.params.hover_thrust_n)
+                continue
+            thrust = thrust_of_command(float(np.mean(samples)), self.pilot.maps[i])
+            why = self.pilot.set_hover(i, thrust)
+            if why is not None:
+                log.warning("%s: %s: flying with the nominal hover thrust", i, why)
+            else:
+                log.info("%s: hover thrust %.4f N measured (%.0f %% of the nominal %.4f N, "
+                         "%d samples)", i, thrust, 100 * thrust / self.pilot.params.hover_thrust_n,
+                         self.pilot.params.hover_thrust_n, len(samples))
 
     def fly(self, sp_pos: NDArray, sp_yaw: NDArray, flying: NDArray, dt: float,
             holding: NDArray | None = None) -> None:
@@ -343,48 +509,82 @@ class CrazyflieFleet:
             self._fly_rates(sp_pos, sp_yaw, flying, holding)
             return
         for j, i in enumerate(self.ids):
+            if i in self.grounded:
+                continue
             if flying[j]:
                 self.arriving.discard(i)
-                self.links[i].send_position(tuple(sp_pos[j]), float(sp_yaw[j]))
+                self._send_position(i, tuple(sp_pos[j]), float(sp_yaw[j]))
                 self.flight.sent(i, now, samples.get(i, 0))
             elif i not in self.arriving:  # a spare taking off is the commander's
                 self.land([j])  # the high-level commander lands at the same speed
 
+    def _send_position(self, i: str, pos: tuple, yaw: float) -> None:
+        link = self.links[i]
+        self._submit(i, "setpoint", lambda: link.send_position(pos, yaw))
+
     def _fly_rates(self, sp_pos: NDArray, sp_yaw: NDArray, flying: NDArray,
                    holding: NDArray | None) -> None:
         """Rates mode: the off-board controller's thrust and body rates to every flying
-        vehicle whose pose is on time and whose setpoint is not held; the others to the
-        firmware's position hold."""
+        vehicle whose pose is on time, whose command latency is within its limit and whose
+        setpoint is not held; the others to the firmware's position hold."""
         m = self.measure()
-        now, samples = time.monotonic(), self.measured.samples
+        now, samples, measured = time.monotonic(), self.measured.samples, self.measured
+        late = m.age_s > self.pose_late_s
+        slow = np.array([(self.latency.recent(i, LATENCY_WINDOW) or 0.0) > self.pose_late_s
+                         for i in self.ids], dtype=bool)
+        held = np.zeros(len(self.ids), bool) if holding is None else np.asarray(holding, bool)
+        lost = np.array([self.links[i].lost for i in self.ids], dtype=bool)
+        grounded = np.array([i in self.grounded for i in self.ids], dtype=bool)
+        active = flying & ~late & ~slow & ~held & ~lost & ~grounded
         thrust, rates = self.pilot.command(m.pos, m.vel, m.rpy, sp_pos, sp_yaw,
-                                           [self.measured.vbat.get(i) for i in self.ids])
+                                           [measured.vbat.get(i) for i in self.ids], active)
         for j, i in enumerate(self.ids):
+            if grounded[j]:
+                continue
             if not flying[j]:
                 if i not in self.arriving:
                     self.land([j])
                 continue
             self.arriving.discard(i)
-            late = m.age_s[j] > self.pose_late_s
-            held = holding is not None and bool(holding[j])
-            if late or held or self.links[i].lost:
+            if not active[j]:
                 if i not in self.handed_back:
                     self.handed_back.add(i)
+                    if slow[j] and not late[j]:
+                        self.latency_handbacks += 1
                     log.warning("%s: %s: handed back to the firmware's position hold", i,
-                                f"pose {m.age_s[j] * 1e3:.0f} ms old" if late
+                                f"pose {m.age_s[j] * 1e3:.0f} ms old (limit "
+                                f"{self.pose_late_s * 1e3:.0f} ms)" if late[j]
+                                else "command latency "
+                                f"{(self.latency.recent(i, LATENCY_WINDOW) or 0) * 1e3:.0f} "
+                                f"ms over its limit {self.pose_late_s * 1e3:.0f} ms (half "
+                                "the certified delay margin)" if slow[j]
+                                else "link lost" if lost[j]
                                 else "setpoint held by the safety layer")
                 # Where the vehicle was last seen (a late pose), or the held point.
-                hold = m.pos[j] if late else sp_pos[j]
-                self.links[i].send_position(tuple(hold), float(sp_yaw[j]))
+                hold = m.pos[j] if late[j] else sp_pos[j]
+                self._send_position(i, tuple(hold), float(sp_yaw[j]))
                 self.flight.sent(i, now, samples.get(i, 0))
                 self.handbacks += 1
                 continue
             if i in self.handed_back:
                 self.handed_back.discard(i)
-                log.info("%s: pose and setpoint fresh again: rates mode", i)
-            self.links[i].send_rates(*setpoint_args(float(thrust[j]), rates[j]))
+                log.info("%s: pose, latency and setpoint fine again: rates mode", i)
+            self._send_rates(i, manual_rate_setpoint(float(thrust[j]), rates[j],
+                                                     self.pilot.maps[i]),
+                             measured.updated.get(i, now), measured.attitude_at.get(i, now))
             self.flight.sent(i, now, samples.get(i, 0))
             self.sent += 1
+
+    def _send_rates(self, i: str, payload: bytes, pose_at: float, attitude_at: float) -> None:
+        """The rate setpoint on the vehicle's dongle's sender; its latency measured when it
+        has left cflib's radio driver."""
+        link, latency = self.links[i], self.latency
+
+        def send() -> None:
+            link.send_rates(payload)
+            latency.sent(link.ident, time.monotonic(), pose_at, attitude_at)
+
+        self._submit(i, "setpoint", send)
 
     def land(self, rows: list[int]) -> list[int]:
         """Hand vehicles back to the high-level commander to land, each once."""
@@ -396,7 +596,10 @@ class CrazyflieFleet:
                 continue
             z = max(float(self.measured.pos.get(i, self.start[j])[2]), 0.0)
             duration = max(z / self.sc.safety.land_speed_mps, 1.0)
-            self.links[i].hand_back_and_land(duration)
+            link = self.links[i]
+            # On the setpoint's slot: it replaces a setpoint not yet sent, and no setpoint
+            # queued before it can follow the notify-stop and take the vehicle back.
+            self._submit(i, "setpoint", lambda link=link, d=duration: link.hand_back_and_land(d))
             self.flight.ended(i, time.monotonic(), self.measured.samples.get(i, 0))
             self.land_deadline[i] = time.monotonic() + duration + 0.5
             started.append(j)
@@ -408,7 +611,8 @@ class CrazyflieFleet:
         every = rows is None
         for j in range(len(self.ids)) if every else rows:
             i = self.ids[j]
-            self.links[i].stop_motors()
+            link = self.links[i]
+            self._submit(i, "setpoint", link.stop_motors)
             self.arriving.discard(i)
             self.killed_rows.add(i)
             self.flight.ended(i, time.monotonic(), self.measured.samples.get(i, 0))
@@ -477,7 +681,7 @@ class CrazyflieFleet:
         self.flight.rename(uav, gone)
         m = self.measured
         for table in (m.pos, m.yaw, m.vbat, m.samples, m.updated, m.roll_pitch, m.vel,
-                      m.stamp_ms):
+                      m.stamp_ms, m.attitude_at, m.cmd_thrust):
             table.pop(uav, None)
             if sid in table:
                 table[uav] = table.pop(sid)
@@ -487,12 +691,24 @@ class CrazyflieFleet:
         if self._ident_of:
             self._ident_of[self.body(uav)] = uav
         new.ident = uav
-        if uav in self.rate_mode_set:  # the retired vehicle's attitude modes, reset at close
-            self.rate_mode_set.discard(uav)
-            self.rate_mode_set.add(gone)
-        if sid in self.rate_mode_set:
-            self.rate_mode_set.discard(sid)
-            self.rate_mode_set.add(uav)
+        # What is put back at close (the controller, the arming) follows each vehicle.
+        for table in (self.controller_before, self.platforms):
+            if uav in table:
+                table[gone] = table.pop(uav)
+            if sid in table:
+                table[uav] = table.pop(sid)
+        for group in (self.armed,):
+            if uav in group:
+                group.discard(uav)
+                group.add(gone)
+            if sid in group:
+                group.discard(sid)
+                group.add(uav)
+        if self.pilot is not None and sid in self.pilot.maps:
+            self.pilot.maps[uav] = self.pilot.maps.pop(sid)
+            self.pilot.hover_n.pop(uav, None)
+            self.pilot.height_i.pop(uav, None)
+        self.latency.rename(uav, gone)
         self.handed_back.discard(uav)
         self.links[uav] = new
         self.arriving.add(uav)
@@ -503,17 +719,26 @@ class CrazyflieFleet:
         return self.opts.takeoff_s + 0.5
 
     def close(self) -> None:
-        """Close every link; rates mode first puts the firmware's default attitude modes
-        back (the vehicles are down: ``finish`` waited for them). In parallel: cflib's close
-        takes about a second per link (its receive thread polls once a second)."""
+        """Close every link; first disarm the vehicles the bridge armed and, in rates mode,
+        put back the controller each had at connect (the vehicles are down: ``finish`` waited
+        for them). In parallel: cflib's close takes about a second per link (its receive
+        thread polls once a second)."""
+        if self.senders is not None:
+            self.senders.close()  # what they still hold is sent first
+
         def close_one(i: str, link) -> None:
-            if i in self.rate_mode_set and not link.lost:
-                self.rate_mode_set.discard(i)
+            if not link.lost:
                 try:
-                    if not link.set_params(DEFAULT_MODE):
-                        log.warning("%s: the default attitude modes were not confirmed", i)
+                    if i in self.armed:
+                        self.armed.discard(i)
+                        if not link.arm(False):
+                            log.warning("%s: disarming not confirmed", i)
+                    before = self.controller_before.pop(i, None)
+                    if before is not None and not link.set_params(
+                            {"stabilizer.controller": float(before)}):
+                        log.warning("%s: stabilizer.controller = %s not confirmed", i, before)
                 except Exception as e:  # noqa: BLE001 - every link must still close
-                    log.warning("%s: resetting the attitude modes: %s", i, e)
+                    log.warning("%s: putting the vehicle back as it was: %s", i, e)
             link.close()
 
         every = [*self.links.items(), *self.spare_links.items(), *self.retired]
@@ -533,7 +758,15 @@ class CrazyflieFleet:
         out.update(self.flight.counters(
             list(links), dict(self.measured.samples),
             {i: link.stats.counters() for i, link in links.items()}, time.monotonic()))
+        out["arming_failed"] = self.arming_failed
         if self.pilot is not None:
             out.update(rates_sent=self.sent, rates_handbacks=self.handbacks,
+                       rates_latency_handbacks=self.latency_handbacks,
                        **self.pilot.counters())
+            out.update(self.latency.counters(list(links)))
+            out.update({vehicle_key(i, "hover_thrust_un"): round(t * 1e6)
+                        for i, t in self.pilot.hover_n.items() if i in links})
+        if self.senders is not None:
+            out.update({vehicle_key(i, "superseded"): n
+                        for i, n in self.senders.superseded().items() if i in links})
         return out

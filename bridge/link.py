@@ -1,8 +1,11 @@
 """One Crazyflie behind cflib, with the verbs the bridge needs and units in their names.
 
-Connect in ``open``, never in the constructor. Every command is non-blocking (cflib queues the
-packet and returns). Positions are metres in the world frame, yaw is radians here and degrees
-on the wire, as cflib's ``send_position_setpoint`` wants.
+Connect in ``open``, never in the constructor. A command is not non-blocking: over UDP cflib
+queues the packet and returns, but its radio driver keeps a one-packet out queue per link and
+``send_packet`` waits (up to 2 s) while the link is busy; the fleet therefore sends the
+streamed commands (setpoints, external poses) from one sender per dongle
+(feswarm.bridge.senders), never from the run's tick. Positions are metres in the world frame,
+yaw is radians here and degrees on the wire, as cflib's ``send_position_setpoint`` wants.
 """
 
 from __future__ import annotations
@@ -14,6 +17,7 @@ import threading
 import time
 from collections.abc import Callable
 
+from feswarm.bridge.platforms import Platform
 from feswarm.bridge.radio import LinkStats
 
 log = logging.getLogger("bridge")
@@ -26,7 +30,16 @@ POSE_LOG = ("stateEstimate.x", "stateEstimate.y", "stateEstimate.z", "stateEstim
 STATE_LOG = ("stateEstimate.x", "stateEstimate.y", "stateEstimate.z", "stateEstimate.roll",
              "stateEstimate.pitch", "stateEstimate.yaw")
 VBAT_LOG_MS = 100
+#: Rates mode, beside the battery: the thrust the firmware's own controller commands (its
+#: 16-bit units), which is the hover command while its PID hovers after take-off.
+CMD_THRUST = "controller.cmd_thrust"
 PARAM_CONFIRM_S = 2.0
+PLATFORM_S = 2.0  # the platform service's answers
+ARM_S = 1.0  # an arming request's confirmation (the supervisor's state bitfield)
+#: crazyflie-firmware platformservice.c: port 13, channel 1 (version commands).
+PORT_PLATFORM, VERSION_CHANNEL = 0x0D, 1
+GET_FIRMWARE_VERSION, GET_DEVICE_TYPE_NAME = 1, 2
+PORT_COMMANDER_GENERIC = 0x07
 
 PoseCallback = Callable[[str, float, tuple[float, float, float], float, float], None]
 AttitudeCallback = Callable[[str, float, float], None]
@@ -120,11 +133,13 @@ class CrazyflieLink:
         self._start_log(lc, cb)
 
     def start_state_log(self, period_ms: int, on_pose: PoseCallback | None,
-                        on_attitude: AttitudeCallback, on_vbat: PoseCallback) -> None:
+                        on_attitude: AttitudeCallback, on_vbat: PoseCallback,
+                        on_cmd_thrust: Callable[[str, float], None] | None = None) -> None:
         """Rates mode: stream the on-board estimate's position (to ``on_pose``, unless None:
         a motion-capture system gives it) and attitude (``on_attitude(id, roll_rad,
         pitch_rad)``, pitch in the body frame: the firmware logs it inverted) every
-        ``period_ms``, and the battery (``on_vbat``) every VBAT_LOG_MS."""
+        ``period_ms``, and the battery (``on_vbat``) and the firmware controller's thrust
+        command (``on_cmd_thrust(id, command)``, where the TOC has it) every VBAT_LOG_MS."""
         from cflib.crazyflie.log import LogConfig
 
         lc = LogConfig(name="feswarm-state", period_in_ms=period_ms)
@@ -142,8 +157,17 @@ class CrazyflieLink:
         self._start_log(lc, cb)
         vb = LogConfig(name="feswarm-vbat", period_in_ms=VBAT_LOG_MS)
         vb.add_variable("pm.vbat", "float")
-        self._start_log(vb, lambda ts, data, conf: on_vbat(self.ident, ts, (0.0, 0.0, 0.0),
-                                                           0.0, data["pm.vbat"]))
+        thrust = (on_cmd_thrust is not None
+                  and self.cf.log.toc.get_element_by_complete_name(CMD_THRUST) is not None)
+        if thrust:
+            vb.add_variable(CMD_THRUST, "float")
+
+        def slow(ts, data, conf):
+            on_vbat(self.ident, ts, (0.0, 0.0, 0.0), 0.0, data["pm.vbat"])
+            if thrust:
+                on_cmd_thrust(self.ident, data[CMD_THRUST])
+
+        self._start_log(vb, slow)
 
     def _start_log(self, lc, cb) -> None:
         lc.data_received_cb.add_callback(cb)
@@ -197,39 +221,95 @@ class CrazyflieLink:
             self.cf.param.remove_update_callback(group=group, name=var, cb=updated)
         return ok
 
-    def unlock_thrust(self) -> None:
-        """The firmware locks the thrust of its thrust-and-attitude setpoints at zero until
-        one with thrust 0 has come (crtp_commander_rpyt.c): send it on the ground, at connect,
-        then hand back to the high-level commander. Non-blocking."""
-        self.cf.commander.send_setpoint(0.0, 0.0, 0.0, 0)
-        self.cf.commander.send_notify_setpoint_stop()
+    def param_value(self, name: str) -> str | None:
+        """A parameter's value as cflib read it after connect (None: not read, or no such
+        parameter)."""
+        group, _, var = name.partition(".")
+        return self.cf.param.values.get(group, {}).get(var)
 
-    def send_rates(self, roll_dps: float, pitch_dps: float, yawrate_dps: float,
-                   thrust: int) -> None:
-        """One thrust-and-body-rates setpoint, in the units of cflib's ``send_setpoint`` with
-        the firmware in rate mode (feswarm.bridge.rates.setpoint_args). Non-blocking."""
-        self.cf.commander.send_setpoint(roll_dps, pitch_dps, yawrate_dps, thrust)
+    def read_platform(self, timeout_s: float = PLATFORM_S) -> Platform | str:
+        """What the vehicle says it is: its platform service's device type name and firmware
+        version (crazyflie-firmware platformservice.c, version commands 2 and 1; cflib asks
+        only for the protocol version), or why it could not be read."""
+        from cflib.crtp.crtpstack import CRTPPacket
+
+        answers: dict[int, str] = {}
+        done = threading.Event()
+
+        def on_platform(pk) -> None:
+            if pk.channel == VERSION_CHANNEL and pk.data and pk.data[0] in (
+                    GET_FIRMWARE_VERSION, GET_DEVICE_TYPE_NAME):
+                answers[pk.data[0]] = bytes(pk.data[1:]).split(b"\0")[0].decode(
+                    "ascii", "replace")
+                if len(answers) == 2:
+                    done.set()
+
+        self.cf.add_port_callback(PORT_PLATFORM, on_platform)
+        try:
+            for cmd in (GET_FIRMWARE_VERSION, GET_DEVICE_TYPE_NAME):
+                pk = CRTPPacket()
+                pk.set_header(PORT_PLATFORM, VERSION_CHANNEL)
+                pk.data = bytes([cmd])
+                self.cf.send_packet(pk)
+            if not done.wait(timeout_s):
+                missing = [n for c, n in ((GET_FIRMWARE_VERSION, "firmware version"),
+                                          (GET_DEVICE_TYPE_NAME, "device type"))
+                           if c not in answers]
+                return f"no answer to the platform service's {' and '.join(missing)} " \
+                       f"within {timeout_s:g} s"
+        finally:
+            self.cf.remove_port_callback(PORT_PLATFORM, on_platform)
+        return Platform(answers[GET_DEVICE_TYPE_NAME], answers[GET_FIRMWARE_VERSION],
+                        int(self.cf.platform.get_protocol_version()))
+
+    def arm(self, do_arm: bool = True, timeout_s: float = ARM_S) -> bool:
+        """Ask the supervisor to arm (or disarm) and wait for its state bitfield to say so
+        (cflib's supervisor: CRTP protocol >= 12): whether it did."""
+        sup = self.cf.supervisor
+        sup.send_arming_request(do_arm)
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if sup.is_armed == do_arm:  # a blocking read of the bitfield, at most 0.2 s
+                return True
+        return False
+
+    def send_rates(self, payload: bytes) -> None:
+        """One generic MANUAL setpoint, rate flag set (feswarm.bridge.rates
+        .manual_rate_setpoint). May block while the radio link's one-packet queue is full:
+        call it from the vehicle's sender (feswarm.bridge.senders)."""
+        from cflib.crtp.crtpstack import CRTPPacket
+
+        pk = CRTPPacket()
+        pk.set_header(PORT_COMMANDER_GENERIC, 0)
+        pk.data = payload
+        self.cf.send_packet(pk)
 
     def takeoff(self, height_m: float, duration_s: float) -> None:
-        """High-level take-off to ``height_m`` in ``duration_s``. Non-blocking."""
+        """High-level take-off to ``height_m`` in ``duration_s``. May block (see above)."""
         self.cf.high_level_commander.takeoff(height_m, duration_s)
 
     def send_position(self, pos: tuple[float, float, float], yaw_rad: float) -> None:
-        """Stream one position setpoint (low-level commander). Non-blocking."""
+        """Stream one position setpoint (low-level commander). May block (see above)."""
         self.cf.commander.send_position_setpoint(pos[0], pos[1], pos[2], math.degrees(yaw_rad))
 
-    def send_extpos(self, pos: tuple[float, float, float]) -> None:
-        """External position from a motion-capture system, fused by the on-board estimator."""
-        self.cf.extpos.send_extpos(*pos)
+    def send_extpos(self, pos: tuple[float, float, float],
+                    quat: tuple[float, float, float, float] | None = None) -> None:
+        """External position from a motion-capture system, fused by the on-board estimator;
+        with its orientation (x, y, z, w) as external pose, so that the Kalman filter's yaw
+        is observed too."""
+        if quat is None:
+            self.cf.extpos.send_extpos(*pos)
+        else:
+            self.cf.extpos.send_extpose(*pos, *quat)
 
     def hand_back_and_land(self, duration_s: float) -> None:
         """Stop streaming (notify-stop, so the firmware hands control back to the high-level
-        commander), then land in ``duration_s``. Non-blocking."""
+        commander), then land in ``duration_s``. May block (see above)."""
         self.cf.commander.send_notify_setpoint_stop()
         self.cf.high_level_commander.land(0.0, duration_s)
 
     def stop_motors(self) -> None:
-        """Emergency: motors off now (the vehicle falls). Non-blocking."""
+        """Emergency: motors off now (the vehicle falls). May block (see above)."""
         self.cf.commander.send_stop_setpoint()
         self.cf.supervisor.send_emergency_stop()  # legacy firmware: the localization port
 
@@ -278,7 +358,8 @@ class DryRunLink:
         self._thread.start()
 
     def start_state_log(self, period_ms: int, on_pose: PoseCallback | None,
-                        on_attitude: AttitudeCallback, on_vbat: PoseCallback) -> None:
+                        on_attitude: AttitudeCallback, on_vbat: PoseCallback,
+                        on_cmd_thrust=None) -> None:
         """Rates mode: no vehicle flies the rates, so the pose stays where the last
         position command put it, level."""
         def pose(ident, t_ms, pos, yaw, vbat):
@@ -295,16 +376,26 @@ class DryRunLink:
         self._say("set parameters " + ", ".join(f"{k} = {v}" for k, v in values.items()))
         return True
 
-    def unlock_thrust(self) -> None:
-        self._say("setpoint with thrust 0 (unlocks the thrust); notify setpoint stop")
+    def param_value(self, name: str) -> str | None:
+        return None
 
-    def send_rates(self, roll_dps: float, pitch_dps: float, yawrate_dps: float,
-                   thrust: int) -> None:
+    def read_platform(self, timeout_s: float = PLATFORM_S) -> Platform | str:
+        """No vehicle: a Crazyflie 2.1 on the newest release the bridge knows."""
+        from feswarm.bridge.platforms import CF21, NEW_RELEASES
+        return Platform(CF21, NEW_RELEASES[-1], 12)
+
+    def arm(self, do_arm: bool = True, timeout_s: float = ARM_S) -> bool:
+        self._say("arm" if do_arm else "disarm")
+        return True
+
+    def send_rates(self, payload: bytes) -> None:
+        _, roll, pitch, yawrate, thrust, _ = struct.unpack("<BfffHB", payload)
         self._streamed += 1
         now = time.monotonic()
         if now - self._last_print >= 1.0:
-            self._say(f"rates setpoint roll {roll_dps:.1f} pitch {pitch_dps:.1f} yawrate "
-                      f"{yawrate_dps:.1f} deg/s, thrust {thrust} [{self._streamed} streamed]")
+            self._say(f"rates setpoint roll {roll:.1f} pitch {pitch:.1f} yawrate "
+                      f"{yawrate:.1f} deg/s (wire), thrust {thrust} [{self._streamed} "
+                      "streamed]")
             self._last_print = now
 
     def takeoff(self, height_m: float, duration_s: float) -> None:
@@ -320,8 +411,9 @@ class DryRunLink:
                       f"yaw {math.degrees(yaw_rad):.1f} deg [{self._streamed} streamed]")
             self._last_print = now
 
-    def send_extpos(self, pos) -> None:
-        self._say(f"extpos ({pos[0]:.3f}, {pos[1]:.3f}, {pos[2]:.3f}) m")
+    def send_extpos(self, pos, quat=None) -> None:
+        self._say(f"ext{'pos' if quat is None else 'pose'} ({pos[0]:.3f}, {pos[1]:.3f}, "
+                  f"{pos[2]:.3f}) m")
 
     def hand_back_and_land(self, duration_s: float) -> None:
         self._say(f"notify setpoint stop; high-level land in {duration_s:.1f} s")

@@ -2,7 +2,9 @@
 OptiTrack, Qualisys, VRPN), one rigid body per robot, named as the robot.
 
 Each frame's position is reported as the measurement and forwarded to the vehicle as external
-position, which its on-board estimator fuses. ``motioncapture`` is imported only when used
+pose (position and orientation quaternion), which its on-board estimator fuses: with the
+orientation the Kalman filter observes the yaw too, which rates mode's controller needs for its
+heading frame (a frame whose orientation is not finite goes as external position only). ``motioncapture`` is imported only when used
 (``pip install motioncapture``): it is the edge to the cameras.
 """
 
@@ -24,7 +26,8 @@ def yaw_of_quaternion(w: float, x: float, y: float, z: float) -> float:
 class MocapSource:
     def __init__(self, kind: str, host: str, names: list[str],
                  on_pose: Callable[[str, float, tuple, float, float | None], None], *,
-                 forward: dict[str, Callable[[tuple], None]], connect=None) -> None:
+                 forward: dict[str, Callable[[tuple, tuple | None], None]],
+                 connect=None) -> None:
         self.kind, self.host, self.names = kind, host, set(names)
         self.on_pose, self.forward = on_pose, forward
         self._connect = connect  # tests pass a stand-in for motioncapture.connect
@@ -72,7 +75,8 @@ class MocapSource:
                     self.on_pose(name, frame, pos, yaw_of_quaternion(q.w, q.x, q.y, q.z), None)
                     forward = self.forward.get(name)
                     if forward is not None:
-                        forward(pos)
+                        quat = tuple(float(c) for c in (q.x, q.y, q.z, q.w))
+                        forward(pos, quat if all(map(math.isfinite, quat)) else None)
                 except Exception as e:  # noqa: BLE001 - one body's error spares the others
                     if name not in failed:
                         failed.add(name)

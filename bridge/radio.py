@@ -16,7 +16,9 @@ Per vehicle, reported in the bridge's status counters as ``vehicle.<id>.<name>``
 from __future__ import annotations
 
 import threading
-from collections import Counter
+from collections import Counter, deque
+
+import numpy as np
 
 from feswarm.kernel.results import VEHICLE_FIELDS, vehicle_key
 
@@ -118,4 +120,50 @@ class FlightLog:
                               pose_mhz=round(n_poses / span * 1e3) if span > 0 else 0)
             out.update({vehicle_key(uav, k): int(v) for k, v in fields.items()
                         if k in VEHICLE_FIELDS})
+        return out
+
+
+class LatencyLog:
+    """Rates mode, per vehicle: the delay from a pose's arrival at the bridge to the command
+    computed from it leaving cflib's radio driver, and the age of the attitude it used then
+    (the sender's thread writes, the run's reads). The newest ``KEEP`` of each."""
+
+    KEEP = 2000
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self.command: dict[str, deque] = {}
+        self.attitude: dict[str, deque] = {}
+
+    def sent(self, uav: str, now: float, pose_at: float, attitude_at: float) -> None:
+        with self._lock:
+            self.command.setdefault(uav, deque(maxlen=self.KEEP)).append(now - pose_at)
+            self.attitude.setdefault(uav, deque(maxlen=self.KEEP)).append(now - attitude_at)
+
+    def recent(self, uav: str, n: int) -> float | None:
+        """The median command latency [s] of the last ``n`` sends (None: fewer)."""
+        with self._lock:
+            d = self.command.get(uav)
+            if d is None or len(d) < n:
+                return None
+            return float(np.median(list(d)[-n:]))
+
+    def rename(self, uav: str, new: str) -> None:
+        with self._lock:
+            for table in (self.command, self.attitude):
+                if uav in table:
+                    table[new] = table.pop(uav)
+
+    def counters(self, ids: list[str]) -> dict[str, int]:
+        out: dict[str, int] = {}
+        with self._lock:
+            for uav in ids:
+                c, a = self.command.get(uav), self.attitude.get(uav)
+                if c:
+                    p50, p95 = np.percentile(list(c), [50, 95])
+                    out[vehicle_key(uav, "command_latency_p50_us")] = round(p50 * 1e6)
+                    out[vehicle_key(uav, "command_latency_p95_us")] = round(p95 * 1e6)
+                if a:
+                    out[vehicle_key(uav, "attitude_age_p95_us")] = round(
+                        float(np.percentile(list(a), 95)) * 1e6)
         return out

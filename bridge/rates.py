@@ -11,15 +11,27 @@ flies them. Pure functions and one class holding the controllers; the fleet send
   ``VELOCITY_GAP_S`` restarts the filter on the next difference.
 - **Attitude**: roll, pitch and yaw of the on-board estimate (its log block), whatever gives
   the position.
-- **Limits**, before anything is sent: thrust within [``plant.mpc.thrust_min_n``, the
-  firmware's and the battery's ceiling] (feswarm.bridge.thrust); each body rate within
-  ``plant.mpc.rate_max_rps``; tilt: a roll or pitch rate that would take the vehicle past
-  ``plant.mpc.tilt_max_deg`` is cut to the one that brings it back to the limit within
-  ``TILT_TAU_S``. The MPC meets the same limits by construction; the LQR does not.
-- **Wire**: cflib's ``send_setpoint(roll, pitch, yawrate, thrust)`` with the firmware in rate
-  mode takes deg/s: roll = w_x, pitch = w_y (cflib negates pitch on the wire, and the
-  firmware's rate controller tracks -gyro.y to it), yawrate = -w_z (the firmware inverts the
-  legacy yaw input), thrust the 16-bit command (feswarm.bridge.thrust).
+- **Hover**: the command adds, per vehicle, the hover thrust measured on it (the firmware's
+  own ``controller.cmd_thrust`` while its PID hovers after take-off, read through the
+  vehicle's thrust map) less the nominal vehicle's m g, and an integral of the height error
+  (gain ``HEIGHT_KI_PER_KZ`` times the LQR's height gain: about a 2 s integral time, bounded
+  to ``HEIGHT_I_MAX`` of the nominal hover thrust), so that a vehicle heavier than the
+  design, or a map a little off, does not sit low (the LQR has no integral action).
+- **Limits**, before anything is sent: thrust within [the larger of ``plant.mpc.thrust_min_n``
+  and twice the firmware's compensation floor (feswarm.bridge.platforms.min_command_thrust_n),
+  the firmware's and the battery's ceiling] (feswarm.bridge.thrust, per vehicle's map); each
+  body rate within ``plant.mpc.rate_max_rps``; tilt: a roll or pitch rate that would take the
+  vehicle past ``plant.mpc.tilt_max_deg`` is cut to the one that brings it back to the limit
+  within ``TILT_TAU_S``. The MPC meets the same limits by construction; the LQR does not.
+- **Wire**: the generic commander's MANUAL setpoint (crazyflie-firmware
+  ``crtp_commander_generic.c`` manualDecoder, from release 2025.09: ``'<BfffHB'`` = type 11,
+  roll, pitch, yaw rate, raw 16-bit thrust, rate flag) with the rate flag set: roll and pitch
+  are body rates for this packet only, so a bridge killed in flight leaves no rate-mode
+  parameter behind. roll = w_x, pitch = -w_y (the PID's rate loop tracks -gyro.y to it, as
+  cflib's ``send_setpoint_manual`` negates pitch), yaw rate = w_z (not inverted, unlike the
+  legacy RPYT packet; the PID integrates it into a yaw setpoint), all in deg/s; the thrust is
+  the 16-bit command of the vehicle's map (feswarm.bridge.thrust). Only the PID controller
+  (``stabilizer.controller`` 1) flies rate setpoints as rates: the fleet sets it.
 """
 
 from __future__ import annotations
@@ -30,6 +42,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+import struct
+
+from feswarm.bridge.platforms import ThrustMap, min_command_thrust_n
 from feswarm.bridge.thrust import max_thrust_n, thrust_command
 from feswarm.control.controllers import build_controllers
 from feswarm.control.params import CRAZYFLIE_2, QuadParams
@@ -38,12 +53,13 @@ from feswarm.kernel.scenario import Scenario
 VELOCITY_TAU_S = 0.015
 VELOCITY_GAP_S = 0.1
 TILT_TAU_S = 0.05
-#: The firmware's rate-mode parameters (crtp_commander_rpyt.c: RATE = 0, ANGLE = 1) in rates
-#: mode, and their defaults, restored on the way out.
-RATE_MODE = {"flightmode.stabModeRoll": 0, "flightmode.stabModePitch": 0,
-             "flightmode.stabModeYaw": 0}
-DEFAULT_MODE = {"flightmode.stabModeRoll": 1, "flightmode.stabModePitch": 1,
-                "flightmode.stabModeYaw": 0}
+HEIGHT_KI_PER_KZ = 0.5  # 1/s: the height integral's gain over the LQR's height gain
+HEIGHT_I_MAX = 0.25  # of the nominal hover thrust
+HOVER_RANGE = (0.6, 1.6)  # a measured hover thrust outside these shares of nominal: not used
+#: The PID controller (crazyflie-firmware controller.h: ControllerTypePID), the only one that
+#: flies a rate setpoint's roll and pitch as rates.
+PID_CONTROLLER = {"stabilizer.controller": 1}
+MANUAL_TYPE = 11  # crtp_commander_generic.c: manualType
 
 
 def filtered_velocity(v: NDArray | None, p_prev: NDArray | None, dt: float, p: NDArray
@@ -73,10 +89,11 @@ class Limits:
                    math.radians(m.tilt_max_deg))
 
 
-def limited(thrust: NDArray, rates: NDArray, rpy: NDArray, lim: Limits, thrust_max: NDArray
-            ) -> tuple[NDArray, NDArray, NDArray]:
-    """(thrust, rates, which rows were limited) within ``lim``; ``thrust_max`` per row."""
-    t = np.clip(thrust, lim.thrust_min_n, thrust_max)
+def limited(thrust: NDArray, rates: NDArray, rpy: NDArray, lim: Limits, thrust_max: NDArray,
+            thrust_min: NDArray | None = None) -> tuple[NDArray, NDArray, NDArray]:
+    """(thrust, rates, which rows were limited) within ``lim``; ``thrust_max`` (and
+    ``thrust_min``, default the limits') per row."""
+    t = np.clip(thrust, lim.thrust_min_n if thrust_min is None else thrust_min, thrust_max)
     w = rates.copy()
     tilt = rpy[:, 0:2]
     w[:, 0:2] = np.clip(w[:, 0:2], (-lim.tilt_max_rad - tilt) / TILT_TAU_S,
@@ -86,24 +103,31 @@ def limited(thrust: NDArray, rates: NDArray, rpy: NDArray, lim: Limits, thrust_m
     return t, w, hit
 
 
-def setpoint_args(thrust_n: float, rates: NDArray) -> tuple[float, float, float, int]:
-    """cflib ``send_setpoint``'s arguments (deg/s, deg/s, deg/s, 16-bit thrust) for a body-rate
-    reference w [rad/s] and a collective thrust [N]."""
-    return (math.degrees(rates[0]), math.degrees(rates[1]), -math.degrees(rates[2]),
-            thrust_command(thrust_n))
+def manual_rate_setpoint(thrust_n: float, rates: NDArray, m: ThrustMap) -> bytes:
+    """The MANUAL generic setpoint's payload (port 7, channel 0), rate flag set, for a
+    body-rate reference w [rad/s] and a collective thrust [N] on a vehicle of map ``m``."""
+    return struct.pack("<BfffHB", MANUAL_TYPE, math.degrees(rates[0]),
+                       -math.degrees(rates[1]), math.degrees(rates[2]),
+                       thrust_command(thrust_n, m), 1)
 
 
 class RatesPilot:
     """The scenario's local controllers for the vehicles ``ids`` (rows of the scenario's
-    vehicles: the controllers are built for all, as the plant's are), at ``period``."""
+    vehicles: the controllers are built for all, as the plant's are), at ``period``, with
+    each vehicle's thrust map, measured hover thrust and height integral."""
 
     def __init__(self, sc: Scenario, ids: list[str], period: float,
                  params: QuadParams = CRAZYFLIE_2) -> None:
-        self.sc, self.params = sc, params
+        self.sc, self.params, self.period = sc, params, period
         self.controller, self.lqr, self.mpc = build_controllers(sc, params, period)
         self.fly_only(ids)
         self.limits = Limits.of(sc)
         self.limited = 0
+        self.maps: dict[str, ThrustMap] = {}  # set at connect (feswarm.bridge.platforms)
+        self.hover_n: dict[str, float] = {}  # measured after take-off; nominal until then
+        self.height_i: dict[str, float] = {}  # the height integral's thrust [N]
+        # The LQR's thrust per metre of height error: the integral's gain follows from it.
+        self.height_ki = HEIGHT_KI_PER_KZ * abs(float(self.lqr.gain[0, 2]))
         n = len(sc.vehicles)
         # Vehicles not flown by this bridge sit at hover on their setpoint: zero error.
         self._x = np.zeros((n, 12))
@@ -114,20 +138,47 @@ class RatesPilot:
 
     def fly_only(self, ids: list[str]) -> None:
         """The rows flown after the pre-flight check."""
+        self.ids = list(ids)
         self.rows = np.array([self.sc.ids.index(i) for i in ids], dtype=int)
 
     def kind(self, uav: str) -> str:
         return self.sc.controller_of(self.sc.vehicle(uav))
 
+    def set_hover(self, uav: str, thrust_n: float) -> str | None:
+        """Take ``thrust_n`` as the vehicle's hover thrust, or say why not (outside
+        HOVER_RANGE of the nominal: a misread, not a vehicle this controller should fly)."""
+        nominal = self.params.hover_thrust_n
+        lo, hi = HOVER_RANGE
+        if not lo * nominal <= thrust_n <= hi * nominal:
+            return (f"measured hover thrust {thrust_n:.3f} N is outside {lo:g}-{hi:g} x the "
+                    f"nominal {nominal:.3f} N")
+        self.hover_n[uav] = thrust_n
+        return None
+
     def command(self, pos: NDArray, vel: NDArray, rpy: NDArray, sp_pos: NDArray,
-                sp_yaw: NDArray, vbat: list[float | None]) -> tuple[NDArray, NDArray]:
-        """Thrust [N] and body rates [rad/s], limited, for the flown rows."""
+                sp_yaw: NDArray, vbat: list[float | None], active: NDArray | None = None
+                ) -> tuple[NDArray, NDArray]:
+        """Thrust [N] and body rates [rad/s], limited, for the flown rows (``self.ids``);
+        the height integral runs on the ``active`` rows (those flown in rates now)."""
         x, sp, yaw, r = self._x.copy(), self._sp.copy(), self._yaw.copy(), self.rows
         x[r, 0:3], x[r, 3:6], x[r, 6:9] = pos, vel, rpy
         sp[r], yaw[r] = sp_pos, sp_yaw
         thrust, rates = self.controller.command(x, sp, yaw)
-        ceiling = np.array([max_thrust_n(v) for v in vbat])
-        thrust, rates, hit = limited(thrust[r], rates[r], rpy, self.limits, ceiling)
+        thrust = thrust[r].copy()
+        nominal = self.params.hover_thrust_n
+        bound = HEIGHT_I_MAX * nominal
+        for j, i in enumerate(self.ids):
+            if active is None or active[j]:
+                e = float(sp_pos[j, 2] - pos[j, 2])
+                self.height_i[i] = float(np.clip(
+                    self.height_i.get(i, 0.0) + self.height_ki * e * self.period, -bound,
+                    bound))
+            thrust[j] += self.hover_n.get(i, nominal) - nominal + self.height_i.get(i, 0.0)
+        maps = [self.maps[i] for i in self.ids]
+        ceiling = np.array([max_thrust_n(v, m) for v, m in zip(vbat, maps)])
+        floor = np.array([max(self.limits.thrust_min_n, min_command_thrust_n(m))
+                          for m in maps])
+        thrust, rates, hit = limited(thrust, rates[r], rpy, self.limits, ceiling, floor)
         self.limited += int(hit.sum())
         return thrust, rates
 

@@ -28,18 +28,18 @@ def body(x, y, z, yaw=0.0):
     return types.SimpleNamespace(position=(x, y, z), rotation=q)
 
 
-def test_frames_become_poses_and_external_positions():
+def test_frames_become_poses_and_external_poses():
     fake = FakeMocap([{"f1": body(1, 2, 0.5, 0.3), "other": body(0, 0, 0)},
                       {"f1": body(float("nan"), 0, 0), "f2": body(3, 3, 1)},
                       {"f1": body(1.1, 2, 0.5), "f2": body(3, 3, 1)}])
     poses, extpos = [], []
 
-    def broken(pos):
+    def broken(pos, quat):
         raise OSError("radio gone")  # one vehicle's failure must not stop the feed
 
     src = MocapSource("vicon", "host", ["f1", "f2"],
                       lambda i, t, p, yaw, v: poses.append((i, p, round(yaw, 6))),
-                      forward={"f1": extpos.append, "f2": broken},
+                      forward={"f1": lambda p, q: extpos.append((p, q)), "f2": broken},
                       connect=lambda kind, opts: fake)
     src.start()
     assert fake.done.wait(5)
@@ -47,7 +47,9 @@ def test_frames_become_poses_and_external_positions():
     assert poses[0] == ("f1", (1.0, 2.0, 0.5), 0.3)
     assert ("f1", (1.1, 2.0, 0.5), 0.0) in poses
     assert not [p for p in poses if p[0] == "other" or math.isnan(p[1][0])]  # occluded: none
-    assert extpos == [(1.0, 2.0, 0.5), (1.1, 2.0, 0.5)]
+    # The orientation goes with the position (x, y, z, w): the estimator observes the yaw.
+    q03 = (0.0, 0.0, math.sin(0.15), math.cos(0.15))
+    assert extpos == [((1.0, 2.0, 0.5), q03), ((1.1, 2.0, 0.5), (0.0, 0.0, 0.0, 1.0))]
     assert [p for p in poses if p[0] == "f2"]  # reported although forwarding failed
 
 
@@ -55,7 +57,8 @@ def test_dropped_robots_are_neither_reported_nor_forwarded():
     fake = FakeMocap([{"f1": body(1, 2, 0.5)}, {"f1": body(1, 2, 0.6)}])
     poses, extpos = [], []
     src = MocapSource("vicon", "host", ["f1"], lambda i, t, p, y, v: poses.append(i),
-                      forward={"f1": extpos.append}, connect=lambda kind, opts: fake)
+                      forward={"f1": lambda p, q: extpos.append(p)},
+                      connect=lambda kind, opts: fake)
     src.drop("f1")
     src.start()
     assert fake.done.wait(5)

@@ -100,6 +100,12 @@ class HostCounters(Counters, kw_only=True):
     rates_sent: Count = 0
     rates_limited: Count = 0
     rates_handbacks: Count = 0
+    #: Hand-backs whose cause was the command latency over its certified limit (half the
+    #: delay margin, feswarm.control.delay_margin), of rates_handbacks.
+    rates_latency_handbacks: Count = 0
+    #: Vehicles that needed an arming request (a 2.1 Brushless, a Bolt) and did not arm: they
+    #: stay on the ground.
+    arming_failed: Count = 0
 
 
 class AgentCounters(Counters, kw_only=True):
@@ -150,7 +156,12 @@ VEHICLE_FIELDS = {"flying_ms": ("flying_s", 1e3), "setpoints": ("setpoints", 1),
                   "pose_mhz": ("pose_hz", 1e3), "packets_out": ("packets_out", 1),
                   "packets_in": ("packets_in", 1), "pings": ("pings", 1),
                   "ping_answers": ("ping_answers", 1), "latency_us": ("latency_ms", 1e3),
-                  "link_quality_pm": ("link_quality", 10)}
+                  "link_quality_pm": ("link_quality", 10),
+                  "command_latency_p50_us": ("command_latency_p50_ms", 1e3),
+                  "command_latency_p95_us": ("command_latency_p95_ms", 1e3),
+                  "attitude_age_p95_us": ("attitude_age_p95_ms", 1e3),
+                  "superseded": ("superseded", 1),
+                  "hover_thrust_un": ("hover_thrust_n", 1e6)}
 
 
 class VehicleLink(msgspec.Struct, kw_only=True):
@@ -173,6 +184,18 @@ class VehicleLink(msgspec.Struct, kw_only=True):
     ping_answers: int = 0
     latency_ms: float | None = None
     link_quality: float | None = None
+    #: Rates mode: from a pose's arrival at the bridge to its command leaving cflib's radio
+    #: driver (median, 95th percentile), and the age of the attitude the command used
+    #: (feswarm.bridge.radio.LatencyLog); the radio's one-way time and the firmware's come
+    #: on top (``latency_ms`` / 2 estimates the radio's).
+    command_latency_p50_ms: float | None = None
+    command_latency_p95_ms: float | None = None
+    attitude_age_p95_ms: float | None = None
+    #: Setpoints replaced by a newer one before their dongle could send them.
+    superseded: int = 0
+    #: Rates mode: the hover thrust measured on the vehicle after take-off (its firmware
+    #: PID's command through its thrust map), which the off-board controller flies with.
+    hover_thrust_n: float | None = None
 
 
 def vehicle_key(uav: str, name: str) -> str:
