@@ -46,6 +46,7 @@ from feswarm.bridge.link import VBAT_LOG_MS
 from feswarm.bridge.mocap import MocapSource
 from feswarm.bridge.platforms import DEFAULT_PROPELLERS, Platform, thrust_map_for
 from feswarm.bridge.radio import FlightLog, LatencyLog
+from feswarm.bridge.senders import DongleSenders
 from feswarm.bridge.rates import (PID_CONTROLLER, RatesPilot, filtered_velocity,
                                   manual_rate_setpoint)
 from feswarm.bridge.thrust import thrust_of_command
@@ -184,7 +185,7 @@ class CrazyflieFleet:
         #: Vehicles left on the ground at take-off, and why (the bridge reports them).
         self.grounded: dict[str, str] = {}
         self.latency = LatencyLog()
-        self.senders = None  # feswarm.bridge.senders.DongleSenders, once wired
+        self.senders = DongleSenders()
         self.flight = FlightLog()  # each vehicle's achieved rates (feswarm.bridge.radio)
         #: Called on every setpoint tick (the run's thread): the bridge reports stragglers.
         self.on_tick = None
@@ -317,6 +318,8 @@ class CrazyflieFleet:
         m = self.measured
         period_ms = max(10, int(round(1000 / self.opts.pose_hz)))
         every = {**self.links, **self.spare_links}
+        for i, link in every.items():
+            self._add_sender(i, link)
         if self.opts.mocap:
             # Rigid bodies are named as the robots in crazyflies.yaml, not the scenario ids;
             # a swap changes which id a body's poses go to (bring_in).
@@ -347,11 +350,17 @@ class CrazyflieFleet:
         return forward
 
     def _submit(self, uav: str, kind: str, send) -> None:
-        """``send`` on ``uav``'s dongle's sender (latest wins per kind), or now."""
-        if self.senders is None:
-            send()
-        else:
+        """``send`` on ``uav``'s dongle's sender (latest wins per kind), which is added on
+        first use."""
+        if not self.senders.submit(uav, kind, send):
+            self._add_sender(uav, self.links.get(uav) or self.spare_links.get(uav))
             self.senders.submit(uav, kind, send)
+
+    def _add_sender(self, uav: str, link) -> None:
+        try:
+            self.senders.add(uav, getattr(link, "uri", f"dry://{uav}"))
+        except ValueError:  # added already (by another thread, first)
+            pass
 
     def body(self, uav: str) -> str:
         """The motion-capture rigid body of a vehicle: its robot's name."""
@@ -710,6 +719,9 @@ class CrazyflieFleet:
             self.pilot.height_i.pop(uav, None)
         self.latency.rename(uav, gone)
         self.handed_back.discard(uav)
+        # The slot's packets go to the spare's dongle from now on.
+        self.senders.remove(uav)
+        self.senders.remove(sid)
         self.links[uav] = new
         self.arriving.add(uav)
         self.swaps += 1
@@ -724,7 +736,11 @@ class CrazyflieFleet:
         for them). In parallel: cflib's close takes about a second per link (its receive
         thread polls once a second)."""
         if self.senders is not None:
-            self.senders.close()  # what they still hold is sent first
+            # What they still hold (a landing, a motor stop) goes out first.
+            if not self.senders.wait_idle(2.5):
+                log.warning("a dongle's sender still had packets after 2.5 s")
+            for key in self.senders.close():
+                log.warning("%s: its sender was still inside a send at close", key)
 
         def close_one(i: str, link) -> None:
             if not link.lost:
@@ -767,6 +783,9 @@ class CrazyflieFleet:
             out.update({vehicle_key(i, "hover_thrust_un"): round(t * 1e6)
                         for i, t in self.pilot.hover_n.items() if i in links})
         if self.senders is not None:
-            out.update({vehicle_key(i, "superseded"): n
-                        for i, n in self.senders.superseded().items() if i in links})
+            for i in links:
+                try:
+                    out[vehicle_key(i, "superseded")] = self.senders.stats(i).superseded
+                except KeyError:  # never sent to
+                    pass
         return out
