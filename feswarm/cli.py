@@ -47,6 +47,9 @@ COMMANDS = {
     "hz": ("feswarm.tools.hz", "the rate of the messages on a key expression"),
     "fault-relay": ("feswarm.tools.fault_relay",
                     "one agent's link to the router, with scripted drops and delays"),
+    "radio-plan": ("feswarm.tools.radio_plan",
+                   "which Crazyradio flies which vehicle of a crazyflies.yaml, and the "
+                   "setpoint and log rates that predicts"),
 }
 
 

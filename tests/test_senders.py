@@ -8,7 +8,7 @@ import threading
 
 import pytest
 
-from bridge.senders import DongleSenders, dongle_key, percentile
+from feswarm.bridge.senders import DongleSenders, dongle_key, percentile
 
 TIMEOUT_S = 10.0
 
