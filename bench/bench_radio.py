@@ -29,7 +29,11 @@ here). A dongle carries N vehicles when the slowest one's setpoint and log rates
 least 95 Hz.
 
     .venv/bin/python bench/bench_radio.py [--vehicles 1 2 3 4 6 8 10] [--duration 3]
-        [--modes position rates] [--layouts same own]
+        [--modes position rates] [--layouts same own] [--senders dongle|link]
+
+``--senders link`` gives every link its own sender thread instead of one per dongle: cflib's
+``send_packet`` waits for the link's one-packet queue, and a dongle's single sender waits
+for each of its links in turn.
 
 The figures are those of cflib's Python driver over a dongle with the documented USB timings,
 on this machine (loaded: other work shares its 2 cores); a real Crazyradio adds the air's
@@ -175,12 +179,12 @@ class Row:
 
 
 def measure(mode: str, layout: str, n: int, duration_s: float, warmup_s: float,
-            cache: str) -> Row:
+            cache: str, per: str = "dongle") -> Row:
     import cflib.crtp
     from cflib.crazyflie import Crazyflie
     from cflib.crazyflie.log import LogConfig
 
-    from feswarm.bridge.senders import DongleSenders
+    from feswarm.bridge.senders import DongleSenders, dongle_key, per_link
     from tests.crazyradio_usb import install
 
     child = subprocess.Popen([sys.executable, str(Path(__file__).resolve()), "--serve", str(n),
@@ -231,7 +235,7 @@ def measure(mode: str, layout: str, n: int, duration_s: float, warmup_s: float,
                 cf.log.add_config(lv)
                 lv.start()
 
-        senders = DongleSenders()
+        senders = DongleSenders(key_of=per_link if per == "link" else dongle_key)
         for i, cf in cfs:
             senders.add(str(i), cf.link_uri)
         stop = threading.Event()
@@ -301,6 +305,12 @@ def measure(mode: str, layout: str, n: int, duration_s: float, warmup_s: float,
                connected=len(got))
 
 
+def cflib_version() -> str:
+    from importlib.metadata import version
+
+    return version("cflib")
+
+
 def table(rows: list[Row]) -> str:
     head = ("| mode | channels | N | setpoint Hz median (min) | log Hz median (min) | vbat Hz | "
             "setpoint latency p50 / p95 ms | send p50 ms | superseded % | transfers/s | "
@@ -342,6 +352,8 @@ def main() -> int:
     ap.add_argument("--layouts", nargs="+", choices=[SAME, OWN], default=[SAME, OWN])
     ap.add_argument("--duration", type=float, default=3.0, help="window per row, s")
     ap.add_argument("--warmup", type=float, default=1.0, help="before each window, s")
+    ap.add_argument("--senders", choices=["dongle", "link"], default="dongle",
+                    help="a sender thread per dongle (default, as the bridge) or per link")
     ap.add_argument("--serve", type=int, help=argparse.SUPPRESS)
     ap.add_argument("--layout", default=SAME, help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -353,11 +365,15 @@ def main() -> int:
     for mode in args.modes:
         for layout in args.layouts:
             for n in args.vehicles:
-                r = measure(mode, layout, n, args.duration, args.warmup, cache)
+                r = measure(mode, layout, n, args.duration, args.warmup, cache, args.senders)
                 print(f"  {mode} {layout} N={n}: setpoints {r.sp_hz:.1f} Hz "
                       f"(min {r.sp_min:.1f}), log {r.log_hz:.1f} Hz (min {r.log_min:.1f})",
                       file=sys.stderr, flush=True)
                 rows.append(r)
+    print(f"cflib {cflib_version()} radio driver over tests/crazyradio_usb.py; "
+          f"{'one sender thread per dongle' if args.senders == 'dongle' else 'one sender per link'}"
+          f", {args.duration:g} s windows")
+    print()
     print(table(rows))
     print()
     for v in verdicts(rows):

@@ -24,8 +24,8 @@ measures through cflib's driver):
   (2.5 ms) and a channel setup with probability p, the chance that the next link in the turn
   is on another channel (for a random order of the turn, p = 1 - sum n_j (n_j - 1) /
   (k (k - 1)) over the groups' sizes n_j), plus ``host_s``, what the host adds per transfer
-  (measured by bench/bench_radio.py: the fake's transfer and setup take that much longer
-  than their nominal times through cflib on this machine);
+  (0.2 ms: bench/bench_radio.py measured the stand-in's transfer at 0.80-0.83 ms and its
+  setup at 2.60-2.66 ms through cflib on this machine, against 0.7 and 2.5 nominal);
 - so each vehicle gets r = 1 / (k T) transfers per second; each carries at most one packet
   up (a setpoint, or cflib's ping every 100 ms) and one down (a log sample, or the ping's
   echo), shared in proportion: setpoints min(hz, r hz / (hz + 10)), log samples min(log, r

@@ -41,6 +41,11 @@ KINDS = ("setpoint", "extpos")  # a setpoint (position or rates) and motion-capt
 WINDOW = 1000  # sends kept per vehicle for the percentiles
 
 
+def per_link(uri: str) -> str:
+    """A ``key_of`` that gives every link a sender thread of its own."""
+    return uri
+
+
 def dongle_key(uri: str) -> str:
     """The hardware a link's packets queue on: ``radio://N`` for a Crazyradio link (N its
     index or serial, as cflib's ``RadioDriver.parse_uri`` reads the URI's host part), else
@@ -121,15 +126,20 @@ class DongleSenders:
     kinds : the packet kinds a vehicle may have pending at once, in their round-robin order.
     window : sends kept per vehicle for the send-time percentiles.
     clock : seconds, monotonic (injected in tests: the send time is what it says).
+    key_of : a link's URI -> the sender thread it shares (``dongle_key``, the default: one
+        per dongle; ``per_link``: one per link, so that a send waiting for one link's queue
+        holds up no other link of its dongle).
     """
 
     def __init__(self, *, kinds: tuple[str, ...] = KINDS, window: int = WINDOW,
-                 clock: Callable[[], float] = time.perf_counter) -> None:
+                 clock: Callable[[], float] = time.perf_counter,
+                 key_of: Callable[[str], str] = dongle_key) -> None:
         if not kinds or len(set(kinds)) != len(kinds):
             raise ValueError(f"kinds: distinct names, at least one, got {kinds!r}")
         self.kinds = tuple(kinds)
         self.window = window
         self.clock = clock
+        self.key_of = key_of
         self._lock = threading.Lock()  # the tables below; never held during a send
         self._dongles: dict[str, _Dongle] = {}
         self._of: dict[str, _Dongle] = {}  # vehicle -> its dongle
@@ -146,7 +156,7 @@ class DongleSenders:
                 raise RuntimeError("DongleSenders: closed")
             if uav in self._of:
                 raise ValueError(f"{uav}: added already (on {self._of[uav].key})")
-            key = dongle_key(uri)
+            key = self.key_of(uri)
             d = self._dongles.get(key)
             if d is None:
                 d = self._dongles[key] = _Dongle(key, self)

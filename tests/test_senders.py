@@ -8,7 +8,7 @@ import threading
 
 import pytest
 
-from feswarm.bridge.senders import DongleSenders, dongle_key, percentile
+from feswarm.bridge.senders import DongleSenders, dongle_key, per_link, percentile
 
 TIMEOUT_S = 10.0
 
@@ -211,3 +211,17 @@ def test_percentile_by_nearest_rank():
     assert percentile([], 0.5) is None
     assert percentile([3.0, 1.0, 2.0], 0.5) == 2.0
     assert percentile([float(i) for i in range(101)], 0.95) == 95.0
+
+
+def test_per_link_senders_do_not_wait_for_a_sibling_link():
+    """key_of=per_link: a link stuck in its send holds up no other link of its dongle."""
+    gate = threading.Event()
+    a, c = FakeLink(gate), FakeLink()
+    with DongleSenders(key_of=per_link) as s:
+        s.add("a", "radio://0/80/2M/E7E7E7E701")
+        s.add("c", "radio://0/80/2M/E7E7E7E703")
+        s.submit("a", "setpoint", lambda: a.send(1))
+        assert a.entered.wait(TIMEOUT_S)
+        s.submit("c", "setpoint", lambda: c.send(1))
+        assert wait_until(lambda: c.sent == [1]) and not gate.is_set()
+        gate.set()
