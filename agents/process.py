@@ -21,6 +21,7 @@ import time
 import zenoh
 
 from feswarm.agents.formation import ppgd_step_floats
+from feswarm.host.claims import Claims
 from feswarm.math.trajectory import trajectory_point_floats
 from feswarm.kernel import qos, wire
 from feswarm.kernel.clock import WallTicker, tick_limit
@@ -88,14 +89,24 @@ class PoseInbox:
             self.replayed = pose.tick
         return pose if verdict.accepted else None
 
-    def watch_the_end(self, plants: Members, duration_s: float) -> None:
+    def watch_the_end(self, plants: Members, duration_s: float, me: str,
+                      claims: Claims) -> None:
         """Believe a "done" only from a pose publisher (``plants``), at the run's end or
         with that publisher's own status saying so too: one forged RunState used to end
-        every agent mid-run."""
+        every agent mid-run. With several hosts (feswarm.host.claims) only from the one
+        that flies ``me`` (``claims``, fed by ``on_host_status``): another host's end is
+        not this vehicle's."""
         self.plants, self.duration_s = plants, duration_s
+        self.me, self.claims = me, claims
         self._claimed: str | None = None  # an early "done" from this pose publisher
         self._host_done: set[str] = set()  # pose publishers whose own status says "done"
         self._end_lock = threading.Lock()
+
+    def my_host(self, sender: str) -> bool:
+        """Whether ``sender`` is the host that flies this vehicle (any, while none claims
+        it: a host that says nothing of what it flies)."""
+        host = self.claims.host_of(self.me)
+        return host is None or host == sender
 
     def on_run(self, sample: zenoh.Sample) -> None:
         self.run_states += 1
@@ -107,6 +118,8 @@ class PoseInbox:
             self.rejects.reject("RunState: not from a pose publisher", key,
                                 f"`{run.sender}` holds no plant or bridge token")
             return
+        if not self.my_host(run.sender):
+            return  # another host's end: its vehicles', not this one's
         with self._end_lock:
             # An early end (an emergency stop that landed every vehicle) is the host's own
             # only if its status says so; the two come on separate callback threads.
@@ -118,7 +131,10 @@ class PoseInbox:
     def on_host_status(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
         st = wire.decode(wire.Status, sample.payload.to_bytes(), key, self.rejects)
-        if st is None or st.state != "done" or not wire.status_from_its_sender(key, st):
+        if st is None or not wire.status_from_its_sender(key, st):
+            return
+        self.claims.take(key, st)
+        if st.state != "done" or not self.my_host(st.sender):
             return
         with self._end_lock:
             self._host_done.add(st.sender)
@@ -306,7 +322,8 @@ class AgentShell:
         self.answers: dict[int, bytes] = {}  # tick -> our setpoint to it, as sent
         self.neighbours = Members()
         self.plants = Members()  # whoever publishes the poses: a plant or a bridge
-        self.inbox.watch_the_end(self.plants, sc.duration_s)
+        self.inbox.watch_the_end(self.plants, sc.duration_s, me,
+                                 Claims(sc.ids, self.rejects))
         self.counters = {"steps": 0, "waits_timed_out": 0, "setpoints_again": 0,
                          "step_failures": 0}
         self.lockstep = sc.clock == "lockstep"
@@ -394,7 +411,8 @@ class AgentShell:
         status, have left, and a status is sent without blocking (feswarm.kernel.qos)."""
         def gone(timeout: float) -> bool:  # without a router nobody hears it: leave
             return (not list(self.session.info.routers_zid())
-                    or self.plants.wait_for(lambda alive: not alive, timeout))
+                    or self.plants.wait_for(lambda alive: not self.my_hosts(alive),
+                                            timeout))
 
         qos.say_until(lambda: self.publish_status("done", t), gone)
 
@@ -425,7 +443,8 @@ class AgentShell:
         inbox, plants = self.inbox, self.plants
         while not inbox.done.wait(0.5):
             # Without a router every token is gone: a lost router is not a lost plant.
-            if plants.seen and not plants.current() and list(self.session.info.routers_zid()):
+            if (plants.seen and not self.my_hosts(plants.current())
+                    and list(self.session.info.routers_zid())):
                 gone_since = gone_since or time.monotonic()
                 if time.monotonic() - gone_since > PLANT_GONE_S:
                     log.error("no plant or bridge for %.0f s: ending", PLANT_GONE_S)
@@ -434,6 +453,12 @@ class AgentShell:
                 gone_since = None
         self.close_own_poses()
         self.planner.interrupt()
+
+    def my_hosts(self, alive: set[str]) -> set[str]:
+        """Of the live pose publishers ``alive``, the one that flies this vehicle
+        (feswarm.host.claims), or all of them while none claims it."""
+        host = self.inbox.claims.host_of(self.me)
+        return alive if host is None else alive & {host}
 
     def close_own_poses(self) -> None:
         """Once, from whichever thread comes first (the run's end, or the exit): two threads

@@ -137,7 +137,9 @@ def prepare(host: VehicleHost, fleet: CrazyflieFleet, failed: dict[str, str]) ->
 
 def run_bridge(sc: Scenario, session: zenoh.Session, fleet: CrazyflieFleet,
                connector: Connector, args: argparse.Namespace) -> ExitStatus:
-    with VehicleHost(session, sc, args.id, "bridge", qos=qos.STREAM) as host:
+    # Its claim (feswarm.host.claims): the robots of its crazyflies.yaml, reachable or not.
+    flies = [i for i in connector.attempts if i in sc.ids]
+    with VehicleHost(session, sc, args.id, "bridge", qos=qos.STREAM, flies=flies) as host:
         # Commands for a vehicle another bridge flies are that bridge's to answer.
         host.commands.flown = lambda uav: uav in fleet.ids
         # The session and the host were made while the robots connected.
@@ -166,6 +168,8 @@ def run_bridge(sc: Scenario, session: zenoh.Session, fleet: CrazyflieFleet,
         report_late(host, connector, run.t)
         log.info("done after %.1f s; %d rejected messages", run.t, host.rejects.total)
         host.end(run.t, {**fleet.counters(), "overruns": run.overruns})
+    if run.start_failed:  # the other hosts of the run were not up in time
+        return ExitStatus.STARTUP_TIMEOUT
     return ExitStatus.INTERRUPTED if run.interrupted else ExitStatus.SUCCESS
 
 

@@ -7,6 +7,9 @@ condition, one sequence number per key, the pose publishers (by vehicle, by tile
 coverage, and one frame of all of them for the monitors), the safety reports, the status
 and run-state messages, the scenario the joiners check theirs against, and the wait for the
 monitors at the end.
+
+Several hosts may fly one swarm, each its own vehicles (``flies``): who flies which vehicle,
+the start they wait for together and the run's one clock are feswarm.host.claims' rule.
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ import zenoh
 from numpy.typing import NDArray
 
 from feswarm.host.backend import Fleet, Measurement
+from feswarm.host.claims import Claims, run_start
 from feswarm.host.commands import LOCKSTEP_REFUSAL, CommandDesk
 from feswarm.host.history import History
 from feswarm.host.intake import SetpointInbox
@@ -32,13 +36,19 @@ from feswarm.kernel.joining import (START_SLACK_S, TOKEN_SETTLE_S, answer_scenar
 from feswarm.kernel.procargs import cpu_ms
 from feswarm.kernel.results import VEHICLE_PREFIX, HostCounters
 from feswarm.kernel.safety import MODES, GuardState, change_cause, describe, guard
-from feswarm.kernel.scenario import Scenario
+from feswarm.kernel.scenario import Scenario, ScenarioError
 from feswarm.kernel.space import SpacePoses
 
 log = logging.getLogger("host")
 
 #: While waiting at start-up, say who is still missing this often.
 MISSING_EVERY_S = 5.0
+#: While waiting at start-up, say the status (the claim) again this often: a running host
+#: says it every second (feswarm.host.realtime), and a host starts only after it has
+#: listened to the others' statuses this long (CLAIMS_HEARD_S), so that it has heard every
+#: other host's claim before it takes off.
+SAY_STATUS_EVERY_S = 0.5
+CLAIMS_HEARD_S = 1.5
 
 
 class VehicleHost:
@@ -46,16 +56,27 @@ class VehicleHost:
     exit, whatever the exit path."""
 
     def __init__(self, session: zenoh.Session, sc: Scenario, ident: str, role: str, *,
-                 qos: dict) -> None:
+                 qos: dict, flies: list[str] | None = None) -> None:
+        """``flies``: the vehicles this host flies (default: every vehicle of ``sc``), its
+        claim for the run (feswarm.host.claims)."""
         self.session, self.sc, self.ident, self.role = session, sc, ident, role
+        self.flies = sorted(set(sc.ids if flies is None else flies))
         self.swarm = sc.name
         self._box = sc.box  # built once: Scenario.box makes a new Box per call
         self.digest = scenario_digest(sc)
         self.rejects = wire.Rejects(logging.getLogger(role))
         self.counters: Counter[str] = Counter()
-        self.intake = SetpointInbox(sc, self.rejects)
+        self.intake = SetpointInbox(sc, self.rejects, flies=self.flies)
         # An agent's death can complete a lockstep tick: it is no longer waited for.
         self.agents = Members(on_change=self.intake.recent.poke)
+        #: Who flies which vehicle (feswarm.host.claims): ours bound first; another host's
+        #: claim wakes a start-up wait.
+        self.claims = Claims(sc.ids, self.rejects, on_change=self.agents.poke)
+        self.claims.own(ident, self.flies)
+        self.hosts = Members(on_change=self.agents.poke)  # every plant's and bridge's token
+        self.up_wall: float | None = None  # realtime: when the vehicles were up (Unix)
+        self.start_wall: float | None = None  # realtime: the run clock's zero (Unix)
+        self._listening_since = time.monotonic()
         # A monitor's arrival wakes a start-up wait on the agents too.
         self.monitors = Members(on_change=self.agents.poke)
         self.estop = threading.Event()
@@ -105,6 +126,11 @@ class VehicleHost:
                                                self.agents.on_sample, history=True))
         hold(s.liveliness().declare_subscriber(wire.key_alive(swarm, "monitor"),
                                                self.monitors.on_sample, history=True))
+        for role in wire.POSE_PUBLISHERS:  # the other hosts of the run: their claims
+            hold(s.declare_subscriber(wire.key_status(swarm, role), self._on_host_status))
+            hold(s.liveliness().declare_subscriber(wire.key_alive(swarm, role),
+                                                   self.hosts.on_sample, history=True))
+        self._listening_since = time.monotonic()
         hold(answer_scenario_queries(s, self.sc))  # before the token: joiners ask at once
         hold(s.declare_queryable(f"{self.history.base}/**", self.history.answer))
         hold(s.liveliness().declare_token(wire.key_token(swarm, self.role, self.ident, s)))
@@ -120,6 +146,13 @@ class VehicleHost:
             if cmd.kill:
                 self.estop_kill.set()
             self.estop.set()
+
+    def _on_host_status(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        st = wire.decode(wire.Status, sample.payload.to_bytes(), key, self.rejects)
+        if st is None or st.sender == self.ident or not wire.status_from_its_sender(key, st):
+            return
+        self.claims.take(key, st)
 
     def _reply(self, uav: str, payload: bytes) -> None:
         self._reply_pubs[uav].put(payload)
@@ -151,7 +184,8 @@ class VehicleHost:
             state=state, rejected=self.rejects.total,
             counters={**counters.to_wire(self.rejects.by_kind), **per_vehicle},
             digest=self.digest,
-            controllers=self.local_controllers, host=wire.HOST)))
+            controllers=self.local_controllers, host=wire.HOST, flies=self.flies,
+            up_wall=self.up_wall, start_wall=self.start_wall)))
 
     def vehicle_status(self, uav: str, mode: wire.Mode, cause: wire.Cause, t: float,
                        reason: str = "") -> None:
@@ -247,26 +281,45 @@ class VehicleHost:
 
     # -- start and end -----------------------------------------------------------------------
     def wait_for_start(self, wanted: set[str], *, wait_monitor: bool) -> bool:
-        """Until every agent of ``wanted`` (and a monitor) is alive, saying every
-        MISSING_EVERY_S who is still missing; False at the start-up timeout."""
+        """Until every agent of ``wanted`` (and a monitor) is alive and every vehicle whose
+        agent is alive is claimed by a host (feswarm.host.claims: another bridge of the run
+        is waited for, not flown without), saying every MISSING_EVERY_S who is still
+        missing; False at the start-up timeout. Raises ScenarioError if another live host
+        claims one of this host's vehicles."""
         timeout = self.sc.timing.startup_timeout_s
         deadline = time.monotonic() + timeout
+        ids = set(self.sc.ids)
 
         def missing() -> list[str]:
-            out = sorted(wanted - self.agents.current())
-            return out + (["a monitor"] if wait_monitor and not self.monitors.current()
-                          else [])
+            alive = self.agents.current()
+            out = sorted(wanted - alive)
+            out += [f"a plant or bridge for {v} (its agent is up)"
+                    for v in sorted(alive & ids) if self.claims.host_of(v) is None]
+            if wait_monitor and not self.monitors.current():
+                out.append("a monitor")
+            if time.monotonic() - self._listening_since < CLAIMS_HEARD_S:
+                out.append("the other hosts' claims")
+            return out
 
         log.info("waiting for agents %s%s", sorted(wanted),
                  " and a monitor" if wait_monitor else "")
-        while missing():
+        said = time.monotonic()
+        status_said = -SAY_STATUS_EVERY_S
+        while True:
+            self.check_claims()
+            if time.monotonic() - status_said >= SAY_STATUS_EVERY_S:
+                status_said = time.monotonic()
+                self.status("starting", 0.0)  # this host's claim, for the others
+            if not missing():
+                break
             left = deadline - time.monotonic()
             if left <= 0:
                 log.error("start-up timeout after %.0f s: still missing %s", timeout,
                           ", ".join(missing()))
                 return False
-            self.agents.wait_for(lambda _alive: not missing(), min(MISSING_EVERY_S, left))
-            if missing() and time.monotonic() < deadline:
+            self.agents.wait_for(lambda _alive: not missing(), min(SAY_STATUS_EVERY_S, left))
+            if missing() and time.monotonic() - said >= MISSING_EVERY_S:
+                said = time.monotonic()
                 log.info("still waiting (%.0f s left) for %s", deadline - time.monotonic(),
                          ", ".join(missing()))
                 self.run_state("waiting", 0.0)  # for joiners that came after the first
@@ -277,7 +330,55 @@ class VehicleHost:
                                                        - self.agents.changed_at)
             if settle > 0:
                 time.sleep(settle)  # a bounded wait for the agents' check, not a poll
+        self.check_claims()
+        others = sorted(self.claims.hosts() - {self.ident})
+        if others:
+            log.info("flying %s; the other hosts of the run: %s", self.flies,
+                     ", ".join(f"{h} ({', '.join(sorted(self.claims.vehicles_of(h)))})"
+                               for h in others))
         return True
+
+    def check_claims(self) -> None:
+        """Raise ScenarioError, naming both, if another live host claims a vehicle of ours
+        (feswarm.host.claims: each vehicle is flown by one host)."""
+        alive = self.hosts.current()
+        both = {u: h for u, h in self.claims.refused_by(self.ident).items() if h in alive}
+        if both:
+            raise ScenarioError(
+                "each vehicle is flown by one plant or bridge: " + "; ".join(
+                    f"`{u}` is claimed by `{self.ident}` (here) and by `{h}`"
+                    for u, h in sorted(both.items()))
+                + " (is one robot in two crazyflies.yaml files?)")
+
+    def peers(self) -> dict[str, wire.Status | None]:
+        """The other live hosts of the run (bound to a vehicle), with their newest status."""
+        alive = self.hosts.current()
+        return {h: self.claims.status(h) for h in self.claims.hosts() - {self.ident}
+                if h in alive}
+
+    def agree_start(self, stop: threading.Event) -> float | None:
+        """Realtime, the vehicles up: say so, and wait until every other host of the run is
+        up too (feswarm.host.claims, ``run_start``); the run clock's zero (Unix time), or
+        None if ``stop`` was set or the start-up timeout passed first."""
+        self.up_wall = time.time()
+        deadline = time.monotonic() + self.sc.timing.startup_timeout_s
+        waiting_said = False
+        while (start := run_start(self.up_wall, self.peers())) is None:
+            if stop.is_set():
+                return None
+            if time.monotonic() > deadline:
+                log.error("the other hosts of the run were not up within %.0f s: %s",
+                          self.sc.timing.startup_timeout_s, ", ".join(
+                              h for h, st in self.peers().items()
+                              if st is None or st.up_wall is None))
+                return None
+            if not waiting_said:
+                waiting_said = True
+                log.info("up; waiting for %s to be up", ", ".join(sorted(self.peers())))
+            self.status("starting", 0.0)
+            self.claims.wait(qos.SAY_AGAIN_S)
+        self.start_wall = start
+        return start
 
     def end(self, t: float, extra: dict[str, int]) -> None:
         """Say that the run is over (the status "done", then the run state, with the final

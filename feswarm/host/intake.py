@@ -1,6 +1,7 @@
 """The intake of setpoints at a plant or a bridge: strict decoding, who may command which
 vehicle, stale and impossible ticks and sequence numbers, and the flying region, before the
-safety layer."""
+safety layer. A host takes the setpoints of the vehicles it flies only: another host's
+(feswarm.host.claims) are left undecoded, neither flown nor counted."""
 
 from __future__ import annotations
 
@@ -18,8 +19,11 @@ RECENT_SETPOINTS = 4
 class SetpointInbox:
     """Callback side: strict decode, sender and sequence checks, store the newest."""
 
-    def __init__(self, sc: Scenario, rejects: wire.Rejects) -> None:
+    def __init__(self, sc: Scenario, rejects: wire.Rejects,
+                 flies: list[str] | None = None) -> None:
         self.ids = set(sc.ids)
+        #: The vehicles this host flies (default: every one of the scenario).
+        self.flies = self.ids if flies is None else set(flies)
         self.box = sc.box  # the safety layer then keeps its margin from it
         self._lo, self._hi = self.box.lo.tolist(), self.box.hi.tolist()
         #: Per UAV the last few setpoints, oldest first: with a one-tick delay the plant
@@ -33,6 +37,9 @@ class SetpointInbox:
 
     def on_sample(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
+        uav = wire.uav_of(key)
+        if uav in self.ids and uav not in self.flies:
+            return  # another host's vehicle: its answers to that host's ticks
         got = wire.decode_for_uav(wire.Setpoint, sample.payload.to_bytes(), key, self.ids,
                                   self.rejects)
         if got is None:
@@ -68,7 +75,7 @@ class SetpointInbox:
     def answered(self, recent: dict[str, tuple[wire.Setpoint, ...]], k: int,
                  alive: set[str]) -> bool:
         """Whether every vehicle of this plant whose agent is alive has answered tick k."""
-        return all(u in recent and recent[u][-1].tick >= k for u in alive if u in self.ids)
+        return all(u in recent and recent[u][-1].tick >= k for u in alive if u in self.flies)
 
     def for_tick(self, k: int | None) -> dict[str, wire.Setpoint]:
         """Per UAV the answer to the newest tick <= ``k`` (any tick if ``k`` is None)."""

@@ -6,6 +6,10 @@ as if it were fresh, and is landed), and every ``setpoint_every`` ticks take the
 setpoints, run them through the safety layer and fly them. Real vehicles take off first and
 land at the end; an emergency stop lands them (or cuts the motors, where asked and
 possible); an exception or Ctrl-C lands them before it goes on.
+
+The run's clock starts once every host of the run has its vehicles up, at the instant they
+all agree on (feswarm.host.claims): with wall-clock time a pose's ``t`` is then seconds
+since that instant on every host, whichever flies the vehicle.
 """
 
 from __future__ import annotations
@@ -51,6 +55,7 @@ class RealtimeRun:
         self.t = 0.0
         self.killed = False
         self.interrupted = False
+        self.start_failed = False  # the other hosts of the run were not up in time
         self.overruns = 0
         # One vehicle's commands (feswarm.host.commands), by row: told to land and why; to
         # be swapped for a spare once down; a spare taking off, up at (t, spare).
@@ -68,16 +73,31 @@ class RealtimeRun:
         if not self.fleet.take_off(host.estop):
             self.on_estop_before_flight()
             return
+        # One clock for every host of the run: its zero, agreed once all are up.
+        start = host.agree_start(host.estop)
+        if start is None:
+            if host.estop.is_set():
+                self.on_estop_before_flight()
+            else:
+                self.start_failed = True
+                self.land_all(wire.Cause.OTHER, "the other hosts of the run were not up in "
+                              "time: landing")
+                self.fleet.finish()
+            return
+        # Seconds on the Unix clock to the agreed instant, on this machine's monotonic one.
+        self.t0 = time.monotonic() + (start - time.time())
+        if self.t0 > time.monotonic():
+            time.sleep(self.t0 - time.monotonic())  # until the agreed instant (bounded)
         # The lease and speed limit start from where the vehicles are now, not from the
         # scenario's numbers: the first setpoint must not jump.
         now = self.fleet.measure().pos
-        self.state = initial_guard(now, 0.0)
+        t_start = self.clock(0)
+        self.state = initial_guard(now, t_start)
         self.planned = now.copy()
         self.last_seq = [-1] * len(self.ids)
         ticker = WallTicker(self.period)
-        self.t0 = time.monotonic()  # the run's clock starts when the vehicles are up
-        host.run_state("running", 0.0)
-        host.status("running", 0.0, self.fleet.counters())
+        host.run_state("running", t_start)
+        host.status("running", t_start, self.fleet.counters())
         host.commands.open()
         try:
             k = 0
@@ -256,6 +276,10 @@ class RealtimeRun:
             self.host.vehicle_status(self.ids[j], wire.Mode.LAND, wire.Cause.ESTOP, 0.0,
                                      "emergency stop during take-off: landing")
         self.fleet.finish()
+
+    def land_all(self, cause: wire.Cause, reason: str) -> None:
+        for j in self.fleet.land(list(range(len(self.ids)))):
+            self.host.vehicle_status(self.ids[j], wire.Mode.LAND, cause, self.t, reason)
 
     def land_all_after(self, e: BaseException) -> None:
         interrupted = isinstance(e, KeyboardInterrupt)

@@ -42,6 +42,8 @@ Speed = Annotated[float, msgspec.Meta(ge=-1e3, le=1e3)]
 #: An angle [rad]; generous bound, the receiver wraps it.
 Angle = Annotated[float, msgspec.Meta(ge=-100.0, le=100.0)]
 Vec3 = tuple[Coord, Coord, Coord]
+#: A Unix time [s] (a wall clock shared by the machines of a run: NTP, as motion capture).
+UnixTime = Annotated[float, msgspec.Meta(ge=0.0, le=1e11)]
 
 
 class Msg(msgspec.Struct, frozen=True):
@@ -167,6 +169,15 @@ class Status(Msg, frozen=True):
     controllers: dict[Ident, Annotated[str, msgspec.Meta(max_length=64)]] = {}
     #: The sender's host name, so that `feswarm ls` says where each process runs.
     host: Annotated[str, msgspec.Meta(max_length=255)] = ""
+    #: Plant or bridge: the vehicles it flies, its claim for the whole run (several hosts
+    #: fly one swarm, each its own vehicles: feswarm.host.claims). Empty: an older host,
+    #: or not a vehicle host.
+    flies: Annotated[list[Ident], msgspec.Meta(max_length=4096)] = []
+    #: Realtime plant or bridge: when its vehicles were up and it was ready to start the
+    #: run's clock (the start every host of the run agrees on, feswarm.host.claims) ...
+    up_wall: UnixTime | None = None
+    #: ... and the run clock's zero it started (t = 0 of every host's poses), once running.
+    start_wall: UnixTime | None = None
 
 
 class Mode(enum.Enum):
@@ -251,7 +262,6 @@ class CommandReply(Msg, frozen=True):
 FaultKind = Literal["kill", "pause", "drop", "delay", "cut"]
 Count = Annotated[int, msgspec.Meta(ge=0, le=2**62)]
 Ms = Annotated[float, msgspec.Meta(ge=0.0, le=1e9)]
-UnixTime = Annotated[float, msgspec.Meta(ge=0.0, le=1e11)]
 
 
 class Fault(Msg, frozen=True):

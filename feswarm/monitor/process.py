@@ -4,6 +4,11 @@ and the plots.
 
 It is the only process that subscribes to every pose; it does so for evaluation only and
 takes no part in the control loop.
+
+One record across hosts: with several plants or bridges flying one swarm (feswarm.host.claims)
+the monitor records each vehicle from the host that flies it, ends when every host of the
+run has said "done" (or is gone: then the run counts as interrupted), and its summary holds
+every host's status, counters and vehicles (``processes["bridge/<id>"]``).
 """
 
 from __future__ import annotations
@@ -132,8 +137,8 @@ class Subscriptions:
 
 
 def record(session: zenoh.Session, subs: Subscriptions) -> bool:
-    """Record until the run's end (True), or until the plant or bridge is gone before it
-    (False)."""
+    """Record until the run's end (True), or until every host of the run is done or gone,
+    one gone before its end (False)."""
     rec, plants = subs.rec, subs.plants
     router_lost = False
     while not drained_until(subs, rec.done.is_set, DRAIN_PERIOD_S):
@@ -149,16 +154,23 @@ def record(session: zenoh.Session, subs: Subscriptions) -> bool:
             router_lost = False
             plants.wait_for(bool, PLANT_LOSS_GRACE_S)
             rec.fill_from_history(session, subs.swarm, HISTORY_TIMEOUT_S, frames=True)
-        # The plant's last RunState and its liveliness loss travel separately; give the
-        # former a moment before calling the run aborted.
-        if (plants.seen and not plants.current()
-                and not drained_until(subs, rec.done.is_set, PLANT_LOSS_GRACE_S)):
+        # A host's last RunState and its liveliness loss travel separately; give the
+        # former a moment before calling its part of the run aborted.
+        def gone() -> set[str]:
+            return (rec.unfinished() & plants.seen) - plants.current()
+
+        if gone() and not drained_until(subs, lambda: rec.done.is_set() or not gone(),
+                                        PLANT_LOSS_GRACE_S):
             if not list(session.info.routers_zid()):
                 continue
-            log.error("the plant or bridge is gone before the run ended; writing what was "
-                      "recorded")
-            return False
-    return True
+            for host in sorted(gone()):
+                log.error("the plant or bridge %s is gone before its end%s", host,
+                          "" if rec.unfinished() - {host} else
+                          "; writing what was recorded")
+                rec.host_gone(host)
+            if not rec.unfinished():
+                return False
+    return not rec.hosts_gone
 
 
 def drained_until(subs: Subscriptions, done: Callable[[], bool], timeout: float) -> bool:
@@ -201,7 +213,7 @@ def write_run(sc: Scenario, rec: Recorder, out: Path, run: RunRecord) -> Summary
         log.warning("no pose of %s: the %s is not evaluated", missing, sc.kind)
         return writer.write_unevaluated(sc, out, run, len(rec.samples),
                                         rec.last_positions(), missing)
-    ticks, t, y = assemble(sc, rec.samples)
+    ticks, t, y = assemble(sc, rec.samples, rec.claims.host_of)
     if len(t) == 0:
         log.error("no complete pose sample was recorded; nothing to evaluate")
         return writer.write_unevaluated(sc, out, run, len(rec.samples),

@@ -5,7 +5,15 @@ Nothing here believes a message for what it says of itself alone (issue 12): a s
 counts for the process its key names, the run ends on the plant's or bridge's own "done",
 and a frame of poses counts only from a pose publisher, within the run's ticks and time,
 in tick order (feswarm.kernel.order: a frame that lies about its tick is undone by the
-next real one)."""
+next real one).
+
+Several hosts may fly one swarm (feswarm.host.claims): each vehicle is bound to the first
+host whose own status claims it, and a frame's entry counts only from the host that flies
+that vehicle (another host's entry for it is refused, counted). Each host's frames have
+their own tick order and end; a frame from a host whose claim has not come yet is left to
+that host's history (asked for at the end). The run is over when every host of the run has
+said "done" on its own status key too, or is gone; the measure pairs the hosts' frames by
+the run's clock, which they share (``assemble``)."""
 
 from __future__ import annotations
 
@@ -13,10 +21,12 @@ import collections
 import logging
 import threading
 import time
+from collections.abc import Callable
 
 import numpy as np
 import zenoh
 
+from feswarm.host.claims import Claims
 from feswarm.host.history import TICKS, TickRanges, frame_ticks_parameter
 from feswarm.kernel import wire
 from feswarm.kernel.clock import tick_count, tick_limit
@@ -46,12 +56,21 @@ class Recorder:
         self.ids = set(sc.ids)
         self.rejects = rejects
         self.plants = plants  # the pose publishers' tokens: who may say the run is done
+        #: Who flies which vehicle, from the hosts' own statuses (feswarm.host.claims).
+        self.claims = Claims(sc.ids, rejects)
         # A lockstep run has exactly its ticks; a realtime one ticks on while it lands.
-        self.frames = CounterOrder(tick_count(sc) if sc.clock == "lockstep" else tick_limit(sc))
-        #: A "done" from a pose publisher, until its own status (on its own key) says so.
-        self.done_claimed: wire.RunState | None = None
+        self.tick_limit = tick_count(sc) if sc.clock == "lockstep" else tick_limit(sc)
+        #: Per host: its frames' tick order, and the ticks recorded.
+        self.orders: dict[str, CounterOrder] = {}
+        self.host_ticks: dict[str, set[int]] = {}
+        #: Per host: a "done" from it, until its own status (on its own key) says so; then
+        #: its end on the run's clock. Hosts gone before their end.
+        self.done_claimed: dict[str, wire.RunState] = {}
+        self.hosts_done: dict[str, float] = {}
+        self.hosts_gone: set[str] = set()
         self.end_t: float | None = None  # the run's end on its clock, once it is done
-        self.ticks: set[int] = set()  # the ticks recorded
+        #: Frames from a host whose claim had not come: left to its history.
+        self.deferred = 0
         self._events_seen: set[tuple[str, str, int]] = set()  # (uav, sender, seq)
         #: What the hosts' history brought that the subscriptions had not (feswarm.host.history).
         self.from_history = {"frames": 0, "events": 0}
@@ -110,23 +129,43 @@ class Recorder:
                 self.rejects.reject("Poses: not from a pose publisher", key,
                                     f"`{frame.sender}` holds no plant or bridge token")
                 continue
-            if self.end_t is not None and frame.t > self.end_t + 1e-6:
-                self.rejects.reject("Poses: after the end", key,
-                                    f"t {frame.t} after the run's end at {self.end_t}")
+            host = frame.sender
+            mine = self.claims.vehicles_of(host)
+            if not mine:  # its claim is not in yet: its history keeps the frame
+                self.deferred += 1
                 continue
-            verdict = admit(self.frames, frame.tick, self.rejects, "Poses", key)
+            end = self.hosts_done.get(host)
+            if end is not None and frame.t > end + 1e-6:
+                self.rejects.reject("Poses: after the end", key,
+                                    f"t {frame.t} after `{host}`'s end at {end}")
+                continue
+            ticks = self.host_ticks.setdefault(host, set())
+            verdict = admit(self.order_of(host), frame.tick, self.rejects, "Poses", key)
             if verdict is Verdict.BACK:
-                self.samples = [s for s in self.samples if s[0] < frame.tick]
-                self.pending = [s for s in self.pending if s[0] < frame.tick]
-                self.ticks = {k for k in self.ticks if k < frame.tick}
-            if verdict.accepted and frame.tick not in self.ticks:  # not from the history
-                self.record_frame(frame, key)
+                self.samples = [s for s in self.samples
+                                if s[0] < frame.tick or s[1] not in mine]
+                self.pending = [s for s in self.pending
+                                if s[0] < frame.tick or s[1] not in mine]
+                self.host_ticks[host] = ticks = {k for k in ticks if k < frame.tick}
+            if verdict.accepted and frame.tick not in ticks:  # not from the history
+                self.record_frame(frame, key, mine)
 
-    def record_frame(self, frame: wire.Poses, key: str) -> None:
-        self.ticks.add(frame.tick)
+    def order_of(self, host: str) -> CounterOrder:
+        order = self.orders.get(host)
+        if order is None:
+            order = self.orders[host] = CounterOrder(self.tick_limit)
+        return order
+
+    def record_frame(self, frame: wire.Poses, key: str, mine: set[str]) -> None:
+        self.host_ticks.setdefault(frame.sender, set()).add(frame.tick)
         for v in frame.poses:
             if v.uav not in self.ids:
                 self.rejects.reject("Poses: unknown uav", key, f"no vehicle `{v.uav}` here")
+                continue
+            if v.uav not in mine:
+                self.rejects.reject("Poses: another host's vehicle", key,
+                                    f"`{frame.sender}` does not fly `{v.uav}` "
+                                    f"(`{self.claims.host_of(v.uav)}` does)")
                 continue
             self.samples.append((frame.tick, v.uav, frame.t, v.pos))
             self.pending.append((frame.tick, v.uav, frame.t, v.pos))
@@ -136,11 +175,23 @@ class Recorder:
                           frames: bool) -> None:
         """Ask the pose publishers what they said (feswarm.host.history) and keep the safety
         actions and (if ``frames``) the frames of the ticks not recorded: what an outage, or
-        a queue the router dropped, took from the subscriptions."""
-        selector = f"{wire.key_history(swarm)}/uav/**"
+        a queue the router dropped, took from the subscriptions. Frames: one query per host
+        of the run, for the ticks missing from its own."""
+        selectors = [f"{wire.key_history(swarm)}/uav/**"]
         if frames:
-            selector = (f"{wire.key_history(swarm)}/**?{TICKS}="
-                        f"{frame_ticks_parameter(self.missing_ticks())}")
+            # One query for every host (its ticks are its own), and one for every host
+            # whose claim has not come (all its frames, if its history still has them).
+            hosts = {h: self.claims.status(h) for h in self.claims.hosts() | self.plants.seen}
+            selectors = [f"{wire.key_history(swarm)}/uav/**"] if not hosts else []
+            for h, st in sorted(hosts.items()):
+                roles = [st.role] if st is not None else list(wire.POSE_PUBLISHERS)
+                selectors += [f"{wire.key_history(swarm, role, h)}/**?{TICKS}="
+                              f"{frame_ticks_parameter(self.missing_ticks(h))}"
+                              for role in roles]
+        for selector in selectors:
+            self._fill(session, selector, timeout_s)
+
+    def _fill(self, session: zenoh.Session, selector: str, timeout_s: float) -> None:
         # Every reply: a vehicle's actions share one key, and Zenoh's default consolidation
         # would keep only the newest of them.
         # Every queryable: another one on these keys (without access control anyone may
@@ -169,14 +220,19 @@ class Recorder:
                 if self.on_uav_status(sample):
                     self.from_history["events"] += 1
                 continue
-            if not parts[-1].isdigit() or int(parts[-1]) in self.ticks:
+            host = parts[5]
+            ticks = self.host_ticks.get(host, set())
+            if not parts[-1].isdigit() or int(parts[-1]) in ticks:
                 continue  # recorded already: not even decoded
+            mine = self.claims.vehicles_of(host)
+            end = self.hosts_done.get(host)
             frame = wire.decode(wire.Poses, sample.payload.to_bytes(), key, self.rejects)
-            if (frame is None or frame.tick in self.ticks or frame.tick > self.frames.limit
-                    or frame.sender != parts[5] or frame.sender not in self.plants.seen
-                    or (self.end_t is not None and frame.t > self.end_t + 1e-6)):
+            if (frame is None or not mine or frame.tick in ticks
+                    or frame.tick > self.tick_limit
+                    or frame.sender != host or frame.sender not in self.plants.seen
+                    or (end is not None and frame.t > end + 1e-6)):
                 continue
-            self.record_frame(frame, key)
+            self.record_frame(frame, key, mine)
             self.from_history["frames"] += 1
 
     def held_for_good(self, *, end: bool = False) -> list[Sample]:
@@ -185,18 +241,23 @@ class Recorder:
         if end:
             out, self.pending = self.pending, []
             return out
-        floor = self.frames.floor
-        out = [s for s in self.pending if s[0] <= floor]
+        floors = {h: o.floor for h, o in self.orders.items()}
+
+        def held(s: Sample) -> bool:
+            return s[0] <= floors.get(self.claims.host_of(s[1]) or "", -1)
+
+        out = [s for s in self.pending if held(s)]
         if out:
-            self.pending = [s for s in self.pending if s[0] > floor]
+            self.pending = [s for s in self.pending if not held(s)]
         return out
 
-    def missing_ticks(self) -> TickRanges:
-        """The ticks not recorded, as ranges from tick 0: the gaps, and every tick after
-        the newest recorded (open-ended: a realtime run's last tick is not known ahead)."""
+    def missing_ticks(self, host: str) -> TickRanges:
+        """The ticks of ``host`` not recorded, as ranges from tick 0: the gaps, and every
+        tick after the newest recorded (open-ended: a realtime run's last tick is not known
+        ahead)."""
         out: TickRanges = []
         nxt = 0
-        for k in sorted(self.ticks):
+        for k in sorted(self.host_ticks.get(host, ())):
             if k > nxt:
                 out.append((nxt, k - 1))
             nxt = k + 1
@@ -243,24 +304,45 @@ class Recorder:
                                 f"`{run.sender}` holds no plant or bridge token")
             return
         self.progress = run.t
+        claimed = self.done_claimed.get(run.sender)
         if run.phase == "done":
-            self.done_claimed = run
-        elif self.done_claimed is not None and self.done_claimed.sender == run.sender:
+            self.done_claimed[run.sender] = run
+        elif claimed is not None and run.sender not in self.hosts_done:
             # The plant runs on: the "done" before was not its own.
             self.rejects.reject("RunState: done before the plant's own", key,
-                                f"`done` at t = {self.done_claimed.t}, then `{run.phase}` "
+                                f"`done` at t = {claimed.t}, then `{run.phase}` "
                                 f"at t = {run.t}")
-            self.done_claimed = None
+            del self.done_claimed[run.sender]
+
+    def hosts_of_run(self) -> set[str]:
+        """The hosts the run's end waits for: those bound to a vehicle (feswarm.host.claims);
+        without any claim (an older host), every pose publisher seen."""
+        return self.claims.hosts() or set(self.plants.seen)
+
+    def unfinished(self) -> set[str]:
+        """The hosts of the run that have neither said "done" nor gone."""
+        return self.hosts_of_run() - set(self.hosts_done) - self.hosts_gone
+
+    def host_gone(self, host: str) -> None:
+        """``host`` is gone before its end (its token lost for good): not waited for."""
+        self.hosts_gone.add(host)
+        self.check_done()
 
     def check_done(self) -> None:
-        """The run is over once a pose publisher that said so has said so on its own status
-        key too (which access control gives to it alone); it sends that status first."""
-        run = self.done_claimed
-        if run is None or self.done.is_set():
+        """A host is done once it said so on ``run`` and on its own status key too (which
+        access control gives to it alone; it sends that status first). The run is over once
+        every host of the run is done or gone, and at least one is done; its end is the
+        latest host's."""
+        if self.done.is_set():
             return
-        own = [self.statuses.get(f"{role}/{run.sender}") for role in wire.POSE_PUBLISHERS]
-        if any(st is not None and st.state == "done" for st in own):
-            self.end_t = run.t
+        for host, run in list(self.done_claimed.items()):
+            if host in self.hosts_done:
+                continue
+            own = [self.statuses.get(f"{role}/{host}") for role in wire.POSE_PUBLISHERS]
+            if any(st is not None and st.state == "done" for st in own):
+                self.hosts_done[host] = run.t
+        if self.hosts_done and not self.unfinished():
+            self.end_t = max(self.hosts_done.values())
             self.done.set()
 
     def on_uav_status(self, sample: zenoh.Sample) -> bool:
@@ -271,6 +353,11 @@ class Recorder:
         if got is None:
             return False
         uav, st = got
+        host = self.claims.host_of(uav)
+        if host is not None and st.sender != host:
+            self.rejects.reject("UavStatus: another host's vehicle", str(sample.key_expr),
+                                f"`{st.sender}` does not fly `{uav}` (`{host}` does)")
+            return False
         if (uav, st.sender, st.seq) in self._events_seen:
             return False
         self._events_seen.add((uav, st.sender, st.seq))
@@ -294,6 +381,8 @@ class Recorder:
                 # (and a summary then does not depend on when the monitor wrote it).
                 return
             self.statuses.put(name, st)
+            if st.role in wire.POSE_PUBLISHERS:
+                self.claims.take(key, st)
             if st.note:
                 self.reports.append(Report(t_s=st.t, sender=f"{st.role}/{st.sender}",
                                            note=st.note))
@@ -359,9 +448,20 @@ class Recorder:
         return out
 
 
-def assemble(sc: Scenario, samples: list[Sample]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Ticks at which every vehicle was measured: (ticks (T,), t (T,), y (T, V, 3))."""
-    index = {v: k for k, v in enumerate(sc.ids)}
+def assemble(sc: Scenario, samples: list[Sample],
+             host_of: Callable[[str], str | None] | None = None
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Ticks at which every vehicle was measured: (ticks (T,), t (T,), y (T, V, 3)).
+    ``host_of``: the host that flies each vehicle; with several, ``assemble_across``."""
+    if host_of is not None and len({host_of(v) for v in sc.ids}) > 1:
+        return assemble_across(sc, samples, host_of)
+    return complete_ticks(sc.ids, samples)
+
+
+def complete_ticks(ids: list[str], samples: list[Sample]
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The ticks at which every vehicle of ``ids`` was measured, their times and poses."""
+    index = {v: k for k, v in enumerate(ids)}
     by_tick: dict[int, dict] = {}
     times: dict[int, float] = {}
     for tick, uav, t, pos in samples:
@@ -378,6 +478,51 @@ def assemble(sc: Scenario, samples: list[Sample]) -> tuple[np.ndarray, np.ndarra
         for uav, pos in by_tick[k].items():
             y[n, index[uav]] = pos
     return np.array(full, dtype=int), np.array([times[k] for k in full]), y
+
+
+#: Across hosts, another host's sample pairs with a reference tick within this fraction of
+#: the reference's tick period (its median).
+PAIRING = 0.5
+
+
+def assemble_across(sc: Scenario, samples: list[Sample], host_of: Callable[[str], str | None]
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``assemble`` for vehicles flown by several hosts (feswarm.host.claims): each host
+    numbers its own ticks, on the run's one clock. The reference is the host of the first
+    vehicle: its complete ticks (all its vehicles), each with every other vehicle's sample
+    nearest in time, within PAIRING of the reference's period; a tick some vehicle has no
+    such sample for is left out."""
+    ref = host_of(sc.ids[0])
+    ref_ids = [v for v in sc.ids if host_of(v) == ref]
+    ticks, t, y_ref = complete_ticks(ref_ids, [s for s in samples if s[1] in ref_ids])
+    index = {v: k for k, v in enumerate(sc.ids)}
+    y = np.full((len(t), len(index), 3), np.nan)
+    for k, v in enumerate(ref_ids):
+        y[:, index[v]] = y_ref[:, k]
+    tol = PAIRING * (float(np.median(np.diff(t))) if len(t) > 1 else 0.0)
+    ok = np.ones(len(t), dtype=bool)
+    by_uav: dict[str, list[tuple[float, tuple]]] = {}
+    for _, uav, t_s, pos in samples:
+        if uav not in ref_ids:
+            by_uav.setdefault(uav, []).append((t_s, pos))
+    for v in sc.ids:
+        if v in ref_ids:
+            continue
+        rows = sorted(by_uav.get(v, []))
+        if not rows:
+            ok[:] = False
+            continue
+        ts = np.array([r[0] for r in rows])
+        ps = np.array([r[1] for r in rows])
+        hi = np.clip(np.searchsorted(ts, t), 0, len(ts) - 1)
+        lo = np.clip(hi - 1, 0, len(ts) - 1)
+        near = np.where(np.abs(ts[lo] - t) <= np.abs(ts[hi] - t), lo, hi)
+        ok &= np.abs(ts[near] - t) <= tol
+        y[:, index[v]] = ps[near]
+    if not ok.all():
+        log.warning("%d of %d ticks of %s lack another host's sample within %.1f ms and are "
+                    "left out", int((~ok).sum()), len(t), ref, tol * 1e3)
+    return ticks[ok], t[ok], y[ok]
 
 
 def agents_alive(sc: Scenario, t: np.ndarray, events: list[tuple[float, str, bool]]
