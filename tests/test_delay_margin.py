@@ -343,3 +343,23 @@ def test_bad_inputs_are_value_errors_naming_them():
         delayed_zoh(a, b, period_s=0.0, latency_s=0.0)
     with pytest.raises(ValueError, match="motor_lag_s"):
         vehicle_model(CRAZYFLIE_2, motor_lag_s=math.nan)
+
+
+@pytest.mark.parametrize("backend", ["plant", "firmware"])
+def test_the_vehicle_flown_with_the_bridges_chain_agrees_with_the_margin(backend):
+    """bench/bench_latency.py's flight: the bridge's RatesPilot on its velocity filter after
+    a 0.1 m step, flying feswarm.plant's nonlinear vehicle with a motor lag, or the firmware
+    stand-in (tests/firmware: its rate PID, mixer, compensation, lagged motors). At 0.85x
+    the predicted margin (the bridge's filter modelled) the hold decays and settles; at
+    1.15x it does not."""
+    sys.path.insert(0, str(ROOT / "bench"))
+    import bench_latency
+
+    m = delay_margin_s(SEED, controller="lqr", motor_lag_s=0.03, period_s=T,
+                       velocity_tau_s=BRIDGE_VELOCITY_TAU_S)
+    kw = dict(backend=backend, controller="lqr", motor_lag_s=0.03, period_s=T,
+              physics_hz=1000.0, t_end_s=7.0, window_s=2.0)
+    under = bench_latency.fly(SEED, latency_s=0.85 * m, **kw)
+    over = bench_latency.fly(SEED, latency_s=1.15 * m, **kw)
+    assert under.stable and under.settled and under.final_m < 1e-3, under
+    assert not over.stable and (over.diverged or over.p2p_m > 5e-3), over
