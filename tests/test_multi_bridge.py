@@ -191,6 +191,7 @@ def test_one_estop_stops_both_bridges_and_a_land_is_answered_by_its_bridge_only(
         assert "f2: land taken by bridge-b" in res.stderr, res.stderr
         res = feswarm(swarm, "estop")
         assert res.returncode == 0, res.stderr + swarm.logs()
+        assert "(bridge-a: f1, f3, m1; bridge-b: m2)" in res.stderr, res.stderr
         for name in ("monitor", *SPLIT):
             assert swarm.wait(name, 60) == 0, swarm.logs()
     finally:

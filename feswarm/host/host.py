@@ -49,6 +49,8 @@ MISSING_EVERY_S = 5.0
 #: other host's claim before it takes off.
 SAY_STATUS_EVERY_S = 0.5
 CLAIMS_HEARD_S = 1.5
+#: A run clock agreed to start further ahead than this is a clock that disagrees.
+CLOCK_AHEAD_S = 5.0
 
 
 class VehicleHost:
@@ -377,6 +379,10 @@ class VehicleHost:
                 log.info("up; waiting for %s to be up", ", ".join(sorted(self.peers())))
             self.status("starting", 0.0)
             self.claims.wait(qos.SAY_AGAIN_S)
+        if start > time.time() + CLOCK_AHEAD_S:
+            log.error("the run's clock would start %.1f s from now: the machines' clocks "
+                      "disagree (synchronize them: NTP or PTP)", start - time.time())
+            return None
         self.start_wall = start
         return start
 

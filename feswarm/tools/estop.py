@@ -1,5 +1,5 @@
 """``feswarm estop --scenario S [--kill] [--uav ID]``: emergency stop. Every plant and bridge
-of the swarm lands every vehicle; with ``--kill`` (or a bridge started with ``--kill``) a
+of the swarm (several bridges flying one swarm: each, its own vehicles) lands every vehicle; with ``--kill`` (or a bridge started with ``--kill``) a
 bridge cuts the motors instead. With ``--uav ID`` only that vehicle stops, and the rest fly on
 (a one-vehicle command, feswarm.tools.command: answered by the host that flies it)."""
 
@@ -44,13 +44,13 @@ def main(args: argparse.Namespace) -> int:
     if args.uav is not None:
         return send(args, args.uav, "kill" if args.kill else "estop", log)
     sc = scenario_from_args(args)
-    acted: Latest[str] = Latest()  # uav -> what its safety layer reported
+    acted: Latest[str] = Latest()  # uav -> the host whose safety layer reported it
 
     def on_uav_status(sample: zenoh.Sample) -> None:
         st = wire.decode(wire.UavStatus, sample.payload.to_bytes(), str(sample.key_expr),
                          wire.Rejects(log))
         if st is not None and st.cause in (wire.Cause.ESTOP, wire.Cause.ESTOP_KILL):
-            acted.put(wire.uav_of(str(sample.key_expr)), st.reason)
+            acted.put(wire.uav_of(str(sample.key_expr)), st.sender)
 
     with open_client(args) as session:
         carriers = {wire.token_of(str(r.ok.key_expr))[0]
@@ -81,5 +81,9 @@ def main(args: argparse.Namespace) -> int:
                   "access control dropped it (are these this swarm's credentials?)",
                   sc.name, ACK_TIMEOUT_S)
         return ExitStatus.ERROR
-    log.warning("acknowledged: %d vehicle(s) %s", len(landing), ", ".join(sorted(landing)))
+    by_host: dict[str, list[str]] = {}
+    for uav, host in sorted(landing.items()):
+        by_host.setdefault(host, []).append(uav)
+    log.warning("acknowledged: %d vehicle(s) %s (%s)", len(landing), ", ".join(sorted(landing)),
+                "; ".join(f"{h}: {', '.join(u)}" for h, u in sorted(by_host.items())))
     return ExitStatus.SUCCESS
