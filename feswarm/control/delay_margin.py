@@ -350,8 +350,11 @@ def controllers_flown(sc: Scenario) -> list[ControllerKind]:
     return [k for k in ("lqr", "mpc") if k in kinds]  # type: ignore[misc]
 
 
-def latency_limit_s(sc: Scenario, period_s: float, *, p: QuadParams = CRAZYFLIE_2) -> float:
+def latency_limit_s(sc: Scenario, period_s: float, *, p: QuadParams = CRAZYFLIE_2,
+                    velocity_tau_s: float | None = None) -> float:
     """The largest pose-to-motor latency rates mode accepts [s]: half the smallest delay
-    margin of the controllers the scenario flies, with its declared ``rates.motor_lag_s``."""
+    margin of the controllers the scenario flies, with its declared ``rates.motor_lag_s``
+    (``velocity_tau_s`` as for ``delay_margin_s``)."""
     return 0.5 * min(delay_margin_s(sc, controller=k, motor_lag_s=sc.rates.motor_lag_s,
-                                    period_s=period_s, p=p) for k in controllers_flown(sc))
+                                    period_s=period_s, p=p, velocity_tau_s=velocity_tau_s)
+                     for k in controllers_flown(sc))
