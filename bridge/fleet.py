@@ -69,6 +69,7 @@ TIMESTAMP_WRAP = 1 << 24  # cflib's log timestamps: 24-bit milliseconds
 HOVER_SETTLE_S, HOVER_WINDOW_S = 1.5, 0.6
 LATENCY_WINDOW = 20  # sends: the command latency's median over these is held to the limit
 PLATFORM_POSITION_S = 0.5  # position mode: how long the platform service is waited for
+TAKEOFF_TOLERANCE_M = 0.15  # after the take-off, this far from its height: not up
 
 
 @dataclass
@@ -173,8 +174,9 @@ class CrazyflieFleet:
         # Built before any vehicle flies: a scenario whose controllers cannot be built is a
         # ScenarioError naming the field, not a failure in the air.
         self.pilot = (RatesPilot(sc, self.ids, 1.0 / opts.pose_hz) if self.rates else None)
-        self.pose_late_s = (opts.latency_limit_s if opts.latency_limit_s is not None
-                            else POSE_LATE_PERIODS / opts.pose_hz)
+        self.pose_stale_s = POSE_LATE_PERIODS / opts.pose_hz
+        self.latency_limit_s = (opts.latency_limit_s if opts.latency_limit_s is not None
+                                else self.pose_stale_s)
         self.sent = self.handbacks = self.latency_handbacks = 0
         self.handed_back: set[str] = set()  # rates mode: in the firmware's position hold now
         #: Rates mode: the controller value each vehicle had at connect, put back at close.
@@ -456,9 +458,26 @@ class CrazyflieFleet:
         settle = HOVER_SETTLE_S if self.rates else 0.5
         if estop.wait(self.opts.takeoff_s + settle):
             return False
+        self._check_up(up)
         if self.rates:
-            self.calibrate(up)
+            self.calibrate([i for i in up if i not in self.grounded])
         return True
+
+    def _check_up(self, ids: list[str]) -> None:
+        """A vehicle not near its take-off height when the take-off is over did not take off
+        (a take-off its firmware refused, a motor that did not spin): it is landed and left
+        out, never handed to rates mode's controller on the ground."""
+        m = self.measured
+        for i in ids:
+            z = m.pos.get(i, (0.0, 0.0, 0.0))[2]
+            want = float(self.sc.vehicle(i).initial[2])
+            if abs(z - want) <= TAKEOFF_TOLERANCE_M:
+                continue
+            self.grounded[i] = (f"did not take off: at z = {z:.2f} m when its take-off to "
+                                f"{want:.2f} m was over")
+            log.error("%s: %s; landed and left out", i, self.grounded[i])
+            self.land([self.ids.index(i)])
+            self.killed_rows.add(i)
 
     def _arm(self, ids: list[str]) -> None:
         """Arm ``ids`` in parallel (cflib's supervisor; the firmware disarms a vehicle armed
@@ -538,8 +557,10 @@ class CrazyflieFleet:
         setpoint is not held; the others to the firmware's position hold."""
         m = self.measure()
         now, samples, measured = time.monotonic(), self.measured.samples, self.measured
-        late = m.age_s > self.pose_late_s
-        slow = np.array([(self.latency.recent(i, LATENCY_WINDOW) or 0.0) > self.pose_late_s
+        # One pose late is one command from an older state (counted in the latency); a pose
+        # that stopped is a hand-back, as is a latency whose recent median passes the limit.
+        late = m.age_s > self.pose_stale_s
+        slow = np.array([(self.latency.recent(i, LATENCY_WINDOW) or 0.0) > self.latency_limit_s
                          for i in self.ids], dtype=bool)
         held = np.zeros(len(self.ids), bool) if holding is None else np.asarray(holding, bool)
         lost = np.array([self.links[i].lost for i in self.ids], dtype=bool)
@@ -561,12 +582,13 @@ class CrazyflieFleet:
                     if slow[j] and not late[j]:
                         self.latency_handbacks += 1
                     log.warning("%s: %s: handed back to the firmware's position hold", i,
-                                f"pose {m.age_s[j] * 1e3:.0f} ms old (limit "
-                                f"{self.pose_late_s * 1e3:.0f} ms)" if late[j]
+                                f"pose {m.age_s[j] * 1e3:.0f} ms old ({POSE_LATE_PERIODS} "
+                                "ticks)" if late[j]
                                 else "command latency "
                                 f"{(self.latency.recent(i, LATENCY_WINDOW) or 0) * 1e3:.0f} "
-                                f"ms over its limit {self.pose_late_s * 1e3:.0f} ms (half "
-                                "the certified delay margin)" if slow[j]
+                                f"ms over its limit {self.latency_limit_s * 1e3:.0f} ms (the "
+                                f"median of the last {LATENCY_WINDOW}; half the certified "
+                                "delay margin)" if slow[j]
                                 else "link lost" if lost[j]
                                 else "setpoint held by the safety layer")
                 # Where the vehicle was last seen (a late pose), or the held point.

@@ -263,13 +263,17 @@ class CrazyflieLink:
                         int(self.cf.platform.get_protocol_version()))
 
     def arm(self, do_arm: bool = True, timeout_s: float = ARM_S) -> bool:
-        """Ask the supervisor to arm (or disarm) and wait for its state bitfield to say so
-        (cflib's supervisor: CRTP protocol >= 12): whether it did."""
+        """Ask the supervisor to arm (or disarm) and wait for its state bitfield to say so,
+        and, arming, that it can fly (cflib's supervisor; CRTP protocol >= 12, else cflib's
+        legacy platform-port request): whether it did."""
         sup = self.cf.supervisor
         sup.send_arming_request(do_arm)
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
-            if sup.is_armed == do_arm:  # a blocking read of the bitfield, at most 0.2 s
+            # Blocking reads of the bitfield, at most 0.2 s each. Armed is not yet ready: a
+            # platform that spins its motors up (the Arming state) refuses a take-off until
+            # it can fly.
+            if sup.is_armed == do_arm and (not do_arm or sup.can_fly):
                 return True
         return False
 

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from feswarm.bridge.platforms import CF21, Platform, thrust_map_for
 from feswarm.bridge.thrust import thrust_command
 from feswarm.kernel import wire
 from feswarm.kernel.scenario import load_scenario, resolve_scenario
@@ -23,17 +24,26 @@ from tests.test_bridge import start_on_fakes, udp_port
 pytestmark = pytest.mark.multiprocess
 
 PORT_COMMANDER, PORT_PARAM, PORT_GENERIC, PORT_HL = 3, 2, 7, 8
+MANUAL = 11  # crtp_commander_generic.c: the generic MANUAL setpoint
+CONTROLLER_PARAM = 1  # the stand-in's parameter TOC: stabilizer.controller is id 1
+CF21_2026 = thrust_map_for(Platform(CF21, "2026.08", 12), "2.1+")
 
 
-def start_hil(swarm, sc, record: Path) -> list[tuple[str, int, tuple]]:
+def start_hil(swarm, sc, record: Path, stand_in: list[str] = (),
+              trace: Path | None = None) -> list[tuple[str, int, tuple]]:
     """One process of simulated Crazyflies, one per vehicle on the ground below its initial
-    position; the robots for crazyflies.yaml, once every socket is up."""
+    position (``stand_in``: its options, ``--set`` with a vehicle's id in place of its port);
+    the robots for crazyflies.yaml, once every socket is up."""
     robots, args = [], []
     for v in sc.vehicles:
         port, start = udp_port(), (v.initial[0], v.initial[1], 0.0)
         robots.append((v.id, port, start))
         args += ["--vehicle", str(port), *(str(c) for c in start)]
-    swarm.spawn("hil", *args, "--record", str(record), connect=False,
+    port_of = {ident: str(port) for ident, port, _ in robots}
+    extra = [port_of.get(a, a) for a in stand_in]
+    if trace is not None:
+        extra += ["--trace", str(trace)]
+    swarm.spawn("hil", *args, *extra, "--record", str(record), connect=False,
                 module="tests.hil_crazyflie")
     log = swarm.workdir / "hil.log"
     deadline = time.monotonic() + 60
@@ -60,12 +70,13 @@ def stop_hil(swarm, record: Path) -> tuple[dict[int, list], dict]:
     return packets, final
 
 
-def fly_hil(swarm, tmp_path, scenario: str, common: list[str], bridge: list[str]):
+def fly_hil(swarm, tmp_path, scenario: str, common: list[str], bridge: list[str],
+            stand_in: list[str] = (), trace: Path | None = None):
     """Router, monitor, (density driver,) agents, the stand-in vehicles and the bridge, to
     the run's end: (summary, packets by vehicle id, the stand-in's final word)."""
     sc = load_scenario(resolve_scenario(scenario) if "/" not in scenario else scenario)
     record = tmp_path / "hil.jsonl"
-    robots = start_hil(swarm, sc, record)
+    robots = start_hil(swarm, sc, record, stand_in, trace)
     out = start_on_fakes(swarm, tmp_path, sc, robots, common, bridge)
     assert swarm.wait("monitor", 180) == 0, swarm.logs()
     assert swarm.wait("bridge", 60) == 0, swarm.logs()
@@ -96,45 +107,63 @@ def test_formation_in_position_mode_on_simulated_crazyflies(swarm, tmp_path):
 
 
 def decode_rates(packets):
-    """Thrust-and-attitude setpoints on port 3 '<fffH': (t, roll, pitch, yaw, thrust)."""
-    return [(t, *struct.unpack("<fffH", p[:14])) for t, p in of(packets, PORT_COMMANDER)]
+    """Generic MANUAL setpoints 7/0 '<BfffHB' type 11 with the rate flag: (t, roll, pitch,
+    yaw rate, thrust)."""
+    out = []
+    for t, p in of(packets, PORT_GENERIC, 0):
+        if p[:1] == bytes([MANUAL]):
+            _, roll, pitch, yawrate, thrust, rate = struct.unpack("<BfffHB", p[:16])
+            assert rate == 1
+            out.append((t, roll, pitch, yawrate, thrust))
+    return out
 
 
-def param_writes(packets):
-    """Parameter writes 2/2 '<HB': (t, param id, value)."""
-    return [(t, *struct.unpack("<HB", p[:3])) for t, p in of(packets, PORT_PARAM, 2)]
+def controller_writes(packets):
+    """Writes of stabilizer.controller (the stand-in's parameter 1) 2/2 '<HB': (t, value)."""
+    out = []
+    for t, p in of(packets, PORT_PARAM, 2):
+        ident, value = struct.unpack("<HB", p[:3])
+        if ident == CONTROLLER_PARAM:
+            out.append((t, value))
+    return out
+
+
+def hil_lab(motor_lag_ms=30, pose_ms=10, command_ms=5, log_ms=5) -> list[str]:
+    """The stand-in's lab: motor lag and latencies (pose = motion capture to estimate)."""
+    return ["--motor-lag-ms", str(motor_lag_ms), "--pose-latency-ms", str(pose_ms),
+            "--command-latency-ms", str(command_ms), "--log-latency-ms", str(log_ms)]
 
 
 def test_formation_in_rates_mode_on_simulated_crazyflies(swarm, tmp_path):
-    """The thesis' chain: the LQR off-board in the bridge at 100 Hz, thrust and body rates
-    to the vehicles' rate loop. The formation converges within 1 cm; the packets show the
-    rate-mode commands at the pose rate, within the limits, between the rate-mode
-    parameters set at connect and reset on the way out."""
+    """The thesis' chain on the firmware's stand-in with a 30 ms motor lag and 20 ms of
+    latency in the vehicle (pose, command, log) besides the bridge's own: the LQR off-board
+    at 100 Hz, MANUAL rate setpoints to the PID's rate loop, the controller switched to the
+    PID over Crazyswarm2's all-level Mellinger and put back. The formation converges within
+    1 cm; the packets show the rate setpoints at the pose rate, within the limits."""
     sc, s, packets, final = fly_hil(
         swarm, tmp_path, "formation",
         ["--scenario", "formation", "--clock", "realtime", "--duration", "16"],
-        ["--mode", "rates", "--pose-hz", "100"])
+        ["--mode", "rates", "--pose-hz", "100"], hil_lab())
     host = s.processes["bridge/bridge"].host
+    links = s.processes["bridge/bridge"].vehicles
     print(f"rates mode: final error {s.formation.final_error_m * 1000:.2f} mm; "
           f"{host.rates_sent} rate setpoints, {host.rates_limited} limited, "
           f"{host.rates_handbacks} handed back; simulated {final['t']:.1f} s, "
           f"{final['slipped_s']:.3f} s dropped")
+    for v, link in links.items():
+        print(f"{v}: command latency p50 {link.command_latency_p50_ms:.1f} ms, p95 "
+              f"{link.command_latency_p95_ms:.1f} ms, attitude age p95 "
+              f"{link.attitude_age_p95_ms:.1f} ms, hover {link.hover_thrust_n:.4f} N")
     assert s.formation.final_error_m < 0.01, s.formation
     assert {fp.controller for fp in s.final_positions} == {"lqr+crazyflie-rate-loop"}
-    lim = sc.plant.mpc
-    cmd_lo, cmd_hi = thrust_command(lim.thrust_min_n), 60000
+    m = CF21_2026
+    cmd_lo, cmd_hi = thrust_command(2 * 4 * m.thrust_min_n, m), 60000
     for v in sc.ids:
         rates = decode_rates(packets[v])
         hl = of(packets[v], PORT_HL, 0)
         assert [p[0] for _, p in hl] == [7, 8]  # take-off, land
-        notify = of(packets[v], PORT_GENERIC, 1)
-        # The thrust unlock on the ground before the take-off, then the flight (cflib's
-        # close sends a last zero setpoint, after the landing).
-        unlock = rates[0]
-        assert unlock[1:] == (0.0, 0.0, 0.0, 0) and unlock[0] < hl[0][0]
         flown = [r for r in rates if hl[0][0] < r[0] < hl[1][0]]
-        assert rates[-1][1:] == (0.0, 0.0, 0.0, 0) and rates[-1][0] > hl[1][0]
-        assert len(rates) == len(flown) + 2
+        assert len(rates) == len(flown)
         t = np.array([r[0] for r in flown])
         gaps = np.diff(t)
         print(f"{v}: {len(flown)} rate setpoints over {t[-1] - t[0]:.1f} s, median gap "
@@ -142,20 +171,19 @@ def test_formation_in_rates_mode_on_simulated_crazyflies(swarm, tmp_path):
         assert np.median(gaps) == pytest.approx(0.01, abs=0.002)  # the pose rate, 100 Hz
         assert gaps.max() < 0.25
         w = np.array([r[1:4] for r in flown])  # deg/s on the wire: roll, -pitch, yaw
-        assert np.all(np.abs(w) <= np.degrees(np.repeat([lim.rate_max_rps], len(w), 0))
-                      + 1e-3)
+        assert np.all(np.abs(w) <= np.degrees(np.repeat([sc.plant.mpc.rate_max_rps],
+                                                        len(w), 0)) + 1e-3)
         thrust = np.array([r[4] for r in flown])
         assert np.all((thrust >= cmd_lo) & (thrust <= cmd_hi))
-        # Hover: the command of m g (the calibration), within 2 %.
-        hover = thrust_command(0.027 * 9.81)
-        assert np.median(thrust[-100:]) == pytest.approx(hover, rel=0.02)
-        # Rate mode set (roll, pitch, yaw: 0) before the unlock, reset (1, 1, 0) after the
-        # last rate setpoint.
-        writes = param_writes(packets[v])
-        assert [w_[2] for w_ in writes] == [0, 0, 0, 1, 1, 0]
-        assert writes[2][0] < unlock[0] and writes[3][0] > t[-1]
-        # The notify-stop after the last rate setpoint, before the land command.
-        assert t[-1] <= notify[-1][0] <= hl[1][0]
+        # Hover: the command of m g on this map, within 2 % (the height integral's share).
+        assert np.median(thrust[-100:]) == pytest.approx(thrust_command(0.027 * 9.81, m),
+                                                         rel=0.02)
+        # The PID set before the take-off, the controller it had put back after the landing.
+        writes = controller_writes(packets[v])
+        assert [w_[1] for w_ in writes] == [1, 0], writes
+        assert writes[0][0] < hl[0][0] and writes[1][0] > hl[1][0]
+        notify = of(packets[v], PORT_GENERIC, 1)
+        assert t[-1] <= notify[-1][0] <= hl[1][0]  # the notify-stop, then the land command
     # Every vehicle down at the end (the high-level commander landed it).
     assert all(x[2] < 0.01 for x in final["states"].values())
 
@@ -237,7 +265,7 @@ def test_coverage_in_rates_mode_on_simulated_crazyflies(swarm, tmp_path):
 
 def test_emergency_stop_in_rates_mode_lands_every_vehicle(swarm, tmp_path):
     """The e-stop as in position mode: the rate setpoints stop, each vehicle is handed back
-    to the high-level commander (notify-stop) and lands; the attitude modes are reset."""
+    to the high-level commander (notify-stop) and lands; its controller is put back."""
     sc = load_scenario(resolve_scenario("formation"))
     record = tmp_path / "hil.jsonl"
     robots = start_hil(swarm, sc, record)
@@ -258,6 +286,104 @@ def test_emergency_stop_in_rates_mode_lands_every_vehicle(swarm, tmp_path):
         assert [q[0] for _, q in hl] == [7, 8], ident
         assert flown[-1][0] < hl[1][0] and t_stop < hl[1][0] < t_stop + 5.0, ident
         assert of(p, PORT_GENERIC, 1)[-1][0] <= hl[1][0]  # notify-stop, then land
-        assert [w[2] for w in param_writes(p)][-3:] == [1, 1, 0]
+        assert [w[1] for w in controller_writes(p)] == [1, 0]  # the PID, then put back
         assert any(e.uav == ident and e.cause == wire.Cause.ESTOP for e in events)
     assert all(x[2] < 0.01 for x in final["states"].values())  # all down
+
+
+def write_lab_yaml(path: Path, robots, robot_params: dict[str, str] | None = None) -> None:
+    """crazyflies.yaml for the stand-ins, with Crazyswarm2's sample's all-level Mellinger
+    (``all.firmware_params.stabilizer.controller: 2``) and per-robot ``firmware_params``
+    (``robot_params``: id -> YAML flow mapping)."""
+    lines = ["robots:"]
+    for name, port, start in robots:
+        lines += [f"  {name}:", "    enabled: true", f"    uri: udp://127.0.0.1:{port}",
+                  f"    initial_position: [{start[0]}, {start[1]}, {start[2]}]",
+                  "    type: cf21"]
+        if robot_params and name in robot_params:
+            lines.append(f"    firmware_params: {robot_params[name]}")
+    lines += ["robot_types:", "  cf21:", "    motion_capture: {enabled: false}",
+              "all:", "  firmware_params:", "    stabilizer: {controller: 2}"]
+    path.write_text("\n".join(lines) + "\n")
+
+
+def read_trace(path: Path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """The stand-in's true positions: times, and positions by vehicle port."""
+    t, by = [], {}
+    for line in path.read_text().splitlines():
+        row = json.loads(line)
+        t.append(row["t"])
+        for port, p in row["p"].items():
+            by.setdefault(port, []).append(p)
+    return np.array(t), {k: np.array(v) for k, v in by.items()}
+
+
+def test_platforms_in_rates_mode_arming_thrust_maps_and_refusals(swarm, tmp_path):
+    """One lab, several vehicles, each as its firmware is (fstill: masters still, followers
+    near their optimum; 30 ms motor lag):
+
+    - m1 is 20 % heavier than the nominal 27 g: the hover thrust measured after take-off is
+      20 % above nominal, and it hovers within 5 mm of its setpoint;
+    - f1 and f3 are Crazyflie 2.1 Brushless: each is armed before take-off (the supervisor's
+      arming request) and flies with its own thrust map (0.2 N per motor), disarmed after;
+    - m2 runs firmware 2025.02 (the 60 g model, no MANUAL setpoint): refused before take-off,
+      named; f2's robot entry insists on Mellinger: refused, naming the field. Neither takes
+      off; the others fly on. The all-level Mellinger of Crazyswarm2's sample is switched to
+      the PID on the others."""
+    sc = load_scenario(ROOT / "tests" / "scenarios" / "fstill.toml")
+    record, trace = tmp_path / "hil.jsonl", tmp_path / "trace.jsonl"
+    heavy = 1.2 * 0.027
+    robots = start_hil(swarm, sc, record,
+                       [*hil_lab(), "--set", "m1", f"mass_kg={heavy}",
+                        "--set", "f1", "platform=cf21bl", "--set", "f3", "platform=cf21bl",
+                        "--set", "m2", "firmware=2025.02"], trace)
+    write_lab_yaml(tmp_path / "lab.yaml", robots,
+                   {"f2": "{stabilizer: {controller: 2}}"})
+    out = tmp_path / "out"
+    common = ["--scenario", str(ROOT / "tests" / "scenarios" / "fstill.toml"), "--clock",
+              "realtime", "--duration", "8"]
+    swarm.router()
+    swarm.spawn("monitor", "monitor", *common, "--out", str(out))
+    for v in sc.ids:
+        swarm.spawn(f"agent-{v}", "agent", *common, "--id", v)
+    swarm.spawn("bridge", "bridge", *common, "--crazyflies", str(tmp_path / "lab.yaml"),
+                "--mode", "rates")
+    assert swarm.wait("monitor", 180) == 0, swarm.logs()
+    assert swarm.wait("bridge", 60) == 0, swarm.logs()
+    packets, final = stop_hil(swarm, record)
+    s = read_summary(out)
+    port = {ident: str(p) for ident, p, _ in robots}
+    refused = {e.uav: e.reason for e in s.safety_events if e.mode == wire.Mode.REFUSED}
+    print("refused:", refused)
+    assert set(refused) == {"m2", "f2"}, refused
+    assert "2025.02" in refused["m2"] and "60 g model" in refused["m2"]
+    assert "robots.f2.firmware_params: stabilizer.controller = 2 (Mellinger)" in refused["f2"]
+    by_port = {ident: packets.get(int(port[ident]), []) for ident in sc.ids}
+    for ident in ("m2", "f2"):
+        assert not of(by_port[ident], PORT_HL, 0) and not decode_rates(by_port[ident])
+    links = s.processes["bridge/bridge"].vehicles
+    # The heavy vehicle: its hover thrust measured, and its hover within 5 mm.
+    assert links["m1"].hover_thrust_n == pytest.approx(heavy * 9.81, rel=0.03)
+    t, p = read_trace(trace)
+    zs = p[port["m1"]][:, 2]
+    # 2 s of hover before the landing began (the high-level commander's smooth descent
+    # reaches 0.95 m from 1 m about a second after it starts).
+    t_high = t[np.nonzero(zs > 0.95)[0][-1]]
+    window = (t > t_high - 3.5) & (t < t_high - 1.5)
+    z = zs[window]
+    print(f"m1 (+20 %): hover {links['m1'].hover_thrust_n:.4f} N, z over its last 2 s up "
+          f"{z.mean():.4f} m mean, {np.abs(z - 1.0).max() * 1e3:.1f} mm at most off")
+    assert window.sum() > 50 and np.abs(z - sc.vehicle("m1").initial[2]).max() < 0.005
+    # The Brushless: armed before the take-off, disarmed after, on its own map.
+    bl = thrust_map_for(Platform("Crazyflie 2.1 Brushless", "2026.08", 12), "2.1+")
+    for ident in ("f1", "f3"):
+        rep = final["vehicles"][port[ident]]
+        assert rep["counts"].get("arm_requests", 0) >= 2, rep["counts"]  # arm, disarm
+        assert not rep["armed"]
+        thrust = np.array([r[4] for r in decode_rates(by_port[ident])])
+        assert np.median(thrust[-100:]) == pytest.approx(thrust_command(0.027 * 9.81, bl),
+                                                         rel=0.03)
+    # The PID on the flown vehicles (over all.firmware_params' Mellinger), put back after.
+    for ident in ("m1", "f1", "f3"):
+        assert [w[1] for w in controller_writes(by_port[ident])] == [1, 0]
+    assert all(x[2] < 0.01 for x in final["states"].values())  # all down (or never up)
