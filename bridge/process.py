@@ -19,6 +19,7 @@ Always realtime: the agents must run with ``--clock realtime``.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 from pathlib import Path
 
@@ -28,7 +29,9 @@ import zenoh
 from feswarm.bridge.crazyflies import Robot, parse_map, read_crazyflies
 from feswarm.bridge.connect import ANSWER_TIMEOUT_S, Connector, default_cache_dir, link_opener
 from feswarm.bridge.fleet import LOCAL_CONTROLLER, CrazyflieFleet, LinkOptions
-from feswarm.control.assumptions import controller_checks
+from feswarm.bridge.platforms import known_releases
+from feswarm.control.assumptions import controller_checks, rates_checks
+from feswarm.control.delay_margin import latency_limit_s
 from feswarm.host.host import VehicleHost
 from feswarm.host.realtime import RealtimeRun
 from feswarm.kernel import qos, wire
@@ -65,6 +68,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="position: the firmware's PID flies position setpoints (default); "
                         "rates: the scenario's LQR or MPC here, thrust and body rates to the "
                         "firmware's rate loop at --pose-hz")
+    p.add_argument("--assume-firmware", metavar="RELEASE",
+                   help="rates mode: fly a vehicle whose firmware version is no release tag "
+                        "(a build of your own) with the thrust constants of RELEASE, e.g. "
+                        "2026.08")
     p.add_argument("--pose-hz", type=float, default=100.0, help="pose rate (default 100)")
     p.add_argument("--setpoint-hz", type=float, default=50.0,
                    help="setpoint streaming rate (default 50; the firmware's watchdog is 500 ms)")
@@ -91,7 +98,17 @@ def link_options(args: argparse.Namespace) -> LinkOptions:
                        pose_hz=args.pose_hz, takeoff_s=args.takeoff_s, min_vbat=args.min_vbat,
                        mocap=args.mocap, mocap_host=args.mocap_host, mode=args.mode,
                        cache_dir=args.cache_dir or str(default_cache_dir()),
-                       answer_timeout_s=args.answer_timeout)
+                       answer_timeout_s=args.answer_timeout,
+                       assume_firmware=args.assume_firmware)
+
+
+def report_grounded(host: VehicleHost, fleet: CrazyflieFleet, t: float, said: set[str]) -> None:
+    """The vehicles left out at take-off (not armed, or not up), each said once."""
+    for uav, why in fleet.grounded.items():
+        if uav not in said:
+            said.add(uav)
+            host.vehicle_status(uav, wire.Mode.REFUSED, wire.Cause.PREFLIGHT, t,
+                                f"no take-off: {why}")
 
 
 def report_late(host: VehicleHost, connector: Connector, t: float) -> None:
@@ -161,7 +178,13 @@ def run_bridge(sc: Scenario, session: zenoh.Session, fleet: CrazyflieFleet,
                           setpoint_every=(1 if fleet.rates else
                                           max(1, int(round(args.pose_hz / args.setpoint_hz)))),
                           wall_time=True, kill_on_estop=args.kill)
-        fleet.on_tick = lambda: report_late(host, connector, run.t)
+        grounded: set[str] = set()
+
+        def on_tick() -> None:
+            report_late(host, connector, run.t)
+            report_grounded(host, fleet, run.t, grounded)
+
+        fleet.on_tick = on_tick
         run.run()
         fleet.close()
         connector.close()
@@ -208,18 +231,30 @@ def main(args: argparse.Namespace) -> int:
         raise ScenarioError(f"`--pose-hz`: {args.pose_hz} is not in [50, 500]: rates mode "
                             "flies the off-board controller at the pose rate (100-200 Hz in "
                             "the thesis' lab)")
+    if args.assume_firmware is not None and args.assume_firmware not in known_releases():
+        raise ScenarioError(f"`--assume-firmware`: {args.assume_firmware!r} is not a release "
+                            f"the bridge knows ({', '.join(known_releases())})")
     if args.takeoff_s <= 0:
         raise ScenarioError("`--takeoff-s`: must be positive")
     # In position mode the firmware's controller flies: the game's checks only. In rates
     # mode the scenario's LQR or MPC flies, designed on the Crazyflie's nominal model:
     # their checks too (Lemma 5, Assumption 5), as a plant would run them.
-    checks = game_checks(sc) + (controller_checks(sc) if args.mode == "rates" else [])
+    # Rates mode flies from poses that are already old: the sampled, delayed loop's delay
+    # margin against the declared latency (feswarm.control.delay_margin), and in flight the
+    # measured command latency held to half that margin.
+    checks = game_checks(sc) + (controller_checks(sc) + rates_checks(sc, 1.0 / args.pose_hz)
+                                if args.mode == "rates" else [])
     refused = refuse_failing(certificate(sc.name, checks, static_only=True), args.force)
     if refused is not None:
         return refused
     # The fleet (and in rates mode its controllers) before any link: a scenario they cannot
     # be built from fails naming its field, with nothing to close.
     opts = link_options(args)
+    if args.mode == "rates":
+        opts = dataclasses.replace(opts, latency_limit_s=latency_limit_s(sc, 1.0 / args.pose_hz))
+        log.info("rates mode: a vehicle whose command latency passes %.1f ms (half the "
+                 "certified delay margin) is handed back to position hold",
+                 opts.latency_limit_s * 1e3)
     fleet = CrazyflieFleet(sc, {}, opts, robots)
     connector = Connector(robots, link_opener(sc, dry_run=opts.dry_run,
                                               cache_dir=Path(opts.cache_dir)),

@@ -6,7 +6,7 @@ flies them. Pure functions and one class holding the controllers; the fleet send
 
 - **Velocity** (the pose has none): the finite difference of successive positions over their
   own timestamps (the firmware's log milliseconds, or the motion-capture frames' arrival),
-  low-passed to first order with time constant ``VELOCITY_TAU_S`` (exactly discretized for
+  low-passed to first order with time constant ``VELOCITY_TAU_S`` (10 ms; exactly discretized for
   each sample's interval): about tau plus half a sample of lag. A gap longer than
   ``VELOCITY_GAP_S`` restarts the filter on the next difference.
 - **Attitude**: roll, pitch and yaw of the on-board estimate (its log block), whatever gives
@@ -47,10 +47,11 @@ import struct
 from feswarm.bridge.platforms import ThrustMap, min_command_thrust_n
 from feswarm.bridge.thrust import max_thrust_n, thrust_command
 from feswarm.control.controllers import build_controllers
+from feswarm.control.delay_margin import BRIDGE_VELOCITY_TAU_S
 from feswarm.control.params import CRAZYFLIE_2, QuadParams
 from feswarm.kernel.scenario import Scenario
 
-VELOCITY_TAU_S = 0.015
+VELOCITY_TAU_S = BRIDGE_VELOCITY_TAU_S  # the certificate's loop is the one flown
 VELOCITY_GAP_S = 0.1
 TILT_TAU_S = 0.05
 HEIGHT_KI_PER_KZ = 0.5  # 1/s: the height integral's gain over the LQR's height gain

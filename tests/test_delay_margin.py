@@ -288,13 +288,14 @@ def test_the_seed_formation_passes_the_rates_checks_with_its_margin():
     (stable,) = [c for c in checks if c.relation == "<"]
     (half,) = [c for c in checks if c.relation == "<="]
     assert stable.part == half.part == "rates" and stable.value < 1.0
-    m = delay_margin_s(SEED, controller="lqr", motor_lag_s=0.03, period_s=T)
+    # The certificate's loop is the one the bridge flies: behind its velocity filter.
+    m = delay_margin_s(SEED, controller="lqr", motor_lag_s=0.03, period_s=T,
+                       velocity_tau_s=BRIDGE_VELOCITY_TAU_S)
     assert half.value == 0.02 and half.limit == pytest.approx(m / 2)
     assert latency_limit_s(SEED, T) == pytest.approx(m / 2)
     (info,) = [c for c in checks if c.relation == "info"]
     assert info.value == pytest.approx(delay_margin_s(
-        SEED, controller="lqr", motor_lag_s=0.03, period_s=T,
-        velocity_tau_s=BRIDGE_VELOCITY_TAU_S))
+        SEED, controller="lqr", motor_lag_s=0.03, period_s=T))
 
 
 def test_a_latency_over_half_the_margin_fails_and_feswarm_check_refuses_it(tmp_path):
@@ -332,7 +333,8 @@ def test_the_mpcs_checks_when_the_scenario_flies_it(tmp_path):
     checks = rates_checks(sc)
     assert all("MPC" in c.what for c in checks) and len(checks) == 3
     assert latency_limit_s(sc, T) == pytest.approx(
-        delay_margin_s(sc, controller="mpc", motor_lag_s=0.03, period_s=T) / 2)
+        delay_margin_s(sc, controller="mpc", motor_lag_s=0.03, period_s=T,
+                       velocity_tau_s=BRIDGE_VELOCITY_TAU_S) / 2)
 
 
 def test_bad_inputs_are_value_errors_naming_them():

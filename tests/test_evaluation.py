@@ -44,7 +44,9 @@ PURE = ["agents/formation.py", "agents/coverage.py", "feswarm/control/assumption
         "plant/dynamics.py", "feswarm/control/lqr.py", "plant/fleet.py", "feswarm/control/params.py",
         "feswarm/control/mpc.py",
         "feswarm/monitor/evaluation.py", "feswarm/kernel/region.py", "feswarm/kernel/safety.py",
-        "feswarm/kernel/tiles.py", "feswarm/kernel/demand.py", "feswarm/monitor/coverage_eval.py"]
+        "feswarm/kernel/tiles.py", "feswarm/kernel/demand.py", "feswarm/monitor/coverage_eval.py",
+        "feswarm/control/delay_margin.py", "bridge/platforms.py", "bridge/thrust.py",
+        "bridge/radio_plan.py"]
 ROOT = Path(__file__).resolve().parent.parent
 #: The math package is the functional core as a whole.
 PURE += sorted(str(p.relative_to(ROOT)) for p in (ROOT / "feswarm" / "math").rglob("*.py"))

@@ -32,5 +32,6 @@ def test_every_module_in_the_layout_exists():
     named = set(re.findall(r"\b([a-z_0-9]+\.py)\b", layout_section()))
     extra = sorted(named - modules() - {"netns.py", "delay_relay.py", "fake_crazyflie.py",
                                         "hil_crazyflie.py", "stand_in_agents.py",
+                                        "crazyradio_usb.py", "radio_shim.py",
                                         "compose_entry.py", "gen.py"})
     assert not extra, f"README's Layout names modules that do not exist: {extra}"

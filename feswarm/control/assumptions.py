@@ -89,14 +89,14 @@ def controller_checks(sc: Scenario, p: QuadParams = CRAZYFLIE_2) -> list[Check]:
 
 
 def rates_checks(sc: Scenario, period_s: float = 0.01, p: QuadParams = CRAZYFLIE_2, *,
-                 velocity_tau_s: float | None = None) -> list[Check]:
+                 velocity_tau_s: float | None = BRIDGE_VELOCITY_TAU_S) -> list[Check]:
     """Rates mode's checks (part "rates"), per local controller the scenario flies, at the
     bridge's pose period ``period_s`` with the scenario's ``rates.motor_lag_s``: the sampled,
     delayed loop about hover stable at the declared ``rates.latency_s`` (its spectral radius
     below 1), and that latency at most half the loop's delay margin (the bridge's in-flight
-    limit, ``latency_limit_s``). ``velocity_tau_s`` None: the velocity measured, as the
-    thesis' law has it; the margin behind the bridge's velocity filter
-    (``BRIDGE_VELOCITY_TAU_S``) is reported beside it for information."""
+    limit, ``latency_limit_s``). ``velocity_tau_s``: the bridge's velocity filter (the loop
+    the bridge flies; None: the velocity measured, as the thesis' law has it); the margin of
+    the other is reported beside it for information."""
     part, r = "rates", sc.rates
     lag_ms, hz = r.motor_lag_s * 1e3, 1.0 / period_s
     velocity = ("velocity measured" if velocity_tau_s is None
@@ -108,8 +108,9 @@ def rates_checks(sc: Scenario, period_s: float = 0.01, p: QuadParams = CRAZYFLIE
         try:
             loop = rates_loop(sc, controller=kind, motor_lag_s=r.motor_lag_s, period_s=period_s,
                               p=p, velocity_tau_s=velocity_tau_s)
-            filtered = rates_loop(sc, controller=kind, motor_lag_s=r.motor_lag_s,
-                                  period_s=period_s, p=p, velocity_tau_s=BRIDGE_VELOCITY_TAU_S)
+            other_tau = None if velocity_tau_s is not None else BRIDGE_VELOCITY_TAU_S
+            other = rates_loop(sc, controller=kind, motor_lag_s=r.motor_lag_s,
+                               period_s=period_s, p=p, velocity_tau_s=other_tau)
         except ScenarioError as e:
             out.append(Check(part=part, assumption=f"{law}, Assumption 4", relation="<",
                              limit=1.0, what=f"the {name} can be built for rates mode",
@@ -129,9 +130,9 @@ def rates_checks(sc: Scenario, period_s: float = 0.01, p: QuadParams = CRAZYFLIE
                          detail=f"delay margin {margin * 1e3:.4g} ms (to "
                          f"{RESOLUTION_S * 1e3:.2g} ms): the loop's spectral radius reaches 1 "
                          f"there; {where}"))
-        if velocity_tau_s != BRIDGE_VELOCITY_TAU_S:
-            out.append(Check(part=part, assumption="delay margin", relation="info", unit="s",
-                             what=f"the {name}'s delay margin behind the bridge's velocity "
-                             f"filter (tau {BRIDGE_VELOCITY_TAU_S * 1e3:.3g} ms)",
-                             value=first_unstable_latency(filtered)))
+        out.append(Check(part=part, assumption="delay margin", relation="info", unit="s",
+                         what=f"the {name}'s delay margin " + (
+                             "with the velocity measured" if other_tau is None else
+                             f"behind the bridge's velocity filter (tau {other_tau * 1e3:.3g} "
+                             "ms)"), value=first_unstable_latency(other)))
     return out

@@ -76,9 +76,11 @@ from feswarm.kernel.scenario import Scenario, ScenarioError
 
 ControllerKind = Literal["lqr", "mpc"]
 
-#: The bridge's velocity filter (feswarm.bridge.rates.VELOCITY_TAU_S; tests/test_delay_margin.py
-#: holds the two equal): the certificate's loop is the one the bridge flies.
-BRIDGE_VELOCITY_TAU_S = 0.015
+#: The bridge's velocity filter (feswarm.bridge.rates.VELOCITY_TAU_S is this constant): the
+#: certificate's loop is the one the bridge flies. 10 ms: with 15 ms the seed formation's
+#: margin at 30 ms of motor lag was 38.5 ms, under twice the declared 20 ms; with 10 ms it is
+#: 42.9 ms (``feswarm check formation --static``), at a little more velocity noise.
+BRIDGE_VELOCITY_TAU_S = 0.010
 #: A motor lag shorter than this [s] is taken as none: its pole, beyond 1e6 1/s, would only
 #: make the matrix exponential stiff, and changes a held command's effect by T_m / T < 1e-3.
 MIN_LAG_S = 1e-6
@@ -351,7 +353,7 @@ def controllers_flown(sc: Scenario) -> list[ControllerKind]:
 
 
 def latency_limit_s(sc: Scenario, period_s: float, *, p: QuadParams = CRAZYFLIE_2,
-                    velocity_tau_s: float | None = None) -> float:
+                    velocity_tau_s: float | None = BRIDGE_VELOCITY_TAU_S) -> float:
     """The largest pose-to-motor latency rates mode accepts [s]: half the smallest delay
     margin of the controllers the scenario flies, with its declared ``rates.motor_lag_s``
     (``velocity_tau_s`` as for ``delay_margin_s``)."""

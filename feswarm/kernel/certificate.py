@@ -22,7 +22,7 @@ Relation = Literal["<", "<=", ">", ">=", "info"]
 
 
 class Check(msgspec.Struct, frozen=True, kw_only=True):
-    part: Literal["formation", "coverage", "plant", "sampled-data"]
+    part: Literal["formation", "coverage", "plant", "sampled-data", "rates"]
     assumption: str  # where the thesis states it: "Lemma 9", "Assumption 6 (i)", ...
     what: str  # the condition, in words
     value: float  # the number that decides it
