@@ -445,11 +445,10 @@ class CrazyflieFleet:
         return np.zeros(shape)
 
     def take_off(self, estop: threading.Event) -> bool:
-        """Arm the vehicles that need it (a vehicle that does not arm stays down, the others
-        fly: ``grounded``), take off with the high-level commander; in rates mode let the
+        """Arm the vehicles that need it and wait until each can fly (one that does not stays
+        down, the others fly: ``grounded``), take off with the high-level commander; in rates mode let the
         firmware's PID hover and measure each vehicle's hover thrust (``calibrate``)."""
-        self._arm([i for i in self.ids if i in self.platforms
-                   and self.platforms[i].needs_arming])
+        self._arm(list(self.ids))
         up = [i for i in self.ids if i not in self.grounded]
         for i in up:
             self.links[i].takeoff(float(self.sc.vehicle(i).initial[2]), self.opts.takeoff_s)
@@ -480,32 +479,40 @@ class CrazyflieFleet:
             self.killed_rows.add(i)
 
     def _arm(self, ids: list[str]) -> None:
-        """Arm ``ids`` in parallel (cflib's supervisor; the firmware disarms a vehicle armed
-        and not flown within its timeout, so this is done just before the take-off)."""
-        ok: dict[str, bool] = {}
+        """Arm ``ids`` where the platform needs it, and wait until each can fly (the
+        supervisor refuses a take-off before; in parallel). The firmware disarms a vehicle
+        armed and not flown within its timeout, so this is done just before the take-off.
+        A vehicle that does not get there stays on the ground, ``grounded``."""
+        why: dict[str, str | None] = {}
 
-        def arm(i: str) -> None:
+        def ready(i: str) -> None:
             try:
-                ok[i] = self.links[i].arm(True)
+                p = self.platforms.get(i)
+                if p is not None and p.needs_arming:
+                    why[i] = None if self.links[i].arm(True) else (
+                        f"not armed: the {p.device_type} needs an arming request, and its "
+                        "supervisor did not confirm it")
+                    if why[i] is None:
+                        self.armed.add(i)
+                        log.info("%s: armed (%s)", i, p.device_type)
+                else:
+                    why[i] = None if self.links[i].can_fly() is not False else (
+                        "its supervisor did not say it can fly within 1 s")
             except Exception as e:  # noqa: BLE001 - one vehicle's failure spares the others
-                log.error("%s: arming: %s", i, e)
-                ok[i] = False
+                why[i] = f"arming failed: {type(e).__name__}: {e}"
 
-        threads = [threading.Thread(target=arm, args=(i,), name=f"arm-{i}") for i in ids]
+        threads = [threading.Thread(target=ready, args=(i,), name=f"arm-{i}") for i in ids]
         for t in threads:
             t.start()
         for t in threads:
             t.join()
         for i in ids:
-            if ok[i]:
-                self.armed.add(i)
-                log.info("%s: armed (%s)", i, self.platforms[i].device_type)
+            if why[i] is None:
                 continue
             self.arming_failed += 1
-            self.grounded[i] = (f"not armed: the {self.platforms[i].device_type} needs an "
-                                "arming request, and its supervisor did not confirm it")
+            self.grounded[i] = why[i]
             self.killed_rows.add(i)  # its motors never ran: nothing to land
-            log.error("%s: %s; it stays on the ground", i, self.grounded[i])
+            log.error("%s: %s; it stays on the ground", i, why[i])
 
     def calibrate(self, ids: list[str]) -> None:
         """Each vehicle's hover thrust: the mean of its firmware PID's ``cmd_thrust`` over the

@@ -277,6 +277,19 @@ class CrazyflieLink:
                 return True
         return False
 
+    def can_fly(self, timeout_s: float = ARM_S) -> bool | None:
+        """Wait until the supervisor says the vehicle can fly (a vehicle that arms itself is
+        not ready for a moment after boot, and again when its supervisor disarms an idle
+        vehicle and re-arms it): whether it did; None where the firmware has no supervisor
+        port (CRTP protocol < 12) to ask."""
+        if self.cf.platform.get_protocol_version() < 12:
+            return None
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if self.cf.supervisor.can_fly:  # a blocking read of the bitfield, at most 0.2 s
+                return True
+        return False
+
     def send_rates(self, payload: bytes) -> None:
         """One generic MANUAL setpoint, rate flag set (feswarm.bridge.rates
         .manual_rate_setpoint). May block while the radio link's one-packet queue is full:
@@ -391,6 +404,9 @@ class DryRunLink:
     def arm(self, do_arm: bool = True, timeout_s: float = ARM_S) -> bool:
         self._say("arm" if do_arm else "disarm")
         return True
+
+    def can_fly(self, timeout_s: float = ARM_S) -> bool | None:
+        return None
 
     def send_rates(self, payload: bytes) -> None:
         _, roll, pitch, yawrate, thrust, _ = struct.unpack("<BfffHB", payload)
