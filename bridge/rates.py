@@ -14,9 +14,10 @@ flies them. Pure functions and one class holding the controllers; the fleet send
 - **Hover**: the command adds, per vehicle, the hover thrust measured on it (the firmware's
   own ``controller.cmd_thrust`` while its PID hovers after take-off, read through the
   vehicle's thrust map) less the nominal vehicle's m g, and an integral of the height error
-  (gain ``HEIGHT_KI_PER_KZ`` times the LQR's height gain: about a 2 s integral time, bounded
-  to ``HEIGHT_I_MAX`` of the nominal hover thrust), so that a vehicle heavier than the
-  design, or a map a little off, does not sit low (the LQR has no integral action).
+  while it is within ``HEIGHT_I_BAND_M`` (gain ``HEIGHT_KI_PER_KZ`` times the LQR's height
+  gain: about a 2 s integral time, bounded to ``HEIGHT_I_MAX`` of the nominal hover thrust),
+  so that a vehicle heavier than the design, or a map a little off, does not sit low (the
+  LQR has no integral action).
 - **Limits**, before anything is sent: thrust within [the larger of ``plant.mpc.thrust_min_n``
   and twice the firmware's compensation floor (feswarm.bridge.platforms.min_command_thrust_n),
   the firmware's and the battery's ceiling] (feswarm.bridge.thrust, per vehicle's map); each
@@ -56,6 +57,14 @@ VELOCITY_GAP_S = 0.1
 TILT_TAU_S = 0.05
 HEIGHT_KI_PER_KZ = 0.5  # 1/s: the height integral's gain over the LQR's height gain
 HEIGHT_I_MAX = 0.25  # of the nominal hover thrust
+#: The height integral runs only while the height error is within this [m]. The measured
+#: hover thrust takes the bulk (a 2 % thrust error sits about 3 mm low); an integral that
+#: also ran on the LQR's lag behind a moving setpoint stored that lag as thrust and
+#: overshot when the setpoint stopped, and on a follower it integrated the planner's own
+#: steps: a second, slow integrator in Algorithm 1's loop (measured in process on the
+#: firmware stand-in: the seed formation 17.7 mm at 16 s with it ungated, 1.3-2.3 mm gated
+#: at 2-3 mm, 1.7 mm without it).
+HEIGHT_I_BAND_M = 0.003
 HOVER_RANGE = (0.6, 1.6)  # a measured hover thrust outside these shares of nominal: not used
 #: The PID controller (crazyflie-firmware controller.h: ControllerTypePID), the only one that
 #: flies a rate setpoint's roll and pitch as rates.
@@ -169,8 +178,8 @@ class RatesPilot:
         nominal = self.params.hover_thrust_n
         bound = HEIGHT_I_MAX * nominal
         for j, i in enumerate(self.ids):
-            if active is None or active[j]:
-                e = float(sp_pos[j, 2] - pos[j, 2])
+            e = float(sp_pos[j, 2] - pos[j, 2])
+            if (active is None or active[j]) and abs(e) < HEIGHT_I_BAND_M:
                 self.height_i[i] = float(np.clip(
                     self.height_i.get(i, 0.0) + self.height_ki * e * self.period, -bound,
                     bound))

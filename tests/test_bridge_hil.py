@@ -128,7 +128,14 @@ def controller_writes(packets):
     return out
 
 
-def hil_lab(motor_lag_ms=30, pose_ms=10, command_ms=5, log_ms=5) -> list[str]:
+#: The stand-in's latencies [ms]: motion capture to the estimate, a command's arrival to its
+#: effect, the estimate to its log packet. The bridge's own (a pose's arrival to its command
+#: leaving cflib, measured per vehicle) comes on top: about 6 ms median here, 20 ms in all.
+LAB_LATENCY_MS = {"pose": 8, "command": 3, "log": 3}
+
+
+def hil_lab(motor_lag_ms=30, pose_ms=LAB_LATENCY_MS["pose"],
+            command_ms=LAB_LATENCY_MS["command"], log_ms=LAB_LATENCY_MS["log"]) -> list[str]:
     """The stand-in's lab: motor lag and latencies (pose = motion capture to estimate)."""
     return ["--motor-lag-ms", str(motor_lag_ms), "--pose-latency-ms", str(pose_ms),
             "--command-latency-ms", str(command_ms), "--log-latency-ms", str(log_ms)]
@@ -150,9 +157,11 @@ def test_formation_in_rates_mode_on_simulated_crazyflies(swarm, tmp_path):
           f"{host.rates_sent} rate setpoints, {host.rates_limited} limited, "
           f"{host.rates_handbacks} handed back; simulated {final['t']:.1f} s, "
           f"{final['slipped_s']:.3f} s dropped")
+    vehicle_ms = sum(LAB_LATENCY_MS.values())
     for v, link in links.items():
         print(f"{v}: command latency p50 {link.command_latency_p50_ms:.1f} ms, p95 "
-              f"{link.command_latency_p95_ms:.1f} ms, attitude age p95 "
+              f"{link.command_latency_p95_ms:.1f} ms (total with the vehicle's {vehicle_ms} ms: "
+              f"{vehicle_ms + link.command_latency_p50_ms:.1f} ms median), attitude age p95 "
               f"{link.attitude_age_p95_ms:.1f} ms, hover {link.hover_thrust_n:.4f} N")
     assert s.formation.final_error_m < 0.01, s.formation
     assert {fp.controller for fp in s.final_positions} == {"lqr+crazyflie-rate-loop"}

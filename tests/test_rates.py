@@ -145,8 +145,12 @@ def test_the_pilot_flies_the_measured_hover_and_integrates_the_height():
     assert "outside" in pilot.set_hover("f1", 3 * heavy)  # a misread is not taken
     thrust, _ = pilot.command(p, np.zeros((1, 3)), np.zeros((1, 3)), p, np.zeros(1), [4.0])
     assert thrust[0] == pytest.approx(heavy)
-    # 5 mm low for 2 s: the integral adds thrust, bounded; not while inactive.
-    low = p - [0, 0, 0.005]
+    # 2 mm low for 2 s: the integral adds thrust, bounded; not while inactive; not far from
+    # the setpoint (a lag behind a moving setpoint is not stored as thrust).
+    far = p - [0, 0, 0.005]
+    pilot.command(far, np.zeros((1, 3)), np.zeros((1, 3)), p, np.zeros(1), [4.0])
+    assert pilot.height_i.get("f1", 0.0) == 0.0
+    low = p - [0, 0, 0.002]
     for _ in range(200):
         pilot.command(low, np.zeros((1, 3)), np.zeros((1, 3)), p, np.zeros(1), [4.0])
     assert pilot.height_i["f1"] > 0
@@ -154,7 +158,6 @@ def test_the_pilot_flies_the_measured_hover_and_integrates_the_height():
     pilot.command(low, np.zeros((1, 3)), np.zeros((1, 3)), p, np.zeros(1), [4.0],
                   np.array([False]))
     assert pilot.height_i["f1"] == before
-    for _ in range(100000 // 100):
-        pilot.command(p - [0, 0, 0.5], np.zeros((1, 3)), np.zeros((1, 3)), p, np.zeros(1),
-                      [4.0])
+    for _ in range(100000):
+        pilot.command(low, np.zeros((1, 3)), np.zeros((1, 3)), p, np.zeros(1), [4.0])
     assert pilot.height_i["f1"] == pytest.approx(HEIGHT_I_MAX * 0.027 * 9.81)
