@@ -91,11 +91,13 @@ def of(packets, port: int, channel: int | None = None):
 
 
 def test_formation_in_position_mode_on_simulated_crazyflies(swarm, tmp_path):
-    """The firmware's position controller (stood in for by the LQR in the vehicle) flies
-    the position setpoints: the formation converges within 3 cm."""
+    """The firmware's position controller (stood in for by the LQR with an integrator on the
+    height, as the firmware's PID has one) flies the position setpoints: the formation
+    converges within 3 cm. Flown 20 s: the integrator settles slowly after the masters stop
+    at 12.5 s (measured 4.2 cm at 14 s, 1.2 mm at 20 s)."""
     sc, s, packets, final = fly_hil(
         swarm, tmp_path, "formation",
-        ["--scenario", "formation", "--clock", "realtime", "--duration", "14"], [])
+        ["--scenario", "formation", "--clock", "realtime", "--duration", "20"], [])
     print(f"position mode: final error {s.formation.final_error_m * 100:.2f} cm; "
           f"simulated {final['t']:.1f} s, {final['slipped_s']:.3f} s dropped")
     assert s.formation.final_error_m < 0.03, s.formation
