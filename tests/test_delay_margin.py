@@ -20,10 +20,12 @@ from feswarm.bridge.rates import VELOCITY_TAU_S, filtered_velocity
 from feswarm.control.assumptions import latency_limit_s, rates_checks
 from feswarm.control.controllers import build_controllers
 from feswarm.control.delay_margin import (BRIDGE_VELOCITY_TAU_S, RESOLUTION_S, SampledLaw,
-                                          closed_loop_matrix, closed_loop_spectral_radius,
-                                          controller_law, delay_margin_s, delayed_zoh,
-                                          first_unstable_latency, rates_loop, spectral_radius,
-                                          vehicle_model)
+                                          closed_loop_matrices, closed_loop_matrix,
+                                          closed_loop_spectral_radius, controller_law,
+                                          delay_margin_s, delayed_zoh, first_unstable_latency,
+                                          formation_delay_margin_s, formation_loop,
+                                          formation_matrix, ppgd_mode_gains, rates_loop,
+                                          spectral_radius, vehicle_model)
 from feswarm.control.lqr import LqrController
 from feswarm.control.mpc import discretize
 from feswarm.control.params import CRAZYFLIE_2
@@ -365,3 +367,147 @@ def test_the_vehicle_flown_with_the_bridges_chain_agrees_with_the_margin(backend
     over = bench_latency.fly(SEED, latency_s=1.15 * m, **kw)
     assert under.stable and under.settled and under.final_m < 1e-3, under
     assert not over.stable and (over.diverged or over.p2p_m > 5e-3), over
+
+
+# -- the formation's loop: PPGD closed through the vehicles ---------------------------------
+
+def simulate_formation(*, motor_lag_s, latency_s, planner_delay_ticks=1, t_end_s=20.0,
+                       sub=20, axes=(0, 1, 2), sc=SEED):
+    """Independent of formation_matrix and of the modes: the seed's three followers, each
+    the continuous model stepped exactly over h = T / sub with its own delay line of
+    latency / h steps, its LQR sampled every T behind the bridge's own filtered_velocity,
+    and Algorithm 1 itself (ppgd_step_floats, with a region and a step bound nu out of reach:
+    the small-signal loop the margin is of) on the measured positions of ``planner_delay_ticks`` samples ago, the
+    masters held at their hover points (the loop's input, zero here). Deviations from
+    hover: the followers hover about the formation's optimum, all at the origin of their
+    own coordinates, so the gradient sees the deviations only. Returns the followers'
+    position-deviation norm at every sample."""
+    from feswarm.agents.formation import ppgd_step_floats
+
+    f = controller_law(sc, "lqr", period_s=T)
+    a, b = vehicle_model(CRAZYFLIE_2, motor_lag_s=motor_lag_s)
+    h = T / sub
+    ah, bh = discretize(a, b, h, "zoh")
+    steps = round(latency_s / h)
+    assert abs(steps * h - latency_s) < 1e-12, "the latency must be whole fine steps"
+    followers = sc.followers
+    nbrs = {i: sc.neighbours(i) for i in followers}
+    rng = np.random.default_rng(11)
+    x = {i: 1e-3 * rng.normal(size=a.shape[0]) for i in followers}  # every mode excited
+    lines = {i: [np.zeros(4)] * steps for i in followers}
+    v = {i: np.zeros(3) for i in followers}
+    prev = {i: x[i][0:3].copy() for i in followers}
+    sp = {i: np.zeros(3) for i in followers}
+    u = {i: np.zeros(4) for i in followers}
+    history = []  # measured positions per sample, masters at 0
+    big = (-1e12,) * 3, (1e12,) * 3  # the region and the step bound never active
+    norms = []
+    for k in range(round(t_end_s / h)):
+        if k % sub == 0:
+            pos = {i: x[i][0:3].copy() for i in followers}
+            history.append(pos)
+            src = history[-1 - planner_delay_ticks] if len(history) > planner_delay_ticks \
+                else None
+            for i in followers:
+                if src is not None:
+                    y = [tuple(src[j]) if j in src else (0.0, 0.0, 0.0) for j in nbrs[i]]
+                    step = ppgd_step_floats(tuple(src[i]), y, mu=sc.planner.mu, nu=1e12,
+                                            lo=big[0], hi=big[1])
+                    sp[i] = np.zeros(3)
+                    sp[i][list(axes)] = np.array(step)[list(axes)]
+                v[i] = filtered_velocity(v[i], prev[i], T, pos[i])
+                prev[i] = pos[i]
+                y9 = x[i][:9].copy()
+                y9[3:6] = v[i]
+                y9[0:3] -= sp[i]  # the law acts on p - s; the filter saw p
+                u[i] = f @ y9
+            norms.append(float(np.sqrt(sum(np.sum(pos[i] ** 2) for i in followers))))
+        for i in followers:
+            lines[i].append(u[i])
+            x[i] = ah @ x[i] + bh @ lines[i].pop(0)
+    return np.array(norms)
+
+
+def test_ppgds_modes_are_one_minus_mu_times_l_iis_spectrum():
+    assert SEED.followers == ["f1", "f2", "f3"] and SEED.planner.mu == 0.5
+    # The path m1 - f1 - f2 - f3 - m2: L^II = tridiag(-1, 2, -1), eigenvalues 2 - sqrt 2, 2,
+    # 2 + sqrt 2.
+    r = 1 / math.sqrt(2)
+    assert np.allclose(ppgd_mode_gains(SEED), [-r, 0.0, r], atol=1e-12)
+
+
+def test_the_formations_loop_without_feedback_is_the_vehicles():
+    """A mode of gain 0 is the single vehicle's loop (the planner's register only adds
+    zero eigenvalues): the formation's margin is never above a gain-0 mode's."""
+    loop = rates_loop(SEED, controller="lqr", motor_lag_s=0.03, period_s=T,
+                      velocity_tau_s=BRIDGE_VELOCITY_TAU_S)
+    for lat in (0.0, 0.013, 0.031):
+        for dp in (0, 1, 2):
+            assert spectral_radius(formation_matrix(loop, lat, 0.0, planner_delay_ticks=dp)) \
+                == pytest.approx(loop.spectral_radius(lat), abs=1e-9)
+    assert formation_delay_margin_s(SEED, controller="lqr", motor_lag_s=0.03, period_s=T) \
+        <= delay_margin_s(SEED, controller="lqr", motor_lag_s=0.03, period_s=T,
+                          velocity_tau_s=BRIDGE_VELOCITY_TAU_S)
+
+
+def test_the_setpoint_input_is_the_laws_error_on_position():
+    """A constant setpoint s moves the sampled loop's equilibrium to p = s: the DC gain
+    from s to the position, through the closed_loop_matrices' input W Ds, is the identity
+    (with and without the velocity filter, at a delay)."""
+    for tau in (None, BRIDGE_VELOCITY_TAU_S):
+        loop = rates_loop(SEED, controller="lqr", motor_lag_s=0.03, period_s=T,
+                          velocity_tau_s=tau)
+        m, w = closed_loop_matrices(loop.a, loop.b, loop.law, period_s=T, latency_s=0.017)
+        dc = np.linalg.solve(np.eye(m.shape[0]) - m, w @ loop.law.ds)
+        assert np.allclose(dc[0:3], np.eye(3), atol=1e-9)
+
+
+@pytest.mark.parametrize("lag,dp", [(0.03, 1), (0.05, 1), (0.03, 2)])
+def test_the_formation_flown_step_by_step_is_stable_under_its_margin_and_grows_over(lag, dp):
+    """simulate_formation (Algorithm 1 itself, per vehicle, no modes) against the
+    formation's margin: decaying at 0.85x, growing at 1.15x, at the worst mode's radius."""
+    h = T / 20
+    fl = formation_loop(SEED, controller="lqr", motor_lag_s=lag, period_s=T,
+                        planner_delay_ticks=dp)
+    m = first_unstable_latency(fl)
+    assert m < 0.85 * delay_margin_s(SEED, controller="lqr", motor_lag_s=lag, period_s=T,
+                                     velocity_tau_s=BRIDGE_VELOCITY_TAU_S)
+    for factor, stable in ((0.85, True), (1.15, False)):
+        latency = round(factor * m / h) * h
+        norms = simulate_formation(motor_lag_s=lag, latency_s=latency, planner_delay_ticks=dp)
+        if stable:
+            assert norms[-100:].max() < 0.05 * norms[0], (latency, norms[-1])
+        else:
+            assert norms[-100:].max() > 20 * norms[0], (latency, norms[-1])
+        early, late = norms[-1000:-900].max(), norms[-100:].max()
+        assert (late / early) ** (1 / 900) == pytest.approx(fl.spectral_radius(latency),
+                                                            abs=5e-4)
+
+
+def test_the_formations_critical_loop_is_the_height():
+    """At 30 ms of lag behind the bridge's filter, PPGD's -0.707 mode on z sets the margin;
+    the horizontal loop (through the attitude) keeps more. The flight agrees: z alone fed
+    back grows over the margin, x and y alone do not."""
+    kw = dict(controller="lqr", motor_lag_s=0.03, period_s=T)
+    full = formation_delay_margin_s(SEED, **kw)
+    z = formation_delay_margin_s(SEED, axes=(2,), **kw)
+    xy = formation_delay_margin_s(SEED, axes=(0, 1), **kw)
+    assert z == full and xy > full + 0.005
+    fl = formation_loop(SEED, **kw)
+    radii = fl.mode_radii(full + 2 * RESOLUTION_S)
+    assert fl.gains[int(np.argmax(radii))] == pytest.approx(-1 / math.sqrt(2))
+    h = T / 20
+    latency = round(1.15 * full / h) * h
+    assert latency < xy
+    grow = simulate_formation(motor_lag_s=0.03, latency_s=latency, axes=(2,), t_end_s=10.0)
+    flat = simulate_formation(motor_lag_s=0.03, latency_s=latency, axes=(0, 1), t_end_s=10.0)
+    assert grow[-1] > 5 * grow[0] and flat[-1] < 0.2 * flat[0]
+
+
+def test_a_coverage_scenario_has_no_formation_loop():
+    with pytest.raises(ScenarioError, match="kind"):
+        formation_loop(load_scenario(resolve_scenario("coverage")), controller="lqr",
+                       motor_lag_s=0.03, period_s=T)
+    with pytest.raises(ValueError, match="planner_delay_ticks"):
+        formation_matrix(rates_loop(SEED, controller="lqr", motor_lag_s=0.03, period_s=T),
+                         0.01, 0.5, planner_delay_ticks=-1)
