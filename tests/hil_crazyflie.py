@@ -91,7 +91,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from feswarm.control.params import CRAZYFLIE_2
-from tests.fake_crazyflie import PORT_COMMANDER_GENERIC, PORT_HL, PORT_PLATFORM, FakeCrazyflie
+from tests.fake_crazyflie import (PORT_COMMANDER_GENERIC, PORT_HL, PORT_PLATFORM, Air,
+                                  FakeCrazyflie)
 from tests.firmware import estimator, planner
 from tests.firmware import supervisor as sup
 from tests.firmware.body import (GYRO_COEF, NX, P_ARM, P_BATLPF, P_CONTROLLER, P_IDLE, P_JX,
@@ -136,6 +137,13 @@ class VehicleConfig:
     vbat: float = 4.1  # open-circuit battery voltage
     battery_r_ohm: float = 0.1
     mocap_hz: float = 100.0
+    #: On the radio instead of UDP (``--air``): its channel and 5-byte address in hex; the
+    #: stand-in Crazyradios (tests/crazyradio_usb.py) reach it under cflib's radio driver.
+    radio_channel: int = -1
+    radio_address: str = ""
+    #: The link stops at this simulated time [s] (it neither hears nor answers): the
+    #: supervisor's watchdog takes the vehicle from there. Negative: never.
+    cut_at_s: float = -1.0
 
     def check(self) -> Firmware:
         """The firmware; ValueError naming the bad field."""
@@ -198,7 +206,10 @@ class SimulatedCrazyflie(FakeCrazyflie):
         params = [("system", "selftestPassed", 1), ("stabilizer", "controller", cfg.controller),
                   ("stabilizer", "stop", 0), ("flightmode", "stabModeRoll", ANGLE),
                   ("flightmode", "stabModePitch", ANGLE), ("flightmode", "stabModeYaw", RATE)]
-        super().__init__(cfg.port, cfg.start, vbat=cfg.vbat, params=params)
+        # On the air the vehicle has no socket of its own; ``cfg.port`` stays its name.
+        super().__init__(None if cfg.radio_channel >= 0 else cfg.port, cfg.start,
+                         vbat=cfg.vbat, params=params)
+        self.port = cfg.port
         self.cfg, self.fw, self.world, self.row = cfg, fw, world, row
         self.lock = world.lock  # one lock: the physics reads every vehicle's state
         self.threads = self.threads[:1]  # the world flies; this thread only serves
@@ -413,7 +424,8 @@ class SimulatedCrazyflie(FakeCrazyflie):
 class World:
     """Every vehicle of this process, integrated together on the wall clock."""
 
-    def __init__(self, trace: str | None = None) -> None:
+    def __init__(self, trace: str | None = None, air: Air | None = None) -> None:
+        self.air = air
         self.lock = threading.Lock()
         self.vehicles: list[SimulatedCrazyflie] = []
         self.t = 0.0
@@ -431,6 +443,10 @@ class World:
     def add(self, cfg: VehicleConfig) -> SimulatedCrazyflie:
         fw = cfg.check()
         v = SimulatedCrazyflie(cfg, fw, self, len(self.vehicles))
+        if cfg.radio_channel >= 0:
+            if self.air is None:
+                raise ValueError(f"vehicle {cfg.port}: radio_channel needs --air")
+            self.air.add(v, cfg.radio_channel, cfg.radio_address)
         self.vehicles.append(v)
         return v
 
@@ -516,6 +532,8 @@ class World:
     def __enter__(self) -> "World":
         self._allocate()
         self.warm_up()
+        if self.air is not None:
+            self.air.__enter__()
         for v in self.vehicles:
             v.__enter__()
         self.thread.start()
@@ -526,6 +544,8 @@ class World:
         self.thread.join(2)
         for v in self.vehicles:
             v.__exit__(None, None, None)
+        if self.air is not None:
+            self.air.__exit__(None, None, None)
         self._flush_trace()
 
     # -- what the link reads (under the lock) ----------------------------------------------
@@ -571,6 +591,9 @@ class World:
         t, k = self.t, self.chunk
         dirty = False
         for v in self.vehicles:
+            if 0.0 <= v.cfg.cut_at_s <= t and not v.silent.is_set():
+                v.silent.set()  # the link is gone: nothing heard, nothing answered
+                v.count("link_cut")
             if v.pending:
                 due = [p for p in v.pending if p[0] <= t + 1e-9]
                 if due:
@@ -757,6 +780,9 @@ def main() -> None:
                     help="one vehicle's setting (repeatable)")
     ap.add_argument("--record", help="on exit, the received packets and final states here")
     ap.add_argument("--trace", help="true positions at 50 Hz of simulated time (JSON lines)")
+    ap.add_argument("--air", type=int, metavar="PORT",
+                    help="the radio's air on this UDP port (0: any), for the vehicles given "
+                         "--set PORT radio_channel=C --set PORT radio_address=HEX")
     args = ap.parse_args()
     try:
         cfgs = build_configs(args)
@@ -767,12 +793,16 @@ def main() -> None:
     signal.signal(signal.SIGINT, lambda *_: done.set())
     if args.trace:
         open(args.trace, "w").close()
-    world = World(trace=args.trace)
-    for cfg in cfgs:
-        world.add(cfg)
+    world = World(trace=args.trace, air=None if args.air is None else Air(args.air))
+    try:
+        for cfg in cfgs:
+            world.add(cfg)
+    except ValueError as e:
+        ap.error(str(e))
     with world:
-        print(f"simulated crazyflies on udp ports {[v.port for v in world.vehicles]}: ready",
-              flush=True)
+        air = f", the air on udp port {world.air.port}" if world.air is not None else ""
+        print(f"simulated crazyflies on udp ports {[v.port for v in world.vehicles]}{air}: "
+              "ready", flush=True)
         done.wait()
     if args.record:
         with open(args.record, "w") as fh:

@@ -398,3 +398,76 @@ def test_platforms_in_rates_mode_arming_thrust_maps_and_refusals(swarm, tmp_path
     for ident in ("m1", "f1", "f3"):
         assert [w[1] for w in controller_writes(by_port[ident])] == [1, 0]
     assert all(x[2] < 0.01 for x in final["states"].values())  # all down (or never up)
+
+
+def fly_over_the_radio(swarm, tmp_path, sc, common: list[str], bridge: list[str],
+                       dongles: int, stand_in: list[str] = ()):
+    """The stand-in vehicles on the air (tests/fake_crazyflie.Air), the bridge through cflib's
+    real radio driver over ``dongles`` stand-in Crazyradios at the USB boundary
+    (tests/radio_shim.py, tests/crazyradio_usb.py): vehicle k on dongle k % dongles, the
+    dongle's vehicles on one channel (80 + 10 x dongle) at addresses E7E7E7E7<k>. (summary,
+    packets by id, the stand-in's final word, robots)."""
+    record = tmp_path / "hil.jsonl"
+    air = udp_port()
+    settings, uris = [], {}
+    for k, v in enumerate(sc.vehicles):
+        d = k % dongles
+        channel, address = 80 + 10 * d, f"E7E7E7E7{k + 1:02X}"
+        settings += ["--set", v.id, f"radio_channel={channel}",
+                     "--set", v.id, f"radio_address={address}"]
+        uris[v.id] = f"radio://{d}/{channel}/2M/{address}"
+    robots = start_hil(swarm, sc, record, [*stand_in, *settings, "--air", str(air)])
+    lines = ["robots:"]
+    for name, _, start in robots:
+        lines += [f"  {name}:", f"    uri: {uris[name]}",
+                  f"    initial_position: [{start[0]}, {start[1]}, {start[2]}]"]
+    (tmp_path / "cf.yaml").write_text("\n".join(lines) + "\n")
+    out = tmp_path / "out"
+    swarm.router()
+    swarm.spawn("monitor", "monitor", *common, "--out", str(out))
+    if sc.kind == "coverage":
+        swarm.spawn("density", "density", *common)
+    for v in sc.ids:
+        swarm.spawn(f"agent-{v}", "agent", *common, "--id", v)
+    swarm.spawn("bridge", "--air", f"127.0.0.1:{air}", "--dongles", str(dongles), "--",
+                "bridge", *common, "--crazyflies", str(tmp_path / "cf.yaml"), *bridge,
+                "--cache-dir", str(tmp_path / "cache"), module="tests.radio_shim")
+    assert swarm.wait("monitor", 240) == 0, swarm.logs()
+    assert swarm.wait("bridge", 60) == 0, swarm.logs()
+    packets, final = stop_hil(swarm, record)
+    by_id = {ident: packets.get(port, []) for ident, port, _ in robots}
+    return read_summary(out), by_id, final, robots
+
+
+def test_formation_in_rates_mode_over_cflibs_radio_driver(swarm, tmp_path):
+    """The rates-mode formation over the radio instead of UDP: cflib's real radio driver and
+    three stand-in Crazyradios at the USB boundary (2 + 2 + 1 vehicles, a channel each),
+    each dongle's commands sent by its own sender. Every vehicle's setpoints and poses keep
+    close to 100 Hz, every vehicle takes off and lands, the flight stays bounded; where a
+    vehicle's command latency passes its certified limit (a loaded machine: its radio threads
+    poll back to back) it is handed back to the firmware's position hold, as designed. The error is printed, not held to 1 cm: two vehicles on a dongle wait for
+    each other's turn (about 11 ms, bench/bench_radio.py), which puts the followers' loop at
+    its delay margin (feswarm/control/delay_margin.py's formation margin; measured 1.3, 16.5
+    and 68 mm in three runs with 5-14 ms of the vehicle's own latency)."""
+    sc = load_scenario(resolve_scenario("formation"))
+    s, packets, final, robots = fly_over_the_radio(
+        swarm, tmp_path, sc,
+        ["--scenario", "formation", "--clock", "realtime", "--duration", "16"],
+        ["--mode", "rates", "--pose-hz", "100"], 3, hil_lab(pose_ms=2, command_ms=1, log_ms=2))
+    host = s.processes["bridge/bridge"].host
+    links = s.processes["bridge/bridge"].vehicles
+    print(f"over the radio: final error {s.formation.final_error_m * 1000:.2f} mm; "
+          f"{host.rates_sent} rate setpoints, {host.rates_limited} limited, "
+          f"{host.rates_handbacks} handed back ({host.rates_latency_handbacks} for latency), "
+          f"{host.overruns} overruns")
+    for v, link in links.items():
+        print(f"{v}: setpoints {link.setpoint_hz:.1f} Hz, poses {link.pose_hz:.1f} Hz, "
+              f"superseded {link.superseded}, command latency p50 "
+              f"{link.command_latency_p50_ms:.1f} ms, p95 {link.command_latency_p95_ms:.1f} ms, "
+              f"link quality {link.link_quality}, ping p95 {link.latency_ms} ms")
+        assert link.setpoint_hz > 80 and link.pose_hz > 80, link
+        assert link.link_quality is not None  # a radio link: cflib's quality is measured
+    assert s.formation.final_error_m < 0.1, s.formation  # bounded: no divergence
+    for v in sc.ids:
+        assert [p[0] for _, p in of(packets[v], PORT_HL, 0)] == [7, 8]  # take-off, land
+    assert all(x[2] < 0.01 for x in final["states"].values())
