@@ -104,7 +104,7 @@ def _map():
 
 def fly(sc: Scenario, *, motor_lag_s: float, latency_s: float, planner_delay_ticks: int = 1,
         duration_s: float = 20.0, window_s: float = 3.0, height_integral: bool = True,
-        noise_m: float = 0.0005, seed: int = 23) -> Flight:
+        noise_m: float = 0.0, seed: int = 23) -> Flight:
     """The seed formation flown as the module docstring says; ``latency_s`` whole 2 ms."""
     mocap_ms = latency_s * 1e3 - LOG_MS - COMMAND_MS
     if mocap_ms < 0 or abs(mocap_ms / 2 - round(mocap_ms / 2)) > 1e-6:

@@ -19,7 +19,8 @@ from hypothesis import strategies as st
 from feswarm.bridge.rates import VELOCITY_TAU_S, filtered_velocity
 from feswarm.control.assumptions import latency_limit_s, rates_checks
 from feswarm.control.controllers import build_controllers
-from feswarm.control.delay_margin import (BRIDGE_VELOCITY_TAU_S, RESOLUTION_S, SampledLaw,
+from feswarm.control.delay_margin import (BRIDGE_VELOCITY_TAU_S, FORMATION_SAFETY, RESOLUTION_S,
+                                          SampledLaw,
                                           closed_loop_matrices, closed_loop_matrix,
                                           closed_loop_spectral_radius, controller_law,
                                           delay_margin_s, delayed_zoh, first_unstable_latency,
@@ -283,42 +284,114 @@ def test_rates_table_defaults_and_errors_name_the_field(tmp_path):
         load_scenario(with_rates(tmp_path, "latency = 0.02"))
 
 
-def test_the_seed_formation_passes_the_rates_checks_with_its_margin():
+def formation_margin(sc=SEED, lag=0.03):
+    return formation_delay_margin_s(sc, controller=sc.controller_of(sc.vehicles[0]),
+                                    motor_lag_s=lag, period_s=T)
+
+
+def test_the_seed_formation_at_20_ms_passes_the_vehicles_checks_and_fails_the_formations():
+    """The seed's verdict (issue 23 item 2): at its declared 20 ms and 30 ms of motor lag
+    each vehicle keeps more than twice the latency (42.9 ms of margin), but PPGD's loop
+    through the vehicles has 28.7 ms, and 20 ms is more than half of it: rates mode is
+    refused for it, and the bridge's in-flight limit is the formation's half."""
     checks = rates_checks(SEED)
     cert = certificate(SEED.name, checks, static_only=True)
-    assert cert.passed
-    (stable,) = [c for c in checks if c.relation == "<"]
-    (half,) = [c for c in checks if c.relation == "<="]
-    assert stable.part == half.part == "rates" and stable.value < 1.0
+    assert not cert.passed
+    vehicle = [c for c in checks if c.assumption.startswith(("Lemma 5", "delay margin"))]
+    formation = [c for c in checks if c.assumption == "Lemma 9, delay margin"]
+    assert all(c.part == "rates" for c in checks) and len(vehicle) == 3 and len(formation) == 2
+    (stable,) = [c for c in vehicle if c.relation == "<"]
+    (half,) = [c for c in vehicle if c.relation == "<="]
+    assert stable.passed and half.passed and stable.value < 1.0
     # The certificate's loop is the one the bridge flies: behind its velocity filter.
     m = delay_margin_s(SEED, controller="lqr", motor_lag_s=0.03, period_s=T,
                        velocity_tau_s=BRIDGE_VELOCITY_TAU_S)
     assert half.value == 0.02 and half.limit == pytest.approx(m / 2)
-    assert latency_limit_s(SEED, T) == pytest.approx(m / 2)
-    (info,) = [c for c in checks if c.relation == "info"]
+    (info,) = [c for c in vehicle if c.relation == "info"]
     assert info.value == pytest.approx(delay_margin_s(
         SEED, controller="lqr", motor_lag_s=0.03, period_s=T))
+    (f_stable,) = [c for c in formation if c.relation == "<"]
+    (f_half,) = [c for c in formation if c.relation == "<="]
+    fm = formation_margin()
+    assert 0.027 < fm < 0.030 and fm < 0.7 * m
+    assert f_stable.passed and 0.99 < f_stable.value < 1.0  # stable at 20 ms, but
+    assert f_half.passed is False and f_half.limit == pytest.approx(FORMATION_SAFETY * fm)
+    assert f_half.margin == pytest.approx(FORMATION_SAFETY * fm - 0.02)
+    assert "-0.707" in f_half.detail
+    assert [c.assumption for c in cert.failures] == ["Lemma 9, delay margin"]
+    assert latency_limit_s(SEED, T) == pytest.approx(FORMATION_SAFETY * fm)
+
+
+def test_a_step_size_with_no_negative_mode_keeps_the_vehicles_margin(tmp_path):
+    """mu <= 1 / lambda_max(L^II) (0.293 on the seed's path) leaves PPGD no mode of
+    negative gain: at mu = 0.29 the height keeps the vehicle's whole margin, the horizontal
+    loop through the mode of +0.83 limits at 41.1 ms (1.8 ms under the vehicle's), and the
+    seed's 20 ms passes (limit 20.6 ms); mu = 0.35 still has a mode of -0.195: 38.8 ms."""
+    sc = load_scenario(edit(tmp_path, "mu = 0.5 ", "mu = 0.29 "))
+    assert ppgd_mode_gains(sc).min() > 0
+    m = delay_margin_s(sc, controller="lqr", motor_lag_s=0.03, period_s=T,
+                       velocity_tau_s=BRIDGE_VELOCITY_TAU_S)
+    assert formation_delay_margin_s(sc, controller="lqr", motor_lag_s=0.03, period_s=T,
+                                    axes=(2,)) == pytest.approx(m, abs=2 * RESOLUTION_S)
+    fm = formation_margin(sc)
+    assert m - 0.003 < fm < m and 0.02 < FORMATION_SAFETY * fm
+    assert certificate(sc.name, rates_checks(sc), static_only=True).passed
+    assert latency_limit_s(sc, T) == pytest.approx(FORMATION_SAFETY * fm)
+    sc = load_scenario(edit(tmp_path, "mu = 0.5 ", "mu = 0.35 "))
+    assert formation_margin(sc) < m - 0.002
+    assert not certificate(sc.name, rates_checks(sc), static_only=True).passed
 
 
 def test_a_latency_over_half_the_margin_fails_and_feswarm_check_refuses_it(tmp_path):
+    fm = formation_margin()
+    vehicle_half = delay_margin_s(SEED, controller="lqr", motor_lag_s=0.03, period_s=T,
+                                  velocity_tau_s=BRIDGE_VELOCITY_TAU_S) / 2
     limit = latency_limit_s(SEED, T)
-    bad = with_rates(tmp_path, f"latency_s = {limit + 0.002:.4f}")
-    fails = [c for c in rates_checks(load_scenario(bad)) if c.passed is False]
-    assert [c.assumption for c in fails] == ["delay margin"]
+    assert limit == pytest.approx(FORMATION_SAFETY * fm) and limit < vehicle_half
+    # Over the formation's limit, under the vehicle's: the formation's check alone fails.
+    mid = with_rates(tmp_path, f"latency_s = {limit + 0.002:.4f}")
+    fails = [c for c in rates_checks(load_scenario(mid)) if c.passed is False]
+    assert [c.assumption for c in fails] == ["Lemma 9, delay margin"]
     assert fails[0].margin == pytest.approx(-0.002, abs=1e-4)
+    # Over both.
+    bad = with_rates(tmp_path, f"latency_s = {vehicle_half + 0.002:.4f}")
+    fails = [c for c in rates_checks(load_scenario(bad)) if c.passed is False]
+    assert sorted(c.assumption for c in fails) == ["Lemma 9, delay margin", "delay margin"]
     res = subprocess.run([sys.executable, "-m", "feswarm", "check", str(bad), "--static"],
                          cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert res.returncode == ExitStatus.CERTIFICATE, res.stdout + res.stderr
     assert "FAIL  delay margin" in res.stdout and "rates.latency_s" in res.stdout
     assert "lag  30 ms" in res.stdout  # the table
+    # The seed as it is: refused, by the formation's margin only.
     res = subprocess.run([sys.executable, "-m", "feswarm", "check", "formation", "--static"],
                          cwd=ROOT, capture_output=True, text=True, timeout=120)
-    assert res.returncode == ExitStatus.SUCCESS, res.stdout + res.stderr
+    assert res.returncode == ExitStatus.CERTIFICATE, res.stdout + res.stderr
+    assert "FAIL  Lemma 9, delay margin" in res.stdout
+    assert "FAIL  delay margin" not in res.stdout
     table = res.stdout.split("pre-flight certificate")[0]
     row = next(line for line in table.splitlines() if line.split()[:1] == ["LQR"])
     want = [delay_margin_s(SEED, controller="lqr", motor_lag_s=lag, period_s=T) * 1e3
             for lag in (0.02, 0.03, 0.05)]
     assert [float(x) for x in row.split()[1:]] == pytest.approx(want, abs=0.05)
+    row = next(line for line in table.splitlines() if line.split()[:2] == ["formation", "LQR"])
+    want = [formation_margin(lag=lag) * 1e3 for lag in (0.02, 0.03, 0.05)]
+    assert [float(x) for x in row.split()[2:]] == pytest.approx(want, abs=0.05)
+    # Just under the formation's limit: accepted.
+    ok = with_rates(tmp_path, f"latency_s = {limit - 0.0005:.4f}")
+    res = subprocess.run([sys.executable, "-m", "feswarm", "check", str(ok), "--static"],
+                         cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert res.returncode == ExitStatus.SUCCESS, res.stdout + res.stderr
+
+
+def test_coverage_says_its_planners_loop_is_not_certified():
+    sc = load_scenario(resolve_scenario("coverage"))
+    checks = rates_checks(sc)
+    (info,) = [c for c in checks if "not certified" in c.what]
+    assert info.relation == "info" and info.part == "rates" and "Lloyd" in info.what
+    assert not [c for c in checks if c.assumption == "Lemma 9, delay margin"]
+    assert latency_limit_s(sc, T) == pytest.approx(delay_margin_s(
+        sc, controller="lqr", motor_lag_s=sc.rates.motor_lag_s, period_s=T,
+        velocity_tau_s=BRIDGE_VELOCITY_TAU_S) / 2)
 
 
 def test_a_loop_unstable_without_delay_has_no_margin_and_fails(tmp_path):
@@ -327,16 +400,18 @@ def test_a_loop_unstable_without_delay_has_no_margin_and_fails(tmp_path):
     assert loop.spectral_radius(0.0) > 1.0 and first_unstable_latency(loop) == 0.0
     checks = rates_checks(SEED, 0.2)
     assert {c.assumption for c in checks if c.passed is False} == {
-        "Lemma 5, Assumption 4", "delay margin"}
+        "Lemma 5, Assumption 4", "delay margin", "Lemma 9, delay margin"}
 
 
 def test_the_mpcs_checks_when_the_scenario_flies_it(tmp_path):
     sc = load_scenario(edit(tmp_path, 'controller = "lqr"', 'controller = "mpc"'))
     checks = rates_checks(sc)
-    assert all("MPC" in c.what for c in checks) and len(checks) == 3
-    assert latency_limit_s(sc, T) == pytest.approx(
+    assert all("MPC" in c.what for c in checks) and len(checks) == 5
+    assert latency_limit_s(sc, T) == pytest.approx(min(
         delay_margin_s(sc, controller="mpc", motor_lag_s=0.03, period_s=T,
-                       velocity_tau_s=BRIDGE_VELOCITY_TAU_S) / 2)
+                       velocity_tau_s=BRIDGE_VELOCITY_TAU_S) / 2,
+        FORMATION_SAFETY * formation_delay_margin_s(sc, controller="mpc", motor_lag_s=0.03,
+                                                    period_s=T)))
 
 
 def test_bad_inputs_are_value_errors_naming_them():
@@ -511,3 +586,26 @@ def test_a_coverage_scenario_has_no_formation_loop():
     with pytest.raises(ValueError, match="planner_delay_ticks"):
         formation_matrix(rates_loop(SEED, controller="lqr", motor_lag_s=0.03, period_s=T),
                          0.01, 0.5, planner_delay_ticks=-1)
+
+
+def test_the_formation_flown_on_the_firmware_stand_in_agrees_with_its_margin():
+    """bench/bench_formation_latency.py's flight: the seed formation on the firmware
+    stand-in (tests/hil_crazyflie.World stepped in process), the bridge's RatesPilot, PPGD
+    per pose on poses a tick old, 30 ms of motor lag. Under the formation's margin (and far
+    under the vehicle's) at 0.85x the critical mode has decayed; at 1.15x (still under the
+    vehicle's margin, 0.77x of it) it has grown into a limit cycle of centimetres."""
+    sys.path.insert(0, str(ROOT / "bench"))
+    import bench_formation_latency as bench
+
+    fm = formation_margin()
+    vm = delay_margin_s(SEED, controller="lqr", motor_lag_s=0.03, period_s=T,
+                        velocity_tau_s=BRIDGE_VELOCITY_TAU_S)
+    grid = lambda x: 2e-3 * round(x / 2e-3)  # noqa: E731 - the stand-in's 2 ms
+    under, over = grid(0.85 * fm), grid(1.15 * fm)
+    assert over < 0.8 * vm
+    kw = dict(motor_lag_s=0.03, duration_s=20.0, window_s=3.0, noise_m=0.0)  # masters stop: 12.5 s
+    a = bench.fly(SEED, latency_s=under, **kw)
+    b = bench.fly(SEED, latency_s=over, **kw)
+    assert not a.lost and not a.unstable(3e-4) and a.mode_p2p_m < 3e-4, a
+    assert a.final_error_m < 1e-3, a
+    assert b.unstable(3e-4) and (b.lost or b.mode_p2p_m > 0.01), b

@@ -20,8 +20,9 @@ from numpy.typing import NDArray
 from feswarm.kernel.certificate import Check
 from feswarm.kernel.scenario import Scenario, ScenarioError
 from feswarm.control.controllers import build_controllers
-from feswarm.control.delay_margin import (BRIDGE_VELOCITY_TAU_S, RESOLUTION_S, controllers_flown,
-                                          first_unstable_latency, latency_limit_s, rates_loop)
+from feswarm.control.delay_margin import (BRIDGE_VELOCITY_TAU_S, FORMATION_SAFETY, RESOLUTION_S,
+                                          controllers_flown, first_unstable_latency,
+                                          formation_loop, latency_limit_s, rates_loop)
 from feswarm.control.lqr import hover_linearization
 from feswarm.control.params import CRAZYFLIE_2, QuadParams
 
@@ -89,14 +90,24 @@ def controller_checks(sc: Scenario, p: QuadParams = CRAZYFLIE_2) -> list[Check]:
 
 
 def rates_checks(sc: Scenario, period_s: float = 0.01, p: QuadParams = CRAZYFLIE_2, *,
-                 velocity_tau_s: float | None = BRIDGE_VELOCITY_TAU_S) -> list[Check]:
+                 velocity_tau_s: float | None = BRIDGE_VELOCITY_TAU_S,
+                 planner_delay_ticks: int = 1) -> list[Check]:
     """Rates mode's checks (part "rates"), per local controller the scenario flies, at the
     bridge's pose period ``period_s`` with the scenario's ``rates.motor_lag_s``: the sampled,
     delayed loop about hover stable at the declared ``rates.latency_s`` (its spectral radius
     below 1), and that latency at most half the loop's delay margin (the bridge's in-flight
     limit, ``latency_limit_s``). ``velocity_tau_s``: the bridge's velocity filter (the loop
     the bridge flies; None: the velocity measured, as the thesis' law has it); the margin of
-    the other is reported beside it for information."""
+    the other is reported beside it for information.
+
+    A formation's followers close a second loop through their vehicles: PPGD (Algorithm 1)
+    steps once per pose on poses ``planner_delay_ticks`` old, and its linear iteration's
+    modes (the eigenvalues of I - mu L^II) feed the vehicles' setpoint-to-position response
+    back (feswarm.control.delay_margin.formation_loop). For it: the worst mode stable at the
+    declared latency, and the latency at most ``FORMATION_SAFETY`` of that loop's margin.
+    Coverage: Lloyd's step (Algorithm 2) closes the same kind of loop, but its map (the
+    centroids of cells that move with the agents, under a demand that moves) has no
+    linearization here; an "info" check says that loop is not certified."""
     part, r = "rates", sc.rates
     lag_ms, hz = r.motor_lag_s * 1e3, 1.0 / period_s
     velocity = ("velocity measured" if velocity_tau_s is None
@@ -135,4 +146,47 @@ def rates_checks(sc: Scenario, period_s: float = 0.01, p: QuadParams = CRAZYFLIE
                              "with the velocity measured" if other_tau is None else
                              f"behind the bridge's velocity filter (tau {other_tau * 1e3:.3g} "
                              "ms)"), value=first_unstable_latency(other)))
+        if sc.kind == "formation":
+            out += _formation_checks(sc, kind, period_s, p, velocity_tau_s,
+                                     planner_delay_ticks, where, margin)
+    if sc.kind == "coverage":
+        out.append(Check(part=part, assumption="delay margin", relation="info",
+                         value=float("nan"), what="the coverage loop through the vehicles "
+                         "(Lloyd's step, Algorithm 2, on poses that are already old): not "
+                         "certified",
+                         detail="only the single vehicle's margin is: the Lloyd map's "
+                         "Jacobian (the cells move with the agents and the demand moves) is "
+                         "not linearized here, so the latency at which the agents' loop "
+                         "through their vehicles leaves stability is not known"))
     return out
+
+
+def _formation_checks(sc: Scenario, kind: str, period_s: float, p: QuadParams,
+                      velocity_tau_s: float | None, planner_delay_ticks: int, where: str,
+                      vehicle_margin: float) -> list[Check]:
+    part, r, name = "rates", sc.rates, kind.upper()
+    fl = formation_loop(sc, controller=kind, motor_lag_s=r.motor_lag_s,  # type: ignore[arg-type]
+                        period_s=period_s, planner_delay_ticks=planner_delay_ticks,
+                        velocity_tau_s=velocity_tau_s, p=p)
+    radii = fl.mode_radii(r.latency_s)
+    margin = first_unstable_latency(fl)
+    worst = fl.gains[int(np.argmax(fl.mode_radii(min(margin, 0.2) + 2 * RESOLUTION_S)))] \
+        if np.isfinite(margin) else fl.gains[int(np.argmax(radii))]
+    modes = ", ".join(f"{g:.3g}" for g in fl.gains)
+    loop = (f"PPGD (mu {sc.planner.mu:g}) closed through the followers' {name} loops: one "
+            f"step per pose on poses {planner_delay_ticks} tick(s) old, modes I - mu L^II = "
+            f"({modes})")
+    return [
+        Check(part=part, assumption="Lemma 9, delay margin", relation="<", limit=1.0,
+              what=f"the formation's loop (PPGD through the vehicles' {name}) stable at the "
+              "declared latency `rates.latency_s`: its worst mode's spectral radius",
+              value=max(radii), detail=f"{loop}; {where}; latency {r.latency_s * 1e3:.3g} ms"),
+        Check(part=part, assumption="Lemma 9, delay margin", relation="<=",
+              limit=FORMATION_SAFETY * margin, unit="s",
+              what=f"the declared latency `rates.latency_s` at most {FORMATION_SAFETY:g} of the "
+              f"formation's delay margin (PPGD through the vehicles' {name})",
+              value=r.latency_s,
+              detail=f"formation delay margin {margin * 1e3:.4g} ms (the mode of gain "
+              f"{worst:.3g} reaches radius 1 there; the vehicle alone: "
+              f"{vehicle_margin * 1e3:.4g} ms); {loop}; {where}"),
+    ]

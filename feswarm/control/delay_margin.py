@@ -370,13 +370,37 @@ def controllers_flown(sc: Scenario) -> list[ControllerKind]:
 
 
 def latency_limit_s(sc: Scenario, period_s: float, *, p: QuadParams = CRAZYFLIE_2,
-                    velocity_tau_s: float | None = BRIDGE_VELOCITY_TAU_S) -> float:
-    """The largest pose-to-motor latency rates mode accepts [s]: half the smallest delay
-    margin of the controllers the scenario flies, with its declared ``rates.motor_lag_s``
-    (``velocity_tau_s`` as for ``delay_margin_s``)."""
-    return 0.5 * min(delay_margin_s(sc, controller=k, motor_lag_s=sc.rates.motor_lag_s,
-                                    period_s=period_s, p=p, velocity_tau_s=velocity_tau_s)
-                     for k in controllers_flown(sc))
+                    velocity_tau_s: float | None = BRIDGE_VELOCITY_TAU_S,
+                    planner_delay_ticks: int = 1) -> float:
+    """The largest pose-to-motor latency rates mode accepts [s], with the scenario's declared
+    ``rates.motor_lag_s`` (``velocity_tau_s`` as for ``delay_margin_s``): half the smallest
+    delay margin of the controllers the scenario flies and, for a formation, also at most
+    ``FORMATION_SAFETY`` (one half) of the formation's margin (``formation_delay_margin_s``:
+    PPGD closed through the vehicles at the pose rate, ``planner_delay_ticks``).
+
+    Why one half for the formation too. The model is not what needs the factor: flown on the
+    firmware stand-in (bench/bench_formation_latency.py) the seed's onset is within the 2 ms
+    grid of the prediction at 20, 30 and 50 ms of motor lag (34-36 / 35.5, 28-30 / 28.7,
+    18-20 / 17.6 ms). What it covers is what a linear margin at a declared lag and a
+    declared latency cannot see: the motor lag itself (a brushed Crazyflie's is 30-50 ms;
+    the seed's formation margin falls from 28.7 to 17.6 ms over that range, so a factor
+    under about 0.6 is what keeps 30 ms declared stable at 50 ms flown), the latency's jitter
+    above the median the bridge holds in flight (``feswarm.bridge.fleet``: the median of 20
+    sends), and the damping: near its margin the mode rings (with 0.5 mm motion-capture
+    noise the critical mode holds several mm just under it). It is the rule the single
+    vehicle's margin already has (issue 23: refused when the margin is under twice the
+    latency), and one rule for both loops keeps the limit one number a lab can reason about.
+    """
+    limit = 0.5 * min(delay_margin_s(sc, controller=k, motor_lag_s=sc.rates.motor_lag_s,
+                                     period_s=period_s, p=p, velocity_tau_s=velocity_tau_s)
+                      for k in controllers_flown(sc))
+    if sc.kind == "formation" and sc.planner.algorithm == "ppgd":
+        limit = min(limit, FORMATION_SAFETY * min(
+            formation_delay_margin_s(sc, controller=k, motor_lag_s=sc.rates.motor_lag_s,
+                                     period_s=period_s, planner_delay_ticks=planner_delay_ticks,
+                                     velocity_tau_s=velocity_tau_s, p=p)
+            for k in controllers_flown(sc)))
+    return limit
 
 
 # -- the formation's loop: Algorithm 1 closed through the vehicles -------------------------

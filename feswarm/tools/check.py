@@ -8,7 +8,9 @@ before anything starts (``refuse_failing``).
 
 Rates mode's part (feswarm.control.assumptions.rates_checks) is in the certificate too, at
 ``--pose-hz``, and a table of the delay margin over motor lags of 20, 30 and 50 ms for each
-controller the scenario flies (feswarm.control.delay_margin) is printed before it.
+controller the scenario flies (feswarm.control.delay_margin) is printed before it; for a
+formation also the margin of PPGD's loop through the followers' vehicles
+(``formation_delay_margin_s``).
 """
 
 from __future__ import annotations
@@ -25,7 +27,9 @@ from feswarm.kernel.exits import ExitStatus
 from feswarm.kernel.procargs import add_scenario_arguments, scenario_from_args
 from feswarm.kernel.scenario import Scenario, ScenarioError
 from feswarm.control.assumptions import controller_checks, rates_checks
-from feswarm.control.delay_margin import BRIDGE_VELOCITY_TAU_S, controllers_flown, delay_margin_s
+from feswarm.control.delay_margin import (BRIDGE_VELOCITY_TAU_S, FORMATION_SAFETY,
+                                          controllers_flown, delay_margin_s,
+                                          formation_delay_margin_s, ppgd_mode_gains)
 
 #: The motor lags of the delay-margin table [s]: a Crazyflie 2.x's brushed motors, 30-50 ms.
 TABLE_LAGS_S = (0.02, 0.03, 0.05)
@@ -43,8 +47,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def margin_table(sc: Scenario, period_s: float) -> str:
     """The delay margin [ms] per motor lag (columns) and controller (rows: the LQR, and the
-    MPC when the scenario flies one; each on measured and on the bridge's filtered velocity),
-    with the scenario's declared motor lag and latency beneath."""
+    MPC when the scenario flies one; each on measured and on the bridge's filtered velocity,
+    and for a formation PPGD's loop through them), with the scenario's declared motor lag
+    and latency beneath."""
     r = sc.rates
     head = "  controller       " + "".join(f"  lag {lag * 1e3:3.0f} ms" for lag in TABLE_LAGS_S)
     lines = [f"rates mode: delay margin [ms] of the sampled loop at {1 / period_s:.4g} Hz "
@@ -59,8 +64,18 @@ def margin_table(sc: Scenario, period_s: float) -> str:
                                    velocity_tau_s=velocity_tau_s)
                 cells.append(f"{m * 1e3:11.1f}")
             lines.append(f"  {kind.upper() + label:16} " + "".join(cells))
+        if sc.kind == "formation":
+            cells = [f"{m * 1e3:11.1f}" for m in (
+                formation_delay_margin_s(sc, controller=kind, motor_lag_s=lag,
+                                         period_s=period_s) for lag in TABLE_LAGS_S)]
+            lines.append(f"  {'formation ' + kind.upper():16} " + "".join(cells))
     lines.append(f"  (v filtered: the bridge's velocity estimate, tau "
                  f"{BRIDGE_VELOCITY_TAU_S * 1e3:.3g} ms, instead of the measured velocity)")
+    if sc.kind == "formation":
+        gains = ", ".join(f"{round(g, 12) + 0.0:.3g}" for g in ppgd_mode_gains(sc))
+        lines.append(f"  (formation: PPGD's modes I - mu L^II = ({gains}) closed through the "
+                     "followers' loops, v filtered, one step per pose on poses a tick old; "
+                     f"rates mode asks latency <= {FORMATION_SAFETY:g} x this margin too)")
     lines.append(f"  declared: motor lag {r.motor_lag_s * 1e3:.3g} ms, latency "
                  f"{r.latency_s * 1e3:.3g} ms (`[rates]`); rates mode asks latency <= margin / 2")
     return "\n".join(lines)
