@@ -55,6 +55,19 @@ delta seconds and then u_{k-d}, and
 the split-interval form of the modified z-transform (Astrom and Wittenmark, Computer-
 Controlled Systems, 3rd ed., Sec. 2.3, "Systems with time delay"). The past commands
 u_{k-1} .. u_{k-d-1} join the state, and the loop's spectral radius decides its stability.
+
+**The formation's loop** (``formation_delay_margin_s``). A follower's setpoint is not an
+input from outside: its agent computes it from the poses (Algorithm 1, one step per pose in
+realtime, on the pose of tick k for tick k + 1), so PPGD closes a second loop through the
+vehicles' setpoint-to-position response. With the projections inactive (small motions:
+inside the region, steps under nu) the followers' setpoints are
+s^{k+1} = (I - mu L^II) y_I^k - mu L^MI y_M^k; L^II is symmetric, so in its eigenvectors the
+loop is one scalar feedback per mode, of gain g = 1 - mu lambda_i(L^II), around each
+vehicle's sampled, delayed loop (``formation_matrix``). A negative g is a negative feedback
+through the vehicle's resonance: on the seed's path graph at mu = 0.5, g = -0.707 (f2
+against f1 and f3) on the height, whose closed loop with the delay peaks near 2 Hz, leaves
+stability at 28.7 ms with 30 ms of motor lag, where the vehicle alone keeps 42.9 ms.
+``latency_limit_s`` holds the declared latency to half of both.
 Pure functions over numpy arrays; no I/O.
 """
 
@@ -318,7 +331,7 @@ def closed_loop_spectral_radius(sc: Scenario, *, controller: ControllerKind,
     return loop.spectral_radius(latency_s)
 
 
-def first_unstable_latency(loop: Loop, *, max_s: float = 0.2) -> float:
+def first_unstable_latency(loop: "Loop | FormationLoop", *, max_s: float = 0.2) -> float:
     """The smallest latency in [0, ``max_s``] at which the spectral radius reaches 1: 0 if the
     loop is not stable without delay, inf if it stays below 1 up to ``max_s``.
 
