@@ -454,9 +454,9 @@ def simulate_formation(*, motor_lag_s, latency_s, planner_delay_ticks=1, t_end_s
     and Algorithm 1 itself (ppgd_step_floats, with a region and a step bound nu out of reach:
     the small-signal loop the margin is of) on the measured positions of
     ``planner_delay_ticks`` samples ago, the masters held at their hover points (the
-    loop's input, zero here). Deviations from hover: the followers hover about the formation's optimum, all at the origin of their
-    own coordinates, so the gradient sees the deviations only. Returns the followers'
-    position-deviation norm at every sample."""
+    loop's input, zero here). Deviations from hover: the followers hover about the
+    formation's optimum, all at the origin of their own coordinates, so the gradient sees
+    the deviations only. Returns the followers' position-deviation norm at every sample."""
     from feswarm.agents.formation import ppgd_step_floats
 
     f = controller_law(sc, "lqr", period_s=T)
