@@ -8,6 +8,8 @@ from __future__ import annotations
 import json
 import signal
 import struct
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -17,6 +19,7 @@ import pytest
 from feswarm.bridge.platforms import CF21, Platform, thrust_map_for
 from feswarm.bridge.thrust import thrust_command
 from feswarm.kernel import wire
+from feswarm.kernel.exits import ExitStatus
 from feswarm.kernel.scenario import load_scenario, resolve_scenario
 from tests.conftest import ROOT, read_summary
 from tests.test_bridge import start_on_fakes, udp_port
@@ -27,6 +30,12 @@ PORT_COMMANDER, PORT_PARAM, PORT_GENERIC, PORT_HL = 3, 2, 7, 8
 MANUAL = 11  # crtp_commander_generic.c: the generic MANUAL setpoint
 CONTROLLER_PARAM = 1  # the stand-in's parameter TOC: stabilizer.controller is id 1
 CF21_2026 = thrust_map_for(Platform(CF21, "2026.08", 12), "2.1+")
+#: Rates mode as these tests fly it. ``--force``: at the declared 20 ms of latency the seed
+#: formation's (and fstill's, the same graph and mu) loop through PPGD keeps a 28.7 ms delay
+#: margin, and rates mode's certificate asks for twice the latency: it refuses (shown by
+#: test_rates_mode_refuses_the_seed_formation_at_20_ms_without_force); the flights here are
+#: what happens when it is flown anyway, at 20 ms, which is what issue 23's acceptance asks.
+RATES = ["--mode", "rates", "--force"]
 
 
 def start_hil(swarm, sc, record: Path, stand_in: list[str] = (),
@@ -143,6 +152,18 @@ def hil_lab(motor_lag_ms=30, pose_ms=LAB_LATENCY_MS["pose"],
             "--command-latency-ms", str(command_ms), "--log-latency-ms", str(log_ms)]
 
 
+def test_rates_mode_refuses_the_seed_formation_at_20_ms_without_force():
+    """The certificate's verdict, before any radio: the formation's loop (PPGD through the
+    vehicles) has 28.7 ms of delay margin at 30 ms of motor lag, and 20 ms declared is more
+    than half of it."""
+    res = subprocess.run([sys.executable, "-m", "feswarm", "bridge", "--scenario", "formation",
+                          "--mode", "rates", "--dry-run", "--connect", "tcp/127.0.0.1:9"],
+                         cwd=ROOT, capture_output=True, text=True, timeout=120)
+    out = res.stdout + res.stderr
+    assert res.returncode == ExitStatus.CERTIFICATE, out
+    assert "FAIL  Lemma 9, delay margin" in out and "--force" in out
+
+
 def test_formation_in_rates_mode_on_simulated_crazyflies(swarm, tmp_path):
     """The thesis' chain on the firmware's stand-in with a 30 ms motor lag and 20 ms of
     latency in the vehicle (pose, command, log) besides the bridge's own: the LQR off-board
@@ -152,7 +173,7 @@ def test_formation_in_rates_mode_on_simulated_crazyflies(swarm, tmp_path):
     sc, s, packets, final = fly_hil(
         swarm, tmp_path, "formation",
         ["--scenario", "formation", "--clock", "realtime", "--duration", "16"],
-        ["--mode", "rates", "--pose-hz", "100"], hil_lab())
+        [*RATES, "--pose-hz", "100"], hil_lab())
     host = s.processes["bridge/bridge"].host
     links = s.processes["bridge/bridge"].vehicles
     print(f"rates mode: final error {s.formation.final_error_m * 1000:.2f} mm; "
@@ -214,7 +235,7 @@ def test_rates_mode_hands_a_late_planner_back_to_the_firmware_then_lands_it(swar
     record = tmp_path / "hil.jsonl"
     robots = start_hil(swarm, sc, record)
     common = ["--scenario", "formation", "--clock", "realtime", "--duration", "7"]
-    start_on_fakes(swarm, tmp_path, sc, robots, common, ["--mode", "rates"])
+    start_on_fakes(swarm, tmp_path, sc, robots, common, RATES)
     swarm.wait_for_time("formation", "m1", 2.0)
     swarm.procs["agent-f1"].send_signal(signal.SIGSTOP)
     t_stop = time.monotonic()  # CLOCK_MONOTONIC: the stand-in's packet times' clock
@@ -263,7 +284,7 @@ def test_coverage_in_rates_mode_on_simulated_crazyflies(swarm, tmp_path):
     sc, s, packets, final = fly_hil(
         swarm, tmp_path, scenario,
         ["--scenario", scenario, "--dims", "2", "--clock", "realtime", "--duration", "14"],
-        ["--mode", "rates"])
+        RATES)
     host = s.processes["bridge/bridge"].host
     print(f"coverage, rates mode: centroid gap {s.coverage.centroid_gap_m * 1000:.2f} mm; "
           f"{host.rates_sent} rate setpoints, {host.rates_limited} limited, "
@@ -281,7 +302,7 @@ def test_emergency_stop_in_rates_mode_lands_every_vehicle(swarm, tmp_path):
     record = tmp_path / "hil.jsonl"
     robots = start_hil(swarm, sc, record)
     common = ["--scenario", "formation", "--clock", "realtime", "--duration", "30"]
-    start_on_fakes(swarm, tmp_path, sc, robots, common, ["--mode", "rates"])
+    start_on_fakes(swarm, tmp_path, sc, robots, common, RATES)
     swarm.wait_for_time("formation", "m1", 1.0)
     swarm.spawn("estop", "estop", "--scenario", "formation")
     t_stop = time.monotonic()
@@ -358,7 +379,7 @@ def test_platforms_in_rates_mode_arming_thrust_maps_and_refusals(swarm, tmp_path
     for v in sc.ids:
         swarm.spawn(f"agent-{v}", "agent", *common, "--id", v)
     swarm.spawn("bridge", "bridge", *common, "--crazyflies", str(tmp_path / "lab.yaml"),
-                "--mode", "rates")
+                *RATES)
     assert swarm.wait("monitor", 180) == 0, swarm.logs()
     assert swarm.wait("bridge", 60) == 0, swarm.logs()
     packets, final = stop_hil(swarm, record)
@@ -453,7 +474,7 @@ def test_formation_in_rates_mode_over_cflibs_radio_driver(swarm, tmp_path):
     s, packets, final, robots = fly_over_the_radio(
         swarm, tmp_path, sc,
         ["--scenario", "formation", "--clock", "realtime", "--duration", "16"],
-        ["--mode", "rates", "--pose-hz", "100"], 3, hil_lab(pose_ms=2, command_ms=1, log_ms=2))
+        [*RATES, "--pose-hz", "100"], 3, hil_lab(pose_ms=2, command_ms=1, log_ms=2))
     host = s.processes["bridge/bridge"].host
     links = s.processes["bridge/bridge"].vehicles
     print(f"over the radio: final error {s.formation.final_error_m * 1000:.2f} mm; "
@@ -471,3 +492,33 @@ def test_formation_in_rates_mode_over_cflibs_radio_driver(swarm, tmp_path):
     for v in sc.ids:
         assert [p[0] for _, p in of(packets[v], PORT_HL, 0)] == [7, 8]  # take-off, land
     assert all(x[2] < 0.01 for x in final["states"].values())
+
+
+def test_a_link_cut_in_rates_mode_levels_out_then_locks_the_others_fly_on(swarm, tmp_path):
+    """m1's link stops in flight (the stand-in neither hears nor answers from its simulated
+    9 s on): its firmware's supervisor levels it out after 500 ms without a setpoint (keeping
+    the last thrust) and locks it after 2 s, as crazyflie-firmware's does; the bridge reports
+    it lost; the other vehicles fly on in rates mode to the end and land."""
+    sc = load_scenario(ROOT / "tests" / "scenarios" / "fstill.toml")
+    scenario = str(ROOT / "tests" / "scenarios" / "fstill.toml")
+    sc_, s, packets, final = fly_hil(
+        swarm, tmp_path, scenario,
+        ["--scenario", scenario, "--clock", "realtime", "--duration", "10"],
+        RATES, [*hil_lab(), "--set", "m1", "cut_at_s=9"])
+    rep = next(r for r in final["vehicles"].values() if r["counts"].get("link_cut"))
+    states = [(t, st) for t, st in rep["transitions"]]
+    flying = next(t for t, st in states if st == "Flying")
+    level = next(t for t, st in states if st == "WarningLevelOut")
+    locked = next(t for t, st in states if st == "Locked")
+    print(f"m1: flying at {flying:.2f} s, link cut at 9 s, level-out at {level:.2f} s, "
+          f"locked at {locked:.2f} s (simulated)")
+    assert flying < 9.0 and 9.45 <= level <= 9.6 and 10.9 <= locked <= 11.1
+    assert rep["locked"]
+    lost = [e for e in s.safety_events if e.uav == "m1" and e.mode == wire.Mode.LOST]
+    assert lost, s.safety_events
+    for v in ("m2", "f1", "f2", "f3"):
+        flown = decode_rates(packets[v])
+        hl = of(packets[v], PORT_HL, 0)
+        assert [p[0] for _, p in hl] == [7, 8], v
+        assert flown[-1][0] <= hl[1][0] and len(flown) > 100 * 5, v  # rates to the end
+    assert not [e for e in s.safety_events if e.uav != "m1" and e.mode == wire.Mode.LOST]

@@ -357,14 +357,20 @@ def test_a_latency_over_half_the_margin_fails_and_feswarm_check_refuses_it(tmp_p
     bad = with_rates(tmp_path, f"latency_s = {vehicle_half + 0.002:.4f}")
     fails = [c for c in rates_checks(load_scenario(bad)) if c.passed is False]
     assert sorted(c.assumption for c in fails) == ["Lemma 9, delay margin", "delay margin"]
-    res = subprocess.run([sys.executable, "-m", "feswarm", "check", str(bad), "--static"],
-                         cwd=ROOT, capture_output=True, text=True, timeout=120)
+    res = subprocess.run([sys.executable, "-m", "feswarm", "check", str(bad), "--static",
+                          "--rates"], cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert res.returncode == ExitStatus.CERTIFICATE, res.stdout + res.stderr
     assert "FAIL  delay margin" in res.stdout and "rates.latency_s" in res.stdout
     assert "lag  30 ms" in res.stdout  # the table
-    # The seed as it is: refused, by the formation's margin only.
+    # The seed as it is: refused for rates mode, by the formation's margin only; without
+    # --rates that is said with its own verdict, and the simulated plant's certificate passes.
     res = subprocess.run([sys.executable, "-m", "feswarm", "check", "formation", "--static"],
                          cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert res.returncode == ExitStatus.SUCCESS, res.stdout + res.stderr
+    assert "rates mode (`feswarm bridge --mode rates`): REFUSED" in res.stdout
+    assert "a smaller `planner.mu`" in res.stdout
+    res = subprocess.run([sys.executable, "-m", "feswarm", "check", "formation", "--static",
+                          "--rates"], cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert res.returncode == ExitStatus.CERTIFICATE, res.stdout + res.stderr
     assert "FAIL  Lemma 9, delay margin" in res.stdout
     assert "FAIL  delay margin" not in res.stdout
@@ -378,8 +384,8 @@ def test_a_latency_over_half_the_margin_fails_and_feswarm_check_refuses_it(tmp_p
     assert [float(x) for x in row.split()[2:]] == pytest.approx(want, abs=0.05)
     # Just under the formation's limit: accepted.
     ok = with_rates(tmp_path, f"latency_s = {limit - 0.0005:.4f}")
-    res = subprocess.run([sys.executable, "-m", "feswarm", "check", str(ok), "--static"],
-                         cwd=ROOT, capture_output=True, text=True, timeout=120)
+    res = subprocess.run([sys.executable, "-m", "feswarm", "check", str(ok), "--static",
+                          "--rates"], cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert res.returncode == ExitStatus.SUCCESS, res.stdout + res.stderr
 
 

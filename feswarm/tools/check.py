@@ -40,6 +40,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--static", action="store_true",
                    help="only the static checks: leave out the sampled-data sweep")
     p.add_argument("--json", metavar="FILE", help="also write the certificate as JSON")
+    p.add_argument("--rates", action="store_true",
+                   help="hold the scenario to rates mode's checks too (the delay margins: what "
+                        "`feswarm bridge --mode rates` refuses); without it they are printed "
+                        "with their own verdict and the exit status is the simulated plant's")
     p.add_argument("--pose-hz", type=float, default=100.0, metavar="HZ",
                    help="rates mode's pose (and control) rate for the delay margin, as "
                    "`feswarm bridge --pose-hz` [100]")
@@ -96,11 +100,14 @@ def main(args: argparse.Namespace) -> int:
         return ExitStatus.CONFIG
     period_s = 1.0 / args.pose_hz
     checks = game_checks(sc) + controller_checks(sc)
+    rates: list = []
     try:
         print(margin_table(sc, period_s))
-        checks += rates_checks(sc, period_s)
+        rates = rates_checks(sc, period_s)
     except ScenarioError:
         pass  # controller_checks has reported the controllers that cannot be built
+    if args.rates:
+        checks += rates
     if not args.static:
         from feswarm.tools.sampled_data import sampled_data_checks  # compiles the physics
 
@@ -109,6 +116,17 @@ def main(args: argparse.Namespace) -> int:
         checks += sampled_data_checks(sc)
     cert = certificate(sc.name, checks, static_only=args.static)
     print(render(cert))
+    if rates and not args.rates:
+        # Rates mode is a choice of the bridge's: its verdict is said, not the run's.
+        rc = certificate(sc.name, rates, static_only=True)
+        text = render(rc).replace("pre-flight certificate for", "rates mode's checks for", 1)
+        print(text.replace("certificate: PASS", "rates mode (`feswarm bridge --mode rates`): "
+                           "PASS", 1) if rc.passed else text.replace(
+            "certificate: FAIL", "rates mode (`feswarm bridge --mode rates`): REFUSED", 1))
+        if any(c.assumption == "Lemma 9, delay margin" and c.passed is False for c in rates):
+            print("  the formation's loop limits: a smaller `planner.mu` (no mode of negative "
+                  "gain at mu <= 1 / lambda_max(L^II)), a faster pose rate, or less latency "
+                  "(`rates.latency_s`) widens it; `feswarm bridge --force` flies it anyway")
     if args.json:
         Path(args.json).write_bytes(msgspec.json.format(msgspec.json.encode(cert)) + b"\n")
     return ExitStatus.SUCCESS if cert.passed else ExitStatus.CERTIFICATE
