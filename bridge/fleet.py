@@ -51,6 +51,7 @@ from feswarm.bridge.rates import (PID_CONTROLLER, RatesPilot, filtered_velocity,
                                   manual_rate_setpoint)
 from feswarm.bridge.thrust import thrust_of_command
 from feswarm.host.backend import Measurement
+from feswarm.kernel.clock import FrameTicker, WallTicker
 from feswarm.kernel.results import vehicle_key
 from feswarm.kernel.scenario import Scenario
 
@@ -188,6 +189,9 @@ class CrazyflieFleet:
         self.grounded: dict[str, str] = {}
         self.latency = LatencyLog()
         self.senders = DongleSenders()
+        #: The run's ticker when a motion-capture system gives the poses (``ticker``).
+        self.frame_ticker: FrameTicker | None = None
+        self.mocap_connect = None  # tests: a stand-in for motioncapture.connect
         self.flight = FlightLog()  # each vehicle's achieved rates (feswarm.bridge.radio)
         #: Called on every setpoint tick (the run's thread): the bridge reports stragglers.
         self.on_tick = None
@@ -333,7 +337,8 @@ class CrazyflieFleet:
 
             self.mocap = MocapSource(self.opts.mocap, self.opts.mocap_host, list(ident_of),
                                      on_frame, forward={self.body(i): self._forwarder(i, link)
-                                                        for i, link in every.items()})
+                                                        for i, link in every.items()},
+                                     connect=self.mocap_connect, on_frame=self._frame)
             self.mocap.start()
         for link in every.values():
             if self.rates:
@@ -343,6 +348,20 @@ class CrazyflieFleet:
                 link.start_pose_log(period_ms, m.on_pose)
             else:  # the battery only: the radio's downlink is not spent on a pose unused
                 link.start_pose_log(VBAT_LOG_MS, m.on_vbat)
+
+    def ticker(self, period: float):
+        """The run's ticker (feswarm.host.realtime): with motion capture a tick starts on a
+        frame's arrival (feswarm.kernel.clock.FrameTicker), so no command waits for the next
+        tick of a free-running clock with its pose in hand; else the wall clock's."""
+        if self.mocap is None:
+            return WallTicker(period)
+        self.frame_ticker = FrameTicker(period)
+        return self.frame_ticker
+
+    def _frame(self) -> None:
+        t = self.frame_ticker
+        if t is not None:
+            t.frame()
 
     def _forwarder(self, uav: str, link):
         """A motion-capture frame to the vehicle as external pose, sent by its dongle's
@@ -804,6 +823,9 @@ class CrazyflieFleet:
             list(links), dict(self.measured.samples),
             {i: link.stats.counters() for i, link in links.items()}, time.monotonic()))
         out["arming_failed"] = self.arming_failed
+        if self.frame_ticker is not None:
+            out.update(frame_ticks=self.frame_ticker.frame_ticks,
+                       frames_missed=self.frame_ticker.frames_missed)
         if self.pilot is not None:
             out.update(rates_sent=self.sent, rates_handbacks=self.handbacks,
                        rates_latency_handbacks=self.latency_handbacks,

@@ -27,8 +27,9 @@ class MocapSource:
     def __init__(self, kind: str, host: str, names: list[str],
                  on_pose: Callable[[str, float, tuple, float, float | None], None], *,
                  forward: dict[str, Callable[[tuple, tuple | None], None]],
-                 connect=None) -> None:
+                 connect=None, on_frame: Callable[[], None] | None = None) -> None:
         self.kind, self.host, self.names = kind, host, set(names)
+        self.on_frame = on_frame  # after each frame's bodies are in: the bridge's tick
         self.on_pose, self.forward = on_pose, forward
         self._connect = connect  # tests pass a stand-in for motioncapture.connect
         self._stop = threading.Event()
@@ -64,23 +65,28 @@ class MocapSource:
                     log.error("motion capture: %s (further errors counted, not logged)", e)
                 continue
             frame += 1
-            for name, body in bodies:
-                if name not in self.names:
-                    continue
-                try:
-                    pos = tuple(float(c) for c in body.position)
-                    if not all(math.isfinite(c) for c in pos):
-                        continue  # an occluded body: no measurement this frame
-                    q = body.rotation
-                    self.on_pose(name, frame, pos, yaw_of_quaternion(q.w, q.x, q.y, q.z), None)
-                    forward = self.forward.get(name)
-                    if forward is not None:
-                        quat = tuple(float(c) for c in (q.x, q.y, q.z, q.w))
-                        forward(pos, quat if all(map(math.isfinite, quat)) else None)
-                except Exception as e:  # noqa: BLE001 - one body's error spares the others
-                    if name not in failed:
-                        failed.add(name)
-                        log.error("motion capture, %s: %s", name, e)
+            self._bodies(frame, bodies, failed)
+            if self.on_frame is not None:
+                self.on_frame()
+
+    def _bodies(self, frame: int, bodies, failed: set[str]) -> None:
+        for name, body in bodies:
+            if name not in self.names:
+                continue
+            try:
+                pos = tuple(float(c) for c in body.position)
+                if not all(math.isfinite(c) for c in pos):
+                    continue  # an occluded body: no measurement this frame
+                q = body.rotation
+                self.on_pose(name, frame, pos, yaw_of_quaternion(q.w, q.x, q.y, q.z), None)
+                forward = self.forward.get(name)
+                if forward is not None:
+                    quat = tuple(float(c) for c in (q.x, q.y, q.z, q.w))
+                    forward(pos, quat if all(map(math.isfinite, quat)) else None)
+            except Exception as e:  # noqa: BLE001 - one body's error spares the others
+                if name not in failed:
+                    failed.add(name)
+                    log.error("motion capture, %s: %s", name, e)
 
     def stop(self) -> None:
         self._stop.set()

@@ -95,7 +95,9 @@ class RealtimeRun:
         self.state = initial_guard(now, t_start)
         self.planned = now.copy()
         self.last_seq = [-1] * len(self.ids)
-        ticker = WallTicker(self.period)
+        # A fleet with a frame source (a bridge with motion capture) ticks on its frames.
+        make = getattr(self.fleet, "ticker", None)
+        ticker = make(self.period) if make is not None else WallTicker(self.period)
         host.run_state("running", t_start)
         host.status("running", t_start, self.fleet.counters())
         host.commands.open()

@@ -52,3 +52,44 @@ class WallTicker:
         else:
             self.overruns += 1
             self._next = now + self.period
+
+
+class FrameTicker:
+    """Ticks on the arrival of a frame (a motion-capture system's), not on a free-running
+    clock, so that no tick waits for its pose: the first frame at least ``EARLIEST`` of a
+    period after the last tick starts the next one, and where none comes within ``LATEST``
+    periods the tick goes on without it (counted in ``overruns``, as a late tick is, and in
+    ``frames_missed``). ``frame()`` is called by the frame source's thread."""
+
+    EARLIEST, LATEST = 0.8, 1.5
+
+    def __init__(self, period: float) -> None:
+        import threading
+
+        self.period = period
+        self.overruns = self.frames_missed = self.frame_ticks = 0
+        self._cond = threading.Condition()
+        self._frames = 0
+        self._last_tick = time.monotonic()
+
+    def frame(self) -> None:
+        with self._cond:
+            self._frames += 1
+            self._cond.notify_all()
+
+    def wait(self) -> None:
+        earliest = self._last_tick + self.EARLIEST * self.period
+        latest = self._last_tick + self.LATEST * self.period
+        now = time.monotonic()
+        if now < earliest:
+            time.sleep(earliest - now)  # a frame before then belongs to this tick's pose
+        with self._cond:
+            seen = self._frames
+            ticked = self._cond.wait_for(lambda: self._frames != seen,
+                                         max(0.0, latest - time.monotonic()))
+        if ticked:
+            self.frame_ticks += 1
+        else:
+            self.frames_missed += 1
+            self.overruns += 1
+        self._last_tick = time.monotonic()

@@ -106,6 +106,10 @@ class HostCounters(Counters, kw_only=True):
     #: Vehicles that needed an arming request (a 2.1 Brushless, a Bolt) and did not arm: they
     #: stay on the ground.
     arming_failed: Count = 0
+    #: With motion capture: ticks started by a frame's arrival, and ticks that went on
+    #: without one (no frame within 1.5 periods; also counted in overruns).
+    frame_ticks: Count = 0
+    frames_missed: Count = 0
 
 
 class AgentCounters(Counters, kw_only=True):
