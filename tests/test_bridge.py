@@ -57,10 +57,14 @@ def fleet_of_fakes(sc):
 
 
 def start_on_fakes(swarm, tmp_path, sc, robots, common: list[str],
-                   bridge: tuple[str, ...] | list[str] = ()) -> Path:
+                   bridge: tuple[str, ...] | list[str] = (), *,
+                   radio_shim: list[str] | None = None) -> Path:
     """Router, monitor, (density driver,) one agent per vehicle and the bridge (with the
-    flags ``bridge``) on ``robots``; the monitor's results folder."""
-    write_yaml(tmp_path / "cf.yaml", robots)
+    flags ``bridge``) on ``robots`` (their crazyflies.yaml written here, unless ``cf.yaml``
+    is there already); the monitor's results folder. ``radio_shim``: the bridge runs under
+    tests/radio_shim.py with these arguments (its stand-in Crazyradios)."""
+    if not (tmp_path / "cf.yaml").exists():
+        write_yaml(tmp_path / "cf.yaml", robots)
     out = tmp_path / "out"
     swarm.router()
     swarm.spawn("monitor", "monitor", *common, "--out", str(out))
@@ -68,8 +72,11 @@ def start_on_fakes(swarm, tmp_path, sc, robots, common: list[str],
         swarm.spawn("density", "density", *common)
     for v in sc.ids:
         swarm.spawn(f"agent-{v}", "agent", *common, "--id", v)
-    swarm.spawn("bridge", "bridge", *common, "--crazyflies", str(tmp_path / "cf.yaml"),
-                *bridge)
+    args = ["bridge", *common, "--crazyflies", str(tmp_path / "cf.yaml"), *bridge]
+    if radio_shim is None:
+        swarm.spawn("bridge", *args)
+    else:
+        swarm.spawn("bridge", *radio_shim, "--", *args, module="tests.radio_shim")
     return out
 
 

@@ -369,17 +369,11 @@ def test_platforms_in_rates_mode_arming_thrust_maps_and_refusals(swarm, tmp_path
                        [*hil_lab(), "--set", "m1", f"mass_kg={heavy}",
                         "--set", "f1", "platform=cf21bl", "--set", "f3", "platform=cf21bl",
                         "--set", "m2", "firmware=2025.02"], trace)
-    write_lab_yaml(tmp_path / "lab.yaml", robots,
+    write_lab_yaml(tmp_path / "cf.yaml", robots,
                    {"f2": "{stabilizer: {controller: 2}}"})
-    out = tmp_path / "out"
     common = ["--scenario", str(ROOT / "tests" / "scenarios" / "fstill.toml"), "--clock",
               "realtime", "--duration", "8"]
-    swarm.router()
-    swarm.spawn("monitor", "monitor", *common, "--out", str(out))
-    for v in sc.ids:
-        swarm.spawn(f"agent-{v}", "agent", *common, "--id", v)
-    swarm.spawn("bridge", "bridge", *common, "--crazyflies", str(tmp_path / "lab.yaml"),
-                *RATES)
+    out = start_on_fakes(swarm, tmp_path, sc, robots, common, RATES)
     assert swarm.wait("monitor", 180) == 0, swarm.logs()
     assert swarm.wait("bridge", 60) == 0, swarm.logs()
     packets, final = stop_hil(swarm, record)
@@ -443,16 +437,9 @@ def fly_over_the_radio(swarm, tmp_path, sc, common: list[str], bridge: list[str]
         lines += [f"  {name}:", f"    uri: {uris[name]}",
                   f"    initial_position: [{start[0]}, {start[1]}, {start[2]}]"]
     (tmp_path / "cf.yaml").write_text("\n".join(lines) + "\n")
-    out = tmp_path / "out"
-    swarm.router()
-    swarm.spawn("monitor", "monitor", *common, "--out", str(out))
-    if sc.kind == "coverage":
-        swarm.spawn("density", "density", *common)
-    for v in sc.ids:
-        swarm.spawn(f"agent-{v}", "agent", *common, "--id", v)
-    swarm.spawn("bridge", "--air", f"127.0.0.1:{air}", "--dongles", str(dongles), "--",
-                "bridge", *common, "--crazyflies", str(tmp_path / "cf.yaml"), *bridge,
-                "--cache-dir", str(tmp_path / "cache"), module="tests.radio_shim")
+    out = start_on_fakes(swarm, tmp_path, sc, robots, common,
+                         [*bridge, "--cache-dir", str(tmp_path / "cache")],
+                         radio_shim=["--air", f"127.0.0.1:{air}", "--dongles", str(dongles)])
     assert swarm.wait("monitor", 240) == 0, swarm.logs()
     assert swarm.wait("bridge", 60) == 0, swarm.logs()
     packets, final = stop_hil(swarm, record)
