@@ -38,6 +38,9 @@ bench: $(STAMP)
 	$(BIN)/python bench/bench_plant.py
 	$(BIN)/python bench/bench_scale.py
 	$(BIN)/python bench/bench_record.py
+	$(BIN)/python bench/bench_latency.py
+	$(BIN)/python bench/bench_formation_latency.py
+	$(BIN)/python bench/bench_radio.py
 
 clean:
 	rm -rf $(VENV) results .pytest_cache
