@@ -122,7 +122,9 @@ def fuzz(endpoint: str, swarm_name: str, targets: list[tuple[str, type]], seed: 
 
 def test_formation_survives_10000_fuzzed_messages_and_counts_each(swarm, tmp_path):
     out = tmp_path / "out"
-    swarm.formation(out, "--duration", "18")
+    # Long enough that the fuzzing (4 s at RATE_PER_S) ends first on a quiet machine too:
+    # lockstep flew 3600 ticks in 2.95 s wall there (24 December 2026).
+    swarm.formation(out, "--duration", "60")
     f = "formation"
     targets = ([(wire.key_pose(f, v), wire.Pose) for v in ("m1", "m2", "f1", "f2", "f3")]
                + [(wire.key_setpoint(f, v), wire.Setpoint) for v in ("m1", "f1", "f3")]
