@@ -1,5 +1,5 @@
-"""The README's Layout section and the code agree: every module is named there, and every
-module named there exists."""
+"""The documentation's Layout (docs/layout.md) and the code agree: every module is named
+there, and every module named there exists."""
 
 from __future__ import annotations
 
@@ -11,10 +11,10 @@ FOLDERS = ("feswarm", "agents", "plant", "bridge")
 
 
 def layout_section() -> str:
-    text = (ROOT / "README.md").read_text()
+    text = (ROOT / "docs" / "layout.md").read_text()
     start = text.index("\n## Layout")
-    end = text.index("\n## ", start + 1)
-    return text[start:end]
+    end = text.find("\n## ", start + 1)
+    return text[start:] if end < 0 else text[start:end]
 
 
 def modules() -> set[str]:
@@ -25,7 +25,7 @@ def modules() -> set[str]:
 def test_every_module_is_in_the_layout():
     layout = layout_section()
     missing = sorted(m for m in modules() if m not in layout)
-    assert not missing, f"README's Layout does not name {missing}"
+    assert not missing, f"docs/layout.md does not name {missing}"
 
 
 def test_every_module_in_the_layout_exists():
@@ -34,4 +34,4 @@ def test_every_module_in_the_layout_exists():
                                         "hil_crazyflie.py", "stand_in_agents.py",
                                         "crazyradio_usb.py", "radio_shim.py",
                                         "compose_entry.py", "gen.py"})
-    assert not extra, f"README's Layout names modules that do not exist: {extra}"
+    assert not extra, f"docs/layout.md names modules that do not exist: {extra}"
