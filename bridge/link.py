@@ -222,8 +222,10 @@ class CrazyflieLink:
         return ok
 
     def param_value(self, name: str) -> str | None:
-        """A parameter's value as cflib read it after connect (None: not read, or no such
-        parameter)."""
+        """A parameter's value as cflib read it after connect (None: no such parameter, or
+        not read within PARAM_CONFIRM_S). cflib reads the values in the background after
+        ``connected``: waited for, as ``set_params`` does."""
+        self._values_read.wait(PARAM_CONFIRM_S)
         group, _, var = name.partition(".")
         return self.cf.param.values.get(group, {}).get(var)
 
