@@ -145,6 +145,17 @@ class LinkOptions:
     latency_limit_s: float | None = None
 
 
+def each_in_parallel(fn, items: list[tuple], name: str) -> None:
+    """``fn(*item)`` for every item, each on a thread of its own (named ``name-<first>``),
+    all done on return: each vehicle waits on its own radio, not on the others'."""
+    threads = [threading.Thread(target=fn, args=item, name=f"{name}-{item[0]}")
+               for item in items]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+
+
 def preflight_failure(samples: int, vbat: float | None, min_vbat: float) -> str | None:
     """Why a vehicle may not take off, or None."""
     if samples < POSE_SAMPLES_NEEDED:
@@ -239,12 +250,7 @@ class CrazyflieFleet:
             if why is not None:
                 refused[i] = why
 
-        threads = [threading.Thread(target=prepare_one, args=item, name=f"prepare-{item[0]}")
-                   for item in links.items()]
-        for t in threads:
-            t.start()
-        for t in threads:
-            t.join()
+        each_in_parallel(prepare_one, list(links.items()), "prepare")
         for i in refused:
             links.pop(i).close()
         return refused
@@ -520,11 +526,7 @@ class CrazyflieFleet:
             except Exception as e:  # noqa: BLE001 - one vehicle's failure spares the others
                 why[i] = f"arming failed: {type(e).__name__}: {e}"
 
-        threads = [threading.Thread(target=ready, args=(i,), name=f"arm-{i}") for i in ids]
-        for t in threads:
-            t.start()
-        for t in threads:
-            t.join()
+        each_in_parallel(ready, [(i,) for i in ids], "arm")
         for i in ids:
             if why[i] is None:
                 continue
@@ -586,8 +588,8 @@ class CrazyflieFleet:
         # One pose late is one command from an older state (counted in the latency); a pose
         # that stopped is a hand-back, as is a latency whose recent median passes the limit.
         late = m.age_s > self.pose_stale_s
-        slow = np.array([(self.latency.recent(i, LATENCY_WINDOW) or 0.0) > self.latency_limit_s
-                         for i in self.ids], dtype=bool)
+        recent = [self.latency.recent(i, LATENCY_WINDOW) or 0.0 for i in self.ids]
+        slow = np.array(recent) > self.latency_limit_s
         held = np.zeros(len(self.ids), bool) if holding is None else np.asarray(holding, bool)
         lost = np.array([self.links[i].lost for i in self.ids], dtype=bool)
         grounded = np.array([i in self.grounded for i in self.ids], dtype=bool)
@@ -610,8 +612,7 @@ class CrazyflieFleet:
                     log.warning("%s: %s: handed back to the firmware's position hold", i,
                                 f"pose {m.age_s[j] * 1e3:.0f} ms old ({POSE_LATE_PERIODS} "
                                 "ticks)" if late[j]
-                                else "command latency "
-                                f"{(self.latency.recent(i, LATENCY_WINDOW) or 0) * 1e3:.0f} "
+                                else f"command latency {recent[j] * 1e3:.0f} "
                                 f"ms over its limit {self.latency_limit_s * 1e3:.0f} ms (the "
                                 f"median of the last {LATENCY_WINDOW}; half the certified "
                                 "delay margin)" if slow[j]
@@ -805,13 +806,9 @@ class CrazyflieFleet:
                     log.warning("%s: putting the vehicle back as it was: %s", i, e)
             link.close()
 
-        every = [*self.links.items(), *self.spare_links.items(), *self.retired]
-        threads = [threading.Thread(target=close_one, args=item, name=f"close-{item[0]}")
-                   for item in every]
-        for t in threads:
-            t.start()
-        for t in threads:
-            t.join()
+        each_in_parallel(close_one,
+                         [*self.links.items(), *self.spare_links.items(), *self.retired],
+                         "close")
 
     def counters(self) -> dict[str, int]:
         out = {"flying": len(self.ids), "swaps": self.swaps,

@@ -146,7 +146,8 @@ class LatencyLog:
             d = self.command.get(uav)
             if d is None or len(d) < n:
                 return None
-            return float(np.median(list(d)[-n:]))
+            # Every tick, for every vehicle: the last n only, not a copy of the whole log.
+            return float(np.median([d[-k] for k in range(1, n + 1)]))
 
     def rename(self, uav: str, new: str) -> None:
         with self._lock:

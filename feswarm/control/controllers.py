@@ -20,18 +20,23 @@ def solve_time_limit_s(sc: Scenario) -> float | None:
     return sc.plant.mpc.time_limit_ms / 1e3 if sc.clock == "realtime" else None
 
 
+def build_lqr(sc: Scenario, p: QuadParams) -> LqrController:
+    """The scenario's LQR (3.3)-(3.4); a ScenarioError naming the field if its weights give
+    no stabilizing one."""
+    try:
+        return LqrController.from_weights(p, **msgspec.structs.asdict(sc.plant.lqr))
+    except (ValueError, np.linalg.LinAlgError) as e:
+        raise ScenarioError(f"`plant.lqr`: no stabilizing LQR for these weights "
+                            f"({type(e).__name__}: {e})") from None
+
+
 def build_controllers(sc: Scenario, p: QuadParams, period: float
                       ) -> tuple[Controller, LqrController, MpcController | None]:
     """(fleet controller, the LQR, the MPC or None). The LQR is built in every case: it is
     the MPC's fallback when a solve does not finish in time. Weights or limits the
     controllers cannot be built from are a ScenarioError naming the fields, not a
     traceback from the solver."""
-    weights = msgspec.structs.asdict(sc.plant.lqr)
-    try:
-        lqr = LqrController.from_weights(p, **weights)
-    except (ValueError, np.linalg.LinAlgError) as e:
-        raise ScenarioError(f"`plant.lqr`: no stabilizing LQR for these weights "
-                            f"({type(e).__name__}: {e})") from None
+    lqr = build_lqr(sc, p)
     mpc_rows = np.array([k for k, v in enumerate(sc.vehicles) if sc.controller_of(v) == "mpc"],
                         dtype=int)
     if mpc_rows.size == 0:

@@ -77,13 +77,12 @@ import math
 from dataclasses import dataclass
 from typing import Literal
 
-import msgspec
 import numpy as np
 import scipy.linalg
 from numpy.typing import NDArray
 
-from feswarm.control.controllers import build_mpc
-from feswarm.control.lqr import NVO, NXO, LqrController, hover_linearization
+from feswarm.control.controllers import build_lqr, build_mpc
+from feswarm.control.lqr import NVO, NXO, hover_linearization
 from feswarm.control.params import CRAZYFLIE_2, QuadParams
 from feswarm.kernel.scenario import Scenario, ScenarioError
 from feswarm.math.graph import laplacian_blocks
@@ -275,12 +274,7 @@ def controller_law(sc: Scenario, controller: ControllerKind, *, period_s: float,
     """F (4, 9) of u = F dx for the scenario's weights: -K of the LQR (3.3), or the MPC's
     unconstrained first input at tau = ``period_s`` (module docstring). A ScenarioError
     names the fields when the controller cannot be built."""
-    weights = msgspec.structs.asdict(sc.plant.lqr)
-    try:
-        lqr = LqrController.from_weights(p, **weights)
-    except (ValueError, np.linalg.LinAlgError) as e:
-        raise ScenarioError(f"`plant.lqr`: no stabilizing LQR for these weights "
-                            f"({type(e).__name__}: {e})") from None
+    lqr = build_lqr(sc, p)
     if controller == "lqr":
         return -lqr.gain
     if controller != "mpc":
