@@ -14,16 +14,16 @@ from collections.abc import Callable
 
 import numpy as np
 import zenoh
-
 from feswarm.agents.coverage import adjustable_radius_cell, lloyd_step
 from feswarm.agents.sensing import NeighbourSensing
+
 from feswarm.kernel import wire
 from feswarm.kernel.clock import tick_limit
 from feswarm.kernel.demand import mixture_from_message
-from feswarm.math.density import GaussianMixture
 from feswarm.kernel.inbox import Members
 from feswarm.kernel.order import CounterOrder, admit
 from feswarm.kernel.scenario import Scenario
+from feswarm.math.density import GaussianMixture
 from feswarm.math.voronoi import CoincidentAgents
 
 log = logging.getLogger("agent")

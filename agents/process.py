@@ -19,20 +19,20 @@ import threading
 import time
 
 import zenoh
-
 from feswarm.agents.formation import ppgd_step_floats
+
 from feswarm.host.claims import Claims
-from feswarm.math.trajectory import trajectory_point_floats
 from feswarm.kernel import qos, wire
 from feswarm.kernel.clock import WallTicker, tick_limit
 from feswarm.kernel.exits import ExitStatus
 from feswarm.kernel.inbox import Members
 from feswarm.kernel.joining import TOKEN_SETTLE_S, check_host_scenario, scenario_digest
 from feswarm.kernel.order import CounterOrder, Verdict, admit
-from feswarm.kernel.results import AgentCounters
 from feswarm.kernel.procargs import add_scenario_arguments, cpu_ms, start_process
+from feswarm.kernel.results import AgentCounters
 from feswarm.kernel.scenario import Scenario
 from feswarm.kernel.session import add_zenoh_arguments, flush, open_client
+from feswarm.math.trajectory import trajectory_point_floats
 
 log = logging.getLogger("agent")
 

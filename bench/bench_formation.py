@@ -44,13 +44,14 @@ def one_run(out: Path, scenario: str) -> dict:
 
 
 def isolated_costs() -> dict:
-    from feswarm.agents.formation import ppgd_step
-    from feswarm.kernel.scenario import load_scenario, physics_steps, resolve_scenario
-    from feswarm.plant.dynamics import hover_state
-    from feswarm.control.lqr import LqrController
-    from feswarm.plant.fleet import advance
-    from feswarm.control.params import CRAZYFLIE_2
     import msgspec
+    from feswarm.agents.formation import ppgd_step
+    from feswarm.plant.dynamics import hover_state
+    from feswarm.plant.fleet import advance
+
+    from feswarm.control.lqr import LqrController
+    from feswarm.control.params import CRAZYFLIE_2
+    from feswarm.kernel.scenario import load_scenario, physics_steps, resolve_scenario
 
     sc = load_scenario(resolve_scenario("formation"))
     ctrl = LqrController.from_weights(CRAZYFLIE_2, **msgspec.structs.asdict(sc.plant.lqr))

@@ -66,8 +66,12 @@ from feswarm.agents.formation import ppgd_step_floats  # noqa: E402
 from feswarm.bridge import rates as R  # noqa: E402
 from feswarm.bridge.platforms import CF21, Platform, thrust_map_for  # noqa: E402
 from feswarm.bridge.thrust import thrust_of_command  # noqa: E402
-from feswarm.control.delay_margin import (BRIDGE_VELOCITY_TAU_S, delay_margin_s,  # noqa: E402
-                                          formation_delay_margin_s)
+
+from feswarm.control.delay_margin import (  # noqa: E402
+    BRIDGE_VELOCITY_TAU_S,
+    delay_margin_s,
+    formation_delay_margin_s,
+)
 from feswarm.kernel.scenario import Scenario, load_scenario, resolve_scenario  # noqa: E402
 from feswarm.math.trajectory import trajectory_point_floats  # noqa: E402
 from tests import hil_crazyflie as H  # noqa: E402

@@ -51,11 +51,11 @@ sys.path.insert(0, str(ROOT))
 
 from feswarm.bridge.platforms import CF21, Platform, thrust_map_for  # noqa: E402
 from feswarm.bridge.rates import RatesPilot, filtered_velocity  # noqa: E402
+from feswarm.plant.dynamics import hover_state, quadcopter_rhs, rate_loop_torque, saturate_wrench  # noqa: E402
+
 from feswarm.control.delay_margin import BRIDGE_VELOCITY_TAU_S, delay_margin_s  # noqa: E402
 from feswarm.control.params import CRAZYFLIE_2, QuadParams  # noqa: E402
 from feswarm.kernel.scenario import Scenario, load_scenario, resolve_scenario  # noqa: E402
-from feswarm.plant.dynamics import (hover_state, quadcopter_rhs, rate_loop_torque,  # noqa: E402
-                                    saturate_wrench)
 
 STEP_M = np.array([0.1, 0.0, 0.05])  # the setpoint step at STEP_AT_S [m]
 STEP_AT_S = 1.0
@@ -125,8 +125,13 @@ class FirmwareVehicle:
                  platform: str = "cf21", release: str = "2026.08") -> None:
         from tests.firmware import body
         from tests.firmware.constants import MELLINGER_GAINS, firmware
-        from tests.firmware.pid import (MODE_VELOCITY, SP_MODE_PITCH, SP_MODE_ROLL,
-                                        SP_MODE_YAW, SP_SIZE)
+        from tests.firmware.pid import (
+            MODE_VELOCITY,
+            SP_MODE_PITCH,
+            SP_MODE_ROLL,
+            SP_MODE_YAW,
+            SP_SIZE,
+        )
 
         self.body = body
         fw = firmware(platform, release)
@@ -164,6 +169,7 @@ class FirmwareVehicle:
 
     def step(self, thrust_n: float, rates: NDArray, dt: float) -> None:
         from feswarm.bridge.thrust import thrust_command
+
         from tests.firmware.pid import SP_RATE_PITCH, SP_RATE_ROLL, SP_RATE_YAW, SP_THRUST
 
         sp = self.sp[0]

@@ -25,8 +25,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import mpc_captures as mc  # noqa: E402
 from feswarm.plant.dynamics import hover_state  # noqa: E402
-from feswarm.control.lqr import LqrController  # noqa: E402
 from feswarm.plant.fused import advance_fused, warm_up  # noqa: E402
+
+from feswarm.control.lqr import LqrController  # noqa: E402
 from feswarm.control.mpc import MpcController  # noqa: E402
 from feswarm.control.params import CRAZYFLIE_2 as P  # noqa: E402
 

@@ -37,10 +37,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import daqp  # noqa: E402
+import mpc_captures as mc  # noqa: E402
 import osqp  # noqa: E402
 import scipy.sparse as sp  # noqa: E402
 
-import mpc_captures as mc  # noqa: E402
 from feswarm.control.controllers import build_controllers  # noqa: E402
 from feswarm.control.lqr import NVO, heading_error, saturate_position_error  # noqa: E402
 from feswarm.control.mpc import MpcController  # noqa: E402

@@ -32,12 +32,13 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 
-from feswarm.kernel.clock import tick_period  # noqa: E402  (a script)
-from feswarm.kernel.safety import guard, initial_guard  # noqa: E402
-from feswarm.kernel.scenario import load_scenario  # noqa: E402
 from feswarm.plant.fleet import advance  # noqa: E402
 from feswarm.plant.sim_fleet import SimFleet  # noqa: E402
 from scale_scenarios import formation_chain  # noqa: E402
+
+from feswarm.kernel.clock import tick_period  # noqa: E402  (a script)
+from feswarm.kernel.safety import guard, initial_guard  # noqa: E402
+from feswarm.kernel.scenario import load_scenario  # noqa: E402
 
 #: A fresh interpreter that loads (or compiles) the kernel; prints its wall and CPU [s].
 LOAD = ("import time; t, c = time.perf_counter(), time.process_time(); "

@@ -183,8 +183,8 @@ def measure(mode: str, layout: str, n: int, duration_s: float, warmup_s: float,
     import cflib.crtp
     from cflib.crazyflie import Crazyflie
     from cflib.crazyflie.log import LogConfig
-
     from feswarm.bridge.senders import DongleSenders, dongle_key, per_link
+
     from tests.crazyradio_usb import install
 
     child = subprocess.Popen([sys.executable, str(Path(__file__).resolve()), "--serve", str(n),

@@ -28,9 +28,9 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+import scale_scenarios  # noqa: E402
 from mcap.reader import make_reader  # noqa: E402
 
-import scale_scenarios  # noqa: E402
 from feswarm.kernel.results import read_summary  # noqa: E402
 
 

@@ -51,12 +51,12 @@ BENCH = Path(__file__).resolve().parent
 ROOT = BENCH.parent
 sys.path.insert(0, str(BENCH))
 
+from scale_floor import measure_floor  # noqa: E402
+from scale_scenarios import TAU_S, chain_duration_s, chain_order, coverage_swarm, formation_chain  # noqa: E402
+from scale_status import StatusRecorder, recording  # noqa: E402
+
 from feswarm.kernel.results import ProcessStatus, Summary, read_summary  # noqa: E402
 from feswarm.tools.run import free_local_endpoint  # noqa: E402
-from scale_floor import measure_floor  # noqa: E402
-from scale_status import StatusRecorder, recording  # noqa: E402
-from scale_scenarios import (TAU_S, chain_duration_s, chain_order, coverage_swarm,  # noqa: E402
-                             formation_chain)
 
 FORMATION_SIZES = (5, 10, 18, 34, 66)
 COVERAGE_2D_SIZES = (4, 16, 36, 64)

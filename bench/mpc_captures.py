@@ -22,18 +22,17 @@ from collections.abc import Callable
 
 import msgspec
 import numpy as np
+from feswarm.plant.dynamics import hover_state
+from feswarm.plant.fleet import advance
 from numpy.typing import NDArray
 
-from feswarm.kernel.scenario import Scenario, load_scenario, resolve_scenario, with_overrides
-from feswarm.monitor.evaluation import formation_summary
 from feswarm.control.controllers import build_controllers
-from feswarm.plant.dynamics import hover_state
-from feswarm.control.lqr import Controller
-from feswarm.plant.fleet import advance
-from feswarm.control.lqr import heading_error, saturate_position_error
+from feswarm.control.lqr import Controller, heading_error, saturate_position_error
 from feswarm.control.mpc_condensed import prediction
 from feswarm.control.mpc_solvers import DaqpProblem
 from feswarm.control.params import CRAZYFLIE_2 as P
+from feswarm.kernel.scenario import Scenario, load_scenario, resolve_scenario, with_overrides
+from feswarm.monitor.evaluation import formation_summary
 from feswarm.tools import sampled_data
 
 

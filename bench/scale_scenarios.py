@@ -23,7 +23,7 @@ Voronoi configuration and the centroid gap goes to zero.
 from __future__ import annotations
 
 import math
-from functools import lru_cache
+from functools import cache
 
 import numpy as np
 
@@ -66,7 +66,7 @@ def chain_initial(n_followers: int) -> np.ndarray:
     return chain_optimum(n_followers)
 
 
-@lru_cache(maxsize=None)
+@cache
 def chain_settle_ticks(n_followers: int, target_m: float = CHAIN_TARGET_M,
                        max_ticks: int = 100_000) -> int:
     """First tick after the masters stop at which every follower of the modelled chain is

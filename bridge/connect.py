@@ -36,6 +36,7 @@ from pathlib import Path
 
 from feswarm.bridge.crazyflies import Robot
 from feswarm.bridge.link import CrazyflieLink, DryRunLink
+
 from feswarm.kernel.scenario import Scenario
 
 log = logging.getLogger("bridge")

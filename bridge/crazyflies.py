@@ -38,8 +38,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import yaml
-
 from feswarm.bridge.platforms import DEFAULT_PROPELLERS, PROPELLERS
+
 from feswarm.kernel.scenario import Scenario, ScenarioError
 
 _ID = re.compile(r"^[A-Za-z0-9_-]{1,32}$")

@@ -31,25 +31,24 @@ external pose).
 
 from __future__ import annotations
 
-import logging
 import dataclasses
+import logging
 import math
 import threading
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
-from numpy.typing import NDArray
-
 from feswarm.bridge.crazyflies import CONTROLLERS, Robot
 from feswarm.bridge.link import VBAT_LOG_MS
 from feswarm.bridge.mocap import MocapSource
 from feswarm.bridge.platforms import DEFAULT_PROPELLERS, Platform, thrust_map_for
 from feswarm.bridge.radio import FlightLog, LatencyLog
+from feswarm.bridge.rates import PID_CONTROLLER, RatesPilot, filtered_velocity, manual_rate_setpoint
 from feswarm.bridge.senders import DongleSenders
-from feswarm.bridge.rates import (PID_CONTROLLER, RatesPilot, filtered_velocity,
-                                  manual_rate_setpoint)
 from feswarm.bridge.thrust import thrust_of_command
+from numpy.typing import NDArray
+
 from feswarm.host.backend import Measurement
 from feswarm.kernel.clock import FrameTicker, WallTicker
 from feswarm.kernel.results import vehicle_key

@@ -25,11 +25,11 @@ from pathlib import Path
 
 import msgspec
 import zenoh
-
-from feswarm.bridge.crazyflies import Robot, parse_map, read_crazyflies
 from feswarm.bridge.connect import ANSWER_TIMEOUT_S, Connector, default_cache_dir, link_opener
+from feswarm.bridge.crazyflies import Robot, parse_map, read_crazyflies
 from feswarm.bridge.fleet import LOCAL_CONTROLLER, CrazyflieFleet, LinkOptions
 from feswarm.bridge.platforms import known_releases
+
 from feswarm.control.assumptions import controller_checks, rates_checks
 from feswarm.control.delay_margin import latency_limit_s
 from feswarm.host.host import VehicleHost

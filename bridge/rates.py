@@ -38,15 +38,14 @@ flies them. Pure functions and one class holding the controllers; the fleet send
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
-
-import struct
-
 from feswarm.bridge.platforms import ThrustMap, min_command_thrust_n
 from feswarm.bridge.thrust import max_thrust_n, thrust_command
+from numpy.typing import NDArray
+
 from feswarm.control.controllers import build_controllers
 from feswarm.control.delay_margin import BRIDGE_VELOCITY_TAU_S
 from feswarm.control.params import CRAZYFLIE_2, QuadParams
@@ -93,7 +92,7 @@ class Limits:
     tilt_max_rad: float
 
     @classmethod
-    def of(cls, sc: Scenario) -> "Limits":
+    def of(cls, sc: Scenario) -> Limits:
         m = sc.plant.mpc
         return cls(m.thrust_min_n, np.array(m.rate_max_rps, dtype=float),
                    math.radians(m.tilt_max_deg))

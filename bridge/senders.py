@@ -82,7 +82,7 @@ class _Vehicle:
 class _Dongle:
     """One sender thread and the slots it serves (under ``cond``'s lock)."""
 
-    def __init__(self, key: str, owner: "DongleSenders") -> None:
+    def __init__(self, key: str, owner: DongleSenders) -> None:
         self.key, self.owner = key, owner
         self.cond = threading.Condition()
         self.order: list[tuple[str, str]] = []  # the slots, in the round robin's order
@@ -278,7 +278,7 @@ class DongleSenders:
                 stuck.append(d.key)
         return stuck
 
-    def __enter__(self) -> "DongleSenders":
+    def __enter__(self) -> DongleSenders:
         return self
 
     def __exit__(self, *exc) -> None:

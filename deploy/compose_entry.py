@@ -37,8 +37,13 @@ from contextlib import ExitStack
 
 import zenoh
 
-from feswarm.kernel.session import (ZenohOptions, add_zenoh_arguments, client_config,
-                                    interruptible, open_session)
+from feswarm.kernel.session import (
+    ZenohOptions,
+    add_zenoh_arguments,
+    client_config,
+    interruptible,
+    open_session,
+)
 
 RANK_TIMEOUT_S = 300.0
 

@@ -21,17 +21,16 @@ on, to either side along the others.
 from __future__ import annotations
 
 import math
-
 from collections.abc import Callable
 
 import numpy as np
+from feswarm.plant.dynamics import hover_state
+from feswarm.plant.fleet import advance
 from numpy.typing import NDArray
 
-from feswarm.kernel.scenario import Scenario, ScenarioError, physics_steps
-from feswarm.plant.dynamics import hover_state
 from feswarm.control.lqr import Controller
-from feswarm.plant.fleet import advance
 from feswarm.control.params import QuadParams
+from feswarm.kernel.scenario import Scenario, ScenarioError, physics_steps
 
 #: One plant sample: feswarm.plant.fleet.advance's signature.
 Sample = Callable[..., NDArray]

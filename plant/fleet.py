@@ -6,9 +6,9 @@ Pure: ``advance`` returns the new states and never mutates its arguments.
 
 from __future__ import annotations
 
+from feswarm.plant.dynamics import rk4_step
 from numpy.typing import NDArray
 
-from feswarm.plant.dynamics import rk4_step
 from feswarm.control.lqr import Controller
 from feswarm.control.params import QuadParams
 

@@ -19,9 +19,9 @@ from functools import lru_cache
 
 import numba
 import numpy as np
+from feswarm.plant.dynamics import _inertia, mixer
 from numpy.typing import NDArray
 
-from feswarm.plant.dynamics import _inertia, mixer
 from feswarm.control.params import QuadParams
 
 # Layout of the constants vector ``c`` the kernels read (one array, not a dozen arguments:

@@ -17,6 +17,7 @@ import logging
 import time
 
 import zenoh
+from feswarm.plant.sim_fleet import SimulatedFleet, make_fleet
 
 from feswarm.host.host import VehicleHost
 from feswarm.host.lockstep import LockstepRun
@@ -27,7 +28,6 @@ from feswarm.kernel.exits import ExitStatus
 from feswarm.kernel.procargs import add_scenario_arguments, cpu_ms, start_process
 from feswarm.kernel.scenario import Scenario
 from feswarm.kernel.session import add_zenoh_arguments, open_client
-from feswarm.plant.sim_fleet import SimulatedFleet, make_fleet
 
 log = logging.getLogger("plant")
 

@@ -14,16 +14,15 @@ import threading
 from concurrent.futures import Future, ThreadPoolExecutor
 
 import numpy as np
-from numpy.typing import NDArray
-
-from feswarm.host.backend import Measurement
-from feswarm.kernel.scenario import Scenario, physics_steps
-from feswarm.control.controllers import build_controllers
 from feswarm.plant.dynamics import hover_state
 from feswarm.plant.excursion import check_excursion
 from feswarm.plant.fleet import advance
-from feswarm.control.params import CRAZYFLIE_2, QuadParams
+from numpy.typing import NDArray
 
+from feswarm.control.controllers import build_controllers
+from feswarm.control.params import CRAZYFLIE_2, QuadParams
+from feswarm.host.backend import Measurement
+from feswarm.kernel.scenario import Scenario, physics_steps
 
 _LOADER = ThreadPoolExecutor(1, thread_name_prefix="load-fused")
 

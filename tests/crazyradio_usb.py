@@ -213,7 +213,7 @@ class FakeCrazyradio:
             self._sock.settimeout(left)
             try:
                 reply = self._sock.recv(128)
-            except (socket.timeout, OSError):
+            except (TimeoutError, OSError):
                 break
             if len(reply) >= AIR_REPLY.size and reply[0] == AIR_VERSION:
                 _, got, status = AIR_REPLY.unpack_from(reply)

@@ -106,7 +106,7 @@ class FakeCrazyflie:
         self.threads = [threading.Thread(target=self._serve, daemon=True),
                         threading.Thread(target=self._fly, daemon=True)]
 
-    def __enter__(self) -> "FakeCrazyflie":
+    def __enter__(self) -> FakeCrazyflie:
         for t in self.threads:
             t.start()
         return self
@@ -141,7 +141,7 @@ class FakeCrazyflie:
         while not self.stop.is_set():
             try:
                 data, addr = self.sock.recvfrom(64)
-            except (socket.timeout, OSError):
+            except (TimeoutError, OSError):
                 continue
             if self.silent.is_set():
                 continue  # lost on the way
@@ -313,7 +313,7 @@ class RadioEnd:
     the counter's bit) goes, else the last one goes again; no room in the receive queue: the
     packet is not acknowledged at all (the host retransmits)."""
 
-    def __init__(self, vehicle: "FakeCrazyflie", key: tuple[int, bytes, int]) -> None:
+    def __init__(self, vehicle: FakeCrazyflie, key: tuple[int, bytes, int]) -> None:
         self.vehicle, self.key = vehicle, key
         self.tx: deque[bytes] = deque()
         self._lock = threading.Lock()  # log threads queue while the air takes
@@ -402,8 +402,8 @@ class Air:
         self.stop = threading.Event()
         self.thread = threading.Thread(target=self._run, daemon=True, name="air")
 
-    def add(self, vehicle: "FakeCrazyflie", channel: int, address: str | int | bytes,
-            datarate: int = 2) -> "FakeCrazyflie":
+    def add(self, vehicle: FakeCrazyflie, channel: int, address: str | int | bytes,
+            datarate: int = 2) -> FakeCrazyflie:
         """Put ``vehicle`` (built with ``port=None``) on the air at ``channel`` (0-125),
         ``address`` (e.g. ``"E7E7E7E701"``) and ``datarate`` (0 250K, 1 1M, 2 2M, cflib's
         Crazyradio.DR_*). Two vehicles on one channel and address would answer together:
@@ -420,7 +420,7 @@ class Air:
         vehicle.radio = self.ends[key] = RadioEnd(vehicle, key)
         return vehicle
 
-    def __enter__(self) -> "Air":
+    def __enter__(self) -> Air:
         self.thread.start()
         return self
 
@@ -435,7 +435,7 @@ class Air:
         while not self.stop.is_set():
             try:
                 data, addr = self.sock.recvfrom(256)
-            except (socket.timeout, OSError):
+            except (TimeoutError, OSError):
                 continue
             request = parse_air_request(data)
             if request is None:

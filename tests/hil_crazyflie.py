@@ -91,19 +91,55 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from feswarm.control.params import CRAZYFLIE_2
-from tests.fake_crazyflie import (PORT_COMMANDER_GENERIC, PORT_HL, PORT_PLATFORM, Air,
-                                  FakeCrazyflie)
+from tests.fake_crazyflie import PORT_COMMANDER_GENERIC, PORT_HL, PORT_PLATFORM, Air, FakeCrazyflie
 from tests.firmware import estimator, planner
 from tests.firmware import supervisor as sup
-from tests.firmware.body import (GYRO_COEF, NX, P_ARM, P_BATLPF, P_CONTROLLER, P_IDLE, P_JX,
-                                 P_JY, P_JZ, P_KAPPA, P_MASS, P_PHYS, P_REINIT, P_ROHM, P_SIZE,
-                                 P_TAU, P_TMAP, P_VOPEN, advance, euler)
-from tests.firmware.constants import (MELLINGER_GAINS, MAX_THRUST_RPYT, MIN_THRUST_RPYT,
-                                      Firmware, firmware)
-from tests.firmware.pid import (MODE_ABS, MODE_DISABLE, MODE_VELOCITY, SP_MODE_PITCH,
-                                SP_MODE_ROLL, SP_MODE_X, SP_MODE_YAW, SP_MODE_Z, SP_PITCH,
-                                SP_RATE_PITCH, SP_RATE_ROLL, SP_RATE_YAW, SP_ROLL, SP_SIZE,
-                                SP_THRUST, SP_YAW)
+from tests.firmware.body import (
+    GYRO_COEF,
+    NX,
+    P_ARM,
+    P_BATLPF,
+    P_CONTROLLER,
+    P_IDLE,
+    P_JX,
+    P_JZ,
+    P_KAPPA,
+    P_MASS,
+    P_PHYS,
+    P_REINIT,
+    P_ROHM,
+    P_SIZE,
+    P_TAU,
+    P_TMAP,
+    P_VOPEN,
+    advance,
+    euler,
+)
+from tests.firmware.constants import (
+    MAX_THRUST_RPYT,
+    MELLINGER_GAINS,
+    MIN_THRUST_RPYT,
+    Firmware,
+    firmware,
+)
+from tests.firmware.pid import (
+    MODE_ABS,
+    MODE_DISABLE,
+    MODE_VELOCITY,
+    SP_MODE_PITCH,
+    SP_MODE_ROLL,
+    SP_MODE_X,
+    SP_MODE_YAW,
+    SP_MODE_Z,
+    SP_PITCH,
+    SP_RATE_PITCH,
+    SP_RATE_ROLL,
+    SP_RATE_YAW,
+    SP_ROLL,
+    SP_SIZE,
+    SP_THRUST,
+    SP_YAW,
+)
 from tests.firmware.position import PositionStandIn, newtons_per_command
 
 PORT_COMMANDER, PORT_LOCALIZATION, PORT_SUPERVISOR = 3, 6, 9
@@ -202,7 +238,7 @@ class SimulatedCrazyflie(FakeCrazyflie):
         ("pm", "vbat"), ("controller", "cmd_thrust"), ("supervisor", "info")]
     log_crc = 0x51A1C0DF
 
-    def __init__(self, cfg: VehicleConfig, fw: Firmware, world: "World", row: int) -> None:
+    def __init__(self, cfg: VehicleConfig, fw: Firmware, world: World, row: int) -> None:
         params = [("system", "selftestPassed", 1), ("stabilizer", "controller", cfg.controller),
                   ("stabilizer", "stop", 0), ("flightmode", "stabModeRoll", ANGLE),
                   ("flightmode", "stabModePitch", ANGLE), ("flightmode", "stabModeYaw", RATE)]
@@ -529,7 +565,7 @@ class World:
                 z(n, 3, 2), z(n, 3), z(n) + 4, z(n) + 4, z(n, 4), z(n, 6), z(n), z(n),
                 GYRO_COEF)
 
-    def __enter__(self) -> "World":
+    def __enter__(self) -> World:
         self._allocate()
         self.warm_up()
         if self.air is not None:

@@ -39,7 +39,7 @@ class Hosts:
         self.addr = {n: f"{SUBNET}.{k + 1}" for k, n in enumerate(names)}
         self._made: list[str] = []
 
-    def __enter__(self) -> "Hosts":
+    def __enter__(self) -> Hosts:
         try:
             sh("ip", "netns", "add", self.switch)
             self._made.append(self.switch)

@@ -15,9 +15,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from feswarm.bridge.platforms import CF21, Platform, thrust_map_for
 from feswarm.bridge.thrust import thrust_command
+
 from feswarm.kernel import wire
 from feswarm.kernel.exits import ExitStatus
 from feswarm.kernel.scenario import load_scenario, resolve_scenario

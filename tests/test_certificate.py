@@ -12,11 +12,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from feswarm.control.assumptions import controller_checks
 from feswarm.kernel.assumptions import game_checks
 from feswarm.kernel.certificate import Certificate, certificate
 from feswarm.kernel.exits import ExitStatus
 from feswarm.kernel.scenario import load_scenario, resolve_scenario
-from feswarm.control.assumptions import controller_checks
 from feswarm.math.graph import components, on_master_path
 from feswarm.tools.sampled_data import sampled_data_checks
 from tests.conftest import ROOT

@@ -175,6 +175,7 @@ def dry_fleet(n: int = 2):
     from feswarm.bridge.crazyflies import Robot, spare_id
     from feswarm.bridge.fleet import CrazyflieFleet, LinkOptions
     from feswarm.bridge.link import DryRunLink
+
     from feswarm.kernel.scenario import load_scenario, resolve_scenario
 
     sc = load_scenario(resolve_scenario("formation"))

@@ -3,12 +3,12 @@
 import numpy as np
 import pytest
 import scipy.spatial
+from feswarm.agents.coverage import adjustable_radius_cell, lloyd_step
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from scipy.special import erf
 
 import feswarm.math.voronoi
-from feswarm.agents.coverage import adjustable_radius_cell, lloyd_step
 from feswarm.math.density import GaussianMixture, cell_moments, cell_moments_quadrature
 from feswarm.math.density import moments as assembly  # where cell_moments finds the fallback
 from feswarm.math.voronoi import CoincidentAgents, voronoi_cell

@@ -10,11 +10,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from feswarm.kernel import wire
-from feswarm.monitor.coverage_eval import centroids_and_cost, eval_indices, lloyd_truth
 from feswarm.kernel.demand import demand_message, density_at, mixture_from_message
-from feswarm.math.density import GaussianMixture
 from feswarm.kernel.scenario import ScenarioError, load_scenario, resolve_scenario, with_overrides
 from feswarm.kernel.tiles import grid_shape, tile_of, tiles_meeting_ball
+from feswarm.math.density import GaussianMixture
+from feswarm.monitor.coverage_eval import centroids_and_cost, eval_indices, lloyd_truth
 
 LO, HI = np.array([-2.0, -2.0, 0.0]), np.array([2.0, 2.0, 2.0])
 

@@ -13,27 +13,39 @@ import sys
 import msgspec
 import numpy as np
 import pytest
+from feswarm.bridge.rates import VELOCITY_TAU_S, filtered_velocity
+from feswarm.plant.dynamics import cascade_rhs, hover_state
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from feswarm.bridge.rates import VELOCITY_TAU_S, filtered_velocity
 from feswarm.control.assumptions import latency_limit_s, rates_checks
 from feswarm.control.controllers import build_controllers
-from feswarm.control.delay_margin import (BRIDGE_VELOCITY_TAU_S, FORMATION_SAFETY, RESOLUTION_S,
-                                          SampledLaw,
-                                          closed_loop_matrices, closed_loop_matrix,
-                                          closed_loop_spectral_radius, controller_law,
-                                          delay_margin_s, delayed_zoh, first_unstable_latency,
-                                          formation_delay_margin_s, formation_loop,
-                                          formation_matrix, ppgd_mode_gains, rates_loop,
-                                          spectral_radius, vehicle_model)
+from feswarm.control.delay_margin import (
+    BRIDGE_VELOCITY_TAU_S,
+    FORMATION_SAFETY,
+    RESOLUTION_S,
+    SampledLaw,
+    closed_loop_matrices,
+    closed_loop_matrix,
+    closed_loop_spectral_radius,
+    controller_law,
+    delay_margin_s,
+    delayed_zoh,
+    first_unstable_latency,
+    formation_delay_margin_s,
+    formation_loop,
+    formation_matrix,
+    ppgd_mode_gains,
+    rates_loop,
+    spectral_radius,
+    vehicle_model,
+)
 from feswarm.control.lqr import LqrController
 from feswarm.control.mpc import discretize
 from feswarm.control.params import CRAZYFLIE_2
 from feswarm.kernel.certificate import certificate
 from feswarm.kernel.exits import ExitStatus
 from feswarm.kernel.scenario import ScenarioError, load_scenario, resolve_scenario
-from feswarm.plant.dynamics import cascade_rhs, hover_state
 from tests.conftest import ROOT
 
 SEED_PATH = resolve_scenario("formation")
@@ -171,7 +183,7 @@ def test_the_margin_falls_as_the_motor_lag_grows(controller):
     margins = [delay_margin_s(SEED, controller=controller, motor_lag_s=lag, period_s=T)
                for lag in (0.0, 0.01, 0.02, 0.03, 0.04, 0.05)]
     assert all(b < a for a, b in zip(margins, margins[1:])), margins
-    assert 0.0 < margins[-1] and margins[0] < 0.2
+    assert margins[-1] > 0.0 and margins[0] < 0.2
 
 
 @pytest.mark.parametrize("velocity_tau_s", [None, BRIDGE_VELOCITY_TAU_S])
@@ -334,7 +346,7 @@ def test_a_step_size_with_no_negative_mode_keeps_the_vehicles_margin(tmp_path):
     assert formation_delay_margin_s(sc, controller="lqr", motor_lag_s=0.03, period_s=T,
                                     axes=(2,)) == pytest.approx(m, abs=2 * RESOLUTION_S)
     fm = formation_margin(sc)
-    assert m - 0.003 < fm < m and 0.02 < FORMATION_SAFETY * fm
+    assert m - 0.003 < fm < m and FORMATION_SAFETY * fm > 0.02
     assert certificate(sc.name, rates_checks(sc), static_only=True).passed
     assert latency_limit_s(sc, T) == pytest.approx(FORMATION_SAFETY * fm)
     sc = load_scenario(edit(tmp_path, "mu = 0.5 ", "mu = 0.35 "))

@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from feswarm.monitor.evaluation import formation_summary, settle_time, tracking_errors
 from feswarm.kernel.scenario import load_scenario, resolve_scenario
+from feswarm.monitor.evaluation import formation_summary, settle_time, tracking_errors
 
 
 def test_settle_time_rules():

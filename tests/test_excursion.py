@@ -8,14 +8,18 @@ from __future__ import annotations
 import msgspec
 import numpy as np
 import pytest
+from feswarm.plant.sim_fleet import make_fleet
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 from feswarm.kernel.clock import tick_period
 from feswarm.kernel.safety import guard, initial_guard
-from feswarm.kernel.scenario import ScenarioError, load_scenario, resolve_scenario, \
-    scenario_from_builtins
-from feswarm.plant.sim_fleet import make_fleet
+from feswarm.kernel.scenario import (
+    ScenarioError,
+    load_scenario,
+    resolve_scenario,
+    scenario_from_builtins,
+)
 
 SEED = load_scenario(resolve_scenario("formation"))
 replace = msgspec.structs.replace

@@ -17,7 +17,7 @@ from tests.firmware import supervisor as sup
 from tests.firmware.filters import lpf2p_coefficients
 from tests.firmware.mixer import cap, command_for_thrust, compensate, legacy_mix, motor_thrust
 from tests.firmware.pid import pid_update
-from tests.hil_crazyflie import World, VehicleConfig, apply_setting
+from tests.hil_crazyflie import VehicleConfig, World, apply_setting
 
 HOVER_N = 0.027 * 9.81  # the nominal vehicle's weight
 

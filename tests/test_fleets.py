@@ -7,10 +7,10 @@ import threading
 
 import numpy as np
 import pytest
+from feswarm.plant.sim_fleet import IdealFleet, SimFleet, make_fleet
 
 from feswarm.kernel.clock import tick_period
 from feswarm.kernel.scenario import load_scenario, resolve_scenario
-from feswarm.plant.sim_fleet import IdealFleet, SimFleet, make_fleet
 from tests.conftest import ROOT, finish
 
 

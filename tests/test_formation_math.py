@@ -3,15 +3,15 @@
 import numpy as np
 import pytest
 import scipy.optimize
+from feswarm.agents.formation import formation_gradient, ppgd_step, ppgd_step_floats
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
-from feswarm.agents.formation import formation_gradient, ppgd_step, ppgd_step_floats
-from feswarm.math.trajectory import trajectory_point, trajectory_point_floats
+from feswarm.kernel.scenario import load_scenario, resolve_scenario
 from feswarm.math.graph import laplacian, laplacian_blocks
 from feswarm.math.optimum import optimal_formation
 from feswarm.math.projection import project_box_ball, project_box_ball_floats
-from feswarm.kernel.scenario import load_scenario, resolve_scenario
+from feswarm.math.trajectory import trajectory_point, trajectory_point_floats
 
 LO = np.array([-2.0, -2.0, 0.0])
 HI = np.array([2.0, 2.0, 2.0])

@@ -12,6 +12,7 @@ import types
 
 from feswarm.bridge.fleet import CrazyflieFleet, LinkOptions
 from feswarm.bridge.link import DryRunLink
+
 from feswarm.kernel.clock import FrameTicker, WallTicker
 from feswarm.kernel.scenario import load_scenario, resolve_scenario
 

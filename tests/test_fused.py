@@ -7,14 +7,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from feswarm.plant import fused
+from feswarm.plant.dynamics import mixer, rk4_step, saturate_wrench
+from feswarm.plant.fleet import advance
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from feswarm.plant import fused
-from feswarm.plant.dynamics import mixer, rk4_step, saturate_wrench
 from feswarm.control.controllers import MixedController
 from feswarm.control.lqr import LqrController
-from feswarm.plant.fleet import advance
 from feswarm.control.params import CRAZYFLIE_2 as P
 
 WEIGHTS = dict(q_pos=1000.0, q_vel=20.0, q_att=2.0, q_yaw=1.0, r_thrust=300.0, r_rate=1.0)

@@ -8,9 +8,10 @@ import logging
 from dataclasses import dataclass
 
 from feswarm.agents.process import RECENT_POSES, NeighbourPoses, PoseInbox, pose_at
+
+from feswarm.host.intake import SetpointInbox
 from feswarm.kernel import wire
 from feswarm.kernel.scenario import load_scenario, resolve_scenario
-from feswarm.host.intake import SetpointInbox
 
 
 @dataclass

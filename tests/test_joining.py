@@ -4,13 +4,13 @@ host's refuses to join and names the fields; equal scenarios join."""
 from __future__ import annotations
 
 import pytest
-from tests.conftest import ROOT, client_session
 
 from feswarm.kernel import wire
 from feswarm.kernel.exits import ExitStatus
 from feswarm.kernel.inbox import Members
 from feswarm.kernel.joining import differing_fields, scenario_digest
 from feswarm.kernel.scenario import load_scenario, resolve_scenario, with_overrides
+from tests.conftest import ROOT, client_session
 
 
 @pytest.fixture(scope="module")

@@ -14,7 +14,7 @@ import zenoh
 
 from feswarm.kernel import wire
 from feswarm.kernel.exits import ExitStatus
-from feswarm.kernel.results import AXES, TIME, formation_columns, pos_column
+from feswarm.kernel.results import AXES, formation_columns, pos_column
 from feswarm.kernel.scenario import load_scenario, resolve_scenario
 from feswarm.kernel.session import flush
 from tests.conftest import ROOT, client_session, finish, read_summary, when_time_reaches

@@ -19,6 +19,7 @@ from types import SimpleNamespace
 
 import msgspec
 import pytest
+from feswarm.plant.sim_fleet import IdealFleet
 
 from feswarm.cli import command_parser
 from feswarm.host.intake import SetpointInbox
@@ -29,7 +30,6 @@ from feswarm.kernel.procargs import start_process
 from feswarm.kernel.results import Summary, read_summary
 from feswarm.kernel.scenario import load_scenario, resolve_scenario
 from feswarm.kernel.session import LEASE_MS, LOCKSTEP_LEASE_MS, ZenohOptions, lease_for_clock
-from feswarm.plant.sim_fleet import IdealFleet
 from tests.conftest import ROOT
 
 SCENARIOS = ROOT / "tests" / "scenarios"

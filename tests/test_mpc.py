@@ -4,16 +4,21 @@ import math
 
 import numpy as np
 import pytest
+from feswarm.plant.dynamics import hover_state
+from feswarm.plant.fleet import advance
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from feswarm.kernel.scenario import Mpc
-from feswarm.plant.dynamics import hover_state
 from feswarm.control.lqr import LqrController, hover_linearization, lqr_gain, lqr_weights
-from feswarm.plant.fleet import advance
-from feswarm.control.mpc import (MpcController, MpcDesign, discretize, is_stabilizable,
-                               terminal_decrease_margin)
+from feswarm.control.mpc import (
+    MpcController,
+    MpcDesign,
+    discretize,
+    is_stabilizable,
+    terminal_decrease_margin,
+)
 from feswarm.control.params import CRAZYFLIE_2 as P
+from feswarm.kernel.scenario import Mpc
 
 WEIGHTS = dict(q_pos=1000.0, q_vel=20.0, q_att=2.0, q_yaw=1.0, r_thrust=300.0, r_rate=1.0)
 TAU = 0.005
@@ -155,8 +160,8 @@ def production_mpc(n: int = 1, clock: str = "lockstep"):
     """The MPC the plant builds for the seed formation flown by MPC, for ``n`` vehicles."""
     import msgspec
 
-    from feswarm.kernel.scenario import load_scenario, resolve_scenario, with_overrides
     from feswarm.control.controllers import build_mpc, solve_time_limit_s
+    from feswarm.kernel.scenario import load_scenario, resolve_scenario, with_overrides
 
     sc = with_overrides(load_scenario(resolve_scenario("formation")), controller="mpc")
     sc = msgspec.structs.replace(sc, clock=clock)
@@ -255,8 +260,8 @@ def test_the_shortcut_and_daqp_agree_on_any_state(scale, seed):
 def test_the_scenario_chooses_the_solver():
     import msgspec
 
-    from feswarm.kernel.scenario import ScenarioError, scenario_from_builtins
     from feswarm.control.mpc_solvers import OsqpProblem
+    from feswarm.kernel.scenario import ScenarioError, scenario_from_builtins
 
     mpc = production_mpc(2)
     assert mpc.solver == "daqp"

@@ -17,12 +17,20 @@ import pytest
 import zenoh
 
 from feswarm.kernel import wire
-from feswarm.kernel.session import flush
+from feswarm.kernel.exits import ExitStatus
 from feswarm.kernel.results import TIME, error_column, formation_columns
 from feswarm.kernel.scenario import load_scenario, resolve_scenario
-from feswarm.kernel.exits import ExitStatus
-from tests.conftest import (ROOT, Swarm, client_session, finish, free_port, read_summary,
-                            wait_for_port, when_time_reaches)
+from feswarm.kernel.session import flush
+from tests.conftest import (
+    ROOT,
+    Swarm,
+    client_session,
+    finish,
+    free_port,
+    read_summary,
+    wait_for_port,
+    when_time_reaches,
+)
 from tests.observe import LastSetpoint
 
 pytestmark = pytest.mark.multiprocess

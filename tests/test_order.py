@@ -3,7 +3,8 @@ resends and lies mixed in, loses at most one message per lie, and never a resend
 
 from __future__ import annotations
 
-from hypothesis import given, strategies as st
+from hypothesis import given
+from hypothesis import strategies as st
 
 from feswarm.kernel.order import KEEP, CounterOrder, Verdict
 

@@ -2,15 +2,26 @@
 
 import numpy as np
 import pytest
+from feswarm.plant.dynamics import (
+    cascade_rhs,
+    hover_state,
+    mixer,
+    outer_rhs,
+    quadcopter_rhs,
+    rk4_step,
+    saturate_wrench,
+)
+from feswarm.plant.fleet import advance
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from feswarm.plant.dynamics import (cascade_rhs, hover_state, mixer, quadcopter_rhs, rk4_step,
-                            saturate_wrench)
-from feswarm.control.lqr import (LqrController, hover_linearization, lqr_gain, lqr_weights,
-                                 wrap_angle)
-from feswarm.plant.dynamics import outer_rhs
-from feswarm.plant.fleet import advance
+from feswarm.control.lqr import (
+    LqrController,
+    hover_linearization,
+    lqr_gain,
+    lqr_weights,
+    wrap_angle,
+)
 from feswarm.control.params import CRAZYFLIE_2 as P
 
 WEIGHTS = dict(q_pos=1000.0, q_vel=20.0, q_att=2.0, q_yaw=1.0, r_thrust=300.0, r_rate=1.0)

@@ -11,13 +11,13 @@ import time
 import numpy as np
 import pytest
 import zenoh
+from feswarm.plant.sim_fleet import IdealFleet
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from feswarm.host.host import VehicleHost
 from feswarm.kernel import wire
 from feswarm.kernel.scenario import load_scenario, resolve_scenario
-from feswarm.plant.sim_fleet import IdealFleet
 
 QOS = dict(congestion_control=zenoh.CongestionControl.BLOCK, priority=zenoh.Priority.DATA_HIGH)
 COORD = st.floats(-1e4, 1e4, allow_nan=False)

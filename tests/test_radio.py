@@ -7,11 +7,11 @@ import threading
 import time
 
 import msgspec
-
 from feswarm.bridge.connect import Connector, default_cache_dir
 from feswarm.bridge.crazyflies import Robot
 from feswarm.bridge.link import CrazyflieLink
 from feswarm.bridge.radio import FlightLog, LinkStats
+
 from feswarm.kernel.results import process_status
 from tests.fake_crazyflie import PORT_LOG, PORT_PARAM, FakeCrazyflie
 from tests.test_bridge import udp_port

@@ -15,11 +15,11 @@ import sys
 import threading
 import time
 
-import pytest
-
 import cflib.crtp
+import pytest
 from cflib.crazyflie import Crazyflie
 from cflib.crazyflie.log import LogConfig
+
 from tests.conftest import ROOT
 from tests.crazyradio_usb import SETUP_S, FakeCrazyradio, install
 from tests.fake_crazyflie import PORT_COMMANDER_GENERIC, Air, FakeCrazyflie, radio_address
@@ -48,7 +48,7 @@ class Link:
         self.cf.connection_lost.add_callback(lambda uri, msg: self.lost.set())
         self.samples: list[dict] = []
 
-    def open(self) -> "Link":
+    def open(self) -> Link:
         self.cf.open_link(self.uri)
         deadline = time.monotonic() + TIMEOUT_S
         while not (self.connected.is_set() or self.failed.is_set()):

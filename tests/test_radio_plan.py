@@ -9,12 +9,19 @@ import sys
 
 import pytest
 import yaml
+from cflib.crtp.radiodriver import RadioDriver
+from feswarm.bridge.radio_plan import (
+    CostModel,
+    RadioPlanError,
+    RadioUri,
+    Vehicle,
+    parse_radio_uri,
+    plan_radios,
+    predict,
+)
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from cflib.crtp.radiodriver import RadioDriver
-from feswarm.bridge.radio_plan import (CostModel, RadioPlanError, RadioUri, Vehicle,
-                                       parse_radio_uri, plan_radios, predict)
 from tests.conftest import ROOT
 
 SAMPLE = ROOT / "tests" / "data" / "crazyswarm2_crazyflies.yaml"

@@ -5,20 +5,38 @@ firmware does; the multiprocess flights are in tests/test_bridge_hil.py)."""
 from __future__ import annotations
 
 import math
+import struct
 
 import numpy as np
 import pytest
+from feswarm.bridge.platforms import (
+    CF21,
+    CF21BL,
+    THRUST_MAPS,
+    Platform,
+    known_releases,
+    min_command_thrust_n,
+    thrust_map_for,
+)
+from feswarm.bridge.rates import (
+    HEIGHT_I_MAX,
+    TILT_TAU_S,
+    Limits,
+    RatesPilot,
+    filtered_velocity,
+    limited,
+    manual_rate_setpoint,
+)
+from feswarm.bridge.thrust import (
+    MAX_COMMAND,
+    max_thrust_n,
+    motor_thrust_at,
+    thrust_command,
+    thrust_of_command,
+)
+from hypothesis import given
+from hypothesis import strategies as st
 
-import struct
-
-from hypothesis import given, strategies as st
-
-from feswarm.bridge.platforms import (CF21, CF21BL, THRUST_MAPS, Platform, known_releases,
-                                      min_command_thrust_n, thrust_map_for)
-from feswarm.bridge.rates import (HEIGHT_I_MAX, TILT_TAU_S, Limits, RatesPilot,
-                                  filtered_velocity, limited, manual_rate_setpoint)
-from feswarm.bridge.thrust import (MAX_COMMAND, max_thrust_n, motor_thrust_at, thrust_command,
-                                   thrust_of_command)
 from feswarm.kernel.scenario import load_scenario, resolve_scenario
 
 CF21_2026 = thrust_map_for(Platform(CF21, "2026.08", 12), "2.1+")

@@ -11,11 +11,11 @@ import time
 
 import numpy as np
 import pytest
-
 from feswarm.bridge.fleet import Measured
 from feswarm.bridge.link import CrazyflieLink
 from feswarm.bridge.platforms import CF21, Platform, thrust_map_for
 from feswarm.bridge.rates import RatesPilot, manual_rate_setpoint
+
 from feswarm.kernel.clock import WallTicker
 from feswarm.kernel.scenario import load_scenario
 from tests.conftest import ROOT

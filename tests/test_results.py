@@ -12,9 +12,19 @@ import numpy as np
 import pytest
 
 from feswarm.kernel import wire
-from feswarm.kernel.results import (SCHEMA_VERSION, AgentCounters, HostCounters, SchemaError,
-                                    coverage_columns, error_column, formation_columns,
-                                    new_run_dir, process_status, read_summary, write_summary)
+from feswarm.kernel.results import (
+    SCHEMA_VERSION,
+    AgentCounters,
+    HostCounters,
+    SchemaError,
+    coverage_columns,
+    error_column,
+    formation_columns,
+    new_run_dir,
+    process_status,
+    read_summary,
+    write_summary,
+)
 from feswarm.kernel.scenario import load_scenario, resolve_scenario
 from feswarm.monitor.writer import RunRecord, build_summary
 
@@ -115,7 +125,7 @@ def test_coverage_columns_follow_the_dimension():
 
 
 def test_run_folders_never_collide_and_latest_is_the_newest(tmp_path):
-    now = datetime.datetime(2025, 1, 2, 3, 4, 5, tzinfo=datetime.timezone.utc)
+    now = datetime.datetime(2025, 1, 2, 3, 4, 5, tzinfo=datetime.UTC)
     a = new_run_dir(tmp_path / "formation", now)
     b = new_run_dir(tmp_path / "formation", now)
     c = new_run_dir(tmp_path / "formation", now + datetime.timedelta(seconds=1))

@@ -6,8 +6,14 @@ import msgspec
 import pytest
 
 from feswarm.kernel.clock import tick_count, tick_period
-from feswarm.kernel.scenario import (ScenarioError, load_scenario, physics_steps, resolve_scenario,
-                                     scenario_from_builtins, with_overrides)
+from feswarm.kernel.scenario import (
+    ScenarioError,
+    load_scenario,
+    physics_steps,
+    resolve_scenario,
+    scenario_from_builtins,
+    with_overrides,
+)
 
 SEED = resolve_scenario("formation")
 

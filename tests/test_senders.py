@@ -7,7 +7,6 @@ from __future__ import annotations
 import threading
 
 import pytest
-
 from feswarm.bridge.senders import DongleSenders, dongle_key, per_link, percentile
 
 TIMEOUT_S = 10.0

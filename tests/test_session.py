@@ -11,9 +11,18 @@ import threading
 
 import pytest
 
-from feswarm.kernel.session import (DEFAULT_ENDPOINT, KEEP_ALIVE, LEASE_MS, ZenohOptions,
-                                    add_zenoh_arguments, client_config, interruptible,
-                                    open_session, router_config, settings)
+from feswarm.kernel.session import (
+    DEFAULT_ENDPOINT,
+    KEEP_ALIVE,
+    LEASE_MS,
+    ZenohOptions,
+    add_zenoh_arguments,
+    client_config,
+    interruptible,
+    open_session,
+    router_config,
+    settings,
+)
 from tests.conftest import ROOT, free_port
 
 SECURE_F1 = ROOT / "deploy" / "zenoh" / "secure" / "clients" / "f1.json5"

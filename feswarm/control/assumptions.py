@@ -17,14 +17,21 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from feswarm.kernel.certificate import Check
-from feswarm.kernel.scenario import Scenario, ScenarioError
 from feswarm.control.controllers import build_controllers
-from feswarm.control.delay_margin import (BRIDGE_VELOCITY_TAU_S, FORMATION_SAFETY, RESOLUTION_S,
-                                          controllers_flown, first_unstable_latency,
-                                          formation_loop, latency_limit_s, rates_loop)
+from feswarm.control.delay_margin import (
+    BRIDGE_VELOCITY_TAU_S,
+    FORMATION_SAFETY,
+    RESOLUTION_S,
+    controllers_flown,
+    first_unstable_latency,
+    formation_loop,
+    latency_limit_s,
+    rates_loop,
+)
 from feswarm.control.lqr import hover_linearization
 from feswarm.control.params import CRAZYFLIE_2, QuadParams
+from feswarm.kernel.certificate import Check
+from feswarm.kernel.scenario import Scenario, ScenarioError
 
 __all__ = ["controller_checks", "latency_limit_s", "pbh_margin", "rates_checks"]
 

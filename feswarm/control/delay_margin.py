@@ -117,7 +117,7 @@ class SampledLaw:
     ds: NDArray  # (4, 3)
 
     @classmethod
-    def static(cls, f: NDArray) -> "SampledLaw":
+    def static(cls, f: NDArray) -> SampledLaw:
         f = np.asarray(f, dtype=float)
         return cls(np.zeros((0, 0)), np.zeros((0, NXO)), np.zeros((NVO, 0)), f,
                    -f[:, 0:3].copy())
@@ -325,7 +325,7 @@ def closed_loop_spectral_radius(sc: Scenario, *, controller: ControllerKind,
     return loop.spectral_radius(latency_s)
 
 
-def first_unstable_latency(loop: "Loop | FormationLoop", *, max_s: float = 0.2) -> float:
+def first_unstable_latency(loop: Loop | FormationLoop, *, max_s: float = 0.2) -> float:
     """The smallest latency in [0, ``max_s``] at which the spectral radius reaches 1: 0 if the
     loop is not stable without delay, inf if it stays below 1 up to ``max_s``.
 

@@ -136,7 +136,7 @@ class LqrController:
 
     @classmethod
     def from_weights(cls, p: QuadParams, *, max_error_m: float = 0.3,
-                     **weights: float) -> "LqrController":
+                     **weights: float) -> LqrController:
         return cls(p, *lqr_weights(**weights), max_error_m=max_error_m)
 
     def command(self, x: NDArray, sp_pos: NDArray, sp_yaw: NDArray) -> tuple[NDArray, NDArray]:

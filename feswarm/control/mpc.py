@@ -38,12 +38,19 @@ import numpy as np
 import scipy.linalg
 from numpy.typing import NDArray
 
-from feswarm.kernel.scenario import Mpc
-from feswarm.control.lqr import (NVO, NXO, Controller, heading_error, hover_linearization,
-                                 lqr_weights, saturate_position_error)
+from feswarm.control.lqr import (
+    NVO,
+    NXO,
+    Controller,
+    heading_error,
+    hover_linearization,
+    lqr_weights,
+    saturate_position_error,
+)
 from feswarm.control.mpc_condensed import CondensedMpc, condense
 from feswarm.control.mpc_solvers import SOLVERS, DaqpProblem, OsqpProblem
 from feswarm.control.params import QuadParams
+from feswarm.kernel.scenario import Mpc
 
 
 def discretize(a: NDArray, b: NDArray, tau: float, method: str = "zoh") -> tuple[NDArray, NDArray]:
@@ -186,7 +193,7 @@ class MpcController:
                      horizon: int = 20, discretization: str = "zoh",
                      limits: Mpc = Mpc(), time_limit_s: float | None = None,
                      solver: str = "daqp", max_error_m: float = 0.3, slack_l1: float = 1e3,
-                     slack_l2: float = 1e3, **weights: float) -> "MpcController":
+                     slack_l2: float = 1e3, **weights: float) -> MpcController:
         q, r = lqr_weights(**weights)
         design = MpcDesign(p, q, r, tau=tau, horizon=horizon, limits=limits,
                            discretization=discretization, max_error_m=max_error_m,

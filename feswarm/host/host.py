@@ -31,8 +31,12 @@ from feswarm.host.history import History
 from feswarm.host.intake import SetpointInbox
 from feswarm.kernel import qos, wire
 from feswarm.kernel.inbox import Members
-from feswarm.kernel.joining import (START_SLACK_S, TOKEN_SETTLE_S, answer_scenario_queries,
-                                    scenario_digest)
+from feswarm.kernel.joining import (
+    START_SLACK_S,
+    TOKEN_SETTLE_S,
+    answer_scenario_queries,
+    scenario_digest,
+)
 from feswarm.kernel.procargs import cpu_ms
 from feswarm.kernel.results import VEHICLE_PREFIX, HostCounters
 from feswarm.kernel.safety import MODES, GuardState, change_cause, describe, guard

@@ -20,10 +20,10 @@ import time
 import numpy as np
 
 from feswarm.host.backend import Fleet
+from feswarm.host.commands import refusal
 from feswarm.host.host import VehicleHost
 from feswarm.kernel import wire
 from feswarm.kernel.clock import WallTicker
-from feswarm.host.commands import refusal
 from feswarm.kernel.safety import HOLD, LAND, LANDED, grounded, initial_guard, revived
 
 log = logging.getLogger("host")

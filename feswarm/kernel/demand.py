@@ -13,8 +13,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from feswarm.kernel import wire
-from feswarm.math.density import GaussianMixture
 from feswarm.kernel.scenario import Demand, Keyframe
+from feswarm.math.density import GaussianMixture
 
 _UPPER = (np.array([0, 0, 0, 1, 1, 2]), np.array([0, 1, 2, 1, 2, 2]))
 

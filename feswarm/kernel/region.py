@@ -40,7 +40,7 @@ class Box:
         p = np.where(np.isnan(p), (self.lo + self.hi) / 2, p)
         return np.clip(p, self.lo, self.hi)
 
-    def shrunk(self, margin: float) -> "Box":
+    def shrunk(self, margin: float) -> Box:
         """The box minus ``margin`` on every face (a safety margin)."""
         if margin < 0 or np.any(2 * margin >= self.hi - self.lo):
             raise ValueError(f"margin {margin} m does not leave a box inside {self}")

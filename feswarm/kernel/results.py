@@ -569,7 +569,7 @@ LATEST = "latest"
 def new_run_dir(base: Path, now: datetime.datetime | None = None) -> Path:
     """A new folder ``base/<UTC timestamp>[-n]`` of its own (``-2``, ``-3``, ... when two runs
     start within one second), and ``base/latest`` pointing at it."""
-    now = now or datetime.datetime.now(datetime.timezone.utc)
+    now = now or datetime.datetime.now(datetime.UTC)
     stamp = now.strftime("%Y%m%dT%H%M%SZ")
     base.mkdir(parents=True, exist_ok=True)
     n = 1

@@ -20,8 +20,8 @@ import msgspec
 import numpy as np
 
 from feswarm.kernel.region import Box
-from feswarm.math.graph import laplacian_blocks
 from feswarm.kernel.wire import Ident
+from feswarm.math.graph import laplacian_blocks
 
 Pos = Annotated[float, msgspec.Meta(ge=-1e3, le=1e3)]
 Vec3 = tuple[Pos, Pos, Pos]
@@ -274,7 +274,7 @@ FAULT_FIELDS = {
 PROCESS_TARGETS = {"formation": ("plant",), "coverage": ("plant", "density")}
 
 
-def check_fault(sc: "Scenario", f: Fault, field: str, fail) -> None:
+def check_fault(sc: Scenario, f: Fault, field: str, fail) -> None:
     """One fault against its scenario: the fields its kind takes, its time inside the run,
     its target one of the agents. ``fail(field, why)`` raises."""
     required, optional = FAULT_FIELDS[f.kind]

@@ -13,11 +13,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from feswarm.kernel.demand import density_at
-from feswarm.math.density import GaussianMixture, cell_moments
-from feswarm.monitor.evaluation import settle_time
 from feswarm.kernel.scenario import Scenario
+from feswarm.math.density import GaussianMixture, cell_moments
 from feswarm.math.voronoi import voronoi_cell
-
+from feswarm.monitor.evaluation import settle_time
 
 #: Closer than this to a vehicle's point, another vehicle is taken to be at it.
 COINCIDENT_M = 1e-6

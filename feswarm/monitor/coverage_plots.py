@@ -14,9 +14,9 @@ import numpy as np  # noqa: E402
 import scipy.spatial  # noqa: E402
 from numpy.typing import NDArray  # noqa: E402
 
-from feswarm.monitor.coverage_eval import cells, coverage_space  # noqa: E402
 from feswarm.kernel.demand import density_at  # noqa: E402
 from feswarm.kernel.scenario import Scenario  # noqa: E402
+from feswarm.monitor.coverage_eval import cells, coverage_space  # noqa: E402
 
 
 def plot_cost(sc: Scenario, t: NDArray, cost: NDArray, path: Path) -> None:

@@ -9,9 +9,9 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from feswarm.kernel.scenario import Scenario
 from feswarm.math.graph import laplacian_blocks
 from feswarm.math.optimum import optimal_formation
-from feswarm.kernel.scenario import Scenario
 
 SETTLE_TOL_M = 0.01  # "within 1 cm", the issue's and the thesis' notion of converged
 

@@ -15,7 +15,6 @@ from numpy.typing import NDArray  # noqa: E402
 
 from feswarm.kernel.scenario import Scenario  # noqa: E402
 
-
 #: The masters in two greys and line styles, so that they can be told apart (Fig. 5.2 draws
 #: them in grey).
 MASTER_STYLES = (dict(color="0.35", ls="-"), dict(color="0.6", ls="--"))

@@ -16,9 +16,20 @@ import math
 
 import numpy as np
 import scipy.spatial
-from foxglove.messages import (Color, LinePrimitive, LinePrimitiveLineType, Point3, Pose,
-                               Quaternion, SceneEntity, SceneUpdate, SpherePrimitive,
-                               TextPrimitive, Timestamp, Vector3)
+from foxglove.messages import (
+    Color,
+    LinePrimitive,
+    LinePrimitiveLineType,
+    Point3,
+    Pose,
+    Quaternion,
+    SceneEntity,
+    SceneUpdate,
+    SpherePrimitive,
+    TextPrimitive,
+    Timestamp,
+    Vector3,
+)
 from numpy.typing import NDArray
 
 from feswarm.kernel.scenario import Scenario

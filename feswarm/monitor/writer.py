@@ -10,19 +10,29 @@ from pathlib import Path
 import msgspec
 import numpy as np
 
+from feswarm.control.assumptions import controller_checks
 from feswarm.kernel import wire
 from feswarm.kernel.assumptions import game_checks
 from feswarm.kernel.certificate import Certificate, certificate
-from feswarm.kernel.results import (CoverageMeasure, FaultEvent, FinalPosition,
-                                    FormationMeasure, Region,
-                                    Report, SafetyEvent, Summary, coverage_columns,
-                                    formation_columns, process_status, write_summary)
+from feswarm.kernel.results import (
+    CoverageMeasure,
+    FaultEvent,
+    FinalPosition,
+    FormationMeasure,
+    Region,
+    Report,
+    SafetyEvent,
+    Summary,
+    coverage_columns,
+    formation_columns,
+    process_status,
+    write_summary,
+)
 from feswarm.kernel.scenario import Scenario
 from feswarm.monitor.coverage_eval import coverage_series, coverage_summary
 from feswarm.monitor.coverage_plots import plot_cells, plot_cost
 from feswarm.monitor.evaluation import formation_summary, tracking_errors
 from feswarm.monitor.plots import plot_tracking_error, plot_trajectories
-from feswarm.control.assumptions import controller_checks
 
 
 class RunRecord(msgspec.Struct, kw_only=True):

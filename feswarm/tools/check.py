@@ -21,15 +21,20 @@ from pathlib import Path
 
 import msgspec
 
+from feswarm.control.assumptions import controller_checks, rates_checks
+from feswarm.control.delay_margin import (
+    BRIDGE_VELOCITY_TAU_S,
+    FORMATION_SAFETY,
+    controllers_flown,
+    delay_margin_s,
+    formation_delay_margin_s,
+    ppgd_mode_gains,
+)
 from feswarm.kernel.assumptions import game_checks
 from feswarm.kernel.certificate import Certificate, certificate, render
 from feswarm.kernel.exits import ExitStatus
 from feswarm.kernel.procargs import add_scenario_arguments, scenario_from_args
 from feswarm.kernel.scenario import Scenario, ScenarioError
-from feswarm.control.assumptions import controller_checks, rates_checks
-from feswarm.control.delay_margin import (BRIDGE_VELOCITY_TAU_S, FORMATION_SAFETY,
-                                          controllers_flown, delay_margin_s,
-                                          formation_delay_margin_s, ppgd_mode_gains)
 
 #: The motor lags of the delay-margin table [s]: a Crazyflie 2.x's brushed motors, 30-50 ms.
 TABLE_LAGS_S = (0.02, 0.03, 0.05)

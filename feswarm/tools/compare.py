@@ -18,8 +18,14 @@ import numpy as np
 
 from feswarm.kernel.exits import ExitStatus
 from feswarm.kernel.procargs import add_scenario_arguments, override_flags, scenario_from_args
-from feswarm.kernel.results import (TIME, Summary, error_column, formation_columns, new_run_dir,
-                                    read_summary)
+from feswarm.kernel.results import (
+    TIME,
+    Summary,
+    error_column,
+    formation_columns,
+    new_run_dir,
+    read_summary,
+)
 from feswarm.kernel.scenario import Scenario, ScenarioError
 from feswarm.monitor.plots import plot_comparison
 

@@ -34,7 +34,7 @@ from feswarm.kernel.exits import ExitStatus
 from feswarm.kernel.inbox import Members
 from feswarm.kernel.joining import check_host_scenario
 from feswarm.kernel.procargs import add_scenario_arguments, start_process
-from feswarm.kernel.scenario import ScenarioError, Scenario
+from feswarm.kernel.scenario import Scenario, ScenarioError
 from feswarm.kernel.session import add_zenoh_arguments, open_client
 
 log = logging.getLogger("density")

@@ -42,8 +42,13 @@ from feswarm.kernel import wire
 from feswarm.kernel.exits import ExitStatus
 from feswarm.kernel.procargs import add_scenario_arguments, start_process
 from feswarm.kernel.scenario import Fault, ScenarioError
-from feswarm.kernel.session import (ZenohOptions, add_zenoh_arguments, client_config,
-                                    open_session, router_config)
+from feswarm.kernel.session import (
+    ZenohOptions,
+    add_zenoh_arguments,
+    client_config,
+    open_session,
+    router_config,
+)
 from feswarm.tools.faults import Applied, Teller, parse_fault, spec_of
 
 log = logging.getLogger("fault-relay")

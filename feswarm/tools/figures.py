@@ -21,10 +21,23 @@ from pathlib import Path
 import numpy as np
 
 from feswarm.kernel.exits import ExitStatus
-from feswarm.kernel.results import (TIME, Summary, coverage_columns, error_column,
-                                    formation_columns, new_run_dir, opt_column, pos_column)
-from feswarm.kernel.scenario import (Scenario, ScenarioError, load_scenario, resolve_scenario,
-                                     with_overrides)
+from feswarm.kernel.results import (
+    TIME,
+    Summary,
+    coverage_columns,
+    error_column,
+    formation_columns,
+    new_run_dir,
+    opt_column,
+    pos_column,
+)
+from feswarm.kernel.scenario import (
+    Scenario,
+    ScenarioError,
+    load_scenario,
+    resolve_scenario,
+    with_overrides,
+)
 from feswarm.monitor.plots import plot_positions, plot_tracking_error, plot_trajectories
 from feswarm.tools.compare import run_and_read
 

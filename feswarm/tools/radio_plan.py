@@ -21,8 +21,16 @@ from types import SimpleNamespace
 import yaml
 
 from feswarm.bridge.crazyflies import parse_crazyflies
-from feswarm.bridge.radio_plan import (MODES, CostModel, Dongle, RadioPlanError, Vehicle,
-                                       parse_radio_uri, plan_radios, predict)
+from feswarm.bridge.radio_plan import (
+    MODES,
+    CostModel,
+    Dongle,
+    RadioPlanError,
+    Vehicle,
+    parse_radio_uri,
+    plan_radios,
+    predict,
+)
 from feswarm.kernel.exits import ExitStatus
 from feswarm.kernel.scenario import ScenarioError
 

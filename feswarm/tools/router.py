@@ -16,8 +16,7 @@ import threading
 
 from feswarm.kernel.exits import ExitStatus
 from feswarm.kernel.procargs import setup_logging, unwind_on_sigterm
-from feswarm.kernel.session import (ZenohOptions, add_zenoh_arguments, open_session,
-                                    router_config)
+from feswarm.kernel.session import ZenohOptions, add_zenoh_arguments, open_session, router_config
 
 log = logging.getLogger("router")
 

@@ -28,13 +28,30 @@ import zenoh
 from feswarm.kernel import wire
 from feswarm.kernel.certificate import refuse_failing
 from feswarm.kernel.exits import ExitStatus
-from feswarm.kernel.procargs import (add_scenario_arguments, override_flags, scenario_from_args,
-                                     setup_logging, unwind_on_sigterm)
-from feswarm.kernel.results import (CoverageMeasure, FormationMeasure, Summary, new_run_dir,
-                                    read_summary)
+from feswarm.kernel.procargs import (
+    add_scenario_arguments,
+    override_flags,
+    scenario_from_args,
+    setup_logging,
+    unwind_on_sigterm,
+)
+from feswarm.kernel.results import (
+    CoverageMeasure,
+    FormationMeasure,
+    Summary,
+    new_run_dir,
+    read_summary,
+)
 from feswarm.kernel.scenario import Scenario, resolve_scenario
-from feswarm.kernel.session import (LEASE_HELP, ZenohOptions, client_config, lease_arg,
-                                    lease_for_clock, open_session, router_config)
+from feswarm.kernel.session import (
+    LEASE_HELP,
+    ZenohOptions,
+    client_config,
+    lease_arg,
+    lease_for_clock,
+    open_session,
+    router_config,
+)
 from feswarm.tools.check import static_certificate
 from feswarm.tools.faults import SYNTAX, Supervisor, Teller, check_faults, relayed, spec_of
 

@@ -26,6 +26,9 @@ from numpy.typing import NDArray
 
 from feswarm.agents.coverage import lloyd_step
 from feswarm.agents.formation import ppgd_step_floats
+from feswarm.control.controllers import build_controllers
+from feswarm.control.lqr import Controller
+from feswarm.control.params import CRAZYFLIE_2 as P
 from feswarm.kernel.assumptions import lemma9_bound
 from feswarm.kernel.certificate import Check
 from feswarm.kernel.demand import density_at
@@ -34,11 +37,8 @@ from feswarm.math.graph import laplacian_blocks
 from feswarm.math.trajectory import trajectory_point_floats
 from feswarm.monitor.coverage_eval import cells, coverage_series, coverage_space
 from feswarm.monitor.evaluation import formation_summary
-from feswarm.control.controllers import build_controllers
 from feswarm.plant.dynamics import hover_state
-from feswarm.control.lqr import Controller
 from feswarm.plant.fused import advance_fused
-from feswarm.control.params import CRAZYFLIE_2 as P
 
 #: Converged: every follower this close to the optimum at the end of the run [m].
 CONVERGED_M = 0.01

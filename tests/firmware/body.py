@@ -25,8 +25,7 @@ import numpy as np
 from tests.firmware.constants import BATTERY_LPF_B, GYRO_LPF_HZ, MAIN_HZ
 from tests.firmware.filters import lpf2p_apply, lpf2p_coefficients
 from tests.firmware.mellinger import mellinger_attitude_step
-from tests.firmware.mixer import (battery_voltage, cap, compensate, legacy_mix,
-                                  motor_thrust)
+from tests.firmware.mixer import battery_voltage, cap, compensate, legacy_mix, motor_thrust
 from tests.firmware.pid import MODE_DISABLE, SP_MODE_X, SP_MODE_Z, SP_THRUST, controller_pid_step
 
 DT_S = 1.0 / MAIN_HZ

@@ -30,10 +30,21 @@ import math
 import numba
 import numpy as np
 
-from tests.firmware.pid import (MODE_ABS, MODE_DISABLE, SP_MODE_PITCH, SP_MODE_ROLL,
-                                SP_MODE_YAW, SP_MODE_Z, SP_PITCH, SP_RATE_PITCH,
-                                SP_RATE_ROLL, SP_RATE_YAW, SP_ROLL, SP_YAW,
-                                MODE_VELOCITY)
+from tests.firmware.pid import (
+    MODE_ABS,
+    MODE_DISABLE,
+    MODE_VELOCITY,
+    SP_MODE_PITCH,
+    SP_MODE_ROLL,
+    SP_MODE_YAW,
+    SP_MODE_Z,
+    SP_PITCH,
+    SP_RATE_PITCH,
+    SP_RATE_ROLL,
+    SP_RATE_YAW,
+    SP_ROLL,
+    SP_YAW,
+)
 
 # State: i_m x, y, z, previous roll rate, pitch rate, setpoint roll rate, pitch rate,
 # initialized flag.

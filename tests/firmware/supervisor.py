@@ -40,9 +40,15 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
-from tests.firmware.constants import (ARMING_SPINUP_TIMEOUT_S, ESTOP_WATCHDOG_S,
-                                      IS_FLYING_HYSTERESIS_S, LANDING_TIMEOUT_S,
-                                      PREFLIGHT_TIMEOUT_S, WDT_LEVEL_S, WDT_SHUTDOWN_S)
+from tests.firmware.constants import (
+    ARMING_SPINUP_TIMEOUT_S,
+    ESTOP_WATCHDOG_S,
+    IS_FLYING_HYSTERESIS_S,
+    LANDING_TIMEOUT_S,
+    PREFLIGHT_TIMEOUT_S,
+    WDT_LEVEL_S,
+    WDT_SHUTDOWN_S,
+)
 
 NOT_PASSED, PASSED, ARMING, READY, FLYING, LANDED, RESET, LEVEL_OUT, FREE_FALL, LOCKED = (
     "PreFlChecksNotPassed", "PreFlChecksPassed", "Arming", "ReadyToFly", "Flying", "Landed",

@@ -18,7 +18,6 @@ from numpy.typing import NDArray
 
 from .mixture import GaussianMixture, Moments
 
-
 _MAX_POINTS = 1 << 22  # nodes held at once by the volume quadrature (~100 MB in 3D)
 
 

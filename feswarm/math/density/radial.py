@@ -13,7 +13,6 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.special import erf, erfc
 
-
 _KAPPA = 1.0 / (4.0 * np.pi)  # int_0^inf s^2 phi_3(s) ds, phi_3 the radial 3D density
 _SQRT2 = np.sqrt(2.0)
 TAU_MAX = 46.0  # e^-46 ~ 1e-20: a Gaussian factor below it relative to the scale is dropped
