@@ -24,6 +24,8 @@ from typing import TYPE_CHECKING, Annotated, Literal, TypeVar
 
 import msgspec
 
+from feswarm.kernel.counters import AgentCounters, HostCounters, VehicleLink
+
 if TYPE_CHECKING:
     import zenoh
 
@@ -178,6 +180,15 @@ class Status(Msg, frozen=True):
     up_wall: UnixTime | None = None
     #: ... and the run clock's zero it started (t = 0 of every host's poses), once running.
     start_wall: UnixTime | None = None
+    #: The counters typed (feswarm.kernel.counters): the sender's role's counter Struct (a
+    #: plant or bridge ``host_counters``, an agent ``agent_counters``), its rejections by
+    #: kind (``wire.Rejects.by_kind``: "<message type>: <error class>") and a bridge's
+    #: per-vehicle link figures. A sender that fills them leaves ``counters`` empty.
+    host_counters: HostCounters | None = None
+    agent_counters: AgentCounters | None = None
+    rejects: dict[Annotated[str, msgspec.Meta(max_length=128)],
+                  Annotated[int, msgspec.Meta(ge=0)]] = {}
+    links: Annotated[dict[Ident, VehicleLink], msgspec.Meta(max_length=4096)] = {}
 
 
 class Mode(enum.Enum):

@@ -1,0 +1,181 @@
+"""A process' counters, typed: each process holds one mutable counter Struct and writes
+its fields; ``wire.Status`` carries it (``host_counters`` or ``agent_counters``), with the
+rejections by kind and a bridge's per-vehicle link figures (``links``).
+
+A counter is an event count or a duration in ms; a link figure is a float with its unit in
+its name. Unknown fields are ignored when decoding (wire.py's schema rules: a newer sender's
+counter reaches an older reader without breaking it)."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Annotated
+
+import msgspec
+
+#: An event count or a duration [ms]: never negative (as on the wire, ``wire.Status``).
+Count = Annotated[int, msgspec.Meta(ge=0)]
+
+
+class Counters(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
+    """A process' counters; every field is an event count or a duration in ms, 0 unless
+    counted."""
+
+    def to_wire(self, rejects: Mapping[str, int] | None = None) -> dict[str, int]:
+        """The flat ``wire.Status.counters``: these fields, then ``rejects`` (the
+        ``wire.Rejects.by_kind`` counts, ``"<message type>: <error class>"``)."""
+        return {**msgspec.structs.asdict(self), **(rejects or {})}
+
+
+class HostCounters(Counters, kw_only=True):
+    """The plant's or the bridge's counters (a field one of them never counts stays 0)."""
+
+    cpu_ms: Count = 0
+    #: The run's loop alone (all threads, from the first tick to the last): cpu_ms less the
+    #: start-up (imports, the compiled plant's load, the wait for the agents) and the end.
+    loop_cpu_ms: Count = 0
+    overruns: Count = 0  # ticks that started late (realtime clock)
+    setpoints_clamped: Count = 0  # setpoints moved onto the flying region FR
+    #: Vehicle-ticks kept at their last commanded point by the separation rule.
+    separation_stops: Count = 0
+    #: Liveliness tokens for an id another session held already: ignored.
+    impostor_tokens: Count = 0
+    safety_fly: Count = 0  # safety-mode changes, by the mode entered
+    safety_hold: Count = 0
+    safety_land: Count = 0
+    safety_landed: Count = 0
+    safety_refused: Count = 0  # bridge: no take-off (pre-flight)
+    safety_lost: Count = 0  # bridge: link lost
+    space_queries: Count = 0  # coverage: queries on the poses by tile
+    #: One vehicle's commands (feswarm.host.commands): taken, refused (each answered).
+    commands_accepted: Count = 0
+    commands_refused: Count = 0
+    swaps: Count = 0  # bridge: spares brought into a slot
+    swaps_failed: Count = 0  # a spare not brought in (not ready), or up with no pose
+    spares_refused: Count = 0  # bridge: --spare robots left out (connect, checks)
+    #: Puts of poses: by tile and the tick marker (coverage), on the vehicles' own keys (in
+    #: coverage only those someone listens to), and the monitors' frame.
+    pose_puts: Count = 0
+    # plant
+    step_timeouts: Count = 0  # lockstep ticks flown without every answer
+    ticks_sent_again: Count = 0  # lockstep: a tick's poses sent again after 5 s of waiting
+    mpc_solves: Count = 0
+    mpc_qp_solves: Count = 0  # solves with a constraint active (the others: K_J exactly)
+    mpc_fallbacks: Count = 0
+    mpc_terminal_outside: Count = 0
+    router_outages: Count = 0
+    router_outage_ms: Count = 0
+    wall_ms: Count = 0  # the loop's wall time, and where it went
+    wait_ms: Count = 0
+    physics_ms: Count = 0
+    publish_ms: Count = 0
+    # bridge
+    robots: Count = 0
+    connected: Count = 0
+    flying: Count = 0
+    #: Rates mode (feswarm.bridge.rates): thrust-and-rate setpoints sent, those cut by a
+    #: limit (thrust, rate, tilt), and setpoints handed back to the firmware's position hold
+    #: (a late pose or a held planner setpoint).
+    rates_sent: Count = 0
+    rates_limited: Count = 0
+    rates_handbacks: Count = 0
+    #: Hand-backs whose cause was the command latency over its certified limit (half the
+    #: delay margin, feswarm.control.delay_margin), of rates_handbacks.
+    rates_latency_handbacks: Count = 0
+    #: Vehicles that needed an arming request (a 2.1 Brushless, a Bolt) and did not arm: they
+    #: stay on the ground.
+    arming_failed: Count = 0
+    #: With motion capture: ticks started by a frame's arrival, and ticks that went on
+    #: without one (no frame within 1.5 periods; also counted in overruns).
+    frame_ticks: Count = 0
+    frames_missed: Count = 0
+
+
+class AgentCounters(Counters, kw_only=True):
+    """An agent's counters (formation and coverage planners)."""
+
+    cpu_ms: Count = 0
+    #: From the first own pose on (all threads): cpu_ms less the start-up (imports, the
+    #: session, the scenario check). loop_cpu_ms / steps is the CPU of one step.
+    loop_cpu_ms: Count = 0
+    steps: Count = 0  # planner steps, one per own pose
+    step_failures: Count = 0  # steps that raised: the vehicle held at its measured position
+    waits_timed_out: Count = 0  # lockstep: neighbours' poses not in time
+    # formation
+    neighbour_losses: Count = 0
+    neighbours_alive: Count = 0
+    own_ahead_of_neighbours: Count = 0  # own poses not planned on: a tick that lies
+    # coverage
+    radius_enlargements: Count = 0
+    coincident: Count = 0
+    cell_failures: Count = 0  # steps held because the cell could not be computed
+    sensed: Count = 0  # agents sensed at the last step
+    sensed_most: Count = 0  # the most agents sensed at one step
+    inbound_poses: Count = 0
+    space_queries: Count = 0
+    resubscriptions: Count = 0
+    sensing_misses: Count = 0
+    density_updates: Count = 0
+    density_gaps: Count = 0  # versions found missing: planning waited for them
+    density_restarts: Count = 0  # drivers of another session that took over
+    # messages, by kind: a tick's share is the count over ``steps``
+    poses_in: Count = 0  # own pose (coverage: the tick marker), neighbours', tiles, replies
+    densities_in: Count = 0
+    others_in: Count = 0  # run states, liveliness changes
+    msgs_in: Count = 0  # every message above
+    setpoints_out: Count = 0
+    setpoints_again: Count = 0  # lockstep: answers sent again, on a tick's poses sent again
+    statuses_out: Count = 0
+    queries_out: Count = 0  # coverage: the sensing's gets
+    msgs_out: Count = 0  # every message above
+
+
+#: A bridge's per-vehicle counters travel flat as ``vehicle.<id>.<name>`` (wire.Status
+#: counters are integers): each wire name, its ``VehicleLink`` field and the scale that
+#: makes the integer of the float (rates in mHz, times in ms or us, quality in per mille).
+VEHICLE_PREFIX = "vehicle."
+VEHICLE_FIELDS = {"flying_ms": ("flying_s", 1e3), "setpoints": ("setpoints", 1),
+                  "setpoint_mhz": ("setpoint_hz", 1e3), "poses": ("poses", 1),
+                  "pose_mhz": ("pose_hz", 1e3), "packets_out": ("packets_out", 1),
+                  "packets_in": ("packets_in", 1), "pings": ("pings", 1),
+                  "ping_answers": ("ping_answers", 1), "latency_us": ("latency_ms", 1e3),
+                  "link_quality_pm": ("link_quality", 10),
+                  "command_latency_p50_us": ("command_latency_p50_ms", 1e3),
+                  "command_latency_p95_us": ("command_latency_p95_ms", 1e3),
+                  "attitude_age_p95_us": ("attitude_age_p95_ms", 1e3),
+                  "superseded": ("superseded", 1),
+                  "hover_thrust_un": ("hover_thrust_n", 1e6)}
+
+
+class VehicleLink(msgspec.Struct, kw_only=True):
+    """One vehicle's radio budget as the bridge measured it. Rates are means over its
+    flight (from its first setpoint, the take-off done, to its landing, loss or now:
+    ``flying_s``); two
+    statuses' counts give any window's. ``pings``/``ping_answers``: cflib's link pings
+    (every 100 ms) and their echoes, the acknowledgements every link has; ``latency_ms``
+    their 95th percentile round trip; ``link_quality``: cflib's radio link quality (0-100,
+    from the acknowledgements' retries: 100 - 10 x mean retries), on a radio link only."""
+
+    flying_s: float = 0.0
+    setpoints: int = 0
+    setpoint_hz: float = 0.0
+    poses: int = 0
+    pose_hz: float = 0.0
+    packets_out: int = 0
+    packets_in: int = 0
+    pings: int = 0
+    ping_answers: int = 0
+    latency_ms: float | None = None
+    link_quality: float | None = None
+    #: Rates mode: from a pose's arrival at the bridge to its command leaving cflib's radio
+    #: driver (median, 95th percentile), and the age of the attitude the command used
+    #: (feswarm.bridge.radio.LatencyLog); the radio's one-way time and the firmware's come
+    #: on top (``latency_ms`` / 2 estimates the radio's).
+    command_latency_p50_ms: float | None = None
+    command_latency_p95_ms: float | None = None
+    attitude_age_p95_ms: float | None = None
+    #: Setpoints replaced by a newer one before their dongle could send them.
+    superseded: int = 0
+    #: Rates mode: the hover thrust measured on the vehicle after take-off (its firmware
+    #: PID's command through its thrust map), which the off-board controller flies with.
+    hover_thrust_n: float | None = None
