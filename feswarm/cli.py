@@ -45,7 +45,7 @@ COMMANDS = {
            "states, scenario digests"),
     "echo": ("feswarm.tools.echo", "the messages on a key expression, decoded, as JSON lines"),
     "hz": ("feswarm.tools.hz", "the rate of the messages on a key expression"),
-    "fault-relay": ("feswarm.tools.fault_relay",
+    "fault-relay": ("feswarm.faults.relay",
                     "one agent's link to the router, with scripted drops and delays"),
     "radio-plan": ("feswarm.tools.radio_plan",
                    "which Crazyradio flies which vehicle of a crazyflies.yaml, and the "

@@ -12,11 +12,11 @@ from types import SimpleNamespace
 import msgspec
 import pytest
 
+from feswarm.faults.spec import check_faults, parse_fault, relayed, spec_of
 from feswarm.kernel import wire
 from feswarm.kernel.exits import ExitStatus
 from feswarm.kernel.results import MonitorReport
 from feswarm.kernel.scenario import ScenarioError, load_scenario, resolve_scenario
-from feswarm.tools.faults import check_faults, parse_fault, relayed, spec_of
 from tests.conftest import ROOT, read_summary
 
 STILL = ROOT / "tests" / "scenarios" / "fstill.toml"

@@ -13,11 +13,9 @@ Sources
 
 from __future__ import annotations
 
-from typing import Annotated
-
 import msgspec
 
-Positive = Annotated[float, msgspec.Meta(gt=0.0)]
+from feswarm.kernel.units import Positive
 
 
 class QuadParams(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):

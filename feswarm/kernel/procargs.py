@@ -5,13 +5,14 @@ interpreter can exit: an unclosed session with callbacks hangs it)."""
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import resource
 import signal
 import sys
 
 from feswarm.kernel.scenario import Scenario, load_scenario, resolve_scenario, with_overrides
-from feswarm.kernel.session import lease_for_clock
+from feswarm.kernel.session import ZenohOptions, lease_for_clock
 
 
 def add_scenario_arguments(parser: argparse.ArgumentParser, *, positional: bool = False) -> None:
@@ -43,23 +44,42 @@ def override_flags(args: argparse.Namespace) -> list[str]:
 
 def scenario_from_args(args: argparse.Namespace, *, assumptions: bool = True) -> Scenario:
     """The effective scenario (file plus overrides); ``assumptions`` False leaves to the
-    certificate what it reports (feswarm.kernel.scenario._check)."""
+    certificate what it reports (feswarm.kernel.scenario_checks.check_scenario)."""
     sc = load_scenario(resolve_scenario(args.scenario), assumptions=assumptions)
     return with_overrides(sc, controller=args.controller, noise=args.noise, clock=args.clock,
                           duration=args.duration, dims=getattr(args, "dims", None),
                           assumptions=assumptions)
 
 
+def begin_process(kind: str, ident: str, args: argparse.Namespace
+                  ) -> tuple[Scenario, ZenohOptions]:
+    """What every process of a run does first (``_begin``), with the Zenoh options of its
+    flags, whose lease is, without ``--lease-ms``, the default of the scenario's clock
+    (feswarm.kernel.session)."""
+    sc = _begin(kind, ident, args)
+    opts = ZenohOptions.from_args(args)
+    if getattr(args, "lease_ms", 0) is None:
+        opts = dataclasses.replace(opts, lease_ms=lease_for_clock(sc.clock))
+    return sc, opts
+
+
 def start_process(kind: str, args: argparse.Namespace) -> Scenario:
-    """What every process of a run does first: log as ``kind[id]``, let SIGTERM unwind like
-    Ctrl-C, and load the effective scenario (file plus overrides). Without ``--lease-ms``
-    its Zenoh lease is the default of the scenario's clock (feswarm.kernel.session)."""
-    setup_logging(f"{kind}[{args.id}]")
-    unwind_on_sigterm()
-    sc = scenario_from_args(args)
+    """``begin_process`` for the processes that still read their lease from ``args``
+    (``ZenohOptions.from_args(args)`` after this call): it fills ``args.lease_ms`` in.
+    Kept for those callers (agents, plant, bridge, monitor, record, view, density); new
+    code takes ``begin_process``'s options, and this goes once they all do."""
+    sc = _begin(kind, args.id, args)
     if getattr(args, "lease_ms", 0) is None:
         args.lease_ms = lease_for_clock(sc.clock)
     return sc
+
+
+def _begin(kind: str, ident: str, args: argparse.Namespace) -> Scenario:
+    """Log as ``kind[ident]``, let SIGTERM unwind like Ctrl-C, and load the effective
+    scenario (file plus overrides)."""
+    setup_logging(f"{kind}[{ident}]")
+    unwind_on_sigterm()
+    return scenario_from_args(args)
 
 
 def setup_logging(name: str, verbose: bool = False) -> logging.Logger:

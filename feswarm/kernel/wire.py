@@ -25,6 +25,7 @@ from typing import TYPE_CHECKING, Annotated, Literal, TypeVar
 import msgspec
 
 from feswarm.kernel.counters import AgentCounters, HostCounters, VehicleLink
+from feswarm.kernel.units import Vec3
 
 if TYPE_CHECKING:
     import zenoh
@@ -37,13 +38,9 @@ HOST = socket.gethostname()[:255]
 Ident = Annotated[str, msgspec.Meta(pattern=r"^[A-Za-z0-9_-]{1,32}$")]
 Seq = Annotated[int, msgspec.Meta(ge=0, le=2**62)]
 Time = Annotated[float, msgspec.Meta(ge=0.0, le=1e9)]
-#: A coordinate [m]. The bound rejects NaN and inf (every comparison with NaN is false) and
-#: anything no flying region on Earth's surface would hold.
-Coord = Annotated[float, msgspec.Meta(ge=-1e4, le=1e4)]
 Speed = Annotated[float, msgspec.Meta(ge=-1e3, le=1e3)]
 #: An angle [rad]; generous bound, the receiver wraps it.
 Angle = Annotated[float, msgspec.Meta(ge=-100.0, le=100.0)]
-Vec3 = tuple[Coord, Coord, Coord]
 #: A Unix time [s] (a wall clock shared by the machines of a run: NTP, as motion capture).
 UnixTime = Annotated[float, msgspec.Meta(ge=0.0, le=1e11)]
 
