@@ -271,8 +271,10 @@ def test_the_margin_is_the_first_crossing_over_lags_and_periods(lag, period, con
     assert max(loop.spectral_radius(float(t)) for t in grid) < 1.0
 
 
-def test_the_module_is_pure():
-    tree = ast.parse((ROOT / "feswarm/control/delay_margin.py").read_text())
+@pytest.mark.parametrize("module", ["delay_margin", "sampled_loop", "vehicle_margin",
+                                    "formation_margin"])
+def test_the_module_is_pure(module):
+    tree = ast.parse((ROOT / f"feswarm/control/{module}.py").read_text())
     roots = {a.name.split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.Import)
              for a in n.names}
     roots |= {n.module.split(".")[0] for n in ast.walk(tree)
