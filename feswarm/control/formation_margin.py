@@ -48,7 +48,7 @@ def ppgd_mode_gains(sc: Scenario) -> NDArray:
     input of that loop, not part of it). L^II is symmetric (feswarm.math.graph.laplacian_blocks,
     as Lemma 9's check in feswarm.kernel.assumptions builds it), so the gains are real and the
     loop decouples into one scalar loop per eigenvector."""
-    l_ii, _ = laplacian_blocks(sc.followers, sc.masters, [tuple(e) for e in sc.graph.edges])
+    l_ii, _ = laplacian_blocks(sc.followers, sc.masters, [(a, b) for a, b in sc.graph.edges])
     return np.sort(1.0 - sc.planner.mu * np.linalg.eigvalsh(l_ii))
 
 

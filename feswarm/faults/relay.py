@@ -84,6 +84,24 @@ class Rule:
             self.rngs[direction] = random.Random(f"{self.seed}/{direction}")
         return self.rngs[direction]
 
+    def judge(self, direction: str) -> float | None:
+        """One sample inside the window, going ``direction``: None to drop it, else how
+        long to hold it [s]; counted."""
+        self.seen += 1
+        f = self.fault
+        if f.kind == "drop":
+            if self.rng(direction).random() < (f.fraction or 0.0):
+                self.affected += 1
+                return None
+            return 0.0
+        delay_ms = f.delay_ms or 0.0
+        d = max(0.0, self.rng(direction).uniform(delay_ms - f.jitter_ms,
+                                                 delay_ms + f.jitter_ms)) / 1e3
+        self.affected += 1
+        self.held_sum += d
+        self.held_max = max(self.held_max, d)
+        return d
+
     def active(self, t: float) -> bool:
         """Whether the window is open at run time ``t``; notes its begin and end."""
         a = self.applied
@@ -131,20 +149,10 @@ class Relay:
             for r in self.rules:
                 if not r.active(self.t) or not r.key.includes(zenoh.KeyExpr(key)):
                     continue
-                r.seen += 1
-                if r.fault.kind == "drop":
-                    if r.rng(direction).random() < (r.fault.fraction or 0.0):
-                        r.affected += 1
-                        return None
-                else:
-                    f = r.fault
-                    delay_ms = f.delay_ms or 0.0
-                    d = max(0.0, r.rng(direction).uniform(delay_ms - f.jitter_ms,
-                                                          delay_ms + f.jitter_ms)) / 1e3
-                    r.affected += 1
-                    r.held_sum += d
-                    r.held_max = max(r.held_max, d)
-                    hold += d
+                held = r.judge(direction)
+                if held is None:
+                    return None
+                hold += held
         return hold
 
     def tick(self) -> list[Applied]:

@@ -38,7 +38,7 @@ FaultKey = Annotated[str, msgspec.Meta(pattern=KEY_PATTERN, max_length=256)]
 FaultTarget = Annotated[str, msgspec.Meta(pattern=r"^([A-Za-z0-9_-]{1,32}|\*)$")]
 
 
-class Fault(Base, kw_only=True):
+class Fault(Base, frozen=True, kw_only=True):
     """A scripted fault (feswarm.faults.script and .relay apply them; ``feswarm run``
     only). ``at_s`` is on the run's clock (simulated in lockstep). The duration of a pause
     or a router cut is wall-clock seconds (a lockstep clock stands still while it waits for

@@ -9,6 +9,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 
+import msgspec
 import zenoh
 
 from feswarm.faults.spec import Fault, spec_of
@@ -54,10 +55,11 @@ class Applied:
 
     def message(self, sender: str, seq: int, t: float) -> wire.Fault:
         f = self.fault
-        return wire.Fault(sender=sender, seq=seq, t=t, index=self.index, kind=f.kind,
+        said = wire.Fault(sender=sender, seq=seq, t=t, index=self.index, kind=f.kind,
                           spec=spec_of(f), target=f.target or "", key=f.key or "",
                           begin_t=self.begin_t, end_t=self.end_t, begin_wall=self.begin_wall,
-                          end_wall=self.end_wall, note=self.note, **self.extra)
+                          end_wall=self.end_wall, note=self.note)
+        return msgspec.structs.replace(said, **self.extra) if self.extra else said
 
 
 class Teller:

@@ -24,12 +24,12 @@ from feswarm.kernel.wire import Ident
 Weight = Annotated[float, msgspec.Meta(ge=1e-6, le=1e6)]
 
 
-class Region(Base):
+class Region(Base, frozen=True):
     lo: PosVec3  # m
     hi: PosVec3  # m
 
 
-class Planner(Base):
+class Planner(Base, frozen=True):
     """Algorithm 1 parameters (Sec. 4.1.2)."""
 
     algorithm: Literal["ppgd"] = "ppgd"
@@ -40,7 +40,7 @@ class Planner(Base):
     tau_s: Annotated[float, msgspec.Meta(ge=1e-4, le=10.0)] = 0.005  # s, planner period
 
 
-class Lqr(Base):
+class Lqr(Base, frozen=True):
     """Diagonal weights of the outer LQR (3.3)-(3.4), state (p, v, rpy), input (f, omega)."""
 
     q_pos: Weight = 1000.0  # 1/m^2
@@ -61,7 +61,7 @@ MAX_SPEED_MPS = 4.0
 Rate = Annotated[float, msgspec.Meta(gt=0.0, le=20.0)]
 
 
-class Mpc(Base):
+class Mpc(Base, frozen=True):
     """The CFTOC (3.6): horizon, discretization, box constraints, solver limits."""
 
     horizon: Annotated[int, msgspec.Meta(ge=1, le=200)] = 20
@@ -92,7 +92,7 @@ class Mpc(Base):
 Controller = Literal["lqr", "mpc"]
 
 
-class Plant(Base):
+class Plant(Base, frozen=True):
     #: What the simulated plant flies: the nonlinear quadcopter EoMs (3.1)-(3.2) behind the
     #: local controller, or an ideal vehicle that is at its (guarded) setpoint one tick later
     #: (the static map y = u of Sec. 2 with a perfect local controller: planners alone).
@@ -109,7 +109,7 @@ class Plant(Base):
     mpc: Mpc = Mpc()
 
 
-class Rates(Base):
+class Rates(Base, frozen=True):
     """Rates mode (the bridge flies the local controller off-board, the firmware's rate loop
     and motors fly its command): what the pre-flight certificate's delay margin
     (feswarm.control.delay_margin) is computed for and held against."""
@@ -126,7 +126,7 @@ class Rates(Base):
 Waypoint = tuple[NonNeg, Pos, Pos, Pos]  # (t [s], x, y, z [m])
 
 
-class Vehicle(Base, kw_only=True):
+class Vehicle(Base, frozen=True, kw_only=True):
     id: Ident
     role: Literal["follower", "master"] = "follower"  # coverage: every vehicle a follower
     initial: PosVec3  # m
@@ -136,11 +136,11 @@ class Vehicle(Base, kw_only=True):
     controller: Controller | None = None  # this vehicle's local controller; default plant's
 
 
-class Graph(Base):
+class Graph(Base, frozen=True):
     edges: list[tuple[Ident, Ident]] = []
 
 
-class Coverage(Base):
+class Coverage(Base, frozen=True):
     """Coverage control (Sec. 4.2): where the cells live and how agents sense each other."""
 
     #: 3: cells over the whole region; 2: cells in the horizontal plane z = altitude_m.
@@ -159,7 +159,7 @@ class Coverage(Base):
 Std = Annotated[float, msgspec.Meta(ge=1e-3, le=1e3)]
 
 
-class Keyframe(Base, kw_only=True):
+class Keyframe(Base, frozen=True, kw_only=True):
     """The component at time t: mean, axis standard deviations, and a rotation about z."""
 
     t: NonNeg  # s
@@ -168,13 +168,13 @@ class Keyframe(Base, kw_only=True):
     yaw_deg: Annotated[float, msgspec.Meta(ge=-360.0, le=360.0)] = 0.0
 
 
-class Component(Base, kw_only=True):
+class Component(Base, frozen=True, kw_only=True):
     weight: Positive = 1.0
     #: Piecewise-linear in time; held before the first keyframe and after the last.
     keyframes: list[Keyframe]
 
 
-class Demand(Base):
+class Demand(Base, frozen=True):
     """The demand density rho(q, t) (Sec. 5.4): a Gaussian mixture whose means and
     covariances move through keyframes, plus a uniform background (per m^3, or per m^2 in
     2D)."""
@@ -183,7 +183,7 @@ class Demand(Base):
     uniform: NonNeg = 0.0
 
 
-class Safety(Base):
+class Safety(Base, frozen=True):
     """The safety layer between planners and vehicles (feswarm.kernel.safety), plant and bridge."""
 
     #: Setpoints stay this far inside every face of the region: room for the overshoot of
@@ -204,7 +204,7 @@ class Safety(Base):
     min_separation_m: Annotated[float, msgspec.Meta(ge=0.0, le=5.0)] = 0.3
 
 
-class Timing(Base):
+class Timing(Base, frozen=True):
     """Lockstep and start-up timeouts; generous defaults so a slow CI machine still runs."""
 
     startup_timeout_s: Positive = 120.0
@@ -218,7 +218,7 @@ class Timing(Base):
     setpoint_delay_ticks: Literal[0, 1] = 1
 
 
-class Scenario(Base, kw_only=True):
+class Scenario(Base, frozen=True, kw_only=True):
     name: Ident  # the swarm name: the key-expression partition fes/v1/<name>/...
     kind: Literal["formation", "coverage"] = "formation"
     duration_s: Positive

@@ -7,6 +7,7 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Set as AbstractSet
 
 import zenoh
 
@@ -88,7 +89,7 @@ def start_recorder(session: zenoh.Session, plan: RunPlan) -> dict[str, subproces
 
 
 def watch(children: dict[str, subprocess.Popen], progress: Progress,
-          ignore: set[str] = frozenset(), router: RouterChild | None = None
+          ignore: AbstractSet[str] = frozenset(), router: RouterChild | None = None
           ) -> tuple[str, int] | None:
     """Until the monitor has written its results: the first process that failed (but those
     of ``ignore``, killed by a scripted fault; a child router that ended outside a cut
