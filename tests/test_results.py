@@ -1,62 +1,100 @@
-"""The results contract (feswarm.kernel.results): counters split into typed Structs and
-rejection kinds, summaries that round-trip and refuse another schema, CSV columns read by
-name, and run folders that never collide."""
+"""The results contract (feswarm.kernel.summary, .columns, .run_dirs, .counters): counters
+typed on the wire and in the summary, summaries that round-trip and refuse another schema,
+CSV columns read by name, and run folders that never collide."""
 
 from __future__ import annotations
 
 import datetime
 import json
+import logging
 
 import msgspec
 import numpy as np
 import pytest
 
 from feswarm.kernel import wire
-from feswarm.kernel.results import (
+from feswarm.kernel.columns import coverage_columns, error_column, formation_columns
+from feswarm.kernel.counters import AgentCounters, DensityCounters, HostCounters, VehicleLink
+from feswarm.kernel.run_dirs import new_run_dir
+from feswarm.kernel.scenario import load_scenario, resolve_scenario
+from feswarm.kernel.summary import (
     SCHEMA_VERSION,
-    AgentCounters,
-    HostCounters,
     SchemaError,
-    coverage_columns,
-    error_column,
-    formation_columns,
-    new_run_dir,
     process_status,
     read_summary,
     write_summary,
 )
-from feswarm.kernel.scenario import load_scenario, resolve_scenario
 from feswarm.monitor.writer import RunRecord, build_summary
 
 
-def test_host_counters_go_on_the_wire_flat_and_come_back_typed():
+def status(**kw) -> wire.Status:
+    return wire.Status(sender=kw.pop("sender", "bridge"), seq=0, t=1.0,
+                       role=kw.pop("role", "bridge"), state="done", **kw)
+
+
+def decoded(payload: bytes) -> tuple[wire.Status | None, wire.Rejects]:
+    rejects = wire.Rejects(logging.getLogger("test"))
+    return wire.decode(wire.Status, payload, "k", rejects), rejects
+
+
+def test_typed_counters_rejects_and_links_cross_the_wire_into_the_summary():
     host = HostCounters(overruns=3, mpc_fallbacks=2, cpu_ms=10)
-    flat = host.to_wire({"Setpoint: stale": 4, "Pose: invalid": 1})
-    st = wire.Status(sender="plant", seq=0, t=1.0, role="plant", state="done", rejected=5,
-                     counters=flat)
-    back = wire.decode(wire.Status, wire.encode(st), "k", wire.Rejects(None))
-    p = process_status(back.role, back.state, back.rejected, back.counters)
-    assert p.host == host and p.agent is None
+    link = VehicleLink(flying_s=12.5, setpoints=600, setpoint_hz=48.0, latency_ms=3.25,
+                       link_quality=97.5, hover_thrust_n=0.3125)
+    back, rejects = decoded(wire.encode(status(
+        rejected=5, host_counters=host, rejects={"Setpoint: stale": 4, "Pose: invalid": 1},
+        links={"f2": VehicleLink(), "f1": link})))
+    assert back is not None and rejects.total == 0
+    p = process_status(back)
+    assert p.agent is None and p.host is not None
+    assert msgspec.structs.asdict(p.host) == msgspec.structs.asdict(host)
     assert p.rejects == {"Setpoint: stale": 4, "Pose: invalid": 1}
+    assert list(p.vehicles) == ["f1", "f2"] and p.vehicles["f1"] == link  # floats as sent
     assert p.unknown == {}
 
 
-def test_an_undeclared_counter_is_kept_apart_not_lost():
-    p = process_status("agent", "running", 0, {"steps": 7, "brand_new": 1})
-    assert p.agent == AgentCounters(steps=7)
-    assert p.unknown == {"brand_new": 1}
-    other = process_status("density", "done", 0, {"published": 3})
-    assert other.host is None and other.agent is None and other.unknown == {"published": 3}
+def test_the_wire_omits_zero_counters_the_summary_lists_them_all():
+    agent = AgentCounters(steps=2400, msgs_in=7200)
+    on_wire = msgspec.msgpack.decode(msgspec.msgpack.encode(agent))
+    assert on_wire == {"steps": 2400, "msgs_in": 7200}
+    every_one = AgentCounters(**dict.fromkeys(AgentCounters.__struct_fields__, 1))
+    assert len(msgspec.msgpack.encode(agent)) < len(msgspec.msgpack.encode(every_one)) / 10
+    back, _ = decoded(wire.encode(status(role="agent", sender="f1", agent_counters=agent)))
+    assert back is not None and back.agent_counters == agent
+    raw = json.loads(msgspec.json.encode(process_status(back)))
+    assert set(raw["agent"]) == set(AgentCounters.__struct_fields__)
+    assert raw["agent"]["steps"] == 2400 and raw["agent"]["cpu_ms"] == 0
+
+
+def test_a_newer_senders_unknown_counter_does_not_cost_the_older_reader_the_status():
+    """wire.py's schema rules: a counter added by a newer feswarm is dropped by this one,
+    the rest of the Status is read."""
+    newer = msgspec.structs.asdict(status(role="plant", sender="plant"))
+    newer["host_counters"] = {"overruns": 2, "counted_by_a_newer_feswarm": 9}
+    newer["agent_counters"] = None
+    newer["links"] = {"f1": {"setpoints": 3, "a_newer_figure_hz": 1.5}}
+    back, rejects = decoded(msgspec.msgpack.encode(newer))
+    assert rejects.total == 0 and back is not None
+    assert back.host_counters == HostCounters(overruns=2)
+    assert back.links == {"f1": VehicleLink(setpoints=3)}
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), -1.0, 1e12])
+def test_a_link_figure_out_of_its_range_is_rejected_as_every_wire_float(bad):
+    payload = msgspec.structs.asdict(status())
+    payload["links"] = {"f1": {"setpoint_hz": bad}}
+    back, rejects = decoded(msgspec.msgpack.encode(payload))
+    assert back is None and rejects.by_kind == {"Status: invalid": 1}
 
 
 def test_every_counter_is_a_non_negative_int_with_default_0():
-    for cls in (HostCounters, AgentCounters):
+    for cls in (HostCounters, AgentCounters, DensityCounters):
         c = cls()
         assert all(v == 0 for v in msgspec.structs.asdict(c).values()), cls
         with pytest.raises(TypeError):
             cls(1)  # keyword only: a producer names what it counts
-        with pytest.raises(msgspec.ValidationError, match="cpu_ms"):
-            msgspec.convert({"cpu_ms": -1}, cls)
+        with pytest.raises(msgspec.ValidationError, match="cpu_ms|densities_out"):
+            msgspec.convert({"cpu_ms": -1, "densities_out": -1}, cls)
 
 
 def record(sc, **kw) -> RunRecord:
@@ -69,7 +107,7 @@ def test_an_unevaluated_summary_has_the_evaluated_ones_common_fields(tmp_path):
     sc = load_scenario(resolve_scenario("formation"))
     statuses = {"plant/plant": wire.Status(sender="plant", seq=1, t=2.0, role="plant",
                                            state="done", rejected=3,
-                                           counters={"mpc_fallbacks": 4})}
+                                           host_counters=HostCounters(mpc_fallbacks=4))}
     final = {v: [0.0, 0.0, 1.0] for v in sc.ids}
     part = build_summary(sc, record(sc, statuses=statuses), samples=10,
                          final={"m1": [0.0, 0.0, 1.0]}, missing=["f1", "f2", "f3", "m2"])

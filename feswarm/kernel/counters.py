@@ -3,8 +3,14 @@ its fields; ``wire.Status`` carries it (``host_counters`` or ``agent_counters``)
 rejections by kind and a bridge's per-vehicle link figures (``links``).
 
 A counter is an event count or a duration in ms; a link figure is a float with its unit in
-its name. Unknown fields are ignored when decoding (wire.py's schema rules: a newer sender's
-counter reaches an older reader without breaking it)."""
+its name, bounded as every wire float (no NaN, no inf). Unknown fields are ignored when
+decoding (wire.py's schema rules): a newer sender's counter reaches an older reader, which
+drops that one counter and keeps the Status.
+
+On the wire a counter Struct omits its zeros (``omit_defaults``): a process counts a few of
+its fields, and an agent's Status with all of them was ~600 bytes, every second or 200
+ticks. ``summary.json`` lists every counter, zeros too (feswarm.kernel.summary's
+``*InFull`` Structs)."""
 
 from __future__ import annotations
 
@@ -15,9 +21,16 @@ import msgspec
 
 #: An event count or a duration [ms]: never negative (as on the wire, ``wire.Status``).
 Count = Annotated[int, msgspec.Meta(ge=0)]
+#: A link figure's units; the bounds reject NaN and inf (every comparison with NaN is false).
+Seconds = Annotated[float, msgspec.Meta(ge=0.0, le=1e9)]
+Hz = Annotated[float, msgspec.Meta(ge=0.0, le=1e6)]
+Ms = Annotated[float, msgspec.Meta(ge=0.0, le=1e9)]
+Percent = Annotated[float, msgspec.Meta(ge=0.0, le=100.0)]
+#: A thrust [N]: a Crazyflie hovers on ~0.3 N, the largest build on a few.
+Newtons = Annotated[float, msgspec.Meta(ge=0.0, le=1e3)]
 
 
-class Counters(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
+class Counters(msgspec.Struct, kw_only=True, omit_defaults=True):
     """A process' counters; every field is an event count or a duration in ms, 0 unless
     counted."""
 
@@ -130,6 +143,17 @@ class AgentCounters(Counters, kw_only=True):
     msgs_out: Count = 0  # every message above
 
 
+class DensityCounters(Counters, kw_only=True):
+    """The density driver's counters (feswarm.tools.density_driver); it says them in its log
+    at the end (it publishes no Status)."""
+
+    densities_out: Count = 0  # density messages published (their seq)
+    #: Lockstep: the demand's versions sent again after a router outage, and how often.
+    densities_again: Count = 0
+    resends: Count = 0
+    joins_under_way: Count = 0  # lockstep: a run joined at its clock, not from tick 0
+
+
 #: A bridge's per-vehicle counters travel flat as ``vehicle.<id>.<name>`` (wire.Status
 #: counters are integers): each wire name, its ``VehicleLink`` field and the scale that
 #: makes the integer of the float (rates in mHz, times in ms or us, quality in per mille).
@@ -154,28 +178,30 @@ class VehicleLink(msgspec.Struct, kw_only=True):
     statuses' counts give any window's. ``pings``/``ping_answers``: cflib's link pings
     (every 100 ms) and their echoes, the acknowledgements every link has; ``latency_ms``
     their 95th percentile round trip; ``link_quality``: cflib's radio link quality (0-100,
-    from the acknowledgements' retries: 100 - 10 x mean retries), on a radio link only."""
+    from the acknowledgements' retries: 100 - 10 x mean retries), on a radio link only.
 
-    flying_s: float = 0.0
-    setpoints: int = 0
-    setpoint_hz: float = 0.0
-    poses: int = 0
-    pose_hz: float = 0.0
-    packets_out: int = 0
-    packets_in: int = 0
-    pings: int = 0
-    ping_answers: int = 0
-    latency_ms: float | None = None
-    link_quality: float | None = None
+    Its defaults are not omitted on the wire: a flying vehicle's figures are mostly set."""
+
+    flying_s: Seconds = 0.0
+    setpoints: Count = 0
+    setpoint_hz: Hz = 0.0
+    poses: Count = 0
+    pose_hz: Hz = 0.0
+    packets_out: Count = 0
+    packets_in: Count = 0
+    pings: Count = 0
+    ping_answers: Count = 0
+    latency_ms: Ms | None = None
+    link_quality: Percent | None = None
     #: Rates mode: from a pose's arrival at the bridge to its command leaving cflib's radio
     #: driver (median, 95th percentile), and the age of the attitude the command used
     #: (feswarm.bridge.radio.LatencyLog); the radio's one-way time and the firmware's come
     #: on top (``latency_ms`` / 2 estimates the radio's).
-    command_latency_p50_ms: float | None = None
-    command_latency_p95_ms: float | None = None
-    attitude_age_p95_ms: float | None = None
+    command_latency_p50_ms: Ms | None = None
+    command_latency_p95_ms: Ms | None = None
+    attitude_age_p95_ms: Ms | None = None
     #: Setpoints replaced by a newer one before their dongle could send them.
-    superseded: int = 0
+    superseded: Count = 0
     #: Rates mode: the hover thrust measured on the vehicle after take-off (its firmware
     #: PID's command through its thrust map), which the off-board controller flies with.
-    hover_thrust_n: float | None = None
+    hover_thrust_n: Newtons | None = None

@@ -29,9 +29,10 @@ from feswarm.kernel.exits import ExitStatus
 from feswarm.kernel.inbox import Members
 from feswarm.kernel.joining import check_host_scenario
 from feswarm.kernel.procargs import add_scenario_arguments, start_process
-from feswarm.kernel.results import MonitorReport, Summary, new_run_dir, write_monitor_report
+from feswarm.kernel.run_dirs import new_run_dir
 from feswarm.kernel.scenario import Scenario
 from feswarm.kernel.session import add_zenoh_arguments, open_client
+from feswarm.kernel.summary import MonitorReport, Summary, write_monitor_report
 from feswarm.monitor.checkpoint import Checkpoint
 from feswarm.monitor.recorder import Recorder, agents_alive, assemble
 

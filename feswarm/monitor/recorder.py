@@ -32,8 +32,8 @@ from feswarm.kernel import wire
 from feswarm.kernel.clock import tick_count, tick_limit
 from feswarm.kernel.inbox import Latest, Members
 from feswarm.kernel.order import CounterOrder, Verdict, admit
-from feswarm.kernel.results import FaultEvent, Report, SafetyEvent
 from feswarm.kernel.scenario import Scenario
+from feswarm.kernel.summary import FaultEvent, Report, SafetyEvent
 
 log = logging.getLogger("monitor")
 

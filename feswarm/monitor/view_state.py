@@ -75,7 +75,8 @@ def ellipse(mean: NDArray, cov: NDArray) -> dict:
     axis' angle from the horizontal axis [deg]."""
     values, vectors = np.linalg.eigh(cov)
     angle = float(np.degrees(np.arctan2(vectors[1, 1], vectors[0, 1])))
-    return {"c": r(mean), "r": r(2.0 * np.sqrt(np.maximum(values[::-1], 0.0))), "deg": round(angle, 2)}
+    return {"c": r(mean), "r": r(2.0 * np.sqrt(np.maximum(values[::-1], 0.0))),
+            "deg": round(angle, 2)}
 
 
 def r(a, digits: int = 4) -> list:

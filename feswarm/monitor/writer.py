@@ -1,5 +1,5 @@
 """What the monitor leaves in a run's folder: ``summary.json`` (one builder for every run,
-evaluated or not), ``timeseries.csv`` (from the column spec of ``feswarm.kernel.results``)
+evaluated or not), ``timeseries.csv`` (from the column spec of ``feswarm.kernel.columns``)
 and the plots. The measure itself is computed by ``evaluation`` and ``coverage_eval``."""
 
 from __future__ import annotations
@@ -14,21 +14,19 @@ from feswarm.control.assumptions import controller_checks
 from feswarm.kernel import wire
 from feswarm.kernel.assumptions import game_checks
 from feswarm.kernel.certificate import Certificate, certificate
-from feswarm.kernel.results import (
-    CoverageMeasure,
+from feswarm.kernel.columns import coverage_columns, formation_columns
+from feswarm.kernel.measures import CoverageMeasure, FormationMeasure
+from feswarm.kernel.scenario import Scenario
+from feswarm.kernel.summary import (
     FaultEvent,
     FinalPosition,
-    FormationMeasure,
     Region,
     Report,
     SafetyEvent,
     Summary,
-    coverage_columns,
-    formation_columns,
     process_status,
     write_summary,
 )
-from feswarm.kernel.scenario import Scenario
 from feswarm.monitor.coverage_eval import coverage_series, coverage_summary
 from feswarm.monitor.coverage_plots import plot_cells, plot_cost
 from feswarm.monitor.evaluation import formation_summary, tracking_errors
@@ -61,7 +59,7 @@ def build_summary(sc: Scenario, rec: RunRecord, *, samples: int,
     """The summary of every run: ``final`` the last position per vehicle recorded, the
     measure if one was computed (``evaluated``)."""
     statuses = rec.statuses
-    procs = {name: process_status(st.role, st.state, st.rejected, st.counters)
+    procs = {name: process_status(st)
              for name, st in sorted(statuses.items())}
     flown = flown_by(sc, statuses)
     kinds = set(flown.values())
@@ -145,8 +143,9 @@ def inbound_pose_rates(sc: Scenario, statuses: Mapping[str, wire.Status]) -> dic
     out = {}
     for v in sc.vehicles:
         st = statuses.get(f"agent/{v.id}")
-        if st is not None and st.t > 0 and "inbound_poses" in st.counters:
-            out[v.id] = st.counters["inbound_poses"] / st.t
+        agent = process_status(st).agent if st is not None else None  # MIGRATION: st.agent_counters
+        if st is not None and st.t > 0 and agent is not None:
+            out[v.id] = agent.inbound_poses / st.t
     return out
 
 

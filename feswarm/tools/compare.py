@@ -16,17 +16,12 @@ from pathlib import Path
 
 import numpy as np
 
+from feswarm.kernel.columns import TIME, error_column, formation_columns
 from feswarm.kernel.exits import ExitStatus
 from feswarm.kernel.procargs import add_scenario_arguments, override_flags, scenario_from_args
-from feswarm.kernel.results import (
-    TIME,
-    Summary,
-    error_column,
-    formation_columns,
-    new_run_dir,
-    read_summary,
-)
+from feswarm.kernel.run_dirs import new_run_dir
 from feswarm.kernel.scenario import Scenario, ScenarioError
+from feswarm.kernel.summary import Summary, read_summary
 from feswarm.monitor.plots import plot_comparison
 
 CONTROLLERS = ("lqr", "mpc")
