@@ -33,8 +33,9 @@ from feswarm.kernel.run_dirs import new_run_dir
 from feswarm.kernel.scenario import Scenario
 from feswarm.kernel.session import add_zenoh_arguments, open_client
 from feswarm.kernel.summary import MonitorReport, Summary, write_monitor_report
+from feswarm.monitor.assemble import agents_alive, assemble
 from feswarm.monitor.checkpoint import Checkpoint
-from feswarm.monitor.recorder import Recorder, agents_alive, assemble
+from feswarm.monitor.recorder import Recorder
 
 if TYPE_CHECKING:
     from feswarm.monitor.writer import RunRecord
@@ -80,13 +81,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 class Subscriptions:
     """The monitor's declarations: every pose, the run state, the statuses (deep channels,
     drained every DRAIN_PERIOD_S by ``drain``), the pose publishers' and the agents'
-    liveliness, and its own token."""
+    liveliness, and its own token. Each drain saves the ``checkpoint`` when it is due."""
 
     def __init__(self, session: zenoh.Session, sc: Scenario, rec: Recorder,
-                 ident: str) -> None:
+                 ident: str, checkpoint: Checkpoint) -> None:
         swarm = self.swarm = sc.name
         self.rec = rec
-        self.checkpoint: Checkpoint | None = None  # the record as it grows, once set
+        self.checkpoint = checkpoint  # the record as it grows
         self.plants, self.agents = rec.plants, Members()
         # One frame of every vehicle's pose per tick, not one message per vehicle: the
         # vehicles' own keys then have no listener here, and a coverage plant skips them.
@@ -127,7 +128,7 @@ class Subscriptions:
     def drain(self) -> None:
         self.rec.drain(self.statuses.handler, self.uav_statuses.handler, self.runs.handler,
                        self.poses.handler, self.faults.handler)
-        if self.checkpoint is not None and self.checkpoint.due():
+        if self.checkpoint.due():
             self.checkpoint.save(self.rec.held_for_good())
 
     def _on_agent(self, rec: Recorder):
@@ -230,10 +231,6 @@ def write_run(sc: Scenario, rec: Recorder, out: Path, run: RunRecord) -> Summary
 def run_monitor(sc: Scenario, session: zenoh.Session, ident: str, out: Path) -> int:
     rejects = wire.Rejects(log)
     rec = Recorder(sc, rejects, Members())
-    subs = Subscriptions(session, sc, rec, ident)
-    import_writer_aside()
-    log.info("recording swarm %s; results go to %s", sc.name, out)
-    wall0 = time.monotonic()
 
     def summary_so_far() -> None:
         writer = importlib.import_module(WRITER)
@@ -245,7 +242,10 @@ def run_monitor(sc: Scenario, session: zenoh.Session, ident: str, out: Path) -> 
         writer.write_unevaluated(sc, out, run, len(rec.samples), final,
                                  sorted(set(sc.ids) - final.keys()))
 
-    subs.checkpoint = Checkpoint(out, summary_so_far)
+    subs = Subscriptions(session, sc, rec, ident, Checkpoint(out, summary_so_far))
+    import_writer_aside()
+    log.info("recording swarm %s; results go to %s", sc.name, out)
+    wall0 = time.monotonic()
     status = ExitStatus.SUCCESS
     try:
         if not record(session, subs):

@@ -13,7 +13,8 @@ that vehicle (another host's entry for it is refused, counted). Each host's fram
 their own tick order and end; a frame from a host whose claim has not come yet is left to
 that host's history (asked for at the end). The run is over when every host of the run has
 said "done" on its own status key too, or is gone; the measure pairs the hosts' frames by
-the run's clock, which they share (``assemble``)."""
+the run's clock, which they share (feswarm.monitor.assemble). The scripted faults heard are
+kept by feswarm.monitor.fault_record."""
 
 from __future__ import annotations
 
@@ -21,9 +22,7 @@ import collections
 import logging
 import threading
 import time
-from collections.abc import Callable
 
-import numpy as np
 import zenoh
 
 from feswarm.host.claims import Claims
@@ -34,18 +33,10 @@ from feswarm.kernel.inbox import Latest, Members
 from feswarm.kernel.order import CounterOrder, Verdict, admit
 from feswarm.kernel.scenario import Scenario
 from feswarm.kernel.summary import FaultEvent, Report, SafetyEvent
+from feswarm.monitor.assemble import Sample, assemble  # noqa: F401 - assemble: re-exported
+from feswarm.monitor.fault_record import FaultRecord
 
 log = logging.getLogger("monitor")
-
-#: How far before a fault's time a loss of its target may be dated and still be its loss [s]:
-#: the monitor dates a loss by the newest frame it has taken.
-END_LAG_S = 0.5
-#: Scripted faults kept, by (applier, index): more than a run's list holds (wire.Fault's
-#: index is at most 4096).
-FAULTS_KEPT = 4096
-
-#: (tick, uav, t, pos) of one recorded pose.
-Sample = tuple[int, str, float, tuple[float, float, float]]
 
 
 class Recorder:
@@ -83,10 +74,10 @@ class Recorder:
         #: coverage evaluates the survivors of a lost agent among themselves.
         self.agent_events: list[tuple[float, str, bool]] = []
         self.reports: list[Report] = []  # status notes: what a process had to tell
-        #: The newest saying of each scripted fault, by (applier, index) (wire.Fault), and
-        #: the Unix time of every agent's token loss as it came: a fault's detection.
-        self.faults: dict[tuple[str, int], wire.Fault] = {}
-        self.token_loss_walls: list[tuple[float, str]] = []
+        #: The scripted faults heard, and every agent's token loss as it came (its list,
+        #: shared: a fault's detection).
+        self.fault_record = FaultRecord(self.ids, rejects)
+        self.token_loss_walls = self.fault_record.token_loss_walls
         self.done = threading.Event()
         #: Agents whose token went after the run's end: they finished (an agent leaves only
         #: then), and their final status may still be on its way (a token loss can
@@ -283,7 +274,7 @@ class Recorder:
     def on_agent_token(self, sample: zenoh.Sample) -> None:
         """A token change, from Zenoh's thread: queued for ``drain``."""
         if sample.kind == zenoh.SampleKind.DELETE:
-            self.token_loss_walls.append((time.time(), wire.token_of(str(sample.key_expr))[0]))
+            self.fault_record.token_lost(time.time(), wire.token_of(str(sample.key_expr))[0])
         self.agent_tokens.append((str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT))
 
     def take_agent_token(self, key: str, alive: bool) -> None:
@@ -388,150 +379,10 @@ class Recorder:
                                            note=st.note))
 
     def on_fault(self, sample: zenoh.Sample) -> None:
-        """A fault applier's saying of a fault: the newest per (applier, index) counts."""
-        key = str(sample.key_expr)
-        f = wire.decode(wire.Fault, sample.payload.to_bytes(), key, self.rejects)
-        if f is None:
-            return
-        if f.sender != "run" and not (f.sender.startswith("fault-relay-")
-                                      and f.sender.removeprefix("fault-relay-") in self.ids):
-            # Only feswarm run and the relays it starts apply faults.
-            self.rejects.reject("Fault: not from a fault applier", key,
-                                f"`{f.sender}` applies no faults")
-            return
-        old = self.faults.get((f.sender, f.index))
-        if old is None and len(self.faults) >= FAULTS_KEPT:
-            self.rejects.reject("Fault: too many", key, f"more than {FAULTS_KEPT} faults")
-            return
-        if old is None or f.seq > old.seq:
-            self.faults[(f.sender, f.index)] = f
-
-    def fault_loss(self, f: wire.Fault) -> tuple[float | None, float | None]:
-        """A kill's or pause's target's first token loss dated on the run's clock at or
-        after the fault (less END_LAG_S: a loss is dated by the newest frame taken, which may
-        lag the applier's clock): the Unix time it came here, and its run-clock time (its
-        entry in ``agent_events``). On the run's clock, not by wall clocks: a replay, or
-        the applier's and the monitor's machines, must not change which loss it is."""
-        if f.kind not in ("kill", "pause") or f.begin_t is None:
-            return None, None
-        dated = [t for t, uav, alive in self.agent_events if uav == f.target and not alive]
-        walls = [w for w, uav in self.token_loss_walls if uav == f.target]
-        n = next((k for k, t in enumerate(dated) if t >= f.begin_t - END_LAG_S), None)
-        if n is None:
-            return None, None
-        return (walls[n] if n < len(walls) else None), dated[n]
-
-    def fault_detections(self) -> dict[str, float]:
-        """By fault index: the ms from a kill or pause to its target's token loss here (by
-        the applier's wall clock and this machine's: none where the two disagree by more
-        than a minute, as in a replay)."""
-        out = {}
-        for f in self.faults.values():
-            lost_wall, _ = self.fault_loss(f)
-            if lost_wall is not None and f.begin_wall is not None \
-                    and 0 <= lost_wall - f.begin_wall <= 60:
-                out[str(f.index)] = round((lost_wall - f.begin_wall) * 1e3, 3)
-        return out
+        self.fault_record.on_fault(sample)
 
     def fault_events(self) -> list[FaultEvent]:
-        """The faults by index, as their appliers said them last; a kill's or pause's with
-        its target's token loss on the run's clock."""
-        out = []
-        for (by, _), f in sorted(self.faults.items(), key=lambda kv: (kv[0][1], kv[0][0])):
-            _, lost_t = self.fault_loss(f)
-            out.append(FaultEvent(
-                index=f.index, kind=f.kind, spec=f.spec, target=f.target, key=f.key, by=by,
-                at_s=f.begin_t, until_s=f.end_t, applied_wall_s=f.begin_wall,
-                ended_wall_s=f.end_wall, seen=f.seen, affected=f.affected,
-                held_mean_ms=f.held_mean_ms, held_max_ms=f.held_max_ms,
-                token_lost_at_s=lost_t, note=f.note))
-        return out
+        return self.fault_record.events(self.agent_events)
 
-
-def assemble(sc: Scenario, samples: list[Sample],
-             host_of: Callable[[str], str | None] | None = None
-             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Ticks at which every vehicle was measured: (ticks (T,), t (T,), y (T, V, 3)).
-    ``host_of``: the host that flies each vehicle; with several, ``assemble_across``."""
-    if host_of is not None and len({host_of(v) for v in sc.ids}) > 1:
-        return assemble_across(sc, samples, host_of)
-    return complete_ticks(sc.ids, samples)
-
-
-def complete_ticks(ids: list[str], samples: list[Sample]
-                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The ticks at which every vehicle of ``ids`` was measured, their times and poses."""
-    index = {v: k for k, v in enumerate(ids)}
-    by_tick: dict[int, dict] = {}
-    times: dict[int, float] = {}
-    for tick, uav, t, pos in samples:
-        by_tick.setdefault(tick, {})[uav] = pos
-        times[tick] = t
-    full = sorted(k for k, row in by_tick.items() if len(row) == len(index))
-    if len(full) < len(by_tick):
-        log.warning("%d of %d ticks lack some vehicle's pose and are left out",
-                    len(by_tick) - len(full), len(by_tick))
-    if by_tick:
-        log.info("recorded ticks %d..%d", min(by_tick), max(by_tick))
-    y = np.empty((len(full), len(index), 3))
-    for n, k in enumerate(full):
-        for uav, pos in by_tick[k].items():
-            y[n, index[uav]] = pos
-    return np.array(full, dtype=int), np.array([times[k] for k in full]), y
-
-
-#: Across hosts, another host's sample pairs with a reference tick within this fraction of
-#: the reference's tick period (its median).
-PAIRING = 0.5
-
-
-def assemble_across(sc: Scenario, samples: list[Sample], host_of: Callable[[str], str | None]
-                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``assemble`` for vehicles flown by several hosts (feswarm.host.claims): each host
-    numbers its own ticks, on the run's one clock. The reference is the host of the first
-    vehicle: its complete ticks (all its vehicles), each with every other vehicle's sample
-    nearest in time, within PAIRING of the reference's period; a tick some vehicle has no
-    such sample for is left out."""
-    ref = host_of(sc.ids[0])
-    ref_ids = [v for v in sc.ids if host_of(v) == ref]
-    ticks, t, y_ref = complete_ticks(ref_ids, [s for s in samples if s[1] in ref_ids])
-    index = {v: k for k, v in enumerate(sc.ids)}
-    y = np.full((len(t), len(index), 3), np.nan)
-    for k, v in enumerate(ref_ids):
-        y[:, index[v]] = y_ref[:, k]
-    tol = PAIRING * (float(np.median(np.diff(t))) if len(t) > 1 else 0.0)
-    ok = np.ones(len(t), dtype=bool)
-    by_uav: dict[str, list[tuple[float, tuple]]] = {}
-    for _, uav, t_s, pos in samples:
-        if uav not in ref_ids:
-            by_uav.setdefault(uav, []).append((t_s, pos))
-    for v in sc.ids:
-        if v in ref_ids:
-            continue
-        rows = sorted(by_uav.get(v, []))
-        if not rows:
-            ok[:] = False
-            continue
-        ts = np.array([r[0] for r in rows])
-        ps = np.array([r[1] for r in rows])
-        hi = np.clip(np.searchsorted(ts, t), 0, len(ts) - 1)
-        lo = np.clip(hi - 1, 0, len(ts) - 1)
-        near = np.where(np.abs(ts[lo] - t) <= np.abs(ts[hi] - t), lo, hi)
-        ok &= np.abs(ts[near] - t) <= tol
-        y[:, index[v]] = ps[near]
-    if not ok.all():
-        log.warning("%d of %d ticks of %s lack another host's sample within %.1f ms and are "
-                    "left out", int((~ok).sum()), len(t), ref, tol * 1e3)
-    return ticks[ok], t[ok], y[ok]
-
-
-def agents_alive(sc: Scenario, t: np.ndarray, events: list[tuple[float, str, bool]]
-                 ) -> np.ndarray:
-    """(T, N) whether vehicle n's agent was alive at sample t[k], from the liveliness
-    events in arrival order (alive until its first loss; the last event at a time wins)."""
-    index = {v: n for n, v in enumerate(sc.ids)}
-    alive = np.ones((len(t), len(index)), dtype=bool)
-    for t_e, uav, up in events:  # later events overwrite earlier ones from their time on
-        if uav in index:
-            alive[t >= t_e, index[uav]] = up
-    return alive
+    def fault_detections(self) -> dict[str, float]:
+        return self.fault_record.detections(self.agent_events)

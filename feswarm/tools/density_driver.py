@@ -29,6 +29,7 @@ import zenoh
 
 from feswarm.kernel import qos, wire
 from feswarm.kernel.clock import tick_period
+from feswarm.kernel.counters import DensityCounters
 from feswarm.kernel.demand import demand_message
 from feswarm.kernel.exits import ExitStatus
 from feswarm.kernel.inbox import Members
@@ -67,6 +68,11 @@ class Clock:
         self.resent = False
         self.done = False
 
+    def take_resent(self) -> bool:
+        """Whether the plant resent older ticks since the last call."""
+        resent, self.resent = self.resent, False
+        return resent
+
     def on_pose(self, sample: zenoh.Sample) -> None:
         pose = wire.decode(wire.Pose, sample.payload.to_bytes(), str(sample.key_expr),
                            self.rejects)
@@ -90,8 +96,10 @@ class Clock:
 class Driver:
     """Turns the clock into density messages: ``step`` after every clock change."""
 
-    def __init__(self, sc: Scenario, ident: str, pub: zenoh.Publisher) -> None:
+    def __init__(self, sc: Scenario, ident: str, pub: zenoh.Publisher,
+                 counters: DensityCounters | None = None) -> None:
         self.sc, self.ident, self.pub = sc, ident, pub
+        self.counters = counters if counters is not None else DensityCounters()
         self.period = tick_period(sc)
         self.lockstep = sc.clock == "lockstep"
         self.seq = self.version = 0
@@ -119,6 +127,7 @@ class Driver:
         payload = wire.encode(msg)
         self.pub.put(payload)
         self.seq += 1
+        self.counters.densities_out += 1
         self.last_sent = time.monotonic()
         if self.lockstep:
             self.sent[tick] = payload
@@ -136,14 +145,14 @@ class Driver:
             self.put(msg, tick, clock.t)
 
     def step_lockstep(self, clock: Clock) -> None:
-        if clock.resent:
-            clock.resent = False
-            if time.monotonic() - self.last_resend >= RESEND_EVERY_S:
-                self.last_resend = time.monotonic()
-                log.info("the plant resent old ticks (a router outage): sending ticks %d..%d "
-                         "again", min(self.sent), max(self.sent))
-                for k in sorted(self.sent):
-                    self.pub.put(self.sent[k])
+        if clock.take_resent() and time.monotonic() - self.last_resend >= RESEND_EVERY_S:
+            self.last_resend = time.monotonic()
+            log.info("the plant resent old ticks (a router outage): sending ticks %d..%d "
+                     "again", min(self.sent), max(self.sent))
+            self.counters.resends += 1
+            for k in sorted(self.sent):
+                self.pub.put(self.sent[k])
+                self.counters.densities_again += 1
         # Before the first pose only tick 0's demand, repeated by the heartbeat: an agent
         # that subscribes late in the start-up gets it before it declares itself up, and
         # the versions of later ticks once the plant ticks, by when every agent listens.
@@ -152,6 +161,7 @@ class Driver:
             # Joined a run under way (a restart): from its clock on, not a burst of every
             # tick since 0 (agents take a driver of a new session as a restart).
             log.info("joining the run at tick %d", clock.tick)
+            self.counters.joins_under_way += 1
             self.reached = clock.tick - 1
         if target <= self.reached:
             if time.monotonic() - self.last_sent >= HEARTBEAT_S and self.current is not None:
@@ -183,7 +193,8 @@ def run_driver(sc: Scenario, session: zenoh.Session, ident: str) -> ExitStatus:
     check_host_scenario(session, sc, hosts, sc.timing.startup_timeout_s)
     held.append(session.liveliness().declare_token(wire.key_token(swarm, "density", ident,
                                                                   session)))
-    driver = Driver(sc, ident, pub)
+    counters = DensityCounters()
+    driver = Driver(sc, ident, pub, counters)
     log.info("driving the demand of %s (%d components, until t = %.1f s, %s)", swarm,
              len(sc.density.components), sc.t_max_s,
              f"keyed to the ticks, {LOOKAHEAD_TICKS} ahead" if driver.lockstep
@@ -193,8 +204,10 @@ def run_driver(sc: Scenario, session: zenoh.Session, ident: str) -> ExitStatus:
         clock.changed.wait(HEARTBEAT_S)
         clock.changed.clear()
         driver.step(clock)
-    log.info("run over: %d densities published, last version %d, last tick %d; %d rejected "
-             "messages", driver.seq, driver.version, driver.reached, rejects.total)
+    log.info("run over: %d densities published (%d sent again, in %d resends), last version "
+             "%d, last tick %d, %d joins under way; %d rejected messages",
+             counters.densities_out, counters.densities_again, counters.resends,
+             driver.version, driver.reached, counters.joins_under_way, rejects.total)
     return ExitStatus.SUCCESS
 
 

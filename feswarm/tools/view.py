@@ -160,6 +160,10 @@ class Hub:
         self._changes = -1
         self.cpu_start = cpu_ms()  # what the imports cost is not the view's load on a run
 
+    def following(self) -> None:
+        """The run is being followed from now on: its CPU counts from here."""
+        self.cpu_start = cpu_ms()
+
     def rho(self, msg: wire.Density | None):
         """The mixture of the latest demand, converted once per message."""
         if msg is None:
@@ -298,6 +302,12 @@ def handler_for(hub: Hub, html: bytes) -> type[BaseHTTPRequestHandler]:
     return Handler
 
 
+class Server(ThreadingHTTPServer):
+    """One thread per client; they end with the view (a client's event stream never does)."""
+
+    daemon_threads = True
+
+
 def main(args: argparse.Namespace) -> int:
     sc = start_process("view", args)
     if not 0 < args.hz <= 1000:
@@ -309,10 +319,9 @@ def main(args: argparse.Namespace) -> int:
     follower = Follower(sc)
     hub = Hub(sc, follower, args.hz, args.cpu_share)
     try:
-        server = ThreadingHTTPServer((args.host, args.port), handler_for(hub, page()))
+        server = Server((args.host, args.port), handler_for(hub, page()))
     except OSError as e:
         raise ScenarioError(f"`--port`: cannot serve on {args.host}:{args.port} ({e})") from None
-    server.daemon_threads = True
     hub.make()
     name = sc.name
     serving = False
@@ -329,7 +338,7 @@ def main(args: argparse.Namespace) -> int:
             url = f"http://{host}:{port}/"
             log.info("following swarm %s: the live view is on %s", name, url)
             print(f"feswarm view: {url}", flush=True)
-            hub.cpu_start = cpu_ms()
+            hub.following()
             hub.loop()
     except KeyboardInterrupt:
         pass
