@@ -81,3 +81,13 @@ def test_ls_echo_and_hz_on_a_running_swarm(swarm, tmp_path):
     rates = [x for x in out.splitlines() if "average rate" in x]
     assert {x.split(":")[0] for x in rates} == {f"fes/v1/formation/uav/{v}/pose" for v in
                                                 ("m1", "m2", "f1", "f2", "f3")}
+
+
+def test_echo_shows_a_status_typed_counters_without_their_zeros():
+    from feswarm.kernel.counters import AgentCounters
+
+    st = wire.Status(sender="f1", seq=0, t=1.0, role="agent", state="running",
+                     agent_counters=AgentCounters(steps=7), rejects={"Pose: invalid": 1})
+    out = json.loads(line("fes/v1/s/status/agent/f1", wire.encode(st))[0])
+    assert out["msg"]["agent_counters"] == {"steps": 7}
+    assert out["msg"]["rejects"] == {"Pose: invalid": 1} and out["msg"]["host_counters"] is None

@@ -153,3 +153,29 @@ def test_a_status_counts_only_on_its_own_key():
     assert not wire.status_from_its_sender(wire.key_status("s", "agent", "f2"), st)
     assert not wire.status_from_its_sender(wire.key_status("s", "plant", "p2"), st)
     assert not wire.status_from_its_sender(f"{wire.PREFIX}/s/**", st)
+
+
+def test_the_typed_counters_keep_the_status_readable_both_ways():
+    """wire.py's schema rules for item 5's fields: a Status from a sender without them reads
+    with their defaults, and a reader without them (an older feswarm) reads a new one."""
+    from feswarm.kernel.counters import AgentCounters, VehicleLink
+
+    class OlderStatus(wire.Msg, frozen=True):  # Status before the typed counters
+        role: wire.Role
+        state: str
+        rejected: int = 0
+        counters: dict[str, int] = {}
+
+    older = msgspec.msgpack.encode(OlderStatus(sender="f1", seq=1, t=2.0, role="agent",
+                                               state="running"))
+    rejects = wire.Rejects(logging.getLogger("test"))
+    got = wire.decode(wire.Status, older, "k", rejects)
+    assert got is not None and got.agent_counters is None and got.host_counters is None
+    assert got.rejects == {} and got.links == {}
+    new = wire.Status(sender="f1", seq=2, t=3.0, role="agent", state="running",
+                      agent_counters=AgentCounters(steps=5), rejects={"Pose: invalid": 2},
+                      links={"f1": VehicleLink(setpoints=3)})
+    back = msgspec.msgpack.decode(wire.encode(new), type=OlderStatus)
+    assert (back.sender, back.state, back.counters) == ("f1", "running", {})
+    assert wire.decode(wire.Status, wire.encode(new), "k", rejects) == new
+    assert rejects.total == 0
