@@ -79,6 +79,15 @@ def test_a_newer_senders_unknown_counter_does_not_cost_the_older_reader_the_stat
     assert back.links == {"f1": VehicleLink(setpoints=3)}
 
 
+def test_a_sender_still_on_the_flat_counters_is_kept_apart_not_parsed():
+    """The flat scheme's names (``"<type>: <error>"`` rejects, ``vehicle.<id>.*``) are not
+    told apart any more: whatever a sender puts in ``counters`` is kept as it came."""
+    flat = {"steps": 7, "Pose: invalid": 1, "vehicle.f1.setpoints": 3}
+    p = process_status(status(role="agent", sender="f1", counters=flat))
+    assert p.agent is None and p.host is None and p.rejects == {} and p.vehicles == {}
+    assert p.unknown == flat
+
+
 @pytest.mark.parametrize("bad", [float("nan"), float("inf"), -1.0, 1e12])
 def test_a_link_figure_out_of_its_range_is_rejected_as_every_wire_float(bad):
     payload = msgspec.structs.asdict(status())

@@ -14,7 +14,6 @@ ticks. ``summary.json`` lists every counter, zeros too (feswarm.kernel.summary's
 
 from __future__ import annotations
 
-from collections.abc import Mapping
 from typing import Annotated
 
 import msgspec
@@ -33,11 +32,6 @@ Newtons = Annotated[float, msgspec.Meta(ge=0.0, le=1e3)]
 class Counters(msgspec.Struct, kw_only=True, omit_defaults=True):
     """A process' counters; every field is an event count or a duration in ms, 0 unless
     counted."""
-
-    def to_wire(self, rejects: Mapping[str, int] | None = None) -> dict[str, int]:
-        """The flat ``wire.Status.counters``: these fields, then ``rejects`` (the
-        ``wire.Rejects.by_kind`` counts, ``"<message type>: <error class>"``)."""
-        return {**msgspec.structs.asdict(self), **(rejects or {})}
 
 
 class HostCounters(Counters, kw_only=True):
@@ -152,23 +146,6 @@ class DensityCounters(Counters, kw_only=True):
     densities_again: Count = 0
     resends: Count = 0
     joins_under_way: Count = 0  # lockstep: a run joined at its clock, not from tick 0
-
-
-#: A bridge's per-vehicle counters travel flat as ``vehicle.<id>.<name>`` (wire.Status
-#: counters are integers): each wire name, its ``VehicleLink`` field and the scale that
-#: makes the integer of the float (rates in mHz, times in ms or us, quality in per mille).
-VEHICLE_PREFIX = "vehicle."
-VEHICLE_FIELDS = {"flying_ms": ("flying_s", 1e3), "setpoints": ("setpoints", 1),
-                  "setpoint_mhz": ("setpoint_hz", 1e3), "poses": ("poses", 1),
-                  "pose_mhz": ("pose_hz", 1e3), "packets_out": ("packets_out", 1),
-                  "packets_in": ("packets_in", 1), "pings": ("pings", 1),
-                  "ping_answers": ("ping_answers", 1), "latency_us": ("latency_ms", 1e3),
-                  "link_quality_pm": ("link_quality", 10),
-                  "command_latency_p50_us": ("command_latency_p50_ms", 1e3),
-                  "command_latency_p95_us": ("command_latency_p95_ms", 1e3),
-                  "attitude_age_p95_us": ("attitude_age_p95_ms", 1e3),
-                  "superseded": ("superseded", 1),
-                  "hover_thrust_un": ("hover_thrust_n", 1e6)}
 
 
 class VehicleLink(msgspec.Struct, kw_only=True):

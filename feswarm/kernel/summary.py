@@ -57,8 +57,6 @@ class ProcessStatus(msgspec.Struct, kw_only=True, omit_defaults=True):
 
 def process_status(st: Status) -> ProcessStatus:
     """The summary's record of a process' ``wire.Status``."""
-    if st.host_counters is None and st.agent_counters is None and st.counters:
-        return _from_flat(st)  # MIGRATION ONLY: removed once every sender is typed
     return ProcessStatus(
         role=st.role, state=st.state, rejected=st.rejected,
         host=None if st.host_counters is None else msgspec.convert(
@@ -67,32 +65,6 @@ def process_status(st: Status) -> ProcessStatus:
             st.agent_counters, AgentCountersInFull, from_attributes=True),
         rejects=dict(st.rejects), unknown=dict(st.counters),
         vehicles=dict(sorted(st.links.items())))
-
-
-def _from_flat(st: Status) -> ProcessStatus:
-    """MIGRATION ONLY (issue 24): the flat counters of a sender not yet typed."""
-    from feswarm.kernel.counters import VEHICLE_FIELDS, VEHICLE_PREFIX
-
-    c = st.counters
-    rejects = {k: v for k, v in c.items() if ": " in k}
-    rest = {k: v for k, v in c.items() if ": " not in k and not k.startswith(VEHICLE_PREFIX)}
-    cls = {"plant": HostCountersInFull, "bridge": HostCountersInFull,
-           "agent": AgentCountersInFull}.get(st.role)
-    fields = set(cls.__struct_fields__) if cls is not None else set()
-    typed = msgspec.convert({k: v for k, v in rest.items() if k in fields}, cls) if cls else None
-    per: dict[str, dict[str, float]] = {}
-    for k, v in c.items():
-        if k.startswith(VEHICLE_PREFIX):
-            uav, _, name = k[len(VEHICLE_PREFIX):].rpartition(".")
-            if uav and name in VEHICLE_FIELDS:
-                field, scale = VEHICLE_FIELDS[name]
-                per.setdefault(uav, {})[field] = v / scale if scale != 1 else v
-    return ProcessStatus(
-        role=st.role, state=st.state, rejected=st.rejected,
-        host=typed if isinstance(typed, HostCountersInFull) else None,
-        agent=typed if isinstance(typed, AgentCountersInFull) else None,
-        rejects=rejects, unknown={k: v for k, v in rest.items() if k not in fields},
-        vehicles={u: msgspec.convert(f, VehicleLink) for u, f in sorted(per.items())})
 
 
 class Region(msgspec.Struct):

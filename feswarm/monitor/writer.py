@@ -143,9 +143,8 @@ def inbound_pose_rates(sc: Scenario, statuses: Mapping[str, wire.Status]) -> dic
     out = {}
     for v in sc.vehicles:
         st = statuses.get(f"agent/{v.id}")
-        agent = process_status(st).agent if st is not None else None  # MIGRATION: st.agent_counters
-        if st is not None and st.t > 0 and agent is not None:
-            out[v.id] = agent.inbound_poses / st.t
+        if st is not None and st.t > 0 and st.agent_counters is not None:
+            out[v.id] = st.agent_counters.inbound_poses / st.t
     return out
 
 
