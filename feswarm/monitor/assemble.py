@@ -35,7 +35,7 @@ def complete_ticks(ids: list[str], samples: list[Sample]
                    ) -> Assembled:
     """The ticks at which every vehicle of ``ids`` was measured, their times and poses."""
     index = {v: k for k, v in enumerate(ids)}
-    by_tick: dict[int, dict] = {}
+    by_tick: dict[int, dict[str, tuple[float, float, float]]] = {}
     times: dict[int, float] = {}
     for tick, uav, t, pos in samples:
         by_tick.setdefault(tick, {})[uav] = pos
@@ -74,7 +74,7 @@ def assemble_across(sc: Scenario, samples: list[Sample], host_of: Callable[[str]
         y[:, index[v]] = y_ref[:, k]
     tol = PAIRING * (float(np.median(np.diff(t))) if len(t) > 1 else 0.0)
     ok = np.ones(len(t), dtype=bool)
-    by_uav: dict[str, list[tuple[float, tuple]]] = {}
+    by_uav: dict[str, list[tuple[float, tuple[float, float, float]]]] = {}
     for _, uav, t_s, pos in samples:
         if uav not in ref_ids:
             by_uav.setdefault(uav, []).append((t_s, pos))
@@ -98,8 +98,8 @@ def assemble_across(sc: Scenario, samples: list[Sample], host_of: Callable[[str]
     return ticks[ok], t[ok], y[ok]
 
 
-def agents_alive(sc: Scenario, t: np.ndarray, events: list[tuple[float, str, bool]]
-                 ) -> np.ndarray:
+def agents_alive(sc: Scenario, t: NDArray[np.float64], events: list[tuple[float, str, bool]]
+                 ) -> NDArray[np.bool_]:
     """(T, N) whether vehicle n's agent was alive at sample t[k], from the liveliness
     events in arrival order (alive until its first loss; the last event at a time wins)."""
     index = {v: n for n, v in enumerate(sc.ids)}

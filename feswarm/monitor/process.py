@@ -107,7 +107,7 @@ class Subscriptions:
                                                        ring(STATE_QUEUE_DEPTH))
         live = session.liveliness()
         # Zenoh undeclares a subscriber or token when its handle is dropped: hold them.
-        self.held = [
+        self.held: list[object] = [
             live.declare_subscriber(wire.key_alive(swarm, "agent"), self._on_agent(rec),
                                     history=True),
             *(live.declare_subscriber(wire.key_alive(swarm, role), self.plants.on_sample,
@@ -131,7 +131,7 @@ class Subscriptions:
         if self.checkpoint.due():
             self.checkpoint.save(self.rec.held_for_good())
 
-    def _on_agent(self, rec: Recorder):
+    def _on_agent(self, rec: Recorder) -> Callable[[zenoh.Sample], None]:
         def on_agent_token(sample: zenoh.Sample) -> None:
             if self.agents.on_sample(sample):  # an impostor's token changes nothing
                 rec.on_agent_token(sample)
@@ -213,18 +213,21 @@ def write_run(sc: Scenario, rec: Recorder, out: Path, run: RunRecord) -> Summary
         # A bridge flying part of the swarm (a first flight with one Crazyflie): there is no
         # optimum to measure against, but the record and the safety events still count.
         log.warning("no pose of %s: the %s is not evaluated", missing, sc.kind)
-        return writer.write_unevaluated(sc, out, run, len(rec.samples),
-                                        rec.last_positions(), missing)
+        unevaluated: Summary = writer.write_unevaluated(sc, out, run, len(rec.samples),
+                                                        rec.last_positions(), missing)
+        return unevaluated
     ticks, t, y = assemble(sc, rec.samples, rec.claims.host_of)
     if len(t) == 0:
         log.error("no complete pose sample was recorded; nothing to evaluate")
-        return writer.write_unevaluated(sc, out, run, len(rec.samples),
-                                        rec.last_positions(), missing)
-    summary = writer.write_results(sc, out, run, ticks, t, y,
+        nothing: Summary = writer.write_unevaluated(sc, out, run, len(rec.samples),
+                                                    rec.last_positions(), missing)
+        return nothing
+    summary: Summary = writer.write_results(sc, out, run, ticks, t, y,
                                    agents_alive(sc, t, rec.agent_events))
     measure = summary.formation or summary.coverage
-    log.info("final error %.4f m, settle %s s, %d samples; wrote %s", measure.final_error_m,
-             measure.settle_time_s, summary.samples, out)
+    if measure is not None:  # an evaluated run has one
+        log.info("final error %.4f m, settle %s s, %d samples; wrote %s",
+                 measure.final_error_m, measure.settle_time_s, summary.samples, out)
     return summary
 
 

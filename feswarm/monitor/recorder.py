@@ -22,6 +22,7 @@ import collections
 import logging
 import threading
 import time
+from typing import Protocol
 
 import zenoh
 
@@ -37,6 +38,12 @@ from feswarm.monitor.assemble import Sample, assemble  # noqa: F401 - assemble: 
 from feswarm.monitor.fault_record import FaultRecord
 
 log = logging.getLogger("monitor")
+
+
+class Channel(Protocol):
+    """A subscriber's channel (zenoh.handlers.FifoChannel, RingChannel), drained here."""
+
+    def try_recv(self) -> zenoh.Sample | None: ...
 
 
 class Recorder:
@@ -93,7 +100,8 @@ class Recorder:
         self.frames_taken = self.tokens_taken = 0
         self.taken = (0, 0)
 
-    def drain(self, statuses, uav_statuses, runs, poses, faults=None) -> None:
+    def drain(self, statuses: Channel, uav_statuses: Channel, runs: Channel, poses: Channel,
+              faults: Channel | None = None) -> None:
         """Take what the subscribers' channels hold, in the order that keeps the plant's
         own order: its final status before its "done", and that before its last frames;
         then the agents' token changes that came meanwhile."""
@@ -107,7 +115,7 @@ class Recorder:
             self.take_agent_token(*self.agent_tokens.popleft())
         self.taken = (self.frames_taken, self.tokens_taken)
 
-    def drain_poses(self, channel) -> None:
+    def drain_poses(self, channel: Channel) -> None:
         """Decode every frame of poses queued in the subscriber's channel (main thread, in
         batches: the monitor stays off the control loop's critical path)."""
         while (sample := channel.try_recv()) is not None:

@@ -104,7 +104,7 @@ class Driver:
         self.lockstep = sc.clock == "lockstep"
         self.seq = self.version = 0
         self.current: wire.Density | None = None  # the newest version, as last sent
-        self.params: tuple | None = None
+        self.params: tuple[list[wire.GaussianComponent], float] | None = None
         self.reached = -1  # lockstep: the demand of every tick up to this one is out
         self.sent: dict[int, bytes] = {}  # lockstep: by tick, for a resend
         self.last_sent = 0.0
@@ -183,8 +183,9 @@ def run_driver(sc: Scenario, session: zenoh.Session, ident: str) -> ExitStatus:
     clock = Clock(rejects)
     hosts = Members()
     # Zenoh undeclares a subscriber or token when its handle is dropped: hold them.
-    held = [session.declare_subscriber(wire.key_pose(swarm, sc.ids[0]), clock.on_pose),
-            session.declare_subscriber(wire.key_run(swarm), clock.on_run)]
+    held: list[object] = [
+        session.declare_subscriber(wire.key_pose(swarm, sc.ids[0]), clock.on_pose),
+        session.declare_subscriber(wire.key_run(swarm), clock.on_run)]
     held += [session.liveliness().declare_subscriber(wire.key_alive(swarm, role),
                                                      hosts.on_sample, history=True)
              for role in wire.POSE_PUBLISHERS]
