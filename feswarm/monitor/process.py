@@ -29,11 +29,13 @@ from feswarm.kernel.exits import ExitStatus
 from feswarm.kernel.inbox import Members
 from feswarm.kernel.joining import check_host_scenario
 from feswarm.kernel.procargs import add_scenario_arguments, start_process
-from feswarm.kernel.results import MonitorReport, Summary, new_run_dir, write_monitor_report
+from feswarm.kernel.run_dirs import new_run_dir
 from feswarm.kernel.scenario import Scenario
 from feswarm.kernel.session import add_zenoh_arguments, open_client
+from feswarm.kernel.summary import MonitorReport, Summary, write_monitor_report
+from feswarm.monitor.assemble import agents_alive, assemble
 from feswarm.monitor.checkpoint import Checkpoint
-from feswarm.monitor.recorder import Recorder, agents_alive, assemble
+from feswarm.monitor.recorder import Recorder
 
 if TYPE_CHECKING:
     from feswarm.monitor.writer import RunRecord
@@ -79,13 +81,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 class Subscriptions:
     """The monitor's declarations: every pose, the run state, the statuses (deep channels,
     drained every DRAIN_PERIOD_S by ``drain``), the pose publishers' and the agents'
-    liveliness, and its own token."""
+    liveliness, and its own token. Each drain saves the ``checkpoint`` when it is due."""
 
     def __init__(self, session: zenoh.Session, sc: Scenario, rec: Recorder,
-                 ident: str) -> None:
+                 ident: str, checkpoint: Checkpoint) -> None:
         swarm = self.swarm = sc.name
         self.rec = rec
-        self.checkpoint: Checkpoint | None = None  # the record as it grows, once set
+        self.checkpoint = checkpoint  # the record as it grows
         self.plants, self.agents = rec.plants, Members()
         # One frame of every vehicle's pose per tick, not one message per vehicle: the
         # vehicles' own keys then have no listener here, and a coverage plant skips them.
@@ -105,7 +107,7 @@ class Subscriptions:
                                                        ring(STATE_QUEUE_DEPTH))
         live = session.liveliness()
         # Zenoh undeclares a subscriber or token when its handle is dropped: hold them.
-        self.held = [
+        self.held: list[object] = [
             live.declare_subscriber(wire.key_alive(swarm, "agent"), self._on_agent(rec),
                                     history=True),
             *(live.declare_subscriber(wire.key_alive(swarm, role), self.plants.on_sample,
@@ -126,10 +128,10 @@ class Subscriptions:
     def drain(self) -> None:
         self.rec.drain(self.statuses.handler, self.uav_statuses.handler, self.runs.handler,
                        self.poses.handler, self.faults.handler)
-        if self.checkpoint is not None and self.checkpoint.due():
+        if self.checkpoint.due():
             self.checkpoint.save(self.rec.held_for_good())
 
-    def _on_agent(self, rec: Recorder):
+    def _on_agent(self, rec: Recorder) -> Callable[[zenoh.Sample], None]:
         def on_agent_token(sample: zenoh.Sample) -> None:
             if self.agents.on_sample(sample):  # an impostor's token changes nothing
                 rec.on_agent_token(sample)
@@ -211,28 +213,27 @@ def write_run(sc: Scenario, rec: Recorder, out: Path, run: RunRecord) -> Summary
         # A bridge flying part of the swarm (a first flight with one Crazyflie): there is no
         # optimum to measure against, but the record and the safety events still count.
         log.warning("no pose of %s: the %s is not evaluated", missing, sc.kind)
-        return writer.write_unevaluated(sc, out, run, len(rec.samples),
-                                        rec.last_positions(), missing)
+        unevaluated: Summary = writer.write_unevaluated(sc, out, run, len(rec.samples),
+                                                        rec.last_positions(), missing)
+        return unevaluated
     ticks, t, y = assemble(sc, rec.samples, rec.claims.host_of)
     if len(t) == 0:
         log.error("no complete pose sample was recorded; nothing to evaluate")
-        return writer.write_unevaluated(sc, out, run, len(rec.samples),
-                                        rec.last_positions(), missing)
-    summary = writer.write_results(sc, out, run, ticks, t, y,
+        nothing: Summary = writer.write_unevaluated(sc, out, run, len(rec.samples),
+                                                    rec.last_positions(), missing)
+        return nothing
+    summary: Summary = writer.write_results(sc, out, run, ticks, t, y,
                                    agents_alive(sc, t, rec.agent_events))
     measure = summary.formation or summary.coverage
-    log.info("final error %.4f m, settle %s s, %d samples; wrote %s", measure.final_error_m,
-             measure.settle_time_s, summary.samples, out)
+    if measure is not None:  # an evaluated run has one
+        log.info("final error %.4f m, settle %s s, %d samples; wrote %s",
+                 measure.final_error_m, measure.settle_time_s, summary.samples, out)
     return summary
 
 
 def run_monitor(sc: Scenario, session: zenoh.Session, ident: str, out: Path) -> int:
     rejects = wire.Rejects(log)
     rec = Recorder(sc, rejects, Members())
-    subs = Subscriptions(session, sc, rec, ident)
-    import_writer_aside()
-    log.info("recording swarm %s; results go to %s", sc.name, out)
-    wall0 = time.monotonic()
 
     def summary_so_far() -> None:
         writer = importlib.import_module(WRITER)
@@ -244,7 +245,10 @@ def run_monitor(sc: Scenario, session: zenoh.Session, ident: str, out: Path) -> 
         writer.write_unevaluated(sc, out, run, len(rec.samples), final,
                                  sorted(set(sc.ids) - final.keys()))
 
-    subs.checkpoint = Checkpoint(out, summary_so_far)
+    subs = Subscriptions(session, sc, rec, ident, Checkpoint(out, summary_so_far))
+    import_writer_aside()
+    log.info("recording swarm %s; results go to %s", sc.name, out)
+    wall0 = time.monotonic()
     status = ExitStatus.SUCCESS
     try:
         if not record(session, subs):
