@@ -1,9 +1,9 @@
 """The coverage planner of one agent (Sec. 4.2, Algorithm 3): the shell around the core.
 
-Each step: the demand density from the density driver (lockstep: the one valid at the own
-pose's tick; realtime: the newest), the exact Voronoi cell from spatial sensing (Algorithm 2
-over agents/sensing.py), one Lloyd step (4.14) at the measured position. In 2D the cell
-lives in the plane z = altitude and the setpoint holds that height.
+Each step: the demand density from the density driver (as the pace takes it: lockstep, the
+one valid at the own pose's tick; realtime, the newest), the exact Voronoi cell from spatial
+sensing (Algorithm 2 over agents/sensing.py), one Lloyd step (4.14) at the measured
+position. In 2D the cell lives in the plane z = altitude and the setpoint holds that height.
 """
 
 from __future__ import annotations
@@ -15,10 +15,13 @@ from collections.abc import Callable
 import numpy as np
 import zenoh
 from feswarm.agents.coverage import adjustable_radius_cell, lloyd_step
+from feswarm.agents.pace import Pace
+from feswarm.agents.poses import OwnPose, decoded
 from feswarm.agents.sensing import NeighbourSensing
 
 from feswarm.kernel import wire
 from feswarm.kernel.clock import tick_limit
+from feswarm.kernel.counters import AgentCounters
 from feswarm.kernel.demand import mixture_from_message
 from feswarm.kernel.inbox import Members
 from feswarm.kernel.order import CounterOrder, admit
@@ -49,21 +52,22 @@ class DensityInbox:
     ``reached`` then stays where it was until the lost one is in (counted in ``gaps``), so
     that a lockstep agent never plans a tick on the version before the right one. The
     driver sends its recent messages again when the plant sends a tick again, and the
-    plant does while an answer is missing."""
+    plant does while an answer is missing.
 
-    def __init__(self, dims: int, rejects: wire.Rejects, limit: int) -> None:
+    Its counters (``counters``, the agent's): densities_in (every message), density_updates,
+    density_gaps, density_restarts."""
+
+    def __init__(self, dims: int, rejects: wire.Rejects, limit: int,
+                 counters: AgentCounters | None = None) -> None:
         self.dims, self.rejects = dims, rejects
+        self.counters = AgentCounters() if counters is None else counters
         #: (version, valid_from, rho), oldest first.
         self.versions: list[tuple[int, int, GaussianMixture]] = []
         #: The version held, and the driver's clock (the tick it has reached): one message
         #: that lies about either costs at most itself (feswarm.kernel.order).
         self.version_order = CounterOrder(limit)
         self.clock_order = CounterOrder(limit)
-        self.updates = 0
-        self.gaps = 0  # versions found missing (a lost message, or a lie about one)
-        self.restarts = 0  # drivers of another session that took over
         self.previous: GaussianMixture | None = None  # the newest demand before a restart
-        self.received = 0  # messages, heartbeats and rejected ones included
         self.ready = threading.Event()
         self.cond = threading.Condition()
         self._wanted: int | None = None  # the tick the planner waits for, if it does
@@ -76,10 +80,13 @@ class DensityInbox:
     def reached(self) -> int:
         return self.clock_order.last
 
+    @property
+    def updates(self) -> int:
+        return self.counters.density_updates
+
     def on_sample(self, sample: zenoh.Sample) -> None:
-        self.received += 1
-        key = str(sample.key_expr)
-        msg = wire.decode(wire.Density, sample.payload.to_bytes(), key, self.rejects)
+        self.counters.densities_in += 1  # heartbeats and rejected ones included
+        key, msg = decoded(sample, wire.Density, self.rejects)
         if msg is None:
             return
         if msg.version == self.version:  # the driver's clock moved on (or its heartbeat)
@@ -109,8 +116,8 @@ class DensityInbox:
             kept = [x for x in self.versions if x[0] < msg.version]
             self.versions = kept[-(KEEP_VERSIONS - 1):] + [(msg.version, msg.valid_from, rho)]
             if self.lacks_a_version():
-                self.gaps += 1
-        self.updates += 1
+                self.counters.density_gaps += 1  # a lost message, or a lie about one
+        self.counters.density_updates += 1
         self._reach(msg.tick, key)
         self.ready.set()
 
@@ -125,7 +132,7 @@ class DensityInbox:
             self.versions = []
             self.version_order = CounterOrder(self.version_order.limit)
             self.clock_order = CounterOrder(self.clock_order.limit)
-            self.restarts += 1
+            self.counters.density_restarts += 1
             self.cond.notify_all()
 
     def lacks_a_version(self) -> bool:
@@ -178,35 +185,15 @@ class DensityInbox:
                 self._wanted = None
 
 
-class Generators:
-    """Whose vehicles are generators of the Voronoi partition (what ``sense`` asks as
-    ``current()``). Realtime: the agents alive now. Lockstep: every agent not known dead
-    (its token seen, then gone with the router up), so that a run is the same whatever the
-    timing: a token is delivered on a callback thread, which on a crowded machine may run
-    after this agent's first steps, and an agent not yet seen alive would leave a hole in
-    the cells it takes part in. (The plant starts only once every agent is up.)"""
-
-    def __init__(self, ids: list[str], alive: Members, session: zenoh.Session,
-                 lockstep: bool) -> None:
-        self.ids, self.alive, self.session, self.lockstep = set(ids), alive, session, lockstep
-        self.last = set(ids)
-
-    def current(self) -> set[str]:
-        if not self.lockstep:
-            return self.alive.current()
-        with self.alive.cond:
-            dead = self.alive.seen - self.alive.alive
-        if not dead:
-            return self.ids
-        # Every token goes with the router: that is no death.
-        if list(self.session.info.routers_zid()):
-            self.last = self.ids - dead
-        return self.last
-
-
 class CoveragePlanner:
+    """Coverage (Sec. 4.2): the own pose from the tick marker after the tiles
+    (NeighbourSensing.accept_tick), the demand from the density driver, the cell from
+    spatial sensing. Its counters: radius_enlargements, coincident, cell_failures, sensed,
+    sensed_most (and its parts': DensityInbox's, NeighbourSensing's)."""
+
     def __init__(self, sc: Scenario, session: zenoh.Session, me: str, rejects: wire.Rejects,
-                 alive: Members, counters: dict[str, int], held: list) -> None:
+                 alive: Members, pace: Pace, counters: AgentCounters,
+                 held: list[zenoh.Subscriber]) -> None:
         cov = sc.coverage
         self.d = cov.dims
         self.altitude = cov.altitude_m
@@ -214,22 +201,25 @@ class CoveragePlanner:
         self.hi = np.array(sc.region.hi)[:self.d]
         self.nu = sc.planner.nu
         self.r = cov.r0_m
-        self.counters = counters
-        counters.update(radius_enlargements=0, coincident=0, cell_failures=0, sensed=0,
-                        sensed_most=0)
-        self.density = DensityInbox(self.d, rejects, tick_limit(sc))
+        self.counters, self.pace = counters, pace
+        self.own_key = wire.key_space_tick(sc.name)
+        self.own_order = CounterOrder(tick_limit(sc))
+        self.density = DensityInbox(self.d, rejects, tick_limit(sc), counters)
         self.session = session
         self.step_timeout_s = sc.timing.step_timeout_s
         held.append(session.declare_subscriber(wire.key_density(sc.name),
                                                self.density.on_sample))
         # A dead driver sends no more ticks: plan on its last demand rather than wait.
         self.drivers = Members(on_change=self.on_driver_change)
+        self.watches = (self.drivers,)
         self._driver_sessions: set[str] = set()  # the sessions whose demand is held
         held.append(session.liveliness().declare_subscriber(
             wire.key_alive(sc.name, "density"), self.drivers.on_sample, history=True))
-        self.sensing = NeighbourSensing(
-            session, sc, me, rejects,
-            Generators(sc.ids, alive, session, sc.clock == "lockstep"))  # type: ignore[arg-type]
+        self.sensing = NeighbourSensing(session, sc, me, rejects,
+                                        pace.generators(sc.ids, alive, session), pace, counters)
+
+    def take(self, sample: zenoh.Sample) -> OwnPose:
+        return self.sensing.accept_tick(sample, self.own_order)
 
     def wait_for_density(self, timeout: float) -> bool:
         return self.density.ready.wait(timeout)
@@ -252,39 +242,31 @@ class CoveragePlanner:
         return (bool(self.drivers.seen) and not self.drivers.current()
                 and bool(list(self.session.info.routers_zid())))
 
-    def demand_at(self, own: wire.Pose, lockstep: bool) -> GaussianMixture:
-        """Lockstep: the demand valid at the own pose's tick, as formation plans on the
-        neighbours' poses of that tick, so that a run is the same whatever the timing.
-        Realtime: the newest."""
-        if not lockstep:
-            return self.density.rho
-        if not self.density.wait_for_tick(own.tick, self.step_timeout_s, self.driver_gone):
-            self.counters["waits_timed_out"] += 1
-            log.warning("no demand for tick %d after %.0f s: planning on the newest (the run "
-                        "now depends on timing)", own.tick, self.step_timeout_s)
-        return self.density.at(own.tick)
-
-    def step(self, own: wire.Pose, lockstep: bool) -> tuple[float, float, float]:
+    def step(self, own: wire.Pose) -> tuple[float, float, float]:
         p = np.array(own.pos)
         y = p[:self.d]
-        rho = self.demand_at(own, lockstep)
+        rho = self.pace.demand(self.density, own, self.driver_gone)
         try:
             cell = adjustable_radius_cell(
-                y, lambda r: self.sensing.sense(p, r, own, lockstep), self.lo, self.hi,
-                r0=self.r)
+                y, lambda r: self.sensing.sense(p, r, own), self.lo, self.hi, r0=self.r)
         except ValueError as e:
             # No cell to plan on: two vehicles at one point (CoincidentAgents; the plant's
             # or the bridge's safety layer keeps them apart, the next step sees them apart),
             # or a cell's LP that failed. Hold rather than crash, which would land the
             # vehicle; counted by kind, and said once.
-            kind = "coincident" if isinstance(e, CoincidentAgents) else "cell_failures"
-            self.counters[kind] += 1
-            if self.counters[kind] == 1:
+            c = self.counters
+            if isinstance(e, CoincidentAgents):
+                c.coincident += 1
+                first = c.coincident == 1
+            else:
+                c.cell_failures += 1
+                first = c.cell_failures == 1
+            if first:
                 log.warning("no cell at %s: %s; holding position", y.tolist(), e)
             return self._setpoint(np.clip(y, self.lo, self.hi))
-        self.counters["radius_enlargements"] += cell.enlargements
-        self.counters["sensed"] = len(cell.neighbours)
-        self.counters["sensed_most"] = max(self.counters["sensed_most"], len(cell.neighbours))
+        self.counters.radius_enlargements += cell.enlargements
+        self.counters.sensed = len(cell.neighbours)
+        self.counters.sensed_most = max(self.counters.sensed_most, len(cell.neighbours))
         self.r = NEXT_RADIUS_FACTOR * cell.reach
         self.sensing.settle(p, cell.radius)
         target = lloyd_step(y, cell.vertices, rho, nu=self.nu, lo=self.lo, hi=self.hi)
@@ -293,18 +275,6 @@ class CoveragePlanner:
     def _setpoint(self, target: np.ndarray) -> tuple[float, float, float]:
         x = target.tolist()
         return (x[0], x[1], x[2] if self.d == 3 else self.altitude)
-
-    def counters_now(self) -> dict[str, int]:
-        s = self.sensing
-        return {"inbound_poses": s.inbound, "space_queries": s.queries,
-                "resubscriptions": s.resubscriptions, "sensing_misses": s.misses,
-                "density_updates": self.density.updates, "density_gaps": self.density.gaps,
-                "density_restarts": self.density.restarts}
-
-    def messages(self) -> dict[str, int]:
-        """The planner's own messages in and out, by kind (the shell counts its own)."""
-        return {"poses_in": self.sensing.samples, "densities_in": self.density.received,
-                "others_in": self.drivers.samples, "queries_out": self.sensing.queries}
 
     def take_report(self) -> str:
         return ""  # a lost neighbour is not news in coverage: the cells re-partition

@@ -18,11 +18,13 @@ import logging
 
 import numpy as np
 import zenoh
+from feswarm.agents.pace import Alive, Pace
+from feswarm.agents.poses import OwnPose, decoded, in_order
 
 from feswarm.kernel import wire
 from feswarm.kernel.clock import tick_limit
-from feswarm.kernel.inbox import Members
-from feswarm.kernel.order import CounterOrder, Verdict, admit
+from feswarm.kernel.counters import AgentCounters
+from feswarm.kernel.order import CounterOrder
 from feswarm.kernel.scenario import Scenario
 from feswarm.kernel.tiles import Tile, tile_chunks, tiles_meeting_ball
 
@@ -35,43 +37,34 @@ KEEP_TICKS = 4  # per vehicle: enough for the plant to run one tick ahead of the
 #: far too large: re-subscribing is rare, not every step.
 GROW = 1.1
 SHRINK_WHEN = 2.5
-QUERY_TIMEOUT_S = 2.0
 #: A vehicle last seen this far inside the subscribed ball cannot have left it in a tick.
 MISS_MARGIN_M = 0.1
-#: Realtime: a neighbour's pose older than this against ours is not sensed.
-MAX_AGE_S = 0.1
 
 
 class NeighbourSensing:
+    """Who is within r (``sense``), over the tiles. ``alive``: whose vehicles count
+    (the pace's generators); its counters: inbound_poses, poses_in (the samples that
+    brought them), space_queries (= queries_out), resubscriptions, sensing_misses."""
+
     def __init__(self, session: zenoh.Session, sc: Scenario, me: str, rejects: wire.Rejects,
-                 alive: Members) -> None:
+                 alive: Alive, pace: Pace, counters: AgentCounters) -> None:
         self._session = session
         self._swarm = sc.name
         self._me = me
         self._ids = set(sc.ids)
         self._rejects = rejects
         self._alive = alive
+        self._pace, self._counters = pace, counters
         self._lo, self._hi = np.array(sc.region.lo), np.array(sc.region.hi)
         self._tile = sc.coverage.tile_m
         self._dims = sc.coverage.dims
         self._tick_limit = tick_limit(sc)
-        # Lockstep: the plant waits for this step, so a query may take what the load makes
-        # it (64 agents' first queries on a crowded machine outlasted 2 s, and an agent that
-        # got no reply planned as if it were alone); realtime cannot wait.
-        self._query_timeout = (sc.timing.step_timeout_s if sc.clock == "lockstep"
-                               else QUERY_TIMEOUT_S)
+        self._query_timeout = pace.query_timeout_s
         self._table: dict[str, dict[int, wire.Pose]] = {}
         self._own: dict[int, wire.Pose] = {}  # our own poses, by tick
         self._subs: dict[Tile, zenoh.Subscriber] = {}
         self._centre = np.zeros(3)
         self._radius = -1.0  # nothing subscribed yet
-        self.inbound = 0  # neighbours' poses received (subscriptions and query replies)
-        self.samples = 0  # messages that brought them (a tile's poses of a tick, a reply)
-        self.queries = 0
-        self.resubscriptions = 0
-        self.misses = 0
-        #: The tick of the last marker refused as a repeat (a tick sent again), else None.
-        self.replayed: int | None = None
         # Our own tile and those around it from the start: the first tick's own pose comes
         # through them (the tiles are declared before our token, which the plant waits for).
         self._subscribe(np.array(sc.vehicle(me).initial, dtype=float),
@@ -87,9 +80,8 @@ class NeighbourSensing:
                 self._store(sample)
 
     def _store(self, sample: zenoh.Sample) -> None:
-        self.samples += 1
-        key = str(sample.key_expr)
-        msg = wire.decode(wire.Poses, sample.payload.to_bytes(), key, self._rejects)
+        self._counters.poses_in += 1  # a tile's poses of a tick, or a query's reply
+        key, msg = decoded(sample, wire.Poses, self._rejects)
         if msg is None:
             return
         if msg.tick > self._tick_limit:
@@ -107,7 +99,7 @@ class NeighbourSensing:
             if v.uav not in self._ids:
                 self._rejects.reject("Poses: unknown uav", key, f"no vehicle `{v.uav}` here")
                 continue
-            self.inbound += 1
+            self._counters.inbound_poses += 1
             recent = self._table.setdefault(v.uav, {})
             if msg.tick in recent:
                 continue  # the same tick again (a query reply for a subscribed tile)
@@ -117,71 +109,65 @@ class NeighbourSensing:
                 # out after KEEP_TICKS real ticks, as the real ones do.
                 del recent[next(iter(recent))]
 
-    def accept_tick(self, sample: zenoh.Sample, order: CounterOrder) -> wire.Pose | None:
+    def accept_tick(self, sample: zenoh.Sample, order: CounterOrder) -> OwnPose:
         """A tick marker from ``space/tick``: our own pose of that tick (None for a marker
         ``order`` refuses, counted, or if the pose is not to be had)."""
-        key = str(sample.key_expr)
-        marker = wire.decode(wire.Poses, sample.payload.to_bytes(), key, self._rejects)
+        key, marker = decoded(sample, wire.Poses, self._rejects)
         if marker is None:
-            return None
-        verdict = admit(order, marker.tick, self._rejects, "Pose", key)
-        if verdict in (Verdict.STALE, Verdict.DUPLICATE):
-            # The plant sending a tick again, or a replay: planned once.
-            self.replayed = marker.tick
-        if not verdict.accepted:
-            return None
+            return OwnPose(None)
+        accepted, again = in_order(marker.tick, order, self._rejects, key)
+        if not accepted:
+            return OwnPose(None, again)
         self._drain()
         # (A lie about the tick in a tile's poses ages out of ``_own`` after KEEP_TICKS.)
         if marker.tick not in self._own and marker.tick > max(self._own, default=-1):
             # Our tile not (yet) subscribed where the router routes from: ask for the tick.
             # (A marker older than our newest pose is one a realtime agent drains on its
             # way to the newest: its pose may have been let go, and is not wanted.)
-            self.misses += 1
+            self._counters.sensing_misses += 1
             self._query_keys([wire.key_space_all(self._swarm)])
             if marker.tick not in self._own:
                 # In lockstep the plant waits for this tick's answer: say why it will not come.
                 log.warning("tick %d: no own pose, not even from the plant's queryable; "
                             "waiting for the next tick", marker.tick)
-        return self._own.get(marker.tick)
+        return OwnPose(self._own.get(marker.tick))
 
     # -- the planner's side ----------------------------------------------------------------
-    def sense(self, p: np.ndarray, r: float, own: wire.Pose, lockstep: bool) -> np.ndarray:
-        """Positions (m, dims) of the live agents other than us within r of ``p`` (3,) at
-        ``own``'s tick (lockstep) or no older than MAX_AGE_S before it (realtime)."""
+    def sense(self, p: np.ndarray, r: float, own: wire.Pose) -> np.ndarray:
+        """Positions (m, dims) of the live agents other than us within r of ``p`` (3,), as
+        the pace takes them: at ``own``'s tick (lockstep) or fresh (realtime)."""
         self._drain()
         if self._offset(p) + r > self._radius:
             self._subscribe(p, GROW * r + self._tile / 2, fill=True)
         alive = self._alive.current()
-        found, missing = self._lookup(own, lockstep, alive, p)
+        found, missing = self._lookup(own, alive, p)
         if missing:
             # Expected but not delivered: a vehicle last seen well inside the subscribed
             # ball has no pose of this tick (a tile subscribed to so recently that the
             # router had not applied it when the tick was published). Ask for it by id.
-            self.misses += len(missing)
+            self._counters.sensing_misses += len(missing)
             self._query_keys([wire.key_space_all(self._swarm)])
-            found, _ = self._lookup(own, lockstep, alive, p)
+            found, _ = self._lookup(own, alive, p)
         q = np.array(found, dtype=float).reshape(-1, 3)[:, :self._dims]
         return q[np.linalg.norm(q - p[:self._dims], axis=1) <= r]
 
-    def _lookup(self, own: wire.Pose, lockstep: bool, alive: set[str],
-                p: np.ndarray) -> tuple[list, list[str]]:
+    def _lookup(self, own: wire.Pose, alive: set[str],
+                p: np.ndarray) -> tuple[list[tuple[float, ...]], list[str]]:
+        """The sensed positions, and the vehicles whose pose should be here and is not."""
         found, missing = [], []
         inside = self._radius - self._offset(p) - MISS_MARGIN_M
+        pace = self._pace
         for uav, recent in self._table.items():
             if uav not in alive:
                 continue  # its agent is gone: its vehicle no longer covers (holds, lands)
-            newest = next(reversed(recent.values()))  # the last received
-            if lockstep:
-                pose = recent.get(own.tick)
-                if pose is None and newest.tick >= own.tick - KEEP_TICKS and np.linalg.norm(
-                        (np.array(newest.pos) - p)[:self._dims]) < inside:
-                    missing.append(uav)
-            elif own.t - newest.t <= MAX_AGE_S:
-                pose = newest
-            else:
-                pose = None
+            pose = pace.sensed(recent, own)
             if pose is not None:
                 found.append(pose.pos)
+                continue
+            newest = next(reversed(recent.values()))  # the last received
+            if pace.overdue(newest, own, KEEP_TICKS) and np.linalg.norm(
+                    (np.array(newest.pos) - p)[:self._dims]) < inside:
+                missing.append(uav)
         return found, missing
 
     def settle(self, p: np.ndarray, r_used: float) -> None:
@@ -208,7 +194,7 @@ class NeighbourSensing:
                 wire.key_space(self._swarm, tile_chunks(t)),
                 zenoh.handlers.RingChannel(TILE_QUEUE))
         self._centre, self._radius = p.copy(), radius
-        self.resubscriptions += 1
+        self._counters.resubscriptions += 1
         if fill and new:
             self._query(new)
 
@@ -221,7 +207,8 @@ class NeighbourSensing:
     def _query_keys(self, keys: list[str]) -> None:
         pending = [self._session.get(k, consolidation=zenoh.ConsolidationMode.NONE,
                                      timeout=self._query_timeout) for k in keys]
-        self.queries += len(keys)
+        self._counters.space_queries += len(keys)
+        self._counters.queries_out += len(keys)
         for replies in pending:
             for reply in replies:
                 if reply.ok is not None:

@@ -6,15 +6,16 @@ region: every step gives a setpoint inside the region, holding where no cell can
 from __future__ import annotations
 
 import logging
-from collections import Counter
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from feswarm.agents.pace import make_pace
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from feswarm.kernel import wire
+from feswarm.kernel.counters import AgentCounters
 from feswarm.kernel.inbox import Members
 from feswarm.kernel.scenario import load_scenario, resolve_scenario, with_overrides
 from tests.conftest import ROOT, Swarm, client_session
@@ -31,8 +32,10 @@ def planner(tmp_path_factory):
     sc = with_overrides(load_scenario(resolve_scenario(str(SHORT))), dims=2)
     held: list = []
     with client_session(swarm.endpoint) as session:
+        counters = AgentCounters()
+        pace = make_pace(sc, counters, publish=lambda payload: None)  # nothing answered again
         p = CoveragePlanner(sc, session, "c1", wire.Rejects(logging.getLogger("test")),
-                            Members(), Counter(), held)
+                            Members(), pace, counters, held)
         raw = wire.encode(wire.Density(
             sender="density", seq=0, t=0.0, version=1, valid_from=0, tick=100,
             components=[wire.GaussianComponent(weight=1.0, mean=(0.5, 0.5, 1.0),
@@ -56,6 +59,6 @@ coordinate = st.one_of(st.floats(-2.5, 2.5), st.sampled_from(
 def test_a_step_from_any_own_position_is_a_setpoint_inside_the_region(planner, x, y, tick):
     sc, p = planner
     own = wire.Pose(sender="plant", seq=tick, t=tick * 0.005, tick=tick, pos=(x, y, 1.0))
-    sp = np.array(p.step(own, lockstep=True))
+    sp = np.array(p.step(own))
     lo, hi = np.array(sc.region.lo), np.array(sc.region.hi)
     assert np.isfinite(sp).all() and (sp >= lo).all() and (sp <= hi).all(), (own.pos, sp)

@@ -25,7 +25,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from feswarm.agents.coverage import lloyd_step
-from feswarm.agents.formation import ppgd_step_floats
+from feswarm.agents.formation import formation_role, formation_target
 from feswarm.control.controllers import build_controllers
 from feswarm.control.lqr import Controller
 from feswarm.control.params import CRAZYFLIE_2 as P
@@ -34,7 +34,6 @@ from feswarm.kernel.certificate import Check
 from feswarm.kernel.demand import density_at
 from feswarm.kernel.scenario import Scenario, physics_steps, scenario_from_builtins
 from feswarm.math.graph import laplacian_blocks
-from feswarm.math.trajectory import trajectory_point_floats
 from feswarm.monitor.coverage_eval import cells, coverage_series, coverage_space
 from feswarm.monitor.evaluation import formation_summary
 from feswarm.plant.dynamics import hover_state
@@ -89,28 +88,21 @@ def fly(sc: Scenario, fleet: Controller, plan: Callable[[int, NDArray], NDArray]
 
 
 def fly_formation(sc: Scenario, controller: Controller | None = None) -> tuple[NDArray, NDArray]:
-    """``fly`` with the masters on their trajectories and the followers' PPGD steps;
+    """``fly`` with every vehicle's ``formation_target`` (agents/formation.py: the masters on
+    their trajectories, the followers' PPGD steps), as the distributed agents compute it;
     ``controller`` replaces the scenario's."""
     tau = sc.planner.tau_s
     fleet = controller if controller is not None else build_controllers(sc, P, tau)[0]
     index = {v.id: k for k, v in enumerate(sc.vehicles)}
-    lo, hi = list(sc.region.lo), list(sc.region.hi)
-    nbrs = {f: [index[j] for j in sc.neighbours(f)] for f in sc.followers}
-    paths = {v.id: ([list(w) for w in v.trajectory], v.interp == "smooth")
-             for v in sc.vehicles if v.role == "master" and v.trajectory}
+    roles = [formation_role(sc, v.id) for v in sc.vehicles]
+    nbrs = [[index[j] for j in sc.neighbours(v.id)] if v.role == "follower" else []
+            for v in sc.vehicles]
 
     def plan(k: int, y: NDArray) -> NDArray:
         sp = y.copy()
         rows = y.tolist()  # the agents' own float arithmetic (agents/formation.py)
-        for v in sc.vehicles:
-            i = index[v.id]
-            if v.id in paths:
-                sp[i] = trajectory_point_floats(paths[v.id][0], k * tau, smooth=paths[v.id][1])
-            elif v.role == "master":
-                sp[i] = v.initial
-            else:
-                sp[i] = ppgd_step_floats(rows[i], [rows[j] for j in nbrs[v.id]],
-                                         mu=sc.planner.mu, nu=sc.planner.nu, lo=lo, hi=hi)
+        for i, role in enumerate(roles):
+            sp[i] = formation_target(role, rows[i], [rows[j] for j in nbrs[i]], k * tau)
         return sp
 
     return fly(sc, fleet, plan)

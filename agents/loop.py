@@ -1,0 +1,90 @@
+"""An agent's step loop: one setpoint per own pose (lockstep) or period (realtime), as its
+pace says, until the run is over."""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+
+import zenoh
+from feswarm.agents.pace import Pace
+from feswarm.agents.planner import Planner
+from feswarm.agents.status import AgentStatus
+
+from feswarm.kernel import wire
+from feswarm.kernel.counters import AgentCounters
+from feswarm.kernel.scenario import Scenario
+
+log = logging.getLogger("agent")
+
+STATUS_EVERY_STEPS = 400
+
+
+class AgentLoop:
+    """``own``: the channel of the planner's own-pose key; ``setpoints``: our setpoint's
+    publisher; ``done``: set once the run is over (and by the loop on its way out)."""
+
+    def __init__(self, sc: Scenario, me: str, planner: Planner, pace: Pace,
+                 status: AgentStatus, counters: AgentCounters,
+                 own: zenoh.handlers.RingChannel, setpoints: zenoh.Publisher,
+                 done: threading.Event) -> None:
+        self.me, self.yaw = me, sc.vehicle(me).yaw
+        self.lo, self.hi = sc.region.lo, sc.region.hi
+        self.planner, self.pace, self.status, self.counters = planner, pace, status, counters
+        self.own, self.setpoints, self.done = own, setpoints, done
+
+    def run(self) -> wire.Pose | None:
+        """Until the run is over; the last own pose."""
+        own: wire.Pose | None = None
+        planned: wire.Pose | None = None  # the own pose last planned on
+        c, pace, planner = self.counters, self.pace, self.planner
+        # Sequence numbers from the wall clock: a restarted agent continues above its
+        # previous life's, so the plant does not reject it as stale.
+        seq = time.time_ns() // 1000
+        self.status.publish("starting", 0.0)
+        try:
+            while not self.done.is_set():
+                own = pace.own_pose(self.own, planner.take, own)
+                if own is None or not pace.is_new(own, planned):
+                    continue
+                self.status.loop_started()
+                target = self.step(own)
+                if target is None:
+                    continue
+                payload = wire.encode(wire.Setpoint(sender=self.me, seq=seq, t=own.t,
+                                                    tick=own.tick, pos=target, yaw=self.yaw))
+                self.setpoints.put(payload)
+                pace.sent(own.tick, payload)
+                c.setpoints_out += 1
+                seq += 1
+                planned = own
+                c.steps += 1
+                if report := planner.take_report():
+                    self.status.publish("running", own.t, report)
+                elif c.steps % STATUS_EVERY_STEPS == 0:
+                    self.status.publish("running", own.t)
+        except zenoh.ZError:
+            pass  # the own-pose channel was closed: the run is over
+        finally:
+            self.done.set()  # releases the closer thread on every exit path
+            planner.close()
+        return own
+
+    def step(self, own: wire.Pose) -> tuple[float, ...] | None:
+        """The planner's step; a step that raises (a bug, or a state no test foresaw) holds
+        the vehicle where it was measured (so that a lockstep plant is answered and goes
+        on), is counted as ``step_failures``, logged and reported once: the agent lives
+        on, and plans again on the next pose."""
+        try:
+            return self.planner.step(own)
+        except zenoh.ZError:
+            raise  # the run's end closing a channel a wait was blocked on
+        except Exception as e:
+            self.counters.step_failures += 1
+            if self.counters.step_failures == 1:
+                log.exception("step at tick %d failed; holding at the measured position "
+                              "(further failures counted as step_failures)", own.tick)
+                self.status.publish("running", own.t, f"step failed at tick {own.tick}: "
+                                    f"{type(e).__name__}: {e}; holding")
+            return tuple(min(max(float(v), a), b) for v, a, b in zip(own.pos, self.lo, self.hi))

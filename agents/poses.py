@@ -1,0 +1,160 @@
+"""Poses into an agent: strict decode, per-stream tick order, the neighbours' recent poses.
+
+One pose that lies about its tick costs at most itself (feswarm.kernel.order); a pose the
+plant sends again (a tick it is still waiting on) is told apart from a new one, so that the
+agent answers it again instead of planning twice (``OwnPose.again``).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import threading
+from typing import NamedTuple, TypeVar
+
+import zenoh
+
+from feswarm.kernel import wire
+from feswarm.kernel.counters import AgentCounters
+from feswarm.kernel.order import CounterOrder, Verdict, admit
+
+M = TypeVar("M", bound=wire.Msg)
+
+#: Poses kept per neighbour. With the one-tick setpoint delay the plant publishes tick k + 1
+#: while agents still answer tick k, so a neighbour's newest pose may be a tick ahead.
+RECENT_POSES = 4
+#: Per neighbour channel: drained every step, so it holds a tick or two. A ring, not a FIFO
+#: (here and for the own pose): a full FIFO blocks the session's receive thread, and with it
+#: the pose the planning thread waits for on another channel. 1,800 garbage messages on a
+#: neighbour's key while the agent waited for its own pose deadlocked it for good. A ring
+#: drops its oldest instead: only what a flood pushes out is lost, never the whole agent.
+NEIGHBOUR_POSE_QUEUE = 1024
+
+
+class OwnPose(NamedTuple):
+    """What one sample on the own-pose key gave: the pose to plan on (None: refused, or
+    not to be had) and, for a tick refused as a repeat, that tick (the plant sending it
+    again: answer it again)."""
+
+    pose: wire.Pose | None
+    again: int | None = None
+
+
+def decoded(sample: zenoh.Sample, kind: type[M], rejects: wire.Rejects) -> tuple[str, M | None]:
+    """The sample's key and its message strictly decoded as ``kind`` (None: rejected,
+    counted by ``rejects``)."""
+    key = str(sample.key_expr)
+    return key, wire.decode(kind, sample.payload.to_bytes(), key, rejects)
+
+
+def in_order(tick: int, order: CounterOrder, rejects: wire.Rejects,
+             key: str) -> tuple[bool, int | None]:
+    """Whether ``order`` admits a pose's ``tick`` (counted by kind if not) and, for a stale
+    or duplicate tick (a replay, or the plant sending a tick again: never planned on twice),
+    that tick."""
+    verdict = admit(order, tick, rejects, "Pose", key)
+    return verdict.accepted, tick if verdict in (Verdict.STALE, Verdict.DUPLICATE) else None
+
+
+class PoseInbox:
+    """Strict decode and per-stream tick order of poses."""
+
+    def __init__(self, rejects: wire.Rejects, tick_limit: int) -> None:
+        self.rejects = rejects
+        self.tick_limit = tick_limit
+
+    def order(self) -> CounterOrder:
+        """The tick order of one more stream of poses."""
+        return CounterOrder(self.tick_limit)
+
+    def take(self, sample: zenoh.Sample, order: CounterOrder) -> OwnPose:
+        key, pose = decoded(sample, wire.Pose, self.rejects)
+        if pose is None:
+            return OwnPose(None)
+        accepted, again = in_order(pose.tick, order, self.rejects, key)
+        return OwnPose(pose if accepted else None, again)
+
+    def accept(self, sample: zenoh.Sample, order: CounterOrder) -> wire.Pose | None:
+        return self.take(sample, order).pose
+
+
+class NeighbourPoses:
+    """The neighbours' poses, each on a channel of its own, read by the planning thread
+    itself: no Python callback thread, lock or wake-up per pose (a callback per pose cost
+    an agent more than its whole step). Each neighbour's last RECENT_POSES poses, oldest
+    first."""
+
+    def __init__(self, session: zenoh.Session, swarm: str, nbrs: list[str], inbox: PoseInbox,
+                 held: list[zenoh.Subscriber], counters: AgentCounters | None = None) -> None:
+        self.inbox = inbox
+        self.counters = AgentCounters() if counters is None else counters
+        self.subs = {j: session.declare_subscriber(wire.key_pose(swarm, j),
+                                                   zenoh.handlers.RingChannel(
+                                                       NEIGHBOUR_POSE_QUEUE))
+                     for j in nbrs}
+        held.extend(self.subs.values())
+        self.recent: dict[str, tuple[wire.Pose, ...]] = {j: () for j in nbrs}
+        self.orders = {j: inbox.order() for j in nbrs}
+        #: Poses taken from these channels, rejected ones included (also counted in the
+        #: agent's ``poses_in``, with its own pose).
+        self.received = 0
+        # Closed from the closer thread and again on the way out: one undeclare per
+        # subscriber (two at once fail in Zenoh's bindings: "Already borrowed").
+        self._close_lock = threading.Lock()
+
+    def store(self, j: str, sample: zenoh.Sample) -> None:
+        self.received += 1
+        self.counters.poses_in += 1
+        pose = self.inbox.accept(sample, self.orders[j])
+        if pose is not None:
+            recent = self.recent[j]
+            if recent and pose.tick < recent[-1].tick:
+                # A pose accepted below the newest undoes the jump to it.
+                recent = tuple(p for p in recent if p.tick < pose.tick)
+            self.recent[j] = recent[-(RECENT_POSES - 1):] + (pose,)
+
+    def drain(self) -> None:
+        """Store what the channels hold, without waiting."""
+        for j, sub in self.subs.items():
+            handler = sub.handler
+            while (sample := handler.try_recv()) is not None:
+                self.store(j, sample)
+
+    def wait_for(self, tick: int) -> bool:
+        """Until every neighbour's pose of ``tick`` or later is in. The plant publishes a
+        tick's poses in one burst, so this wait ends with the burst the own pose came in,
+        and, like the wait for the own pose, has no timeout of its own (a result that
+        depended on how long a wait took would not be the lockstep run). The run's end ends
+        it: ``close`` undeclares the channels, and a blocking recv() raises ZError.
+
+        False, without waiting, for an own pose more than a tick ahead of a neighbour's
+        newest: the session receives a burst in order, so every neighbour's pose of the tick
+        before is in by then. Such an own pose is a lie, and the wait for it would never end.
+        """
+        self.drain()
+        for j, sub in self.subs.items():
+            while not self.recent[j]:
+                self.store(j, sub.handler.recv())
+        if any(tick > self.recent[j][-1].tick + 1 for j in self.subs):
+            return False
+        for j, sub in self.subs.items():
+            while self.recent[j][-1].tick < tick:
+                self.store(j, sub.handler.recv())
+        return True
+
+    def close(self) -> None:
+        with self._close_lock:
+            subs, self.subs = self.subs, {}
+            for sub in subs.values():
+                with contextlib.suppress(zenoh.ZError):
+                    sub.undeclare()
+
+
+def pose_at(recent: tuple[wire.Pose, ...], tick: int | None) -> wire.Pose:
+    """The pose measured at ``tick``, else the newest one before it, else the oldest kept;
+    with ``tick`` None the newest (realtime: plan on what is freshest)."""
+    if tick is None:
+        return recent[-1]
+    for pose in reversed(recent):
+        if pose.tick <= tick:
+            return pose
+    return recent[0]
