@@ -27,7 +27,7 @@ class AgentLoop:
 
     def __init__(self, sc: Scenario, me: str, planner: Planner, pace: Pace,
                  status: AgentStatus, counters: AgentCounters,
-                 own: zenoh.handlers.RingChannel, setpoints: zenoh.Publisher,
+                 own: zenoh.handlers.Handler[zenoh.Sample], setpoints: zenoh.Publisher,
                  done: threading.Event) -> None:
         self.me, self.yaw = me, sc.vehicle(me).yaw
         self.lo, self.hi = sc.region.lo, sc.region.hi

@@ -92,7 +92,7 @@ class LockstepPace:
         self.query_timeout_s = sc.timing.step_timeout_s
         self.answers: dict[int, bytes] = {}  # tick -> our setpoint to it, as sent
 
-    def own_pose(self, channel: zenoh.handlers.RingChannel, take: Take,
+    def own_pose(self, channel: zenoh.handlers.Handler[zenoh.Sample], take: Take,
                  prev: wire.Pose | None) -> wire.Pose | None:
         """Block for the next own pose; a tick the plant sends again that we answered is
         answered again (our answer may have been lost with a link closed and reopened)."""
@@ -161,7 +161,7 @@ class RealtimePace:
         self.ticker = WallTicker(sc.planner.tau_s)
         self.query_timeout_s = QUERY_TIMEOUT_S  # realtime cannot wait
 
-    def own_pose(self, channel: zenoh.handlers.RingChannel, take: Take,
+    def own_pose(self, channel: zenoh.handlers.Handler[zenoh.Sample], take: Take,
                  prev: wire.Pose | None) -> wire.Pose | None:
         """At the period, the newest own pose."""
         self.ticker.wait()
