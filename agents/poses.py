@@ -18,6 +18,7 @@ from feswarm.kernel.counters import AgentCounters
 from feswarm.kernel.order import CounterOrder, Verdict, admit
 
 M = TypeVar("M", bound=wire.Msg)
+T = TypeVar("T", wire.Pose, wire.Poses)  # a pose, or a tick marker (coverage)
 
 #: Poses kept per neighbour. With the one-tick setpoint delay the plant publishes tick k + 1
 #: while agents still answer tick k, so a neighbour's newest pose may be a tick ahead.
@@ -46,13 +47,17 @@ def decoded(sample: zenoh.Sample, kind: type[M], rejects: wire.Rejects) -> tuple
     return key, wire.decode(kind, sample.payload.to_bytes(), key, rejects)
 
 
-def in_order(tick: int, order: CounterOrder, rejects: wire.Rejects,
-             key: str) -> tuple[bool, int | None]:
-    """Whether ``order`` admits a pose's ``tick`` (counted by kind if not) and, for a stale
-    or duplicate tick (a replay, or the plant sending a tick again: never planned on twice),
-    that tick."""
-    verdict = admit(order, tick, rejects, "Pose", key)
-    return verdict.accepted, tick if verdict in (Verdict.STALE, Verdict.DUPLICATE) else None
+def in_order(sample: zenoh.Sample, kind: type[T], order: CounterOrder,
+             rejects: wire.Rejects) -> tuple[T | None, int | None]:
+    """The sample's pose (or tick marker) if it decodes and ``order`` admits its tick (else
+    None, counted by kind) and, for a stale or duplicate tick (a replay, or the plant
+    sending a tick again: never planned on twice), that tick."""
+    key, msg = decoded(sample, kind, rejects)
+    if msg is None:
+        return None, None
+    verdict = admit(order, msg.tick, rejects, "Pose", key)
+    again = msg.tick if verdict in (Verdict.STALE, Verdict.DUPLICATE) else None
+    return (msg if verdict.accepted else None), again
 
 
 class PoseInbox:
@@ -67,11 +72,7 @@ class PoseInbox:
         return CounterOrder(self.tick_limit)
 
     def take(self, sample: zenoh.Sample, order: CounterOrder) -> OwnPose:
-        key, pose = decoded(sample, wire.Pose, self.rejects)
-        if pose is None:
-            return OwnPose(None)
-        accepted, again = in_order(pose.tick, order, self.rejects, key)
-        return OwnPose(pose if accepted else None, again)
+        return OwnPose(*in_order(sample, wire.Pose, order, self.rejects))
 
     def accept(self, sample: zenoh.Sample, order: CounterOrder) -> wire.Pose | None:
         return self.take(sample, order).pose

@@ -112,11 +112,8 @@ class NeighbourSensing:
     def accept_tick(self, sample: zenoh.Sample, order: CounterOrder) -> OwnPose:
         """A tick marker from ``space/tick``: our own pose of that tick (None for a marker
         ``order`` refuses, counted, or if the pose is not to be had)."""
-        key, marker = decoded(sample, wire.Poses, self._rejects)
+        marker, again = in_order(sample, wire.Poses, order, self._rejects)
         if marker is None:
-            return OwnPose(None)
-        accepted, again = in_order(marker.tick, order, self._rejects, key)
-        if not accepted:
             return OwnPose(None, again)
         self._drain()
         # (A lie about the tick in a tile's poses ages out of ``_own`` after KEEP_TICKS.)
