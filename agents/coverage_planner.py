@@ -211,7 +211,7 @@ class CoveragePlanner:
                                                self.density.on_sample))
         # A dead driver sends no more ticks: plan on its last demand rather than wait.
         self.drivers = Members(on_change=self.on_driver_change)
-        self.watches = (self.drivers,)
+        self.watches: tuple[Members, ...] = (self.drivers,)
         self._driver_sessions: set[str] = set()  # the sessions whose demand is held
         held.append(session.liveliness().declare_subscriber(
             wire.key_alive(sc.name, "density"), self.drivers.on_sample, history=True))
@@ -269,6 +269,8 @@ class CoveragePlanner:
         self.counters.sensed_most = max(self.counters.sensed_most, len(cell.neighbours))
         self.r = NEXT_RADIUS_FACTOR * cell.reach
         self.sensing.settle(p, cell.radius)
+        if rho is None:  # not after wait_for_density: a demand once held is kept
+            raise ValueError("no demand density to plan on")
         target = lloyd_step(y, cell.vertices, rho, nu=self.nu, lo=self.lo, hi=self.hi)
         return self._setpoint(target)
 

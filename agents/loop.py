@@ -6,6 +6,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from typing import cast
 
 import zenoh
 from feswarm.agents.pace import Pace
@@ -52,8 +53,10 @@ class AgentLoop:
                 target = self.step(own)
                 if target is None:
                     continue
+                # Every planner's target is a 3-vector (the region's dimension).
                 payload = wire.encode(wire.Setpoint(sender=self.me, seq=seq, t=own.t,
-                                                    tick=own.tick, pos=target, yaw=self.yaw))
+                                                    tick=own.tick, pos=cast(wire.Vec3, target),
+                                                    yaw=self.yaw))
                 self.setpoints.put(payload)
                 pace.sent(own.tick, payload)
                 c.setpoints_out += 1

@@ -122,7 +122,7 @@ class AgentShell:
         # Our own pose comes through a channel read by the planning thread: one pose, one
         # wake-up, no Python callback thread in between (coverage: the tick marker after
         # the tiles, agents/sensing.py).
-        self.own_sub = own = self.session.declare_subscriber(
+        self.own_sub = own_sub = self.session.declare_subscriber(
             planner.own_key, zenoh.handlers.RingChannel(OWN_POSE_QUEUE))
         self.stack.callback(self.close_own_poses)
         # The token last: once others see it, this agent's subscriptions are declared.
@@ -139,7 +139,7 @@ class AgentShell:
         threading.Thread(target=self.end.watch, args=(self.session, on_end), daemon=True,
                          name="close-on-done").start()
         own = AgentLoop(self.sc, self.me, planner, self.pace, self.status, self.counters,
-                        own.handler, self.sp_pub, self.end.done).run()
+                        own_sub.handler, self.sp_pub, self.end.done).run()
         self.linger(own.t if own is not None else 0.0)
         # The final status and its counters must not die with the session.
         flush(self.session, self.alive_key)

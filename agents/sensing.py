@@ -149,7 +149,7 @@ class NeighbourSensing:
         return q[np.linalg.norm(q - p[:self._dims], axis=1) <= r]
 
     def _lookup(self, own: wire.Pose, alive: set[str],
-                p: np.ndarray) -> tuple[list[tuple[float, ...]], list[str]]:
+                p: np.ndarray) -> tuple[list[wire.Vec3], list[str]]:
         """The sensed positions, and the vehicles whose pose should be here and is not."""
         found, missing = [], []
         inside = self._radius - self._offset(p) - MISS_MARGIN_M

@@ -10,6 +10,7 @@ import logging
 import time
 
 import pytest
+import zenoh
 from feswarm.agents.formation import formation_role, formation_target
 from feswarm.agents.formation_planner import FormationPlanner
 from feswarm.agents.pace import LockstepPace, RealtimePace
@@ -35,7 +36,7 @@ def pose(tick: int, x: float) -> wire.Pose:
 
 
 def planner(session, sc, pace_of) -> tuple[FormationPlanner, AgentCounters, list]:
-    c, held = AgentCounters(), []
+    c, held = AgentCounters(), list[zenoh.Subscriber]()
     p = FormationPlanner(sc, session, "f2", wire.Rejects(logging.getLogger("test")),
                          Members(), pace_of(c), c, held)
     return p, c, held
@@ -81,7 +82,7 @@ def test_realtime_plans_on_the_newest(session):
 
 
 def test_a_master_needs_no_neighbour_and_follows_its_trajectory(session):
-    c, held = AgentCounters(), []
+    c, held = AgentCounters(), list[zenoh.Subscriber]()
     p = FormationPlanner(SC, session, "m2", wire.Rejects(logging.getLogger("test")),
                          Members(), LockstepPace(SC, c, lambda payload: None), c, held)
     assert p.nbrs == [] and held == []

@@ -19,6 +19,7 @@ import math
 import os
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
+from typing import Final
 
 import msgspec
 import numpy as np
@@ -193,7 +194,7 @@ def _listing(tried: list[tuple[float, float]], name: str) -> str:
 
 def sampled_data_checks(sc: Scenario) -> list[Check]:
     """The certificate's sampled-data part: the margin of tau, and for a formation of mu."""
-    part = "sampled-data"
+    part: Final = "sampled-data"
     tau = sc.planner.tau_s
     best, tried = tau_margin(sc)
     out = [Check(part=part, assumption="Sec. 2.3, sampled-data loop", relation="<=",
@@ -203,7 +204,7 @@ def sampled_data_checks(sc: Scenario) -> list[Check]:
                  detail=_listing(tried, "tau") + ("; the largest period tried converged"
                                                  if best == tried[-1][0] and len(tried) ==
                                                  len(TAU_FACTORS) else ""))]
-    l_ii, _ = laplacian_blocks(sc.followers, sc.masters, [tuple(e) for e in sc.graph.edges])
+    l_ii, _ = laplacian_blocks(sc.followers, sc.masters, [(a, b) for a, b in sc.graph.edges])
     if sc.kind == "formation" and np.linalg.eigvalsh(l_ii)[0] > 1e-9:
         bound = lemma9_bound(sc)
         mu_best, mu_tried = mu_margin(sc, bound)
