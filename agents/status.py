@@ -1,17 +1,21 @@
 """An agent's status (``wire.Status`` on its own key): its state, its one counter Struct
-(``agent_counters``) and its rejections by kind. The message counts are the counters' own
+(``agent_counters``) and its rejections by kind (``rejects``); the old flat ``counters``
+stay empty (feswarm.kernel.counters). The message counts are the counters' own
 fields, a tick's share each the count over ``steps``: what grows with the neighbours, not
 with the swarm."""
 
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Literal
 
 import zenoh
 
 from feswarm.kernel import wire
 from feswarm.kernel.counters import AgentCounters
 from feswarm.kernel.procargs import cpu_ms
+
+State = Literal["starting", "running", "done"]
 
 
 class AgentStatus:
@@ -31,7 +35,7 @@ class AgentStatus:
         if self.loop_cpu0 is None:
             self.loop_cpu0 = cpu_ms()
 
-    def publish(self, state: str, t: float, note: str = "") -> None:
+    def publish(self, state: State, t: float, note: str = "") -> None:
         c, cpu = self.counters, cpu_ms()
         c.cpu_ms = cpu
         c.loop_cpu_ms = 0 if self.loop_cpu0 is None else cpu - self.loop_cpu0
@@ -40,8 +44,7 @@ class AgentStatus:
         c.msgs_in = c.poses_in + c.densities_in + c.others_in
         c.msgs_out = c.setpoints_out + c.statuses_out + c.queries_out
         self.publisher.put(wire.encode(wire.Status(
-            sender=self.me, seq=self.seq, t=t, role="agent", state=state,  # type: ignore[arg-type]
-            rejected=self.rejects.total, counters=c.to_wire(self.rejects.by_kind),
-            agent_counters=c, rejects=dict(self.rejects.by_kind), note=note,
-            digest=self.digest, host=wire.HOST)))
+            sender=self.me, seq=self.seq, t=t, role="agent", state=state,
+            rejected=self.rejects.total, agent_counters=c, rejects=dict(self.rejects.by_kind),
+            note=note, digest=self.digest, host=wire.HOST)))
         self.seq += 1
