@@ -3,6 +3,8 @@
 # whose pip does not run (a venv created without pip, an interrupted creation, a removed
 # base Python) is made again from scratch; a failed pip install is retried by the next
 # `make`, and says how to start over.
+# bash: the typecheck target reads PIPESTATUS
+SHELL  := /bin/bash
 PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
@@ -10,7 +12,7 @@ STAMP  := $(VENV)/.installed
 RETRY  := echo "make: installing into $(VENV) failed (see above); fix the cause (network,\
  PIP_INDEX_URL, ...) and run make again, or run \`make clean\` to start from scratch" >&2
 
-.PHONY: demo test bench clean
+.PHONY: demo check lint typecheck fast test bench clean
 .DELETE_ON_ERROR:
 
 $(STAMP): pyproject.toml
@@ -26,7 +28,32 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/feswarm run formation
 
-test: $(STAMP)
+# The inner loop (under 2 minutes on a 2-core machine): lint, type check, and every test
+# that starts no process (tests/conftest.py refuses a process to a test not marked
+# multiprocess, so this subset cannot grow slow by accident).
+check: lint typecheck fast
+
+LINTED := feswarm agents plant bridge tests bench
+lint: $(STAMP)
+	$(BIN)/ruff check $(LINTED)
+
+# mypy does not follow setuptools' package-dir (agents/ installs as feswarm.agents, ...):
+# it checks a tree of links laid out as the package installs, inside the ignored .venv, and
+# its report names the files in the repository again.
+TREE := $(VENV)/typecheck
+typecheck: $(STAMP)
+	@rm -rf $(TREE) && mkdir -p $(TREE)/feswarm
+	@for f in feswarm/*; do ln -s "$(CURDIR)/$$f" $(TREE)/feswarm/; done
+	@for p in agents plant bridge; do ln -s "$(CURDIR)/$$p" $(TREE)/feswarm/$$p; done
+	@echo "$(BIN)/mypy feswarm agents plant bridge (as the installed package feswarm)"
+	@$(BIN)/mypy $(TREE)/feswarm 2>&1 | sed -E -e 's,^$(TREE)/feswarm/(agents|plant|bridge)/,\1/,' \
+	  -e 's|^$(TREE)/||'; exit $${PIPESTATUS[0]}
+
+fast: $(STAMP)
+	$(BIN)/python -m pytest -q -m "not multiprocess"
+
+# What .ci/run runs: lint and the type check first, then the whole suite.
+test: lint typecheck
 	$(BIN)/python -m pytest -q
 
 bench: $(STAMP)

@@ -32,6 +32,31 @@ settings.register_profile("ci", derandomize=True, print_blob=True)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "default"))
 
 
+class ProcessRefused(RuntimeError):
+    """A test that is not marked multiprocess tried to start an OS process."""
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None) -> object:
+    """``pytest -m "not multiprocess"`` is the fast inner loop (`make check`): a test that
+    starts a process (a swarm, a CLI call, a stand-in), in its body or in any fixture it
+    sets up (a module-scoped one too), must say so with the marker, or it fails at the call
+    that would have started the process."""
+    if item.get_closest_marker("multiprocess") is not None:
+        return (yield)
+    name = item.nodeid
+
+    def refuse(*_args: object, **_kwargs: object) -> None:
+        raise ProcessRefused(f"{name} starts an OS process: mark it "
+                             "@pytest.mark.multiprocess (it leaves the fast subset)")
+
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(subprocess.Popen, "_execute_child", refuse)
+        for spawn in ("fork", "forkpty", "posix_spawn", "posix_spawnp"):
+            patch.setattr(os, spawn, refuse)
+        return (yield)
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
