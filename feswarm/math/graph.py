@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from numpy.typing import NDArray
 
 
-def laplacian(n: int, edges: list[tuple[int, int]]) -> NDArray:
+def laplacian(n: int, edges: list[tuple[int, int]]) -> NDArray[Any]:
     """Binary Laplacian L = D - A of an undirected graph on ``n`` nodes."""
     lap = np.zeros((n, n))
     for a, b in edges:
@@ -20,7 +22,7 @@ def laplacian(n: int, edges: list[tuple[int, int]]) -> NDArray:
 
 
 def laplacian_blocks(followers: list[str], masters: list[str],
-                     edges: list[tuple[str, str]]) -> tuple[NDArray, NDArray]:
+                     edges: list[tuple[str, str]]) -> tuple[NDArray[Any], NDArray[Any]]:
     """(L^II, L^MI) of (4.5)-(4.6): the follower rows of L, split into follower and master
     columns, followers and masters in the order given. Shapes (N, N) and (N, M)."""
     order = followers + masters
@@ -50,6 +52,10 @@ def components(nodes: list[str], edges: list[tuple[str, str]]) -> list[list[str]
     return list(groups.values())
 
 
+#: A vertex of on_master_path's split graph: (id, "in"), (id, "out") or ("sink",).
+Node = tuple[str, ...]
+
+
 def on_master_path(follower: str, masters: list[str], edges: list[tuple[str, str]]) -> bool:
     """Assumption 6 (ii) for one follower: some simple path between two masters runs
     through it. By Menger's theorem that holds iff two paths leave the follower, disjoint
@@ -63,13 +69,14 @@ def on_master_path(follower: str, masters: list[str], edges: list[tuple[str, str
         adj.setdefault(b, set()).add(a)
     master_set = set(masters)
     # Residual capacities on the split graph: node v is (v, "in") -> (v, "out").
-    cap: dict[tuple, dict[tuple, int]] = {}
+    cap: dict[Node, dict[Node, int]] = {}
 
-    def arc(u: tuple, v: tuple, c: int) -> None:
+    def arc(u: Node, v: Node, c: int) -> None:
         cap.setdefault(u, {})[v] = cap.get(u, {}).get(v, 0) + c
         cap.setdefault(v, {}).setdefault(u, 0)
 
-    source, sink = (follower, "out"), ("sink",)
+    source: Node = (follower, "out")
+    sink: Node = ("sink",)
     for v in adj:
         if v != follower:
             arc((v, "in"), (v, "out"), 1)
@@ -80,20 +87,19 @@ def on_master_path(follower: str, masters: list[str], edges: list[tuple[str, str
             arc((v, "out"), sink, 1)
     flow = 0
     while flow < 2:
-        prev = {source: None}
+        prev: dict[Node, Node | None] = {source: None}
         queue = [source]
-        for u in queue:  # breadth-first search for an augmenting path
-            for v, c in cap.get(u, {}).items():
-                if c > 0 and v not in prev:
-                    prev[v] = u
-                    queue.append(v)
+        for node in queue:  # breadth-first search for an augmenting path
+            for nxt, c in cap.get(node, {}).items():
+                if c > 0 and nxt not in prev:
+                    prev[nxt] = node
+                    queue.append(nxt)
         if sink not in prev:
             break
-        v = sink
-        while prev[v] is not None:
-            u = prev[v]
-            cap[u][v] -= 1
-            cap[v][u] += 1
-            v = u
+        head = sink
+        while (tail := prev[head]) is not None:
+            cap[tail][head] -= 1
+            cap[head][tail] += 1
+            head = tail
         flow += 1
     return flow >= 2

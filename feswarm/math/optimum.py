@@ -5,11 +5,13 @@ Used by the monitor only, for evaluation (Sec. 5.2); the agents never see it.
 
 from __future__ import annotations
 
+from typing import Any, cast
+
 import numpy as np
 from numpy.typing import NDArray
 
 
-def optimal_formation(l_ii: NDArray, l_mi: NDArray, w: NDArray) -> NDArray:
+def optimal_formation(l_ii: NDArray[Any], l_mi: NDArray[Any], w: NDArray[Any]) -> NDArray[Any]:
     r"""Followers' optimal positions for master positions ``w``.
 
     .. math:: \bar z = -(L^{II} \otimes I_3)^{-1} (L^{MI} \otimes I_3)\, w   \qquad (4.6)
@@ -31,4 +33,4 @@ def optimal_formation(l_ii: NDArray, l_mi: NDArray, w: NDArray) -> NDArray:
     """
     w = np.asarray(w, dtype=float)
     gain = -np.linalg.solve(l_ii, l_mi)  # (N, M), rows are convex weights
-    return np.einsum("nm,...md->...nd", gain, w)
+    return cast(NDArray[Any], np.einsum("nm,...md->...nd", gain, w))

@@ -10,13 +10,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Any, cast
 
 import numpy as np
 from numpy.typing import NDArray
 
 
-def project_box_ball(z: NDArray, lo: NDArray, hi: NDArray, centre: NDArray,
-                     radius: float) -> NDArray:
+def project_box_ball(z: NDArray[Any], lo: NDArray[Any], hi: NDArray[Any], centre: NDArray[Any],
+                     radius: float) -> NDArray[Any]:
     r"""Exact Euclidean projection of ``z`` onto ``[lo, hi] ∩ Q(centre, radius)``.
 
     With a multiplier for the ball constraint, the KKT conditions give
@@ -37,7 +38,7 @@ def project_box_ball(z: NDArray, lo: NDArray, hi: NDArray, centre: NDArray,
     x = np.clip(z, lo, hi)
     d = z - c
     if np.dot(x - c, x - c) <= radius * radius:
-        return x  # the box projection already lies in the ball
+        return cast(NDArray[Any], x)  # the box projection already lies in the ball
     # Breakpoint of each coordinate: the s at which c_j + s d_j meets its face.
     with np.errstate(divide="ignore", invalid="ignore"):
         face = np.where(d > 0, hi, lo)
@@ -57,7 +58,7 @@ def project_box_ball(z: NDArray, lo: NDArray, hi: NDArray, centre: NDArray,
         free_sq -= d[j] * d[j]
         clipped_sq += (face[j] - c[j]) ** 2
     s = np.sqrt(max(r2 - clipped_sq, 0.0) / free_sq) if free_sq > 0 else 1.0
-    return np.clip(c + min(s, 1.0) * d, lo, hi)
+    return cast(NDArray[Any], np.clip(c + min(s, 1.0) * d, lo, hi))
 
 
 def project_box_ball_floats(z: Sequence[float], lo: Sequence[float], hi: Sequence[float],

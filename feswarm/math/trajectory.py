@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import bisect
 from collections.abc import Sequence
+from typing import Any, cast
 
 import numpy as np
 from numpy.typing import NDArray
 
 
-def trajectory_point(waypoints: NDArray, t: float, *, smooth: bool = True) -> NDArray:
+def trajectory_point(waypoints: NDArray[Any], t: float, *, smooth: bool = True) -> NDArray[Any]:
     """Position at time ``t`` along (t, x, y, z) keyframes ``waypoints`` (K, 4).
 
     Before the first keyframe the first position holds, after the last the last one does
@@ -26,7 +27,7 @@ def trajectory_point(waypoints: NDArray, t: float, *, smooth: bool = True) -> ND
     s = (t - times[k]) / (times[k + 1] - times[k])
     if smooth:
         s = s * s * (3.0 - 2.0 * s)
-    return (1.0 - s) * wp[k, 1:] + s * wp[k + 1, 1:]
+    return cast(NDArray[Any], (1.0 - s) * wp[k, 1:] + s * wp[k + 1, 1:])
 
 
 def trajectory_point_floats(waypoints: Sequence[Sequence[float]], t: float, *,

@@ -14,6 +14,8 @@ inscribed ball, an LP) computed. Pure functions; no I/O.
 
 from __future__ import annotations
 
+from typing import Any, cast
+
 import numpy as np
 import scipy.optimize
 import scipy.spatial
@@ -25,8 +27,8 @@ class CoincidentAgents(ValueError):
     undefined. Raised instead of returning a wrong or empty cell."""
 
 
-def cell_halfspaces(p_i: NDArray, others: NDArray, lo: NDArray, hi: NDArray, *,
-                    tol: float = 1e-9) -> NDArray:
+def cell_halfspaces(p_i: NDArray[Any], others: NDArray[Any], lo: NDArray[Any], hi: NDArray[Any], *,
+                    tol: float = 1e-9) -> NDArray[Any]:
     """Half-spaces ``A q + b <= 0`` (rows [A, b], scipy's convention) of the cell of p_i:
     the 2 d faces of the box, then one unit-normal bisector (1.9) per other agent."""
     p_i = np.asarray(p_i, dtype=float)
@@ -49,7 +51,7 @@ def cell_halfspaces(p_i: NDArray, others: NDArray, lo: NDArray, hi: NDArray, *,
     return np.vstack(rows)
 
 
-def chebyshev_centre(halfspaces: NDArray) -> tuple[NDArray, float]:
+def chebyshev_centre(halfspaces: NDArray[Any]) -> tuple[NDArray[Any], float]:
     """Centre and radius of the largest ball inside ``{q : A q + b <= 0}`` (an LP)."""
     a, b = halfspaces[:, :-1], halfspaces[:, -1]
     norms = np.linalg.norm(a, axis=1)
@@ -67,8 +69,9 @@ def chebyshev_centre(halfspaces: NDArray) -> tuple[NDArray, float]:
 _STEPS = np.array([0.0, 1e-3, 1e-2, 0.1, 0.3])
 
 
-def interior_point(halfspaces: NDArray, p_i: NDArray, lo: NDArray, hi: NDArray, *,
-                   tol: float = 1e-9) -> NDArray | None:
+def interior_point(halfspaces: NDArray[Any], p_i: NDArray[Any], lo: NDArray[Any],
+                   hi: NDArray[Any], *,
+                   tol: float = 1e-9) -> NDArray[Any] | None:
     """A point clearing every half-space (unit normals) by more than ``tol`` times the box
     diagonal: the best of p_i + t (c_box - p_i) for t in ``_STEPS``, or None if none does."""
     lo, hi = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
@@ -78,10 +81,11 @@ def interior_point(halfspaces: NDArray, p_i: NDArray, lo: NDArray, hi: NDArray, 
     best = int(np.argmax(clearance))
     if clearance[best] <= tol * float(np.linalg.norm(hi - lo)):
         return None
-    return cand[best]
+    return cast(NDArray[Any], cand[best])
 
 
-def voronoi_cell(p_i: NDArray, others: NDArray, lo: NDArray, hi: NDArray) -> NDArray:
+def voronoi_cell(p_i: NDArray[Any], others: NDArray[Any], lo: NDArray[Any],
+                 hi: NDArray[Any]) -> NDArray[Any]:
     """Vertices (k, d) of the Voronoi cell of ``p_i`` among ``others`` (m, d), m >= 0, inside
     the box [lo, hi]; in 2D ordered counter-clockwise. ``p_i`` lies in its own cell, so the
     cell is never empty; a cell of zero volume means coincident agents (CoincidentAgents).
@@ -99,9 +103,10 @@ def voronoi_cell(p_i: NDArray, others: NDArray, lo: NDArray, hi: NDArray) -> NDA
         rel = pts - centre
         pts = pts[np.argsort(np.arctan2(rel[:, 1], rel[:, 0]))]
         step = np.linalg.norm(pts - np.roll(pts, 1, axis=0), axis=1)
-        return pts[step > 1e-12 * float(np.linalg.norm(np.asarray(hi) - np.asarray(lo)))]
+        diagonal = float(np.linalg.norm(np.asarray(hi) - np.asarray(lo)))
+        return cast(NDArray[Any], pts[step > 1e-12 * diagonal])
     # A vertex where more than d planes meet comes once per dual triangle: keep one.
     gap = np.linalg.norm(pts[:, None] - pts[None], axis=-1)
     tol = 1e-12 * float(np.linalg.norm(np.asarray(hi) - np.asarray(lo)))
     repeat = np.tril(gap <= tol, k=-1).any(axis=1)
-    return pts[~repeat]
+    return cast(NDArray[Any], pts[~repeat])

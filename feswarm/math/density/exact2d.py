@@ -15,7 +15,7 @@ polygons' mass (for their facets), the moments' record and their conditioning te
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -25,16 +25,16 @@ from .geometry import Geometry
 from .radial import TAIL_2D, TAU_MAX, edge_integrals
 
 
-def phi1(x: NDArray) -> NDArray:
-    return np.exp(-0.5 * x * x) / np.sqrt(2 * np.pi)
+def phi1(x: NDArray[Any]) -> NDArray[Any]:
+    return cast(NDArray[Any], np.exp(-0.5 * x * x) / np.sqrt(2 * np.pi))
 
 
-def dPhi(sa: NDArray, sb: NDArray) -> NDArray:
+def dPhi(sa: NDArray[Any], sb: NDArray[Any]) -> NDArray[Any]:
     """Phi(sb) - Phi(sa) for sa <= sb, from the nearer tail (relative-accurate)."""
-    return np.where(sa >= 0, ndtr(-sa) - ndtr(-sb), ndtr(sb) - ndtr(sa))
+    return cast(NDArray[Any], np.where(sa >= 0, ndtr(-sa) - ndtr(-sb), ndtr(sb) - ndtr(sa)))
 
 
-def _owen_edges(h1: NDArray, sa: NDArray, sb: NDArray) -> NDArray:
+def _owen_edges(h1: NDArray[Any], sa: NDArray[Any], sb: NDArray[Any]) -> NDArray[Any]:
     """Per edge, the standard bivariate normal mass of the signed triangle (0, a, b):
     sign(h1) (W(|h1|, sb) - W(|h1|, sa)), W(h, s) = atan2(s, h) / (2 pi) - T(h, s / h) the
     mass of the right triangle (0, foot, point at s), T Owen's T function."""
@@ -42,19 +42,19 @@ def _owen_edges(h1: NDArray, sa: NDArray, sb: NDArray) -> NDArray:
     ok = ah > 1e-300
     ah = np.where(ok, ah, 1.0)
 
-    def w(s):
-        return np.arctan2(s, ah) / (2 * np.pi) - owens_t(ah, s / ah)
+    def w(s: NDArray[Any]) -> NDArray[Any]:
+        return cast(NDArray[Any], np.arctan2(s, ah) / (2 * np.pi) - owens_t(ah, s / ah))
 
     return np.where(ok, np.sign(h1) * (w(sb) - w(sa)), 0.0)
 
 
-def near_distance(h1: NDArray, sa: NDArray, sb: NDArray) -> NDArray:
+def near_distance(h1: NDArray[Any], sa: NDArray[Any], sb: NDArray[Any]) -> NDArray[Any]:
     """Distance from the origin (foot) to each edge segment: hypot(h1, nearest |s|)."""
-    return np.hypot(h1, np.maximum(np.maximum(sa, -sb), 0.0))
+    return cast(NDArray[Any], np.hypot(h1, np.maximum(np.maximum(sa, -sb), 0.0)))
 
 
-def polygon_mass(h1: NDArray, sa: NDArray, sb: NDArray, group: NDArray,
-                 n_groups: int) -> tuple[NDArray, NDArray]:
+def polygon_mass(h1: NDArray[Any], sa: NDArray[Any], sb: NDArray[Any], group: NDArray[Any],
+                 n_groups: int) -> tuple[NDArray[Any], NDArray[Any]]:
     """Standard bivariate normal mass of polygons about their own origin, (G,), and the sum
     of the magnitudes of its terms (G,), from their edges: outward offsets h1, positions
     sa < sb along the edge of its ends, polygon index ``group``.
@@ -87,12 +87,12 @@ class PhiMoments(NamedTuple):
     magnitudes (in units of M0's) for the conditioning test."""
 
     m0: float
-    m1: NDArray
-    m2: NDArray
+    m1: NDArray[Any]
+    m2: NDArray[Any]
     abs_terms: float
 
 
-def phi_moments_2d(geo: Geometry, mean: NDArray, inv: NDArray) -> PhiMoments:
+def phi_moments_2d(geo: Geometry, mean: NDArray[Any], inv: NDArray[Any]) -> PhiMoments:
     x = (geo.poly - mean) @ inv.T  # (V, 2), still counter-clockwise (det L^{-1} > 0)
     a, b = x, np.concatenate([x[1:], x[:1]])
     t = b - a
@@ -100,8 +100,8 @@ def phi_moments_2d(geo: Geometry, mean: NDArray, inv: NDArray) -> PhiMoments:
     nrm = np.column_stack([t[:, 1], -t[:, 0]])  # outward
     h = np.einsum("ij,ij->i", nrm, a)
     sa, sb = np.einsum("ij,ij->i", t, a), np.einsum("ij,ij->i", t, b)
-    m0, m0_abs = polygon_mass(h, sa, sb, np.zeros(len(h), dtype=int), 1)
-    m0 = float(m0[0])
+    masses, m0_abs = polygon_mass(h, sa, sb, np.zeros(len(h), dtype=int), 1)
+    m0 = float(masses[0])
     w0 = phi1(h) * dPhi(sa, sb)  # int_e phi dl
     m1 = -nrm.T @ w0  # -sum_e n_e int_e phi
     jx = (h * w0)[:, None] * nrm + (phi1(h) * (phi1(sa) - phi1(sb)))[:, None] * t
@@ -109,7 +109,8 @@ def phi_moments_2d(geo: Geometry, mean: NDArray, inv: NDArray) -> PhiMoments:
     return PhiMoments(m0, m1, 0.5 * (m2 + m2.T), abs_terms(m0_abs[0], m0, m1, m2, w0, jx))
 
 
-def abs_terms(m0_abs, m0, m1, m2, w, jx) -> float:
+def abs_terms(m0_abs: float, m0: float, m1: NDArray[Any], m2: NDArray[Any], w: NDArray[Any],
+              jx: NDArray[Any]) -> float:
     """Condition of the boundary sums, as the magnitude of their terms in units of the mass:
     the mass's own, and the first's and second's against |M1| + M0 and tr M2 + M0."""
     m0 = abs(m0)

@@ -8,6 +8,8 @@ are the polygons' closed forms.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -16,8 +18,11 @@ from .geometry import Geometry
 from .radial import REGULAR_3D, TAIL_3D_SPLIT, TAIL_3D_WHOLE, TAU_MAX, edge_integrals
 
 
-def phi_moments_3d(geo: Geometry, mean: NDArray, chol: NDArray,
-                   inv: NDArray) -> PhiMoments:
+def phi_moments_3d(geo: Geometry, mean: NDArray[Any], chol: NDArray[Any],
+                   inv: NDArray[Any]) -> PhiMoments:
+    # A 3D geometry carries its planes and edges (geometry.geometry_3d); a 2D one does not.
+    assert (geo.normals is not None and geo.offsets is not None and geo.centroids is not None
+            and geo.ea is not None and geo.eb is not None and geo.eg is not None)
     xw = (geo.verts - mean) @ inv.T  # (V, 3)
     nl = geo.normals @ chol  # rows L^T n: the whitened planes' normals
     nn = np.linalg.norm(nl, axis=1)

@@ -4,7 +4,7 @@ cell's simplex fan from its vertex mean."""
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 import scipy.spatial
@@ -16,25 +16,25 @@ class Geometry(NamedTuple):
     vertices counter-clockwise; in 3D the facets (G) are planes n . q + c = 0 (outward unit
     n) with their vertex centroids, and the edges their boundary edges (ea, eb, eg)."""
 
-    verts: NDArray  # (V, d)
-    facets: NDArray  # (S, d) vertex indices of the boundary simplices (edges, triangles)
-    poly: NDArray | None = None
-    normals: NDArray | None = None
-    offsets: NDArray | None = None
-    centroids: NDArray | None = None
-    ea: NDArray | None = None
-    eb: NDArray | None = None
-    eg: NDArray | None = None
+    verts: NDArray[Any]  # (V, d)
+    facets: NDArray[Any]  # (S, d) vertex indices of the boundary simplices (edges, triangles)
+    poly: NDArray[Any] | None = None
+    normals: NDArray[Any] | None = None
+    offsets: NDArray[Any] | None = None
+    centroids: NDArray[Any] | None = None
+    ea: NDArray[Any] | None = None
+    eb: NDArray[Any] | None = None
+    eg: NDArray[Any] | None = None
 
 
-def fan(verts: NDArray, facets: NDArray) -> NDArray:
+def fan(verts: NDArray[Any], facets: NDArray[Any]) -> NDArray[Any]:
     """Simplices (S, d+1, d): the vertex mean joined to each boundary facet (S, d)."""
     c = verts.mean(axis=0)
     return np.concatenate([np.broadcast_to(c, (len(facets), 1, verts.shape[1])),
                            verts[facets]], axis=1)
 
 
-def cell_geometry(verts: NDArray) -> Geometry:
+def cell_geometry(verts: NDArray[Any]) -> Geometry:
     d = verts.shape[1]
     if d == 2 and len(verts) >= 3:  # already a counter-clockwise convex polygon?
         e = np.concatenate([verts[1:], verts[:1]]) - verts

@@ -6,14 +6,15 @@ the record of its mass, first and second moment over a cell.
 from __future__ import annotations
 
 from functools import lru_cache
-from typing import NamedTuple
+from typing import Any, NamedTuple, cast
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 
 @lru_cache(maxsize=64)
-def _cholesky_cached(key: bytes, shape: tuple[int, ...]) -> tuple[NDArray, NDArray, NDArray]:
+def _cholesky_cached(key: bytes, shape: tuple[int, ...]
+                     ) -> tuple[NDArray[Any], NDArray[Any], NDArray[Any]]:
     covs = np.frombuffer(key, dtype=float).reshape(shape)
     chol = np.linalg.cholesky(covs)  # (K, d, d), S = L L^T
     inv = np.linalg.inv(chol)
@@ -30,24 +31,24 @@ class GaussianMixture(NamedTuple):
     default); the cell's integrals of it are its volume and polynomial moments.
     """
 
-    weights: NDArray
-    means: NDArray
-    covs: NDArray
+    weights: NDArray[Any]
+    means: NDArray[Any]
+    covs: NDArray[Any]
     uniform: float = 0.0
 
     @classmethod
-    def single(cls, mean, cov, weight: float = 1.0, *,
+    def single(cls, mean: ArrayLike, cov: ArrayLike, weight: float = 1.0, *,
                uniform: float = 0.0) -> GaussianMixture:
         mean = np.asarray(mean, dtype=float)
         return cls(np.array([weight], dtype=float), mean[None],
                    np.asarray(cov, dtype=float)[None], float(uniform))
 
-    def cholesky(self) -> tuple[NDArray, NDArray, NDArray]:
+    def cholesky(self) -> tuple[NDArray[Any], NDArray[Any], NDArray[Any]]:
         """(L, L^{-1}, log det L) per component, (K, d, d), (K, d, d), (K,); cached."""
         covs = np.ascontiguousarray(self.covs, dtype=float)
         return _cholesky_cached(covs.tobytes(), covs.shape)
 
-    def pdf(self, q: NDArray) -> NDArray:
+    def pdf(self, q: NDArray[Any]) -> NDArray[Any]:
         """Density at points q (..., d)."""
         q = np.asarray(q, dtype=float)
         d = q.shape[-1]
@@ -62,9 +63,9 @@ class GaussianMixture(NamedTuple):
 
 class Moments(NamedTuple):
     mass: float  # int rho
-    first: NDArray  # (d,) int rho q
-    second: NDArray  # (d, d) int rho q q^T (about the origin)
+    first: NDArray[Any]  # (d,) int rho q
+    second: NDArray[Any]  # (d, d) int rho q q^T (about the origin)
 
     @property
-    def centroid(self) -> NDArray:
-        return self.first / self.mass
+    def centroid(self) -> NDArray[Any]:
+        return cast(NDArray[Any], self.first / self.mass)

@@ -7,6 +7,8 @@ ill-conditioned) by ``cell_moments_quadrature`` instead.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -18,7 +20,7 @@ from .quadrature import cell_moments_quadrature
 from .uniform import uniform_moments
 
 
-def cell_moments(vertices: NDArray, rho: GaussianMixture, *, rtol: float = 1e-10,
+def cell_moments(vertices: NDArray[Any], rho: GaussianMixture, *, rtol: float = 1e-10,
                  n: int = 6, max_depth: int = 12) -> Moments:
     r"""Mass, first and second moment of ``rho`` over the convex cell with ``vertices``.
 

@@ -11,6 +11,7 @@ the fallback of ``cell_moments`` for a component whose boundary terms cancel.
 from __future__ import annotations
 
 from functools import lru_cache
+from typing import Any, cast
 
 import numpy as np
 import scipy.spatial
@@ -22,11 +23,19 @@ _MAX_POINTS = 1 << 22  # nodes held at once by the volume quadrature (~100 MB in
 
 
 @lru_cache(maxsize=16)
-def simplex_rule(d: int, n: int) -> tuple[NDArray, NDArray]:
+def simplex_rule(d: int, n: int) -> tuple[NDArray[Any], NDArray[Any]]:
     """Barycentric points (P, d + 1) and weights (P,) on the unit simplex, summing to its
     volume 1/d!: collapsed Gauss-Legendre with n points per direction."""
     x, w = np.polynomial.legendre.leggauss(n)
     x, w = (x + 1) / 2, w / 2  # on [0, 1]
+    # One name per grid in both branches (meshgrid's result shapes differ with d).
+    u: NDArray[Any]
+    v: NDArray[Any]
+    wu: NDArray[Any]
+    wv: NDArray[Any]
+    wt: NDArray[Any]
+    s: NDArray[Any]
+    t: NDArray[Any]
     if d == 2:
         u, v = np.meshgrid(x, x, indexing="ij")
         wu, wv = np.meshgrid(w, w, indexing="ij")
@@ -44,7 +53,7 @@ def simplex_rule(d: int, n: int) -> tuple[NDArray, NDArray]:
     return lam, wt.ravel()
 
 
-def _simplex_integrals(simplices: NDArray, rho: GaussianMixture, n: int) -> NDArray:
+def _simplex_integrals(simplices: NDArray[Any], rho: GaussianMixture, n: int) -> NDArray[Any]:
     """Per simplex (S, d+1, d) the stacked integrals [mass, first (d), second (d*d)]."""
     d = simplices.shape[-1]
     lam, w = simplex_rule(d, n)
@@ -58,14 +67,15 @@ def _simplex_integrals(simplices: NDArray, rho: GaussianMixture, n: int) -> NDAr
     return np.column_stack([mass, first, second])
 
 
-def _children(simplices: NDArray) -> NDArray:
+def _children(simplices: NDArray[Any]) -> NDArray[Any]:
     """Split every simplex at its edge midpoints: 4 triangles, or 8 tetrahedra (Bey)."""
     d = simplices.shape[-1]
     v = [simplices[:, k] for k in range(d + 1)]
 
-    def mid(a, b):
-        return (v[a] + v[b]) / 2
+    def mid(a: int, b: int) -> NDArray[Any]:
+        return cast(NDArray[Any], (v[a] + v[b]) / 2)
 
+    kids: list[tuple[NDArray[Any], ...]]
     if d == 2:
         m01, m02, m12 = mid(0, 1), mid(0, 2), mid(1, 2)
         kids = [(v[0], m01, m02), (m01, v[1], m12), (m02, m12, v[2]), (m01, m12, m02)]
@@ -78,7 +88,7 @@ def _children(simplices: NDArray) -> NDArray:
     return np.stack([np.stack(k, axis=1) for k in kids], axis=1).reshape(-1, d + 1, d)
 
 
-def triangulate(vertices: NDArray) -> NDArray:
+def triangulate(vertices: NDArray[Any]) -> NDArray[Any]:
     """Simplices (S, d+1, d) covering the convex hull of ``vertices``: a fan from the
     vertex centroid (interior for a convex cell) over the hull's boundary facets."""
     verts = np.asarray(vertices, dtype=float)
@@ -89,7 +99,7 @@ def triangulate(vertices: NDArray) -> NDArray:
                           axis=1)
 
 
-def cell_moments_quadrature(vertices: NDArray, rho: GaussianMixture, *, rtol: float = 1e-10,
+def cell_moments_quadrature(vertices: NDArray[Any], rho: GaussianMixture, *, rtol: float = 1e-10,
                             n: int = 6, max_depth: int = 12, min_depth: int = 0) -> Moments:
     """Mass, first and second moment of ``rho`` over the convex cell with ``vertices``, by
     adaptive volume quadrature (the reference, and the fallback of ``cell_moments``).

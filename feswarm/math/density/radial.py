@@ -9,6 +9,8 @@ the result; the 2D tail field serves the mass of polygons far from the origin.
 
 from __future__ import annotations
 
+from typing import Any, cast
+
 import numpy as np
 from numpy.typing import NDArray
 from scipy.special import erf, erfc
@@ -31,13 +33,14 @@ _TAU_POLE = np.array([0, 0.02, 0.06, 0.16, 0.38, 0.8, 1.6, 2.9, 4.4, 6.0, 7.9, 1
 TAIL_2D, REGULAR_3D, TAIL_3D_WHOLE, TAIL_3D_SPLIT = 1, 2, 3, 4
 
 
-def _erf_over(r: NDArray) -> NDArray:
+def _erf_over(r: NDArray[Any]) -> NDArray[Any]:
     """erf(r / sqrt 2) / r, smooth and even; sqrt(2 / pi) at 0."""
     small = r < 1e-8
-    return np.where(small, np.sqrt(2 / np.pi), erf(r / _SQRT2) / np.where(small, 1.0, r))
+    return cast(NDArray[Any],
+                np.where(small, np.sqrt(2 / np.pi), erf(r / _SQRT2) / np.where(small, 1.0, r)))
 
 
-def _kernel(kind: int, h1: NDArray, hf: NDArray, s: NDArray) -> NDArray:
+def _kernel(kind: int, h1: NDArray[Any], hf: NDArray[Any], s: NDArray[Any]) -> NDArray[Any]:
     r"""h1 k(h1^2 + s^2) at nodes s (H, P); h1, hf (H, 1).
 
     - TAIL_2D: k = -e^{-u/2} / (2 pi u), the 2D radial field x (G_2(r) - 1/(2 pi)) / r^2
@@ -53,30 +56,31 @@ def _kernel(kind: int, h1: NDArray, hf: NDArray, s: NDArray) -> NDArray:
     """
     u = h1 * h1 + s * s
     if kind == TAIL_2D:
-        return -h1 * np.exp(-0.5 * u) / (2 * np.pi * u)
+        return cast(NDArray[Any], -h1 * np.exp(-0.5 * u) / (2 * np.pi * u))
     r = np.sqrt(hf * hf + u)
     ah = np.abs(hf)
     if kind == REGULAR_3D:
-        return -_KAPPA * h1 * hf * (_erf_over(r) - _erf_over(ah)) / u
+        return cast(NDArray[Any], -_KAPPA * h1 * hf * (_erf_over(r) - _erf_over(ah)) / u)
     ec = erfc(r / _SQRT2) / r
     if kind == TAIL_3D_WHOLE:  # hf erfc(|hf|/sqrt 2)/|hf| = sign(hf) erfc(|hf|/sqrt 2)
-        return _KAPPA * h1 * (hf * ec - np.sign(hf) * erfc(ah / _SQRT2)) / u
-    return _KAPPA * h1 * hf * ec / u
+        return cast(NDArray[Any], _KAPPA * h1 * (hf * ec - np.sign(hf) * erfc(ah / _SQRT2)) / u)
+    return cast(NDArray[Any], _KAPPA * h1 * hf * ec / u)
 
 
-def _far_part(kind: int, h1: NDArray, hf: NDArray, a: NDArray, b: NDArray) -> NDArray:
+def _far_part(kind: int, h1: NDArray[Any], hf: NDArray[Any], a: NDArray[Any],
+              b: NDArray[Any]) -> NDArray[Any]:
     """int_a^b h1 k ds for S_FAR <= a <= b, where only the algebraic part of k is left:
     int h1 / u ds = atan(s / h1) and int h1 / (u r) ds = atan(hf s / (h1 r)) / hf."""
     ang = np.arctan2(b, h1) - np.arctan2(a, h1)
     if kind == TAIL_3D_WHOLE:
-        return -_KAPPA * np.sign(hf) * erfc(np.abs(hf) / _SQRT2) * ang
+        return cast(NDArray[Any], -_KAPPA * np.sign(hf) * erfc(np.abs(hf) / _SQRT2) * ang)
     ra, rb = np.sqrt(hf * hf + h1 * h1 + a * a), np.sqrt(hf * hf + h1 * h1 + b * b)
     solid = np.arctan2(hf * b, h1 * rb) - np.arctan2(hf * a, h1 * ra)
-    return -_KAPPA * (solid - np.sign(hf) * erf(np.abs(hf) / _SQRT2) * ang)
+    return cast(NDArray[Any], -_KAPPA * (solid - np.sign(hf) * erf(np.abs(hf) / _SQRT2) * ang))
 
 
-def edge_integrals(kind: int, h1: NDArray, sa: NDArray, sb: NDArray,
-                   hf: NDArray | None = None) -> NDArray:
+def edge_integrals(kind: int, h1: NDArray[Any], sa: NDArray[Any], sb: NDArray[Any],
+                   hf: NDArray[Any] | None = None) -> NDArray[Any]:
     r"""Per edge (E,), int_{sa}^{sb} h1 k(h1^2 + s^2) ds with the kernel ``kind``.
 
     The integrand is even in s, so each edge becomes two half-edges [alpha, beta] of |s|.

@@ -3,11 +3,13 @@ of the simplex fan of the cell."""
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from numpy.typing import NDArray
 
 
-def uniform_moments(simplices: NDArray) -> tuple[float, NDArray, NDArray]:
+def uniform_moments(simplices: NDArray[Any]) -> tuple[float, NDArray[Any], NDArray[Any]]:
     """Volume, first and second moment of the union of simplices (S, d+1, d), exactly:
     int_T x x^T = vol / ((d+1)(d+2)) (sum_k v_k v_k^T + (sum_k v_k)(sum_k v_k)^T)."""
     d = simplices.shape[-1]
