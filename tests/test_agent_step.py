@@ -50,6 +50,7 @@ coordinate = st.one_of(st.floats(-2.5, 2.5), st.sampled_from(
     [-2.0, 2.0, -2.0 - 1e-9, 2.0 + 1e-9, -2.0 + 1e-9, 2.0 - 1e-9, 100.0, -1e6, 0.0]))
 
 
+@pytest.mark.multiprocess  # starts a process (tests/conftest.py)
 @settings(max_examples=60, deadline=None,
           suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(x=coordinate, y=coordinate, tick=st.integers(0, 10))

@@ -98,6 +98,7 @@ def test_the_seed_formation_passes_lemma_9_with_its_margin():
     assert lemma9.margin == pytest.approx(lemma9.limit - 0.5)
 
 
+@pytest.mark.multiprocess  # starts a process (tests/conftest.py)
 def test_feswarm_check_prints_the_seed_certificate_with_the_sampled_data_margin(tmp_path):
     out = tmp_path / "cert.json"
     res = subprocess.run([sys.executable, "-m", "feswarm", "check", "formation", "--json",
@@ -168,6 +169,7 @@ def test_tau_beyond_the_empirical_margin_fails(tmp_path):
     assert "diverged" in tau.detail
 
 
+@pytest.mark.multiprocess  # starts a process (tests/conftest.py)
 def test_feswarm_check_exits_non_zero_and_run_refuses_unless_forced(tmp_path):
     bad = edit(tmp_path, "mu = 0.5", "mu = 0.7")
     res = subprocess.run([sys.executable, "-m", "feswarm", "check", str(bad), "--static"],
@@ -190,6 +192,7 @@ def test_feswarm_check_exits_non_zero_and_run_refuses_unless_forced(tmp_path):
         "Lemma 9"]
 
 
+@pytest.mark.multiprocess  # starts a process (tests/conftest.py)
 def test_feswarm_sweep_maps_tau_and_mu_with_the_lemma_9_bound(tmp_path):
     """A small grid: the seed's own cell converges, a step size three times Lemma 9's bound
     does not, and a 0.2 s period loses the vehicles whatever the step size."""

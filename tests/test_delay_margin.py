@@ -354,6 +354,7 @@ def test_a_step_size_with_no_negative_mode_keeps_the_vehicles_margin(tmp_path):
     assert not certificate(sc.name, rates_checks(sc), static_only=True).passed
 
 
+@pytest.mark.multiprocess  # starts a process (tests/conftest.py)
 def test_a_latency_over_half_the_margin_fails_and_feswarm_check_refuses_it(tmp_path):
     fm = formation_margin()
     vehicle_half = delay_margin_s(SEED, controller="lqr", motor_lag_s=0.03, period_s=T,

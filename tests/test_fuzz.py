@@ -176,10 +176,17 @@ class TickGate:
         threading.Thread(target=self._answer, args=(query,), daemon=True).start()
 
     def _answer(self, query: zenoh.Query) -> None:
+        """Every reply, as feswarm.tools.fault_relay.forward_query gives them (a coverage
+        agent's sensing query wants each host's answer, not one consolidated)."""
         try:
-            for reply in self.up.get(query.selector, timeout=10.0):
+            payload = query.payload.to_bytes() if query.payload is not None else None
+            for reply in self.up.get(query.selector, target=zenoh.QueryTarget.ALL,
+                                     consolidation=zenoh.ConsolidationMode.NONE,
+                                     timeout=10.0, payload=payload):
                 if reply.ok is not None:
                     query.reply(reply.ok.key_expr, reply.ok.payload.to_bytes())
+                elif reply.err is not None:
+                    query.reply_err(reply.err.payload.to_bytes())
         finally:
             query.drop()
 

@@ -52,6 +52,7 @@ def test_ls_lists_tokens_with_their_statuses():
     assert "HOST" in table(rows) and table([]).startswith("no feswarm process")
 
 
+@pytest.mark.multiprocess  # starts a process (tests/conftest.py)
 def test_ls_echo_and_hz_on_a_running_swarm(swarm, tmp_path):
     swarm.formation(tmp_path / "out", "--duration", "600")
     swarm.wait_for_time("formation", "f1", 0.5)

@@ -5,19 +5,14 @@ traffic of spatial sensing against all-to-all."""
 
 from __future__ import annotations
 
-import threading
-import time
-
 import msgspec
 import numpy as np
 import pytest
-import zenoh
 
 from feswarm.kernel import wire
-from tests.conftest import ROOT, client_session, finish
-
-#: Messages per second a test sends into a Python callback's queue (see test_fuzz).
-PACE_PER_S = 2_500
+from feswarm.kernel.scenario import load_scenario, resolve_scenario, with_overrides
+from tests.conftest import ROOT, finish
+from tests.test_fuzz import gated_run
 
 pytestmark = pytest.mark.multiprocess
 
@@ -47,8 +42,6 @@ def check_converged(s: dict, dims: int) -> None:
 
 def test_coverage_2d_converges_to_a_centroidal_configuration_despite_garbage(swarm, tmp_path):
     out = tmp_path / "out"
-    swarm.experiment(out, "--dims", "2", scenario=SHORT)
-    running = threading.Event()
     good = msgspec.msgpack.encode({"sender": "plant", "seq": 0, "t": 0.0, "tick": 0,
                                    "pos": [0.0, 0.0, 1.0]})
     bad = [b"", b"\xc1", good[:-3], msgspec.msgpack.encode([1, "two", None]),
@@ -56,28 +49,13 @@ def test_coverage_2d_converges_to_a_centroidal_configuration_despite_garbage(swa
            # what refuses it.
            msgspec.msgpack.encode({"sender": "density", "seq": 1, "t": 0.0, "version": 10**4,
                                    "components": [[1.0, [0.0, 0.0, 1.0], [1, 5, 0, 1, 0, 1]]]})]
-    sent = 0
-    block = zenoh.CongestionControl.BLOCK
-    with client_session(swarm.endpoint) as session:
-        sub = session.declare_subscriber(wire.key_run("covshort"),
-                                         lambda s: b"running" in s.payload.to_bytes()
-                                         and running.set())
-        assert running.wait(120), swarm.logs()
-        t0 = time.monotonic()
-        for n in range(100):
-            for payload in bad:
-                session.put(wire.key_density("covshort"), payload, congestion_control=block)
-                session.put(wire.key_space("covshort", "1/1/2"), payload,
-                            congestion_control=block)
-                sent += 1
-            # Paced (as in test_fuzz): a burst overflows the 256-deep queue zenoh-python puts
-            # in front of the agents' density callback, which drops what does not fit before
-            # any code of ours could count it (a CI run counted 62 of 100).
-            ahead = t0 + (n + 1) * len(bad) * 2 / PACE_PER_S - time.monotonic()
-            if ahead > 0:
-                time.sleep(ahead)  # rate control of the sender, not a wait for a state
-        sub.undeclare()
-    s = finish(swarm, out)
+    batch = [(key, payload) for _ in range(100) for payload in bad
+             for key in (wire.key_density("covshort"), wire.key_space("covshort", "1/1/2"))]
+    sent = len(batch) // 2
+    # Paced by the run's ticks, not the wall clock (tests/test_fuzz.py's TickGate): two a
+    # tick, out by tick 500 of 2400, whatever the machine's speed.
+    sc = with_overrides(load_scenario(resolve_scenario(SHORT)), dims=2)
+    s, _ = gated_run(swarm, out, SHORT, sc, ("--dims", "2"), "c1", batch, per_tick=2)
     check_converged(s, 2)
     for a in ("c1", "c2", "c3", "c4"):
         agent = s.processes[f"agent/{a}"]

@@ -21,6 +21,7 @@ def new(*args, cwd=ROOT, timeout=120):
                           capture_output=True, text=True, timeout=timeout)
 
 
+@pytest.mark.multiprocess  # starts a process (tests/conftest.py)
 def test_a_new_formation_passes_its_certificate_and_converges_as_written(tmp_path):
     out = tmp_path / "f8.toml"
     res = new("formation", "--followers", "8", "--out", str(out))
@@ -38,6 +39,7 @@ def test_a_new_formation_passes_its_certificate_and_converges_as_written(tmp_pat
     assert summary["settle_time_s"] is not None and summary["final_error_m"] < 0.01
 
 
+@pytest.mark.multiprocess  # starts a process (tests/conftest.py)
 def test_a_new_coverage_passes_its_certificate_and_runs(tmp_path):
     out = tmp_path / "c16.toml"
     res = new("coverage", "--agents", "16", "--dims", "2", "--out", str(out))
@@ -55,6 +57,7 @@ def test_a_new_coverage_passes_its_certificate_and_runs(tmp_path):
     assert s.evaluated and s.certificate.passed and s.rejected_messages == 0
 
 
+@pytest.mark.multiprocess  # starts a process (tests/conftest.py)
 @pytest.mark.parametrize("args,needle", [
     (["formation", "--followers", "30"], "`--followers`: 30 followers"),
     (["formation"], "`--followers`: give the number"),
@@ -67,6 +70,7 @@ def test_bad_requests_name_the_flag(tmp_path, args, needle):
     assert res.returncode == 2 and needle in res.stderr, res.stderr
 
 
+@pytest.mark.multiprocess  # starts a process (tests/conftest.py)
 def test_an_existing_file_is_kept_unless_forced(tmp_path):
     out = tmp_path / "x.toml"
     out.write_text("mine")

@@ -207,6 +207,7 @@ def test_the_dongle_pays_a_setup_per_address_switch():
     assert d.address == b"\x01" * 5
 
 
+@pytest.mark.multiprocess  # starts a process (tests/conftest.py)
 def test_the_shim_puts_the_dongle_in_another_process(tmp_path):
     """python -m tests.radio_shim installs the fake dongle, then runs feswarm's CLI: a
     command there that opens a radio link reaches a vehicle on this process's air."""

@@ -129,6 +129,7 @@ def run_cli(*args: str) -> subprocess.CompletedProcess:
                           capture_output=True, text=True, timeout=60)
 
 
+@pytest.mark.multiprocess  # starts a process (tests/conftest.py)
 def test_the_cli_on_crazyswarm2s_sample_file():
     res = run_cli(str(SAMPLE), "--radios", "1")
     assert res.returncode == 0, res.stderr
@@ -150,6 +151,7 @@ def swarm_file(tmp_path, n: int, channels: list[int]):
     return path
 
 
+@pytest.mark.multiprocess  # starts a process (tests/conftest.py)
 def test_the_cli_writes_one_file_per_bridge_and_their_command_lines(tmp_path):
     path = swarm_file(tmp_path, 6, [80, 90])
     res = run_cli(str(path), "--radios", "3", "--mode", "rates", "--out", str(tmp_path / "o"),
@@ -173,6 +175,7 @@ def test_the_cli_writes_one_file_per_bridge_and_their_command_lines(tmp_path):
         assert r["uri"].split("/", 3)[3] == original[name]["uri"].split("/", 3)[3]
 
 
+@pytest.mark.multiprocess  # starts a process (tests/conftest.py)
 def test_the_cli_says_when_a_dongle_is_not_enough(tmp_path):
     res = run_cli(str(swarm_file(tmp_path, 8, [80])), "--radios", "1")
     assert res.returncode == 0
@@ -182,6 +185,7 @@ def test_the_cli_says_when_a_dongle_is_not_enough(tmp_path):
     assert "not carried" not in more.stdout, more.stdout
 
 
+@pytest.mark.multiprocess  # starts a process (tests/conftest.py)
 def test_the_cli_names_the_bad_field(tmp_path):
     doc = yaml.safe_load(SAMPLE.read_text())
     doc["robots"]["cf231"]["uri"] = "udp://127.0.0.1:19850"

@@ -144,6 +144,7 @@ def test_ctrl_c_gets_through_an_open_that_waits_for_an_absent_router():
             signal.signal(signal.SIGINT, previous)
 
 
+@pytest.mark.multiprocess  # starts a process (tests/conftest.py)
 def test_rust_log_shows_zenohs_own_log_on_stderr():
     """What the README promises for diagnosing Zenoh itself: RUST_LOG brings its log to the
     process' output (standard output, so into each process' log file under `feswarm
