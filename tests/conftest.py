@@ -71,7 +71,8 @@ def wait_for_port(port: int, timeout: float) -> None:
                 return
         except OSError:
             if time.monotonic() > deadline:
-                raise TimeoutError(f"nothing listens on 127.0.0.1:{port} after {timeout} s")
+                raise TimeoutError(
+                    f"nothing listens on 127.0.0.1:{port} after {timeout} s") from None
             time.sleep(0.02)  # polling a condition, with a deadline
 
 
@@ -95,11 +96,10 @@ class Swarm:
     def command(self, name: str, cmd: list[str], env: dict[str, str] | None = None
                 ) -> subprocess.Popen:
         """Any command, as one of the run's processes (its log, its process group)."""
-        log = open(self.workdir / f"{name}.log", "w")
-        proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, cwd=ROOT,
-                                env={**self.env, **(env or {})}, stdin=subprocess.DEVNULL,
-                                start_new_session=True)
-        log.close()
+        with open(self.workdir / f"{name}.log", "w") as log:  # the child holds its own copy
+            proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, cwd=ROOT,
+                                    env={**self.env, **(env or {})}, stdin=subprocess.DEVNULL,
+                                    start_new_session=True)
         self.procs[name] = proc
         return proc
 
@@ -142,7 +142,8 @@ class Swarm:
         try:
             return self.procs[name].wait(timeout=timeout)
         except subprocess.TimeoutExpired:
-            raise AssertionError(f"{name} still running after {timeout} s\n" + self.logs())
+            raise AssertionError(f"{name} still running after {timeout} s\n"
+                                 + self.logs()) from None
 
     def logs(self, lines: int = 12) -> str:
         out = []

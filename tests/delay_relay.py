@@ -13,6 +13,7 @@ its order, so jitter shows up as bunching, as it does on a real link.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import queue
 import random
 import socket
@@ -35,10 +36,8 @@ def pump(src: socket.socket, dst: socket.socket, delay: float, jitter: float,
                 dst.sendall(data)
             except OSError:
                 break
-        try:
+        with contextlib.suppress(OSError):
             dst.shutdown(socket.SHUT_WR)
-        except OSError:
-            pass
 
     sender = threading.Thread(target=release, daemon=True)
     sender.start()
@@ -90,10 +89,8 @@ def main() -> int:
     ap.add_argument("--jitter-ms", type=float, default=10.0)
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
-    try:
+    with contextlib.suppress(KeyboardInterrupt):
         serve(args.listen, args.to, args.delay_ms / 1e3, args.jitter_ms / 1e3, args.seed)
-    except KeyboardInterrupt:
-        pass
     return 0
 
 

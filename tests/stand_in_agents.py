@@ -79,10 +79,10 @@ def main() -> None:
     done = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: done.set())
     signal.signal(signal.SIGINT, lambda *_: done.set())
-    with open_session(client_config(ZenohOptions(endpoints=(args.connect,)))) as session:
-        with StandInAgents(session, sc, args.ids, args.hz):
-            print(f"stand-in agents {args.ids[0]}..{args.ids[-1]}: ready", flush=True)
-            done.wait()
+    with (open_session(client_config(ZenohOptions(endpoints=(args.connect,)))) as session,
+          StandInAgents(session, sc, args.ids, args.hz)):
+        print(f"stand-in agents {args.ids[0]}..{args.ids[-1]}: ready", flush=True)
+        done.wait()
 
 
 if __name__ == "__main__":

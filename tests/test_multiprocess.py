@@ -99,7 +99,7 @@ def test_bad_input_is_rejected_counted_and_the_run_still_converges(swarm, tmp_pa
     with client_session(swarm.endpoint) as session:
         sub = session.declare_subscriber(wire.key_run("formation"), on_run)
         assert running.wait(120), swarm.logs()
-        for k in range(300):
+        for _ in range(300):
             for payload in bad_payloads:
                 session.put(wire.key_setpoint("formation", "f1"), payload, congestion_control=block)
                 session.put(wire.key_pose("formation", "f2"), payload, congestion_control=block)
@@ -168,7 +168,8 @@ def test_a_flood_on_a_neighbours_key_while_an_agent_waits_never_blocks_it(swarm,
 def test_a_tick_that_waits_is_sent_again_and_answered_again_without_changing_the_run(
         swarm, tmp_path):
     """A master stopped for longer than the plant's patience (1 s, then 2, 4, 5, 5...): the
-    plant sends the tick again (a link closed and opened again loses what was in flight, and nobody sees it die),
+    plant sends the tick again (a link closed and opened again loses what was in flight,
+    and nobody sees it die),
     every agent that had answered answers again with the same setpoint, and the plant counts
     those as duplicates: the run is the same as without the wait."""
     out = tmp_path / "out"
