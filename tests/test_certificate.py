@@ -158,6 +158,7 @@ def test_an_mpc_terminal_cost_that_fails_assumption_5_fails(tmp_path):
     assert list(fails) == ["Assumption 5 (iv)"]
 
 
+@pytest.mark.multiprocess  # starts a process (tests/conftest.py)
 def test_tau_beyond_the_empirical_margin_fails(tmp_path):
     """At a 0.2 s planner period the held LQR command loses the vehicles: the static checks
     pass, the sampled-data sweep does not."""
@@ -211,6 +212,7 @@ def test_feswarm_sweep_maps_tau_and_mu_with_the_lemma_9_bound(tmp_path):
     assert (out / "sweep.png").stat().st_size > 10_000
 
 
+@pytest.mark.multiprocess  # starts a process (tests/conftest.py)
 def test_the_2d_coverage_seed_passes_its_sampled_data_margin():
     """Coverage's sweep flies the agents' Lloyd steps on their exact cells: the seed ends
     within 1 cm up to 16 times its period, and a 0.16 s period loses the vehicles."""

@@ -143,6 +143,7 @@ def test_a_cells_section_lies_in_the_cell_and_on_the_plane(seed, axis, where):
     assert section(np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1.0]]), 2, 2.0) is None
 
 
+@pytest.mark.multiprocess  # starts a process (tests/conftest.py)
 def test_feswarm_figures_writes_every_figure_and_its_claims(tmp_path):
     """Short runs (3 s): every figure and the claims table are written; the claims are
     decided by the runs' numbers, so a formation that has not converged yet says NO."""

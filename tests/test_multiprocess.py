@@ -19,7 +19,7 @@ import zenoh
 from feswarm.kernel import wire
 from feswarm.kernel.exits import ExitStatus
 from feswarm.kernel.results import TIME, error_column, formation_columns
-from feswarm.kernel.scenario import load_scenario, resolve_scenario
+from feswarm.kernel.scenario import load_scenario, resolve_scenario, with_overrides
 from feswarm.kernel.session import flush
 from tests.conftest import (
     ROOT,
@@ -32,6 +32,7 @@ from tests.conftest import (
     when_time_reaches,
 )
 from tests.observe import LastSetpoint
+from tests.test_fuzz import gated_run
 
 pytestmark = pytest.mark.multiprocess
 
@@ -77,13 +78,6 @@ def test_formation_with_1mm_noise_stays_within_3cm(swarm, tmp_path):
 def test_bad_input_is_rejected_counted_and_the_run_still_converges(swarm, tmp_path):
     """Garbage on the keys the processes subscribe to, during the run: nobody dies."""
     out = tmp_path / "out"
-    swarm.formation(out, "--duration", "18")
-    running = threading.Event()
-
-    def on_run(sample):
-        if b"running" in sample.payload.to_bytes():
-            running.set()
-
     good = msgspec.msgpack.encode({"sender": "f1", "seq": 0, "t": 0.0, "tick": 0,
                                    "pos": [0.0, 0.0, 1.0]})
     bad_payloads = [b"", b"\xc1\xc1", good[:-4],
@@ -94,27 +88,18 @@ def test_bad_input_is_rejected_counted_and_the_run_still_converges(swarm, tmp_pa
                     msgspec.msgpack.encode([1, "two", None])]
     wrong_sender = msgspec.msgpack.encode({"sender": "f2", "seq": 10**9, "t": 0.0,
                                            "tick": 10**9, "pos": [1.9, 1.9, 1.9]})
-    n_setpoint_garbage = 0
-    block = zenoh.CongestionControl.BLOCK  # every injected message arrives: counts are exact
-    with client_session(swarm.endpoint) as session:
-        sub = session.declare_subscriber(wire.key_run("formation"), on_run)
-        assert running.wait(120), swarm.logs()
-        for _ in range(300):
-            for payload in bad_payloads:
-                session.put(wire.key_setpoint("formation", "f1"), payload, congestion_control=block)
-                session.put(wire.key_pose("formation", "f2"), payload, congestion_control=block)
-                session.put(wire.key_run("formation"), payload, congestion_control=block)
-                session.put(wire.key_status("formation", "agent", "f1"), payload,
-                            congestion_control=block)
-                n_setpoint_garbage += 1
-            session.put(wire.key_setpoint("formation", "f1"), wrong_sender,
-                        congestion_control=block)
-            n_setpoint_garbage += 1
-        sub.undeclare()
-        # Closing a session drops what it has not sent yet: every injected message must
-        # have reached the router first, or the exact counts below would depend on load.
-        flush(session, wire.key_alive("formation", "plant", "plant"))
-    s = finish(swarm, out, timeout=RUN_TIMEOUT_S)
+    f = "formation"
+    one_round = [(key, payload) for payload in bad_payloads
+                 for key in (wire.key_setpoint(f, "f1"), wire.key_pose(f, "f2"),
+                             wire.key_run(f), wire.key_status(f, "agent", "f1"))]
+    one_round.append((wire.key_setpoint(f, "f1"), wrong_sender))
+    batch = one_round * 300
+    n_setpoint_garbage = sum(key == wire.key_setpoint(f, "f1") for key, _ in batch)
+    # Paced by the run's ticks (test_fuzz's TickGate, m1 behind it): a round a tick, out by
+    # tick 300 of 1080 however fast the run or the sender is.
+    sc = with_overrides(load_scenario(resolve_scenario(f)), duration=18.0)
+    s, _ = gated_run(swarm, out, f, sc, ("--duration", "18"), "m1", batch,
+                     per_tick=len(one_round))
     plant = s.processes["plant/plant"]
     # Every garbage setpoint, and the real answers sent again: the garbage fills the plant's
     # queue in the router, which drops (feswarm.kernel.qos) what does not fit, real answers

@@ -75,6 +75,7 @@ def read_back(mcap):
     return topics, attachments
 
 
+@pytest.mark.multiprocess  # starts a process (tests/conftest.py)
 def test_a_recorded_formation_holds_every_message_and_a_foxglove_scene(tmp_path):
     s, mcap = record_run(tmp_path, "formation", "--duration", "2")
     topics, attachments = read_back(mcap)
@@ -105,6 +106,7 @@ def test_a_recorded_formation_holds_every_message_and_a_foxglove_scene(tmp_path)
     assert errors[-1]["max_m"] == max(errors[-1]["error_m"].values())
 
 
+@pytest.mark.multiprocess  # starts a process (tests/conftest.py)
 def test_a_recorded_coverage_shows_its_cells_and_demand(tmp_path):
     s, mcap = record_run(tmp_path, "coverage2d", "--duration", "1")
     topics, _ = read_back(mcap)

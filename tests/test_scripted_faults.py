@@ -141,6 +141,7 @@ def test_the_monitor_keeps_the_newest_saying_and_dates_the_detection():
     assert len(rec.fault_events()) == 1 and rec.rejects.total == 2
 
 
+@pytest.mark.multiprocess  # starts a process (tests/conftest.py)
 def test_run_refuses_a_bad_fault_before_starting_anything(tmp_path):
     p = subprocess.run([sys.executable, "-m", "feswarm", "run", str(STILL), "--out",
                         str(tmp_path / "out"), "--fault", "kill:f7@1"],
