@@ -30,7 +30,8 @@ demo: $(STAMP)
 
 # The inner loop (under 2 minutes on a 2-core machine): lint, type check, and every test
 # that starts no process (tests/conftest.py refuses a process to a test not marked
-# multiprocess, so this subset cannot grow slow by accident).
+# multiprocess, so this subset cannot grow slow by accident) but for the few long ones
+# marked slow (the whole suite runs those).
 check: lint typecheck fast
 
 LINTED := feswarm agents plant bridge tests bench
@@ -50,7 +51,7 @@ typecheck: $(STAMP)
 	  -e 's|^$(TREE)/||'; exit $${PIPESTATUS[0]}
 
 fast: $(STAMP)
-	$(BIN)/python -m pytest -q -m "not multiprocess"
+	$(BIN)/python -m pytest -q -m "not multiprocess and not slow"
 
 # What .ci/run runs: lint and the type check first, then the whole suite.
 test: lint typecheck

@@ -27,8 +27,11 @@ from feswarm.kernel.session import ZenohOptions, client_config, open_session
 ROOT = Path(__file__).resolve().parent.parent
 
 # CI explores the same examples on every run (a red CI run blocks every change, and a
-# random draw that fails once is found again locally with the default profile).
-settings.register_profile("ci", derandomize=True, print_blob=True)
+# random draw that fails once is found again locally with the default profile). Neither
+# profile has a deadline: how long an example takes depends on the machine and its load,
+# and must not decide a test's outcome.
+settings.register_profile("ci", derandomize=True, print_blob=True, deadline=None)
+settings.register_profile("default", deadline=None)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "default"))
 
 

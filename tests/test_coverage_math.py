@@ -246,6 +246,7 @@ def reference_moments(cell, rho, n=10):
 SIGMA_RANGE = {2: (0.03, 3.0), 3: (0.1, 3.0)}  # the 3D reference takes seconds below 0.1
 
 
+@pytest.mark.slow  # long for the inner loop: make test runs it, make check not
 @settings(max_examples=40, deadline=None)
 @given(seed=st.integers(0, 2**31), d=st.sampled_from([2, 2, 3]), n=st.integers(1, 12),
        corner=st.booleans(), k=st.integers(1, 3), uniform=st.sampled_from([0.0, 0.0, 0.05]))
@@ -271,6 +272,7 @@ def test_fast_moments_match_the_volume_quadrature(seed, d, n, corner, k, uniform
     assert_moments_close(got, finer, cell)
 
 
+@pytest.mark.slow  # long for the inner loop: make test runs it, make check not
 @pytest.mark.parametrize("d", [2, 3])
 @pytest.mark.parametrize("sig", [0.03, 0.1])
 def test_far_tail_cells_stay_relative_accurate(d, sig):

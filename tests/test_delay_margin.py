@@ -178,6 +178,7 @@ def test_the_velocity_filter_law_is_the_bridges_filter():
 
 # -- the margin ----------------------------------------------------------------------------
 
+@pytest.mark.slow  # long for the inner loop: make test runs it, make check not
 @pytest.mark.parametrize("controller", ["lqr", "mpc"])
 def test_the_margin_falls_as_the_motor_lag_grows(controller):
     margins = [delay_margin_s(SEED, controller=controller, motor_lag_s=lag, period_s=T)
@@ -252,6 +253,7 @@ def test_the_delayed_loop_flown_step_by_step_is_stable_under_the_margin_and_grow
         assert (late / early) ** (1 / 900) == pytest.approx(rho, abs=5e-4)
 
 
+@pytest.mark.slow  # long for the inner loop: make test runs it, make check not
 @settings(max_examples=30, deadline=None)
 @given(lag=st.floats(0.0, 0.06), period=st.floats(0.004, 0.02),
        controller=st.sampled_from(["lqr", "mpc"]),
@@ -301,6 +303,7 @@ def formation_margin(sc=SEED, lag=0.03):
                                     motor_lag_s=lag, period_s=T)
 
 
+@pytest.mark.slow  # long for the inner loop: make test runs it, make check not
 def test_the_seed_formation_at_20_ms_passes_the_vehicles_checks_and_fails_the_formations():
     """The seed's verdict (issue 23 item 2): at its declared 20 ms and 30 ms of motor lag
     each vehicle keeps more than twice the latency (42.9 ms of margin), but PPGD's loop
@@ -334,6 +337,7 @@ def test_the_seed_formation_at_20_ms_passes_the_vehicles_checks_and_fails_the_fo
     assert latency_limit_s(SEED, T) == pytest.approx(FORMATION_SAFETY * fm)
 
 
+@pytest.mark.slow  # long for the inner loop: make test runs it, make check not
 def test_a_step_size_with_no_negative_mode_keeps_the_vehicles_margin(tmp_path):
     """mu <= 1 / lambda_max(L^II) (0.293 on the seed's path) leaves PPGD no mode of
     negative gain: at mu = 0.29 the height keeps the vehicle's whole margin, the horizontal
@@ -443,6 +447,7 @@ def test_bad_inputs_are_value_errors_naming_them():
         vehicle_model(CRAZYFLIE_2, motor_lag_s=math.nan)
 
 
+@pytest.mark.slow  # long for the inner loop: make test runs it, make check not
 @pytest.mark.parametrize("backend", ["plant", "firmware"])
 def test_the_vehicle_flown_with_the_bridges_chain_agrees_with_the_margin(backend):
     """bench/bench_latency.py's flight: the bridge's RatesPilot on its velocity filter after

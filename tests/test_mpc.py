@@ -191,6 +191,7 @@ def test_first_input_is_the_discrete_lqr_when_no_constraint_is_active():
     assert input_error(v, tilted @ d.k_term.T, d) > 1e-2
 
 
+@pytest.mark.slow  # long for the inner loop: make test runs it, make check not
 def test_first_input_is_exact_on_captured_qps_with_active_constraints():
     """Issue 13: the production controller's first input against an exact solve, on the QPs
     it met along closed-loop flights: steps of 1.5 m and more, up, down and diagonal (the
@@ -239,6 +240,7 @@ def test_the_condensed_prediction_is_the_dynamics_rolled_out(x0, v):
                                atol=1e-12)
 
 
+@pytest.mark.slow  # long for the inner loop: make test runs it, make check not
 @given(st.floats(1e-4, 0.5), st.integers(0, 2**31 - 1))
 @settings(max_examples=30, deadline=None)
 def test_the_shortcut_and_daqp_agree_on_any_state(scale, seed):

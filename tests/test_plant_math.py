@@ -137,6 +137,7 @@ def test_rhs_is_vectorised_over_vehicles():
     np.testing.assert_allclose(together, alone, rtol=1e-10, atol=1e-12)
 
 
+@pytest.mark.slow  # long for the inner loop: make test runs it, make check not
 @settings(max_examples=12, deadline=None)
 @given(step=st.tuples(*[st.floats(-1.5, 1.5)] * 3))
 def test_large_setpoint_steps_converge_without_flipping(step):

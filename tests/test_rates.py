@@ -154,6 +154,7 @@ def test_wire_signs_and_the_pilot_at_hover():
     assert np.all(rates[:, 1] > 0) and np.allclose(rates[:, 0], 0.0, atol=1e-9)
 
 
+@pytest.mark.slow  # long for the inner loop: make test runs it, make check not
 def test_the_pilot_flies_the_measured_hover_and_integrates_the_height():
     sc = load_scenario(resolve_scenario("formation"))
     pilot = pilot_for(sc, ["f1"])

@@ -28,6 +28,7 @@ def run(state, seconds, *, wanted, fresh_until=np.inf, estop_at=np.inf, t0=0.0, 
     return state, sp, log
 
 
+@pytest.mark.slow  # long for the inner loop: make test runs it, make check not
 @settings(max_examples=200, deadline=None)
 @given(st.lists(st.tuples(*[st.floats(-1e3, 1e3)] * 3), min_size=1, max_size=5))
 def test_setpoints_never_leave_the_region_minus_margin(points):
@@ -49,6 +50,7 @@ def test_commanded_point_moves_at_most_max_speed():
     np.testing.assert_allclose(sp, [[1.8, 1.8, 1.8]], atol=1e-9)
 
 
+@pytest.mark.slow  # long for the inner loop: make test runs it, make check not
 def test_lease_holds_then_lands_on_time():
     state = initial_guard(np.array([[0.5, 0.5, 1.5], [0.0, 0.0, 1.0]]), 0.0)
     wanted = np.array([[0.6, 0.5, 1.5], [0.0, 0.1, 1.0]])

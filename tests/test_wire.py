@@ -122,6 +122,7 @@ json_like = st.recursive(
     max_leaves=20)
 
 
+@pytest.mark.slow  # long for the inner loop: make test runs it, make check not
 @settings(max_examples=500)
 @given(json_like)
 def test_random_structures_never_raise(obj):
