@@ -32,7 +32,10 @@ demo: $(STAMP)
 # that starts no process (tests/conftest.py refuses a process to a test not marked
 # multiprocess, so this subset cannot grow slow by accident) but for the few long ones
 # marked slow (the whole suite runs those).
-check: lint typecheck fast
+# Each part runs even when one before it fails, so one pass shows everything to fix.
+check: $(STAMP)
+	@status=0; for part in lint typecheck fast; do \
+	  $(MAKE) --no-print-directory $$part || status=1; done; exit $$status
 
 LINTED := feswarm agents plant bridge tests bench
 lint: $(STAMP)
