@@ -158,9 +158,11 @@ def test_two_dongles_each_on_its_own_channel(radio):
     assert d0.channel == 80 and d1.channel == 90
     assert d0.address == radio_address("E7E7E7E701") and d1.address == radio_address(
         "E7E7E7E702")
-    # One link per dongle: after opening, no setup per packet.
+    # One link per dongle: after opening, no setup per packet. How many transfers a wall
+    # second holds depends on the machine: wait for a hundred, then count the setups.
+    wait_for(lambda: all(d.counters.transfers > 100 for d in (d0, d1)),
+             what="100 transfers on each dongle")
     for d in (d0, d1):
-        assert d.counters.transfers > 100
         assert d.counters.setup_count() < 20
 
 
