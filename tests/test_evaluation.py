@@ -41,7 +41,8 @@ def test_errors_vanish_on_the_optimum_and_measure_distance_off_it():
 
 PURE = ["agents/formation.py", "agents/coverage.py", "feswarm/control/assumptions.py",
         "feswarm/kernel/assumptions.py", "feswarm/kernel/certificate.py",
-        "plant/dynamics.py", "feswarm/control/lqr.py", "plant/fleet.py", "feswarm/control/params.py",
+        "plant/dynamics.py", "feswarm/control/lqr.py", "plant/fleet.py",
+        "feswarm/control/params.py",
         "feswarm/control/mpc.py",
         "feswarm/monitor/evaluation.py", "feswarm/kernel/region.py", "feswarm/kernel/safety.py",
         "feswarm/kernel/tiles.py", "feswarm/kernel/demand.py", "feswarm/monitor/coverage_eval.py",
