@@ -27,9 +27,37 @@ from feswarm.kernel.session import ZenohOptions, client_config, open_session
 ROOT = Path(__file__).resolve().parent.parent
 
 # CI explores the same examples on every run (a red CI run blocks every change, and a
-# random draw that fails once is found again locally with the default profile).
-settings.register_profile("ci", derandomize=True, print_blob=True)
+# random draw that fails once is found again locally with the default profile). Neither
+# profile has a deadline: how long an example takes depends on the machine and its load,
+# and must not decide a test's outcome.
+settings.register_profile("ci", derandomize=True, print_blob=True, deadline=None)
+settings.register_profile("default", deadline=None)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "default"))
+
+
+class ProcessRefused(RuntimeError):
+    """A test that is not marked multiprocess tried to start an OS process."""
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None) -> object:
+    """``pytest -m "not multiprocess"`` is the fast inner loop (`make check`): a test that
+    starts a process (a swarm, a CLI call, a stand-in), in its body or in any fixture it
+    sets up (a module-scoped one too), must say so with the marker, or it fails at the call
+    that would have started the process."""
+    if item.get_closest_marker("multiprocess") is not None:
+        return (yield)
+    name = item.nodeid
+
+    def refuse(*_args: object, **_kwargs: object) -> None:
+        raise ProcessRefused(f"{name} starts an OS process: mark it "
+                             "@pytest.mark.multiprocess (it leaves the fast subset)")
+
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(subprocess.Popen, "_execute_child", refuse)
+        for spawn in ("fork", "forkpty", "posix_spawn", "posix_spawnp"):
+            patch.setattr(os, spawn, refuse)
+        return (yield)
 
 
 def free_port() -> int:
@@ -46,7 +74,8 @@ def wait_for_port(port: int, timeout: float) -> None:
                 return
         except OSError:
             if time.monotonic() > deadline:
-                raise TimeoutError(f"nothing listens on 127.0.0.1:{port} after {timeout} s")
+                raise TimeoutError(
+                    f"nothing listens on 127.0.0.1:{port} after {timeout} s") from None
             time.sleep(0.02)  # polling a condition, with a deadline
 
 
@@ -70,11 +99,10 @@ class Swarm:
     def command(self, name: str, cmd: list[str], env: dict[str, str] | None = None
                 ) -> subprocess.Popen:
         """Any command, as one of the run's processes (its log, its process group)."""
-        log = open(self.workdir / f"{name}.log", "w")
-        proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, cwd=ROOT,
-                                env={**self.env, **(env or {})}, stdin=subprocess.DEVNULL,
-                                start_new_session=True)
-        log.close()
+        with open(self.workdir / f"{name}.log", "w") as log:  # the child holds its own copy
+            proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, cwd=ROOT,
+                                    env={**self.env, **(env or {})}, stdin=subprocess.DEVNULL,
+                                    start_new_session=True)
         self.procs[name] = proc
         return proc
 
@@ -117,7 +145,8 @@ class Swarm:
         try:
             return self.procs[name].wait(timeout=timeout)
         except subprocess.TimeoutExpired:
-            raise AssertionError(f"{name} still running after {timeout} s\n" + self.logs())
+            raise AssertionError(f"{name} still running after {timeout} s\n"
+                                 + self.logs()) from None
 
     def logs(self, lines: int = 12) -> str:
         out = []

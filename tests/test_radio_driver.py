@@ -158,9 +158,11 @@ def test_two_dongles_each_on_its_own_channel(radio):
     assert d0.channel == 80 and d1.channel == 90
     assert d0.address == radio_address("E7E7E7E701") and d1.address == radio_address(
         "E7E7E7E702")
-    # One link per dongle: after opening, no setup per packet.
+    # One link per dongle: after opening, no setup per packet. How many transfers a wall
+    # second holds depends on the machine: wait for a hundred, then count the setups.
+    wait_for(lambda: all(d.counters.transfers > 100 for d in (d0, d1)),
+             what="100 transfers on each dongle")
     for d in (d0, d1):
-        assert d.counters.transfers > 100
         assert d.counters.setup_count() < 20
 
 
@@ -207,6 +209,7 @@ def test_the_dongle_pays_a_setup_per_address_switch():
     assert d.address == b"\x01" * 5
 
 
+@pytest.mark.multiprocess  # starts a process (tests/conftest.py)
 def test_the_shim_puts_the_dongle_in_another_process(tmp_path):
     """python -m tests.radio_shim installs the fake dongle, then runs feswarm's CLI: a
     command there that opens a radio link reaches a vehicle on this process's air."""
