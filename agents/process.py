@@ -36,7 +36,7 @@ from feswarm.kernel.counters import AgentCounters
 from feswarm.kernel.exits import ExitStatus
 from feswarm.kernel.inbox import Members
 from feswarm.kernel.joining import check_host_scenario, scenario_digest
-from feswarm.kernel.procargs import add_scenario_arguments, start_process
+from feswarm.kernel.procargs import add_scenario_arguments, begin_process
 from feswarm.kernel.scenario import Scenario
 from feswarm.kernel.session import add_zenoh_arguments, flush, open_client
 
@@ -174,7 +174,7 @@ def run_agent(sc: Scenario, session: zenoh.Session, me: str) -> ExitStatus:
 
 
 def main(args: argparse.Namespace) -> int:
-    sc = start_process("agent", args)
+    sc, opts = begin_process("agent", args.id, args)
     sc.vehicle(args.id)  # fail early, naming the id, if it is not in the scenario
-    with open_client(args) as session:
+    with open_client(opts) as session:
         return run_agent(sc, session, args.id)

@@ -26,7 +26,7 @@ from feswarm.host.intake import SetpointInbox
 from feswarm.host.lockstep import LockstepRun
 from feswarm.kernel import wire
 from feswarm.kernel.clock import tick_count, tick_period
-from feswarm.kernel.procargs import start_process
+from feswarm.kernel.procargs import begin_process
 from feswarm.kernel.results import Summary, read_summary
 from feswarm.kernel.scenario import load_scenario, resolve_scenario
 from feswarm.kernel.session import LEASE_MS, LOCKSTEP_LEASE_MS, ZenohOptions, lease_for_clock
@@ -43,12 +43,13 @@ def test_a_lockstep_process_gets_the_long_lease_a_realtime_one_the_short_one():
     agent = command_parser("agent")
     for clock, lease in (("lockstep", LOCKSTEP_LEASE_MS), ("realtime", LEASE_MS)):
         args = agent.parse_args(["--scenario", "formation", "--id", "f1", "--clock", clock])
-        start_process("agent", args)
-        assert ZenohOptions.from_args(args).lease_ms == lease
+        _, opts = begin_process("agent", args.id, args)
+        assert opts.lease_ms == lease
+        assert args.lease_ms is None  # the options carry the lease; the flags stay as given
     # Given on the command line, the lease is the one given, whatever the clock.
     args = agent.parse_args(["--scenario", "formation", "--id", "f1", "--lease-ms", "2500"])
-    start_process("agent", args)
-    assert ZenohOptions.from_args(args).lease_ms == 2500
+    _, opts = begin_process("agent", args.id, args)
+    assert opts.lease_ms == 2500
     # A router has no clock: the short lease unless told.
     router = command_parser("router").parse_args([])
     assert ZenohOptions.from_args(router).lease_ms == LEASE_MS

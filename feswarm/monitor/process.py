@@ -28,7 +28,7 @@ from feswarm.kernel import wire
 from feswarm.kernel.exits import ExitStatus
 from feswarm.kernel.inbox import Members
 from feswarm.kernel.joining import check_host_scenario
-from feswarm.kernel.procargs import add_scenario_arguments, start_process
+from feswarm.kernel.procargs import add_scenario_arguments, begin_process
 from feswarm.kernel.run_dirs import new_run_dir
 from feswarm.kernel.scenario import Scenario
 from feswarm.kernel.session import add_zenoh_arguments, open_client
@@ -283,7 +283,7 @@ def run_monitor(sc: Scenario, session: zenoh.Session, ident: str, out: Path) -> 
 
 
 def main(args: argparse.Namespace) -> int:
-    sc = start_process("monitor", args)
+    sc, opts = begin_process("monitor", args.id, args)
     out = Path(args.out) if args.out else new_run_dir(Path("results") / sc.name)
-    with open_client(args) as session:
+    with open_client(opts) as session:
         return run_monitor(sc, session, args.id, out)

@@ -34,7 +34,7 @@ from feswarm.kernel.demand import demand_message
 from feswarm.kernel.exits import ExitStatus
 from feswarm.kernel.inbox import Members
 from feswarm.kernel.joining import check_host_scenario
-from feswarm.kernel.procargs import add_scenario_arguments, start_process
+from feswarm.kernel.procargs import add_scenario_arguments, begin_process
 from feswarm.kernel.scenario import Scenario, ScenarioError
 from feswarm.kernel.session import add_zenoh_arguments, open_client
 
@@ -213,8 +213,8 @@ def run_driver(sc: Scenario, session: zenoh.Session, ident: str) -> ExitStatus:
 
 
 def main(args: argparse.Namespace) -> int:
-    sc = start_process("density", args)
+    sc, opts = begin_process("density", args.id, args)
     if sc.kind != "coverage":
         raise ScenarioError(f"scenario `{sc.name}` is {sc.kind}: it has no demand density")
-    with open_client(args) as session:
+    with open_client(opts) as session:
         return run_driver(sc, session, args.id)

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import contextlib
 import json
 import logging
 import time
@@ -34,9 +35,10 @@ from feswarm.kernel import recording as rf
 from feswarm.kernel import wire
 from feswarm.kernel.demand import mixture_from_message
 from feswarm.kernel.exits import ExitStatus
-from feswarm.kernel.procargs import add_scenario_arguments, cpu_ms, start_process
-from feswarm.kernel.scenario import ScenarioError
+from feswarm.kernel.procargs import add_scenario_arguments, begin_process, cpu_ms
+from feswarm.kernel.scenario import Scenario, ScenarioError
 from feswarm.kernel.session import add_zenoh_arguments, open_client
+from feswarm.math.density import GaussianMixture
 from feswarm.monitor import scene
 
 log = logging.getLogger("record")
@@ -70,7 +72,7 @@ class Recorder:
     layer draws is decoded, and only when it draws: the newest setpoint of each vehicle
     is kept as bytes."""
 
-    def __init__(self, path: Path, sc, scene_hz: float) -> None:
+    def __init__(self, path: Path, sc: Scenario, scene_hz: float) -> None:
         self.sc = sc
         self.ctx = foxglove.Context()
         # LZ4 chunks: a fraction of zstd's CPU for a recorder that shares the run's cores.
@@ -93,7 +95,7 @@ class Recorder:
         self.trails: dict[str, collections.deque] = {
             v.id: collections.deque(maxlen=max(2, int(TRAIL_S * (scene_hz or 1))))
             for v in sc.vehicles}
-        self.rho = None
+        self.rho: GaussianMixture | None = None
         self.messages = 0
         self.rejects = wire.Rejects(log)
         if self.period is not None:
@@ -127,25 +129,23 @@ class Recorder:
         log_(payload, arrival_ns)
         self.messages += 1
         if self.period is not None:
-            self._follow(key, payload, arrival_ns)
+            self._follow(key, payload, arrival_ns, self.period)
 
     def liveliness(self, key: str, alive: bool, arrival_ns: int) -> None:
         self._channel(key, self.live_schema, "json")(
             b'{"alive": true}' if alive else b'{"alive": false}', arrival_ns)
         self.messages += 1
 
-    def _follow(self, key: str, payload: bytes, arrival_ns: int) -> None:
-        """The visual layer's state; a scene at every period of the run's clock."""
+    def _follow(self, key: str, payload: bytes, arrival_ns: int, period: float) -> None:
+        """The visual layer's state; a scene at every ``period`` of the run's clock."""
         if key.endswith("/setpoint"):
             if wire.uav_of(key) in self.trails:  # a vehicle of the run: bounded
                 self.setpoints[key] = payload
         elif key.endswith("/density"):
             msg = wire.decode(wire.Density, payload, key, self.rejects)
             if msg is not None:
-                try:
+                with contextlib.suppress(ValueError):
                     self.rho = mixture_from_message(msg, self.sc.coverage.dims)
-                except ValueError:
-                    pass
         elif key.endswith("/space/all"):
             try:
                 t = msgspec.msgpack.decode(payload, type=Header).t
@@ -154,7 +154,7 @@ class Recorder:
             if t >= self.next_scene:
                 frame = wire.decode(wire.Poses, payload, key, self.rejects)
                 if frame is not None:
-                    self._scene(frame, arrival_ns)
+                    self._scene(frame, arrival_ns, period)
 
     def _setpoints(self) -> dict[str, np.ndarray]:
         """The newest setpoint of each agent for its own vehicle (an agent plans for its
@@ -172,7 +172,7 @@ class Recorder:
                 out[msg.sender] = np.array(msg.pos)
         return out
 
-    def _scene(self, frame: wire.Poses, arrival_ns: int) -> None:
+    def _scene(self, frame: wire.Poses, arrival_ns: int, period: float) -> None:
         by_id = {p.uav: p.pos for p in frame.poses}
         if not all(v in by_id for v in self.sc.ids):
             return
@@ -186,7 +186,7 @@ class Recorder:
         self.error_ch.log(json.dumps({"t": frame.t, "error_m": err,
                                       "max_m": max(err.values(), default=0.0)}).encode(),
                           log_time=arrival_ns)
-        self.next_scene = frame.t + self.period - 1e-9
+        self.next_scene = frame.t + period - 1e-9
 
     def close(self) -> None:
         self.w.close()
@@ -229,7 +229,7 @@ class Intake:
 
 
 def main(args: argparse.Namespace) -> int:
-    sc = start_process("record", args)
+    sc, opts = begin_process("record", args.id, args)
     if not 0 <= args.scene_hz <= 1000:
         raise ScenarioError(f"`--scene-hz {args.scene_hz}`: must be 0 to 1000")
     out = Path(args.out)
@@ -239,7 +239,7 @@ def main(args: argparse.Namespace) -> int:
         # Channels, not callbacks: a Python callback runs on a thread of its own behind a
         # 256-deep queue (shared/ZENOH.md; the monitor lost a status to one), and a
         # recorder must lose nothing; the session's thread fills these without the GIL.
-        with open_client(args) as session, \
+        with open_client(opts) as session, \
                 session.declare_subscriber(f"{wire.PREFIX}/{sc.name}/**",
                                            zenoh.handlers.FifoChannel(QUEUE_DEPTH)) as samples, \
                 session.liveliness().declare_subscriber(

@@ -31,7 +31,7 @@ from feswarm.kernel import wire
 from feswarm.kernel.demand import mixture_from_message
 from feswarm.kernel.exits import ExitStatus
 from feswarm.kernel.joining import scenario_digest
-from feswarm.kernel.procargs import add_scenario_arguments, cpu_ms, start_process
+from feswarm.kernel.procargs import add_scenario_arguments, begin_process, cpu_ms
 from feswarm.kernel.scenario import Scenario, ScenarioError
 from feswarm.kernel.session import add_zenoh_arguments, open_client
 from feswarm.monitor import view_state
@@ -309,7 +309,7 @@ class Server(ThreadingHTTPServer):
 
 
 def main(args: argparse.Namespace) -> int:
-    sc = start_process("view", args)
+    sc, opts = begin_process("view", args.id, args)
     if not 0 < args.hz <= 1000:
         raise ScenarioError(f"`--hz {args.hz}`: must be above 0, at most 1000")
     if not 0 < args.cpu_share <= 1:
@@ -326,7 +326,7 @@ def main(args: argparse.Namespace) -> int:
     name = sc.name
     serving = False
     try:
-        with open_client(args) as session, \
+        with open_client(opts) as session, \
                 session.declare_subscriber(wire.key_space_frame(name), follower.on_frame), \
                 session.declare_subscriber(wire.key_setpoint(name), follower.on_setpoint), \
                 session.declare_subscriber(wire.key_density(name), follower.on_density), \
