@@ -14,6 +14,8 @@ the delay margin (feswarm.control.delay_margin).
 
 from __future__ import annotations
 
+from typing import Final
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -22,6 +24,7 @@ from feswarm.control.delay_margin import (
     BRIDGE_VELOCITY_TAU_S,
     FORMATION_SAFETY,
     RESOLUTION_S,
+    ControllerKind,
     controllers_flown,
     first_unstable_latency,
     formation_loop,
@@ -53,7 +56,7 @@ def pbh_margin(a: NDArray, b: NDArray, *, discrete: bool) -> float:
 
 
 def controller_checks(sc: Scenario, p: QuadParams = CRAZYFLIE_2) -> list[Check]:
-    part = "plant"
+    part: Final = "plant"
     a, b = hover_linearization(p)
     out = [Check(part=part, assumption="Lemma 5", relation=">", limit=1e-9,
                  what="(A, B) of the hover linearization stabilizable: the PBH margin",
@@ -115,7 +118,8 @@ def rates_checks(sc: Scenario, period_s: float = 0.01, p: QuadParams = CRAZYFLIE
     Coverage: Lloyd's step (Algorithm 2) closes the same kind of loop, but its map (the
     centroids of cells that move with the agents, under a demand that moves) has no
     linearization here; an "info" check says that loop is not certified."""
-    part, r = "rates", sc.rates
+    part: Final = "rates"
+    r = sc.rates
     lag_ms, hz = r.motor_lag_s * 1e3, 1.0 / period_s
     velocity = ("velocity measured" if velocity_tau_s is None
                 else f"velocity filtered, tau {velocity_tau_s * 1e3:.3g} ms")
@@ -168,11 +172,12 @@ def rates_checks(sc: Scenario, period_s: float = 0.01, p: QuadParams = CRAZYFLIE
     return out
 
 
-def _formation_checks(sc: Scenario, kind: str, period_s: float, p: QuadParams,
+def _formation_checks(sc: Scenario, kind: ControllerKind, period_s: float, p: QuadParams,
                       velocity_tau_s: float | None, planner_delay_ticks: int, where: str,
                       vehicle_margin: float) -> list[Check]:
-    part, r, name = "rates", sc.rates, kind.upper()
-    fl = formation_loop(sc, controller=kind, motor_lag_s=r.motor_lag_s,  # type: ignore[arg-type]
+    part: Final = "rates"
+    r, name = sc.rates, kind.upper()
+    fl = formation_loop(sc, controller=kind, motor_lag_s=r.motor_lag_s,
                         period_s=period_s, planner_delay_ticks=planner_delay_ticks,
                         velocity_tau_s=velocity_tau_s, p=p)
     radii = fl.mode_radii(r.latency_s)

@@ -64,7 +64,8 @@ __all__ = [
 def controllers_flown(sc: Scenario) -> list[ControllerKind]:
     """The local controllers the scenario's vehicles fly, in a fixed order."""
     kinds = {sc.controller_of(v) for v in sc.vehicles}
-    return [k for k in ("lqr", "mpc") if k in kinds]  # type: ignore[misc]
+    order: tuple[ControllerKind, ...] = ("lqr", "mpc")
+    return [k for k in order if k in kinds]
 
 
 def latency_limit_s(sc: Scenario, period_s: float, *, p: QuadParams = CRAZYFLIE_2,

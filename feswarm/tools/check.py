@@ -25,6 +25,7 @@ from feswarm.control.assumptions import controller_checks, rates_checks
 from feswarm.control.delay_margin import (
     BRIDGE_VELOCITY_TAU_S,
     FORMATION_SAFETY,
+    ControllerKind,
     controllers_flown,
     delay_margin_s,
     formation_delay_margin_s,
@@ -64,7 +65,7 @@ def margin_table(sc: Scenario, period_s: float) -> str:
     lines = [f"rates mode: delay margin [ms] of the sampled loop at {1 / period_s:.4g} Hz "
              "(feswarm.control.delay_margin)", head]
     # The LQR always (it is the MPC's fallback too), and the MPC when some vehicle flies it.
-    kinds = ["lqr"] + (["mpc"] if "mpc" in controllers_flown(sc) else [])
+    kinds: list[ControllerKind] = ["lqr", "mpc"] if "mpc" in controllers_flown(sc) else ["lqr"]
     for kind in kinds:
         for velocity_tau_s, label in ((None, ""), (BRIDGE_VELOCITY_TAU_S, ", v filtered")):
             cells = []
