@@ -95,7 +95,8 @@ def check_fault(sc: Scenario, f: Fault, field: str, fail: Fail) -> None:
         # `**/**` is `**` (a relay would refuse it once the run has started).
         fail(f"{field}.key", f"`{f.key}` is not a canonical key expression: write `*/**` "
              "for `**/*`, and `**` for `**/**`")
-    if f.kind == "delay" and f.jitter_ms > f.delay_ms:
+    # A delay without delay_ms has failed in _check_fields already.
+    if f.kind == "delay" and f.delay_ms is not None and f.jitter_ms > f.delay_ms:
         fail(f"{field}.jitter_ms", f"{f.jitter_ms} ms is more than delay_ms "
              f"({f.delay_ms} ms): a message is never sent before it came")
 

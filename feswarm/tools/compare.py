@@ -18,6 +18,7 @@ import numpy as np
 
 from feswarm.kernel.columns import TIME, error_column, formation_columns
 from feswarm.kernel.exits import ExitStatus
+from feswarm.kernel.measures import FormationMeasure
 from feswarm.kernel.procargs import add_scenario_arguments, override_flags, scenario_from_args
 from feswarm.kernel.run_dirs import new_run_dir
 from feswarm.kernel.scenario import Scenario, ScenarioError
@@ -73,7 +74,19 @@ def run_and_read(scenario: str, controller: str, out: Path, flags: list[str]) ->
         print(f"error: the {controller} run was not evaluated to its end; see {out}/",
               file=sys.stderr)
         return None
+    if (s.formation if s.kind == "formation" else s.coverage) is None:
+        print(f"error: the {controller} run's {out}/summary.json holds no {s.kind} measure",
+              file=sys.stderr)
+        return None
     return s
+
+
+def formation_of(s: Summary) -> FormationMeasure:
+    """The formation measure of a summary ``run_and_read`` returned for a formation run
+    (it returns none without it: a ValueError here is a summary read some other way)."""
+    if s.formation is None:
+        raise ValueError(f"the {s.kind} run of `{s.scenario}` has no formation measure")
+    return s.formation
 
 
 def main(args: argparse.Namespace) -> int:
@@ -94,11 +107,12 @@ def main(args: argparse.Namespace) -> int:
         s = run_and_read(args.scenario, c, out / c, override_flags(args))
         if s is None:
             return ExitStatus.ERROR
-        m = s.formation
+        m = formation_of(s)
         runs[c] = read_errors(out / c, sc)
         peaks = [d.peak_tracking_error_m for d in m.per_follower.values()]
+        known = [p for p in peaks if p is not None]
         rows.append({"controller": c, "settle_time_s": m.settle_time_s,
-                     "peak_tracking_error_m": max(peaks) if None not in peaks else None,
+                     "peak_tracking_error_m": max(known) if len(known) == len(peaks) else None,
                      "final_error_m": m.final_error_m, "mpc_fallbacks": s.mpc_fallbacks})
     plot_comparison(sc, runs, out / "comparison.png")
     (out / "comparison.json").write_text(json.dumps(rows, indent=2) + "\n")

@@ -39,7 +39,7 @@ from feswarm.kernel.scenario import (
     with_overrides,
 )
 from feswarm.monitor.plots import plot_positions, plot_tracking_error, plot_trajectories
-from feswarm.tools.compare import run_and_read
+from feswarm.tools.compare import formation_of, run_and_read
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -97,7 +97,7 @@ def claims(sc: Scenario, runs: dict[str, tuple[Summary, dict]], cov: Summary) ->
     out = []
     for c, (s, data) in runs.items():
         off, spread = line_and_spacing(sc, data["y"][-1])
-        m = s.formation
+        m = formation_of(s)
         out.append({"figure": f"5.{2 if c == 'lqr' else 3}", "claim": "the followers converge "
                     "to the straight line joining the masters, evenly spaced",
                     "controller": c, "holds": m.final_error_m < 0.01 and off < 0.01,
@@ -116,10 +116,11 @@ def claims(sc: Scenario, runs: dict[str, tuple[Summary, dict]], cov: Summary) ->
     rows = [sc.ids.index(f) for f in sc.followers]
     v_lqr = peak_speed(lqr[1]["t"], lqr[1]["y"], rows, sc.t_max_s)
     v_mpc = peak_speed(mpc[1]["t"], mpc[1]["y"], rows, sc.t_max_s)
-    s_lqr, s_mpc = lqr[0].formation.settle_time_s, mpc[0].formation.settle_time_s
+    s_lqr, s_mpc = formation_of(lqr[0]).settle_time_s, formation_of(mpc[0]).settle_time_s
     out.append({"figure": "5.4", "claim": "the LQR is more reactive than the nominal MPC (no "
                 "constraints on state and input)", "controller": "lqr vs mpc",
-                "holds": v_lqr >= v_mpc and None not in (s_lqr, s_mpc) and s_lqr <= s_mpc,
+                "holds": v_lqr >= v_mpc and s_lqr is not None and s_mpc is not None
+                and s_lqr <= s_mpc,
                 "numbers": f"followers' peak speed {v_lqr:.3g} m/s (LQR) vs {v_mpc:.3g} m/s "
                 f"(MPC); settle time {fmt_s(s_lqr)} vs {fmt_s(s_mpc)}"})
     cm = cov.coverage

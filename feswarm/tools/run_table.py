@@ -16,7 +16,8 @@ def format_coverage_table(s: Summary, m: CoverageMeasure, out: Path, wall: float
     rates = m.inbound_pose_msgs_per_s_by_agent
     for a, d in m.per_agent.items():
         rate = f"{rates[a]:.0f}" if a in rates else "-"
-        if d.final_error_m is None:
+        # Both are None together: an agent lost before the end (AgentMeasure).
+        if d.final_error_m is None or d.final_centroid_gap_m is None:
             lost = f"agent lost at t = {d.lost_at_s:.2f} s"
             rows.append(f"{a:<10}{lost:>35}")
             continue
@@ -54,9 +55,11 @@ def format_formation_table(s: Summary, m: FormationMeasure, out: Path, wall: flo
     if m.settle_time_s is None:
         settled = "did not settle within 1 cm"
     else:
+        # Settled means samples after the settling, so a max error over them (evaluation).
+        after = ("-" if m.max_error_after_settle_m is None
+                 else f"{m.max_error_after_settle_m * 1e3:.2f}")
         settled = (f"within 1 cm {m.settle_time_s:.2f} s after the masters stopped "
-                   f"(t_max = {s.t_max_s} s), max error after that "
-                   f"{m.max_error_after_settle_m * 1e3:.2f} mm")
+                   f"(t_max = {s.t_max_s} s), max error after that {after} mm")
     rows += ["",
              f"all followers: final error {m.final_error_m * 1e3:.3f} mm; {settled}",
              f"samples {s.samples}, rejected messages {s.rejected_messages}"
