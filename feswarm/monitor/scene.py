@@ -125,7 +125,7 @@ def cell_edges(cell: NDArray) -> list[tuple[NDArray, NDArray]]:
         loop = list(hull.vertices) + [hull.vertices[0]]
         return [(cell[a], cell[b]) for a, b in zip(loop, loop[1:])]
     hull = scipy.spatial.ConvexHull(cell)
-    edges = set()
+    edges: set[tuple[int, int, tuple[float, ...]]] = set()
     for simplex, eq in zip(hull.simplices, hull.equations):
         for a, b in ((0, 1), (1, 2), (2, 0)):
             i, j = sorted((simplex[a], simplex[b]))

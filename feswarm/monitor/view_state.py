@@ -15,7 +15,7 @@ cuts a partition into a partition, where projections of 3D cells would overlap.
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 import scipy.spatial
@@ -108,14 +108,14 @@ def cuts(sc: Scenario, y: NDArray) -> dict[str, float]:
 
 
 def coverage_layers(sc: Scenario, ids: list[str], y: NDArray, rho: GaussianMixture | None,
-                    cut: dict[str, float]) -> tuple[list, dict]:
+                    cut: dict[str, float]) -> tuple[list[dict[str, Any]], dict[str, Any]]:
     """The cells of the vehicles ``ids`` at ``y`` (full knowledge, what Algorithm 2
     certifies) in each view, and the demand's ellipses and shaded grid."""
     d = sc.coverage.dims
     lo, hi = coverage_space(sc)
-    out = []
+    out: list[dict[str, Any]] = []
     for uav, cell in zip(ids, cells(y[:, :d], lo, hi)):
-        shapes = {}
+        shapes: dict[str, list | None] = {}
         for name, a, b, held in VIEWS:
             if d == 2:
                 shapes[name] = polygon(cell) if name == "top" else None
@@ -123,7 +123,7 @@ def coverage_layers(sc: Scenario, ids: list[str], y: NDArray, rho: GaussianMixtu
                 pts = section(cell, held, cut[name])
                 shapes[name] = None if pts is None else polygon(pts[:, [a, b]])
         out.append({"uav": uav, **shapes})
-    demand: dict = {}
+    demand: dict[str, Any] = {}
     if rho is None:
         return out, demand
     region_lo, region_hi = np.array(sc.region.lo), np.array(sc.region.hi)
@@ -163,7 +163,7 @@ def snapshot(sc: Scenario, latest: Latest, series: tuple[tuple[float, float], ..
     run = latest.run
     duration = run.duration if run is not None else sc.duration_s
     roles = {v.id: v.role for v in sc.vehicles}
-    vehicles = []
+    vehicles: list[dict[str, Any]] = []  # JSON, as the page reads it
     for k, v in enumerate(sc.ids):
         st = latest.modes.get(v)
         sp = latest.setpoints.get(v)
@@ -173,7 +173,8 @@ def snapshot(sc: Scenario, latest: Latest, series: tuple[tuple[float, float], ..
                          "mode": st.mode.value if st is not None else "fly",
                          "error": sig(err[v]) if v in err else None})
     cut = cuts(sc, y)
-    cell_list, demand = ([], {})
+    cell_list: list[dict[str, Any]] = []
+    demand: dict[str, Any] = {}
     if sc.kind == "coverage" and len(ids) > 0:
         cell_list, demand = coverage_layers(sc, ids, y, latest.rho, cut)
     view = {

@@ -88,7 +88,7 @@ class Follow:
                 self.cond.wait(left)
 
 
-def send(args: argparse.Namespace, uav: str, action: str, log: logging.Logger,
+def send(args: argparse.Namespace, uav: str, action: wire.Action, log: logging.Logger,
          spare: str = "") -> int:
     """Say ``action`` to ``uav`` until answered, then follow it until done or ``--wait``:
     0 done (or taken, with ``--wait 0``), 1 refused, unanswered or not done in time."""

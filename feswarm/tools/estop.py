@@ -1,7 +1,8 @@
 """``feswarm estop --scenario S [--kill] [--uav ID]``: emergency stop. Every plant and bridge
-of the swarm (several bridges flying one swarm: each, its own vehicles) lands every vehicle; with ``--kill`` (or a bridge started with ``--kill``) a
-bridge cuts the motors instead. With ``--uav ID`` only that vehicle stops, and the rest fly on
-(a one-vehicle command, feswarm.tools.command: answered by the host that flies it)."""
+of the swarm (several bridges flying one swarm: each, its own vehicles) lands every vehicle;
+with ``--kill`` (or a bridge started with ``--kill``) a bridge cuts the motors instead. With
+``--uav ID`` only that vehicle stops, and the rest fly on (a one-vehicle command,
+feswarm.tools.command: answered by the host that flies it)."""
 
 from __future__ import annotations
 

@@ -55,7 +55,8 @@ def parse_region(text: str | None) -> tuple[np.ndarray, np.ndarray]:
         try:
             values = [float(v) for v in text.split(",")]
         except ValueError:
-            raise ScenarioError(f"`--region`: {text!r} is not six numbers X0,Y0,Z0,X1,Y1,Z1")
+            raise ScenarioError(
+                f"`--region`: {text!r} is not six numbers X0,Y0,Z0,X1,Y1,Z1") from None
         if len(values) != 6:
             raise ScenarioError(f"`--region`: {text!r} is not six numbers X0,Y0,Z0,X1,Y1,Z1")
     lo, hi = np.array(values[:3]), np.array(values[3:])

@@ -214,8 +214,10 @@ class StandIn:
         for tokens in self.held.values():
             for t in tokens:
                 t.undeclare()
-        for d in [*self.pubs.values(), *self.queryables]:
-            d.undeclare()
+        for pub in self.pubs.values():
+            pub.undeclare()
+        for q in self.queryables:
+            q.undeclare()
 
 
 def live_hosts(session: zenoh.Session, swarm: str) -> list[str]:

@@ -51,7 +51,8 @@ def floats(text: str, flag: str) -> list[float]:
     try:
         values = [float(v) for v in text.split(",")]
     except ValueError:
-        raise ScenarioError(f"`{flag}`: {text!r} is not a comma-separated list of numbers")
+        raise ScenarioError(
+            f"`{flag}`: {text!r} is not a comma-separated list of numbers") from None
     if not values or any(not v > 0 for v in values):
         raise ScenarioError(f"`{flag}`: {text!r}: every value must be positive")
     return sorted(values)

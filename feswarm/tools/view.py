@@ -125,9 +125,10 @@ class Follower:
                 self.events.append(view_state.event(uav, msg))
                 self.changes += 1
 
-    def latest(self) -> tuple[view_state.Latest, wire.Density | None, int, int, float, dict]:
+    def latest(self) -> tuple[view_state.Latest, wire.Density | None, int, int, float | None,
+                              dict]:
         """A consistent copy: the values, the raw demand, changes, frames heard, the last
-        frame's age [s] and the rejections by kind."""
+        frame's age [s] (None before the first frame) and the rejections by kind."""
         with self.lock:
             age = time.monotonic() - self.frame_wall if self.frame is not None else None
             return (view_state.Latest(frame=self.frame, setpoints=dict(self.setpoints),
@@ -153,7 +154,7 @@ class Hub:
         self.stopped = False
         self.series: tuple = ()
         self.snapshots = self.frames_shown = self.served = self.clients = 0
-        self._shown_frame = None
+        self._shown_frame: wire.Poses | None = None
         self._rho_of: tuple | None = None  # (density message, its mixture or None)
         self.bad_densities = 0
         self._view: dict | None = None  # the last snapshot and the changes it was made of
@@ -335,7 +336,8 @@ def main(args: argparse.Namespace) -> int:
             threading.Thread(target=server.serve_forever, name="http", daemon=True).start()
             serving = True
             host, port = server.server_address[:2]
-            url = f"http://{host}:{port}/"
+            # A str once bound (getsockname); typeshed types it as bind takes it (or bytes).
+            url = f"http://{host if isinstance(host, str) else bytes(host).decode()}:{port}/"
             log.info("following swarm %s: the live view is on %s", name, url)
             print(f"feswarm view: {url}", flush=True)
             hub.following()
