@@ -16,6 +16,7 @@ from feswarm.agents.status import AgentStatus
 from feswarm.kernel import wire
 from feswarm.kernel.counters import AgentCounters
 from feswarm.kernel.scenario import Scenario
+from feswarm.kernel.units import Vec3
 
 log = logging.getLogger("agent")
 
@@ -55,7 +56,7 @@ class AgentLoop:
                     continue
                 # Every planner's target is a 3-vector (the region's dimension).
                 payload = wire.encode(wire.Setpoint(sender=self.me, seq=seq, t=own.t,
-                                                    tick=own.tick, pos=cast(wire.Vec3, target),
+                                                    tick=own.tick, pos=cast(Vec3, target),
                                                     yaw=self.yaw))
                 self.setpoints.put(payload)
                 pace.sent(own.tick, payload)

@@ -27,6 +27,7 @@ from feswarm.kernel.counters import AgentCounters
 from feswarm.kernel.order import CounterOrder
 from feswarm.kernel.scenario import Scenario
 from feswarm.kernel.tiles import Tile, tile_chunks, tiles_meeting_ball
+from feswarm.kernel.units import Vec3
 
 log = logging.getLogger("agent")
 
@@ -149,7 +150,7 @@ class NeighbourSensing:
         return q[np.linalg.norm(q - p[:self._dims], axis=1) <= r]
 
     def _lookup(self, own: wire.Pose, alive: set[str],
-                p: np.ndarray) -> tuple[list[wire.Vec3], list[str]]:
+                p: np.ndarray) -> tuple[list[Vec3], list[str]]:
         """The sensed positions, and the vehicles whose pose should be here and is not."""
         found, missing = [], []
         inside = self._radius - self._offset(p) - MISS_MARGIN_M

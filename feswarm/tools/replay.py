@@ -32,8 +32,8 @@ from mcap.exceptions import McapError
 from mcap.reader import make_reader
 
 from feswarm.host.history import History
+from feswarm.kernel import qos, wire
 from feswarm.kernel import recording as rf
-from feswarm.kernel import wire
 from feswarm.kernel.exits import ExitStatus
 from feswarm.kernel.joining import answer_scenario_queries
 from feswarm.kernel.procargs import setup_logging, unwind_on_sigterm
@@ -52,8 +52,8 @@ WAIT_TIMEOUT_S = 60.0
 #: How long a replay waits for a monitor to take what came before a token change [s], and
 #: how often it asks.
 SYNC_TIMEOUT_S, SYNC_POLL_S = 30.0, 0.01
-REPLAY_QOS = dict(congestion_control=zenoh.CongestionControl.BLOCK,
-                  priority=zenoh.Priority.DATA, express=False)
+REPLAY_QOS: qos.Publishing = dict(congestion_control=zenoh.CongestionControl.BLOCK,
+                                  priority=zenoh.Priority.DATA, express=False)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
