@@ -19,8 +19,8 @@ starts see the successive problems they see in flight. For each it prints
 The reference is DAQP from a cold start on the condensed problem; on every QP with an active
 constraint it is replaced by the solution certified by the KKT conditions of the sparse
 problem (mpc_captures.certified_first_input), and the gaps to it, and to PIQP (an
-interior-point method) at 1e-10, are printed. Budget (issue 13): error <= 1e-3 on every QP, median <= 0.1 ms, p99 <= 1 ms,
-no fallback.
+interior-point method) at 1e-10, are printed. Budget (issue 13): error <= 1e-3 on every QP,
+median <= 0.1 ms, p99 <= 1 ms, no fallback.
 """
 
 from __future__ import annotations
@@ -108,8 +108,8 @@ def proxsuite_dense(d):
     qp.settings.eps_abs = 1e-7
     qp.settings.eps_rel = 0.0
     qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
-    qp.init(c.h, c.cost_vector(np.zeros(9)), None, None, c.a, finite(lo[nz:], BIG), finite(hi[nz:], BIG),
-            finite(lo[:nz], BIG), finite(hi[:nz], BIG))
+    qp.init(c.h, c.cost_vector(np.zeros(9)), None, None, c.a, finite(lo[nz:], BIG),
+            finite(hi[nz:], BIG), finite(lo[:nz], BIG), finite(hi[:nz], BIG))
     qp.solve()  # a first result to warm-start from: without one the first solve fails
 
     def solve(x0):

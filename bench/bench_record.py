@@ -89,7 +89,7 @@ def feed(path: Path, repeats: int) -> None:
 
     def loop_alone(out: Path) -> None:
         n = 0
-        for topic, live, data, t in msgs:
+        for _topic, _live, data, _t in msgs:  # unpacked as the writers unpack them
             n += len(data)
 
     cases = {"the loop alone (floor)": loop_alone,

@@ -94,7 +94,7 @@ def host(endpoint: str, n: int, ticks: int, out: Path, startup_timeout_s: float)
             if k == WARMUP_TICKS:
                 wall0, cpu0 = time.perf_counter(), cpu_ms()
             t = k * TAU_S
-            for j, (i, pub) in enumerate(zip(ids, pubs)):
+            for j, (_uav, pub) in enumerate(zip(ids, pubs)):
                 pub.put(wire.encode(wire.Pose(sender="host", seq=k, t=t, tick=k,
                                               pos=(float(j), 0.0, 1.0))))
             got = 0

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import binascii
+import contextlib
 import json
 import math
 import queue
@@ -443,10 +444,8 @@ class Air:
                 continue
             seq, channel, address, datarate, arc, packet = request
             status, payload = self.transmit(channel, address, datarate, arc, packet)
-            try:
+            with contextlib.suppress(OSError):
                 self.sock.sendto(AIR_REPLY.pack(AIR_VERSION, seq, status) + payload, addr)
-            except OSError:
-                pass
 
     def transmit(self, channel: int, address: bytes, datarate: int, arc: int,
                  packet: bytes) -> tuple[int, bytes]:

@@ -483,7 +483,6 @@ def test_a_link_cut_in_rates_mode_levels_out_then_locks_the_others_fly_on(swarm,
     9 s on): its firmware's supervisor levels it out after 500 ms without a setpoint (keeping
     the last thrust) and locks it after 2 s, as crazyflie-firmware's does; the bridge reports
     it lost; the other vehicles fly on in rates mode to the end and land."""
-    sc = load_scenario(ROOT / "tests" / "scenarios" / "fstill.toml")
     scenario = str(ROOT / "tests" / "scenarios" / "fstill.toml")
     sc_, s, packets, final = fly_hil(
         swarm, tmp_path, scenario,

@@ -15,6 +15,7 @@ trusts this machine's CA bundle (mounted, ``PIP_CERT``).
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 import signal
@@ -128,10 +129,8 @@ class Project:
         return "\n".join(out)
 
     def down(self) -> None:
-        try:
+        with contextlib.suppress(subprocess.TimeoutExpired):
             run(self.cmd("down", "-t", "5"), 180, cwd=ROOT, env=self.env)
-        except subprocess.TimeoutExpired:
-            pass
         # Whatever `down` left (a half-started project): containers, then the network.
         for name in self.containers():
             run([self.podman, "rm", "-f", "-t", "0", name], 120)

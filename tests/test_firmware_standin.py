@@ -1,6 +1,6 @@
-"""The firmware model of the hardware-in-the-loop stand-in (tests/firmware/, tests/hil_crazyflie.py):
-its constants against the firmware's numbers, its loops' responses, and the supervisor's
-timings, in simulated time (a World stepped by hand, no wall clock)."""
+"""The firmware model of the hardware-in-the-loop stand-in (tests/firmware/,
+tests/hil_crazyflie.py): its constants against the firmware's numbers, its loops' responses,
+and the supervisor's timings, in simulated time (a World stepped by hand, no wall clock)."""
 
 from __future__ import annotations
 

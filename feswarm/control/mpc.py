@@ -52,6 +52,9 @@ from feswarm.control.mpc_solvers import SOLVERS, DaqpProblem, OsqpProblem
 from feswarm.control.params import QuadParams
 from feswarm.kernel.scenario import Mpc
 
+#: The scenario schema's MPC defaults (a frozen Struct: one value serves every default).
+DEFAULT_LIMITS = Mpc()
+
 
 def discretize(a: NDArray, b: NDArray, tau: float, method: str = "zoh") -> tuple[NDArray, NDArray]:
     """(Ad, Bd) of the sampled model (3.5).
@@ -110,7 +113,7 @@ class MpcDesign:
     """Everything about the MPC that does not change from one solve to the next."""
 
     def __init__(self, p: QuadParams, q: NDArray, r: NDArray, *, tau: float, horizon: int = 20,
-                 limits: Mpc = Mpc(), discretization: str = "zoh",
+                 limits: Mpc = DEFAULT_LIMITS, discretization: str = "zoh",
                  slack_l1: float = 1e3, slack_l2: float = 1e3, max_error_m: float = 0.3) -> None:
         a, b = hover_linearization(p)
         # Stage weights tau Q, tau R: the sampled version of the continuous cost the LQR
@@ -191,7 +194,7 @@ class MpcController:
     @classmethod
     def from_weights(cls, p: QuadParams, n_vehicles: int, fallback: Controller, *, tau: float,
                      horizon: int = 20, discretization: str = "zoh",
-                     limits: Mpc = Mpc(), time_limit_s: float | None = None,
+                     limits: Mpc = DEFAULT_LIMITS, time_limit_s: float | None = None,
                      solver: str = "daqp", max_error_m: float = 0.3, slack_l1: float = 1e3,
                      slack_l2: float = 1e3, **weights: float) -> MpcController:
         q, r = lqr_weights(**weights)

@@ -64,7 +64,7 @@ class SparseMpc:
     h: sp.csc_matrix
     q: NDArray
     a: sp.csc_matrix
-    l: NDArray
+    l: NDArray  # noqa: E741 - the bounds l <= A z <= u, as (3.6) and OSQP name them
     u: NDArray
     iv: int      # index of v_0 in z
     i_term: int  # index of x_J in z
