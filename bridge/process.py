@@ -142,10 +142,9 @@ def prepare(host: VehicleHost, fleet: CrazyflieFleet, failed: dict[str, str]) ->
     for uav, why in fleet.preflight().items():
         host.vehicle_status(uav, wire.Mode.REFUSED, wire.Cause.PREFLIGHT, 0.0,
                             f"no take-off: {why}")
-    host.local_controllers = {i: fleet.local_controller(i) for i in fleet.ids}
     if fleet.rates:
         log.info("rates mode: local controllers %s off-board, thrust and body rates to the "
-                 "firmware's rate loop", host.local_controllers or "of no vehicle")
+                 "firmware's rate loop", host.local_controllers() or "of no vehicle")
     else:
         log.info("local controller of %s: %s (the firmware's, not the thesis' LQR/MPC)",
                  fleet.ids or "no vehicle", LOCAL_CONTROLLER)
@@ -156,20 +155,19 @@ def run_bridge(sc: Scenario, session: zenoh.Session, fleet: CrazyflieFleet,
                connector: Connector, args: argparse.Namespace) -> ExitStatus:
     # Its claim (feswarm.host.claims): the robots of its crazyflies.yaml, reachable or not.
     flies = [i for i in connector.attempts if i in sc.ids]
-    with VehicleHost(session, sc, args.id, "bridge", qos=qos.STREAM, flies=flies) as host:
-        # Commands for a vehicle another bridge flies are that bridge's to answer.
-        host.commands.flown = lambda uav: uav in fleet.ids
+    with VehicleHost(session, sc, args.id, "bridge", qos=qos.STREAM, fleet=fleet,
+                     counters=fleet.counters, flies=flies) as host:
         # The session and the host were made while the robots connected.
         links, failed, _pending = connector.wait_for_start()
         fleet.add_links(links)
-        host.counters.update(connected=len(fleet.links), robots=len(connector.attempts))
+        host.counters.connected, host.counters.robots = len(fleet.ids), len(connector.attempts)
         if not fleet.links:
             log.error("no Crazyflie reachable")
         if not fleet.links or not prepare(host, fleet, failed):
             log.error("no vehicle may take off; nothing to do")
             connector.close()
             report_late(host, connector, 0.0)
-            host.status("done", 0.0, fleet.counters())
+            host.status("done", 0.0)
             return ExitStatus.ERROR
         host.run_state("waiting", 0.0)
         if not host.wait_for_start(set(fleet.ids), wait_monitor=not args.no_wait_monitor):
@@ -190,7 +188,7 @@ def run_bridge(sc: Scenario, session: zenoh.Session, fleet: CrazyflieFleet,
         connector.close()
         report_late(host, connector, run.t)
         log.info("done after %.1f s; %d rejected messages", run.t, host.rejects.total)
-        host.end(run.t, {**fleet.counters(), "overruns": run.overruns})
+        host.end(run.t)
     if run.start_failed:  # the other hosts of the run were not up in time
         return ExitStatus.STARTUP_TIMEOUT
     return ExitStatus.INTERRUPTED if run.interrupted else ExitStatus.SUCCESS

@@ -24,13 +24,13 @@ from feswarm.host.lockstep import LockstepRun
 from feswarm.host.realtime import RealtimeRun
 from feswarm.kernel import qos
 from feswarm.kernel.clock import tick_count, tick_period
+from feswarm.kernel.counters import HostCounters
 from feswarm.kernel.exits import ExitStatus
 from feswarm.kernel.procargs import add_scenario_arguments, cpu_ms, start_process
 from feswarm.kernel.scenario import Scenario
 from feswarm.kernel.session import add_zenoh_arguments, open_client
 
 log = logging.getLogger("plant")
-
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -42,42 +42,41 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_zenoh_arguments(p)
 
 
-def fly(host: VehicleHost, fleet: SimulatedFleet) -> dict[str, int]:
-    """The run, lockstep or realtime, to its end; its timing counters."""
-    sc, period = host.sc, tick_period(host.sc)
+def fly(host: VehicleHost, fleet: SimulatedFleet) -> None:
+    """The run, lockstep or realtime, to its end; its timing in the host's counters."""
+    sc, period, c = host.sc, tick_period(host.sc), host.counters
     fleet.ready()  # the compiled plant loaded: its start-up is not the loop's
     wall0, cpu0 = time.monotonic(), cpu_ms()
     if sc.clock == "lockstep":
         run = LockstepRun(host, fleet)
         run.run()
-        extra = {**run.timing_counters(time.monotonic() - wall0),
-                 "loop_cpu_ms": cpu_ms() - cpu0}
+        run.count_timing(time.monotonic() - wall0)
+        c.loop_cpu_ms = cpu_ms() - cpu0
         log.info("done: %d ticks in %.2f s wall (%.0f ticks/s; %.2f s integrating, %.2f s "
                  "waiting for setpoints, %.2f s publishing); %d rejected messages", run.ticks,
-                 extra["wall_ms"] / 1e3, run.ticks / max(extra["wall_ms"] / 1e3, 1e-9),
+                 c.wall_ms / 1e3, run.ticks / max(c.wall_ms / 1e3, 1e-9),
                  run.timing["physics"], run.timing["wait"], run.timing["publish"],
                  host.rejects.total)
-        return extra
+        return
     rt = RealtimeRun(host, fleet, period=period, ticks=tick_count(sc))
     rt.run()
     wall = time.monotonic() - wall0
     log.info("done: %d ticks in %.2f s wall (%d overruns); %d rejected messages",
              tick_count(sc), wall, rt.overruns, host.rejects.total)
-    return {"overruns": rt.overruns, "wall_ms": int(wall * 1e3),
-            "loop_cpu_ms": cpu_ms() - cpu0}
+    c.overruns, c.wall_ms, c.loop_cpu_ms = rt.overruns, int(wall * 1e3), cpu_ms() - cpu0
 
 
 def run_plant(sc: Scenario, session: zenoh.Session, ident: str, *,
               wait_monitor: bool) -> ExitStatus:
     period = tick_period(sc)
-    fleet = make_fleet(sc, period)
+    counters = HostCounters()  # the process' one: the fleet's and the host's
+    fleet = make_fleet(sc, period, counters)
     worst = fleet.check_excursion()  # a ScenarioError before anyone is told the plant is up
     log.info("worst overshoot past a commanded point: %.1f mm (safety.margin_m: %.0f mm)",
              worst * 1e3, sc.safety.margin_m * 1e3)
-    with VehicleHost(session, sc, ident, "plant", qos=qos.STREAM) as host:
-        host.local_controllers = {i: fleet.local_controller(i) for i in fleet.ids}
-        log.info("local controllers: %s", host.local_controllers)
-        host.counters.update(step_timeouts=0, overruns=0)
+    with VehicleHost(session, sc, ident, "plant", qos=qos.STREAM, fleet=fleet,
+                     counters=counters) as host:
+        log.info("local controllers: %s", host.local_controllers())
         host.status("starting", 0.0)
         host.run_state("waiting", 0.0)
         if not host.wait_for_start(set(fleet.ids), wait_monitor=wait_monitor):
@@ -85,9 +84,8 @@ def run_plant(sc: Scenario, session: zenoh.Session, ident: str, *,
         log.info("all agents alive; running %s for %.2f s (%d ticks of %.1f ms, %s clock)",
                  sc.name, sc.duration_s, tick_count(sc), period * 1e3, sc.clock)
         host.run_state("running", 0.0)
-        extra = fly(host, fleet)
-        t_end = tick_count(sc) * period
-        host.end(t_end, {**fleet.counters(), **extra})
+        fly(host, fleet)
+        host.end(tick_count(sc) * period)
     return ExitStatus.SUCCESS
 
 

@@ -10,7 +10,6 @@ controller: every vehicle is at its guarded setpoint one tick later, for planner
 from __future__ import annotations
 
 import logging
-import threading
 from concurrent.futures import Future, ThreadPoolExecutor
 
 import numpy as np
@@ -22,6 +21,7 @@ from numpy.typing import NDArray
 from feswarm.control.controllers import build_controllers
 from feswarm.control.params import CRAZYFLIE_2, QuadParams
 from feswarm.host.backend import Measurement
+from feswarm.kernel.counters import HostCounters
 from feswarm.kernel.scenario import Scenario, physics_steps
 
 _LOADER = ThreadPoolExecutor(1, thread_name_prefix="load-fused")
@@ -39,15 +39,20 @@ def _load_fused(params: QuadParams):
 
 
 class SimulatedFleet:
-    """What both simulated fleets share: a simulated position sensor with Gaussian noise,
-    no take-off (the simulation starts at hover), and landing only through the safety
-    layer's descending setpoints (there is nothing to disarm)."""
+    """What both simulated fleets share: the core of feswarm.host.backend.Fleet and no
+    capability (the simulation starts at hover, the safety layer's descending setpoints
+    land it, there is nothing to disarm and no spare), and a simulated position sensor
+    with Gaussian noise: one reading per state, drawn when the state is reached (at the
+    start and after every ``fly``), so that every ``measure`` of one tick reads the same."""
 
     lands_at_end = False  # a simulation just stops
 
-    def __init__(self, sc: Scenario) -> None:
+    def __init__(self, sc: Scenario, counters: HostCounters | None = None) -> None:
+        """``counters``: the process' one counter Struct, the host's too (default: one of
+        its own, for a fleet flown alone: a benchmark, a test)."""
         self.sc = sc
         self.ids = sc.ids
+        self.counters = HostCounters() if counters is None else counters
         self.rng = np.random.default_rng(sc.plant.seed)
         # A simulation measures every vehicle at every tick: the same read-only flags for
         # every measurement, not two new arrays per tick.
@@ -55,36 +60,12 @@ class SimulatedFleet:
         self._age = np.zeros(len(self.ids))
         self._fresh.setflags(write=False)
         self._age.setflags(write=False)
+        self._sensed: NDArray | None = None
 
-    def noise(self, shape: tuple[int, ...]) -> NDArray:
-        return self.rng.normal(0.0, self.sc.plant.noise_std_m, size=shape)
-
-    def take_off(self, estop: threading.Event) -> bool:
-        return True
-
-    def land(self, rows: list[int]) -> list[int]:
-        return []
-
-    def kill(self, rows: list[int] | None = None) -> bool:
-        return False
-
-    def landed(self) -> bool:
-        return False
-
-    def spares(self) -> list[str]:
-        return []  # a simulation has no spare vehicles: a swap is refused
-
-    def down(self, row: int) -> bool:
-        return True  # landed by the safety layer's descending setpoints: down when it says
-
-    def bring_in(self, row: int, spare: str) -> float | str:
-        return "a simulation has no spares"
-
-    def finish(self) -> None:
-        pass
-
-    def counters(self) -> dict[str, int]:
-        return {}
+    def _sense(self, pos: NDArray) -> None:
+        """The sensor's reading of the state just reached (None without noise: the truth)."""
+        std = self.sc.plant.noise_std_m
+        self._sensed = pos + self.rng.normal(0.0, std, size=pos.shape) if std > 0 else None
 
     def ready(self) -> None:
         """Return once the fleet can fly without a start-up cost in its first tick."""
@@ -99,8 +80,9 @@ class SimulatedFleet:
 class SimFleet(SimulatedFleet):
     """Nonlinear quadcopters pre-stabilized by LQR or MPC; the state ``x`` is (N, 12)."""
 
-    def __init__(self, sc: Scenario, period: float, params: QuadParams = CRAZYFLIE_2) -> None:
-        super().__init__(sc)
+    def __init__(self, sc: Scenario, period: float, counters: HostCounters | None = None,
+                 params: QuadParams = CRAZYFLIE_2) -> None:
+        super().__init__(sc, counters)
         self.params = params
         self.controller, self.lqr, self.mpc = build_controllers(sc, params, period)
         self.period = period
@@ -108,6 +90,7 @@ class SimFleet(SimulatedFleet):
                              np.array([v.yaw for v in sc.vehicles]))
         self.steps = physics_steps(sc, period)
         self.ideal_inner = sc.plant.inner_loop == "ideal"
+        self._sense(self.x[:, 0:3])
         # numba and the compiled sample load on a thread of their own (about a second,
         # mostly in LLVM, which releases the GIL) while the host declares itself and waits
         # for the agents; the first tick waits for it (its exception, if any, is raised
@@ -119,16 +102,21 @@ class SimFleet(SimulatedFleet):
 
     def measure(self) -> Measurement:
         return Measurement(self.x[:, 0:3], self.x[:, 3:6], self.x[:, 6:9], self._fresh,
-                           self._age)
+                           self._age, self._sensed)
 
     def fly(self, sp_pos: NDArray, sp_yaw: NDArray, flying: NDArray, dt: float,
-            holding: NDArray | None = None) -> None:
+            holding: NDArray | None = None, arriving: NDArray | None = None) -> None:
         # Landing rows fly the safety layer's descending setpoints like any other. The
         # compiled sample; feswarm.plant.fleet.advance is its numpy reference.
         self.ready()
         self.x = self._advance(self.x, sp_pos, sp_yaw, duration=dt, steps=self.steps,
-                         controller=self.controller, p=self.params,
-                         ideal_inner=self.ideal_inner)
+                               controller=self.controller, p=self.params,
+                               ideal_inner=self.ideal_inner)
+        self._sense(self.x[:, 0:3])
+        if self.mpc is not None:  # the MPC counts its solves itself: the status says them
+            c, mpc = self.counters, self.mpc
+            c.mpc_solves, c.mpc_qp_solves = mpc.solves, mpc.qp_solves
+            c.mpc_fallbacks, c.mpc_terminal_outside = mpc.fallbacks, mpc.terminal_outside
 
     def ready(self) -> None:
         if self._fused is not None:
@@ -139,39 +127,38 @@ class SimFleet(SimulatedFleet):
         self.ready()
         return check_excursion(self.sc, self.params, self.period, self.lqr, self._advance)
 
-    def counters(self) -> dict[str, int]:
-        if self.mpc is None:
-            return {}
-        return {"mpc_solves": self.mpc.solves, "mpc_qp_solves": self.mpc.qp_solves,
-                "mpc_fallbacks": self.mpc.fallbacks,
-                "mpc_terminal_outside": self.mpc.terminal_outside}
-
 
 class IdealFleet(SimulatedFleet):
     """Every vehicle exactly at its guarded setpoint one tick later (y^{k+1} = u^k)."""
 
-    def __init__(self, sc: Scenario, period: float) -> None:
-        super().__init__(sc)
+    def __init__(self, sc: Scenario, period: float,
+                 counters: HostCounters | None = None) -> None:
+        super().__init__(sc, counters)
         self.pos = np.array([v.initial for v in sc.vehicles], dtype=float)
         self.vel = np.zeros_like(self.pos)
         self.rpy = np.zeros_like(self.pos)
         self.rpy[:, 2] = [v.yaw for v in sc.vehicles]
+        self._sense(self.pos)
 
     def local_controller(self, uav: str) -> str:
         return "ideal"
 
     def measure(self) -> Measurement:
-        return Measurement(self.pos, self.vel, self.rpy, self._fresh, self._age)
+        return Measurement(self.pos, self.vel, self.rpy, self._fresh, self._age,
+                           self._sensed)
 
     def fly(self, sp_pos: NDArray, sp_yaw: NDArray, flying: NDArray, dt: float,
-            holding: NDArray | None = None) -> None:
+            holding: NDArray | None = None, arriving: NDArray | None = None) -> None:
         new = np.array(sp_pos, dtype=float)
         self.vel = (new - self.pos) / dt
         self.pos = new
         self.rpy = self.rpy.copy()
         self.rpy[:, 2] = sp_yaw
+        self._sense(self.pos)
 
 
-def make_fleet(sc: Scenario, period: float) -> SimulatedFleet:
-    """The fleet the scenario's ``plant.model`` asks for."""
-    return IdealFleet(sc, period) if sc.plant.model == "ideal" else SimFleet(sc, period)
+def make_fleet(sc: Scenario, period: float,
+               counters: HostCounters | None = None) -> SimulatedFleet:
+    """The fleet the scenario's ``plant.model`` asks for, counting into ``counters``."""
+    return (IdealFleet(sc, period, counters) if sc.plant.model == "ideal"
+            else SimFleet(sc, period, counters))

@@ -16,6 +16,7 @@ from hypothesis import strategies as st
 
 from feswarm.host.commands import LOCKSTEP_REFUSAL, CommandDesk, refusal
 from feswarm.kernel import wire
+from feswarm.kernel.counters import HostCounters
 from feswarm.kernel.safety import FLY, HOLD, LAND, LANDED, grounded, guard, initial_guard, revived
 from feswarm.kernel.scenario import Safety
 
@@ -107,21 +108,22 @@ def command(seq: int, action: str = "land", spare: str = "", sender: str = "oper
     return wire.encode(wire.Command(sender=sender, seq=seq, t=0.0, action=action, spare=spare))
 
 
-def desk(flown=("f1", "f2")):
+def desk(flown=("f1", "f2"), **kw):
     replies = []
     seq = iter(range(1000))
     d = CommandDesk("formation", "bridge", ["f1", "f2", "f3"],
                     wire.Rejects(logging.getLogger("test")),
                     lambda uav, p: replies.append((uav, wire._DECODERS[wire.CommandReply]
                                                    .decode(p))),
-                    lambda: next(seq))
-    d.flown = lambda uav: uav in flown
+                    lambda: next(seq), counters=HostCounters(),
+                    flown=lambda uav: uav in flown, **kw)
     return d, replies
 
 
 def test_the_desk_takes_each_command_once_and_answers_every_saying():
     d, replies = desk()
-    d.open()
+    t = [0.0]
+    d.open(clock=lambda: t[0])
     d.on_sample(sample("f1", command(7)))
     d.on_sample(sample("f1", command(7)))  # said again before the run's tick: waits
     d.on_sample(sample("f2", command(8, "kill")))
@@ -131,6 +133,7 @@ def test_the_desk_takes_each_command_once_and_answers_every_saying():
     assert [(u, c.action) for u, c in taken] == [("f1", "land"), ("f2", "kill"),
                                                  ("f2", "land")]
     for (uav, cmd), why in zip(taken, [None, "no", None]):
+        t[0] += 0.5
         d.answer(uav, cmd, why)
     d.on_sample(sample("f1", command(7)))  # said again after: the same answer, not acted on
     assert d.take() == []
@@ -138,7 +141,8 @@ def test_the_desk_takes_each_command_once_and_answers_every_saying():
         ("f1", True, 7, "land"), ("f2", False, 8, "kill"), ("f2", True, 8, "land"),
         ("f1", True, 7, "land")]
     assert replies[0][1] == replies[3][1] and replies[1][1].reason == "no"
-    assert d.counts == {"commands_accepted": 2, "commands_refused": 1}
+    assert [r.t for _, r in replies] == [0.5, 1.0, 1.5, 0.5]  # the run's clock, answered
+    assert (d.counters.commands_accepted, d.counters.commands_refused) == (2, 1)
 
 
 def test_the_desk_decodes_strictly_and_keeps_out_of_other_hosts_vehicles():
@@ -157,14 +161,17 @@ def test_before_a_run_and_after_it_every_command_is_refused_with_the_hosts_reaso
     d, replies = desk()
     d.on_sample(sample("f1", command(1)))
     assert not replies[0][1].accepted and replies[0][1].reason == "the host is not flying yet"
-    d.refused_why = LOCKSTEP_REFUSAL
-    d.on_sample(sample("f1", command(2)))
-    assert replies[1][1].reason == LOCKSTEP_REFUSAL and d.take() == []
-    d.open()
+    assert replies[0][1].t == 0.0  # no run's clock yet
+    lockstep, said = desk(refused_why=LOCKSTEP_REFUSAL)
+    lockstep.on_sample(sample("f1", command(2)))
+    assert said[0][1].reason == LOCKSTEP_REFUSAL and lockstep.take() == []
+    d.open(clock=lambda: 7.25)
     d.on_sample(sample("f1", command(3)))
     d.close("the run is over")  # what was still queued is answered, not dropped
     d.on_sample(sample("f1", command(4)))
-    assert [r.reason for _, r in replies[2:]] == ["the run is over"] * 2
+    assert [r.reason for _, r in replies[1:]] == ["the run is over"] * 2
+    assert [r.t for _, r in replies[1:]] == [7.25] * 2  # the run's last time
+    assert d.counters.commands_refused == 3
 
 
 def dry_fleet(n: int = 2):

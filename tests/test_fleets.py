@@ -3,14 +3,14 @@ the ideal plant, and a whole run on the ideal plant that reaches the formation's
 
 from __future__ import annotations
 
-import threading
-
 import numpy as np
 import pytest
 from feswarm.plant.sim_fleet import IdealFleet, SimFleet, make_fleet
 
+from feswarm.host.backend import HasLinks, HasSpares, Kills, Lands, TakesOff, TicksOnFrames
 from feswarm.kernel.clock import tick_period
-from feswarm.kernel.scenario import load_scenario, resolve_scenario
+from feswarm.kernel.counters import HostCounters
+from feswarm.kernel.scenario import load_scenario, resolve_scenario, with_overrides
 from tests.conftest import ROOT, finish
 
 
@@ -29,7 +29,50 @@ def test_the_simulated_fleet_hovers_where_it_starts(formation):
         fleet.fly(start, yaw, np.ones(len(start), dtype=bool), tick_period(formation))
     assert np.abs(fleet.measure().pos - start).max() < 1e-3
     assert {fleet.local_controller(i) for i in fleet.ids} == {"lqr"}
-    assert not fleet.kill() and fleet.land([0]) == [] and fleet.take_off(threading.Event())
+
+
+@pytest.mark.parametrize("make", [SimFleet, IdealFleet])
+def test_a_simulated_fleet_is_the_core_alone(formation, make):
+    """No capability of a real fleet (feswarm.host.backend): it starts at hover, the safety
+    layer lands it, nothing to kill, no spares, no radio, no camera frames."""
+    fleet = make(formation, tick_period(formation))
+    for capability in (TakesOff, Lands, Kills, HasSpares, HasLinks, TicksOnFrames):
+        assert not isinstance(fleet, capability), capability
+    m = fleet.measure()
+    assert m.sensed is None and m.published is m.pos  # no noise: the truth is published
+
+
+@pytest.mark.parametrize("make", [SimFleet, IdealFleet])
+def test_the_sensor_reads_each_state_once_with_the_draws_in_order(formation, make):
+    """The simulated sensor's noise (``plant.noise_std_m``, ``plant.seed``): one reading per
+    state, drawn at the start and after every sample, the seed's draws in that order; every
+    measurement of one state reads the same; the truth beside it is the state's."""
+    sc = with_overrides(formation, noise=0.01)
+    fleet = make(sc, tick_period(sc))
+    rng = np.random.default_rng(sc.plant.seed)
+    yaw = np.array([v.yaw for v in sc.vehicles])
+    sp = np.array([v.initial for v in sc.vehicles]) + [0.01, 0.0, 0.0]
+    for _ in range(3):
+        m = fleet.measure()
+        expected = m.pos + rng.normal(0.0, 0.01, size=m.pos.shape)
+        np.testing.assert_array_equal(m.sensed, expected)
+        np.testing.assert_array_equal(fleet.measure().published, expected)  # read again
+        assert not np.array_equal(m.sensed, m.pos)
+        fleet.fly(sp, yaw, np.ones(len(sp), dtype=bool), tick_period(sc))
+
+
+def test_the_mpc_fleet_counts_its_solves_in_the_process_counters(formation):
+    sc = with_overrides(formation, controller="mpc")
+    counters = HostCounters()
+    fleet = SimFleet(sc, tick_period(sc), counters)
+    start = np.array([v.initial for v in sc.vehicles])
+    yaw = np.array([v.yaw for v in sc.vehicles])
+    for _ in range(5):
+        fleet.fly(start + [0.2, 0.0, 0.0], yaw, np.ones(len(start), dtype=bool),
+                  tick_period(sc))
+    assert counters.mpc_solves == fleet.mpc.solves == 5 * len(start)
+    assert counters.mpc_qp_solves == fleet.mpc.qp_solves
+    assert counters.mpc_fallbacks == fleet.mpc.fallbacks == 0
 
 
 def test_the_ideal_fleet_is_at_its_setpoint_one_tick_later(formation):
@@ -45,7 +88,9 @@ def test_the_ideal_fleet_is_at_its_setpoint_one_tick_later(formation):
 
 
 def test_the_scenario_chooses_the_fleet(formation, tmp_path):
-    assert type(make_fleet(formation, 0.005)) is SimFleet
+    counters = HostCounters()
+    fleet = make_fleet(formation, 0.005, counters)
+    assert type(fleet) is SimFleet and fleet.counters is counters
     path = tmp_path / "ideal.toml"
     path.write_text((ROOT / "deploy/scenarios/formation.toml").read_text()
                     .replace("[plant]", '[plant]\nmodel = "ideal"'))

@@ -11,6 +11,7 @@ from feswarm.agents.process import RECENT_POSES, NeighbourPoses, PoseInbox, pose
 
 from feswarm.host.intake import SetpointInbox
 from feswarm.kernel import wire
+from feswarm.kernel.counters import HostCounters
 from feswarm.kernel.scenario import load_scenario, resolve_scenario
 
 
@@ -40,12 +41,12 @@ def test_a_setpoint_that_lies_about_its_tick_or_seq_costs_at_most_its_tick():
     """Issue 12, row 1: one setpoint with seq 2^62 made every real one after it stale."""
     rejects = wire.Rejects(logging.getLogger("test"))
     inbox = SetpointInbox(load_scenario(resolve_scenario("formation")), rejects)
-    inbox.published = 10
+    inbox.publishing(10)
     inbox.on_sample(setpoint(1_000, tick=10))  # the real answer to tick 10
     inbox.on_sample(setpoint(2**62, tick=10))  # a lie within tick 10: flown for it
     inbox.on_sample(setpoint(5, tick=2**62))  # an answer to a tick not yet published
     inbox.on_sample(setpoint(1_001, tick=10))  # the real agent, still within tick 10
-    inbox.published = 11
+    inbox.publishing(11)
     inbox.on_sample(setpoint(1_002, tick=11))  # the real agent's next answer is flown
     assert [(sp.tick, sp.seq) for sp in inbox.recent.get("f1")] == [
         (10, 1_000), (10, 2**62), (11, 1_002)]
@@ -60,7 +61,7 @@ def pose(tick: int) -> Sample:
 def test_setpoint_replays_are_counted_as_duplicate_or_stale_and_not_stored():
     rejects = wire.Rejects(logging.getLogger("test"))
     inbox = SetpointInbox(load_scenario(resolve_scenario("formation")), rejects)
-    inbox.published = 6
+    inbox.publishing(6)
     for seq in (5, 5, 4, 6, 6):
         inbox.on_sample(setpoint(seq))
     assert [sp.seq for sp in inbox.recent.get("f1")] == [5, 6]
@@ -72,6 +73,19 @@ class NoSession:
 
     def declare_subscriber(self, key: str, handler: object) -> object:
         return object()
+
+
+def test_a_setpoint_outside_the_flying_region_is_clamped_onto_it_and_counted_in_the_hosts():
+    sc = load_scenario(resolve_scenario("formation"))
+    counters = HostCounters()
+    inbox = SetpointInbox(sc, wire.Rejects(logging.getLogger("test")), counters=counters)
+    inbox.publishing(3)
+    inbox.on_sample(setpoint(1, tick=1))  # inside: flown as it is
+    far = wire.Setpoint(sender="f1", seq=2, t=0.0, tick=2, pos=(99.0, 0.0, 1.0), yaw=0.0)
+    inbox.on_sample(Sample(wire.key_setpoint("formation", "f1"), Payload(wire.encode(far))))
+    flown = inbox.recent.get("f1")
+    assert flown[0].pos == (0.0, 0.0, 1.0) and flown[1].pos == (sc.box.hi[0], 0.0, 1.0)
+    assert counters.setpoints_clamped == 1
 
 
 def test_pose_replays_are_counted_and_the_last_ticks_kept_for_an_exact_tick():

@@ -6,21 +6,22 @@ at its next setpoint tick (feswarm.host.realtime).
 Zenoh's thread decodes each command strictly and queues it; the run judges it
 (``refusal``), acts on it and answers, on its own thread. A command said again (the same
 vehicle, sender, seq and action: the tool says it again until answered, as puts and
-replies may be lost) is answered again with the first answer and acted on once. A host that does not fly the
-vehicle says nothing: another host of the swarm may. A lockstep run refuses every command:
-its results must not depend on when a message comes.
+replies may be lost) is answered again with the first answer and acted on once. A host
+that does not fly the vehicle says nothing: another host of the swarm may. A lockstep run
+refuses every command: its results must not depend on when a message comes.
 """
 
 from __future__ import annotations
 
 import logging
 import threading
-from collections import Counter, OrderedDict
+from collections import OrderedDict
 from collections.abc import Callable
 
 import zenoh
 
 from feswarm.kernel import wire
+from feswarm.kernel.counters import HostCounters
 from feswarm.kernel.safety import LAND, LANDED
 
 log = logging.getLogger("host")
@@ -54,22 +55,31 @@ def refusal(action: str, *, mode: int | None, swapping: bool, spare: str,
     return None
 
 
+def _not_running() -> float:
+    return 0.0
+
+
 class CommandDesk:
     """Between Zenoh's thread and the run's. ``on_sample`` decodes and queues; the run, at
     its setpoint tick, ``take``s the queue, judges each command against its own state,
     acts on it and ``answer``s it, all on its own thread, so that what it answers is what
     it does. A host that is not running a realtime run (``open`` not called, or ``close``d)
-    answers at once with ``refused_why``."""
+    answers at once with ``refused_why``.
+
+    ``flown``: whether this host flies a vehicle (another host's vehicle gets no answer
+    from here); ``refused_why``: the answer before a run opens the desk (a lockstep host's:
+    LOCKSTEP_REFUSAL); ``counters``: commands_accepted and commands_refused are counted
+    there."""
 
     def __init__(self, swarm: str, ident: str, ids: list[str], rejects: wire.Rejects,
-                 reply: Callable[[str, bytes], None], next_seq: Callable[[], int]) -> None:
+                 reply: Callable[[str, bytes], None], next_seq: Callable[[], int], *,
+                 counters: HostCounters, flown: Callable[[str], bool],
+                 refused_why: str = "the host is not flying yet") -> None:
         self.swarm, self.ident, self.ids = swarm, ident, set(ids)
         self.rejects, self._reply, self._next_seq = rejects, reply, next_seq
-        #: Which vehicles this host flies; another host's vehicle gets no answer from here.
-        self.flown: Callable[[str], bool] = lambda uav: True
-        self.refused_why = "the host is not flying yet"
-        self.clock: Callable[[], float] = lambda: 0.0
-        self.counts: Counter[str] = Counter()  # commands_accepted, commands_refused
+        self.flown, self.refused_why, self.counters = flown, refused_why, counters
+        #: The run's clock once it opened the desk: an answer's ``t``.
+        self._clock: Callable[[], float] = _not_running
         self._lock = threading.Lock()
         self._open = False
         self._pending: list[tuple[str, wire.Command]] = []
@@ -80,10 +90,11 @@ class CommandDesk:
     def _said(uav: str, cmd: wire.Command) -> tuple:
         return (uav, cmd.sender, cmd.seq, cmd.action, cmd.spare)
 
-    def open(self) -> None:
-        """A realtime run takes commands from now on."""
+    def open(self, clock: Callable[[], float]) -> None:
+        """A realtime run takes commands from now on; ``clock``: its time, said in every
+        answer (the last run's, after it closed the desk)."""
         with self._lock:
-            self._open = True
+            self._open, self._clock = True, clock
 
     def close(self, why: str) -> None:
         """No more commands (the run is over): those still queued are refused with ``why``."""
@@ -130,14 +141,17 @@ class CommandDesk:
             answer = self._answers.get(said)
             if answer is None:
                 answer = wire.CommandReply(
-                    sender=self.ident, seq=self._next_seq(), t=max(0.0, self.clock()),
+                    sender=self.ident, seq=self._next_seq(), t=max(0.0, self._clock()),
                     to=cmd.sender, seq_of=cmd.seq, action=cmd.action, accepted=why is None,
                     reason=(why or "")[:512])
                 self._answers[said] = answer
                 while len(self._answers) > ANSWERS_KEPT:
                     self._answers.popitem(last=False)
                 self._waiting.discard(said)
-                self.counts["commands_accepted" if why is None else "commands_refused"] += 1
+                if why is None:
+                    self.counters.commands_accepted += 1
+                else:
+                    self.counters.commands_refused += 1
                 what = f"{cmd.action}{' ' + cmd.spare if cmd.spare else ''}"
                 if why is None:
                     log.warning("%s: %s from %s: taken", uav, what, cmd.sender)

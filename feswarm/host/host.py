@@ -20,16 +20,17 @@ import threading
 import time
 from collections import Counter
 
-import numpy as np
 import zenoh
 from numpy.typing import NDArray
 
-from feswarm.host.backend import Fleet, Measurement
+from feswarm.host.backend import Fleet, HasLinks, Measurement
 from feswarm.host.claims import Claims, run_start
 from feswarm.host.commands import LOCKSTEP_REFUSAL, CommandDesk
+from feswarm.host.guard import SafetyLayer, count_mode
 from feswarm.host.history import History
 from feswarm.host.intake import SetpointInbox
 from feswarm.kernel import qos, wire
+from feswarm.kernel.counters import HostCounters
 from feswarm.kernel.inbox import Members
 from feswarm.kernel.joining import (
     START_SLACK_S,
@@ -38,8 +39,7 @@ from feswarm.kernel.joining import (
     scenario_digest,
 )
 from feswarm.kernel.procargs import cpu_ms
-from feswarm.kernel.results import VEHICLE_PREFIX, HostCounters
-from feswarm.kernel.safety import MODES, GuardState, change_cause, describe, guard
+from feswarm.kernel.safety import describe
 from feswarm.kernel.scenario import Scenario, ScenarioError
 from feswarm.kernel.space import SpacePoses
 
@@ -62,17 +62,21 @@ class VehicleHost:
     exit, whatever the exit path."""
 
     def __init__(self, session: zenoh.Session, sc: Scenario, ident: str, role: str, *,
-                 qos: dict, flies: list[str] | None = None) -> None:
-        """``flies``: the vehicles this host flies (default: every vehicle of ``sc``), its
+                 qos: dict, fleet: Fleet, counters: HostCounters,
+                 flies: list[str] | None = None) -> None:
+        """``fleet``: what the host flies, whose word says which vehicles it flies now and
+        which local controller flies each; ``counters``: the process' one counter Struct,
+        the fleet's too (the host, its runs and the fleet write their own fields);
+        ``flies``: the vehicles this host flies (default: every vehicle of ``sc``), its
         claim for the run (feswarm.host.claims)."""
         self.session, self.sc, self.ident, self.role = session, sc, ident, role
         self.flies = sorted(set(sc.ids if flies is None else flies))
         self.swarm = sc.name
-        self._box = sc.box  # built once: Scenario.box makes a new Box per call
         self.digest = scenario_digest(sc)
         self.rejects = wire.Rejects(logging.getLogger(role))
-        self.counters: Counter[str] = Counter()
-        self.intake = SetpointInbox(sc, self.rejects, flies=self.flies)
+        self.fleet, self.counters = fleet, counters
+        self._links = fleet.links if isinstance(fleet, HasLinks) else None
+        self.intake = SetpointInbox(sc, self.rejects, flies=self.flies, counters=counters)
         # An agent's death can complete a lockstep tick: it is no longer waited for.
         self.agents = Members(on_change=self.intake.recent.poke)
         #: Who flies which vehicle (feswarm.host.claims): ours bound first; another host's
@@ -89,14 +93,16 @@ class VehicleHost:
         self.estop_kill = threading.Event()
         self._seq: Counter[str] = Counter()  # the next sequence number, per key
         self._reply_pubs: dict[str, zenoh.Publisher] = {}
-        #: One vehicle's commands; a realtime run judges and acts on them.
-        self.commands = CommandDesk(self.swarm, ident, sc.ids, self.rejects, self._reply,
-                                    lambda: self._next_seq("command/reply"))
-        if sc.clock == "lockstep":
-            self.commands.refused_why = LOCKSTEP_REFUSAL
-        self._separation_said: set[str] = set()  # vehicles whose separation stop was logged
-        #: Which local controller flies each vehicle (the fleet's word), in every status.
-        self.local_controllers: dict[str, str] = {}
+        #: One vehicle's commands; a realtime run judges and acts on them. A vehicle this
+        #: host flies is one of its fleet's now (a bridge's: connected).
+        self.commands = CommandDesk(
+            self.swarm, ident, sc.ids, self.rejects, self._reply,
+            lambda: self._next_seq("command/reply"), counters=counters,
+            flown=lambda uav: uav in fleet.ids,
+            **({"refused_why": LOCKSTEP_REFUSAL} if sc.clock == "lockstep" else {}))
+        #: The safety layer between the intake and the fleet, saying what it does here.
+        self.safety = SafetyLayer(sc, estop=self.estop, counters=counters,
+                                  report=self.vehicle_status)
         self._qos = qos
         self._stack = contextlib.ExitStack()
         self.space: SpacePoses | None = None
@@ -174,30 +180,29 @@ class VehicleHost:
             sender=self.ident, seq=self._next_seq("run"), t=t, phase=phase,
             duration=self.sc.duration_s, clock=self.sc.clock, digest=self.digest)))
 
-    def status(self, state: str, t: float, extra: dict[str, int] | None = None) -> None:
-        """``extra``: the fleet's counters; its ``vehicle.<id>.<name>`` ones (a bridge's
-        per-vehicle radio budget, feswarm.kernel.results.VehicleLink) travel as they are."""
-        extra = extra or {}
-        per_vehicle = {k: v for k, v in extra.items() if k.startswith(VEHICLE_PREFIX)}
-        counters = HostCounters(**{**self.counters, "setpoints_clamped": self.intake.clamped,
-                                   "impostor_tokens": (self.agents.impostors
-                                                       + self.monitors.impostors),
-                                   "cpu_ms": cpu_ms(), "space_queries": self.space.queries,
-                                   **self.commands.counts,
-                                   **{k: v for k, v in extra.items() if k not in per_vehicle}})
+    def local_controllers(self) -> dict[str, str]:
+        """Which local controller flies each vehicle of the fleet now (the fleet's word)."""
+        return {i: self.fleet.local_controller(i) for i in self.fleet.ids}
+
+    def status(self, state: str, t: float) -> None:
+        """The status: the counters (with what other objects count: impostor tokens, tile
+        queries, the process' CPU), the rejects by kind and the fleet's links, if any."""
+        c = self.counters
+        c.impostor_tokens = self.agents.impostors + self.monitors.impostors
+        c.cpu_ms, c.space_queries = cpu_ms(), self.space.queries
         self._status_pub.put(wire.encode(wire.Status(
             sender=self.ident, seq=self._next_seq("status"), t=t, role=self.role,
-            state=state, rejected=self.rejects.total,
-            counters={**counters.to_wire(self.rejects.by_kind), **per_vehicle},
-            digest=self.digest,
-            controllers=self.local_controllers, host=wire.HOST, flies=self.flies,
-            up_wall=self.up_wall, start_wall=self.start_wall)))
+            state=state, rejected=self.rejects.total, digest=self.digest,
+            controllers=self.local_controllers(), host=wire.HOST, flies=self.flies,
+            up_wall=self.up_wall, start_wall=self.start_wall, host_counters=c,
+            rejects=dict(self.rejects.by_kind),
+            links=self._links() if self._links is not None else {})))
 
     def vehicle_status(self, uav: str, mode: wire.Mode, cause: wire.Cause, t: float,
                        reason: str = "") -> None:
         """A mode change of one vehicle: counted, logged, published on its status key."""
         reason = reason or describe(cause, self.sc.safety)
-        self.counters[f"safety_{mode.value}"] += 1
+        count_mode(self.counters, mode)
         routine = mode in (wire.Mode.FLY, wire.Mode.LANDED) or cause == wire.Cause.END_OF_RUN
         (log.info if routine else log.warning)("%s: %s (%s)", uav, mode.value, reason)
         payload = wire.encode(wire.UavStatus(
@@ -206,19 +211,17 @@ class VehicleHost:
         self.history.event(uav, payload)
         self._uav_pubs[uav].put(payload)
 
-    def encode_poses(self, fleet: Fleet, m: Measurement, k: int, t: float,
+    def encode_poses(self, m: Measurement, k: int, t: float,
                      rows: NDArray | None = None) -> tuple[list[str], list, wire.Poses]:
-        """Tick ``k``'s measurement ``m`` of ``fleet`` (its ``rows``, default all), with the
-        simulated sensor's noise: (uavs, positions as lists, the tick's poses in one
-        ``Poses``). Three list conversions per tick, not three per vehicle."""
-        y = m.pos
-        if self.sc.plant.noise_std_m > 0:
-            y = y + fleet.noise(y.shape)
+        """Tick ``k``'s measurement ``m`` of the fleet (its ``rows``, default all), the
+        positions as its sensor reports them: (uavs, positions as lists, the tick's poses in
+        one ``Poses``). Three list conversions per tick, not three per vehicle."""
+        y, ids = m.published, self.fleet.ids
         if rows is not None:
             y, vel, rpy = y[rows], m.vel[rows], m.rpy[rows]
-            uavs = [fleet.ids[j] for j in rows]
+            uavs = [ids[j] for j in rows]
         else:
-            vel, rpy, uavs = m.vel, m.rpy, fleet.ids
+            vel, rpy, uavs = m.vel, m.rpy, ids
         ys, vs, rs = y.tolist(), vel.tolist(), rpy.tolist()
         entries = [wire.VehiclePose(uav, tuple(p), tuple(v), tuple(r))
                    for uav, p, v, r in zip(uavs, ys, vs, rs)]
@@ -230,8 +233,7 @@ class VehicleHost:
         whole frame. In coverage a vehicle's own key is for outside observers (the bridge's
         tools, a density driver, a person's subscriber): put only while one listens, as the
         monitor's frame is. Formation agents subscribe to their neighbours by id."""
-        # Before the first put: an answer to this tick may come back before the last one.
-        self.intake.published = max(self.intake.published, frame.tick)
+        self.intake.publishing(frame.tick)
         puts = self.space.publish(positions, frame)
         for uav, entry in zip(uavs, frame.poses):
             pub = self._pose_pubs[uav]
@@ -245,45 +247,7 @@ class VehicleHost:
             if self.monitors.current() or self._frame_pub.matching_status.matching:
                 self._frame_pub.put(payload)
                 puts += 1
-        self.counters["pose_puts"] += puts
-
-    # -- the safety layer, between intake and fleet ------------------------------------------
-    def guarded(self, state: GuardState, *, t: float, dt: float, ids: list[str],
-                wanted: NDArray, fresh: NDArray, measured: NDArray, end: bool = False,
-                land: dict[int, wire.Cause] | None = None) -> tuple[GuardState, NDArray]:
-        """One tick of feswarm.kernel.safety for the vehicles ``ids``, its mode changes
-        reported; ``end``: the run is over, land (as an emergency stop would); ``land``:
-        rows to land and why (one vehicle's command, feswarm.host.commands)."""
-        estop = self.estop.is_set()
-        box = self._box
-        before = state.stopped
-        state, sp_pos, changes = guard(state, t=t, dt=dt, wanted=wanted, fresh=fresh,
-                                       measured=measured, lo=box.lo, hi=box.hi,
-                                       limits=self.sc.safety, estop=estop or end,
-                                       land=self._land_mask(len(ids), land))
-        if state.stopped.any():
-            self.counters["separation_stops"] += int(state.stopped.sum())
-            for j in np.flatnonzero(state.stopped & ~before):
-                if ids[j] not in self._separation_said:
-                    self._separation_said.add(ids[j])
-                    log.warning("%s: stopped %.2f m from another vehicle (min_separation_m): "
-                                "its setpoints would bring it closer (further stops are "
-                                "counted as separation_stops, not logged)", ids[j],
-                                self.sc.safety.min_separation_m)
-        for j, old, new in changes:
-            cause = change_cause(old, new, estop=estop, end=end)
-            if land and j in land and MODES[new] == wire.Mode.LAND and not (estop or end):
-                cause = land[j]
-            self.vehicle_status(ids[j], MODES[new], cause, t)
-        return state, sp_pos
-
-    @staticmethod
-    def _land_mask(n: int, land: dict[int, wire.Cause] | None) -> NDArray | None:
-        if not land:
-            return None
-        mask = np.zeros(n, dtype=bool)
-        mask[list(land)] = True
-        return mask
+        self.counters.pose_puts += puts
 
     # -- start and end -----------------------------------------------------------------------
     def wait_for_start(self, wanted: set[str], *, wait_monitor: bool) -> bool:
@@ -390,13 +354,13 @@ class VehicleHost:
         self.start_wall = start
         return start
 
-    def end(self, t: float, extra: dict[str, int]) -> None:
-        """Say that the run is over (the status "done", then the run state, with the final
-        counters ``extra``), and again every qos.SAY_AGAIN_S until the monitors, having seen
-        it, have gone (at most qos.LINGER_S): a message that ends a process is sent
-        without blocking, and may be lost (feswarm.kernel.qos)."""
+    def end(self, t: float) -> None:
+        """Say that the run is over (the status "done" with the final counters, then the run
+        state), and again every qos.SAY_AGAIN_S until the monitors, having seen it, have
+        gone (at most qos.LINGER_S): a message that ends a process is sent without
+        blocking, and may be lost (feswarm.kernel.qos)."""
         def say() -> None:
-            self.status("done", t, extra)
+            self.status("done", t)
             self.run_state("done", t)
 
         cut_off = [False]  # the router was lost while saying it: see a monitor again first

@@ -10,6 +10,7 @@ import numpy as np
 import zenoh
 
 from feswarm.kernel import wire
+from feswarm.kernel.counters import HostCounters
 from feswarm.kernel.inbox import Latest
 from feswarm.kernel.scenario import Scenario
 
@@ -20,7 +21,9 @@ class SetpointInbox:
     """Callback side: strict decode, sender and sequence checks, store the newest."""
 
     def __init__(self, sc: Scenario, rejects: wire.Rejects,
-                 flies: list[str] | None = None) -> None:
+                 flies: list[str] | None = None, counters: HostCounters | None = None) -> None:
+        """``counters``: where ``setpoints_clamped`` is counted (the host's; default: one of
+        its own)."""
         self.ids = set(sc.ids)
         #: The vehicles this host flies (default: every one of the scenario).
         self.flies = self.ids if flies is None else set(flies)
@@ -30,10 +33,15 @@ class SetpointInbox:
         #: flies the answer to tick k - 1 while the answer to tick k may already be in.
         self.recent: Latest[tuple[wire.Setpoint, ...]] = Latest()
         self.rejects = rejects
-        self.clamped = 0
+        self.counters = HostCounters() if counters is None else counters
         #: The newest pose tick this host has published: an answer to a later one is a lie
         #: (one setpoint with tick or seq 2^62 used to lock its vehicle's agent out).
         self.published = -1
+
+    def publishing(self, tick: int) -> None:
+        """The host publishes the poses of ``tick`` now: answers to it are no lie from here
+        on (called before the first put: an answer may come back before the last one)."""
+        self.published = max(self.published, tick)
 
     def on_sample(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
@@ -68,7 +76,7 @@ class SetpointInbox:
         # (the decoder has already refused NaN, the one case clamp treats apart).
         safe = tuple(min(max(v, a), b) for v, a, b in zip(sp.pos, self._lo, self._hi))
         if safe != sp.pos:
-            self.clamped += 1  # flown clamped onto FR, never outside it
+            self.counters.setpoints_clamped += 1  # flown clamped onto FR, never outside it
             sp = msgspec.structs.replace(sp, pos=safe)
         self.recent.put(uav, prev[-(RECENT_SETPOINTS - 1):] + (sp,))
 

@@ -112,12 +112,12 @@ class LockstepRun:
         if k % RUNSTATE_EVERY_TICKS == 0:
             host.run_state("running", t)
         if k % STATUS_EVERY_TICKS == 0:
-            host.status("running", t, self.fleet.counters())
+            host.status("running", t)
         if self.delay == 0:
             self.await_answers(k, k)
         # The planners' answers, already clamped onto FR by the intake.
         fresh = host.intake.take(k - self.delay, self.index, self.planned, self.yaw, self.last_seq)
-        self.guard_state, sp_pos = host.guarded(
+        self.guard_state, sp_pos = host.safety.guarded(
             self.guard_state, t=t, dt=self.period, ids=self.ids, wanted=self.planned,
             fresh=fresh, measured=self.fleet.measure().pos)
         tp = time.perf_counter()
@@ -129,8 +129,7 @@ class LockstepRun:
 
     def publish_poses(self, k: int) -> None:
         tq = time.perf_counter()
-        _, ys, payloads = self.host.encode_poses(self.fleet, self.fleet.measure(), k,
-                                                 k * self.period)
+        _, ys, payloads = self.host.encode_poses(self.fleet.measure(), k, k * self.period)
         self.host.publish_poses(self.ids, ys, payloads)
         self.sent[k] = (ys, payloads)
         self.sent.pop(k - RESEND_TICKS, None)
@@ -208,7 +207,7 @@ class LockstepRun:
         docstring)."""
         log.info("tick %d: sending the tick again", k)
         self.publish_again({k, pose_tick})
-        self.host.counters["ticks_sent_again"] += 1
+        self.host.counters.ticks_sent_again += 1
         self.sends_of_tick += 1
 
     def missing(self, k: int) -> list[str]:
@@ -223,7 +222,7 @@ class LockstepRun:
         recent = self.host.intake.recent.snapshot()
         for u in missing:
             self.unresponsive[u] = recent[u][-1].tick if u in recent else -1
-        self.host.counters["step_timeouts"] += 1
+        self.host.counters.step_timeouts += 1
         log.warning("tick %d: step timeout (%.1f s): no answer from %s, alive; flying their "
                     "last setpoints and no longer waiting for them until they answer again. "
                     "This run now depends on timing: it is not the reproducible lockstep run",
@@ -246,7 +245,7 @@ class LockstepRun:
         host, timeout = self.host, self.sc.timing.startup_timeout_s
         was_alive = set(self.alive_before_outage)
         t0 = time.monotonic()
-        host.counters["router_outages"] += 1
+        host.counters.router_outages += 1
         log.warning("lost the router at tick %d: the lockstep clock stops until it is back",
                     pose_tick)
         deadline = t0 + timeout
@@ -257,7 +256,7 @@ class LockstepRun:
         host.agents.wait_for(lambda alive: was_alive <= alive,
                              max(0.0, deadline - time.monotonic()))
         outage = time.monotonic() - t0
-        host.counters["router_outage_ms"] += int(outage * 1e3)
+        host.counters.router_outage_ms += int(outage * 1e3)
         log.info("router back after %.2f s, agents %s alive; resending ticks %d..%d", outage,
                  sorted(host.agents.current()), min(self.sent), max(self.sent))
         self.publish_again(self.sent.keys())
@@ -267,6 +266,8 @@ class LockstepRun:
         for t in sorted(self.sent.keys() & set(ticks)):
             self.host.publish_poses(self.ids, *self.sent[t])
 
-    def timing_counters(self, wall_s: float) -> dict[str, int]:
-        return {"wall_ms": int(wall_s * 1e3),
-                **{f"{k}_ms": int(v * 1e3) for k, v in self.timing.items()}}
+    def count_timing(self, wall_s: float) -> None:
+        """Where the loop's ``wall_s`` went, in the counters (ms)."""
+        c, timing = self.host.counters, self.timing
+        c.wall_ms, c.wait_ms = int(wall_s * 1e3), int(timing["wait"] * 1e3)
+        c.physics_ms, c.publish_ms = int(timing["physics"] * 1e3), int(timing["publish"] * 1e3)

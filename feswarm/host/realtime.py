@@ -18,8 +18,9 @@ import logging
 import time
 
 import numpy as np
+from numpy.typing import NDArray
 
-from feswarm.host.backend import Fleet
+from feswarm.host.backend import Fleet, HasSpares, Kills, Lands, TakesOff, Ticker, TicksOnFrames
 from feswarm.host.commands import refusal
 from feswarm.host.host import VehicleHost
 from feswarm.kernel import wire
@@ -62,15 +63,18 @@ class RealtimeRun:
         self.landing: dict[int, wire.Cause] = {}
         self.swaps: dict[int, str] = {}
         self.arriving: dict[int, tuple[float, str]] = {}
-        host.commands.clock = lambda: self.t
-        host.commands.flown = self.index.__contains__
+        # The fleet's capabilities (feswarm.host.backend), tested once: without one, the
+        # fleet is handled as a simulation is.
+        self.lands = fleet if isinstance(fleet, Lands) else None
+        self.kills = fleet if isinstance(fleet, Kills) else None
+        self.spare_fleet = fleet if isinstance(fleet, HasSpares) else None
 
     # -- the run -----------------------------------------------------------------------------
     def run(self) -> None:
         """Take off, fly to the end, land; on Ctrl-C or a failure land first, then
         (failure) re-raise."""
         host = self.host
-        if not self.fleet.take_off(host.estop):
+        if isinstance(self.fleet, TakesOff) and not self.fleet.take_off(host.estop):
             self.on_estop_before_flight()
             return
         # One clock for every host of the run: its zero, agreed once all are up.
@@ -82,7 +86,7 @@ class RealtimeRun:
                 self.start_failed = True
                 self.land_all(wire.Cause.OTHER, "the other hosts of the run were not up in "
                               "time: landing")
-                self.fleet.finish()
+                self.finish()
             return
         # Seconds on the Unix clock to the agreed instant, on this machine's monotonic one.
         self.t0 = time.monotonic() + (start - time.time())
@@ -96,17 +100,17 @@ class RealtimeRun:
         self.planned = now.copy()
         self.last_seq = [-1] * len(self.ids)
         # A fleet with a frame source (a bridge with motion capture) ticks on its frames.
-        make = getattr(self.fleet, "ticker", None)
-        ticker = make(self.period) if make is not None else WallTicker(self.period)
+        ticker: Ticker = (self.fleet.ticker(self.period)
+                          if isinstance(self.fleet, TicksOnFrames) else WallTicker(self.period))
         host.run_state("running", t_start)
-        host.status("running", t_start, self.fleet.counters())
-        host.commands.open()
+        host.status("running", t_start)
+        host.commands.open(clock=lambda: self.t)
         try:
             k = 0
             while not self.tick(k):
                 k += 1
                 ticker.wait()
-                self.overruns = ticker.overruns
+                self.overruns = host.counters.overruns = ticker.overruns
         except BaseException as e:  # Ctrl-C, SIGTERM or a bug: never leave vehicles up
             self.land_all_after(e)
             if not isinstance(e, KeyboardInterrupt):
@@ -114,7 +118,7 @@ class RealtimeRun:
             self.interrupted = True
         finally:
             host.commands.close("the run is over")
-            self.fleet.finish()
+            self.finish()
 
     def clock(self, k: int) -> float:
         return time.monotonic() - self.t0 if self.wall_time else k * self.period
@@ -126,7 +130,7 @@ class RealtimeRun:
         if k % max(1, round(RUNSTATE_EVERY_S / self.period)) == 0:
             host.run_state("running", t)
         if k % max(1, round(STATUS_EVERY_S / self.period)) == 0 and k:
-            host.status("running", t, {**self.fleet.counters(), "overruns": self.overruns})
+            host.status("running", t)
         self.publish_poses(k, t)
         if self.ticks is not None and k >= self.ticks:
             return True
@@ -141,17 +145,26 @@ class RealtimeRun:
         stopping = end or host.estop.is_set()
         if stopping and (self.swaps or self.arriving):
             self.cancel_swaps(t)
-        self.state, sp_pos = host.guarded(
+        self.state, sp_pos = host.safety.guarded(
             self.state, t=t, dt=self.every * self.period, ids=self.ids, wanted=self.planned,
             fresh=fresh, measured=self.fleet.measure().pos, end=end, land=self.landing)
         if (self.swaps or self.arriving) and not (stopping or host.estop.is_set()):
             self.advance_swaps(t)
         flying = (self.state.mode <= HOLD) & np.array([i not in self.lost for i in self.ids])
         self.fleet.fly(sp_pos, self.yaw, flying, self.every * self.period,
-                       holding=self.state.mode == HOLD)
+                       holding=self.state.mode == HOLD, arriving=self.arriving_mask())
         if self.swaps or self.arriving:
             return False  # a slot is changing vehicles: not over while it does
-        return bool(np.all(self.state.mode == LANDED)) or self.fleet.landed()
+        return bool(np.all(self.state.mode == LANDED)) or (self.lands is not None
+                                                           and self.lands.landed())
+
+    def arriving_mask(self) -> NDArray | None:
+        """The rows with a spare taking off into their slot (None: no row)."""
+        if not self.arriving:
+            return None
+        mask = np.zeros(len(self.ids), dtype=bool)
+        mask[list(self.arriving)] = True
+        return mask
 
     def publish_poses(self, k: int, t: float) -> None:
         """The fresh poses; a vehicle whose pose went stale is reported lost and landed."""
@@ -162,9 +175,21 @@ class RealtimeRun:
                 self.lost.add(uav)
                 self.host.vehicle_status(uav, wire.Mode.LOST, wire.Cause.POSE_LOST, t,
                                          f"no pose for {m.age_s[j]:.1f} s: landing")
-                self.fleet.land([int(j)])
-        self.host.publish_poses(*self.host.encode_poses(self.fleet, m, k, t,
-                                                        np.flatnonzero(m.fresh)))
+                self.land([int(j)])
+        self.host.publish_poses(*self.host.encode_poses(m, k, t, np.flatnonzero(m.fresh)))
+
+    # -- the fleet's capabilities, or a simulation's lack of them ----------------------------
+    def land(self, rows: list[int]) -> list[int]:
+        """Land ``rows`` by the fleet's own means: the rows it started landing now (none
+        without: the safety layer's descending setpoints land them)."""
+        return self.lands.land(rows) if self.lands is not None else []
+
+    def finish(self) -> None:
+        if self.lands is not None:
+            self.lands.finish()
+
+    def spares(self) -> list[str]:
+        return self.spare_fleet.spares() if self.spare_fleet is not None else []
 
     # -- one vehicle's commands (feswarm.host.commands) ---------------------------------------
     def refusal(self, uav: str, cmd: wire.Command) -> str | None:
@@ -184,7 +209,7 @@ class RealtimeRun:
         claimed = set(self.swaps.values()) | {s for _, s in self.arriving.values()}
         return refusal(cmd.action, mode=mode, swapping=j in self.swaps or j in self.arriving,
                        spare=cmd.spare,
-                       spares=[s for s in self.fleet.spares() if s not in claimed])
+                       spares=[s for s in self.spares() if s not in claimed])
 
     def apply_commands(self, t: float) -> None:
         """The commands queued since the last setpoint tick: each judged, acted on and
@@ -198,7 +223,7 @@ class RealtimeRun:
             if cmd.action == "kill":
                 self.swaps.pop(j, None)  # a swap in progress ends here
                 self.arriving.pop(j, None)
-                if self.fleet.kill([j]):
+                if self.kills is not None and self.kills.kill([j]):
                     self.state = grounded(self.state, [j])
                     self.landing.pop(j, None)
                     self.host.vehicle_status(uav, wire.Mode.LANDED, wire.Cause.ESTOP_KILL, t,
@@ -216,12 +241,15 @@ class RealtimeRun:
     def advance_swaps(self, t: float) -> None:
         """A slot whose vehicle is down takes off its spare; a spare that is up flies the
         slot's setpoints from where it is (the speed limit leads it in)."""
+        fleet = self.spare_fleet
+        if fleet is None:
+            return  # no swap is taken without spares
         for j, spare in list(self.swaps.items()):
-            if self.state.mode[j] == LANDED and self.fleet.down(j):
+            if self.state.mode[j] == LANDED and fleet.down(j):
                 del self.swaps[j]
-                up_in = self.fleet.bring_in(j, spare)
+                up_in = fleet.bring_in(j, spare)
                 if isinstance(up_in, str):
-                    self.host.counters["swaps_failed"] += 1
+                    self.host.counters.swaps_failed += 1
                     self.host.vehicle_status(self.ids[j], wire.Mode.LANDED, wire.Cause.OTHER,
                                              t, f"spare {spare} not brought in: {up_in}")
                     continue
@@ -234,8 +262,8 @@ class RealtimeRun:
                     if t >= t_up + SPARE_POSE_GRACE_S:
                         # Up, and no pose to fly it on: it lands where it is.
                         del self.arriving[j]
-                        self.fleet.land([j])
-                        self.host.counters["swaps_failed"] += 1
+                        self.land([j])
+                        self.host.counters.swaps_failed += 1
                         self.host.vehicle_status(
                             self.ids[j], wire.Mode.LOST, wire.Cause.POSE_LOST, t,
                             f"spare {spare}: no pose after its take-off: landing")
@@ -251,7 +279,7 @@ class RealtimeRun:
         self.swaps.clear()
         rows = list(self.arriving)
         self.arriving.clear()
-        for j in self.fleet.land(rows):
+        for j in self.land(rows):
             self.host.vehicle_status(self.ids[j], wire.Mode.LAND, wire.Cause.ESTOP
                                      if self.host.estop.is_set() else wire.Cause.END_OF_RUN,
                                      t, "a spare taking off: landing")
@@ -265,7 +293,7 @@ class RealtimeRun:
     def kill(self, t: float) -> bool:
         """Cut the motors if the fleet can; a fleet that cannot lands through the safety
         layer (the emergency stop is set)."""
-        self.killed = self.fleet.kill()
+        self.killed = self.kills is not None and self.kills.kill()
         if self.killed:
             for uav in self.ids:
                 self.host.vehicle_status(uav, wire.Mode.LANDED, wire.Cause.ESTOP_KILL, t)
@@ -274,13 +302,13 @@ class RealtimeRun:
     def on_estop_before_flight(self) -> None:
         if self.kill_requested() and self.kill(0.0):
             return
-        for j in self.fleet.land(list(range(len(self.ids)))):
+        for j in self.land(list(range(len(self.ids)))):
             self.host.vehicle_status(self.ids[j], wire.Mode.LAND, wire.Cause.ESTOP, 0.0,
                                      "emergency stop during take-off: landing")
-        self.fleet.finish()
+        self.finish()
 
     def land_all(self, cause: wire.Cause, reason: str) -> None:
-        for j in self.fleet.land(list(range(len(self.ids)))):
+        for j in self.land(list(range(len(self.ids)))):
             self.host.vehicle_status(self.ids[j], wire.Mode.LAND, cause, self.t, reason)
 
     def land_all_after(self, e: BaseException) -> None:
@@ -292,5 +320,5 @@ class RealtimeRun:
         cause = wire.Cause.INTERRUPTED if interrupted else wire.Cause.FAILURE
         reason = ("interrupted: landing" if interrupted
                   else f"{self.host.role} failure ({type(e).__name__}): landing")
-        for j in self.fleet.land(list(range(len(self.ids)))):
+        for j in self.land(list(range(len(self.ids)))):
             self.host.vehicle_status(self.ids[j], wire.Mode.LAND, cause, self.t, reason)
