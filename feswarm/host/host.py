@@ -19,6 +19,7 @@ import logging
 import threading
 import time
 from collections import Counter
+from typing import Literal
 
 import zenoh
 from numpy.typing import NDArray
@@ -61,7 +62,7 @@ class VehicleHost:
     """The Zenoh side of a fleet. Use as a context manager: every declaration is undone on
     exit, whatever the exit path."""
 
-    def __init__(self, session: zenoh.Session, sc: Scenario, ident: str, role: str, *,
+    def __init__(self, session: zenoh.Session, sc: Scenario, ident: str, role: wire.Role, *,
                  qos: dict, fleet: Fleet, counters: HostCounters,
                  flies: list[str] | None = None) -> None:
         """``fleet``: what the host flies, whose word says which vehicles it flies now and
@@ -175,7 +176,7 @@ class VehicleHost:
         return seq
 
     # -- what the host says ------------------------------------------------------------------
-    def run_state(self, phase: str, t: float) -> None:
+    def run_state(self, phase: wire.Phase, t: float) -> None:
         self._run_pub.put(wire.encode(wire.RunState(
             sender=self.ident, seq=self._next_seq("run"), t=t, phase=phase,
             duration=self.sc.duration_s, clock=self.sc.clock, digest=self.digest)))
@@ -184,7 +185,7 @@ class VehicleHost:
         """Which local controller flies each vehicle of the fleet now (the fleet's word)."""
         return {i: self.fleet.local_controller(i) for i in self.fleet.ids}
 
-    def status(self, state: str, t: float) -> None:
+    def status(self, state: Literal["starting", "running", "done"], t: float) -> None:
         """The status: the counters (with what other objects count: impostor tokens, tile
         queries, the process' CPU), the rejects by kind and the fleet's links, if any."""
         c = self.counters

@@ -40,6 +40,7 @@ import numpy as np
 
 from feswarm.host.backend import Fleet
 from feswarm.host.host import VehicleHost
+from feswarm.kernel import wire
 from feswarm.kernel.clock import tick_count, tick_period
 from feswarm.kernel.safety import initial_guard
 
@@ -88,7 +89,7 @@ class LockstepRun:
         self.yaw = np.array([sc.vehicle(i).yaw for i in self.ids])
         self.last_seq = [-1] * len(self.ids)
         self.guard_state = initial_guard(self.planned, 0.0)
-        self.sent: dict[int, tuple[list, list[bytes]]] = {}  # the last ticks, for a resend
+        self.sent: dict[int, tuple[list, wire.Poses]] = {}  # the last ticks, for a resend
         # The agents alive when the router was last up: at first, the ones the host waited
         # for at start-up (every vehicle's), so that an outage on the first tick waits for
         # them too, instead of for nobody.
