@@ -8,6 +8,7 @@ import pytest
 from feswarm.plant.sim_fleet import IdealFleet, SimFleet, make_fleet
 
 from feswarm.host.backend import HasLinks, HasSpares, Kills, Lands, TakesOff, TicksOnFrames
+from feswarm.kernel import wire
 from feswarm.kernel.clock import tick_period
 from feswarm.kernel.counters import HostCounters
 from feswarm.kernel.scenario import load_scenario, resolve_scenario, with_overrides
@@ -112,3 +113,90 @@ def test_a_formation_on_the_ideal_plant_reaches_the_optimum(swarm, tmp_path):
     assert s.formation.final_error_m < 1e-4
     assert {p.controller for p in s.final_positions} == {"ideal"}
     assert s.controller == "ideal"
+
+
+class SparedFleet(IdealFleet):
+    """The ideal plant with a real fleet's landing and one spare (feswarm.host.backend's
+    Lands and HasSpares), recording what the run asks of it."""
+
+    def __init__(self, sc) -> None:
+        super().__init__(sc, 0.005)
+        self.calls: list[tuple] = []
+        self.up = True  # whether a vehicle's pose is fresh (a spare up and measured)
+
+    def land(self, rows: list[int]) -> list[int]:
+        self.calls.append(("land", rows))
+        return rows
+
+    def landed(self) -> bool:
+        return False
+
+    def finish(self) -> None:
+        self.calls.append(("finish",))
+
+    def spares(self) -> list[str]:
+        return ["cf9"]
+
+    def down(self, row: int) -> bool:
+        return True
+
+    def bring_in(self, row: int, spare: str) -> float | str:
+        self.calls.append(("bring_in", row, spare))
+        return 2.5
+
+    def measure(self):
+        m = super().measure()
+        return m._replace(fresh=np.full(len(self.ids), self.up))
+
+
+def realtime_run(fleet):
+    from types import SimpleNamespace
+
+    from feswarm.host.realtime import RealtimeRun
+    from feswarm.kernel.safety import initial_guard
+
+    said: list[tuple] = []
+    host = SimpleNamespace(sc=fleet.sc, counters=fleet.counters,
+                           vehicle_status=lambda *a: said.append(a))
+    run = RealtimeRun(host, fleet, period=0.005)
+    run.state = initial_guard(fleet.measure().pos, 0.0)
+    return run, said
+
+
+def test_the_realtime_run_handles_a_fleet_without_capabilities_as_a_simulation(formation):
+    run, _ = realtime_run(IdealFleet(formation, 0.005))
+    assert run.lands is run.kills is run.spare_fleet is None
+    assert run.land([0, 1]) == [] and run.spares() == [] and not run.kill(1.0)
+    run.finish()  # nothing to wait for
+    assert run.arriving_mask() is None
+
+
+def test_a_spare_taking_off_is_one_record_of_the_run_and_a_mask_to_the_fleet(formation):
+    """A slot's spare, from the swap to flying the slot: the run's ``arriving`` alone says
+    which row takes off (the mask the fleet's ``fly`` gets), until the spare's pose is in."""
+    from feswarm.kernel.safety import FLY, grounded
+
+    fleet = SparedFleet(formation)
+    run, said = realtime_run(fleet)
+    assert run.lands is fleet and run.spare_fleet is fleet and run.kills is None
+    run.swaps[3] = "cf9"
+    run.state = grounded(run.state, [3])  # its vehicle down
+    run.advance_swaps(10.0)
+    assert fleet.calls == [("bring_in", 3, "cf9")] and run.arriving == {3: (12.5, "cf9")}
+    assert run.arriving_mask().tolist() == [False, False, False, True, False]
+    fleet.up = False
+    run.advance_swaps(12.6)  # up, no pose yet: it waits, within SPARE_POSE_GRACE_S
+    assert 3 in run.arriving
+    fleet.up = True
+    run.advance_swaps(12.7)
+    assert run.arriving == {} and run.arriving_mask() is None
+    assert run.state.mode[3] == FLY and said[-1][:3] == ("f2", wire.Mode.FLY,
+                                                         wire.Cause.SWAP_IN)
+    # A spare up with no pose for the grace: landed, counted, said.
+    run.swaps[3] = "cf9"
+    run.state = grounded(run.state, [3])
+    run.advance_swaps(20.0)
+    fleet.up = False
+    run.advance_swaps(23.6)
+    assert run.arriving == {} and fleet.calls[-1] == ("land", [3])
+    assert fleet.counters.swaps_failed == 1 and said[-1][:2] == ("f2", wire.Mode.LOST)
