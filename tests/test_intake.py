@@ -7,7 +7,7 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass
 
-from feswarm.agents.process import RECENT_POSES, NeighbourPoses, PoseInbox, pose_at
+from feswarm.agents.poses import RECENT_POSES, NeighbourPoses, PoseInbox, pose_at
 
 from feswarm.host.intake import SetpointInbox
 from feswarm.kernel import wire

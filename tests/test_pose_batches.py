@@ -96,7 +96,8 @@ def test_coverage_puts_one_batch_per_occupied_tile_then_the_marker_and_own_keys_
         ids = fleet.ids
         tiles = observer.declare_subscriber(wire.key_space(sc.name, "**"),
                                             zenoh.handlers.FifoChannel(10_000))
-        with VehicleHost(plant, sc, "plant", "plant", qos=QOS) as host:
+        with VehicleHost(plant, sc, "plant", "plant", qos=QOS, fleet=fleet,
+                         counters=fleet.counters) as host:
             frame_sub = observer.declare_subscriber(wire.key_space_frame(sc.name),
                                                     zenoh.handlers.FifoChannel(100))
             assert wait_until(lambda: host._frame_pub.matching_status.matching)
@@ -106,15 +107,15 @@ def test_coverage_puts_one_batch_per_occupied_tile_then_the_marker_and_own_keys_
             occupied = {tuple(t) for t in tiles_of(pos, np.array(sc.region.lo),
                                                    np.array(sc.region.hi),
                                                    sc.coverage.tile_m).tolist()}
-            host.publish_poses(*host.encode_poses(fleet, fleet.measure(), 0, 0.0))
+            host.publish_poses(*host.encode_poses(fleet.measure(), 0, 0.0))
             # Nobody listens to the vehicles' own keys: one put per occupied tile, the
             # marker and the frame.
-            assert host.counters["pose_puts"] == len(occupied) + 2
+            assert host.counters.pose_puts == len(occupied) + 2
             own = observer.declare_subscriber(wire.key_pose(sc.name, ids[0]),
                                               zenoh.handlers.FifoChannel(100))
             assert wait_until(lambda: host._pose_pubs[ids[0]].matching_status.matching)
-            host.publish_poses(*host.encode_poses(fleet, fleet.measure(), 1, 0.005))
-            assert host.counters["pose_puts"] == 2 * (len(occupied) + 2) + 1
+            host.publish_poses(*host.encode_poses(fleet.measure(), 1, 0.005))
+            assert host.counters.pose_puts == 2 * (len(occupied) + 2) + 1
             # Order on the wire: every tile of a tick, then its marker (then the frame, which
             # ``space/**`` matches too; a tile subscription, three chunks deep, does not).
             assert not zenoh.KeyExpr(wire.key_space(sc.name, "1/2/*")).intersects(
