@@ -35,7 +35,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from feswarm.bridge.crazyflies import Robot
-from feswarm.bridge.link import CrazyflieLink, DryRunLink
+from feswarm.bridge.dry_run import DryRunLink
+from feswarm.bridge.link import CrazyflieLink
 
 from feswarm.kernel.scenario import Scenario
 
@@ -70,6 +71,9 @@ def link_opener(sc: Scenario, *, dry_run: bool, cache_dir: Path) -> Callable[[Ro
 
 @dataclass
 class Attempt:
+    """One robot's connect, changed only by its own methods (the connector's lock held by
+    the caller where the start reads it)."""
+
     robot: Robot
     link: object
     started: float = 0.0
@@ -78,6 +82,25 @@ class Attempt:
     reported: bool = False  # its outcome, once the start had gone without it
     late: bool = False  # connected after the start: closed, not flying
     thread: threading.Thread | None = field(default=None, repr=False)
+
+    def begin(self, target: Callable[[Attempt], None]) -> None:
+        """The connect on a thread of its own, from now."""
+        self.started = time.monotonic()
+        self.thread = threading.Thread(target=target, args=(self,), daemon=True,
+                                       name=f"connect-{self.robot.id}")
+        self.thread.start()
+
+    def failed(self, error: str) -> None:
+        self.error = error
+
+    def finish(self, start_gone: bool) -> None:
+        """Its connect ended; after the start had gone (``start_gone``) a connected one is
+        late."""
+        self.done = True
+        self.late = start_gone and self.error is None
+
+    def report(self, reported: bool = True) -> None:
+        self.reported = reported
 
 
 class Connector:
@@ -94,10 +117,7 @@ class Connector:
 
     def start(self) -> Connector:
         for a in self.attempts.values():
-            a.started = time.monotonic()
-            a.thread = threading.Thread(target=self._open, args=(a,), daemon=True,
-                                        name=f"connect-{a.robot.id}")
-            a.thread.start()
+            a.begin(self._open)
         return self
 
     def _open(self, a: Attempt) -> None:
@@ -105,11 +125,10 @@ class Connector:
             a.link.open(self.timeout_s)
             log.info("%s connected in %.2f s", a.robot.id, time.monotonic() - a.started)
         except Exception as e:  # noqa: BLE001 - one bad robot must not stop the others
-            a.error = str(e) or type(e).__name__
+            a.failed(str(e) or type(e).__name__)
             log.error("%s left out: %s", a.robot.id, a.error)
         with self.cond:
-            a.done = True
-            a.late = self.started and a.error is None
+            a.finish(self.started)
             self.cond.notify_all()
         if a.late:
             log.warning("%s connected after the start: not flying", a.robot.id)
@@ -136,7 +155,7 @@ class Connector:
                 self.cond.wait(min(silent) if silent else 0.05)
             self.started = True
             for a in self.attempts.values():
-                a.reported = a.done  # these the start reports itself
+                a.report(a.done)  # these the start reports itself
             connected = {i: a.link for i, a in self.attempts.items()
                          if a.done and a.error is None}
             failed = {i: a.error for i, a in self.attempts.items() if a.done and a.error}
@@ -153,7 +172,7 @@ class Connector:
         with self.cond:
             for i, a in self.attempts.items():
                 if self.started and a.done and not a.reported:
-                    a.reported = True
+                    a.report()
                     out.append((i, a.late, a.error or "connected after the start"))
         return out
 

@@ -12,11 +12,11 @@ from __future__ import annotations
 
 import logging
 import math
-import struct
 import threading
 import time
 from collections.abc import Callable
 
+from feswarm.bridge.params import held_value, param_value_problem
 from feswarm.bridge.platforms import Platform
 from feswarm.bridge.radio import LinkStats
 
@@ -45,33 +45,20 @@ PoseCallback = Callable[[str, float, tuple[float, float, float], float, float], 
 AttitudeCallback = Callable[[str, float, float], None]
 
 
-#: cflib's parameter struct types (ParamTocElement.types) by name, for messages.
-PARAM_TYPES = {"<B": "uint8", "<H": "uint16", "<L": "uint32", "<Q": "uint64", "<b": "int8",
-               "<h": "int16", "<i": "int32", "<q": "int64", "<e": "FP16", "<f": "float",
-               "<d": "double"}
+def crtp_header(port: int, channel: int) -> int:
+    """A CRTP packet's header byte of ``port`` and ``channel``, for cflib's CRTPPacket
+    constructor (which sets the two legacy bits itself, as its ``set_header`` does)."""
+    return (port & 0x0F) << 4 | (channel & 0x03)
 
 
-def held_value(pytype: str, value: float) -> str:
-    """``value`` as a parameter of struct type ``pytype`` holds it, as cflib reports it
-    (``str`` of the unpacked value: a float32 ``1e-3`` reads back 0.0010000000474974513)."""
-    v = float(value) if pytype in ("<f", "<d", "<e") else int(value)
-    return str(struct.unpack(pytype, struct.pack(pytype, v))[0])
+def log_block(name: str, period_ms: int, variables: tuple[str, ...]):
+    """A cflib log block of float ``variables`` every ``period_ms``."""
+    from cflib.crazyflie.log import LogConfig
 
-
-def param_value_problem(pytype: str | None, read_only: bool, value: float) -> str | None:
-    """Why ``value`` cannot be written to a parameter of struct type ``pytype`` (None: not
-    in the TOC), or None."""
-    if pytype is None:
-        return "not in the vehicle's parameter TOC"
-    if read_only:
-        return "read-only on the vehicle"
-    if pytype not in ("<f", "<d", "<e") and float(value) != int(value):
-        return f"{value} is not an integer (the vehicle's type is {PARAM_TYPES[pytype]})"
-    try:
-        held_value(pytype, value)
-    except (struct.error, OverflowError):
-        return f"{value} is out of range of the vehicle's type ({PARAM_TYPES[pytype]})"
-    return None
+    lc = LogConfig(name=name, period_in_ms=period_ms)
+    for var in variables:
+        lc.add_variable(var, "float")
+    return lc
 
 
 class CrazyflieLink:
@@ -108,6 +95,10 @@ class CrazyflieLink:
             self.close()
             raise ConnectionError(f"{self.ident} at {self.uri}: {why}")
 
+    def rename(self, ident: str) -> None:
+        """The vehicle's id from now on (feswarm.bridge.vehicle: a swap), for its log."""
+        self.ident = ident
+
     def _on_failed(self, uri: str, msg: str) -> None:
         self._failed = msg
         self._connected.set()
@@ -119,11 +110,7 @@ class CrazyflieLink:
     def start_pose_log(self, period_ms: int, on_pose: PoseCallback) -> None:
         """Stream the on-board pose estimate and battery: ``on_pose(id, t_ms, pos, yaw_rad,
         vbat)`` on cflib's thread, every ``period_ms``."""
-        from cflib.crazyflie.log import LogConfig
-
-        lc = LogConfig(name="feswarm-pose", period_in_ms=period_ms)
-        for var in POSE_LOG:
-            lc.add_variable(var, "float")
+        lc = log_block("feswarm-pose", period_ms, POSE_LOG)
 
         def cb(ts, data, conf):
             pos = (data["stateEstimate.x"], data["stateEstimate.y"], data["stateEstimate.z"])
@@ -140,11 +127,7 @@ class CrazyflieLink:
         pitch_rad)``, pitch in the body frame: the firmware logs it inverted) every
         ``period_ms``, and the battery (``on_vbat``) and the firmware controller's thrust
         command (``on_cmd_thrust(id, command)``, where the TOC has it) every VBAT_LOG_MS."""
-        from cflib.crazyflie.log import LogConfig
-
-        lc = LogConfig(name="feswarm-state", period_in_ms=period_ms)
-        for var in STATE_LOG:
-            lc.add_variable(var, "float")
+        lc = log_block("feswarm-state", period_ms, STATE_LOG)
 
         def cb(ts, data, conf):
             on_attitude(self.ident, math.radians(data["stateEstimate.roll"]),
@@ -155,12 +138,10 @@ class CrazyflieLink:
                 on_pose(self.ident, ts, pos, math.radians(data["stateEstimate.yaw"]), None)
 
         self._start_log(lc, cb)
-        vb = LogConfig(name="feswarm-vbat", period_in_ms=VBAT_LOG_MS)
-        vb.add_variable("pm.vbat", "float")
         thrust = (on_cmd_thrust is not None
                   and self.cf.log.toc.get_element_by_complete_name(CMD_THRUST) is not None)
-        if thrust:
-            vb.add_variable(CMD_THRUST, "float")
+        vb = log_block("feswarm-vbat", VBAT_LOG_MS,
+                       ("pm.vbat", CMD_THRUST) if thrust else ("pm.vbat",))
 
         def slow(ts, data, conf):
             on_vbat(self.ident, ts, (0.0, 0.0, 0.0), 0.0, data["pm.vbat"])
@@ -213,7 +194,7 @@ class CrazyflieLink:
         for name in values:
             group, var = name.split(".")
             self.cf.param.add_update_callback(group=group, name=var, cb=updated)
-        for name, v in values.items():
+        for name in values:
             self.cf.param.set_value(name, wanted[name])
         ok = confirmed.wait(PARAM_CONFIRM_S)
         for name in values:
@@ -249,10 +230,8 @@ class CrazyflieLink:
         self.cf.add_port_callback(PORT_PLATFORM, on_platform)
         try:
             for cmd in (GET_FIRMWARE_VERSION, GET_DEVICE_TYPE_NAME):
-                pk = CRTPPacket()
-                pk.set_header(PORT_PLATFORM, VERSION_CHANNEL)
-                pk.data = bytes([cmd])
-                self.cf.send_packet(pk)
+                self.cf.send_packet(CRTPPacket(crtp_header(PORT_PLATFORM, VERSION_CHANNEL),
+                                               bytes([cmd])))
             if not done.wait(timeout_s):
                 missing = [n for c, n in ((GET_FIRMWARE_VERSION, "firmware version"),
                                           (GET_DEVICE_TYPE_NAME, "device type"))
@@ -298,10 +277,7 @@ class CrazyflieLink:
         call it from the vehicle's sender (feswarm.bridge.senders)."""
         from cflib.crtp.crtpstack import CRTPPacket
 
-        pk = CRTPPacket()
-        pk.set_header(PORT_COMMANDER_GENERIC, 0)
-        pk.data = payload
-        self.cf.send_packet(pk)
+        self.cf.send_packet(CRTPPacket(crtp_header(PORT_COMMANDER_GENERIC, 0), payload))
 
     def takeoff(self, height_m: float, duration_s: float) -> None:
         """High-level take-off to ``height_m`` in ``duration_s``. May block (see above)."""
@@ -343,108 +319,9 @@ class CrazyflieLink:
                 log.warning("%s: closing the link: %s", self.ident, e)
 
 
-class DryRunLink:
-    """No radio: prints every command it would send, and reports the commanded position as
-    the measured pose (a vehicle that tracks perfectly), so the whole chain runs."""
-
-    def __init__(self, ident: str, start: tuple[float, float, float], out) -> None:
-        self.ident, self.out = ident, out
-        self.pos = start
-        self.yaw = 0.0
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
-        self._streamed = 0
-        self._last_print = 0.0
-
-    lost = False
-
-    def open(self, timeout_s: float) -> None:
-        self.answered = threading.Event()
-        self.answered.set()
-        self.stats = LinkStats()  # no packets: zeros
-        self._say("connect (dry run, no radio)")
-
-    def _say(self, what: str) -> None:
-        print(f"[dry-run] {self.ident}: {what}", file=self.out, flush=True)
-
-    def start_pose_log(self, period_ms: int, on_pose: PoseCallback) -> None:
-        def run():
-            t0 = time.monotonic()
-            while not self._stop.wait(period_ms / 1e3):
-                on_pose(self.ident, int((time.monotonic() - t0) * 1e3), self.pos, self.yaw, 4.2)
-
-        self._thread = threading.Thread(target=run, daemon=True)
-        self._thread.start()
-
-    def start_state_log(self, period_ms: int, on_pose: PoseCallback | None,
-                        on_attitude: AttitudeCallback, on_vbat: PoseCallback,
-                        on_cmd_thrust=None) -> None:
-        """Rates mode: no vehicle flies the rates, so the pose stays where the last
-        position command put it, level."""
-        def pose(ident, t_ms, pos, yaw, vbat):
-            on_attitude(ident, 0.0, 0.0)
-            (on_pose or on_vbat)(ident, t_ms, pos, yaw, vbat)
-            on_vbat(ident, t_ms, pos, yaw, vbat)
-
-        self.start_pose_log(period_ms, pose)
-
-    def param_problems(self, values: dict[str, float]) -> list[tuple[str, str]]:
-        return []  # no vehicle, no TOC: every parameter is taken as it is
-
-    def set_params(self, values: dict[str, float]) -> bool:
-        self._say("set parameters " + ", ".join(f"{k} = {v}" for k, v in values.items()))
-        return True
-
-    def param_value(self, name: str) -> str | None:
-        return None
-
-    def read_platform(self, timeout_s: float = PLATFORM_S) -> Platform | str:
-        """No vehicle: a Crazyflie 2.1 on the newest release the bridge knows."""
-        from feswarm.bridge.platforms import CF21, NEW_RELEASES
-        return Platform(CF21, NEW_RELEASES[-1], 12)
-
-    def arm(self, do_arm: bool = True, timeout_s: float = ARM_S) -> bool:
-        self._say("arm" if do_arm else "disarm")
-        return True
-
-    def can_fly(self, timeout_s: float = ARM_S) -> bool | None:
-        return None
-
-    def send_rates(self, payload: bytes) -> None:
-        _, roll, pitch, yawrate, thrust, _ = struct.unpack("<BfffHB", payload)
-        self._streamed += 1
-        now = time.monotonic()
-        if now - self._last_print >= 1.0:
-            self._say(f"rates setpoint roll {roll:.1f} pitch {pitch:.1f} yawrate "
-                      f"{yawrate:.1f} deg/s (wire), thrust {thrust} [{self._streamed} "
-                      "streamed]")
-            self._last_print = now
-
-    def takeoff(self, height_m: float, duration_s: float) -> None:
-        self._say(f"high-level takeoff to {height_m:.2f} m in {duration_s:.1f} s")
-        self.pos = (self.pos[0], self.pos[1], height_m)
-
-    def send_position(self, pos, yaw_rad: float) -> None:
-        self.pos, self.yaw = tuple(pos), yaw_rad
-        self._streamed += 1
-        now = time.monotonic()
-        if now - self._last_print >= 1.0:  # one line a second, not fifty
-            self._say(f"position setpoint ({pos[0]:.3f}, {pos[1]:.3f}, {pos[2]:.3f}) m, "
-                      f"yaw {math.degrees(yaw_rad):.1f} deg [{self._streamed} streamed]")
-            self._last_print = now
-
-    def send_extpos(self, pos, quat=None) -> None:
-        self._say(f"ext{'pos' if quat is None else 'pose'} ({pos[0]:.3f}, {pos[1]:.3f}, "
-                  f"{pos[2]:.3f}) m")
-
-    def hand_back_and_land(self, duration_s: float) -> None:
-        self._say(f"notify setpoint stop; high-level land in {duration_s:.1f} s")
-        self.pos = (self.pos[0], self.pos[1], 0.0)
-
-    def stop_motors(self) -> None:
-        self._say("stop motors (emergency)")
-
-    def close(self) -> None:
-        if not self._stop.is_set():
-            self._stop.set()
-            self._say("disconnect")
+def __getattr__(name: str):
+    """``DryRunLink`` moved to feswarm.bridge.dry_run; an import from here still finds it."""
+    if name == "DryRunLink":
+        from feswarm.bridge.dry_run import DryRunLink
+        return DryRunLink
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

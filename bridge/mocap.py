@@ -4,8 +4,9 @@ OptiTrack, Qualisys, VRPN), one rigid body per robot, named as the robot.
 Each frame's position is reported as the measurement and forwarded to the vehicle as external
 pose (position and orientation quaternion), which its on-board estimator fuses: with the
 orientation the Kalman filter observes the yaw too, which rates mode's controller needs for its
-heading frame (a frame whose orientation is not finite goes as external position only). ``motioncapture`` is imported only when used
-(``pip install motioncapture``): it is the edge to the cameras.
+heading frame (a frame whose orientation is not finite goes as external position only).
+``motioncapture`` is imported only when used (``pip install motioncapture``): it is the edge
+to the cameras.
 """
 
 from __future__ import annotations

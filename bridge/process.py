@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import logging
+from collections.abc import Callable
 from pathlib import Path
 
 import msgspec
@@ -37,12 +38,19 @@ from feswarm.host.realtime import RealtimeRun
 from feswarm.kernel import qos, wire
 from feswarm.kernel.assumptions import game_checks
 from feswarm.kernel.certificate import certificate, refuse_failing
+from feswarm.kernel.counters import HostCounters
 from feswarm.kernel.exits import ExitStatus
 from feswarm.kernel.procargs import add_scenario_arguments, start_process
 from feswarm.kernel.scenario import Scenario, ScenarioError
 from feswarm.kernel.session import add_zenoh_arguments, open_client
 
 log = logging.getLogger("bridge")
+
+#: The bridge's on/off options and what each does (``add_arguments``).
+FLAGS = (("--dry-run", "no radio: print what would be sent; poses echo the setpoints"),
+         ("--kill", "an emergency stop cuts the motors instead of landing"),
+         ("--no-wait-monitor", "start without waiting for a monitor to be alive"),
+         ("--force", "fly a scenario whose pre-flight certificate fails (feswarm check)"))
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -57,10 +65,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "checked, for `feswarm swap ID --spare ROBOT` to bring into a "
                         "vehicle's slot in flight (repeatable)")
     p.add_argument("--id", default="bridge", help="this bridge's id (default: bridge)")
-    p.add_argument("--dry-run", action="store_true",
-                   help="no radio: print what would be sent; poses echo the setpoints")
-    p.add_argument("--kill", action="store_true",
-                   help="an emergency stop cuts the motors instead of landing")
+    for flag, what in FLAGS[:2]:
+        p.add_argument(flag, action="store_true", help=what)
     p.add_argument("--mocap", choices=["vicon", "optitrack", "qualisys", "vrpn"],
                    help="pose from a motion-capture system (rigid bodies named as the robots)")
     p.add_argument("--mocap-host", help="motion-capture server host")
@@ -86,10 +92,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--cache-dir", default=None,
                    help="cflib's TOC cache, warmed on first contact (default "
                         "$XDG_CACHE_HOME/feswarm/cflib, else ~/.cache/feswarm/cflib)")
-    p.add_argument("--no-wait-monitor", action="store_true",
-                   help="start without waiting for a monitor to be alive")
-    p.add_argument("--force", action="store_true",
-                   help="fly a scenario whose pre-flight certificate fails (feswarm check)")
+    for flag, what in FLAGS[2:]:
+        p.add_argument(flag, action="store_true", help=what)
     add_zenoh_arguments(p)
 
 
@@ -100,6 +104,31 @@ def link_options(args: argparse.Namespace) -> LinkOptions:
                        cache_dir=args.cache_dir or str(default_cache_dir()),
                        answer_timeout_s=args.answer_timeout,
                        assume_firmware=args.assume_firmware)
+
+
+class TickReports:
+    """What the bridge reports on every setpoint tick (the fleet's ``on_tick``): the
+    stragglers whose connect ended after the start, and the vehicles left on the ground at
+    take-off, each once. Made before the fleet, it reports once ``follow`` gave it the host
+    and the run's clock."""
+
+    def __init__(self) -> None:
+        self.connector: Connector | None = None
+        self.host: VehicleHost | None = None
+        self.fleet: CrazyflieFleet | None = None
+        self.clock: Callable[[], float] = lambda: 0.0
+        self.said: set[str] = set()
+
+    def follow(self, host: VehicleHost, fleet: CrazyflieFleet, connector: Connector,
+               clock: Callable[[], float]) -> None:
+        self.host, self.fleet, self.connector, self.clock = host, fleet, connector, clock
+
+    def on_tick(self) -> None:
+        if self.host is None or self.fleet is None or self.connector is None:
+            return
+        t = self.clock()
+        report_late(self.host, self.connector, t)
+        report_grounded(self.host, self.fleet, t, self.said)
 
 
 def report_grounded(host: VehicleHost, fleet: CrazyflieFleet, t: float, said: set[str]) -> None:
@@ -153,7 +182,8 @@ def prepare(host: VehicleHost, fleet: CrazyflieFleet, failed: dict[str, str]) ->
 
 
 def run_bridge(sc: Scenario, session: zenoh.Session, fleet: CrazyflieFleet,
-               connector: Connector, args: argparse.Namespace) -> ExitStatus:
+               connector: Connector, reports: TickReports,
+               args: argparse.Namespace) -> ExitStatus:
     # Its claim (feswarm.host.claims): the robots of its crazyflies.yaml, reachable or not.
     flies = [i for i in connector.attempts if i in sc.ids]
     with VehicleHost(session, sc, args.id, "bridge", qos=qos.STREAM, flies=flies) as host:
@@ -162,10 +192,10 @@ def run_bridge(sc: Scenario, session: zenoh.Session, fleet: CrazyflieFleet,
         # The session and the host were made while the robots connected.
         links, failed, _pending = connector.wait_for_start()
         fleet.add_links(links)
-        host.counters.update(connected=len(fleet.links), robots=len(connector.attempts))
-        if not fleet.links:
+        host.counters.update(connected=fleet.links_open, robots=len(connector.attempts))
+        if not fleet.links_open:
             log.error("no Crazyflie reachable")
-        if not fleet.links or not prepare(host, fleet, failed):
+        if not fleet.links_open or not prepare(host, fleet, failed):
             log.error("no vehicle may take off; nothing to do")
             connector.close()
             report_late(host, connector, 0.0)
@@ -178,13 +208,7 @@ def run_bridge(sc: Scenario, session: zenoh.Session, fleet: CrazyflieFleet,
                           setpoint_every=(1 if fleet.rates else
                                           max(1, int(round(args.pose_hz / args.setpoint_hz)))),
                           wall_time=True, kill_on_estop=args.kill)
-        grounded: set[str] = set()
-
-        def on_tick() -> None:
-            report_late(host, connector, run.t)
-            report_grounded(host, fleet, run.t, grounded)
-
-        fleet.on_tick = on_tick
+        reports.follow(host, fleet, connector, lambda: run.t)
         run.run()
         fleet.close()
         connector.close()
@@ -196,30 +220,31 @@ def run_bridge(sc: Scenario, session: zenoh.Session, fleet: CrazyflieFleet,
     return ExitStatus.INTERRUPTED if run.interrupted else ExitStatus.SUCCESS
 
 
-def main(args: argparse.Namespace) -> int:
-    sc = start_process("bridge", args)
-    if sc.clock != "realtime":
-        log.info("real vehicles fly in real time: using the realtime clock")
-        sc = msgspec.structs.replace(sc, clock="realtime")
+def read_robots(args: argparse.Namespace, sc: Scenario) -> list[Robot]:
+    """The robots to fly: crazyflies.yaml's (``--crazyflies``, ``--map``, ``--spare``), or
+    in a dry run one per scenario vehicle."""
     names = parse_map(args.map)
     if args.crazyflies:
         cfs = read_crazyflies(args.crazyflies, sc, names, args.spare)
-        robots = cfs.robots
-        for r in robots:
+        for r in cfs.robots:
             if r.name != r.id:
                 log.info("robot %s flies %s", r.name, r.id)
         for note in cfs.notes:
             log.warning("%s: %s", args.crazyflies, note)
         if cfs.ignored:  # read, and not used by the bridge: said once, not silently dropped
             log.info("%s: ignored: %s", args.crazyflies, ", ".join(cfs.ignored))
-    elif names:
-        raise ScenarioError("`--map`: needs --crazyflies")
-    elif args.spare:
-        raise ScenarioError("`--spare`: needs --crazyflies")
-    elif args.dry_run:
-        robots = [Robot(v.id, "dry://", None) for v in sc.vehicles]
-    else:
-        raise ScenarioError("`--crazyflies`: required unless --dry-run")
+        return cfs.robots
+    for given, flag in ((names, "--map"), (args.spare, "--spare")):
+        if given:
+            raise ScenarioError(f"`{flag}`: needs --crazyflies")
+    if args.dry_run:
+        return [Robot(v.id, "dry://", None) for v in sc.vehicles]
+    raise ScenarioError("`--crazyflies`: required unless --dry-run")
+
+
+def check_arguments(args: argparse.Namespace) -> None:
+    """The command line's values the scenario does not check: a ScenarioError naming the
+    bad option."""
     if args.mocap and not args.mocap_host:
         raise ScenarioError("`--mocap-host`: required with --mocap")
     if not 1.0 <= args.pose_hz <= 1000.0:
@@ -236,6 +261,15 @@ def main(args: argparse.Namespace) -> int:
                             f"the bridge knows ({', '.join(known_releases())})")
     if args.takeoff_s <= 0:
         raise ScenarioError("`--takeoff-s`: must be positive")
+
+
+def main(args: argparse.Namespace) -> int:
+    sc = start_process("bridge", args)
+    if sc.clock != "realtime":
+        log.info("real vehicles fly in real time: using the realtime clock")
+        sc = msgspec.structs.replace(sc, clock="realtime")
+    robots = read_robots(args, sc)
+    check_arguments(args)
     # In position mode the firmware's controller flies: the game's checks only. In rates
     # mode the scenario's LQR or MPC flies, designed on the Crazyflie's nominal model:
     # their checks too (Lemma 5, Assumption 5), as a plant would run them.
@@ -255,14 +289,17 @@ def main(args: argparse.Namespace) -> int:
         log.info("rates mode: a vehicle whose command latency passes %.1f ms (half the "
                  "certified delay margin) is handed back to position hold",
                  opts.latency_limit_s * 1e3)
-    fleet = CrazyflieFleet(sc, {}, opts, robots)
+    reports = TickReports()
+    # The process' one counter object: the fleet writes its fields, the host the others.
+    counters = HostCounters()
+    fleet = CrazyflieFleet(sc, {}, opts, robots, counters=counters, on_tick=reports.on_tick)
     connector = Connector(robots, link_opener(sc, dry_run=opts.dry_run,
                                               cache_dir=Path(opts.cache_dir)),
                           connect_timeout_s=opts.connect_timeout_s,
                           answer_timeout_s=opts.answer_timeout_s).start()
     try:
         with open_client(args) as session:
-            return run_bridge(sc, session, fleet, connector, args)
+            return run_bridge(sc, session, fleet, connector, reports, args)
     finally:
         fleet.close()
         connector.close()

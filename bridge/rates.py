@@ -150,6 +150,16 @@ class RatesPilot:
         self.ids = list(ids)
         self.rows = np.array([self.sc.ids.index(i) for i in ids], dtype=int)
 
+    def bind(self, uav: str, m: ThrustMap, former: str | None = None) -> None:
+        """``uav`` flies with thrust map ``m`` from now on, a vehicle whose hover thrust
+        and height integral are yet to be found (``former``: the id it was prepared
+        under, a spare's, forgotten)."""
+        if former is not None:
+            self.maps.pop(former, None)
+        self.maps[uav] = m
+        self.hover_n.pop(uav, None)
+        self.height_i.pop(uav, None)
+
     def kind(self, uav: str) -> str:
         return self.sc.controller_of(self.sc.vehicle(uav))
 

@@ -74,9 +74,21 @@ def percentile(values: list[float], q: float) -> float | None:
 
 
 class _Vehicle:
+    """One vehicle's sends: counted by its own methods."""
+
     def __init__(self, window: int) -> None:
         self.sent = self.superseded = self.failed = 0
         self.send_s: deque[float] = deque(maxlen=window)
+
+    def replaced(self) -> None:
+        self.superseded += 1
+
+    def failure(self) -> None:
+        self.failed += 1
+
+    def done(self, dt: float) -> None:
+        self.sent += 1
+        self.send_s.append(dt)
 
 
 class _Dongle:
@@ -93,6 +105,24 @@ class _Dongle:
         self.thread = threading.Thread(target=self._run, daemon=True,
                                        name=f"sender {key}")
         self.thread.start()
+
+    # Changed only by these methods, each under ``cond``'s lock (held by the caller).
+    def serve(self, uav: str, kinds: tuple[str, ...]) -> None:
+        """``uav``'s slots join the round robin."""
+        self.order.extend((uav, k) for k in kinds)
+
+    def drop(self, uav: str, kinds: tuple[str, ...]) -> None:
+        """``uav``'s pending packets are dropped and its slots leave the round robin."""
+        for k in kinds:
+            self.pending.pop((uav, k), None)
+        self.order = [s for s in self.order if s[0] != uav]
+        self.cursor = self.cursor % len(self.order) if self.order else 0
+
+    def halt(self) -> None:
+        """Pending packets dropped, the thread told to end."""
+        self.stop = True
+        self.pending.clear()
+        self.cond.notify_all()
 
     def _next(self) -> tuple[tuple[str, str], Callable[[], object]] | None:
         n = len(self.order)
@@ -163,7 +193,7 @@ class DongleSenders:
             self._of[uav] = d
             self._vehicles[uav] = _Vehicle(self.window)
         with d.cond:
-            d.order.extend((uav, k) for k in self.kinds)
+            d.serve(uav, self.kinds)
         return key
 
     def remove(self, uav: str) -> None:
@@ -173,10 +203,7 @@ class DongleSenders:
         if d is None:
             return
         with d.cond:
-            for k in self.kinds:
-                d.pending.pop((uav, k), None)
-            d.order = [s for s in d.order if s[0] != uav]
-            d.cursor = d.cursor % len(d.order) if d.order else 0
+            d.drop(uav, self.kinds)
 
     def dongles(self) -> dict[str, list[str]]:
         """Each dongle's key and its vehicles."""
@@ -197,7 +224,7 @@ class DongleSenders:
             return False
         with d.cond:
             if (uav, kind) in d.pending:
-                self._vehicles[uav].superseded += 1
+                self._vehicles[uav].replaced()
             d.pending[(uav, kind)] = send
             d.cond.notify_all()
         return True
@@ -208,17 +235,14 @@ class DongleSenders:
         try:
             send()
         except Exception as e:  # a link that fails must not end its dongle's thread
-            v = self._vehicles[uav]
-            v.failed += 1
+            self._vehicles[uav].failure()
             if uav not in self._failed_logged:
                 self._failed_logged.add(uav)
                 log.warning("%s: a send failed (%s: %s); counted, said once", uav,
                             type(e).__name__, e)
             return
         dt = self.clock() - t0
-        v = self._vehicles[uav]
-        v.sent += 1
-        v.send_s.append(dt)
+        self._vehicles[uav].done(dt)
 
     # -- reading ---------------------------------------------------------------------------
     def stats(self, uav: str) -> SenderStats:
@@ -267,9 +291,7 @@ class DongleSenders:
             dongles = list(self._dongles.values())
         for d in dongles:
             with d.cond:
-                d.stop = True
-                d.pending.clear()
-                d.cond.notify_all()
+                d.halt()
         deadline = time.monotonic() + timeout_s
         stuck = []
         for d in dongles:

@@ -12,7 +12,7 @@ import pytest
 import yaml
 from feswarm.bridge.crazyflies import parse_crazyflies, parse_map, read_crazyflies
 from feswarm.bridge.fleet import CrazyflieFleet, LinkOptions
-from feswarm.bridge.link import held_value, param_value_problem
+from feswarm.bridge.params import held_value, param_value_problem
 
 from feswarm.kernel.scenario import ScenarioError, load_scenario, resolve_scenario
 from tests.conftest import ROOT, read_summary

@@ -7,12 +7,13 @@ import threading
 import time
 
 import msgspec
+import pytest
 from feswarm.bridge.connect import Connector, default_cache_dir
 from feswarm.bridge.crazyflies import Robot
 from feswarm.bridge.link import CrazyflieLink
-from feswarm.bridge.radio import FlightLog, LinkStats
+from feswarm.bridge.radio import CommandLatency, FlightWindow, LinkStats
 
-from feswarm.kernel.results import process_status
+from feswarm.kernel.counters import VehicleLink
 from tests.fake_crazyflie import PORT_LOG, PORT_PARAM, FakeCrazyflie
 from tests.test_bridge import udp_port
 
@@ -38,7 +39,7 @@ def test_the_toc_cache_is_warmed_on_first_contact_and_used_after(tmp_path):
         # Another vehicle with the same firmware: only the TOCs' CRCs are asked for.
         second = CrazyflieLink("f2", f"udp://127.0.0.1:{b.port}", str(cache))
         second.open(10)
-        stats = second.stats.counters()
+        stats = second.stats.figures()
         second.close()
     assert toc_item_requests(b) == 0
     assert stats["packets_out"] > 0 and stats["packets_in"] > 0
@@ -89,24 +90,25 @@ def test_the_start_waits_for_who_answered_not_for_who_is_silent():
     assert c.late() == []  # each once
 
 
-def test_the_per_vehicle_report_reaches_the_summary_typed():
-    log = FlightLog()
+def test_the_per_vehicle_report_is_a_typed_vehicle_link():
+    window = FlightWindow()
     for k in range(150):
-        log.sent("f1", 10.0 + k * 0.02, 100 + 2 * k)  # the first opens the window
-    log.ended("f1", 13.0, 400)
-    log.ended("f1", 20.0, 999)  # once
+        window.sent(10.0 + k * 0.02, 100 + 2 * k)  # the first opens the window
+    window.ended(13.0, 400)
+    window.ended(20.0, 999)  # once
+    assert FlightWindow().figures(7, 30.0) == {}  # never flew: nothing to say
     stats = LinkStats()
     stats.packets_out, stats.pings, stats.ping_answers = 500, 30, 29
     stats.latency_ms, stats.link_quality = 1.25, 97.0
-    counters = log.counters(["f1", "f2"], {"f1": 999, "f2": 7}, {"f1": stats.counters()}, 30.0)
-    assert counters["vehicle.f1.setpoint_mhz"] == 50000
-    assert counters["vehicle.f1.pose_mhz"] == 100000
-    assert "vehicle.f2.setpoints" not in counters  # never flew, no link: nothing to say
-    ps = process_status("bridge", "done", 0, {"flying": 1, **counters})
-    f1 = ps.vehicles["f1"]
+    latency = CommandLatency()
+    for k in range(100):
+        latency.sent(1.0 + k, 1.0 + k - 0.004 - 0.001 * (k % 2), 1.0 + k - 0.010)
+    assert latency.recent(200) is None and latency.recent(20) == pytest.approx(0.0045)
+    f1 = VehicleLink(**stats.figures(), **window.figures(999, 30.0), **latency.figures())
     assert (f1.flying_s, f1.setpoint_hz, f1.pose_hz, f1.setpoints) == (3.0, 50.0, 100.0, 150)
     assert (f1.pings, f1.ping_answers, f1.latency_ms, f1.link_quality) == (30, 29, 1.25, 97.0)
-    assert not ps.unknown and ps.host.flying == 1
-    # Older readers: a summary without the map reads back empty.
-    raw = msgspec.json.encode(process_status("plant", "done", 0, {}))
-    assert msgspec.json.decode(raw, type=type(ps)).vehicles == {}
+    assert f1.command_latency_p95_ms == pytest.approx(5.0)
+    assert f1.attitude_age_p95_ms == pytest.approx(10.0)
+    # On the wire as it is: floats, no scaled integers.
+    raw = msgspec.json.encode({"f1": f1})
+    assert msgspec.json.decode(raw, type=dict[str, VehicleLink]) == {"f1": f1}

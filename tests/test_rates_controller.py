@@ -11,10 +11,10 @@ import time
 
 import numpy as np
 import pytest
-from feswarm.bridge.fleet import Measured
 from feswarm.bridge.link import CrazyflieLink
 from feswarm.bridge.platforms import CF21, Platform, thrust_map_for
 from feswarm.bridge.rates import RatesPilot, manual_rate_setpoint
+from feswarm.bridge.vehicle import Track
 
 from feswarm.kernel.clock import WallTicker
 from feswarm.kernel.scenario import load_scenario
@@ -50,7 +50,7 @@ def test_rate_setpoints_fly_as_rates_under_the_pid_and_not_under_mellinger(tmp_p
         cfgs[i] = VehicleConfig(udp_port(), (x, y, 0.0), controller=controller[i],
                                 mocap_noise_m=0.0)
         world.add(cfgs[i])
-    m = Measured()
+    m = {i: Track() for i in ids}  # each vehicle's measurement, as the fleet keeps it
     links: dict[str, CrazyflieLink] = {}
     with world:
         try:
@@ -58,15 +58,16 @@ def test_rate_setpoints_fly_as_rates_under_the_pid_and_not_under_mellinger(tmp_p
                 links[i] = CrazyflieLink(i, f"udp://127.0.0.1:{cfgs[i].port}",
                                          str(tmp_path / "cache"))
                 links[i].open(10)
-                links[i].start_state_log(10, m.on_pose, m.on_attitude, m.on_vbat,
-                                         m.on_cmd_thrust)
+                t = m[i]
+                links[i].start_state_log(10, t.on_pose, t.on_attitude, t.on_vbat,
+                                         t.on_cmd_thrust)
             height = {i: float(sc.vehicle(i).initial[2]) for i in ids}
             for i in ids:  # as the fleet does: a take-off before it can fly is refused
                 assert links[i].can_fly(2.0)
                 links[i].takeoff(height[i], 2.0)
-            assert wait_until(lambda: all(abs(m.pos.get(i, (0, 0, 0))[2] - height[i]) < 0.02
-                                          for i in ids), 15), m.pos
-            assert wait_until(lambda: all(len(m.cmd_thrust.get(i, ())) >= 5 for i in ids), 5)
+            assert wait_until(lambda: all(abs((m[i].pos or (0, 0, 0))[2] - height[i]) < 0.02
+                                          for i in ids), 15), [m[i].pos for i in ids]
+            assert wait_until(lambda: all(len(m[i].cmd_thrust) >= 5 for i in ids), 5)
             pilot = RatesPilot(sc, ids, 0.01)
             pilot.maps.update({i: thrust_map_for(Platform(CF21, "2026.08", 12), "2.1+")
                                for i in ids})
@@ -74,16 +75,15 @@ def test_rate_setpoints_fly_as_rates_under_the_pid_and_not_under_mellinger(tmp_p
             yaw = np.zeros(len(ids))
             ticker = WallTicker(0.01)
             for _ in range(400):  # 4 s of rates mode
-                pos = np.array([m.pos[i] for i in ids])
-                vel = np.array([m.vel.get(i, np.zeros(3)) for i in ids])
-                rpy = np.array([[*m.roll_pitch.get(i, (0.0, 0.0)), m.yaw[i]] for i in ids])
-                thrust, rates = pilot.command(pos, vel, rpy, sp, yaw,
-                                              [m.vbat.get(i) for i in ids])
+                pos = np.array([m[i].pos for i in ids])
+                vel = np.array([m[i].vel if m[i].vel is not None else np.zeros(3) for i in ids])
+                rpy = np.array([[*(m[i].roll_pitch or (0.0, 0.0)), m[i].yaw] for i in ids])
+                thrust, rates = pilot.command(pos, vel, rpy, sp, yaw, [m[i].vbat for i in ids])
                 for j, i in enumerate(ids):
                     links[i].send_rates(manual_rate_setpoint(float(thrust[j]), rates[j],
                                                              pilot.maps[i]))
                 ticker.wait()
-            error = {i: float(np.linalg.norm(np.array(m.pos[i]) - sp[j]))
+            error = {i: float(np.linalg.norm(np.array(m[i].pos) - sp[j]))
                      for j, i in enumerate(ids)}
             print(f"4 s after a {STEP_M[0]:.1f} m step: error under the PID "
                   f"{error['m1'] * 1e3:.1f} mm, under Mellinger {error['m2'] * 1e3:.1f} mm")
