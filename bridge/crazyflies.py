@@ -36,7 +36,9 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TypeVar
 
+import msgspec
 import yaml
 from feswarm.bridge.platforms import DEFAULT_PROPELLERS, PROPELLERS
 
@@ -44,15 +46,11 @@ from feswarm.kernel.scenario import Scenario, ScenarioError
 
 _ID = re.compile(r"^[A-Za-z0-9_-]{1,32}$")
 _URI = re.compile(r"^(radio|udp|usb|debug)://\S+$")
+_T = TypeVar("_T")
 _PARAM_PART = re.compile(r"^[A-Za-z_][A-Za-z0-9_]{0,30}$")
 #: The firmware's ``stabilizer.controller`` values (crazyflie-firmware controller.h).
 CONTROLLERS = {0: "auto select (the PID)", 1: "PID", 2: "Mellinger", 3: "INDI",
                4: "Brescianini", 5: "Lee"}
-#: Keys the bridge reads; everything else in the file is reported as ignored.
-_TOP_USED = {"fileversion", "robots", "robot_types", "all"}
-_ROBOT_USED = {"enabled", "uri", "initial_position", "type", "firmware_params", "propellers"}
-_TYPE_USED = {"battery", "firmware_params", "connection", "propellers"}
-_ALL_USED = {"firmware_params"}
 
 
 @dataclass(frozen=True)
@@ -127,14 +125,11 @@ def _number(v, where: str) -> int | float:
     raise ScenarioError(f"{where}: expected a number, found {v!r}")
 
 
-def _firmware_params(doc, where: str) -> dict[str, Param]:
-    """Crazyswarm2's nested ``firmware_params: {group: {name: value}}``."""
-    if doc is None:
-        return {}
-    if not isinstance(doc, dict):
-        raise ScenarioError(f"{where}: expected a mapping of parameter groups")
-    out = {}
-    for group, names in doc.items():
+def _firmware_params(doc: dict | None, where: str) -> dict[str, Param]:
+    """Crazyswarm2's nested ``firmware_params: {group: {name: value}}`` (decoded as a
+    mapping; its names and values checked here, each error naming its group and name)."""
+    out: dict[str, Param] = {}
+    for group, names in (doc or {}).items():
         if not isinstance(group, str) or not _PARAM_PART.match(group):
             raise ScenarioError(f"{where}.{group}: not a parameter group name")
         if not isinstance(names, dict):
@@ -146,7 +141,60 @@ def _firmware_params(doc, where: str) -> dict[str, Param]:
     return out
 
 
-def _ignored(doc: dict, used: set[str], where: str) -> list[str]:
+# -- the file's documents: the Structs are the schema (types checked by msgspec) -------------
+class _Doc(msgspec.Struct, kw_only=True):
+    """A part of crazyflies.yaml. Unknown keys are not errors (Crazyswarm2 has many the
+    bridge does not read): ``_ignored`` lists them."""
+
+
+class BatteryDoc(_Doc):
+    voltage_warning: float | None = None  # V
+    voltage_critical: float | None = None
+
+
+class RobotTypeDoc(_Doc):
+    connection: str = "crazyflie"
+    battery: BatteryDoc = msgspec.field(default_factory=BatteryDoc)
+    firmware_params: dict | None = None
+    propellers: str | None = None
+
+
+class RobotDoc(_Doc):
+    enabled: bool = True
+    uri: str | None = None
+    initial_position: tuple[float, float, float] | None = None  # on the ground [m]
+    type: str | None = None
+    firmware_params: dict | None = None
+    propellers: str | None = None
+
+
+class AllDoc(_Doc):
+    firmware_params: dict | None = None
+
+
+class CrazyfliesDoc(_Doc):
+    # Each robot and type decoded on its own (``_Reading.robot``, ``_robot_type``), so that
+    # an error names it: msgspec's path says ``[...]`` for a mapping's key.
+    robots: dict[str, object]
+    fileversion: int | None = None
+    robot_types: dict[str, object] | None = None
+    everyone: AllDoc | None = msgspec.field(default=None, name="all")
+
+
+def _decode(doc: object, cls: type[_T], where: str) -> _T:
+    """``doc`` as a ``cls``; a ScenarioError naming the field (``where`` and msgspec's path
+    below it, e.g. `robots.cf231`.initial_position) and what was wrong."""
+    try:
+        return msgspec.convert(doc, cls, strict=False)  # strict=False: YAML 1.1's "1e-3"
+    except msgspec.ValidationError as e:
+        what, _, at = str(e).partition(" - at ")
+        at = at.strip("`").replace("`$", "`" + where).replace("$", "")
+        field = f"`{where}`{at}" if where else f"`{at.lstrip('.')}`"
+        raise ScenarioError(f"{field}: {what[:1].lower()}{what[1:]}") from None
+
+
+def _ignored(doc: dict, cls: type[msgspec.Struct], where: str) -> list[str]:
+    used = {f.encode_name for f in msgspec.structs.fields(cls)}
     return [f"{where}{k}" for k in doc if k not in used]
 
 
@@ -154,47 +202,130 @@ def _ignored(doc: dict, used: set[str], where: str) -> list[str]:
 class _Type:
     params: dict[str, Param]
     flies: bool
+    connection: str
     vbat_critical: float | None
     vbat_warning: float | None
     propellers: str | None
 
 
-def _propellers(doc: dict, where: str) -> str | None:
-    v = doc.get("propellers")
-    if v is None:
-        return None
-    if not isinstance(v, str) or v not in PROPELLERS:
+def _propellers(v: str | None, where: str) -> str | None:
+    if v is not None and v not in PROPELLERS:
         raise ScenarioError(f"{where}.propellers: {v!r} is not one of {sorted(PROPELLERS)}")
     return v
 
 
-def _robot_type(name, doc, ignored: list[str]) -> _Type:
+def _robot_type(name: str, raw: object, ignored: list[str]) -> _Type:
     where = f"`robot_types.{name}`"
-    if not isinstance(doc, dict):
-        raise ScenarioError(f"{where}: expected a mapping")
-    ignored += _ignored(doc, _TYPE_USED, f"robot_types.{name}.")
-    connection = doc.get("connection", "crazyflie")
-    if not isinstance(connection, str):
-        raise ScenarioError(f"{where}.connection: expected a string such as crazyflie")
-    battery = doc.get("battery", {})
-    if not isinstance(battery, dict):
-        raise ScenarioError(f"{where}.battery: expected a mapping")
-    ignored += _ignored(battery, {"voltage_warning", "voltage_critical"},
-                        f"robot_types.{name}.battery.")
-    volts = {}
-    for k in ("voltage_warning", "voltage_critical"):
-        if k in battery:
-            v = _number(battery[k], f"{where}.battery.{k}")
-            if not 2.5 <= v <= 5.0:
-                raise ScenarioError(f"{where}.battery.{k}: {v} V is not in [2.5, 5] V "
-                                    "(a single-cell LiPo)")
-            volts[k] = float(v)
-    if volts.get("voltage_critical", 0.0) > volts.get("voltage_warning", 5.0):
+    doc = _decode(raw, RobotTypeDoc, f"robot_types.{name}")
+    assert isinstance(raw, dict)  # decoded as a mapping
+    ignored += _ignored(raw, RobotTypeDoc, f"robot_types.{name}.")
+    if isinstance(raw.get("battery"), dict):
+        ignored += _ignored(raw["battery"], BatteryDoc, f"robot_types.{name}.battery.")
+    b = doc.battery
+    for k, v in (("voltage_warning", b.voltage_warning), ("voltage_critical", b.voltage_critical)):
+        if v is not None and not 2.5 <= v <= 5.0:
+            raise ScenarioError(f"{where}.battery.{k}: {v:g} V is not in [2.5, 5] V "
+                                "(a single-cell LiPo)")
+    if (b.voltage_critical or 0.0) > (b.voltage_warning or 5.0):
         raise ScenarioError(f"{where}.battery.voltage_critical: above voltage_warning")
-    return _Type(_firmware_params(doc.get("firmware_params"), f"robot_types.{name}"
-                                  ".firmware_params"),
-                 connection == "crazyflie", volts.get("voltage_critical"),
-                 volts.get("voltage_warning"), _propellers(doc, where))
+    return _Type(_firmware_params(doc.firmware_params, f"robot_types.{name}.firmware_params"),
+                 doc.connection == "crazyflie", doc.connection, b.voltage_critical,
+                 b.voltage_warning, _propellers(doc.propellers, where))
+
+
+def _check_flags(names: dict[str, str], spares: list[str]) -> None:
+    """``--spare`` against ``--map``, before the file is read."""
+    for name in spares:
+        if name in names:
+            raise ScenarioError(f"`--spare {name}`: robot `{name}` is mapped to "
+                                f"`{names[name]}` (`--map`): a spare flies no id of its own")
+        if spares.count(name) > 1:
+            raise ScenarioError(f"`--spare {name}`: named twice")
+
+
+def _check_names(robots: dict[str, object], names: dict[str, str], spares: list[str],
+                 sc: Scenario) -> None:
+    """Every ``--spare`` and ``--map`` robot is in the file (and enabled), every mapped id
+    in the scenario."""
+    for name in spares:
+        if name not in robots:
+            raise ScenarioError(f"`--spare {name}`: no robot `{name}` in `robots` "
+                                f"(robots: {list(robots)})")
+        r = robots[name]
+        if not isinstance(r, dict) or r.get("enabled", True) is False:
+            raise ScenarioError(f"`--spare {name}`: robot `{name}` is not enabled")
+    for name, ident in names.items():
+        if name not in robots:
+            raise ScenarioError(f"`--map {name}={ident}`: no robot `{name}` in `robots` "
+                                f"(robots: {list(robots)})")
+        if ident not in sc.ids:
+            raise ScenarioError(f"`--map {name}={ident}`: no vehicle `{ident}` in scenario "
+                                f"`{sc.name}` (ids: {sc.ids})")
+
+
+class _Reading:
+    """One pass over the file's robots: what each flies, and what the file says besides."""
+
+    def __init__(self, sc: Scenario, names: dict[str, str], spares: list[str],
+                 types: dict[str, _Type], all_params: dict[str, Param]) -> None:
+        self.sc, self.names, self.spares = sc, names, spares
+        self.types, self.all_params = types, all_params
+        self.uris: dict[str, str] = {}  # URI -> robot name
+        self.flown_by: dict[str, str] = {}  # scenario id -> robot name
+        self.ignored: list[str] = []
+        self.notes: list[str] = []
+
+    def robot(self, name: str, raw: object) -> Robot | None:
+        """Robot ``name`` of the file, or None (disabled, or not a Crazyflie)."""
+        where = f"`robots.{name}`"
+        if not _ID.match(name):
+            raise ScenarioError(f"{where}: a name must be 1-32 of [A-Za-z0-9_-]")
+        r = _decode(raw, RobotDoc, f"robots.{name}")
+        if not r.enabled:
+            return None
+        assert isinstance(raw, dict)  # decoded as a mapping
+        self.ignored += _ignored(raw, RobotDoc, f"robots.{name}.")
+        if r.type is not None and r.type not in self.types:
+            raise ScenarioError(f"{where}.type: no robot type `{r.type}` in `robot_types` "
+                                f"(types: {list(self.types)})")
+        t = self.types.get(r.type) if r.type is not None else None
+        if t is not None and not t.flies:
+            self.notes.append(f"robots.{name}: not flown: its type `{r.type}` has connection "
+                              f"`{t.connection}` (not a Crazyflie)")
+            return None
+        spare = name in self.spares
+        ident = spare_id(name) if spare else self.names.get(name, name)
+        self.claim(name, ident, spare, r.uri)
+        params = {**self.all_params, **(t.params if t else {}),
+                  **_firmware_params(r.firmware_params, f"robots.{name}.firmware_params")}
+        ctl = params.get("stabilizer.controller")
+        if ctl is not None and int(ctl.value) not in (0, 1):
+            self.notes.append(f"robots.{name}: {ctl.source} sets stabilizer.controller = "
+                              f"{ctl.value:g} ({CONTROLLERS.get(int(ctl.value), 'unknown')}): "
+                              "the firmware then flies with that controller, not its PID")
+        props = (_propellers(r.propellers, where) or (t.propellers if t else None)
+                 or DEFAULT_PROPELLERS)
+        assert r.uri is not None  # claimed
+        return Robot(ident, r.uri, r.initial_position, name, r.type, params,
+                     t.vbat_critical if t else None, t.vbat_warning if t else None,
+                     spare=spare, propellers=props)
+
+    def claim(self, name: str, ident: str, spare: bool, uri: str | None) -> None:
+        """Robot ``name`` flies ``ident`` on ``uri``: each id and URI one robot's."""
+        where = f"`robots.{name}`"
+        if ident not in self.sc.ids and not spare:
+            raise ScenarioError(f"{where}: no vehicle `{name}` in scenario `{self.sc.name}` "
+                                f"(ids: {self.sc.ids}); fly it as one with `--map {name}=ID`")
+        if ident in self.flown_by:
+            raise ScenarioError(f"{where}: flies `{ident}`, as does robot "
+                                f"`{self.flown_by[ident]}` (two robots mapped to one id)")
+        self.flown_by[ident] = name
+        if uri is None or not _URI.match(uri):
+            raise ScenarioError(f"{where}.uri: expected radio://..., udp://... or "
+                                f"usb://..., found {uri!r}")
+        if uri in self.uris:
+            raise ScenarioError(f"{where}.uri: {uri} is also robot `{self.uris[uri]}`'s")
+        self.uris[uri] = name
 
 
 def parse_crazyflies(doc, sc: Scenario, names: dict[str, str] | None = None,
@@ -204,112 +335,28 @@ def parse_crazyflies(doc, sc: Scenario, names: dict[str, str] | None = None,
     the scenario id it flies (``names``, else its own name), its merged firmware parameters
     and battery bounds, then the ``spares`` (robot names: kept on the ground for ``feswarm
     swap``); the keys left unused; errors name the field."""
-    names = dict(names or {})
-    spares = list(spares or [])
-    for name in spares:
-        if name in names:
-            raise ScenarioError(f"`--spare {name}`: robot `{name}` is mapped to "
-                                f"`{names[name]}` (`--map`): a spare flies no id of its own")
-        if spares.count(name) > 1:
-            raise ScenarioError(f"`--spare {name}`: named twice")
+    names, spares = dict(names or {}), list(spares or [])
+    _check_flags(names, spares)
     if not isinstance(doc, dict):
         raise ScenarioError(f"{src}: expected a mapping with `robots` at the top level")
-    robots = doc.get("robots")
-    if not isinstance(robots, dict) or not robots:
+    if not isinstance(doc.get("robots"), dict) or not doc["robots"]:
         raise ScenarioError(f"{src}: `robots`: expected a mapping of robot names")
-    ignored = _ignored(doc, _TOP_USED, "")
-    notes: list[str] = []
-    if "fileversion" in doc and not isinstance(doc["fileversion"], int):
-        raise ScenarioError(f"{src}: `fileversion`: expected an integer")
-    everyone = doc.get("all") or {}
-    if not isinstance(everyone, dict):
-        raise ScenarioError(f"{src}: `all`: expected a mapping")
-    ignored += _ignored(everyone, _ALL_USED, "all.")
-    all_params = _firmware_params(everyone.get("firmware_params"), "all.firmware_params")
-    types_doc = doc.get("robot_types") or {}
-    if not isinstance(types_doc, dict):
-        raise ScenarioError(f"{src}: `robot_types`: expected a mapping of type names")
     try:
-        types = {t: _robot_type(t, d, ignored) for t, d in types_doc.items()}
-        for name in spares:
-            if name not in robots:
-                raise ScenarioError(f"`--spare {name}`: no robot `{name}` in `robots` "
-                                    f"(robots: {list(robots)})")
-            if not isinstance(robots[name], dict) or robots[name].get("enabled",
-                                                                        True) is False:
-                raise ScenarioError(f"`--spare {name}`: robot `{name}` is not enabled")
-        for name in names:
-            if name not in robots:
-                raise ScenarioError(f"`--map {name}={names[name]}`: no robot `{name}` in "
-                                    f"`robots` (robots: {list(robots)})")
-            if names[name] not in sc.ids:
-                raise ScenarioError(f"`--map {name}={names[name]}`: no vehicle "
-                                    f"`{names[name]}` in scenario `{sc.name}` (ids: {sc.ids})")
-        out: list[Robot] = []
-        uris: dict[str, str] = {}
-        flown_by: dict[str, str] = {}  # scenario id -> robot name
-        for name, r in robots.items():
-            where = f"`robots.{name}`"
-            if not isinstance(r, dict):
-                raise ScenarioError(f"{where}: expected a mapping")
-            if not isinstance(name, str) or not _ID.match(name):
-                raise ScenarioError(f"{where}: a name must be 1-32 of [A-Za-z0-9_-]")
-            enabled = r.get("enabled", True)
-            if not isinstance(enabled, bool):
-                raise ScenarioError(f"{where}.enabled: expected true or false")
-            if not enabled:
-                continue
-            ignored += _ignored(r, _ROBOT_USED, f"robots.{name}.")
-            kind = r.get("type")
-            if kind is not None and kind not in types:
-                raise ScenarioError(f"{where}.type: no robot type `{kind}` in `robot_types` "
-                                    f"(types: {list(types)})")
-            t = types.get(kind)
-            if t is not None and not t.flies:
-                notes.append(f"robots.{name}: not flown: its type `{kind}` has connection "
-                             f"`{types_doc[kind]['connection']}` (not a Crazyflie)")
-                continue
-            ident = spare_id(name) if name in spares else names.get(name, name)
-            if ident not in sc.ids and name not in spares:
-                raise ScenarioError(f"{where}: no vehicle `{name}` in scenario `{sc.name}` "
-                                    f"(ids: {sc.ids}); fly it as one with "
-                                    f"`--map {name}=ID`")
-            if ident in flown_by:
-                raise ScenarioError(f"{where}: flies `{ident}`, as does robot "
-                                    f"`{flown_by[ident]}` (two robots mapped to one id)")
-            flown_by[ident] = name
-            uri = r.get("uri")
-            if not isinstance(uri, str) or not _URI.match(uri):
-                raise ScenarioError(f"{where}.uri: expected radio://..., udp://... or "
-                                    f"usb://..., found {uri!r}")
-            if uri in uris:
-                raise ScenarioError(f"{where}.uri: {uri} is also robot `{uris[uri]}`'s")
-            uris[uri] = name
-            pos = r.get("initial_position")
-            if pos is not None:
-                if (not isinstance(pos, list) or len(pos) != 3
-                        or not all(isinstance(c, (int, float)) for c in pos)):
-                    raise ScenarioError(f"{where}.initial_position: expected [x, y, z] in "
-                                        "metres")
-                pos = tuple(float(c) for c in pos)
-            params = {**all_params, **(t.params if t else {}),
-                      **_firmware_params(r.get("firmware_params"),
-                                         f"robots.{name}.firmware_params")}
-            ctl = params.get("stabilizer.controller")
-            if ctl is not None and int(ctl.value) not in (0, 1):
-                notes.append(f"robots.{name}: {ctl.source} sets stabilizer.controller = "
-                             f"{ctl.value:g} ({CONTROLLERS.get(int(ctl.value), 'unknown')}): "
-                             "the firmware then flies with that controller, not its PID")
-            props = (_propellers(r, where) or (t.propellers if t else None)
-                     or DEFAULT_PROPELLERS)
-            out.append(Robot(ident, uri, pos, name, kind, params,
-                             t.vbat_critical if t else None, t.vbat_warning if t else None,
-                             spare=name in spares, propellers=props))
+        f = _decode(doc, CrazyfliesDoc, "")
+        ignored = _ignored(doc, CrazyfliesDoc, "")
+        everyone = f.everyone or AllDoc()
+        if isinstance(doc.get("all"), dict):
+            ignored += _ignored(doc["all"], AllDoc, "all.")
+        all_params = _firmware_params(everyone.firmware_params, "all.firmware_params")
+        types = {t: _robot_type(t, d, ignored) for t, d in (f.robot_types or {}).items()}
+        _check_names(f.robots, names, spares, sc)
+        reading = _Reading(sc, names, spares, types, all_params)
+        out = [r for r in (reading.robot(n, d) for n, d in f.robots.items()) if r is not None]
     except ScenarioError as e:
         raise ScenarioError(f"{src}: {e}") from None
     if not any(not r.spare for r in out):
         raise ScenarioError(f"{src}: `robots`: no enabled robot")
-    return Crazyflies(out, ignored, notes)
+    return Crazyflies(out, ignored + reading.ignored, reading.notes)
 
 
 def read_crazyflies(path: str | Path, sc: Scenario, names: dict[str, str] | None = None,

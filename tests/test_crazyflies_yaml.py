@@ -94,6 +94,16 @@ def test_firmware_params_robot_over_type_over_all(sc, doc):
      {"cf231": "f1"}, r"`robot_types\.cf21`\.battery\.voltage_warning: 38"),
     (lambda d: d["robots"]["cf231"].update(uri="bluetooth://x"), {"cf231": "f1"},
      r"`robots\.cf231`\.uri"),
+    # Decoded by msgspec into the file's Structs: its path below the named robot or type.
+    (lambda d: d["robots"]["cf231"].update(initial_position=[1, 2]), {"cf231": "f1"},
+     r"`robots\.cf231`\.initial_position: expected `array` of length 3, got 2"),
+    (lambda d: d["robots"]["cf231"].update(enabled="maybe"), {"cf231": "f1"},
+     r"`robots\.cf231`\.enabled: expected `bool`, got `str`"),
+    (lambda d: d["robots"].update(cf231=5), {"cf231": "f1"},
+     r"`robots\.cf231`: expected `object`, got `int`"),
+    (lambda d: d["robot_types"]["cf21"]["battery"].update(voltage_warning="high"),
+     {"cf231": "f1"}, r"`robot_types\.cf21`\.battery\.voltage_warning: expected `float"),
+    (lambda d: d.update(fileversion="3a"), {"cf231": "f1"}, r"`fileversion`: expected `int"),
 ])
 def test_each_error_names_its_field(sc, doc, edit, names, field):
     doc = copy.deepcopy(doc)

@@ -1,0 +1,111 @@
+"""The bridge's fleet in process, on dry-run links (no radio: each pose is the last command):
+one record per vehicle, a swap that re-binds the spare's record to the slot, the typed
+counters and per-vehicle figures, and the host's ``arriving`` mask."""
+
+from __future__ import annotations
+
+import io
+import threading
+import time
+
+import numpy as np
+from feswarm.bridge.crazyflies import Robot, spare_id
+from feswarm.bridge.dry_run import DryRunLink
+from feswarm.bridge.fleet import CrazyflieFleet, LinkOptions
+
+from feswarm.kernel.counters import HostCounters, VehicleLink
+from feswarm.kernel.scenario import load_scenario, resolve_scenario
+
+
+def dry_fleet(n: int = 2, counters: HostCounters | None = None, on_tick=None):
+    """``n`` of the formation's vehicles and one spare (robot ``cf9``), checked and
+    measuring."""
+    sc = load_scenario(resolve_scenario("formation"))
+    robots = [Robot(v.id, "dry://", None) for v in sc.vehicles[:n]]
+    robots.append(Robot(spare_id("cf9"), "dry://", (-1.5, -1.8, 0.0), "cf9", spare=True))
+    out = io.StringIO()
+    links = {}
+    for r in robots:
+        start = r.initial_position or (*sc.vehicle(r.id).initial[:2], 0.0)
+        links[r.id] = DryRunLink(r.id, start, out)
+        links[r.id].open(1.0)
+    fleet = CrazyflieFleet(sc, links, LinkOptions(dry_run=True), robots,
+                           counters=counters or HostCounters(), on_tick=on_tick)
+    assert fleet.set_mode() == {}
+    fleet.start_measuring()
+    assert fleet.preflight() == {}
+    return fleet, out
+
+
+def wait_for(condition, timeout_s: float = 5.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.01)  # polling the dry run's pose thread, bounded by the deadline
+    return True
+
+
+def test_a_swap_rebinds_the_spares_record_to_the_slot_and_retires_the_old_one():
+    ticks = []
+    counters = HostCounters()
+    fleet, out = dry_fleet(2, counters, on_tick=lambda: ticks.append(1))
+    try:
+        assert fleet.ids == ["m1", "m2"] and fleet.spares() == ["cf9"]
+        assert counters.flying == 2
+        spare = fleet.roster.spare_named("cf9")
+        old = fleet.roster.slots["m2"]
+        assert fleet.take_off(threading.Event())
+        n = len(fleet.ids)
+        sp = fleet.measure().pos
+        fleet.fly(sp, np.zeros(n), np.ones(n, bool), 0.02)
+        assert ticks == [1]  # the hook, declared at construction, once a tick
+        fleet.land([1])
+        assert not fleet.down(1)  # its landing's time is not over
+        assert old.land_deadline is not None
+        old.landing(0.0)  # over; down once a pose on the floor has come
+        assert wait_for(lambda: fleet.down(1)), old.track.pos
+        assert fleet.bring_in(1, "cf9") == fleet.opts.takeoff_s + 0.5
+        # The spare's own record, with its poses, now flies the slot; the old one retired.
+        assert fleet.roster.slots["m2"] is spare and spare.ident == "m2"
+        assert spare.robot is not None and spare.robot.id == "m2" and not spare.robot.spare
+        assert old.ident == "m2~m2" and fleet.roster.retired == [old]
+        assert spare.land_deadline is None and not spare.killed
+        assert fleet.spares() == [] and counters.swaps == 1
+        assert "[dry-run] m2~m2: stop motors" in out.getvalue()  # the retired one, down
+        assert "[dry-run] m2: high-level takeoff" in out.getvalue()  # the spare, renamed
+        # Taking off, the slot is the host's arriving row: neither flown nor landed.
+        landed_before = out.getvalue().count("m2: notify setpoint stop")
+        fleet.fly(sp, np.zeros(n), np.zeros(n, bool), 0.02, arriving=np.array([False, True]))
+        assert out.getvalue().count("m2: notify setpoint stop") == landed_before
+        assert spare.land_deadline is None and fleet.roster.slots["m1"].land_deadline
+        # The retired vehicle's landing is no slot's: m1 landing, the spare up: not landed.
+        assert not fleet.landed()
+        fleet.land([1])
+        assert fleet.landed()
+        assert fleet.bring_in(0, "cf9") == "no such spare"
+        links = fleet.links()
+        assert set(links) == {"m1", "m2", "m2~m2"}
+        assert all(isinstance(v, VehicleLink) for v in links.values())
+        assert links["m2~m2"].setpoints == 1 and links["m2"].setpoints == 0
+        assert links["m1"].setpoints == 1 and links["m1"].flying_s > 0.0
+    finally:
+        fleet.close()
+
+
+def test_a_spare_whose_battery_ran_down_on_the_ground_is_not_brought_in():
+    fleet, _ = dry_fleet(1)
+    try:
+        spare = fleet.roster.spare_named("cf9")
+        assert spare is not None
+        assert fleet.spare_refusal(spare) is None
+        spare.link.close()  # its pose thread ends: the dry run would report 4.2 V again
+        assert wait_for(lambda: not spare.link._thread.is_alive())
+        spare.track.on_pose("spare:cf9", 0.0, (-1.5, -1.8, 0.0), 0.0, 3.0)  # fresh, low
+        fleet.land([0])
+        fleet.roster.slots["m1"].landing(0.0)
+        assert fleet.bring_in(0, "cf9") == "battery low: 3.00 V < 3.60 V"
+        assert fleet.ids == ["m1"] and fleet.spares() == ["cf9"]
+        assert fleet.counters.swaps == 0
+    finally:
+        fleet.close()
