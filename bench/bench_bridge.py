@@ -36,7 +36,6 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from feswarm.kernel import wire  # noqa: E402
-from feswarm.kernel.results import vehicle_links  # noqa: E402
 from feswarm.kernel.scenario import load_scenario  # noqa: E402
 from tests.conftest import client_session, free_port, wait_for_port  # noqa: E402
 from tests.stand_in_agents import StandInAgents  # noqa: E402
@@ -125,19 +124,20 @@ def one_run(n: int, mode: str, duration: float, rates_hz: float, tmp: Path) -> d
     finally:
         for p in reversed(procs):
             stop(p)
-    links = vehicle_links(st.counters)
+    links = st.links  # wire.Status.links: one typed VehicleLink per vehicle
+    c, c0 = st.host_counters, last["running"].host_counters
+    assert c is not None and c0 is not None, "the bridge's status carries its HostCounters"
     sp = sorted(lk.setpoint_hz for lk in links.values())
     po = sorted(lk.pose_hz for lk in links.values())
     want_sp = rates_hz if mode == "rates" else 50.0
     want_po = rates_hz if mode == "rates" else 100.0
-    return dict(mode=mode, n=n, flying=st.counters.get("flying", 0), sp_min=sp[0],
+    return dict(mode=mode, n=n, flying=c.flying, sp_min=sp[0],
                 sp_med=statistics.median(sp), po_min=po[0], po_med=statistics.median(po),
                 served=sum(1 for lk in links.values() if lk.setpoint_hz >= SERVED * want_sp
                            and lk.pose_hz >= SERVED * want_po),
-                overruns=st.counters.get("overruns", 0),
+                overruns=c.overruns,
                 # The bridge's CPU from the flight's first status to its last, per second.
-                cpu_per_s=(st.counters.get("cpu_ms", 0)
-                           - last["running"].counters.get("cpu_ms", 0)) / 1e3
+                cpu_per_s=(c.cpu_ms - c0.cpu_ms) / 1e3
                 / max(st.t - last["running"].t, 1e-9),
                 latency=statistics.median(lk.latency_ms or 0.0 for lk in links.values()),
                 want=(want_sp, want_po))

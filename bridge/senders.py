@@ -118,6 +118,14 @@ class _Dongle:
         self.order = [s for s in self.order if s[0] != uav]
         self.cursor = self.cursor % len(self.order) if self.order else 0
 
+    def put(self, uav: str, kind: str, send: Callable[[], object]) -> bool:
+        """``send`` pending in ``uav``'s ``kind`` slot, the thread woken: whether it
+        replaced one not yet sent."""
+        replaced = (uav, kind) in self.pending
+        self.pending[(uav, kind)] = send
+        self.cond.notify_all()
+        return replaced
+
     def halt(self) -> None:
         """Pending packets dropped, the thread told to end."""
         self.stop = True
@@ -223,10 +231,8 @@ class DongleSenders:
         if d is None or kind not in self.kinds or self._closed:
             return False
         with d.cond:
-            if (uav, kind) in d.pending:
+            if d.put(uav, kind, send):
                 self._vehicles[uav].replaced()
-            d.pending[(uav, kind)] = send
-            d.cond.notify_all()
         return True
 
     # -- the senders' side -----------------------------------------------------------------

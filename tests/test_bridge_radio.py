@@ -12,7 +12,6 @@ import time
 import pytest
 
 from feswarm.kernel import wire
-from feswarm.kernel.results import vehicle_links
 from feswarm.kernel.scenario import load_scenario
 from tests.conftest import ROOT, client_session, read_summary
 from tests.fake_crazyflie import FakeCrazyflie
@@ -111,7 +110,7 @@ def test_twenty_crazyflies_one_unreachable_nineteen_fly_within_5_s(swarm, tmp_pa
         assert sps and sps[-1][0] > lost[0], i
         assert [p[0] for _, p in fakes[i].recorded(8, 0)] == [7, 8]  # took off, landed
     # Per vehicle on the status key: achieved rates and the link's pings answered.
-    links = vehicle_links(heard.status.counters)
+    links = heard.status.links  # wire.Status.links: one typed VehicleLink each
     assert sorted(links) == sorted(reachable)
     for i, link in links.items():
         assert link.setpoints > 0 and link.poses > 0 and link.flying_s > 0, (i, link)
