@@ -30,9 +30,10 @@ import os
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from feswarm.bridge.crazyflies import Robot
 from feswarm.bridge.dry_run import DryRunLink
@@ -45,10 +46,10 @@ log = logging.getLogger("bridge")
 ANSWER_TIMEOUT_S = 1.0
 
 
-def default_cache_dir(env: dict[str, str] | None = None) -> Path:
+def default_cache_dir(env: Mapping[str, str] | None = None) -> Path:
     """``$XDG_CACHE_HOME/feswarm/cflib``, or ``~/.cache/feswarm/cflib`` (XDG's default)."""
-    env = os.environ if env is None else env
-    base = env.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    vars_: Mapping[str, str] = os.environ if env is None else env
+    base = vars_.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
     return Path(base) / "feswarm" / "cflib"
 
 
@@ -75,7 +76,7 @@ class Attempt:
     the caller where the start reads it)."""
 
     robot: Robot
-    link: object
+    link: Any  # a CrazyflieLink or a DryRunLink (or a test's stand-in)
     started: float = 0.0
     done: bool = False
     error: str | None = None

@@ -13,6 +13,7 @@ sender (``Outbox``), so that a congested radio never stalls the tick.
 from __future__ import annotations
 
 import contextlib
+import functools
 import logging
 import math
 import threading
@@ -256,8 +257,8 @@ class Flight:
             link = v.link
             # On the setpoint's slot: it replaces a setpoint not yet sent, and no setpoint
             # queued before it can follow the notify-stop and take the vehicle back.
-            self.outbox.submit(v, "setpoint", lambda link=link, d=duration:
-                               link.hand_back_and_land(d))
+            self.outbox.submit(v, "setpoint", functools.partial(link.hand_back_and_land,
+                                                                duration))
             now = time.monotonic()
             v.ended(now)
             v.landing(now + duration + 0.5)

@@ -15,6 +15,7 @@ import math
 import threading
 import time
 from collections.abc import Callable
+from typing import Any
 
 from feswarm.bridge.params import held_value, param_value_problem
 from feswarm.bridge.platforms import Platform
@@ -66,7 +67,7 @@ class CrazyflieLink:
 
     def __init__(self, ident: str, uri: str, cache_dir: str) -> None:
         self.ident, self.uri, self.cache_dir = ident, uri, cache_dir
-        self.cf = None
+        self.cf: Any = None  # cflib's Crazyflie, from ``open`` to ``close``
         self._connected = threading.Event()
         self._failed: str | None = None
         self._log_configs: list = []

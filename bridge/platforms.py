@@ -148,7 +148,7 @@ def thrust_map_for(platform: Platform, propellers: str, assume_firmware: str | N
     what was found and what is supported)."""
     release, why = release_of(platform.firmware, assume_firmware)
     if release is None:
-        return why
+        return why or f"firmware {platform.firmware!r}: no release read from it"
     if release in LEGACY_RELEASES:
         return (f"firmware {release} reads the thrust by its 60 g model and has no "
                 "per-packet rate setpoint (both from 2025.09): update the firmware for rates "
