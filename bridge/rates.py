@@ -200,9 +200,3 @@ class RatesPilot:
         thrust, rates, hit = limited(thrust, rates[r], rpy, self.limits, ceiling, floor)
         self.limited += int(hit.sum())
         return thrust, rates
-
-    def counters(self) -> dict[str, int]:
-        out = {"rates_limited": self.limited}
-        if self.mpc is not None:
-            out.update(mpc_solves=self.mpc.solves, mpc_fallbacks=self.mpc.fallbacks)
-        return out

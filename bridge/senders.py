@@ -258,19 +258,6 @@ class DongleSenders:
         return SenderStats(v.sent, v.superseded, v.failed, percentile(times, 0.5),
                            percentile(times, 0.95))
 
-    def counters(self) -> dict[str, int]:
-        """Flat integer counters per vehicle (``<uav>.sent``, ``.superseded``, ``.failed``,
-        ``.send_p50_us``, ``.send_p95_us``), for a status message."""
-        out: dict[str, int] = {}
-        for uav in list(self._vehicles):
-            s = self.stats(uav)
-            out.update({f"{uav}.sent": s.sent, f"{uav}.superseded": s.superseded,
-                        f"{uav}.failed": s.failed})
-            if s.send_p50_ms is not None:
-                out[f"{uav}.send_p50_us"] = round(s.send_p50_ms * 1e3)
-                out[f"{uav}.send_p95_us"] = round(s.send_p95_ms * 1e3)  # type: ignore[operator]
-        return out
-
     def wait_idle(self, timeout_s: float) -> bool:
         """Wait until no packet is pending or being sent on any dongle (at most
         ``timeout_s``); True if so."""

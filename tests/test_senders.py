@@ -159,7 +159,6 @@ def test_send_time_percentiles_on_an_injected_clock():
     st = s.stats("a")
     assert st.sent == 20 and st.send_p50_ms == pytest.approx(3.0)
     assert st.send_p95_ms == pytest.approx(3.0)
-    assert s.counters()["a.send_p50_us"] == 3000
 
 
 def test_a_failing_send_is_counted_and_the_thread_lives_on():
