@@ -152,8 +152,8 @@ class CrazyflieFleet:
 
     @property
     def links_open(self) -> int:
-        """Vehicles connected: flown and spares."""
-        return len(self.roster.slots) + len(self.roster.spares)
+        """Vehicles connected to fly a slot (the spares are not counted)."""
+        return len(self.roster.slots)
 
     @property
     def grounded(self) -> dict[str, str]:
