@@ -127,7 +127,8 @@ class CrazyflieFleet:
         pose_late_s = POSE_LATE_PERIODS / opts.pose_hz
         self.senders = DongleSenders()
         self.outbox = Outbox(self.senders)
-        self.measuring = Measuring(pose_hz=opts.pose_hz, rates=self.rates, mocap=opts.mocap,
+        self.measuring = Measuring(pose_hz=opts.pose_hz, rates=self.rates,
+                                   counters=self.counters, mocap=opts.mocap,
                                    mocap_host=opts.mocap_host, mocap_connect=mocap_connect)
         self.flight = Flight(sc, self.roster, self.outbox, self.counters, pilot=self.pilot,
                              takeoff_s=opts.takeoff_s, pose_late_s=pose_late_s,
@@ -253,10 +254,6 @@ class CrazyflieFleet:
             self.on_tick()
         m = self.measure() if self.rates else None
         self.flight.fly(m, sp_pos, sp_yaw, flying, holding, arriving)
-        ft = self.measuring.frame_ticker
-        if ft is not None:
-            self.counters.frame_ticks, self.counters.frames_missed = (ft.frame_ticks,
-                                                                      ft.frames_missed)
 
     def land(self, rows: list[int]) -> list[int]:
         return self.flight.land(rows)

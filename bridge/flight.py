@@ -151,16 +151,18 @@ class Flight:
                          len(samples))
 
     # -- the stream --------------------------------------------------------------------------
-    def fly(self, m: Measurement, sp_pos: NDArray, sp_yaw: NDArray, flying: NDArray,
+    def fly(self, m: Measurement | None, sp_pos: NDArray, sp_yaw: NDArray, flying: NDArray,
             holding: NDArray | None, arriving: NDArray | None) -> None:
         """One tick's setpoints (feswarm.host.backend.Fleet.fly); ``m``: the measurement
-        now (rates mode flies from it). A row ``arriving`` (a spare taking off into its
-        slot: the high-level commander's) is neither flown nor landed."""
+        now (rates mode flies from it; position mode needs none). A row ``arriving`` (a
+        spare taking off into its slot: the high-level commander's) is neither flown nor
+        landed."""
         vehicles = self.roster.flown()
         n = len(vehicles)
         skip = (np.array([v.grounded is not None for v in vehicles], dtype=bool)
                 | (np.zeros(n, bool) if arriving is None else np.asarray(arriving, bool)))
         if self.pilot is not None:
+            assert m is not None  # rates mode flies from the measurement
             self.fly_rates(self.pilot, m, sp_pos, sp_yaw, flying & ~skip, holding)
         else:
             now = time.monotonic()

@@ -19,11 +19,25 @@ from numpy.typing import NDArray
 
 from feswarm.host.backend import Measurement
 from feswarm.kernel.clock import FrameTicker, WallTicker
+from feswarm.kernel.counters import HostCounters
 
 POSE_STALE_S = 0.5  # a vehicle whose pose is older is lost: it lands
 
 #: Sends one packet on a vehicle's dongle's sender (feswarm.bridge.flight.Outbox.submit).
 Submit = Callable[[Vehicle, str, Callable[[], object]], None]
+
+
+class CountedFrameTicker(FrameTicker):
+    """A FrameTicker that writes its frame counts into the bridge's counters at each tick."""
+
+    def __init__(self, period: float, counters: HostCounters) -> None:
+        super().__init__(period)
+        self.counters = counters
+
+    def wait(self) -> None:
+        super().wait()
+        c = self.counters
+        c.frame_ticks, c.frames_missed = self.frame_ticks, self.frames_missed
 
 
 class Measuring:
@@ -36,11 +50,13 @@ class Measuring:
     mocap, mocap_host : the motion-capture system and its server (None: the on-board
         estimate).
     mocap_connect : a stand-in for motioncapture.connect (tests); None: the package's.
+    counters : the bridge's counters (the frame ticker's counts).
     """
 
-    def __init__(self, *, pose_hz: float, rates: bool, mocap: str | None = None,
-                 mocap_host: str | None = None, mocap_connect=None) -> None:
-        self.pose_hz, self.rates = pose_hz, rates
+    def __init__(self, *, pose_hz: float, rates: bool, counters: HostCounters,
+                 mocap: str | None = None, mocap_host: str | None = None,
+                 mocap_connect=None) -> None:
+        self.pose_hz, self.rates, self.counters = pose_hz, rates, counters
         self.mocap_kind, self.mocap_host, self.mocap_connect = mocap, mocap_host, mocap_connect
         self.mocap: MocapSource | None = None
         #: The run's ticker when a motion-capture system gives the poses (``ticker``); its
@@ -86,7 +102,7 @@ class Measuring:
         tick of a free-running clock with its pose in hand; else the wall clock's."""
         if self.mocap is None:
             return WallTicker(period)
-        self.frame_ticker = FrameTicker(period)
+        self.frame_ticker = CountedFrameTicker(period, self.counters)
         return self.frame_ticker
 
     def _frame(self) -> None:

@@ -109,3 +109,36 @@ def test_a_spare_whose_battery_ran_down_on_the_ground_is_not_brought_in():
         assert fleet.counters.swaps == 0
     finally:
         fleet.close()
+
+
+def test_with_motion_capture_the_frames_tick_the_run_and_are_counted_as_they_come():
+    from tests.test_frame_ticker import Cameras
+
+    sc = load_scenario(resolve_scenario("formation"))
+    out = io.StringIO()
+    links = {v.id: DryRunLink(v.id, tuple(v.initial), out) for v in sc.vehicles}
+    for link in links.values():
+        link.open(1.0)
+    cameras = Cameras({v.id: tuple(v.initial) for v in sc.vehicles}, 0.01)
+    counters = HostCounters()
+    fleet = CrazyflieFleet(sc, links, LinkOptions(dry_run=True, mocap="vicon",
+                                                  mocap_host="cameras"), counters=counters,
+                           mocap_connect=lambda kind, opts: cameras)
+    fleet.start_measuring()
+    try:
+        ticker = fleet.ticker(0.01)
+        for _ in range(30):
+            ticker.wait()
+        # Written by the ticker at each tick, not gathered at a status.
+        assert counters.frame_ticks + counters.frames_missed == 30
+        assert (counters.frame_ticks, counters.frames_missed) == (ticker.frame_ticks,
+                                                                  ticker.frames_missed)
+        # Each rigid body's poses in its robot's record.
+        assert all(v.track.pos is not None and v.track.samples > 0
+                   for v in fleet.roster.flown())
+        assert fleet.senders.wait_idle(2.0)
+        assert "extpose (" in out.getvalue()  # forwarded to the vehicles
+    finally:
+        cameras.stop.set()
+        fleet.measuring.stop()
+        fleet.close()
