@@ -234,7 +234,9 @@ class CrazyflieFleet:
         the PID unless crazyflies.yaml's ``stabilizer.controller`` chose another."""
         if self.pilot is not None:
             return RATES_CONTROLLER.format(self.pilot.kind(uav))
-        r = self.robots.get(uav)
+        # The slot's vehicle now (a spare brought in flies its own robot's settings).
+        v = self.roster.slots.get(uav)
+        r = v.robot if v is not None else self.robots.get(uav)
         ctl = r.firmware_params.get("stabilizer.controller") if r is not None else None
         if ctl is not None and int(ctl.value) not in (0, 1):
             name = CONTROLLERS.get(int(ctl.value), f"controller-{int(ctl.value)}")
