@@ -98,6 +98,7 @@ def test_the_seed_formation_passes_lemma_9_with_its_margin():
     assert lemma9.margin == pytest.approx(lemma9.limit - 0.5)
 
 
+@pytest.mark.multiprocess  # starts a process (tests/conftest.py)
 def test_feswarm_check_prints_the_seed_certificate_with_the_sampled_data_margin(tmp_path):
     out = tmp_path / "cert.json"
     res = subprocess.run([sys.executable, "-m", "feswarm", "check", "formation", "--json",
@@ -157,6 +158,7 @@ def test_an_mpc_terminal_cost_that_fails_assumption_5_fails(tmp_path):
     assert list(fails) == ["Assumption 5 (iv)"]
 
 
+@pytest.mark.multiprocess  # starts a process (tests/conftest.py)
 def test_tau_beyond_the_empirical_margin_fails(tmp_path):
     """At a 0.2 s planner period the held LQR command loses the vehicles: the static checks
     pass, the sampled-data sweep does not."""
@@ -168,6 +170,7 @@ def test_tau_beyond_the_empirical_margin_fails(tmp_path):
     assert "diverged" in tau.detail
 
 
+@pytest.mark.multiprocess  # starts a process (tests/conftest.py)
 def test_feswarm_check_exits_non_zero_and_run_refuses_unless_forced(tmp_path):
     bad = edit(tmp_path, "mu = 0.5", "mu = 0.7")
     res = subprocess.run([sys.executable, "-m", "feswarm", "check", str(bad), "--static"],
@@ -190,6 +193,7 @@ def test_feswarm_check_exits_non_zero_and_run_refuses_unless_forced(tmp_path):
         "Lemma 9"]
 
 
+@pytest.mark.multiprocess  # starts a process (tests/conftest.py)
 def test_feswarm_sweep_maps_tau_and_mu_with_the_lemma_9_bound(tmp_path):
     """A small grid: the seed's own cell converges, a step size three times Lemma 9's bound
     does not, and a 0.2 s period loses the vehicles whatever the step size."""
@@ -208,6 +212,7 @@ def test_feswarm_sweep_maps_tau_and_mu_with_the_lemma_9_bound(tmp_path):
     assert (out / "sweep.png").stat().st_size > 10_000
 
 
+@pytest.mark.multiprocess  # starts a process (tests/conftest.py)
 def test_the_2d_coverage_seed_passes_its_sampled_data_margin():
     """Coverage's sweep flies the agents' Lloyd steps on their exact cells: the seed ends
     within 1 cm up to 16 times its period, and a 0.16 s period loses the vehicles."""

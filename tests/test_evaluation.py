@@ -41,7 +41,8 @@ def test_errors_vanish_on_the_optimum_and_measure_distance_off_it():
 
 PURE = ["agents/formation.py", "agents/coverage.py", "feswarm/control/assumptions.py",
         "feswarm/kernel/assumptions.py", "feswarm/kernel/certificate.py",
-        "plant/dynamics.py", "feswarm/control/lqr.py", "plant/fleet.py", "feswarm/control/params.py",
+        "plant/dynamics.py", "feswarm/control/lqr.py", "plant/fleet.py",
+        "feswarm/control/params.py",
         "feswarm/control/mpc.py",
         "feswarm/monitor/evaluation.py", "feswarm/kernel/region.py", "feswarm/kernel/safety.py",
         "feswarm/kernel/tiles.py", "feswarm/kernel/demand.py", "feswarm/monitor/coverage_eval.py",
@@ -143,6 +144,7 @@ def test_a_cells_section_lies_in_the_cell_and_on_the_plane(seed, axis, where):
     assert section(np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1.0]]), 2, 2.0) is None
 
 
+@pytest.mark.multiprocess  # starts a process (tests/conftest.py)
 def test_feswarm_figures_writes_every_figure_and_its_claims(tmp_path):
     """Short runs (3 s): every figure and the claims table are written; the claims are
     decided by the runs' numbers, so a formation that has not converged yet says NO."""
