@@ -13,7 +13,6 @@ import logging
 import subprocess
 import sys
 import time
-from collections import Counter
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -26,10 +25,12 @@ from feswarm.host.intake import SetpointInbox
 from feswarm.host.lockstep import LockstepRun
 from feswarm.kernel import wire
 from feswarm.kernel.clock import tick_count, tick_period
+from feswarm.kernel.counters import HostCounters
 from feswarm.kernel.procargs import begin_process
 from feswarm.kernel.results import Summary, read_summary
 from feswarm.kernel.scenario import load_scenario, resolve_scenario
 from feswarm.kernel.session import LEASE_MS, LOCKSTEP_LEASE_MS, ZenohOptions, lease_for_clock
+from feswarm.tools import density_driver
 from tests.conftest import ROOT
 
 SCENARIOS = ROOT / "tests" / "scenarios"
@@ -95,7 +96,7 @@ class FakeHost:
         self.router = True
         self.session = SimpleNamespace(info=SimpleNamespace(
             routers_zid=lambda: ["zid"] if self.router else []))
-        self.counters: Counter[str] = Counter()
+        self.counters = HostCounters()
         self.alive = set(alive)
         self.waits: list = []  # the predicates the clock waited on for agents
         self.agents = SimpleNamespace(current=lambda: set(self.alive),
@@ -132,7 +133,7 @@ def test_a_router_outage_on_the_first_tick_waits_for_every_agent_of_the_start():
     run.sent = {0: ([], [])}
     host.router = True  # back at the first poll
     run.ride_out_outage(0)
-    assert host.counters["router_outages"] == 1
+    assert host.counters.router_outages == 1
     (back,) = host.waits
     ids = set(run.ids)
     assert not back(set()) and not back(ids - {"f2"}) and back(ids)
@@ -147,20 +148,20 @@ def test_a_step_timeout_gives_a_stuck_agent_up_once_and_takes_it_back_when_it_an
     for u in others:
         host.answer(u, 1)
     run.await_answers(1, 2)  # f1, alive, does not answer: one timeout
-    assert host.counters["step_timeouts"] == 1 and run.unresponsive == {"f1": 0}
+    assert host.counters.step_timeouts == 1 and run.unresponsive == {"f1": 0}
     for u in others:
         host.answer(u, 2)
     run.await_answers(2, 3)  # ... and it is not waited for on every tick after
-    assert host.counters["step_timeouts"] == 1
+    assert host.counters.step_timeouts == 1
     host.answer("f1", 3)  # alive after all: waited for again from its next answer on
     for u in others:
         host.answer(u, 3)
     run.await_answers(3, 4)
-    assert run.unresponsive == {} and host.counters["step_timeouts"] == 1
+    assert run.unresponsive == {} and host.counters.step_timeouts == 1
     for u in others:
         host.answer(u, 4)
     run.await_answers(4, 5)  # waited for again: silent once more, timed out once more
-    assert host.counters["step_timeouts"] == 2 and run.unresponsive == {"f1": 3}
+    assert host.counters.step_timeouts == 2 and run.unresponsive == {"f1": 3}
 
 
 def test_a_tick_that_waits_is_sent_again_and_tick_0_only_after_the_warm_up(monkeypatch):
@@ -183,11 +184,11 @@ def test_a_tick_that_waits_is_sent_again_and_tick_0_only_after_the_warm_up(monke
             host.answer(u, 1)
     run.await_answers(1, 2)  # f1 silent: sent again, then given up on at the step timeout
     assert sent_of[:2] == [b"p1", b"p2"] and len(sent_of) >= 4
-    sends = host.counters["ticks_sent_again"]
+    sends = host.counters.ticks_sent_again
     assert sends == len(sent_of) // 2
     # at 0.02, 0.06, 0.14, 0.22 s, ...: at most 0.3 / 0.08 + 3 sends, not one per 0.02 s
     assert 2 <= sends <= 6
-    assert host.counters["step_timeouts"] == 1
+    assert host.counters.step_timeouts == 1
     sent_of.clear()
     run2, host2 = lockstep_run(step_timeout_s=0.3)
     run2.sc = msgspec.structs.replace(run2.sc, timing=msgspec.structs.replace(
@@ -195,7 +196,7 @@ def test_a_tick_that_waits_is_sent_again_and_tick_0_only_after_the_warm_up(monke
     run2.sent = run.sent
     host2.publish_poses = host.publish_poses
     run2.await_answers(0, 1)  # nobody answers tick 0 within 0.3 s: warming up, not lost
-    assert sent_of == [] and host2.counters["ticks_sent_again"] == 0
+    assert sent_of == [] and host2.counters.ticks_sent_again == 0
 
 
 def test_tick_0_waits_as_long_as_the_start_up_for_the_agents_warm_up():
@@ -213,7 +214,7 @@ def test_a_dead_agent_is_not_waited_for_and_a_live_one_is():
         if u != "f3":
             host.answer(u, 1)
     run.await_answers(1, 2)
-    assert host.counters["step_timeouts"] == 0 and run.alive_before_outage == host.alive
+    assert host.counters.step_timeouts == 0 and run.alive_before_outage == host.alive
 
 
 
@@ -261,9 +262,11 @@ def test_an_agent_plans_on_the_demand_valid_at_its_tick_each_version_decoded_onc
     assert inbox.rho.means[0][0] == 0.2 and inbox.version == 2
 
 
-class Clock:
-    def __init__(self, tick: int) -> None:
-        self.tick, self.resent = tick, False
+def clock_at(tick: int, *, resent: bool = False) -> density_driver.Clock:
+    """The driver's clock as the newest pose of ``tick`` left it (and a resend, if any)."""
+    clock = density_driver.Clock(wire.Rejects(logging.getLogger("test")))
+    clock.tick, clock.resent = tick, resent
+    return clock
 
 
 def test_the_driver_sends_every_tick_in_order_each_change_valid_from_its_tick():
@@ -274,19 +277,17 @@ def test_the_driver_sends_every_tick_in_order_each_change_valid_from_its_tick():
     pub = SimpleNamespace(put=lambda raw: sent.append(msgspec.msgpack.decode(
         raw, type=wire.Density)))
     driver = Driver(sc, "density", pub)
-    driver.step(Clock(-1))  # before the first pose: tick 0 only
+    driver.step(clock_at(-1))  # before the first pose: tick 0 only
     assert [(m.version, m.valid_from, m.tick) for m in sent] == [(1, 0, 0)]
     sent.clear()
-    driver.step(Clock(5))  # a driver woken late still keys every tick's change to it
+    driver.step(clock_at(5))  # a driver woken late still keys every tick's change to it
     ticks = list(range(1, 5 + LOOKAHEAD_TICKS + 1))
     assert [m.tick for m in sent] == [m.valid_from for m in sent] == ticks  # it moves
     assert [m.version for m in sent] == [k + 1 for k in ticks]
     period = tick_period(sc)
     assert all(m.t == m.tick * period for m in sent)
     sent.clear()
-    clock = Clock(5)
-    clock.resent = True  # the plant resent old ticks after a router outage
-    driver.step(clock)
+    driver.step(clock_at(5, resent=True))  # the plant resent old ticks after a router outage
     assert [m.tick for m in sent] == [0, *ticks]
 
 
