@@ -34,10 +34,6 @@ PACE_MODULE = "agents/pace.py"
 ASSIGNMENTS_ALLOWED: dict[tuple[str, str], str] = {
     ("feswarm/control/mpc_solvers.py", "self.model.settings"):
         "daqp.Model takes its settings only through this property (daqp's Python API)",
-    ("feswarm/tools/faults.py", "timer.daemon"):
-        "threading.Timer has no daemon argument; the flag must be set before start()",
-    ("feswarm/tools/view.py", "server.daemon_threads"):
-        "socketserver's documented switch; ThreadingHTTPServer takes no such argument",
 }
 
 

@@ -268,6 +268,10 @@ class Monitors:
         key = wire.key_alive(self.swarm, "monitor", ident)
         return any(r.ok is not None for r in self.session.liveliness().get(key, timeout=2.0))
 
+    def token_changed(self) -> None:
+        """An agent's token change was sent: the monitors are waited on to take it too."""
+        self.tokens += 1
+
     def wait(self, frames: int, timeout_s: float = SYNC_TIMEOUT_S) -> None:
         """Until every monitor has taken ``frames`` frames and ``self.tokens`` changes."""
         if not self.idents:
@@ -341,7 +345,7 @@ def main(args: argparse.Namespace) -> int:
                     if not (alive and topic in stand_in.early):
                         monitors.wait(stand_in.frames)
                         if stand_in.token(topic, alive):
-                            monitors.tokens += 1
+                            monitors.token_changed()
                             monitors.wait(stand_in.frames)
                     stand_in.early.discard(topic)
                 else:

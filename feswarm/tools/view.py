@@ -243,6 +243,15 @@ class Hub:
             self.served += 1
             return self.body
 
+    def client_joined(self) -> None:
+        """An event stream opened (counted in the snapshots' ``clients``)."""
+        with self.cond:
+            self.clients += 1
+
+    def client_left(self) -> None:
+        with self.cond:
+            self.clients -= 1
+
     def stop(self) -> None:
         with self.cond:
             self.stopped = True
@@ -288,8 +297,7 @@ def handler_for(hub: Hub, html: bytes) -> type[BaseHTTPRequestHandler]:
             self.send_header("Content-Type", "text/event-stream")
             self.send_header("Cache-Control", "no-store")
             self.end_headers()
-            with hub.cond:
-                hub.clients += 1
+            hub.client_joined()
             try:
                 seq = 0
                 while not hub.stopped:
@@ -297,8 +305,7 @@ def handler_for(hub: Hub, html: bytes) -> type[BaseHTTPRequestHandler]:
                     self.wfile.write(b"data: " + body + b"\n\n" if body else b": idle\n\n")
                     self.wfile.flush()
             finally:
-                with hub.cond:
-                    hub.clients -= 1
+                hub.client_left()
 
     return Handler
 
