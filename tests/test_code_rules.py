@@ -34,10 +34,6 @@ PACE_MODULE = "agents/pace.py"
 ASSIGNMENTS_ALLOWED: dict[tuple[str, str], str] = {
     ("feswarm/control/mpc_solvers.py", "self.model.settings"):
         "daqp.Model takes its settings only through this property (daqp's Python API)",
-    ("feswarm/tools/faults.py", "timer.daemon"):
-        "threading.Timer has no daemon argument; the flag must be set before start()",
-    ("feswarm/tools/view.py", "server.daemon_threads"):
-        "socketserver's documented switch; ThreadingHTTPServer takes no such argument",
 }
 
 
@@ -140,22 +136,77 @@ def assigned_targets(node: ast.AST) -> Iterator[ast.expr]:
             yield t
 
 
-def foreign_attribute_assignments(tree: ast.Module) -> Iterator[tuple[int, str]]:
+COUNTERS_MODULE = "feswarm/kernel/counters.py"
+
+
+def counter_fields() -> set[str]:
+    """The fields of the counter Structs (feswarm.kernel.counters), read from its tree."""
+    fields: set[str] = set()
+    for node in tree_of(ROOT / COUNTERS_MODULE).body:
+        if isinstance(node, ast.ClassDef) and node.name.endswith("Counters"):
+            fields |= {st.target.id for st in node.body
+                       if isinstance(st, ast.AnnAssign) and isinstance(st.target, ast.Name)}
+    return fields
+
+
+def counter_names(fn: ast.AST) -> set[str]:
+    """Names that hold a process' counter Struct in ``fn``: a parameter annotated with one
+    of the counter classes, or a name bound to ``....counters`` or ``...Counters(...)``."""
+    names: set[str] = set()
+    if isinstance(fn, ast.FunctionDef | ast.AsyncFunctionDef):
+        for a in fn.args.args + fn.args.kwonlyargs:
+            if a.annotation is not None and "Counters" in ast.unparse(a.annotation):
+                names.add(a.arg)
+    for node in ast.walk(fn):
+        if not (isinstance(node, ast.Assign) and len(node.targets) == 1):
+            continue
+        target, value = node.targets[0], node.value
+        pairs = (zip(target.elts, value.elts) if isinstance(target, ast.Tuple)
+                 and isinstance(value, ast.Tuple) and len(target.elts) == len(value.elts)
+                 else [(target, value)])
+        names |= {t.id for t, v in pairs if isinstance(t, ast.Name) and holds_counters(v)}
+    return names
+
+
+def holds_counters(value: ast.expr) -> bool:
+    last = ast.unparse(value).rsplit(".", 1)[-1].lstrip("_")
+    return last == "counters" or (
+        isinstance(value, ast.Call) and ast.unparse(value.func).endswith("Counters"))
+
+
+def foreign_attribute_assignments(tree: ast.Module,
+                                  fields: frozenset[str] = frozenset()
+                                  ) -> Iterator[tuple[int, str]]:
     """``X.attr = ...`` (also ``+=`` and annotated) where ``X`` is not the bare name
     ``self`` or ``cls``: a value set onto another object than the one being built. Writes
     through a subscript (``x.a[k] = v``, ``d[k] = v``) change a value the object holds, not
-    which collaborator it holds, and are not counted."""
-    for node in ast.walk(tree):
-        for t in assigned_targets(node):
-            if isinstance(t, ast.Attribute) and not (
-                    isinstance(t.value, ast.Name) and t.value.id in ("self", "cls")):
+    which collaborator it holds, and are not counted. Nor is a write of a counter field
+    (``fields``) onto the process' one counter Struct (``....counters.steps += 1``, or a
+    name that holds it): issue 24 has each process hold one mutable counter Struct whose
+    parts write their own fields."""
+    scopes: list[ast.AST] = [tree, *functions(tree)]
+    seen: set[int] = set()
+    for scope in reversed(scopes):  # innermost functions first: their names decide
+        held = counter_names(scope) if scope is not tree else set()
+        for node in ast.walk(scope):
+            if id(node) in seen:
+                continue
+            for t in assigned_targets(node):
+                if not isinstance(t, ast.Attribute) or (
+                        isinstance(t.value, ast.Name) and t.value.id in ("self", "cls")):
+                    continue
+                seen.add(id(node))
+                if t.attr in fields and (holds_counters(t.value) or (
+                        isinstance(t.value, ast.Name) and t.value.id in held)):
+                    continue
                 yield t.lineno, ast.unparse(t)
 
 
 def test_no_attribute_of_another_object_assigned_after_its_construction():
     found = []
+    fields = frozenset(counter_fields())
     for path in sources(*RUNTIME):
-        for line, target in foreign_attribute_assignments(tree_of(path)):
+        for line, target in foreign_attribute_assignments(tree_of(path), fields):
             if (rel(path), target) not in ASSIGNMENTS_ALLOWED:
                 found.append(f"{rel(path)}:{line} {target} = ...")
     assert not found, ("attributes assigned onto another object (pass collaborators to "
@@ -164,8 +215,9 @@ def test_no_attribute_of_another_object_assigned_after_its_construction():
 
 def test_the_allowed_assignments_still_exist():
     """An allowance whose assignment is gone is removed, so the list stays the truth."""
+    fields = frozenset(counter_fields())
     present = {(rel(path), target) for path in sources(*RUNTIME)
-               for _, target in foreign_attribute_assignments(tree_of(path))}
+               for _, target in foreign_attribute_assignments(tree_of(path), fields)}
     stale = sorted(set(ASSIGNMENTS_ALLOWED) - present)
     assert not stale, f"allowed but no longer assigned (remove them): {stale}"
 
@@ -178,6 +230,13 @@ def test_the_checks_catch_what_they_are_for():
                       "        self.y: int = 2\n        cls.z = 3\n        self.p.q += 1\n")
     assert sorted(t for _, t in foreign_attribute_assignments(wired)) == [
         "a.b", "c.d", "host.fleet", "self.p.q"]
+    counted = ast.parse("def f(host, counters: HostCounters, other):\n"
+                        "    host.counters.steps += 1\n    counters.steps = 2\n"
+                        "    c = host.counters\n    c.steps += 1\n    other.steps = 3\n"
+                        "    host.counters.fleet = other\n")
+    assert sorted(t for _, t in foreign_attribute_assignments(
+        counted, frozenset({"steps"}))) == ["host.counters.fleet", "other.steps"]
+    assert "steps" in counter_fields() and "swaps_failed" in counter_fields()
     fn = ast.parse("def step(pose, *, lockstep: bool):\n    return pose\n").body[0]
     assert isinstance(fn, ast.FunctionDef)
     assert "lockstep" in parameter_names(fn)
