@@ -6,8 +6,6 @@ between Zenoh's thread and the run's (CommandDesk): strict decoding, one action 
 from __future__ import annotations
 
 import logging
-import threading
-import time
 
 import msgspec
 import numpy as np
@@ -174,68 +172,4 @@ def test_before_a_run_and_after_it_every_command_is_refused_with_the_hosts_reaso
     assert d.counters.commands_refused == 3
 
 
-def dry_fleet(n: int = 2):
-    """A CrazyflieFleet of ``n`` of the formation's vehicles and one spare, on dry-run links
-    (no radio: each pose is the last command), checked and measuring."""
-    import io
-
-    from feswarm.bridge.crazyflies import Robot, spare_id
-    from feswarm.bridge.fleet import CrazyflieFleet, LinkOptions
-    from feswarm.bridge.link import DryRunLink
-
-    from feswarm.kernel.scenario import load_scenario, resolve_scenario
-
-    sc = load_scenario(resolve_scenario("formation"))
-    robots = [Robot(v.id, "dry://", None) for v in sc.vehicles[:n]]
-    robots.append(Robot(spare_id("cf9"), "dry://", (-1.5, -1.8, 0.0), "cf9", spare=True))
-    out = io.StringIO()
-    links = {}
-    for r in robots:
-        start = r.initial_position or (*sc.vehicle(r.id).initial[:2], 0.0)
-        links[r.id] = DryRunLink(r.id, start, out)
-        links[r.id].open(1.0)
-    fleet = CrazyflieFleet(sc, {}, LinkOptions(dry_run=True), robots)
-    fleet.add_links(links)
-    fleet.set_mode()
-    fleet.start_measuring()
-    assert fleet.preflight() == {}
-    return fleet, out
-
-
-def test_a_swapped_fleet_is_landed_only_when_its_slots_are():
-    fleet, out = dry_fleet(2)
-    try:
-        assert fleet.ids == ["m1", "m2"] and fleet.spares() == ["cf9"]
-        fleet.take_off(threading.Event())
-        fleet.land([1])
-        assert not fleet.down(1)  # its landing's time is not over
-        fleet.land_deadline["m2"] = 0.0  # over; down once a pose on the floor has come
-        deadline = time.monotonic() + 5.0
-        while not fleet.down(1):
-            assert time.monotonic() < deadline, fleet.measured.pos
-            time.sleep(0.01)  # polling the dry run's pose thread, with a deadline
-        assert fleet.bring_in(1, "cf9") == fleet.opts.takeoff_s + 0.5
-        assert fleet.spares() == [] and fleet.swaps == 1
-        assert "[dry-run] m2~m2: stop motors" in out.getvalue()  # the retired one, down
-        assert "[dry-run] m2: high-level takeoff" in out.getvalue()  # the spare, renamed
-        # The retired vehicle's landing is no slot's: m1 flying, the spare up, not landed.
-        fleet.land([0])
-        assert not fleet.landed()
-        fleet.land([1])
-        assert fleet.landed()
-        assert fleet.bring_in(0, "cf9") == "no such spare"
-    finally:
-        fleet.close()
-
-
-def test_a_spare_whose_battery_ran_down_on_the_ground_is_not_brought_in():
-    fleet, _ = dry_fleet(1)
-    try:
-        fleet.measured.vbat["spare:cf9"] = 3.0
-        fleet.measured.on_vbat = lambda *a: None  # the dry run would report 4.2 V again
-        fleet.land([0])
-        fleet.land_deadline["m1"] = 0.0
-        assert fleet.bring_in(0, "cf9") == "battery low: 3.00 V < 3.60 V"
-        assert fleet.ids == ["m1"] and fleet.spares() == ["cf9"]
-    finally:
-        fleet.close()
+# The bridge fleet's swap and a spare's battery: tests/test_bridge_fleet.py.
