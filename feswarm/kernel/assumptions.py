@@ -13,7 +13,7 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from feswarm.kernel.certificate import Check
+from feswarm.kernel.certificate import Check, Part
 from feswarm.kernel.demand import component_at
 from feswarm.kernel.scenario import Scenario
 from feswarm.math.graph import components, laplacian_blocks, on_master_path
@@ -26,10 +26,12 @@ SAMPLE_S = 0.01
 #: demand they cannot reach and pile up on the region's faces.
 MIN_DEMAND_INSIDE = 0.5
 
+Floats = NDArray[np.float64]
+
 
 def lemma9_bound(sc: Scenario) -> float:
     """Lemma 9's step-size bound 2 / lambda_max(L^II) of a formation."""
-    l_ii, _ = laplacian_blocks(sc.followers, sc.masters, [tuple(e) for e in sc.graph.edges])
+    l_ii, _ = laplacian_blocks(sc.followers, sc.masters, list(sc.graph.edges))
     return 2.0 / float(np.linalg.eigvalsh(l_ii)[-1])
 
 
@@ -37,7 +39,7 @@ def game_checks(sc: Scenario) -> list[Check]:
     return formation_checks(sc) if sc.kind == "formation" else coverage_checks(sc)
 
 
-def master_positions(sc: Scenario, times: NDArray) -> NDArray:
+def master_positions(sc: Scenario, times: Floats) -> Floats:
     """w(t) (T, M, 3): the masters where their trajectories put them (the initial position
     for a master without one, as its agent holds it)."""
     out = np.empty((len(times), len(sc.masters), 3))
@@ -49,12 +51,13 @@ def master_positions(sc: Scenario, times: NDArray) -> NDArray:
     return out
 
 
-def depth_in_box(p: NDArray, lo: NDArray, hi: NDArray) -> NDArray:
+def depth_in_box(p: Floats, lo: Floats, hi: Floats) -> Floats:
     """How far each point (..., 3) is inside the box [m]; negative outside."""
-    return np.minimum(p - lo, hi - p).min(axis=-1)
+    depth: Floats = np.minimum(p - lo, hi - p).min(axis=-1)
+    return depth
 
 
-def deepest_exit(p: NDArray, names: list[str], times: NDArray, lo: NDArray, hi: NDArray,
+def deepest_exit(p: Floats, names: list[str], times: Floats, lo: Floats, hi: Floats,
                  what: str) -> Check:
     """(4.6)'s region check of positions ``p`` (T, K, 3) over ``times``: the least depth
     inside [lo, hi], and who and when."""
@@ -67,8 +70,8 @@ def deepest_exit(p: NDArray, names: list[str], times: NDArray, lo: NDArray, hi: 
 
 
 def formation_checks(sc: Scenario) -> list[Check]:
-    f = "formation"
-    followers, masters, edges = sc.followers, sc.masters, [tuple(e) for e in sc.graph.edges]
+    f: Part = "formation"
+    followers, masters, edges = sc.followers, sc.masters, list(sc.graph.edges)
     out: list[Check] = []
     g_i = components(followers, edges)
     out.append(Check(part=f, assumption="Assumption 6 (i)", relation="<=", limit=1,
@@ -136,7 +139,7 @@ def demand_inside(sc: Scenario, t: float, *, samples: int = 20000) -> float:
 
 
 def coverage_checks(sc: Scenario) -> list[Check]:
-    c = "coverage"
+    c: Part = "coverage"
     d = sc.coverage.dims
     lo = np.array(sc.region.lo)[:d] + sc.safety.margin_m
     hi = np.array(sc.region.hi)[:d] - sc.safety.margin_m

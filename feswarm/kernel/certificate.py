@@ -19,10 +19,12 @@ from feswarm.kernel.exits import ExitStatus
 
 #: How the value must relate to the limit; "info" reports a number and decides nothing.
 Relation = Literal["<", "<=", ">", ">=", "info"]
+#: Which part of the system a check is about.
+Part = Literal["formation", "coverage", "plant", "sampled-data", "rates"]
 
 
 class Check(msgspec.Struct, frozen=True, kw_only=True):
-    part: Literal["formation", "coverage", "plant", "sampled-data", "rates"]
+    part: Part
     assumption: str  # where the thesis states it: "Lemma 9", "Assumption 6 (i)", ...
     what: str  # the condition, in words
     value: float  # the number that decides it

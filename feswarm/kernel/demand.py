@@ -19,14 +19,17 @@ from feswarm.math.density import GaussianMixture
 _UPPER = (np.array([0, 0, 0, 1, 1, 2]), np.array([0, 1, 2, 1, 2, 2]))
 
 
-def keyframe_cov(k: Keyframe) -> NDArray:
+def keyframe_cov(k: Keyframe) -> NDArray[np.float64]:
     """Sigma = R_z(yaw) diag(std^2) R_z(yaw)^T."""
     a = np.deg2rad(k.yaw_deg)
-    rot = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0, 0, 1.0]])
-    return rot @ np.diag(np.square(k.std)) @ rot.T
+    rot = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0, 0, 1.0]],
+                   dtype=np.float64)
+    cov: NDArray[np.float64] = rot @ np.diag(np.square(k.std)) @ rot.T
+    return cov
 
 
-def component_at(keyframes: list[Keyframe], t: float) -> tuple[NDArray, NDArray]:
+def component_at(keyframes: list[Keyframe],
+                 t: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Mean (3,) and covariance (3, 3) at time t: mean, std and yaw interpolated linearly
     between the keyframes around t, the first or last one held outside them."""
     times = np.array([k.t for k in keyframes])

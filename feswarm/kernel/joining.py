@@ -69,7 +69,7 @@ def differing_fields(mine: Scenario, theirs: Scenario) -> list[str]:
             for k in sorted(a.keys() | b.keys()) if a.get(k, missing) != b.get(k, missing)]
 
 
-def answer_scenario_queries(session: zenoh.Session, sc: Scenario) -> zenoh.Queryable:
+def answer_scenario_queries(session: zenoh.Session, sc: Scenario) -> zenoh.Queryable[None]:
     """The host's side: reply to every query with the effective scenario (msgpack)."""
     payload = msgspec.msgpack.encode(sc)
     key = wire.key_scenario(sc.name)

@@ -10,6 +10,8 @@ import logging
 import resource
 import signal
 import sys
+from types import FrameType
+from typing import NoReturn
 
 from feswarm.kernel.scenario import Scenario, load_scenario, resolve_scenario, with_overrides
 from feswarm.kernel.session import ZenohOptions, lease_for_clock
@@ -89,7 +91,7 @@ def setup_logging(name: str, verbose: bool = False) -> logging.Logger:
     return logging.getLogger(name)
 
 
-def _raise_interrupt(signum, frame):  # noqa: ARG001 - signal handler signature
+def _raise_interrupt(signum: int, frame: FrameType | None) -> NoReturn:  # noqa: ARG001
     raise KeyboardInterrupt
 
 

@@ -33,17 +33,29 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from typing import TypedDict
 
 import zenoh
 
+
+class Publishing(TypedDict, total=False):
+    """The keywords of ``Session.declare_publisher`` and ``Session.put`` that say how a
+    message travels, typed as Zenoh types them: ``**STREAM`` passes the type check."""
+
+    congestion_control: zenoh.CongestionControl
+    priority: zenoh.Priority
+    express: bool
+
+
 #: Poses, tiles, frames, setpoints, the demand: the control loop's streams.
-STREAM = dict(congestion_control=zenoh.CongestionControl.DROP,
-              priority=zenoh.Priority.DATA_HIGH, express=False)
+STREAM: Publishing = dict(congestion_control=zenoh.CongestionControl.DROP,
+                          priority=zenoh.Priority.DATA_HIGH, express=False)
 #: Run states and statuses: said again (every few hundred ticks, and at the end).
-STATE = dict(congestion_control=zenoh.CongestionControl.DROP, priority=zenoh.Priority.DATA)
+STATE: Publishing = dict(congestion_control=zenoh.CongestionControl.DROP,
+                         priority=zenoh.Priority.DATA)
 #: An emergency stop: ahead of every stream in each link's queue.
-ESTOP = dict(congestion_control=zenoh.CongestionControl.DROP,
-             priority=zenoh.Priority.REAL_TIME)
+ESTOP: Publishing = dict(congestion_control=zenoh.CongestionControl.DROP,
+                         priority=zenoh.Priority.REAL_TIME)
 #: A message that ends a process is said again this often [s] ...
 SAY_AGAIN_S = 0.25
 #: ... until its listeners have gone, or for at most this long [s].

@@ -8,7 +8,8 @@ Two layers in one file:
   no schema for a key of no known type. A message's ``log_time`` (and ``publish_time``) is
   when the recorder took it from its queue (ns since the Unix epoch, the recorder's clock:
   its arrival, within a poll of 20 ms and the backlog); the run's clock is the
-  sender's ``t``, in the payload. The file's order is the arrival order. Liveliness changes are on ``<token key>`` with schema ``feswarm.Liveliness`` (JSON:
+  sender's ``t``, in the payload. The file's order is the arrival order. Liveliness
+  changes are on ``<token key>`` with schema ``feswarm.Liveliness`` (JSON:
   ``{"alive": true|false}``).
 - **visual**: Foxglove's well-known schemas (protobuf), from ``feswarm.monitor.scene``:
   ``/scene`` (``foxglove.SceneUpdate``: region, vehicles, setpoints, trails, graph, cells,

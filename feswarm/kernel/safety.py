@@ -29,25 +29,30 @@ MODES = (Mode.FLY, Mode.HOLD, Mode.LAND, Mode.LANDED)
 FLY, HOLD, LAND, LANDED = range(len(MODES))
 
 
+Floats = NDArray[np.float64]
+Ints = NDArray[np.int_]
+Bools = NDArray[np.bool_]
+
+
 class GuardState(NamedTuple):
-    mode: NDArray  # (N,) int
-    fresh_t: NDArray  # (N,) time of the last fresh setpoint [s]
-    commanded: NDArray  # (N, 3) last setpoint flown [m]
-    hold: NDArray  # (N, 3) where a holding vehicle stays [m]
-    stopped: NDArray  # (N,) bool: kept at its last commanded point by the separation rule
+    mode: Ints  # (N,) int
+    fresh_t: Floats  # (N,) time of the last fresh setpoint [s]
+    commanded: Floats  # (N, 3) last setpoint flown [m]
+    hold: Floats  # (N, 3) where a holding vehicle stays [m]
+    stopped: Bools  # (N,) bool: kept at its last commanded point by the separation rule
 
 
-def initial_guard(positions: NDArray, t: float) -> GuardState:
+def initial_guard(positions: Floats, t: float) -> GuardState:
     """Every vehicle flying, its lease fresh at ``t``, commanded where it is."""
     p = np.array(positions, dtype=float)
     return GuardState(np.full(len(p), FLY), np.full(len(p), float(t)), p.copy(), p.copy(),
                       np.zeros(len(p), dtype=bool))
 
 
-def guard(state: GuardState, *, t: float, dt: float, wanted: NDArray, fresh: NDArray,
-          measured: NDArray, lo: NDArray, hi: NDArray, limits: Safety,
-          estop: bool = False, land: NDArray | None = None
-          ) -> tuple[GuardState, NDArray, list[tuple[int, int, int]]]:
+def guard(state: GuardState, *, t: float, dt: float, wanted: Floats, fresh: Bools,
+          measured: Floats, lo: Floats, hi: Floats, limits: Safety,
+          estop: bool = False, land: Bools | None = None
+          ) -> tuple[GuardState, Floats, list[tuple[int, int, int]]]:
     """One tick of the safety layer.
 
     Parameters
@@ -79,10 +84,10 @@ def guard(state: GuardState, *, t: float, dt: float, wanted: NDArray, fresh: NDA
                   lo_s=lo_s, hi_s=hi_s, limits=limits, estop=estop, land=land)
 
 
-def _guard(state: GuardState, *, t: float, dt: float, wanted: NDArray, fresh: NDArray,
-           measured: NDArray, lo: NDArray, lo_s: NDArray, hi_s: NDArray, limits: Safety,
-           estop: bool, land: NDArray | None = None
-           ) -> tuple[GuardState, NDArray, list[tuple[int, int, int]]]:
+def _guard(state: GuardState, *, t: float, dt: float, wanted: Floats, fresh: Bools,
+           measured: Floats, lo: Floats, lo_s: Floats, hi_s: Floats, limits: Safety,
+           estop: bool, land: Bools | None = None
+           ) -> tuple[GuardState, Floats, list[tuple[int, int, int]]]:
     """``guard``'s general case: any modes, any freshness, an emergency stop."""
     # A measurement that is not a number never becomes a target: hold the commanded point.
     measured = np.where(np.isfinite(measured), measured, state.commanded)
@@ -128,7 +133,7 @@ def grounded(state: GuardState, rows: list[int]) -> GuardState:
     return state._replace(mode=mode)
 
 
-def revived(state: GuardState, row: int, position: NDArray, t: float) -> GuardState:
+def revived(state: GuardState, row: int, position: Floats, t: float) -> GuardState:
     """Row ``row`` flies again from ``position`` (a spare, up in its slot), its lease fresh
     at ``t``: the speed limit then leads it from where it is, as at the start."""
     mode, fresh_t = state.mode.copy(), state.fresh_t.copy()
@@ -138,7 +143,7 @@ def revived(state: GuardState, row: int, position: NDArray, t: float) -> GuardSt
     return GuardState(mode, fresh_t, commanded, hold, stopped)
 
 
-def _limited(commanded: NDArray, target: NDArray, limits: Safety, dt: float) -> NDArray:
+def _limited(commanded: Floats, target: Floats, limits: Safety, dt: float) -> Floats:
     """The commanded points moved towards ``target`` by at most ``max_speed_mps * dt``."""
     step = target - commanded
     norm = np.linalg.norm(step, axis=1)
@@ -147,8 +152,8 @@ def _limited(commanded: NDArray, target: NDArray, limits: Safety, dt: float) -> 
     return commanded + step * scale[:, None]
 
 
-def separated(before: NDArray, after: NDArray, d: float, movable: NDArray
-              ) -> tuple[NDArray, NDArray]:
+def separated(before: Floats, after: Floats, d: float, movable: Bools
+              ) -> tuple[Floats, Bools]:
     """The commanded points ``after`` (N, 3), with ``movable`` vehicles kept at ``before``
     wherever their moves brought a pair closer than ``d``; returns (points, which were kept).
 
@@ -186,7 +191,7 @@ def separated(before: NDArray, after: NDArray, d: float, movable: NDArray
     return out, kept
 
 
-def _pairs_within(p: NDArray, d: float) -> tuple[NDArray, NDArray]:
+def _pairs_within(p: Floats, d: float) -> tuple[Ints, Ints]:
     """Index arrays (i, j), i < j, of the pairs of points of ``p`` (N, 3) closer than d (a
     k-d tree: as fast as all pairs in numpy at N = 5, and faster from N = 34 on, measured)."""
     pairs = cKDTree(p).query_pairs(d, output_type="ndarray")

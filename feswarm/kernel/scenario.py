@@ -12,6 +12,7 @@ error names the field in the same notation.
 
 from __future__ import annotations
 
+import importlib
 import os
 from pathlib import Path
 from typing import Any
@@ -56,7 +57,7 @@ __all__ = [
 ]
 
 
-def load_scenario(path: str | os.PathLike, *, assumptions: bool = True) -> Scenario:
+def load_scenario(path: str | os.PathLike[str], *, assumptions: bool = True) -> Scenario:
     """Read and check a scenario file; raises ScenarioError naming the file and the field.
     ``assumptions`` False: as ``check_scenario`` says, for the certificate to report them."""
     path = Path(path)
@@ -78,10 +79,14 @@ def scenario_dirs() -> list[Path]:
     """Where a bare scenario name is looked up: $FESWARM_SCENARIOS (``:``-separated), then
     the scenarios shipped with feswarm (package data of ``feswarm.scenarios``; in the
     repository that is deploy/scenarios)."""
-    import feswarm.scenarios
-
+    # Imported by name: the package is deploy/scenarios, laid out as feswarm.scenarios only
+    # by the installation (a type checker over the source tree does not see it).
+    shipped = importlib.import_module("feswarm.scenarios")
+    if shipped.__file__ is None:
+        raise ScenarioError("feswarm.scenarios is installed without its files: reinstall "
+                            "feswarm")
     dirs = [Path(p) for p in os.environ.get("FESWARM_SCENARIOS", "").split(os.pathsep) if p]
-    dirs.append(Path(feswarm.scenarios.__file__).resolve().parent)
+    dirs.append(Path(shipped.__file__).resolve().parent)
     return dirs
 
 

@@ -233,7 +233,7 @@ def open_session(conf: zenoh.Config) -> zenoh.Session:
     """``zenoh.open(conf)``, interruptible; a client announces where it connects first.
     Zenoh's own log goes to standard output when RUST_LOG asks for it (e.g.
     ``RUST_LOG=zenoh=warn``)."""
-    zenoh.try_init_log_from_env()
+    zenoh.try_init_log_from_env()  # type: ignore[no-untyped-call]  # zenoh's stub: no "-> None"
     if json.loads(conf.get_json("mode")) == "client":
         log.info("connecting to %s with a %s ms lease (waiting until a router answers)",
                  ", ".join(json.loads(conf.get_json("connect/endpoints"))) or "no endpoint",

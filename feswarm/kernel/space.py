@@ -16,14 +16,17 @@ from __future__ import annotations
 import collections
 import contextlib
 import threading
+from typing import Unpack
 
 import msgspec
 import numpy as np
 import zenoh
+from numpy.typing import ArrayLike
 
 from feswarm.kernel import wire
+from feswarm.kernel.qos import Publishing
 from feswarm.kernel.scenario import Scenario
-from feswarm.kernel.tiles import tile_chunks, tiles_of
+from feswarm.kernel.tiles import Tile, tile_chunks, tiles_of
 
 #: Ticks of history the queryable answers from: with the one-tick setpoint delay the plant
 #: may already have published tick k + 1 while an agent still plans tick k.
@@ -33,7 +36,8 @@ HISTORY_TICKS = 3
 class SpacePoses:
     """Per-tile pose publication and the queryable behind it; inert unless coverage."""
 
-    def __init__(self, session: zenoh.Session, sc: Scenario, **qos) -> None:
+    def __init__(self, session: zenoh.Session, sc: Scenario,
+                 **qos: Unpack[Publishing]) -> None:
         self.enabled = sc.kind == "coverage"
         self._session = session
         self._swarm = sc.name
@@ -41,27 +45,28 @@ class SpacePoses:
         self._tile = sc.coverage.tile_m
         self._qos = qos
         #: (ix, iy, iz) -> its key and publisher, declared on first use.
-        self._pubs: dict[tuple, tuple[str, zenoh.Publisher]] = {}
+        self._pubs: dict[Tile, tuple[str, zenoh.Publisher]] = {}
         self._history: collections.deque[list[tuple[str, bytes]]] = collections.deque(
             maxlen=HISTORY_TICKS)
         self._lock = threading.Lock()
         self.queries = 0
-        self._queryable = self._tick_pub = None
+        self._queryable: zenoh.Queryable[None] | None = None
+        self._tick_pub: zenoh.Publisher | None = None
         if self.enabled:
             self._queryable = session.declare_queryable(wire.key_space_all(sc.name),
                                                         self._on_query)
             self._tick_pub = session.declare_publisher(wire.key_space_tick(sc.name), **qos)
 
-    def publish(self, positions, frame: wire.Poses) -> int:
+    def publish(self, positions: ArrayLike, frame: wire.Poses) -> int:
         """Publish one tick: ``frame.poses[j]`` is the pose of the vehicle at
         ``positions[j]``; by tile, then the tick marker. Returns the puts made."""
-        if not self.enabled or not frame.poses:
+        if self._tick_pub is None or not frame.poses:  # not coverage, or nothing to say
             return 0
-        groups: dict[tuple, list[wire.VehiclePose]] = {}
-        for t, entry in zip(tiles_of(positions, self._lo, self._hi, self._tile).tolist(),
-                            frame.poses):
-            groups.setdefault(tuple(t), []).append(entry)
-        tick = []
+        groups: dict[Tile, list[wire.VehiclePose]] = {}
+        for (ix, iy, iz), pose in zip(tiles_of(positions, self._lo, self._hi,
+                                               self._tile).tolist(), frame.poses):
+            groups.setdefault((ix, iy, iz), []).append(pose)
+        tick: list[tuple[tuple[str, zenoh.Publisher], bytes]] = []
         for t, entries in groups.items():
             entry = self._pubs.get(t)
             if entry is None:  # a tile occupied for the first time
@@ -88,7 +93,9 @@ class SpacePoses:
                 query.reply(key, payload)
 
     def close(self) -> None:
-        for d in [pub for _, pub in self._pubs.values()] + [self._tick_pub, self._queryable]:
+        declared: list[zenoh.Publisher | zenoh.Queryable[None] | None] = [
+            pub for _, pub in self._pubs.values()]
+        for d in [*declared, self._tick_pub, self._queryable]:
             if d is not None:
                 with contextlib.suppress(zenoh.ZError):
-                    d.undeclare()
+                    d.undeclare()  # type: ignore[no-untyped-call]  # zenoh's stub: no "-> None"

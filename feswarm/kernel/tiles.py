@@ -14,27 +14,37 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 Tile = tuple[int, int, int | None]  # (ix, iy, iz); iz None: the whole column (2D)
+Floats = NDArray[np.float64]
 
 
-def grid_shape(lo: NDArray, hi: NDArray, tile: float) -> tuple[int, int, int]:
+def _count(a: float, b: float, tile: float) -> int:
+    return max(1, math.ceil((b - a) / tile - 1e-9))
+
+
+def grid_shape(lo: Floats, hi: Floats, tile: float) -> tuple[int, int, int]:
     """Number of tiles along x, y, z (the last ones may stick out of the region)."""
-    return tuple(max(1, math.ceil((b - a) / tile - 1e-9)) for a, b in zip(lo, hi))
+    a, b = np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
+    if a.shape != (3,) or b.shape != (3,):
+        raise ValueError(f"region corners must be 3-vectors, found {a.shape} and {b.shape}")
+    return (_count(a[0], b[0], tile), _count(a[1], b[1], tile), _count(a[2], b[2], tile))
 
 
-def tiles_of(positions: NDArray, lo: NDArray, hi: NDArray, tile: float) -> NDArray:
+def tiles_of(positions: ArrayLike, lo: Floats, hi: Floats, tile: float) -> NDArray[np.int_]:
     """The tiles (..., 3) holding ``positions`` (..., 3); a position outside the region goes
     to the nearest tile, so every vehicle is always under exactly one key."""
     n = np.array(grid_shape(lo, hi, tile))
-    idx = np.floor((np.asarray(positions, dtype=float) - lo) / tile).astype(int)
-    return np.clip(idx, 0, n - 1)
+    idx = np.floor((np.asarray(positions, dtype=np.float64) - lo) / tile).astype(np.int_)
+    out: NDArray[np.int_] = np.clip(idx, 0, n - 1)
+    return out
 
 
-def tile_of(pos: NDArray, lo: NDArray, hi: NDArray, tile: float) -> tuple[int, int, int]:
+def tile_of(pos: ArrayLike, lo: Floats, hi: Floats, tile: float) -> tuple[int, int, int]:
     """The tile holding one position ``pos`` (3,)."""
-    return tuple(int(i) for i in tiles_of(pos, lo, hi, tile))
+    ix, iy, iz = (int(i) for i in tiles_of(pos, lo, hi, tile))
+    return (ix, iy, iz)
 
 
 def tile_chunks(t: Tile) -> str:
@@ -42,7 +52,7 @@ def tile_chunks(t: Tile) -> str:
     return f"{t[0]}/{t[1]}/{'*' if t[2] is None else t[2]}"
 
 
-def tiles_meeting_ball(centre: NDArray, r: float, lo: NDArray, hi: NDArray, tile: float,
+def tiles_meeting_ball(centre: Floats, r: float, lo: Floats, hi: Floats, tile: float,
                        dims: int) -> set[Tile]:
     """Every tile that meets the ball of radius ``r`` around ``centre`` (3,) — the disc in
     x, y when ``dims`` is 2 — clipped to the region's grid.

@@ -20,7 +20,7 @@ import enum
 import logging
 import socket
 from collections import Counter
-from typing import TYPE_CHECKING, Annotated, Literal, TypeVar
+from typing import TYPE_CHECKING, Annotated, Any, Literal, TypeVar
 
 import msgspec
 
@@ -429,8 +429,9 @@ def message_type(key: str) -> type[Msg] | None:
         return None
     rest = parts[3:]
     if rest[0] == "uav" and len(rest) == 3:
-        return {"pose": Pose, "setpoint": Setpoint, "status": UavStatus,
-                "command": Command}.get(rest[2])
+        by_leaf: dict[str, type[Msg]] = {"pose": Pose, "setpoint": Setpoint,
+                                         "status": UavStatus, "command": Command}
+        return by_leaf.get(rest[2])
     if rest[0] == "uav" and rest[2:] == ["command", "reply"]:
         return CommandReply
     if rest[0] == "status" and len(rest) == 3:
@@ -438,8 +439,9 @@ def message_type(key: str) -> type[Msg] | None:
     if rest[0] == "space":
         return Poses
     if len(rest) == 1:
-        return {"density": Density, "estop": EStop, "run": RunState,
-                "fault": Fault}.get(rest[0])
+        by_name: dict[str, type[Msg]] = {"density": Density, "estop": EStop, "run": RunState,
+                                         "fault": Fault}
+        return by_name.get(rest[0])
     return None
 
 
@@ -455,7 +457,8 @@ def uav_of(key: str) -> str:
 _encoder = msgspec.msgpack.Encoder()
 encode = _encoder.encode
 
-_DECODERS: dict[type, msgspec.msgpack.Decoder] = {
+#: Each decoder decodes its own type (Any to the type checker: the types differ).
+_DECODERS: dict[type[Msg], msgspec.msgpack.Decoder[Any]] = {
     cls: msgspec.msgpack.Decoder(cls)
     for cls in (Pose, Poses, Setpoint, RunState, Status, UavStatus, EStop, Density, Fault,
                 Taken, Command, CommandReply)
@@ -490,7 +493,7 @@ T = TypeVar("T", bound=Msg)
 def decode(cls: type[T], payload: bytes, key: str, rejects: Rejects) -> T | None:
     """Decode ``payload`` as ``cls`` or count it as rejected and return None. Never raises."""
     try:
-        msg = _DECODERS[cls].decode(payload)
+        msg: T = _DECODERS[cls].decode(payload)  # a cls: the decoder is cls's own
     except msgspec.ValidationError as e:
         rejects.reject(f"{cls.__name__}: invalid", key, str(e))
         return None
