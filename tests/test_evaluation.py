@@ -90,9 +90,20 @@ def test_process_kinds_never_import_each_other(folder):
 @pytest.mark.parametrize("path", sorted(str(p.relative_to(ROOT)) for p in (
     ROOT / "feswarm" / "kernel").rglob("*.py")))
 def test_the_kernel_depends_only_on_the_math(path):
+    # The one exception: a scenario's [[faults]] are decoded by the faults package's spec
+    # (feswarm.faults.spec), a configuration leaf that depends on the kernel's config and
+    # units alone (the test below), so that the faults live in one package.
     mods = {m for m in imported_modules(ROOT / path) if m.startswith("feswarm")}
-    assert all(m.startswith(("feswarm.kernel", "feswarm.math")) or m == "feswarm.scenarios"
-               for m in mods), mods
+    assert all(m.startswith(("feswarm.kernel", "feswarm.math")) or m in (
+        "feswarm.scenarios", "feswarm.faults.spec") for m in mods), mods
+
+
+def test_the_fault_spec_the_kernel_reads_depends_on_the_kernels_config_alone():
+    mods = {m for m in imported_modules(ROOT / "feswarm/faults/spec.py")
+            if m.startswith("feswarm")}
+    # (the scenario schema only for its type annotations, under TYPE_CHECKING)
+    assert mods <= {"feswarm.kernel.config", "feswarm.kernel.units",
+                    "feswarm.kernel.scenario_schema"}, mods
 
 
 @pytest.mark.parametrize("path", sorted(str(p.relative_to(ROOT)) for p in (
