@@ -63,7 +63,8 @@ def link_opener(sc: Scenario, *, dry_run: bool, cache_dir: Path) -> Callable[[Ro
 
     def make(r: Robot):
         if dry_run:
-            start = r.initial_position or tuple(sc.vehicle(r.id).initial[:2]) + (0.0,)
+            x, y = sc.vehicle(r.id).initial[:2]
+            start = r.initial_position or (x, y, 0.0)
             return DryRunLink(r.id, start, sys.stdout)
         return CrazyflieLink(r.id, r.uri, str(cache_dir))
 

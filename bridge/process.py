@@ -284,10 +284,10 @@ def main(args: argparse.Namespace) -> int:
     # be built from fails naming its field, with nothing to close.
     opts = link_options(args)
     if args.mode == "rates":
-        opts = dataclasses.replace(opts, latency_limit_s=latency_limit_s(sc, 1.0 / args.pose_hz))
+        limit_s = latency_limit_s(sc, 1.0 / args.pose_hz)
+        opts = dataclasses.replace(opts, latency_limit_s=limit_s)
         log.info("rates mode: a vehicle whose command latency passes %.1f ms (half the "
-                 "certified delay margin) is handed back to position hold",
-                 opts.latency_limit_s * 1e3)
+                 "certified delay margin) is handed back to position hold", limit_s * 1e3)
     reports = TickReports()
     # The process' one counter object: the fleet writes its fields, the host the others.
     counters = HostCounters()

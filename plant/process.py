@@ -17,7 +17,7 @@ import logging
 import time
 
 import zenoh
-from feswarm.plant.sim_fleet import SimulatedFleet, make_fleet
+from feswarm.plant.sim_fleet import IdealFleet, SimFleet, make_fleet
 
 from feswarm.host.host import VehicleHost
 from feswarm.host.lockstep import LockstepRun
@@ -42,7 +42,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_zenoh_arguments(p)
 
 
-def fly(host: VehicleHost, fleet: SimulatedFleet) -> None:
+def fly(host: VehicleHost, fleet: SimFleet | IdealFleet) -> None:
     """The run, lockstep or realtime, to its end; its timing in the host's counters."""
     sc, period, c = host.sc, tick_period(host.sc), host.counters
     fleet.ready()  # the compiled plant loaded: its start-up is not the loop's

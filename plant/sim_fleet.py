@@ -158,7 +158,7 @@ class IdealFleet(SimulatedFleet):
 
 
 def make_fleet(sc: Scenario, period: float,
-               counters: HostCounters | None = None) -> SimulatedFleet:
+               counters: HostCounters | None = None) -> SimFleet | IdealFleet:
     """The fleet the scenario's ``plant.model`` asks for, counting into ``counters``."""
     return (IdealFleet(sc, period, counters) if sc.plant.model == "ideal"
             else SimFleet(sc, period, counters))

@@ -136,8 +136,9 @@ def run_start(up_wall: float, peers: dict[str, wire.Status | None]
                if st is not None and st.start_wall is not None]
     if running:
         return min(running)
-    if any(st is None or (st.up_wall is None and st.state != "done")
-           for st in peers.values()):
+    known = [st for st in peers.values() if st is not None]
+    if len(known) < len(peers) or any(st.up_wall is None and st.state != "done"
+                                      for st in known):
         return None
-    ups = [up_wall] + [st.up_wall for st in peers.values() if st.up_wall is not None]
+    ups = [up_wall] + [st.up_wall for st in known if st.up_wall is not None]
     return max(ups) + CLOCK_SLACK_S if len(ups) > 1 else up_wall

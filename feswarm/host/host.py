@@ -19,7 +19,7 @@ import logging
 import threading
 import time
 from collections import Counter
-from typing import Literal
+from typing import Literal, TypeVar
 
 import zenoh
 from numpy.typing import NDArray
@@ -40,8 +40,10 @@ from feswarm.kernel.joining import (
     scenario_digest,
 )
 from feswarm.kernel.procargs import cpu_ms
+from feswarm.kernel.qos import Publishing
 from feswarm.kernel.safety import describe
 from feswarm.kernel.scenario import Scenario, ScenarioError
+from feswarm.kernel.session import has_subscribers
 from feswarm.kernel.space import SpacePoses
 
 log = logging.getLogger("host")
@@ -58,12 +60,22 @@ CLAIMS_HEARD_S = 1.5
 CLOCK_AHEAD_S = 5.0
 
 
+E = TypeVar("E")
+
+
+def entered(declared: E | None) -> E:
+    """What ``VehicleHost.__enter__`` declares, used only inside its ``with`` block."""
+    if declared is None:
+        raise RuntimeError("VehicleHost used outside its `with` block")
+    return declared
+
+
 class VehicleHost:
     """The Zenoh side of a fleet. Use as a context manager: every declaration is undone on
     exit, whatever the exit path."""
 
     def __init__(self, session: zenoh.Session, sc: Scenario, ident: str, role: wire.Role, *,
-                 qos: dict, fleet: Fleet, counters: HostCounters,
+                 qos: Publishing, fleet: Fleet, counters: HostCounters,
                  flies: list[str] | None = None) -> None:
         """``fleet``: what the host flies, whose word says which vehicles it flies now and
         which local controller flies each; ``counters``: the process' one counter Struct,
@@ -190,7 +202,7 @@ class VehicleHost:
         queries, the process' CPU), the rejects by kind and the fleet's links, if any."""
         c = self.counters
         c.impostor_tokens = self.agents.impostors + self.monitors.impostors
-        c.cpu_ms, c.space_queries = cpu_ms(), self.space.queries
+        c.cpu_ms, c.space_queries = cpu_ms(), entered(self.space).queries
         self._status_pub.put(wire.encode(wire.Status(
             sender=self.ident, seq=self._next_seq("status"), t=t, role=self.role,
             state=state, rejected=self.rejects.total, digest=self.digest,
@@ -235,18 +247,19 @@ class VehicleHost:
         tools, a density driver, a person's subscriber): put only while one listens, as the
         monitor's frame is. Formation agents subscribe to their neighbours by id."""
         self.intake.publishing(frame.tick)
-        puts = self.space.publish(positions, frame)
+        puts = entered(self.space).publish(positions, frame)
         for uav, entry in zip(uavs, frame.poses):
             pub = self._pose_pubs[uav]
-            if self._by_id or pub.matching_status.matching:
+            if self._by_id or has_subscribers(pub):
                 pub.put(wire.encode(frame.pose(entry)))
                 puts += 1
         # Kept for a monitor ever seen: one cut off by a router outage asks for them after.
-        if self.monitors.seen or self._frame_pub.matching_status.matching:
+        frame_pub = entered(self._frame_pub)
+        if self.monitors.seen or has_subscribers(frame_pub):
             payload = wire.encode(frame)
             self.history.frame(frame.tick, payload)
-            if self.monitors.current() or self._frame_pub.matching_status.matching:
-                self._frame_pub.put(payload)
+            if self.monitors.current() or has_subscribers(frame_pub):
+                frame_pub.put(payload)
                 puts += 1
         self.counters.pose_puts += puts
 

@@ -258,3 +258,9 @@ def flush(session: zenoh.Session, key: str, timeout_s: float = 10.0) -> None:
     right after a put can drop the put (seen with a final status under access control);
     call this between the two."""
     list(session.liveliness().get(key, timeout=timeout_s))
+
+
+def has_subscribers(pub: zenoh.Publisher) -> bool:
+    """Whether a subscriber matches ``pub`` now. zenoh-python 1.x returns a MatchingStatus
+    whose ``matching`` says it; its type stub says bool, hence the one ignore here."""
+    return bool(pub.matching_status.matching)  # type: ignore[attr-defined]
