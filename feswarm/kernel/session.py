@@ -233,7 +233,7 @@ def open_session(conf: zenoh.Config) -> zenoh.Session:
     """``zenoh.open(conf)``, interruptible; a client announces where it connects first.
     Zenoh's own log goes to standard output when RUST_LOG asks for it (e.g.
     ``RUST_LOG=zenoh=warn``)."""
-    zenoh.try_init_log_from_env()
+    zenoh.try_init_log_from_env()  # type: ignore[no-untyped-call]  # zenoh's stub: no "-> None"
     if json.loads(conf.get_json("mode")) == "client":
         log.info("connecting to %s with a %s ms lease (waiting until a router answers)",
                  ", ".join(json.loads(conf.get_json("connect/endpoints"))) or "no endpoint",
@@ -258,3 +258,9 @@ def flush(session: zenoh.Session, key: str, timeout_s: float = 10.0) -> None:
     right after a put can drop the put (seen with a final status under access control);
     call this between the two."""
     list(session.liveliness().get(key, timeout=timeout_s))
+
+
+def has_subscribers(pub: zenoh.Publisher) -> bool:
+    """Whether a subscriber matches ``pub`` now. zenoh-python 1.x returns a MatchingStatus
+    whose ``matching`` says it; its type stub says bool, hence the one ignore here."""
+    return bool(pub.matching_status.matching)  # type: ignore[attr-defined]
