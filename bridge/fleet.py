@@ -62,7 +62,7 @@ from numpy.typing import NDArray
 
 from feswarm.host.backend import Measurement
 from feswarm.kernel.clock import FrameTicker, WallTicker
-from feswarm.kernel.counters import HostCounters, VehicleLink
+from feswarm.kernel.counters import HostCounters, VehicleLink, measured_link
 from feswarm.kernel.scenario import Scenario
 
 log = logging.getLogger("bridge")
@@ -339,7 +339,7 @@ class CrazyflieFleet:
                     v.ident))
             with contextlib.suppress(KeyError):  # KeyError: never sent to
                 fields["superseded"] = self.senders.stats(v.ident).superseded
-            out[v.ident] = VehicleLink(**fields)
+            out[v.ident] = measured_link(fields)
         return out
 
 

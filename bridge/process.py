@@ -40,7 +40,7 @@ from feswarm.kernel.assumptions import game_checks
 from feswarm.kernel.certificate import certificate, refuse_failing
 from feswarm.kernel.counters import HostCounters
 from feswarm.kernel.exits import ExitStatus
-from feswarm.kernel.procargs import add_scenario_arguments, start_process
+from feswarm.kernel.procargs import add_scenario_arguments, begin_process
 from feswarm.kernel.scenario import Scenario, ScenarioError
 from feswarm.kernel.session import add_zenoh_arguments, open_client
 
@@ -263,7 +263,7 @@ def check_arguments(args: argparse.Namespace) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    sc = start_process("bridge", args)
+    sc, zenoh_opts = begin_process("bridge", args.id, args)
     if sc.clock != "realtime":
         log.info("real vehicles fly in real time: using the realtime clock")
         sc = msgspec.structs.replace(sc, clock="realtime")
@@ -297,7 +297,7 @@ def main(args: argparse.Namespace) -> int:
                           connect_timeout_s=opts.connect_timeout_s,
                           answer_timeout_s=opts.answer_timeout_s).start()
     try:
-        with open_client(args) as session:
+        with open_client(zenoh_opts) as session:
             return run_bridge(sc, session, fleet, connector, reports, args)
     finally:
         fleet.close()

@@ -26,7 +26,7 @@ from feswarm.kernel import qos
 from feswarm.kernel.clock import tick_count, tick_period
 from feswarm.kernel.counters import HostCounters
 from feswarm.kernel.exits import ExitStatus
-from feswarm.kernel.procargs import add_scenario_arguments, cpu_ms, start_process
+from feswarm.kernel.procargs import add_scenario_arguments, begin_process, cpu_ms
 from feswarm.kernel.scenario import Scenario
 from feswarm.kernel.session import add_zenoh_arguments, open_client
 
@@ -90,6 +90,6 @@ def run_plant(sc: Scenario, session: zenoh.Session, ident: str, *,
 
 
 def main(args: argparse.Namespace) -> int:
-    sc = start_process("plant", args)
-    with open_client(args) as session:
+    sc, opts = begin_process("plant", args.id, args)
+    with open_client(opts) as session:
         return run_plant(sc, session, args.id, wait_monitor=not args.no_wait_monitor)

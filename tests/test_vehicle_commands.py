@@ -45,17 +45,20 @@ def test_a_spare_takes_a_vehicles_slot_in_flight_and_the_formation_converges(swa
     fakes, robots = fleet_of_fakes(sc)
     spare = FakeCrazyflie(udp_port(), SPARE_AT).__enter__()
     try:
-        start(swarm, tmp_path, sc, [*robots, ("cf9", spare.port, SPARE_AT)], 24,
+        # The run's wall time: the swap's landing (6.5 s), the spare's take-off (2.5 s) and
+        # its flight into the slot, after a `feswarm swap` process has started (seconds on
+        # a loaded machine), with room to converge.
+        start(swarm, tmp_path, sc, [*robots, ("cf9", spare.port, SPARE_AT)], 30,
               "--spare", "cf9")
         swarm.wait_for_time("formation", "m1", 3.0)
-        # A spare that is not there: refused, named.
-        res = feswarm(swarm, "swap", "f2", "--spare", "cf7", "--scenario", "formation")
-        assert res.returncode == 1 and "no spare `cf7` ready here (ready: cf9" in res.stderr, \
-            res.stderr
         res = feswarm(swarm, "swap", "f2", "--spare", "cf9", "--scenario", "formation")
         assert res.returncode == 0, res.stderr + swarm.logs()
         assert "spare cf9 flies f2's slot" in res.stderr
-        # The same spare twice: it is no spare any more.
+        # A spare that is not there: refused, named; the same spare twice: no spare any more.
+        res = feswarm(swarm, "swap", "f1", "--spare", "cf7", "--scenario", "formation",
+                      "--wait", "0")
+        assert res.returncode == 1 and "no spare `cf7` ready here (ready: none" in res.stderr, \
+            res.stderr
         res = feswarm(swarm, "swap", "f1", "--spare", "cf9", "--scenario", "formation",
                       "--wait", "0")
         assert res.returncode == 1 and "no spare `cf9`" in res.stderr, res.stderr

@@ -180,3 +180,27 @@ def test_the_typed_counters_keep_the_status_readable_both_ways():
     assert (back.sender, back.state, back.counters) == ("f1", "running", {})
     assert wire.decode(wire.Status, wire.encode(new), "k", rejects) == new
     assert rejects.total == 0
+
+
+@given(st.dictionaries(
+    st.sampled_from(["flying_s", "setpoint_hz", "pose_hz", "latency_ms", "link_quality",
+                     "command_latency_p95_ms", "hover_thrust_n"]),
+    st.floats(allow_nan=True, allow_infinity=True) | st.none()))
+def test_a_bridges_measured_link_figures_always_make_a_status_every_reader_takes(figures):
+    """A figure as measured may be NaN, infinite or past its bound (cflib's link quality,
+    100 - 10 x retries, goes below 0): one such value on the wire would make the monitor
+    reject the bridge's whole Status. measured_link makes each valid, keeping the finite
+    ones in bounds as they are."""
+    from feswarm.kernel.counters import measured_link
+
+    fields = {k: v for k, v in figures.items()
+              if v is not None or k not in ("flying_s", "setpoint_hz", "pose_hz")}
+    link = measured_link(fields)
+    st_ = wire.Status(sender="bridge", seq=0, t=0.0, role="bridge", state="running",
+                      links={"m1": link, "m2~cf9": link})
+    rejects = wire.Rejects(logging.getLogger("test"))
+    got = wire.decode(wire.Status, wire.encode(st_), "k", rejects)
+    assert got is not None and rejects.total == 0
+    for k, v in fields.items():
+        if v is not None and math.isfinite(v) and 0.0 <= v <= 100.0:
+            assert getattr(got.links["m1"], k) == v

@@ -14,9 +14,12 @@ ticks. ``summary.json`` lists every counter, zeros too (feswarm.kernel.summary's
 
 from __future__ import annotations
 
+import math
+from collections.abc import Mapping
 from typing import Annotated
 
 import msgspec
+import msgspec.inspect
 
 #: An event count or a duration [ms]: never negative (as on the wire, ``wire.Status``).
 Count = Annotated[int, msgspec.Meta(ge=0)]
@@ -182,3 +185,38 @@ class VehicleLink(msgspec.Struct, kw_only=True):
     #: Rates mode: the hover thrust measured on the vehicle after take-off (its firmware
     #: PID's command through its thrust map), which the off-board controller flies with.
     hover_thrust_n: Newtons | None = None
+
+
+def _float_bounds() -> dict[str, tuple[float, float, bool]]:
+    """Each float field of VehicleLink: (lowest, highest, whether it may be None)."""
+    out: dict[str, tuple[float, float, bool]] = {}
+    info = msgspec.inspect.type_info(VehicleLink)
+    assert isinstance(info, msgspec.inspect.StructType)  # a Struct's info, by construction
+    for f in info.fields:
+        t, optional = f.type, False
+        if isinstance(t, msgspec.inspect.UnionType):
+            optional = any(isinstance(u, msgspec.inspect.NoneType) for u in t.types)
+            t = next(u for u in t.types if not isinstance(u, msgspec.inspect.NoneType))
+        if isinstance(t, msgspec.inspect.FloatType):
+            out[f.name] = (t.ge if t.ge is not None else -math.inf,
+                           t.le if t.le is not None else math.inf, optional)
+    return out
+
+
+_LINK_FLOATS = _float_bounds()
+
+
+def measured_link(fields: Mapping[str, float | int | None]) -> VehicleLink:
+    """A VehicleLink from measured figures, made valid for the wire: a non-finite float is
+    unknown (None, or 0 where the field has no None), and a float outside its bounds is
+    clamped onto them. A figure as measured can be either (a mean over nothing, cflib's
+    link quality 100 - 10 x retries below 0), and one such value would make every reader
+    reject the bridge's whole Status."""
+    clean: dict[str, float | int | None] = {}
+    for name, v in fields.items():
+        if name in _LINK_FLOATS and v is not None:
+            lo, hi, optional = _LINK_FLOATS[name]
+            v = (min(max(float(v), lo), hi) if math.isfinite(v)
+                 else None if optional else 0.0)
+        clean[name] = v
+    return msgspec.convert(clean, VehicleLink)

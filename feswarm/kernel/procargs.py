@@ -65,17 +65,6 @@ def begin_process(kind: str, ident: str, args: argparse.Namespace
     return sc, opts
 
 
-def start_process(kind: str, args: argparse.Namespace) -> Scenario:
-    """``begin_process`` for the processes that still read their lease from ``args``
-    (``ZenohOptions.from_args(args)`` after this call): it fills ``args.lease_ms`` in.
-    Kept for those callers (agents, plant, bridge, monitor, record, view, density); new
-    code takes ``begin_process``'s options, and this goes once they all do."""
-    sc = _begin(kind, args.id, args)
-    if getattr(args, "lease_ms", 0) is None:
-        args.lease_ms = lease_for_clock(sc.clock)
-    return sc
-
-
 def _begin(kind: str, ident: str, args: argparse.Namespace) -> Scenario:
     """Log as ``kind[ident]``, let SIGTERM unwind like Ctrl-C, and load the effective
     scenario (file plus overrides)."""

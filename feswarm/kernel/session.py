@@ -99,8 +99,8 @@ class ZenohOptions:
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> ZenohOptions:
         """The options of the flags ``add_zenoh_arguments`` declares (client or router);
-        without ``--lease-ms``, LEASE_MS (a process with a scenario has had its clock's
-        lease filled in by ``procargs.start_process``)."""
+        without ``--lease-ms``, LEASE_MS (a process with a scenario takes its clock's
+        lease from ``procargs.begin_process`` instead)."""
         lease = getattr(args, "lease_ms", None)
         return cls(endpoints=tuple(getattr(args, "connect", None)
                                    or getattr(args, "listen", None) or ()),

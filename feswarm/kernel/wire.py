@@ -154,6 +154,12 @@ class Density(Msg, frozen=True):
 Role = Literal["plant", "agent", "monitor", "bridge", "launcher", "density"]
 
 
+#: A bridge's name for a vehicle's link figures: the vehicle id of its slot, or
+#: ``<slot>~<robot>`` for one a swap retired from its slot (``~`` is in no id, so the two
+#: never meet).
+LinkName = Annotated[str, msgspec.Meta(pattern=r"^[A-Za-z0-9_-]{1,32}(~[A-Za-z0-9_-]{1,64})?$")]
+
+
 class Status(Msg, frozen=True):
     """Any process -> monitor: health and counters, on ``key_status``."""
 
@@ -185,7 +191,7 @@ class Status(Msg, frozen=True):
     agent_counters: AgentCounters | None = None
     rejects: dict[Annotated[str, msgspec.Meta(max_length=128)],
                   Annotated[int, msgspec.Meta(ge=0)]] = {}
-    links: Annotated[dict[Ident, VehicleLink], msgspec.Meta(max_length=4096)] = {}
+    links: Annotated[dict[LinkName, VehicleLink], msgspec.Meta(max_length=4096)] = {}
 
 
 class Mode(enum.Enum):
