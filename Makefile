@@ -56,9 +56,10 @@ typecheck: $(STAMP)
 fast: $(STAMP)
 	$(BIN)/python -m pytest -q -m "not multiprocess and not slow"
 
-# What .ci/run runs: lint and the type check first, then the whole suite.
+# What .ci/run runs: lint and the type check first, then the whole suite (its 30 slowest
+# tests listed at the end: where the suite's time goes).
 test: lint typecheck
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q --durations=30
 
 bench: $(STAMP)
 	$(BIN)/python bench/bench_formation.py
