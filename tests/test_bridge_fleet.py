@@ -5,6 +5,7 @@ counters and per-vehicle figures, and the host's ``arriving`` mask."""
 from __future__ import annotations
 
 import io
+import math
 import threading
 import time
 
@@ -13,6 +14,7 @@ from feswarm.bridge.crazyflies import Robot, spare_id
 from feswarm.bridge.dry_run import DryRunLink
 from feswarm.bridge.fleet import CrazyflieFleet, LinkOptions
 
+from feswarm.kernel.clock import FrameTicker, WallTicker
 from feswarm.kernel.counters import HostCounters, VehicleLink
 from feswarm.kernel.scenario import load_scenario, resolve_scenario
 
@@ -124,17 +126,21 @@ def test_with_motion_capture_the_frames_tick_the_run_and_are_counted_as_they_com
     fleet = CrazyflieFleet(sc, links, LinkOptions(dry_run=True, mocap="vicon",
                                                   mocap_host="cameras"), counters=counters,
                            mocap_connect=lambda kind, opts: cameras)
+    assert isinstance(CrazyflieFleet(sc, {}, LinkOptions()).ticker(0.01), WallTicker)
     fleet.start_measuring()
     try:
-        ticker = fleet.ticker(0.01)
+        ticker = fleet.ticker(0.04)  # four frames a tick: a miss needs 60 ms of starvation
+        assert isinstance(ticker, FrameTicker)
         for _ in range(30):
             ticker.wait()
         # Written by the ticker at each tick, not gathered at a status.
         assert counters.frame_ticks + counters.frames_missed == 30
+        assert counters.frame_ticks >= 15, counters
         assert (counters.frame_ticks, counters.frames_missed) == (ticker.frame_ticks,
                                                                   ticker.frames_missed)
-        # Each rigid body's poses in its robot's record.
+        # Each rigid body's poses in its robot's record, finite.
         assert all(v.track.pos is not None and v.track.samples > 0
+                   and all(math.isfinite(c) for c in v.track.pos)
                    for v in fleet.roster.flown())
         assert fleet.senders.wait_idle(2.0)
         assert "extpose (" in out.getvalue()  # forwarded to the vehicles

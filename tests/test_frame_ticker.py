@@ -5,16 +5,10 @@ without one."""
 
 from __future__ import annotations
 
-import io
-import math
 import threading
 import types
 
-from feswarm.bridge.fleet import CrazyflieFleet, LinkOptions
-from feswarm.bridge.link import DryRunLink
-
-from feswarm.kernel.clock import FrameTicker, WallTicker
-from feswarm.kernel.scenario import load_scenario, resolve_scenario
+from feswarm.kernel.clock import FrameTicker
 
 
 def frames(ticker: FrameTicker, stop: threading.Event, period_s: float) -> threading.Thread:
@@ -65,32 +59,4 @@ class Cameras:
                             for n, p in self.bodies.items()}
 
 
-def test_a_bridge_with_motion_capture_ticks_on_its_frames_and_forwards_extpose():
-    sc = load_scenario(resolve_scenario("formation"))
-    out = io.StringIO()
-    links = {v.id: DryRunLink(v.id, tuple(v.initial), out) for v in sc.vehicles}
-    for link in links.values():
-        link.open(1.0)
-    cameras = Cameras({v.id: tuple(v.initial) for v in sc.vehicles}, 0.01)
-    fleet = CrazyflieFleet(sc, links, LinkOptions(dry_run=True, mocap="vicon",
-                                                  mocap_host="cameras"),
-                           mocap_connect=lambda kind, opts: cameras)
-    assert isinstance(CrazyflieFleet(sc, {}, LinkOptions()).ticker(0.01), WallTicker)
-    fleet.start_measuring()
-    try:
-        ticker = fleet.ticker(0.04)  # four frames a tick: a miss needs 60 ms of starvation
-        assert isinstance(ticker, FrameTicker)
-        for _ in range(30):
-            ticker.wait()
-        counters = fleet.counters
-        assert counters.frame_ticks + counters.frames_missed == 30
-        assert counters.frame_ticks >= 15, counters
-        assert all(v.track.pos is not None and all(math.isfinite(c) for c in v.track.pos)
-                   for v in fleet.roster.flown())
-        assert fleet.senders.wait_idle(2.0)
-        # The frames went to the vehicles as external poses (orientation included).
-        assert "extpose (" in out.getvalue()
-    finally:
-        cameras.stop.set()
-        fleet.measuring.stop()
-        fleet.close()
+# The fleet ticking on its cameras' frames: tests/test_bridge_fleet.py, with these Cameras.
