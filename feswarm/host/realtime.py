@@ -212,11 +212,15 @@ class RealtimeRun:
                        spares=[s for s in self.spares() if s not in claimed])
 
     def apply_commands(self, t: float) -> None:
-        """The commands queued since the last setpoint tick: each judged, acted on and
-        answered here, one after the other, on the run's own state."""
-        for uav, cmd in self.host.commands.take():
+        """Some of the commands queued (at most the desk's JUDGED_PER_TICK, whatever a
+        flood queued: the tick is the poses' and the setpoints' first): each judged, acted
+        on and answered here, one after the other, on the run's own state; then the answers
+        to commands said again."""
+        desk = self.host.commands
+        desk.answer_again()
+        for uav, cmd in desk.take():
             why = self.refusal(uav, cmd)
-            self.host.commands.answer(uav, cmd, why)
+            desk.answer(uav, cmd, why)
             if why is not None:
                 continue
             j = self.index[uav]

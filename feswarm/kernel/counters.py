@@ -60,6 +60,11 @@ class HostCounters(Counters, kw_only=True):
     #: One vehicle's commands (feswarm.host.commands): taken, refused (each answered).
     commands_accepted: Count = 0
     commands_refused: Count = 0
+    #: Sayings of a command already queued or answered (answered again, acted on once),
+    #: and commands not queued: their (vehicle, claimed sender) or the whole queue full
+    #: (a flood; a tool says its command again until answered).
+    commands_repeated: Count = 0
+    commands_dropped: Count = 0
     swaps: Count = 0  # bridge: spares brought into a slot
     swaps_failed: Count = 0  # a spare not brought in (not ready), or up with no pose
     spares_refused: Count = 0  # bridge: --spare robots left out (connect, checks)
