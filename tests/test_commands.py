@@ -214,7 +214,7 @@ def test_before_a_run_and_after_it_every_command_is_refused_with_the_hosts_reaso
 
 def test_a_flood_is_judged_a_few_a_tick_counted_in_full_and_logged_in_a_few_lines(caplog):
     """20 000 commands (a swap with no spare: refused) on one vehicle under one claimed
-    sender, then one honest command of another sender amid the flood's queue: each tick
+    sender, one honest command of another sender, then 2 000 under 100 senders: each tick
     judges at most JUDGED_PER_TICK, the honest one within the first tick, every saying is
     counted once (taken, refused, said again or dropped), and the log has a line per kind."""
     d, replies = desk()
@@ -224,6 +224,9 @@ def test_a_flood_is_judged_a_few_a_tick_counted_in_full_and_logged_in_a_few_line
     for seq in range(flood):  # 10 000 commands, each said twice (as a tool says again)
         d.on_sample(sample("f1", command(seq // 2, "swap", spare="cf7")))
     d.on_sample(sample("f2", command(5, sender="alice")))
+    many = 2_000  # under 100 claimed senders: the whole queue fills, the rest is not decoded
+    for seq in range(many):
+        d.on_sample(sample("f3" if seq % 2 else "f1", command(seq, sender=f"s{seq % 100}")))
     ticks, judged = 0, []
     while taken := d.take():
         assert len(taken) <= JUDGED_PER_TICK
@@ -236,15 +239,18 @@ def test_a_flood_is_judged_a_few_a_tick_counted_in_full_and_logged_in_a_few_line
         ticks += 1
     c = d.counters
     assert c.commands_accepted == 1 and c.commands_refused == len(judged) - 1
-    # What waited when the flood came was judged; the rest was dropped or said again.
-    assert len(judged) == QUEUED_PER_SENDER + 1 and ticks == 1
+    # What waited was judged (the whole queue: f3 is another host's vehicle, not queued);
+    # the rest was dropped or said again.
+    assert len(judged) == QUEUED_MOST and ticks == QUEUED_MOST // JUDGED_PER_TICK
     assert (c.commands_accepted + c.commands_refused + c.commands_repeated
-            + c.commands_dropped) == flood + 1
+            + c.commands_dropped) == flood + 1 + many // 2
     assert c.commands_dropped > flood * 0.8 and c.commands_repeated >= QUEUED_PER_SENDER
     assert len(replies) == len(judged)
-    assert len(caplog.records) <= 6, [r.getMessage() for r in caplog.records]
+    assert len(caplog.records) <= 10, [r.getMessage() for r in caplog.records]
     d.close("over")
-    assert any("more f1 swap commands dropped" in r.getMessage() for r in caplog.records)
+    said = [r.getMessage() for r in caplog.records]
+    assert any("more f1 swap commands dropped" in line for line in said), said
+    assert any("more commands dropped undecoded" in line for line in said), said
 
 
 def test_outside_a_run_a_flood_is_refused_at_the_desks_pace():
@@ -302,8 +308,8 @@ def test_the_tally_logs_a_kind_once_an_interval_with_the_count_of_the_others():
     tally = Tally(said.append, 5.0, lambda: now[0])
     for k in range(100):
         now[0] = k * 0.1  # 10 s of a flood, ten a second
-        tally.note("f1 refusals", f"refused {k}")
-        tally.note("f2 refusals", f"other {k}")
+        tally.note(("f1", "refusals"), "refused %d", k)
+        tally.note(("f2", "refusals"), "other %d", k)
     tally.flush()
     assert said == ["refused 0", "other 0",
                     "refused 50 (and 49 more f1 refusals in the last 5 s)",

@@ -121,25 +121,28 @@ class CommandQueue:
 class Tally:
     """One log line per kind per ``every_s`` at most: the first of a kind is logged at once;
     the others within ``every_s`` are counted, and said with their count by the next one
-    logged or by ``flush``. ``clock``: seconds, monotonic. The kinds are the caller's
-    bounded set (a vehicle and an action, never a sender's free text)."""
+    logged or by ``flush``. ``clock``: seconds, monotonic. A kind is a tuple of words from
+    the caller's bounded set (a vehicle, an action, an outcome: never a sender's free
+    text); a line is formatted only when it is logged (``fmt % args``): a flood's lines
+    that are only counted cost a lookup each."""
 
     def __init__(self, say: Callable[[str], None], every_s: float,
                  clock: Callable[[], float]) -> None:
         self._say, self.every_s, self._clock = say, every_s, clock
-        self._last: dict[str, float] = {}  # kind -> when it was last logged
-        self._quiet: dict[str, int] = {}  # kind -> counted since, not logged
+        self._last: dict[tuple[str, ...], float] = {}  # kind -> when it was last logged
+        self._quiet: dict[tuple[str, ...], int] = {}  # kind -> counted since, not logged
 
-    def note(self, kind: str, line: str) -> None:
+    def note(self, kind: tuple[str, ...], fmt: str, *args: object) -> None:
         now = self._clock()
         last = self._last.get(kind)
         if last is not None and now - last < self.every_s:
             self._quiet[kind] = self._quiet.get(kind, 0) + 1
             return
         self._last[kind] = now
+        line = fmt % args
         more = self._quiet.pop(kind, 0)
         if more and last is not None:
-            line = f"{line} (and {more} more {kind} in the last {now - last:.0f} s)"
+            line = f"{line} (and {more} more {' '.join(kind)} in the last {now - last:.0f} s)"
         self._say(line)
 
     def flush(self, *, due_only: bool = False) -> None:
@@ -148,6 +151,6 @@ class Tally:
         for kind in list(self._quiet):
             last = self._last[kind]
             if not due_only or now - last >= self.every_s:
-                self._say(f"{self._quiet.pop(kind)} more {kind} in the last "
+                self._say(f"{self._quiet.pop(kind)} more {' '.join(kind)} in the last "
                           f"{now - last:.0f} s")
                 self._last[kind] = now

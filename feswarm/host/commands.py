@@ -36,8 +36,10 @@ from feswarm.kernel.safety import LAND, LANDED
 
 log = logging.getLogger("host")
 
-#: How many answers are kept for commands said again.
-ANSWERS_KEPT = 256
+#: How many answers are kept for commands said again: a tool says its command until its
+#: first answer comes, and an answer forgotten meanwhile (by a flood) would be judged
+#: anew, a different answer to one command (feswarm.tools.command: a conflict).
+ANSWERS_KEPT = 4096
 #: Commands waiting per (vehicle, claimed sender), and in all: a tool says one command at a
 #: time, again until answered; an operator commands a few vehicles at once.
 QUEUED_PER_SENDER = 4
@@ -130,27 +132,37 @@ class CommandDesk:
             self.tally.flush()
 
     def on_sample(self, sample: zenoh.Sample) -> None:
-        """Zenoh's thread: decode, queue, count; nothing else."""
-        got = wire.decode_for_uav(wire.Command, sample.payload.to_bytes(),
-                                  str(sample.key_expr), self.ids, self.rejects)
+        """Zenoh's thread: decode, queue, count; nothing else, and as little as it can (a
+        flood's every sample passes here)."""
+        key = str(sample.key_expr)
+        uav = wire.uav_of(key)
+        if uav in self.ids and not self.flown(uav):
+            return  # another host's vehicle: that host answers (left undecoded)
+        if self.queue.queued >= QUEUED_MOST:
+            # Full (a flood): dropped undecoded, a saying again too (its tool says it again).
+            with self._lock:
+                self.counters.commands_dropped += 1
+                self.tally.note(("commands dropped undecoded",), "a command on %s dropped "
+                                "undecoded: %d commands wait already", key, QUEUED_MOST)
+            return
+        got = wire.decode_for_uav(wire.Command, sample.payload.to_bytes(), key, self.ids,
+                                  self.rejects)
         if got is None:
             return
-        uav, cmd = got
-        if not self.flown(uav):
-            return
+        cmd = got[1]
         with self._lock:  # the log's pace and the counts, too, are shared with the run
             offer = self.queue.offer(uav, cmd)
             if offer is Offer.REPEAT:
                 self.counters.commands_repeated += 1
-                self.tally.note(f"{uav} {cmd.action} sayings again",
-                                f"{uav}: {cmd.action} from {cmd.sender} said again "
-                                "(answered again, acted on once)")
+                self.tally.note((uav, cmd.action, "sayings again"),
+                                "%s: %s from %s said again (answered again, acted on once)",
+                                uav, cmd.action, cmd.sender)
             elif offer is Offer.DROPPED:
                 self.counters.commands_dropped += 1
-                self.tally.note(f"{uav} {cmd.action} commands dropped",
-                                f"{uav}: {cmd.action} from {cmd.sender} dropped: "
-                                f"{QUEUED_PER_SENDER} of its sender or {QUEUED_MOST} in "
-                                "all wait already (its tool says it again)")
+                self.tally.note((uav, cmd.action, "commands dropped"),
+                                "%s: %s from %s dropped: %d of its sender or %d in all wait "
+                                "already (its tool says it again)", uav, cmd.action,
+                                cmd.sender, QUEUED_PER_SENDER, QUEUED_MOST)
             serve = not self._open and not self._serving
             self._serving = self._serving or serve
         if serve:
@@ -201,12 +213,12 @@ class CommandDesk:
             answer, new = self.queue.answered(uav, cmd, make)
             if new and why is None:
                 self.counters.commands_accepted += 1
-                self.tally.note(f"{uav} {cmd.action} commands taken",
-                                f"{uav}: {what} from {cmd.sender}: taken")
+                self.tally.note((uav, cmd.action, "commands taken"), "%s: %s from %s: taken",
+                                uav, what, cmd.sender)
             elif new:
                 self.counters.commands_refused += 1
-                self.tally.note(f"{uav} {cmd.action} refusals",
-                                f"{uav}: {what} from {cmd.sender}: refused: {why}")
+                self.tally.note((uav, cmd.action, "refusals"), "%s: %s from %s: refused: %s",
+                                uav, what, cmd.sender, why)
         self._reply(uav, wire.encode(answer))
 
     def answer_again(self, limit: int = ANSWERED_AGAIN_PER_TICK) -> None:

@@ -1,11 +1,34 @@
 """One vehicle's command, said and followed to its end: what ``feswarm land``, ``feswarm
 swap`` and ``feswarm estop --uav`` share (feswarm.host.commands is the other side).
 
-The command is said again every qos.SAY_AGAIN_S until the plant or bridge that flies the
-vehicle answers (``CommandReply``); a refusal is printed with its reason. A taken command is
-then followed on the vehicle's status key until its safety layer has done it (the vehicle
-lands, its motors are cut, a spare flies its slot), so that an operator is never told
-"done" on faith.
+The command is said every qos.SAY_AGAIN_S until the plant or bridge that flies the vehicle
+answers (``CommandReply``); then the tool listens CONFIRM_S longer, saying nothing more,
+for another answer. A refusal is printed with its reason. A taken command is then followed
+on the vehicle's status key until its safety layer has done it (the vehicle lands, its
+motors are cut, a spare flies its slot), so that an operator is never told "done" on faith.
+
+Whom to believe. An answer's sender is a payload claim, and zenoh-python gives a
+subscriber no trustworthy source of a sample (``Sample.source_info`` is the sender's own
+claim, None unless it sets one). Under authentication (deploy/zenoh/secure, ``feswarm
+run``'s default) the router lets only the plant and the bridge put on the reply key, so an
+answer is a host's. On an open router anyone may answer, under any name. There the tool
+cannot tell the true answer from a forged one; what it can see is two different answers to
+one command: it then believes neither, names both, and exits CONFLICT (5), whatever the
+vehicle then does (a forged "refused" while the true host lands the vehicle is exactly
+this). What the open router does not catch: a forger alone (no host flying the vehicle, or
+a host whose answer comes more than CONFIRM_S after the forger's) is believed, and so are
+forged statuses of the vehicle ("done"); only authentication stops those.
+
+A query/reply would not help on an open router either (measured with zenoh 1.10.2): a
+``Reply.replier_id`` is the replying session's Zenoh id, and a session chooses its own id
+(config ``id``). A second client with the plant's id (read off the plant's liveliness
+token key) is refused by the router while the plant's session is up, but the same client
+behind a router of its own, linked to the open one, is not: its replies carry the plant's
+id, entity id included, indistinguishable from the plant's. It proves which session
+answered only where every session's link is authenticated, which is the ACL's case anyway.
+
+Exit statuses: 0 done (taken, with ``--wait 0``); 1 refused, unanswered, or not done in
+time; 2 a bad vehicle or flag; CONFLICT (5) two different answers to the command.
 """
 
 from __future__ import annotations
@@ -27,6 +50,14 @@ from feswarm.kernel.session import add_zenoh_arguments, open_client
 
 #: How long the command is said before the tool gives up on an answer.
 ANSWER_TIMEOUT_S = 2.0
+#: After the first answer, how long the tool listens for a different one [s]: the true
+#: host answers within a tick or two of the command (a few more under a flood of others).
+CONFIRM_S = 1.0
+#: The exit status of two different answers to one command (see the module's docstring).
+#: (feswarm.kernel.exits.ExitStatus has no member for it yet: CONFLICT = 5 belongs there.)
+CONFLICT = 5
+#: Different answers kept at most: a flood of forged ones costs no memory.
+ANSWERS_HELD = 8
 #: What each action has done once the vehicle's status says so: (mode, causes).
 DONE = {"land": (wire.Mode.LAND, {wire.Cause.OPERATOR_LAND}),
         "estop": (wire.Mode.LAND, {wire.Cause.ESTOP}),
@@ -51,7 +82,9 @@ class Follow:
         self.sender, self.seq, self.log = sender, seq, log
         self.rejects = wire.Rejects(log)
         self.cond = threading.Condition()
-        self.reply: wire.CommandReply | None = None
+        #: The different answers to the command, in their order (a host's answers again
+        #: are the same answer: one entry).
+        self.replies: list[wire.CommandReply] = []
         self.statuses: list[wire.UavStatus] = []
 
     def on_reply(self, sample: zenoh.Sample) -> None:
@@ -59,8 +92,22 @@ class Follow:
                         self.rejects)
         if r is not None and r.to == self.sender and r.seq_of == self.seq:
             with self.cond:
-                self.reply = self.reply or r
+                if r not in self.replies and len(self.replies) < ANSWERS_HELD:
+                    self.replies.append(r)
                 self.cond.notify_all()
+
+    def answer(self, session: zenoh.Session, key: str, cmd: bytes) -> list[wire.CommandReply]:
+        """Say ``cmd`` on ``key`` every qos.SAY_AGAIN_S until answered (at most
+        ANSWER_TIMEOUT_S), then listen CONFIRM_S more: the different answers heard (none,
+        one, or a conflict)."""
+        deadline = time.monotonic() + ANSWER_TIMEOUT_S
+        with self.cond:
+            while not self.replies and time.monotonic() < deadline:
+                session.put(key, cmd, **qos.ESTOP)
+                self.cond.wait(min(qos.SAY_AGAIN_S, max(0.0, deadline - time.monotonic())))
+            if self.replies:  # said no more: the true host answers what it was told
+                self.cond.wait_for(lambda: len(self.replies) > 1, CONFIRM_S)
+            return list(self.replies)
 
     def on_status(self, sample: zenoh.Sample) -> None:
         st = wire.decode(wire.UavStatus, sample.payload.to_bytes(), str(sample.key_expr),
@@ -91,7 +138,8 @@ class Follow:
 def send(args: argparse.Namespace, uav: str, action: wire.Action, log: logging.Logger,
          spare: str = "") -> int:
     """Say ``action`` to ``uav`` until answered, then follow it until done or ``--wait``:
-    0 done (or taken, with ``--wait 0``), 1 refused, unanswered or not done in time."""
+    0 done (or taken, with ``--wait 0``), 1 refused, unanswered or not done in time,
+    CONFLICT two different answers (see the module's docstring)."""
     sc = scenario_from_args(args)
     if uav not in sc.ids:
         raise ScenarioError(f"`{uav}`: no vehicle `{uav}` in scenario `{sc.name}` "
@@ -110,17 +158,21 @@ def send(args: argparse.Namespace, uav: str, action: wire.Action, log: logging.L
                                            follow.on_status)]
         cmd = wire.encode(wire.Command(sender=args.id, seq=seq, t=0.0, action=action,
                                        spare=spare))
-        deadline = time.monotonic() + ANSWER_TIMEOUT_S
-        with follow.cond:
-            while follow.reply is None and time.monotonic() < deadline:
-                session.put(wire.key_command(sc.name, uav), cmd, **qos.ESTOP)
-                follow.cond.wait(min(qos.SAY_AGAIN_S, max(0.0, deadline - time.monotonic())))
-            reply = follow.reply
-        if reply is None:
+        replies = follow.answer(session, wire.key_command(sc.name, uav), cmd)
+        if not replies:
             log.error("%s: no plant or bridge flying it answered `%s` within %.0f s (none "
                       "running, the vehicle not flown, or the router's access control "
                       "dropped it: is this the operator's user?)", uav, what, ANSWER_TIMEOUT_S)
             return _closed(subs, ExitStatus.ERROR)
+        if len(replies) > 1:
+            log.error("%s: %s: CONFLICT: %d different answers, none believed (on an open "
+                      "router anyone may answer: is a second plant or bridge flying this "
+                      "swarm, or someone forging answers? Run authenticated). %s", uav, what,
+                      len(replies), "; ".join(
+                          f"`{r.sender}` says {'taken' if r.accepted else 'refused'}"
+                          f"{': ' + r.reason if r.reason else ''}" for r in replies))
+            return _closed(subs, CONFLICT)
+        reply = replies[0]
         if not reply.accepted:
             log.error("%s: %s refused by %s: %s", uav, what, reply.sender, reply.reason)
             return _closed(subs, ExitStatus.ERROR)
