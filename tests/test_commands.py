@@ -28,6 +28,7 @@ from feswarm.kernel import wire
 from feswarm.kernel.counters import HostCounters
 from feswarm.kernel.safety import FLY, HOLD, LAND, LANDED, grounded, guard, initial_guard, revived
 from feswarm.kernel.scenario import Safety
+from feswarm.tools import command as tool
 
 LO, HI = np.array([-2.0, -2.0, 0.0]), np.array([2.0, 2.0, 2.0])
 LIM = Safety()
@@ -315,6 +316,64 @@ def test_the_tally_logs_a_kind_once_an_interval_with_the_count_of_the_others():
                     "refused 50 (and 49 more f1 refusals in the last 5 s)",
                     "other 50 (and 49 more f2 refusals in the last 5 s)",
                     "49 more f1 refusals in the last 5 s", "49 more f2 refusals in the last 5 s"]
+
+
+class Answering:
+    """The router as the tool's session sees it: each put of the command reaches every
+    answerer (the host, a forger), and each answer comes back on Zenoh's thread."""
+
+    def __init__(self, follow: tool.Follow, *answerers) -> None:
+        self.follow, self.answerers, self.puts = follow, answerers, 0
+
+    def put(self, key: str, payload: bytes, **_qos) -> None:
+        self.puts += 1
+        cmd = wire._DECODERS[wire.Command].decode(payload)
+        for answer in self.answerers:
+            for reply in answer(cmd):
+                s = Sample(wire.key_command_reply("formation", "f2"), wire.encode(reply))
+                s._payload = wire.encode(reply)
+                threading.Thread(target=self.follow.on_reply, args=(s,)).start()
+
+
+def host_answer(accepted: bool, sender: str = "plant", reason: str = ""):
+    def answer(cmd: wire.Command) -> list[wire.CommandReply]:
+        return [wire.CommandReply(sender=sender, seq=1, t=2.0, to=cmd.sender, seq_of=cmd.seq,
+                                  action=cmd.action, accepted=accepted, reason=reason)]
+    return answer
+
+
+def test_the_tool_believes_one_answer_and_no_answer_when_two_differ(monkeypatch):
+    monkeypatch.setattr(tool, "CONFIRM_S", 0.2)
+    monkeypatch.setattr(tool, "ANSWER_TIMEOUT_S", 0.6)
+    cmd = command(77, sender="operator")
+    key = wire.key_command("formation", "f2")
+
+    def answers(*answerers) -> tuple[list[wire.CommandReply], int]:
+        follow = tool.Follow("operator", 77, logging.getLogger("test"))
+        router = Answering(follow, *answerers)
+        return follow.answer(router, key, cmd), router.puts
+
+    taken = host_answer(True)
+    # The host alone, its answer said again (the same answer): believed, said once.
+    (got,), puts = answers(taken, taken)
+    assert got.accepted and puts == 1
+    # A forger's copy of the true answer is no lie; a forged refusal is a conflict.
+    assert len(answers(taken, host_answer(True))[0]) == 1
+    both, _ = answers(taken, host_answer(False, reason="it is landing or down already"))
+    assert sorted(r.accepted for r in both) == [False, True]
+    # Answers to another command or commander are not this command's.
+    def elsewhere(cmd):
+        return [msgspec.structs.replace(r, seq_of=r.seq_of + 1) for r in taken(cmd)] + [
+            msgspec.structs.replace(r, to="alice") for r in taken(cmd)]
+    assert answers(taken, elsewhere)[0] == [got]
+    # Nobody answers: said until the timeout, every SAY_AGAIN_S.
+    none, puts = answers()
+    assert none == [] and puts >= 2
+    # A flood of different forgeries is held to ANSWERS_HELD.
+    def forgeries(cmd):
+        return [host_answer(False, reason=f"lie {i}")(cmd)[0] for i in range(100)]
+    flood, _ = answers(taken, forgeries)
+    assert 1 < len(flood) <= tool.ANSWERS_HELD
 
 
 # The bridge fleet's swap and a spare's battery: tests/test_bridge_fleet.py.
