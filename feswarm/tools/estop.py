@@ -40,7 +40,8 @@ def main(args: argparse.Namespace) -> int:
     """Exit 0 once a plant or bridge reported a vehicle landing because of this stop; 1 if
     none did within ACK_TIMEOUT_S (no plant or bridge, every vehicle already down, or the
     router's access control dropped the stop), so an operator is never told "stopped"
-    on faith."""
+    on faith. With ``--uav``: as ``feswarm land`` (feswarm.tools.command.send; 5: two
+    different answers, none believed)."""
     log = setup_logging("estop")
     if args.uav is not None:
         return send(args, args.uav, "kill" if args.kill else "estop", log)

@@ -2,7 +2,11 @@
 ROBOT (a robot of its crazyflies.yaml, started with ``feswarm bridge --spare ROBOT``) takes
 off where it stands and flies ID's agent's setpoints, while the rest fly on. The agent keeps
 its slot and never knows: it plans on the poses of whichever vehicle flies it
-(feswarm.tools.command, feswarm.host.commands)."""
+(feswarm.tools.command, feswarm.host.commands).
+
+Exit status: 0 done; 1 refused, unanswered or not done within ``--wait``; 2 a bad id or
+flag; 5 two different answers to the command, none believed (an open router lets anyone
+answer: feswarm.tools.command)."""
 
 from __future__ import annotations
 
