@@ -3,8 +3,9 @@
 ``key_command``; the plant or bridge that flies it answers on ``key_command_reply`` and acts
 at its next setpoint tick (feswarm.host.realtime).
 
-Zenoh's thread decodes each command strictly and queues it, and does nothing more (no
-answer, no Zenoh call: a slow callback stalls the whole link, setpoints too, ZENOH.md); the
+Zenoh's thread decodes each command strictly and queues it (a full queue's commands
+undecoded: dropped), and does nothing more (no answer, no Zenoh call: a slow callback
+stalls the whole link, setpoints too, ZENOH.md); the
 run judges it (``refusal``), acts on it and answers, on its own thread, at most
 JUDGED_PER_TICK per setpoint tick. Outside a realtime run (before it, after it, and in a
 lockstep run, which refuses every command: its results must not depend on when a message
@@ -17,7 +18,9 @@ The queue is bounded per (vehicle, claimed sender) and in all (feswarm.host.comm
 a flood of commands, from anyone, the operator's credentials included, costs the host a
 bounded effort per tick and a bounded log (one line per vehicle, action and outcome per
 LOG_EVERY_S, with a count); what did not fit is counted (``commands_dropped``), and so are
-the sayings again (``commands_repeated``).
+the sayings again (``commands_repeated``). The sender a command names is its own claim
+(zenoh-python tells a subscriber no trustworthy source): the bound per sender keeps honest
+senders apart, the bound in all holds against anyone.
 """
 
 from __future__ import annotations
