@@ -1,20 +1,21 @@
-"""A flood of per-vehicle commands against a realtime plant, and a forged answer to the
-operator's `feswarm land f2` amid it, on the secure router (deploy/zenoh/secure) with the
-operator's own credentials and on an open router with none. The flood is the one lie of
-issue 25 that authentication does not stop, since the operator may command every vehicle.
+"""A flood of per-vehicle commands against a realtime plant, on the secure router
+(deploy/zenoh/secure) with the operator's own credentials: the one lie of issue 25 that
+authentication does not stop, since the operator may command every vehicle (on an open
+router the flood is the same, and anyone's: the desk's logic is the same, tested in
+process in tests/test_commands.py).
 
 20 000 commands (10 000 swaps asking for a spare the plant does not have, each said twice)
 cost the plant no pose gap past its hold lease and no hold: the flood is judged a few a
-tick, counted in full, logged in a few lines, and the operator's land amid it is taken.
-The gap is counted in events, not on a wall clock: a realtime agent steps every tau on the
-newest own pose, so the number of f1's setpoints that answer one pose tick is how many of
-its steps passed without a new pose (one, when the plant keeps pace; 322 before the queue
-was bounded, against the lease's 50).
+tick, counted in full, logged in a few lines, and the operator's `feswarm land f2` amid it
+is taken. The gap is counted in events, not on a wall clock: a realtime agent steps every
+tau on the newest own pose, so the number of f1's setpoints that answer one pose tick is
+how many of its steps passed without a new pose (one, when the plant keeps pace; 322
+before the queue was bounded, against the lease's 50).
 
-The forger answers every `land` on f2 with a refusal in the plant's name. Under
-authentication the router drops it (only the plant and the bridge may put on the reply
-key): the tool says "taken". On the open router the tool sees two different answers and
-says CONFLICT (exit 5), not "refused", while f2 lands.
+A forger with the operator's credentials answers every `land` on f2 with a refusal in the
+plant's name: the router drops it (only the plant and the bridge may put on the reply
+key), and the tool says "taken". The same forgery on an open router makes the tool say
+CONFLICT (tests/test_vehicle_commands.py).
 """
 
 from __future__ import annotations
@@ -28,10 +29,10 @@ from collections import Counter
 import pytest
 import zenoh
 
+from feswarm.host.commands import LOG_EVERY_S
 from feswarm.kernel import wire
 from feswarm.kernel.scenario import load_scenario, resolve_scenario
 from feswarm.kernel.session import ZenohOptions, client_config
-from feswarm.tools.command import CONFLICT
 from tests.conftest import ROOT, read_summary, wait_for_port
 
 pytestmark = pytest.mark.multiprocess
@@ -42,24 +43,24 @@ FLOOD = 20_000
 DURATION_S = 8.0  # the flood comes at 1.5 s; 6.5 s to ride it out and land f2 amid it
 
 
-def creds(user: str, secure: bool) -> list[str]:
-    return ["--zenoh-config", f"{REL}/clients/{user}.json5"] if secure else []
+def creds(user: str) -> list[str]:
+    return ["--zenoh-config", f"{REL}/clients/{user}.json5"]
 
 
-def forge_refusals(session: zenoh.Session) -> zenoh.Subscriber:
-    """Answer every `land` on f2 with a refusal in the plant's name, at once."""
+def forge_refusals(session: zenoh.Session, uav: str, host: str = "plant") -> zenoh.Subscriber:
+    """Answer every `land` on ``uav`` with a refusal in ``host``'s name, at once."""
     rejects = wire.Rejects(logging.getLogger("test"))
     forged = {"congestion_control": zenoh.CongestionControl.BLOCK}
 
     def on_command(sample: zenoh.Sample) -> None:
         cmd = wire.decode(wire.Command, sample.payload.to_bytes(), "", rejects)
         if cmd is not None and cmd.action == "land":
-            session.put(wire.key_command_reply(SWARM, "f2"), wire.encode(wire.CommandReply(
-                sender="plant", seq=cmd.seq, t=0.0, to=cmd.sender, seq_of=cmd.seq,
+            session.put(wire.key_command_reply(SWARM, uav), wire.encode(wire.CommandReply(
+                sender=host, seq=cmd.seq, t=0.0, to=cmd.sender, seq_of=cmd.seq,
                 action="land", accepted=False, reason="it is landing or down already")),
                 **forged)
 
-    return session.declare_subscriber(wire.key_command(SWARM, "f2"), on_command)
+    return session.declare_subscriber(wire.key_command(SWARM, uav), on_command)
 
 
 class Observer:
@@ -89,30 +90,27 @@ class Observer:
             assert self.cond.wait_for(lambda: self.pose_tick >= tick, timeout), self.pose_tick
 
 
-@pytest.mark.parametrize("secure", [True, False], ids=["operator-on-secure", "open"])
-def test_a_command_flood_costs_no_pose_gap_and_no_hold_and_a_forged_answer_no_refusal(
-        swarm, tmp_path, secure):
+def test_a_command_flood_from_the_operator_costs_no_pose_gap_and_no_hold(swarm, tmp_path):
     sc = load_scenario(resolve_scenario(SWARM))
     period = 1.0 / sc.plant.pose_rate_hz
-    swarm.spawn("router", "router", "--listen", swarm.endpoint,
-                *(["--zenoh-config", f"{REL}/router.json5"] if secure else []),
-                connect=False)
+    swarm.spawn("router", "router", "--listen", swarm.endpoint, "--zenoh-config",
+                f"{REL}/router.json5", connect=False)
     wait_for_port(swarm.port, 30)
     out = tmp_path / "out"
     common = ["--scenario", SWARM, "--clock", "realtime", "--duration", str(DURATION_S)]
-    swarm.spawn("monitor", "monitor", *common, "--out", str(out), *creds("monitor", secure))
+    swarm.spawn("monitor", "monitor", *common, "--out", str(out), *creds("monitor"))
     for v in sc.ids:
-        swarm.spawn(f"agent-{v}", "agent", *common, "--id", v, *creds(v, secure))
-    swarm.spawn("plant", "plant", *common, *creds("plant", secure))
+        swarm.spawn(f"agent-{v}", "agent", *common, "--id", v, *creds(v))
+    swarm.spawn("plant", "plant", *common, *creds("plant"))
     seen = Observer()
     operator = zenoh.open(client_config(ZenohOptions(
         endpoints=(swarm.endpoint,),
-        config_file=str(ROOT / REL / "clients/operator.json5") if secure else None)))
+        config_file=str(ROOT / REL / "clients/operator.json5"))))
     try:
         subs = [operator.declare_subscriber(wire.key_pose(SWARM, "f1"), seen.on_pose),
                 operator.declare_subscriber(wire.key_setpoint(SWARM, "f1"),
                                             seen.on_setpoint),
-                forge_refusals(operator)]
+                forge_refusals(operator, "f2")]
         seen.wait_for_tick(round(1.5 / period), 120)
         first = seen.pose_tick
         # The attacker's choice: ahead of every stream, and blocking, so that every one
@@ -128,15 +126,10 @@ def test_a_command_flood_costs_no_pose_gap_and_no_hold_and_a_forged_answer_no_re
         # The operator's own command amid what the flood left queued, and a forged refusal.
         land = subprocess.run(
             [sys.executable, "-m", "feswarm", "land", "f2", "--scenario", SWARM, "--wait", "0",
-             "--connect", swarm.endpoint, *creds("operator", secure)],
+             "--connect", swarm.endpoint, *creds("operator")],
             cwd=ROOT, capture_output=True, text=True, timeout=60)
-        if secure:  # the router dropped the forgery: the plant's answer alone
-            assert land.returncode == 0 and "land taken by plant" in land.stderr, land.stderr
-        else:
-            assert land.returncode == CONFLICT, land.stderr
-            assert ("CONFLICT: 2 different answers, none believed" in land.stderr
-                    and "says taken" in land.stderr and "says refused" in land.stderr), \
-                land.stderr
+        # The router dropped the forgery: the plant's answer alone.
+        assert land.returncode == 0 and "land taken by plant" in land.stderr, land.stderr
         last = seen.pose_tick
         seen.wait_for_tick(last + round(0.5 / period), 60)  # the plant's poses, on
         for s in subs:
@@ -165,6 +158,9 @@ def test_a_command_flood_costs_no_pose_gap_and_no_hold_and_a_forged_answer_no_re
     assert FLOOD <= said <= FLOOD + 20, h
     assert h.commands_accepted == 1 and h.commands_dropped > FLOOD / 2, h
     log = (tmp_path / "plant.log").read_text()
-    # A line per vehicle and kind (refused, dropped, said again), and one with its count.
-    assert sum("swap" in line for line in log.splitlines()) <= 6 * len(sc.ids), log[-3000:]
+    # Per vehicle and kind (refused, dropped, said again): a line per LOG_EVERY_S at most,
+    # with the count of the others, and one at the end.
+    per_kind = 2 + h.wall_ms / 1e3 / LOG_EVERY_S
+    lines = sum("swap" in line for line in log.splitlines())
+    assert lines <= 3 * len(sc.ids) * per_kind, log[-3000:]
     assert s.samples == round(DURATION_S / period) + 1  # the monitor lost no frame either

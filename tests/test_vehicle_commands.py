@@ -1,7 +1,8 @@
 """One vehicle's commands while the rest fly on (issue 14, item 5): `feswarm land`, `feswarm
 estop --uav [--kill]` and `feswarm swap ... --spare` against the bridge on fake Crazyflies
 (the real cflib stack down to its packets), real agents and a monitor; their refusals; a
-lockstep plant that takes none."""
+forged refusal on the open router, which the tool reports as a conflict while the vehicle
+lands (issue 25); a lockstep plant that takes none."""
 
 from __future__ import annotations
 
@@ -13,9 +14,11 @@ import pytest
 
 from feswarm.kernel import wire
 from feswarm.kernel.scenario import load_scenario, resolve_scenario
+from feswarm.tools.command import CONFLICT
 from tests.conftest import ROOT, client_session, read_summary
 from tests.fake_crazyflie import FakeCrazyflie
 from tests.test_bridge import decode_setpoints, fleet_of_fakes, start_on_fakes, udp_port
+from tests.test_command_flood import forge_refusals
 
 pytestmark = pytest.mark.multiprocess
 
@@ -103,8 +106,16 @@ def test_land_one_and_cut_one_the_rest_fly_on(swarm, tmp_path):
     try:
         start(swarm, tmp_path, sc, robots, 14)
         swarm.wait_for_time("formation", "m1", 3.0)
-        res = feswarm(swarm, "land", "m2", "--scenario", "formation")
-        assert res.returncode == 0, res.stderr + swarm.logs()
+        # A forged refusal in the bridge's name, on the open router: neither answer is
+        # believed (exit CONFLICT, not "refused"), and the bridge lands m2 all the same.
+        with client_session(swarm.endpoint) as forger:
+            forged = forge_refusals(forger, "m2", host="bridge")
+            res = feswarm(swarm, "land", "m2", "--scenario", "formation")
+            forged.undeclare()
+        assert res.returncode == CONFLICT, res.stderr + swarm.logs()
+        assert ("CONFLICT: 2 different answers, none believed" in res.stderr
+                and "`bridge` says taken" in res.stderr and "`bridge` says refused: it is "
+                "landing or down already" in res.stderr), res.stderr
         res = feswarm(swarm, "land", "m2", "--scenario", "formation")
         assert res.returncode == 1 and "landing or down already" in res.stderr, res.stderr
         res = feswarm(swarm, "estop", "--uav", "f3", "--kill", "--scenario", "formation")
