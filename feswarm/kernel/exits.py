@@ -19,5 +19,8 @@ class ExitStatus(IntEnum):
     #: The pre-flight certificate failed: an assumption of the theory does not hold for the
     #: scenario (`feswarm check`; `run` and `bridge` refuse it unless --force).
     CERTIFICATE = 4
+    #: Two different answers to one command (`feswarm land`, `swap`, `estop --uav`): on an
+    #: open router someone else answered too, and neither answer is believed.
+    CONFLICT = 5
     #: Ctrl-C or SIGTERM (128 + SIGINT, as a shell reports it).
     INTERRUPTED = 130

@@ -54,8 +54,7 @@ ANSWER_TIMEOUT_S = 2.0
 #: host answers within a tick or two of the command (a few more under a flood of others).
 CONFIRM_S = 1.0
 #: The exit status of two different answers to one command (see the module's docstring).
-#: (feswarm.kernel.exits.ExitStatus has no member for it yet: CONFLICT = 5 belongs there.)
-CONFLICT = 5
+CONFLICT = ExitStatus.CONFLICT
 #: Different answers kept at most: a flood of forged ones costs no memory.
 ANSWERS_HELD = 8
 #: What each action has done once the vehicle's status says so: (mode, causes).
