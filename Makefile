@@ -53,13 +53,19 @@ typecheck: $(STAMP)
 	@$(BIN)/mypy $(TREE)/feswarm 2>&1 | sed -E -e 's,^$(TREE)/feswarm/(agents|plant|bridge)/,\1/,' \
 	  -e 's|^$(TREE)/||'; exit $${PIPESTATUS[0]}
 
+# Tests run JOBS at a time (pytest-xdist; each test whole on one worker, an idle worker
+# taking queued tests from a busy one). JOBS=0 runs them in this process, one by one.
+JOBS ?= 2
+PYTEST := $(BIN)/python -m pytest -q -n $(JOBS) --dist worksteal
+
 fast: $(STAMP)
-	$(BIN)/python -m pytest -q -m "not multiprocess and not slow"
+	$(PYTEST) -m "not multiprocess and not slow"
 
 # What .ci/run runs: lint and the type check first, then the whole suite (its 30 slowest
 # tests listed at the end: where the suite's time goes).
 test: lint typecheck
-	$(BIN)/python -m pytest -q --durations=30
+	$(PYTEST) -m "not alone" --durations=30
+	$(BIN)/python -m pytest -q -m alone --durations=5
 
 bench: $(STAMP)
 	$(BIN)/python bench/bench_formation.py

@@ -90,7 +90,13 @@ class Swarm:
         self.env = dict(os.environ, PYTHONUNBUFFERED="1")
 
     def spawn(self, name: str, *args: str, connect: bool = True,
-              prefix: list[str] | None = None, module: str = "feswarm") -> subprocess.Popen:
+              prefix: list[str] | None = None, module: str = "feswarm",
+              plots: bool = False) -> subprocess.Popen:
+        """``python -m feswarm ARGS`` as process ``name``. A monitor draws no figures
+        unless ``plots``: matplotlib is a second and a half of CPU per run, and only the
+        tests of the figures look at them."""
+        if module == "feswarm" and args[:1] == ("monitor",) and not plots:
+            args = (*args, "--no-plots")
         cmd = [*(prefix or []), sys.executable, "-m", module, *args]
         if connect:
             cmd += ["--connect", self.endpoint]
@@ -118,14 +124,14 @@ class Swarm:
         wait_for_port(self.port, 30)
 
     def formation(self, out: Path, *overrides: str, scenario: str = "formation",
-                  monitor_args: tuple[str, ...] = (), router_args: tuple[str, ...] = ()
-                  ) -> None:
+                  monitor_args: tuple[str, ...] = (), router_args: tuple[str, ...] = (),
+                  plots: bool = False) -> None:
         self.experiment(out, *overrides, scenario=scenario, monitor_args=monitor_args,
-                        router_args=router_args)
+                        router_args=router_args, plots=plots)
 
     def experiment(self, out: Path, *overrides: str, scenario: str,
-                   monitor_args: tuple[str, ...] = (), router_args: tuple[str, ...] = ()
-                   ) -> None:
+                   monitor_args: tuple[str, ...] = (), router_args: tuple[str, ...] = (),
+                   plots: bool = False) -> None:
         """Router, monitor, (density driver,) one agent per vehicle, plant: the run of
         ``feswarm run``."""
         from feswarm.kernel.scenario import load_scenario, resolve_scenario
@@ -134,7 +140,7 @@ class Swarm:
         self.router(*router_args)
         common = ["--scenario", scenario, *overrides]
         self.spawn("monitor", "monitor", *common, "--out", str(out), *monitor_args,
-                   connect=not monitor_args)
+                   connect=not monitor_args, plots=plots)
         if sc.kind == "coverage":
             self.spawn("density", "density", *common)
         for v in sc.ids:

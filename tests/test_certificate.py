@@ -178,12 +178,14 @@ def test_feswarm_check_exits_non_zero_and_run_refuses_unless_forced(tmp_path):
     assert res.returncode == ExitStatus.CERTIFICATE, res.stdout + res.stderr
     assert "FAIL" in res.stdout and "Lemma 9" in res.stdout and "0.7 < 0.5858" in res.stdout
     out = tmp_path / "out"
-    res = subprocess.run([sys.executable, "-m", "feswarm", "run", str(bad), "--out", str(out),
+    res = subprocess.run([sys.executable, "-m", "feswarm", "run", "--no-plots",
+                          str(bad), "--out", str(out),
                           "--no-progress"], cwd=ROOT, capture_output=True, text=True,
                          timeout=120)
     assert res.returncode == ExitStatus.CERTIFICATE, res.stdout + res.stderr
     assert "--force" in res.stderr and not (out / "summary.json").exists()
-    res = subprocess.run([sys.executable, "-m", "feswarm", "run", str(bad), "--out", str(out),
+    res = subprocess.run([sys.executable, "-m", "feswarm", "run", "--no-plots",
+                          str(bad), "--out", str(out),
                           "--no-progress", "--force", "--duration", "0.5"], cwd=ROOT,
                          capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stdout + res.stderr

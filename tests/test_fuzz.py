@@ -233,10 +233,11 @@ class TickGate:
 
 def gated_run(swarm: Swarm, out: Path, scenario: str, sc: Scenario,
               overrides: tuple[str, ...], agent: str, batch: list[tuple[str, bytes]],
-              per_tick: int) -> tuple[Summary, TickGate]:
+              per_tick: int, plots: bool = False) -> tuple[Summary, TickGate]:
     """The run of ``feswarm run`` (Swarm.experiment: ``scenario`` with the command-line
     ``overrides``, which make ``sc``), with ``agent`` behind a TickGate that puts ``batch``
-    on the run ``per_tick`` at a time; its summary, and the gate."""
+    on the run ``per_tick`` at a time (the monitor draws figures if ``plots``); its summary,
+    and the gate."""
     swarm.router()
     port = free_port()
     gate_endpoint = f"tcp/127.0.0.1:{port}"
@@ -244,7 +245,7 @@ def gated_run(swarm: Swarm, out: Path, scenario: str, sc: Scenario,
     try:
         wait_for_port(port, 30)
         common = ("--scenario", scenario, *overrides)
-        swarm.spawn("monitor", "monitor", *common, "--out", str(out))
+        swarm.spawn("monitor", "monitor", *common, "--out", str(out), plots=plots)
         if sc.kind == "coverage":
             swarm.spawn("density", "density", *common)
         for v in sc.ids:

@@ -302,7 +302,8 @@ HOG = ("import time\nend = time.monotonic() + float(__import__('sys').argv[1])\n
 
 def feswarm_run(scenario: str, out: Path) -> Summary:
     """``feswarm run SCENARIO`` to its end (exit 0); its summary."""
-    res = subprocess.run([sys.executable, "-m", "feswarm", "run", scenario, "--out", str(out),
+    res = subprocess.run([sys.executable, "-m", "feswarm", "run", "--no-plots",
+                          scenario, "--out", str(out),
                           "--no-progress"], cwd=ROOT, capture_output=True, text=True,
                          timeout=RUN_TIMEOUT_S)
     assert res.returncode == 0, res.stdout + res.stderr
@@ -344,6 +345,7 @@ def test_two_lockstep_coverage_runs_under_a_moving_demand_are_the_same_run(tmp_p
 
 
 @pytest.mark.multiprocess
+@pytest.mark.alone  # its CPU hogs would starve whatever test ran beside it
 @pytest.mark.timeout(2 * RUN_TIMEOUT_S)  # two runs of 64 agents: 4-5 min on a busy 2-core box
 def test_64_agents_beside_a_cpu_hog_step_on_every_tick_and_give_the_unloaded_run(tmp_path):
     """64 agent processes, the plant, the density driver and the monitor on one 2-core

@@ -41,7 +41,7 @@ RUN_TIMEOUT_S = 240
 
 def test_formation_converges_below_1cm_lqr_lockstep_no_noise(swarm, tmp_path):
     out = tmp_path / "out"
-    swarm.formation(out)
+    swarm.formation(out, plots=True)
     s = finish(swarm, out, timeout=RUN_TIMEOUT_S)
     assert s.clock == "lockstep" and s.controller == "lqr"
     assert s.samples == 5001  # every tick of 25 s at 200 Hz, measured by the monitor
@@ -226,7 +226,8 @@ def test_feswarm_run_writes_each_run_to_a_new_folder_and_marks_an_interrupted_on
     interrupted."""
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
-    run = subprocess.Popen([sys.executable, "-m", "feswarm", "run", "formation", "--duration",
+    run = subprocess.Popen([sys.executable, "-m", "feswarm", "run", "--no-plots",
+                            "formation", "--duration",
                             "25", "--listen", endpoint, "--no-progress"], cwd=tmp_path,
                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:

@@ -55,7 +55,8 @@ def test_coverage_2d_converges_to_a_centroidal_configuration_despite_garbage(swa
     # Paced by the run's ticks, not the wall clock (tests/test_fuzz.py's TickGate): two a
     # tick, out by tick 500 of 2400, whatever the machine's speed.
     sc = with_overrides(load_scenario(resolve_scenario(SHORT)), dims=2)
-    s, _ = gated_run(swarm, out, SHORT, sc, ("--dims", "2"), "c1", batch, per_tick=2)
+    s, _ = gated_run(swarm, out, SHORT, sc, ("--dims", "2"), "c1", batch, per_tick=2,
+                     plots=True)
     check_converged(s, 2)
     for a in ("c1", "c2", "c3", "c4"):
         agent = s.processes[f"agent/{a}"]

@@ -49,7 +49,8 @@ def test_a_new_coverage_passes_its_certificate_and_runs(tmp_path):
     assert certificate(sc.name, game_checks(sc), static_only=True).passed
     small = tmp_path / "c4.toml"
     assert new("coverage", "--agents", "4", "--dims", "2", "--out", str(small)).returncode == 0
-    res = subprocess.run([sys.executable, "-m", "feswarm", "run", str(small), "--duration",
+    res = subprocess.run([sys.executable, "-m", "feswarm", "run", "--no-plots",
+                          str(small), "--duration",
                           "1", "--out", str(tmp_path / "run"), "--no-progress"], cwd=ROOT,
                          capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stdout + res.stderr

@@ -39,7 +39,8 @@ def scene_decoder(schema):
 
 def record_run(tmp_path, scenario: str, *flags: str):
     out, mcap = tmp_path / "run", tmp_path / "run.mcap"
-    res = subprocess.run([sys.executable, "-m", "feswarm", "run", scenario, "--out", str(out),
+    res = subprocess.run([sys.executable, "-m", "feswarm", "run", "--no-plots",
+                          scenario, "--out", str(out),
                           "--record", str(mcap), "--no-progress", *flags], cwd=ROOT,
                          capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]

@@ -143,7 +143,7 @@ def test_the_monitor_keeps_the_newest_saying_and_dates_the_detection():
 
 @pytest.mark.multiprocess  # starts a process (tests/conftest.py)
 def test_run_refuses_a_bad_fault_before_starting_anything(tmp_path):
-    p = subprocess.run([sys.executable, "-m", "feswarm", "run", str(STILL), "--out",
+    p = subprocess.run([sys.executable, "-m", "feswarm", "run", "--no-plots", str(STILL), "--out",
                         str(tmp_path / "out"), "--fault", "kill:f7@1"],
                        capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert p.returncode == ExitStatus.CONFIG, p.stderr
@@ -157,7 +157,8 @@ def fault_run(tmp_path, scenario, *flags: str):
     """``feswarm run`` with these flags to its end, into ``tmp_path/out``; its summary and
     the monitor's fault detections."""
     out = tmp_path / "out"
-    p = subprocess.run([sys.executable, "-m", "feswarm", "run", str(scenario), "--no-progress",
+    p = subprocess.run([sys.executable, "-m", "feswarm", "run", "--no-plots",
+                        str(scenario), "--no-progress",
                         "--out", str(out), *flags], capture_output=True, text=True,
                        timeout=600, cwd=ROOT)
     if p.returncode != 0:

@@ -2,15 +2,18 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import msgspec
 import numpy as np
-import osqp
 from numpy.typing import NDArray
 
 from feswarm.control.lqr import Controller, LqrController
-from feswarm.control.mpc import MpcController
 from feswarm.control.params import QuadParams
 from feswarm.kernel.scenario import Scenario, ScenarioError
+
+if TYPE_CHECKING:
+    from feswarm.control.mpc import MpcController
 
 
 def solve_time_limit_s(sc: Scenario) -> float | None:
@@ -52,6 +55,12 @@ def build_mpc(sc: Scenario, p: QuadParams, period: float, lqr: LqrController, n:
               time_limit_s: float | None) -> MpcController:
     """The scenario's MPC for ``n`` vehicles, the LQR its fallback; a ScenarioError if it
     cannot be built."""
+    # The MPC's solvers (osqp, daqp, scipy.sparse) are half a second of every plant's start:
+    # imported only by a plant that flies one.
+    import osqp
+
+    from feswarm.control.mpc import MpcController
+
     m = sc.plant.mpc
     if m.thrust_min_n >= p.hover_thrust_n:
         raise ScenarioError(f"`plant.mpc.thrust_min_n`: {m.thrust_min_n} N is not below the "

@@ -61,12 +61,19 @@ STATE_QUEUE_DEPTH = 65_536
 #: and the plant waits for a monitor before its first tick: the monitor joins without them
 #: and imports them beside the run (see ``import_writer_aside``).
 WRITER = "feswarm.monitor.writer"
+FIGURES = "feswarm.monitor.run_figures"
 
 
-def import_writer_aside() -> None:
-    """Start importing the writer in a thread; a later import of it waits for this one."""
-    threading.Thread(target=importlib.import_module, args=(WRITER,), name="import-writer",
-                     daemon=True).start()
+def import_writer_aside(plots: bool) -> None:
+    """Start importing the writer (and the figures' module if ``plots``) in a thread; a
+    later import of either waits for this one."""
+    modules = [WRITER, FIGURES] if plots else [WRITER]
+
+    def load() -> None:
+        for name in modules:
+            importlib.import_module(name)
+
+    threading.Thread(target=load, name="import-writer", daemon=True).start()
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -75,6 +82,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default=None,
                    help="results folder (default: a new results/<scenario>/<UTC time>/, "
                         "linked as results/<scenario>/latest)")
+    p.add_argument("--no-plots", action="store_true",
+                   help="write no figures (summary.json and the CSVs only): saves matplotlib's "
+                        "import and drawing, about 1.5 s of CPU per run")
     add_zenoh_arguments(p)
 
 
@@ -204,7 +214,7 @@ def wait_for_final_statuses(subs: Subscriptions) -> None:
     drained_until(subs, all_in, FINAL_STATUS_TIMEOUT_S)
 
 
-def write_run(sc: Scenario, rec: Recorder, out: Path, run: RunRecord) -> Summary:
+def write_run(sc: Scenario, rec: Recorder, out: Path, run: RunRecord, plots: bool) -> Summary:
     """Evaluate what was recorded and write the run's folder."""
     writer = importlib.import_module(WRITER)
     seen = {uav for _, uav, _, _ in rec.samples}
@@ -223,7 +233,7 @@ def write_run(sc: Scenario, rec: Recorder, out: Path, run: RunRecord) -> Summary
                                                     rec.last_positions(), missing)
         return nothing
     summary: Summary = writer.write_results(sc, out, run, ticks, t, y,
-                                   agents_alive(sc, t, rec.agent_events))
+                                            agents_alive(sc, t, rec.agent_events), plots=plots)
     measure = summary.formation or summary.coverage
     if measure is not None:  # an evaluated run has one
         log.info("final error %.4f m, settle %s s, %d samples; wrote %s",
@@ -231,7 +241,8 @@ def write_run(sc: Scenario, rec: Recorder, out: Path, run: RunRecord) -> Summary
     return summary
 
 
-def run_monitor(sc: Scenario, session: zenoh.Session, ident: str, out: Path) -> int:
+def run_monitor(sc: Scenario, session: zenoh.Session, ident: str, out: Path,
+                plots: bool = True) -> int:
     rejects = wire.Rejects(log)
     rec = Recorder(sc, rejects, Members())
 
@@ -246,7 +257,7 @@ def run_monitor(sc: Scenario, session: zenoh.Session, ident: str, out: Path) -> 
                                  sorted(set(sc.ids) - final.keys()))
 
     subs = Subscriptions(session, sc, rec, ident, Checkpoint(out, summary_so_far))
-    import_writer_aside()
+    import_writer_aside(plots)
     log.info("recording swarm %s; results go to %s", sc.name, out)
     wall0 = time.monotonic()
     status = ExitStatus.SUCCESS
@@ -270,7 +281,7 @@ def run_monitor(sc: Scenario, session: zenoh.Session, ident: str, out: Path) -> 
     run = writer.RunRecord(statuses=rec.statuses.snapshot(), own_rejects=rejects.total,
                            safety_events=safety_events, reports=reports,
                            interrupted=status != ExitStatus.SUCCESS, faults=rec.fault_events())
-    summary = write_run(sc, rec, out, run)
+    summary = write_run(sc, rec, out, run, plots)
     write_monitor_report(out / "monitor.json", MonitorReport(
         wall_s=round(time.monotonic() - wall0, 3),
         frames_from_history=rec.from_history["frames"],
@@ -286,4 +297,4 @@ def main(args: argparse.Namespace) -> int:
     sc, opts = begin_process("monitor", args.id, args)
     out = Path(args.out) if args.out else new_run_dir(Path("results") / sc.name)
     with open_client(opts) as session:
-        return run_monitor(sc, session, args.id, out)
+        return run_monitor(sc, session, args.id, out, plots=not args.no_plots)

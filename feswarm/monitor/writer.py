@@ -4,6 +4,7 @@ and the plots. The measure itself is computed by ``evaluation`` and ``coverage_e
 
 from __future__ import annotations
 
+import importlib
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -28,9 +29,10 @@ from feswarm.kernel.summary import (
     write_summary,
 )
 from feswarm.monitor.coverage_eval import coverage_series, coverage_summary
-from feswarm.monitor.coverage_plots import plot_cells, plot_cost
 from feswarm.monitor.evaluation import formation_summary, tracking_errors
-from feswarm.monitor.plots import plot_tracking_error, plot_trajectories
+
+#: The figures' module (matplotlib), imported only by a run that draws them.
+FIGURES = "feswarm.monitor.run_figures"
 
 
 class RunRecord(msgspec.Struct, kw_only=True):
@@ -120,11 +122,12 @@ def final_of(sc: Scenario, y: np.ndarray) -> dict[str, list[float]]:
 
 
 def write_results(sc: Scenario, out: Path, rec: RunRecord, ticks: np.ndarray, t: np.ndarray,
-                  y: np.ndarray, alive: np.ndarray) -> Summary:
-    """Evaluate the run (``y`` (T, V, 3) at ``ticks``, ``t``) and write its folder."""
+                  y: np.ndarray, alive: np.ndarray, *, plots: bool = True) -> Summary:
+    """Evaluate the run (``y`` (T, V, 3) at ``ticks``, ``t``) and write its folder (its
+    figures unless ``plots`` is False)."""
     out.mkdir(parents=True, exist_ok=True)
     if sc.kind == "coverage":
-        return write_coverage_results(sc, out, rec, ticks, t, y, alive)
+        return write_coverage_results(sc, out, rec, ticks, t, y, alive, plots=plots)
     nums, err = formation_summary(sc, t, y)
     _, h = tracking_errors(sc, y)
     measure = msgspec.convert({**nums, "followers": sc.followers}, FormationMeasure)
@@ -133,8 +136,8 @@ def write_results(sc: Scenario, out: Path, rec: RunRecord, ticks: np.ndarray, t:
     n = len(t)
     table = np.column_stack([ticks, t, y.reshape(n, -1), h.reshape(n, -1), err])
     formation_columns(sc.ids, sc.followers).write(out / "timeseries.csv", table.tolist())
-    plot_trajectories(sc, y, h[-1], out / "trajectories.png")
-    plot_tracking_error(sc, t, err, out / "tracking_error.png")
+    if plots:
+        importlib.import_module(FIGURES).write_formation_figures(sc, out, t, y, h[-1], err)
     return summary
 
 
@@ -149,7 +152,8 @@ def inbound_pose_rates(sc: Scenario, statuses: Mapping[str, wire.Status]) -> dic
 
 
 def write_coverage_results(sc: Scenario, out: Path, rec: RunRecord, ticks: np.ndarray,
-                           t: np.ndarray, y: np.ndarray, alive: np.ndarray) -> Summary:
+                           t: np.ndarray, y: np.ndarray, alive: np.ndarray, *,
+                           plots: bool = True) -> Summary:
     series = coverage_series(sc, t, y, alive)
     rates = inbound_pose_rates(sc, rec.statuses)
     pose_hz = 1.0 / sc.planner.tau_s if sc.clock == "lockstep" else sc.plant.pose_rate_hz
@@ -167,10 +171,6 @@ def write_coverage_results(sc: Scenario, out: Path, rec: RunRecord, ticks: np.nd
                              series["truth"].reshape(s, -1), series["error"], series["gap"],
                              series["cost"]])
     coverage_columns(sc.ids, sc.coverage.dims).write(out / "timeseries.csv", table.tolist())
-    plot_tracking_error(sc, series["t"], series["error"], out / "tracking_error.png",
-                        truth="ten Lloyd updates of the outputs", stop="demand stops")
-    plot_cost(sc, series["t"], series["cost"], out / "cost.png")
-    picks = sorted({0, int(np.searchsorted(t, sc.t_max_s / 2)),
-                    int(np.searchsorted(t, sc.t_max_s)), len(t) - 1} & set(range(len(t))))
-    plot_cells(sc, t, y, alive, picks, out / "cells.png")
+    if plots:
+        importlib.import_module(FIGURES).write_coverage_figures(sc, out, series, t, y, alive)
     return summary

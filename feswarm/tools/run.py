@@ -82,6 +82,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--lease-ms", type=lease_arg, metavar="MS",
                    help=LEASE_HELP + "; given to every process of the run and its router")
     p.add_argument("--no-progress", action="store_true", help="do not draw the progress bar")
+    p.add_argument("--no-plots", action="store_true",
+                   help="the monitor writes no figures, only summary.json and the CSVs "
+                        "(about 1.5 s of CPU less per run: sweeps, tests)")
     p.add_argument("--force", action="store_true",
                    help="run a scenario whose pre-flight certificate fails (feswarm check)")
     p.add_argument("--record", metavar="FILE.mcap",
@@ -123,7 +126,7 @@ def plan_of(args: argparse.Namespace, sc: Scenario, faults: list[Fault]) -> RunP
                    lease_ms=args.lease_ms or lease_for_clock(sc.clock),
                    overrides=tuple(override_flags(args)), out=out,
                    env=dict(os.environ, PYTHONUNBUFFERED="1"), faults=tuple(faults),
-                   record=args.record)
+                   record=args.record, plots=not args.no_plots)
 
 
 def main(args: argparse.Namespace) -> int:

@@ -44,7 +44,8 @@ def start_children(plan: RunPlan, relays: dict[str, list[tuple[int, Fault]]] | N
         return child_command(plan, kind, *extra, at=at)
 
     sc = plan.sc
-    specs = [("monitor", cmd("monitor", "--out", str(plan.out)))]
+    specs = [("monitor", cmd("monitor", "--out", str(plan.out),
+                             *(() if plan.plots else ("--no-plots",))))]
     if sc.kind == "coverage":
         specs.append(("density", cmd("density")))
     via = {a: free_local_endpoint() for a in (relays or {})}

@@ -16,7 +16,8 @@ from feswarm.kernel.scenario import Scenario
 class RunPlan:
     """One run, as decided from the command line: the effective scenario and its file,
     where the router listens, the lease every process gets, the override flags its children
-    get, the results folder, the children's environment, the faults, and the recording."""
+    get, the results folder, the children's environment, the faults, the recording, and
+    whether the monitor draws figures."""
 
     sc: Scenario
     scenario: Path  # the scenario file every child loads
@@ -27,6 +28,7 @@ class RunPlan:
     env: Mapping[str, str]
     faults: tuple[Fault, ...] = ()
     record: str | None = None  # an MCAP file of every message (feswarm record)
+    plots: bool = True  # the monitor draws the run's figures
 
 
 class Ending(enum.Enum):

@@ -6,6 +6,16 @@ from pathlib import Path
 
 from feswarm.kernel.results import CoverageMeasure, FormationMeasure, Summary
 
+#: What a run's folder can hold, in the order the table names it.
+RESULT_FILES = ("summary.json", "timeseries.csv", "poses.csv", "trajectories.png",
+                "tracking_error.png", "cost.png", "cells.png", "logs/")
+
+
+def results_line(out: Path) -> str:
+    """The folder and what is in it (no figures after ``--no-plots``)."""
+    present = [n for n in RESULT_FILES if (out / n.rstrip("/")).exists()]
+    return f"results: {out}/ ({', '.join(present)})"
+
 
 def format_coverage_table(s: Summary, m: CoverageMeasure, out: Path, wall: float) -> str:
     rows = [f"{s.scenario} · coverage {m.dims}D · {s.controller.upper()} · {s.clock} · "
@@ -35,8 +45,7 @@ def format_coverage_table(s: Summary, m: CoverageMeasure, out: Path, wall: float
              + (f"{mean_rate:.0f}/s" if mean_rate is not None else "-")
              + f" (all-to-all would be {m.all_to_all_pose_msgs_per_agent_per_s:.0f}/s)",
              f"samples {s.samples}, rejected messages {s.rejected_messages}",
-             f"results: {out}/ (summary.json, timeseries.csv, poses.csv, tracking_error.png, "
-             f"cost.png, cells.png, logs/)"]
+             results_line(out)]
     return "\n".join(rows)
 
 
@@ -64,8 +73,7 @@ def format_formation_table(s: Summary, m: FormationMeasure, out: Path, wall: flo
              f"all followers: final error {m.final_error_m * 1e3:.3f} mm; {settled}",
              f"samples {s.samples}, rejected messages {s.rejected_messages}"
              + (f", MPC fallbacks {s.mpc_fallbacks}" if s.controller != "lqr" else ""),
-             f"results: {out}/ (summary.json, timeseries.csv, poses.csv, trajectories.png, "
-             f"tracking_error.png, logs/)"]
+             results_line(out)]
     return "\n".join(rows)
 
 
@@ -79,7 +87,7 @@ def format_table(s: Summary, out: Path, wall: float) -> str:
         why = (f"no pose of {', '.join(s.missing_vehicles)}" if s.missing_vehicles
                else "no complete pose sample")
         table = (f"{s.scenario}: not evaluated ({why}); samples {s.samples}, rejected "
-                 f"messages {s.rejected_messages}\nresults: {out}/ (summary.json, logs/)")
+                 f"messages {s.rejected_messages}\n{results_line(out)}")
     if s.interrupted:
         table = ("INTERRUPTED: the run did not reach its end; these are the numbers of what "
                  "was recorded\n" + table)
