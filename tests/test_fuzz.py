@@ -313,10 +313,10 @@ def test_coverage_survives_10000_fuzzed_messages_and_counts_each(swarm, tmp_path
                (wire.key_space_tick(c), wire.Poses),
                (wire.key_setpoint(c, "c3"), wire.Setpoint)]
     batch = fuzz_batch(targets, seed=2)
-    # 5 a tick: out at tick 2000 of the run's 4000 (20 s at 200 ticks/s).
-    sc = with_overrides(load_scenario(resolve_scenario(short)), dims=2, duration=20.0)
-    s, _ = gated_run(swarm, out, short, sc, ("--dims", "2", "--duration", "20"), "c1", batch,
-                     per_tick=5)
+    # 10 a tick: out at tick 1000 of the run's 2400 (12 s at 200 ticks/s; the demand stops
+    # at 4 s, and the swarm has converged well before the end, fuzzed or not).
+    sc = with_overrides(load_scenario(resolve_scenario(short)), dims=2)
+    s, _ = gated_run(swarm, out, short, sc, ("--dims", "2"), "c1", batch, per_tick=10)
     sent = Counter(key for key, _ in batch)
     procs = s.processes
     assert procs["plant/plant"].rejected == sent[wire.key_setpoint(c, "c3")]
@@ -326,4 +326,4 @@ def test_coverage_survives_10000_fuzzed_messages_and_counts_each(swarm, tmp_path
         # everyone is in range) the tiles.
         assert p.rejected >= sent[wire.key_density(c)] + sent[wire.key_space_tick(c)], (a, p)
     assert s.coverage.centroid_gap_m < 0.01
-    assert s.samples == 4001
+    assert s.samples == 2401
