@@ -54,18 +54,21 @@ typecheck: $(STAMP)
 	  -e 's|^$(TREE)/||'; exit $${PIPESTATUS[0]}
 
 # Tests run JOBS at a time (pytest-xdist; each test whole on one worker, an idle worker
-# taking queued tests from a busy one). JOBS=0 runs them in this process, one by one.
+# taking queued tests from a busy one): in-process ones and lockstep runs, whose results do
+# not depend on load. JOBS=0 runs them in this process, one by one. The tests marked
+# `alone` (realtime flights, whose rates need the machine, and the CPU-hog test) follow,
+# one at a time.
 JOBS ?= 2
 PYTEST := $(BIN)/python -m pytest -q -n $(JOBS) --dist worksteal
 
 fast: $(STAMP)
 	$(PYTEST) -m "not multiprocess and not slow"
 
-# What .ci/run runs: lint and the type check first, then the whole suite (its 30 slowest
-# tests listed at the end: where the suite's time goes).
+# What .ci/run runs: lint and the type check first, then the whole suite (the 30 slowest
+# of the parallel part and the 10 slowest of the rest listed: where the suite's time goes).
 test: lint typecheck
 	$(PYTEST) -m "not alone" --durations=30
-	$(BIN)/python -m pytest -q -m alone --durations=5
+	$(BIN)/python -m pytest -q -m alone --durations=10
 
 bench: $(STAMP)
 	$(BIN)/python bench/bench_formation.py

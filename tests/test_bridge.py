@@ -18,7 +18,8 @@ from feswarm.kernel.scenario import ScenarioError, load_scenario, resolve_scenar
 from tests.conftest import ROOT, read_summary
 from tests.fake_crazyflie import FakeCrazyflie
 
-pytestmark = pytest.mark.multiprocess
+# flies on the wall clock and asserts its rates: alone (pyproject's markers)
+pytestmark = [pytest.mark.multiprocess, pytest.mark.alone]
 
 
 def udp_port() -> int:

@@ -24,7 +24,8 @@ from feswarm.kernel.scenario import load_scenario, resolve_scenario
 from tests.conftest import ROOT, read_summary
 from tests.test_bridge import start_on_fakes, udp_port
 
-pytestmark = pytest.mark.multiprocess
+# flies on the wall clock and asserts its rates: alone (pyproject's markers)
+pytestmark = [pytest.mark.multiprocess, pytest.mark.alone]
 
 PORT_COMMANDER, PORT_PARAM, PORT_GENERIC, PORT_HL = 3, 2, 7, 8
 MANUAL = 11  # crtp_commander_generic.c: the generic MANUAL setpoint

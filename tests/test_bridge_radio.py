@@ -18,7 +18,8 @@ from tests.fake_crazyflie import FakeCrazyflie
 from tests.stand_in_agents import StandInAgents
 from tests.test_bridge import decode_setpoints, udp_port, write_yaml
 
-pytestmark = pytest.mark.multiprocess
+# flies on the wall clock and asserts its rates: alone (pyproject's markers)
+pytestmark = [pytest.mark.multiprocess, pytest.mark.alone]
 
 RADIO20 = ROOT / "tests" / "scenarios" / "radio20.toml"
 

@@ -35,7 +35,8 @@ from feswarm.kernel.scenario import load_scenario, resolve_scenario
 from feswarm.kernel.session import ZenohOptions, client_config
 from tests.conftest import ROOT, read_summary, wait_for_port
 
-pytestmark = pytest.mark.multiprocess
+# flies on the wall clock and asserts its rates: alone (pyproject's markers)
+pytestmark = [pytest.mark.multiprocess, pytest.mark.alone]
 
 REL = "deploy/zenoh/secure"  # the configs' paths are relative to the repository root
 SWARM = "formation"

@@ -150,6 +150,7 @@ def test_parameter_values_as_the_vehicle_holds_them():
 
 
 @pytest.mark.multiprocess
+@pytest.mark.alone  # flies on the wall clock (pyproject's markers)
 def test_a_mapped_robot_flies_its_id_with_the_files_firmware_params(swarm, tmp_path):
     """cf231 flies m1 with all.firmware_params and robots.cf231.firmware_params set on the
     stand-in vehicle, confirmed; cf5 (flying m2) asks for a parameter its TOC lacks: refused,

@@ -39,6 +39,7 @@ def test_router_killed_and_restarted_the_run_continues_and_converges(swarm, tmp_
     assert not s.safety_events  # nobody held or landed: the clock had stopped
 
 
+@pytest.mark.alone  # flies on the wall clock (pyproject's markers)
 def test_router_restart_in_realtime_loses_no_sample_and_no_safety_action(swarm, tmp_path):
     """Row 15 of issue 12: a realtime plant does not send a tick again, and its safety
     actions were published once: a router restart cost the record 203 samples and the five

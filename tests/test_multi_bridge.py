@@ -144,6 +144,7 @@ def hl_kinds(fake) -> list[int]:
 
 
 @pytest.mark.multiprocess
+@pytest.mark.alone  # flies on the wall clock (pyproject's markers)
 def test_two_bridges_fly_the_formation_on_one_clock_and_one_record(swarm, tmp_path):
     sc = load_scenario(resolve_scenario("formation"))
     swarm.router()
@@ -180,6 +181,7 @@ def test_two_bridges_fly_the_formation_on_one_clock_and_one_record(swarm, tmp_pa
 
 
 @pytest.mark.multiprocess
+@pytest.mark.alone  # flies on the wall clock (pyproject's markers)
 def test_one_estop_stops_both_bridges_and_a_land_is_answered_by_its_bridge_only(
         swarm, tmp_path):
     sc = load_scenario(resolve_scenario("formation"))

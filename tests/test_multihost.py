@@ -22,7 +22,8 @@ from tests.netns import Hosts, available
 LOSS_PERCENT = 20
 TUNE_SCRIPT = ROOT / "deploy" / "multihost" / "tune-lossy-link.sh"
 
-pytestmark = [pytest.mark.multiprocess,
+# realtime across lossy links: alone (pyproject's markers)
+pytestmark = [pytest.mark.multiprocess, pytest.mark.alone,
               pytest.mark.skipif(available() is not None, reason=str(available()))]
 
 

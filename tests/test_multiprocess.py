@@ -250,6 +250,7 @@ def test_feswarm_run_writes_each_run_to_a_new_folder_and_marks_an_interrupted_on
     assert s.interrupted and s.evaluated and 2.0 * 200 <= s.samples < 25 * 200
 
 
+@pytest.mark.alone  # flies on the wall clock (pyproject's markers)
 def test_realtime_clock_runs_at_the_motion_capture_rate(swarm, tmp_path):
     """Also: a process configured by a Zenoh config file instead of --connect."""
     out = tmp_path / "out"

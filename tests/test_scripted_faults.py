@@ -297,6 +297,7 @@ def test_a_scripted_delay_holds_its_key_and_the_formation_settles(tmp_path):
 
 
 @pytest.mark.multiprocess
+@pytest.mark.alone  # flies on the wall clock (pyproject's markers)
 def test_a_realtime_router_cut_near_the_end_loses_no_sample_and_no_safety_action(tmp_path):
     """A realtime clock ticks on through a cut: every vehicle holds and lands, and the run
     ends before the clients are back. The plant left at once (no router, so no monitor to

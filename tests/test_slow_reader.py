@@ -17,7 +17,8 @@ from feswarm.kernel import wire
 from tests.conftest import finish, wait_for_port
 from tests.test_security import REL, creds
 
-pytestmark = pytest.mark.multiprocess
+# flies on the wall clock and asserts its rates: alone (pyproject's markers)
+pytestmark = [pytest.mark.multiprocess, pytest.mark.alone]
 
 RUN_TIMEOUT_S = 300
 SWARM = "formation"

@@ -20,7 +20,8 @@ from tests.fake_crazyflie import FakeCrazyflie
 from tests.test_bridge import decode_setpoints, fleet_of_fakes, start_on_fakes, udp_port
 from tests.test_command_flood import forge_refusals
 
-pytestmark = pytest.mark.multiprocess
+# flies on the wall clock and asserts its rates: alone (pyproject's markers)
+pytestmark = [pytest.mark.multiprocess, pytest.mark.alone]
 
 SPARE_AT = (-1.5, -1.8, 0.0)  # on the ground in a corner, clear of the others' paths
 
