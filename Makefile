@@ -56,8 +56,7 @@ typecheck: $(STAMP)
 # Tests run JOBS at a time (pytest-xdist; each test whole on one worker, an idle worker
 # taking queued tests from a busy one): in-process ones and lockstep runs, whose results do
 # not depend on load. JOBS=0 runs them in this process, one by one. The tests marked
-# `alone` (realtime flights, whose rates need the machine, and the CPU-hog test) follow,
-# one at a time.
+# `alone` (realtime flights, whose rates need the machine) follow, one at a time.
 JOBS ?= 2
 PYTEST := $(BIN)/python -m pytest -q -n $(JOBS) --dist worksteal
 

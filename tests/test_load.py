@@ -345,12 +345,13 @@ def test_two_lockstep_coverage_runs_under_a_moving_demand_are_the_same_run(tmp_p
 
 
 @pytest.mark.multiprocess
-@pytest.mark.alone  # its CPU hogs would starve whatever test ran beside it
 @pytest.mark.timeout(2 * RUN_TIMEOUT_S)  # two runs of 64 agents: 4-5 min on a busy 2-core box
 def test_64_agents_beside_a_cpu_hog_step_on_every_tick_and_give_the_unloaded_run(tmp_path):
     """64 agent processes, the plant, the density driver and the monitor on one 2-core
     machine, with two busy loops beside them: starvation slows the run, and changes
-    nothing in it (no false death, no router loss, no skipped agent, no other result)."""
+    nothing in it (no false death, no router loss, no skipped agent, no other result).
+    (Its hogs starve the test beside it too: `make test` runs only tests whose results do
+    not depend on load beside each other, and the realtime flights alone.)"""
     scenario = str(SCENARIOS / "cov64.toml")
     t0 = time.monotonic()
     quiet = feswarm_run(scenario, tmp_path / "quiet")
