@@ -23,6 +23,8 @@ COMMANDS = {
     "new": ("feswarm.tools.new", "write a commented scenario file to start from"),
     "compare": ("feswarm.tools.compare", "run a scenario once per local controller and compare"),
     "router": ("feswarm.tools.router", "the swarm's Zenoh router"),
+    "keys": ("feswarm.tools.keys", "a swarm's credentials (one user per process, the "
+             "router's access control) and, --tls, test certificates"),
     "plant": ("feswarm.plant.process",
               "the simulated plant: nonlinear quadcopters + local control"),
     "agent": ("feswarm.agents.process", "the agent process of one UAV"),

@@ -91,6 +91,10 @@ class Swarm:
 
     def spawn(self, name: str, *args: str, connect: bool = True,
               prefix: list[str] | None = None, module: str = "feswarm") -> subprocess.Popen:
+        if args and args[0] == "router" and not {"--zenoh-config", "--open"} & set(args):
+            # A test's router without credentials is an open one, and says so (feswarm
+            # router refuses to start open unless told).
+            args = (*args, "--open")
         cmd = [*(prefix or []), sys.executable, "-m", module, *args]
         if connect:
             cmd += ["--connect", self.endpoint]

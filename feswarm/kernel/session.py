@@ -27,7 +27,7 @@ import logging
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TypeVar
+from typing import Literal, TypeVar
 
 import zenoh
 
@@ -229,16 +229,63 @@ def interruptible(fn: Callable[..., T], *args: object) -> T:
     return box["value"]  # type: ignore[return-value]
 
 
+#: What a session's config says of its router: "authenticated" (the client presents a user
+#: and password; the router holds a password dictionary) or "open".
+RouterKind = Literal["open", "authenticated"]
+OPEN_WARNING = (
+    "OPEN ROUTER: %s, so anyone who reaches the router can send anything under any name "
+    "(no payload field or key proves who sent it; conflicts are detected, not prevented). "
+    "`feswarm run` is authenticated unless given --open; elsewhere use `feswarm keys` "
+    "and --zenoh-config (docs/security.md)")
+_warned: list[bool] = []
+#: The router kind of every session this process opened, by Zenoh id (``router_of``).
+_kinds: dict[str, RouterKind] = {}
+
+
+def router_kind(conf: zenoh.Config) -> RouterKind:
+    """Whether a session of ``conf`` is on an authenticated router. A client with a user
+    could not open a session on an open router (it insists on the password exchange), and
+    one without could not on an authenticated one, so a client's own config tells; a
+    router's is authenticated when it holds a password dictionary."""
+    mode = json.loads(conf.get_json("mode"))
+    path = "transport/auth/usrpwd/" + ("user" if mode == "client" else "dictionary_file")
+    return "open" if json.loads(conf.get_json(path)) is None else "authenticated"
+
+
+def router_kind_of(opts: ZenohOptions) -> RouterKind:
+    """``router_kind`` of a client of ``opts``."""
+    return router_kind(client_config(opts))
+
+
+def warn_if_open(conf: zenoh.Config) -> RouterKind:
+    """Log OPEN_WARNING once per process when ``conf`` is on an open router."""
+    kind = router_kind(conf)
+    if kind == "open" and not _warned:
+        _warned.append(True)
+        log.warning(OPEN_WARNING, "this router checks no credentials"
+                    if json.loads(conf.get_json("mode")) == "router"
+                    else "this process has no credentials")
+    return kind
+
+
+def router_of(session: zenoh.Session) -> RouterKind:
+    """Whether ``session`` (opened by ``open_session``) is on an authenticated router; a
+    session opened otherwise counts as on an open one."""
+    return _kinds.get(str(session.info.zid()), "open")
+
+
 def open_session(conf: zenoh.Config) -> zenoh.Session:
-    """``zenoh.open(conf)``, interruptible; a client announces where it connects first.
-    Zenoh's own log goes to standard output when RUST_LOG asks for it (e.g.
-    ``RUST_LOG=zenoh=warn``)."""
+    """``zenoh.open(conf)``, interruptible; a client announces where it connects first, and
+    a process on an open router says so once (``warn_if_open``). Zenoh's own log goes to
+    standard output when RUST_LOG asks for it (e.g. ``RUST_LOG=zenoh=warn``)."""
     zenoh.try_init_log_from_env()  # type: ignore[no-untyped-call]  # zenoh's stub: no "-> None"
+    warn_if_open(conf)
     if json.loads(conf.get_json("mode")) == "client":
         log.info("connecting to %s with a %s ms lease (waiting until a router answers)",
                  ", ".join(json.loads(conf.get_json("connect/endpoints"))) or "no endpoint",
                  json.loads(conf.get_json("transport/link/tx/lease")))
     session = interruptible(zenoh.open, conf)
+    _kinds[str(session.info.zid())] = router_kind(conf)
     # The id every token of this process carries (wire.key_token): what names a holder.
     log.info("session %s open", session.info.zid())
     return session

@@ -155,6 +155,10 @@ class Summary(msgspec.Struct, kw_only=True):
     certificate: Certificate | None = None
     #: The scripted faults of the run (``feswarm run --fault``, ``[[faults]]``), as applied.
     faults: list[FaultEvent] = []
+    #: The router the monitor recorded the run on: "authenticated" (every process logged
+    #: in, the router's access control let each put only its own keys) or "open" (anyone
+    #: could say anything under any name). "unknown": written before feswarm said it.
+    router: Literal["open", "authenticated", "unknown"] = "unknown"
 
 
 class MonitorReport(msgspec.Struct, kw_only=True):

@@ -31,7 +31,7 @@ from feswarm.kernel.joining import check_host_scenario
 from feswarm.kernel.procargs import add_scenario_arguments, begin_process
 from feswarm.kernel.run_dirs import new_run_dir
 from feswarm.kernel.scenario import Scenario
-from feswarm.kernel.session import add_zenoh_arguments, open_client
+from feswarm.kernel.session import add_zenoh_arguments, open_client, router_of
 from feswarm.kernel.summary import MonitorReport, Summary, write_monitor_report
 from feswarm.monitor.assemble import agents_alive, assemble
 from feswarm.monitor.checkpoint import Checkpoint
@@ -240,7 +240,8 @@ def run_monitor(sc: Scenario, session: zenoh.Session, ident: str, out: Path) -> 
         safety_events, reports = rec.events()
         run = writer.RunRecord(statuses=rec.statuses.snapshot(), own_rejects=rejects.total,
                                safety_events=safety_events, reports=reports, interrupted=True,
-                               faults=rec.fault_events())
+                               faults=rec.fault_events(),
+                               router=router_of(session))
         final = rec.last_positions()
         writer.write_unevaluated(sc, out, run, len(rec.samples), final,
                                  sorted(set(sc.ids) - final.keys()))
@@ -269,7 +270,8 @@ def run_monitor(sc: Scenario, session: zenoh.Session, ident: str, out: Path) -> 
     writer = importlib.import_module(WRITER)
     run = writer.RunRecord(statuses=rec.statuses.snapshot(), own_rejects=rejects.total,
                            safety_events=safety_events, reports=reports,
-                           interrupted=status != ExitStatus.SUCCESS, faults=rec.fault_events())
+                           interrupted=status != ExitStatus.SUCCESS, faults=rec.fault_events(),
+                               router=router_of(session))
     summary = write_run(sc, rec, out, run)
     write_monitor_report(out / "monitor.json", MonitorReport(
         wall_s=round(time.monotonic() - wall0, 3),

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Literal
 
 import msgspec
 import numpy as np
@@ -42,6 +43,7 @@ class RunRecord(msgspec.Struct, kw_only=True):
     reports: list[Report]
     interrupted: bool
     faults: list[FaultEvent] = []  # the scripted faults, as their appliers said them
+    router: Literal["open", "authenticated", "unknown"] = "unknown"  # session.router_of
 
 
 def flown_by(sc: Scenario, statuses: Mapping[str, wire.Status]) -> dict[str, str]:
@@ -81,7 +83,7 @@ def build_summary(sc: Scenario, rec: RunRecord, *, samples: int,
         processes=procs,
         formation=formation, coverage=coverage,
         certificate=run_certificate(sc, procs, flown),
-        faults=rec.faults)
+        faults=rec.faults, router=rec.router)
 
 
 #: Certificates computed, by (scenario, a plant flew): a checkpoint every 2 s would

@@ -17,9 +17,12 @@ class RouterChild:
 
     START_S = 30.0
 
-    def __init__(self, endpoint: str, lease_ms: int, out: Path, env: Mapping[str, str]) -> None:
+    def __init__(self, endpoint: str, lease_ms: int, out: Path, env: Mapping[str, str],
+                 config: Path | None = None) -> None:
+        """``config``: the router's credentials and access control; None: an open router."""
+        auth = ["--zenoh-config", str(config)] if config is not None else ["--open"]
         self.cmd = [sys.executable, "-m", "feswarm", "router", "--listen", endpoint,
-                    "--lease-ms", str(lease_ms)]
+                    "--lease-ms", str(lease_ms), *auth]
         host, port = endpoint.split("/", 1)[1].rsplit(":", 1)
         self.addr = (host, int(port))
         self.log, self.env = out / "logs" / "router.log", env

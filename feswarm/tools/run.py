@@ -23,7 +23,7 @@ import os
 import subprocess
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import zenoh
@@ -33,6 +33,7 @@ from feswarm.faults.spec import SYNTAX, Fault, check_faults, relayed, spec_of
 from feswarm.faults.telling import Teller
 from feswarm.kernel import wire
 from feswarm.kernel.certificate import refuse_failing
+from feswarm.kernel.credentials import relay_user
 from feswarm.kernel.exits import ExitStatus
 from feswarm.kernel.procargs import (
     add_scenario_arguments,
@@ -42,7 +43,7 @@ from feswarm.kernel.procargs import (
     unwind_on_sigterm,
 )
 from feswarm.kernel.results import new_run_dir, read_summary
-from feswarm.kernel.scenario import Scenario, resolve_scenario
+from feswarm.kernel.scenario import Scenario, ScenarioError, resolve_scenario
 from feswarm.kernel.session import (
     LEASE_HELP,
     ZenohOptions,
@@ -53,6 +54,7 @@ from feswarm.kernel.session import (
     router_config,
 )
 from feswarm.tools.check import static_certificate
+from feswarm.tools.keys import Keys, fresh_keys
 from feswarm.tools.router_child import RouterChild
 from feswarm.tools.run_children import (
     free_local_endpoint,
@@ -86,6 +88,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="run a scenario whose pre-flight certificate fails (feswarm check)")
     p.add_argument("--record", metavar="FILE.mcap",
                    help="record every message of the run into this MCAP file (feswarm record)")
+    auth = p.add_mutually_exclusive_group()
+    auth.add_argument("--open", action="store_true",
+                      help="an open router: no credentials, no access control; anyone who "
+                           "reaches it may send anything under any name (default: fresh "
+                           "credentials for every process, made for this run and removed "
+                           "at its end)")
+    auth.add_argument("--keys", metavar="DIR", type=Path,
+                      help="the credentials of `feswarm keys --scenario S --out DIR` instead "
+                           "of fresh ones, so that other processes can join the run")
     p.add_argument("--fault", action="append", default=[], metavar="SPEC",
                    help=f"a scripted fault, besides the scenario's [[faults]] (repeatable): "
                         f"{SYNTAX}; T on the run's clock [s], D of a pause or cut in wall "
@@ -113,7 +124,33 @@ def report_failure(out: Path, failed: tuple[str, int]) -> None:
         print(f"what was recorded is in {out}/summary.json", file=sys.stderr)
 
 
-def plan_of(args: argparse.Namespace, sc: Scenario, faults: list[Fault]) -> RunPlan:
+def users_of_run(sc: Scenario, faults: Sequence[Fault], record: bool) -> list[str]:
+    """The users a run's processes log in as: the plant, the monitor, the density driver,
+    each agent, each fault relay, the recorder, and this tool's own session."""
+    relays = relayed(list(faults), sc.ids)
+    return ["plant", "monitor", "run", *(["density"] if sc.kind == "coverage" else []),
+            *sc.ids, *(relay_user(a) for a in relays), *(["recorder"] if record else [])]
+
+
+def keys_of(args: argparse.Namespace, sc: Scenario, faults: Sequence[Fault]
+            ) -> contextlib.AbstractContextManager[Keys | None]:
+    """The run's credentials: none (``--open``), the folder of ``--keys`` (checked to hold
+    every user the run needs; ScenarioError naming the missing ones), or fresh ones in a
+    private temporary folder, removed when the block ends."""
+    if args.open:
+        return contextlib.nullcontext(None)
+    if args.keys is not None:
+        keys = Keys(args.keys.resolve())
+        if missing := keys.missing(users_of_run(sc, faults, bool(args.record))):
+            raise ScenarioError(f"--keys {args.keys}: no config for {', '.join(missing)} "
+                                f"(feswarm keys --scenario {sc.name} --out {args.keys} "
+                                f"writes every user of the scenario)")
+        return contextlib.nullcontext(keys)
+    return fresh_keys(sc.ids)
+
+
+def plan_of(args: argparse.Namespace, sc: Scenario, faults: list[Fault],
+            keys: Keys | None = None) -> RunPlan:
     """The run the command line asks for; its results folder made."""
     out = Path(args.out) if args.out else new_run_dir(Path("results") / sc.name)
     (out / "logs").mkdir(parents=True, exist_ok=True)
@@ -123,7 +160,7 @@ def plan_of(args: argparse.Namespace, sc: Scenario, faults: list[Fault]) -> RunP
                    lease_ms=args.lease_ms or lease_for_clock(sc.clock),
                    overrides=tuple(override_flags(args)), out=out,
                    env=dict(os.environ, PYTHONUNBUFFERED="1"), faults=tuple(faults),
-                   record=args.record)
+                   record=args.record, keys=keys)
 
 
 def main(args: argparse.Namespace) -> int:
@@ -134,17 +171,21 @@ def main(args: argparse.Namespace) -> int:
     refused = refuse_failing(static_certificate(sc), args.force)
     if refused is not None:
         return refused
-    plan = plan_of(args, sc, faults)
-    out = plan.out
-    who = (f"{len(sc.ids)} agents, coverage in {sc.coverage.dims}D" if sc.kind == "coverage"
-           else f"{len(sc.masters)} masters, {len(sc.followers)} followers")
-    print(f"feswarm run {sc.name}: {who}, {sc.controller_label.upper()}, {sc.clock} clock, "
-          f"router at {plan.endpoint}, lease {plan.lease_ms} ms; results in {out}/",
-          flush=True)
-    for i, f in enumerate(faults):
-        print(f"fault {i}: {spec_of(f)}", flush=True)
-    t0 = time.monotonic()
-    outcome, progress = run_swarm(plan, progress_enabled=not args.no_progress)
+    with keys_of(args, sc, faults) as keys:  # removed at the end, whichever way it ends
+        plan = plan_of(args, sc, faults, keys)
+        out = plan.out
+        who = (f"{len(sc.ids)} agents, coverage in {sc.coverage.dims}D"
+               if sc.kind == "coverage"
+               else f"{len(sc.masters)} masters, {len(sc.followers)} followers")
+        auth = ("OPEN (--open: no credentials, anyone may send anything)" if keys is None
+                else "authenticated" + (f" ({args.keys})" if args.keys else ""))
+        print(f"feswarm run {sc.name}: {who}, {sc.controller_label.upper()}, {sc.clock} "
+              f"clock, router at {plan.endpoint} {auth}, lease {plan.lease_ms} ms; results "
+              f"in {out}/", flush=True)
+        for i, f in enumerate(faults):
+            print(f"fault {i}: {spec_of(f)}", flush=True)
+        t0 = time.monotonic()
+        outcome, progress = run_swarm(plan, progress_enabled=not args.no_progress)
     if outcome.ending is Ending.INTERRUPTED:
         if (out / "summary.json").is_file():
             print(format_table(read_summary(out), out, time.monotonic() - t0))
@@ -160,16 +201,24 @@ def main(args: argparse.Namespace) -> int:
 def run_swarm(plan: RunPlan, *, progress_enabled: bool) -> tuple[Outcome, Progress]:
     """The run's router (embedded, or a child for a router cut), its session, the fault
     supervisor and the progress bar, and the run supervised to its end."""
-    sc = plan.sc
-    opts = ZenohOptions(endpoints=(plan.endpoint,), lease_ms=plan.lease_ms)
+    sc, keys = plan.sc, plan.keys
+    ends = (plan.endpoint,)
+    router_opts = ZenohOptions(endpoints=ends, lease_ms=plan.lease_ms,
+                               config_file=str(keys.router) if keys else None)
+    # This process's own session is a client of the router with the least rights it needs
+    # (user "run": read, say the scripted faults), whether the router is embedded or not.
+    own_opts = ZenohOptions(endpoints=ends, lease_ms=plan.lease_ms,
+                            config_file=str(keys.client("run")) if keys else None)
     children: dict[str, subprocess.Popen] = {}
-    # A router cut needs a router that can be killed and started again: a child process,
-    # and this process one of its clients. Otherwise the router is embedded here.
-    router = (RouterChild(plan.endpoint, plan.lease_ms, plan.out, plan.env)
+    # A router cut needs a router that can be killed and started again: a child process.
+    # Otherwise the router is embedded here.
+    router = (RouterChild(plan.endpoint, plan.lease_ms, plan.out, plan.env,
+                          keys.router if keys else None)
               if any(f.kind == "cut" for f in plan.faults) else None)
     try:
-        with (open_session(client_config(opts)) if router else zenoh.open(router_config(opts))
-              ) as session:
+        with (contextlib.nullcontext() if router
+              else open_session(router_config(router_opts))), \
+                open_session(client_config(own_opts)) as session:
             applied = [(i, f) for i, f in enumerate(plan.faults)
                        if f.kind in ("kill", "pause", "cut")]
             supervisor = Supervisor(applied, children, lambda target: child_of(sc, target),

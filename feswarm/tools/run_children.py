@@ -13,6 +13,7 @@ import zenoh
 
 from feswarm.faults.spec import Fault, spec_of
 from feswarm.kernel import wire
+from feswarm.kernel.credentials import relay_user
 from feswarm.tools.router_child import RouterChild
 from feswarm.tools.run_plan import RunPlan
 from feswarm.tools.run_progress import Progress
@@ -29,19 +30,25 @@ def free_local_endpoint() -> str:
         return f"tcp/127.0.0.1:{s.getsockname()[1]}"
 
 
-def child_command(plan: RunPlan, kind: str, *extra: str, at: str | None = None) -> list[str]:
-    """The command line of one child of ``kind``, a client of ``at`` (the run's router)."""
+def child_command(plan: RunPlan, kind: str, *extra: str, at: str | None = None,
+                  user: str | None = None) -> list[str]:
+    """The command line of one child of ``kind``, a client of ``at`` (the run's router),
+    with the credentials of ``user`` (default: ``kind``) on an authenticated run. A child
+    behind a fault relay (``at``) has none: the relay's own router is open, on loopback,
+    and the relay speaks for it upstream with its own (relay-<id>)."""
+    creds = () if at is not None else plan.zenoh_config(user or kind)
     return [sys.executable, "-m", "feswarm", kind, "--scenario", str(plan.scenario),
             "--connect", at or plan.endpoint, "--lease-ms", str(plan.lease_ms),
-            *plan.overrides, *extra]
+            *creds, *plan.overrides, *extra]
 
 
 def start_children(plan: RunPlan, relays: dict[str, list[tuple[int, Fault]]] | None = None
                    ) -> dict[str, subprocess.Popen]:
     """Start the run's processes, the monitor first, each with its log in ``out/logs``;
     an agent of ``relays`` (id: its (index, fault)s) behind a fault relay of its own."""
-    def cmd(kind: str, *extra: str, at: str | None = None) -> list[str]:
-        return child_command(plan, kind, *extra, at=at)
+    def cmd(kind: str, *extra: str, at: str | None = None, user: str | None = None
+            ) -> list[str]:
+        return child_command(plan, kind, *extra, at=at, user=user)
 
     sc = plan.sc
     specs = [("monitor", cmd("monitor", "--out", str(plan.out)))]
@@ -51,8 +58,8 @@ def start_children(plan: RunPlan, relays: dict[str, list[tuple[int, Fault]]] | N
     for a, faults in (relays or {}).items():
         flags = [x for i, f in faults for x in ("--fault", spec_of(f), "--index", str(i))]
         specs.append((f"fault-relay-{a}", cmd("fault-relay", "--target", a, "--listen",
-                                              via[a], *flags)))
-    specs += [(f"agent-{i}", cmd("agent", "--id", i, at=via.get(i))) for i in sc.ids]
+                                              via[a], *flags, user=relay_user(a))))
+    specs += [(f"agent-{i}", cmd("agent", "--id", i, at=via.get(i), user=i)) for i in sc.ids]
     specs.append(("plant", cmd("plant")))
     children: dict[str, subprocess.Popen] = {}
     try:
@@ -75,7 +82,8 @@ def _start(plan: RunPlan, name: str, command: list[str]) -> subprocess.Popen:
 def start_recorder(session: zenoh.Session, plan: RunPlan) -> dict[str, subprocess.Popen]:
     """``feswarm record`` into ``plan.record``, up (its token seen: its subscriptions are
     declared before its token) before anything else starts, so that it misses nothing."""
-    proc = _start(plan, "record", child_command(plan, "record", "--out", str(plan.record)))
+    proc = _start(plan, "record", child_command(plan, "record", "--out", str(plan.record),
+                                                user="recorder"))
     children = {"record": proc}
     deadline = time.monotonic() + RECORDER_START_S
     key = wire.key_alive(plan.sc.name, "recorder", "recorder")

@@ -10,13 +10,15 @@ from pathlib import Path
 
 from feswarm.faults.spec import Fault
 from feswarm.kernel.scenario import Scenario
+from feswarm.tools.keys import Keys
 
 
 @dataclass(frozen=True)
 class RunPlan:
     """One run, as decided from the command line: the effective scenario and its file,
     where the router listens, the lease every process gets, the override flags its children
-    get, the results folder, the children's environment, the faults, and the recording."""
+    get, the results folder, the children's environment, the faults, the recording, and
+    the run's credentials (``keys``; None: an open router, ``feswarm run --open``)."""
 
     sc: Scenario
     scenario: Path  # the scenario file every child loads
@@ -27,6 +29,11 @@ class RunPlan:
     env: Mapping[str, str]
     faults: tuple[Fault, ...] = ()
     record: str | None = None  # an MCAP file of every message (feswarm record)
+    keys: Keys | None = None  # a private folder outside ``out``: no secret in the results
+
+    def zenoh_config(self, user: str) -> tuple[str, ...]:
+        """The ``--zenoh-config`` flag of a child that is ``user``: none on an open router."""
+        return () if self.keys is None else ("--zenoh-config", str(self.keys.client(user)))
 
 
 class Ending(enum.Enum):
