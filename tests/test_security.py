@@ -1,72 +1,138 @@
-"""Authentication and access control (deploy/zenoh/secure/): a real router with the secure
-config, the formation swarm with one user per process, and an intruder.
+"""Authentication and access control: ``feswarm run`` makes fresh credentials for every run
+(one user per process, the router's ACL of feswarm.kernel.credentials), ``feswarm keys``
+makes a swarm's set for several machines, and ``--open`` is the only way to an open router.
 
-Shown: without credentials (or with a wrong password) no session opens; with agent f2's
-credentials, setpoints for f1, poses, the run's phase, an emergency stop, wildcard puts and a
-forged liveliness token of f1 are all dropped by the router, so the plant never sees them
-(its rejected count stays 0) and the swarm converges as if they had never been sent. A
-coverage run covers the remaining keys (tiles, the plant's queryable, the density). TLS:
-the same users and rules over a tls/ link, with test certificates from openssl.
+Shown, under the default configuration: a process without credentials (or with a wrong
+password, or a second plant with another set's credentials) cannot open a session on the
+run's router; a member holding another member's credentials (agent f2's, the density
+driver's) tells every lie of issue 25's table at once and the router drops every one of
+them: an observer sees none, and the run's timeseries.csv is byte for byte the pinned
+unattacked one. On ``--open`` the seed formation gives the very same file. TLS: the same
+users and rules over a tls/ link, with test certificates from openssl.
+
+zenoh-python gives a subscriber no trustworthy source of a sample (``Sample.source_info``
+is the sender's claim), so these tests rely on the router alone, as the runtime does.
 """
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
 import json
+import queue
 import shutil
-import subprocess
+import stat
 import sys
 import threading
+from collections.abc import Iterator
+from pathlib import Path
 
-import numpy as np
+import msgspec
 import pytest
 import zenoh
 
-from feswarm.kernel import wire
-from feswarm.kernel.session import ZenohOptions, client_config
+from feswarm.kernel import credentials, wire
+from feswarm.kernel.scenario import load_scenario, resolve_scenario
+from feswarm.kernel.session import (
+    ZenohOptions,
+    client_config,
+    flush,
+    router_config,
+    router_kind,
+)
+from feswarm.tools.keys import Keys, fresh_keys, make_tls, write_keys
 from tests.conftest import ROOT, read_summary, wait_for_port
 
 SECURE = ROOT / "deploy" / "zenoh" / "secure"
-REL = "deploy/zenoh/secure"  # the configs' paths are relative to the repository root
-RUN_TIMEOUT_S = 240
+RUN_TIMEOUT_S = 400
 SWARM = "formation"
+#: The seed lockstep runs' timeseries.csv (first 16 hex of sha256), unattacked.
+PINNED = {"formation": "6f41898fb9611035", "coverage2d": "d021e73f8660f9c5"}
+BLOCK = zenoh.CongestionControl.BLOCK
+#: The run's time during which the liars lie on every tick [s].
+WINDOW = (1.0, 3.0)
+SHIFT = 0.5  # how far a forged pose or setpoint moves f1 [m]
 
 
-def creds(user: str) -> list[str]:
-    return ["--zenoh-config", f"{REL}/clients/{user}.json5"]
+def digest(out: Path) -> str:
+    return hashlib.sha256((out / "timeseries.csv").read_bytes()).hexdigest()[:16]
 
 
-def start_router(swarm, config: str = f"{REL}/router.json5",
-                 endpoint: str | None = None) -> None:
-    swarm.spawn("router", "router", "--listen", endpoint or swarm.endpoint,
-                "--zenoh-config", config, connect=False)
-    wait_for_port(swarm.port, 30)
-
-
-def session_config(endpoint: str, user: str | None = None, password: str | None = None,
-                   timeout_ms: int = 3000) -> zenoh.Config:
+def session_config(endpoint: str, config: Path | None = None, timeout_ms: int = 3000,
+                   password: str | None = None) -> zenoh.Config:
     """A client config as feswarm builds it, but failing after ``timeout_ms`` instead of
     waiting for the router forever."""
-    conf = client_config(ZenohOptions(
-        endpoints=(endpoint,), connect_timeout_ms=timeout_ms,
-        config_file=str(SECURE / "clients" / f"{user}.json5") if user else None))
+    conf = client_config(ZenohOptions(endpoints=(endpoint,), connect_timeout_ms=timeout_ms,
+                                      config_file=str(config) if config else None))
     if password is not None:
         conf.insert_json5("transport/auth/usrpwd/password", json.dumps(password))
     return conf
 
 
-def dictionary() -> dict[str, str]:
-    lines = (SECURE / "credentials.txt").read_text().splitlines()
-    return dict(line.split(":", 1) for line in lines if line.strip())
+def dictionary(path: Path) -> dict[str, str]:
+    return dict(line.split(":", 1) for line in path.read_text().splitlines() if line.strip())
 
 
-def test_configs_agree_with_each_other():
-    """Every user of the dictionary has a client file with its password and an ACL subject;
-    the TLS router has the very same access control as the TCP one."""
-    users = dictionary()
+# -- the configuration, in-process ------------------------------------------------------------
+
+
+def test_every_policy_names_known_rules_and_users_and_agents_may_put_only_their_own_keys():
+    ids = ["m1", "f1"]
+    acl = credentials.access_control(ids)
+    rules = {r["id"]: r for r in acl["rules"]}
+    subjects = {s["id"]: s["usernames"] for s in acl["subjects"]}
+    users = credentials.users_of(ids)
+    assert acl["enabled"] and acl["default_permission"] == "deny"
+    assert all(r["permission"] == "allow" for r in rules.values())  # deny comes by default
+    assert set(subjects["authenticated"]) == set(users) == set(subjects) - {"authenticated"}
+    for p in acl["policies"]:
+        assert set(p["rules"]) <= rules.keys() and set(p["subjects"]) <= subjects.keys(), p
+    puts = {p["id"]: sorted(k for r in p["rules"] for k in rules[r]["key_exprs"]
+                            if "put" in rules[r]["messages"])
+            for p in acl["policies"]}
+    assert puts["f1"] == ["fes/v1/*/status/agent/f1", "fes/v1/*/uav/f1/setpoint"]
+    assert puts["relay-f1"] == sorted([*puts["f1"], "fes/v1/*/fault"])
+    assert puts["run"] == ["fes/v1/*/fault"] and "observer" not in puts
+    assert "fes/v1/*/run" in puts["plant"] and "fes/v1/*/run" not in puts["monitor"]
+    # No allow rule covers a wider key than a swarm's own: a put on fes/v1/** or ** is denied.
+    assert not [k for r in rules.values() for k in r["key_exprs"]
+                if k in ("**", "fes/**", "fes/v1/**")]
+    with pytest.raises(ValueError, match="ids: 'run'"):
+        credentials.users_of(["f1", "run"])
+
+
+def test_keys_are_private_consistent_and_removed_after_a_run_whichever_way_it_ends(tmp_path):
+    keys = write_keys(tmp_path / "k", ["m1", "f1"], seen_as="/keys",
+                      connect=["tcp/10.0.0.1:7447"])
+    assert stat.S_IMODE(keys.root.stat().st_mode) == 0o700
+    files = [keys.router, keys.root / "credentials.txt", *keys.root.glob("clients/*")]
+    assert all(stat.S_IMODE(f.stat().st_mode) == 0o600 for f in files)
+    passwords = dictionary(keys.root / "credentials.txt")
+    assert set(passwords) == set(credentials.users_of(["m1", "f1"]))
+    router = zenoh.Config.from_file(str(keys.router))
+    assert router_kind(router) == "authenticated"
+    assert json.loads(router.get_json("transport/auth/usrpwd/dictionary_file")) == \
+        "/keys/credentials.txt"  # where the processes find it (a container's mount)
+    for user, password in passwords.items():
+        c = zenoh.Config.from_file(str(keys.client(user)))
+        auth = json.loads(c.get_json("transport/auth/usrpwd"))
+        assert (auth["user"], auth["password"]) == (user, password)
+        assert json.loads(c.get_json("connect/endpoints")) == ["tcp/10.0.0.1:7447"]
+    assert keys.missing(["plant", "f1", "f9"]) == ["f9"]
+    with pytest.raises(KeyboardInterrupt), fresh_keys(["f1"]) as run_keys:  # a Ctrl-C
+        root = run_keys.root
+        assert stat.S_IMODE(root.stat().st_mode) == 0o700 and run_keys.missing(["f1"]) == []
+        raise KeyboardInterrupt
+    assert not root.exists()
+
+
+def test_the_committed_development_set_agrees_with_itself():
+    """deploy/zenoh/secure/ (gen.py): a client file with its password and an ACL subject for
+    every user of the dictionary; the TLS router has the very same access control."""
+    users = dictionary(SECURE / "credentials.txt")
     tcp = zenoh.Config.from_file(str(SECURE / "router.json5"))
     tls = zenoh.Config.from_file(str(SECURE / "router-tls.json5"))
     acl = json.loads(tcp.get_json("access_control"))
-    assert acl["enabled"] and acl["default_permission"] == "deny"
     assert json.loads(tls.get_json("access_control")) == acl
     subjects = {s["id"]: s.get("usernames") for s in acl["subjects"]}
     for user, password in users.items():
@@ -75,124 +141,292 @@ def test_configs_agree_with_each_other():
         assert (auth["user"], auth["password"]) == (user, password)
         assert subjects[user] == [user]
     assert set(subjects["authenticated"]) == set(users)
-    assert all(r["permission"] == "allow" for r in acl["rules"])  # deny comes by default
+
+
+def test_feswarm_router_refuses_to_start_open_unless_told(capsys):
+    from feswarm.cli import main
+
+    assert main(["router", "--listen", "tcp/127.0.0.1:1"]) == 2  # before any session
+    err = capsys.readouterr().err
+    assert "refusing to start an open router" in err and "--open" in err
+    assert "feswarm keys" in err
+
+
+def test_every_child_of_an_authenticated_run_logs_in_as_itself(tmp_path):
+    from feswarm.tools.run_children import child_command
+    from feswarm.tools.run_plan import RunPlan
+
+    sc = load_scenario(resolve_scenario("formation"))
+    keys = Keys(tmp_path)
+    plan = RunPlan(sc=sc, scenario=Path("f.toml"), endpoint="tcp/127.0.0.1:1", lease_ms=1000,
+                   overrides=(), out=tmp_path, env={}, keys=keys)
+
+    def config_of(cmd: list[str]) -> str | None:
+        return cmd[cmd.index("--zenoh-config") + 1] if "--zenoh-config" in cmd else None
+
+    assert config_of(child_command(plan, "monitor")) == str(keys.client("monitor"))
+    assert config_of(child_command(plan, "agent", "--id", "f2", user="f2")) == \
+        str(keys.client("f2"))
+    # Behind a fault relay an agent has none: the relay speaks for it as relay-f1.
+    assert config_of(child_command(plan, "agent", at="tcp/127.0.0.1:2", user="f1")) is None
+    assert config_of(child_command(plan, "fault-relay", user="relay-f1")) == \
+        str(keys.client("relay-f1"))
+    open_plan = RunPlan(sc=sc, scenario=Path("f.toml"), endpoint="tcp/127.0.0.1:1",
+                        lease_ms=1000, overrides=(), out=tmp_path, env={})
+    assert config_of(child_command(open_plan, "plant")) is None
+
+
+# -- the seed runs, as processes ----------------------------------------------------------------
+
+
+def feswarm_run(swarm, scenario: str, out: Path, *flags: str) -> None:
+    swarm.command("run", [sys.executable, "-m", "feswarm", "run", scenario, "--out", str(out),
+                          "--listen", swarm.endpoint, "--no-progress", *flags])
 
 
 @pytest.mark.multiprocess
-def test_no_session_without_credentials_or_with_a_wrong_password(swarm):
-    start_router(swarm)
-    stranger = session_config(swarm.endpoint, "f1", timeout_ms=1000)
-    stranger.insert_json5("transport/auth/usrpwd/user", '"f9"')  # not in the dictionary
-    for conf in (session_config(swarm.endpoint, timeout_ms=1000),
-                 session_config(swarm.endpoint, "f1", password="not-the-password",
-                                timeout_ms=1000),
-                 stranger):
-        with pytest.raises(zenoh.ZError):
-            zenoh.open(conf).close()
-    # The real credentials do open one (the router is the same).
-    zenoh.open(session_config(swarm.endpoint, "f1")).close()
+def test_the_seed_formation_on_an_open_router_is_the_pinned_run_and_says_it_is_open(swarm,
+                                                                                  tmp_path):
+    out = tmp_path / "out"
+    feswarm_run(swarm, "formation", out, "--open")
+    assert swarm.wait("run", RUN_TIMEOUT_S) == 0, swarm.logs()
+    assert digest(out) == PINNED["formation"]
+    assert read_summary(out).router == "open"
+    for name in ("monitor", "plant", "agent-f1"):
+        assert "OPEN ROUTER" in (out / "logs" / f"{name}.log").read_text(), name
 
 
-def intruder_puts(session: zenoh.Session) -> int:
-    """What agent f2's credentials must not be able to do; returns how many puts."""
-    block = {"congestion_control": zenoh.CongestionControl.BLOCK}
-    forged_setpoint = wire.encode(wire.Setpoint(sender="f1", seq=10**12, t=0.0, tick=1,
-                                                pos=(1.8, 1.8, 1.8)))
-    forged_pose = wire.encode(wire.Pose(sender="plant", seq=10**12, t=0.0, tick=10**12,
-                                        pos=(1.8, 1.8, 1.8)))
-    done = wire.encode(wire.RunState(sender="plant", seq=10**12, t=0.0, phase="done",
-                                     duration=1.0, clock="lockstep"))
-    puts = [(wire.key_setpoint(SWARM, "f1"), forged_setpoint),
-            (wire.key_pose(SWARM, "f1"), forged_pose),
-            (wire.key_space(SWARM, "0/0/0"), forged_pose),
-            (wire.key_run(SWARM), done),
-            (wire.key_estop(SWARM), wire.encode(wire.EStop(sender="f2", seq=1, t=0.0,
-                                                           kill=True))),
-            (wire.key_status(SWARM, "plant", "plant"), b"\xc1"),
-            (f"{wire.PREFIX}/{SWARM}/**", forged_setpoint),  # wider than any allow rule
-            ("**", forged_setpoint)]
-    n = 0
-    for _ in range(50):
-        for key, payload in puts:
-            session.put(key, payload, **block)
-            n += 1
-    return n
+class Liar:
+    """A member with another member's credentials telling lies on every tick of WINDOW and
+    once at its start; every payload it sends is kept (``sent``), so that an observer can
+    tell whether any got through. Zenoh calls only on its own thread, never in a callback."""
+
+    def __init__(self, session: zenoh.Session, swarm_name: str, duration: float) -> None:
+        self.s, self.swarm, self.duration = session, swarm_name, duration
+        self.sent: set[bytes] = set()
+        self.jobs: queue.Queue[tuple[str, object] | None] = queue.Queue()
+        self.held: list[object] = []
+        self.once = False
+        self.n = 0
+        self.thread = threading.Thread(target=self._loop, daemon=True, name="liar")
+        self.thread.start()
+
+    def put(self, key: str, payload: bytes) -> None:
+        self.sent.add(payload)
+        self.s.put(key, payload, congestion_control=BLOCK)
+        self.n += 1
+
+    def on(self, key: str, what: str) -> None:
+        self.held.append(self.s.declare_subscriber(
+            key, lambda sample: self.jobs.put((what, sample.payload.to_bytes()))))
+
+    def _loop(self) -> None:
+        while (job := self.jobs.get()) is not None:
+            what, payload = job
+            getattr(self, f"lie_{what}")(payload)
+
+    def stop(self) -> None:
+        for h in self.held:
+            h.undeclare()  # type: ignore[attr-defined]
+        self.jobs.put(None)
+        self.thread.join(30)
+        flush(self.s, wire.key_alive(self.swarm, "plant", "plant"))
+
+    def in_window(self, t: float) -> bool:
+        return WINDOW[0] <= t < WINDOW[1]
+
+
+class FormationLiar(Liar):
+    """Every formation row of issue 25's table, as agent f2."""
+
+    def __init__(self, session: zenoh.Session, swarm_name: str, ids: list[str],
+                 duration: float) -> None:
+        super().__init__(session, swarm_name, duration)
+        live = session.liveliness()
+        # Tokens for every agent and the monitor before the swarm starts (row 6).
+        self.held += [live.declare_token(wire.key_token(swarm_name, "agent", i, session))
+                      for i in ids]
+        self.held.append(live.declare_token(wire.key_token(swarm_name, "monitor", "monitor",
+                                                           session)))
+        # A token on the real f1's exact key, session id included (row 3).
+        self.held.append(live.declare_subscriber(
+            wire.key_alive(swarm_name, "agent", "f1"),
+            lambda sample: self.jobs.put(("token", str(sample.key_expr))), history=True))
+        self.on(wire.key_pose(swarm_name, "f1"), "pose")
+        self.on(wire.key_space_frame(swarm_name), "frame")
+
+    def lie_token(self, key: str) -> None:
+        if not key.endswith(str(self.s.info.zid())):
+            self.held.append(self.s.liveliness().declare_token(key))
+
+    def lie_pose(self, payload: bytes) -> None:
+        pose = msgspec.msgpack.decode(payload, type=wire.Pose)
+        if not self.in_window(pose.t):
+            return
+        if not self.once:
+            self.once = True
+            self.lie_once(pose.t)
+        moved = (pose.pos[0] + SHIFT, *pose.pos[1:])
+        # A pose of tick k+1 on f1's own key on each real one of tick k (row 5).
+        self.put(wire.key_pose(self.swarm, "f1"), wire.encode(msgspec.structs.replace(
+            pose, seq=pose.seq + 1, tick=pose.tick + 1, pos=moved)))
+        # A setpoint stream racing f1's own answers (row 7).
+        self.put(wire.key_setpoint(self.swarm, "f1"), wire.encode(wire.Setpoint(
+            sender="f1", seq=10**12 + pose.tick, t=pose.t, tick=pose.tick, pos=moved)))
+
+    def lie_frame(self, payload: bytes) -> None:
+        frame = msgspec.msgpack.decode(payload, type=wire.Poses)
+        if not self.in_window(frame.t):
+            return
+        moved = [msgspec.structs.replace(v, pos=(v.pos[0] + SHIFT, *v.pos[1:]))
+                 if v.uav == "f1" else v for v in frame.poses]
+        # A frame of tick k+1 on each plant frame of tick k (row 4).
+        self.put(wire.key_space_frame(self.swarm), wire.encode(msgspec.structs.replace(
+            frame, seq=frame.seq + 1, tick=frame.tick + 1, poses=moved)))
+
+    def lie_once(self, t: float) -> None:
+        f, big = self.swarm, 10**12
+        done = wire.encode(wire.RunState(sender="plant", seq=big, t=self.duration,
+                                         phase="done", duration=self.duration,
+                                         clock="lockstep"))
+        self.put(wire.key_run(f), done)  # row 1
+        self.put(wire.key_status(f, "plant", "plant"), wire.encode(wire.Status(
+            sender="plant", seq=big, t=self.duration, role="plant", state="done")))  # row 2
+        self.put(wire.key_command_reply(f, "f2"), wire.encode(wire.CommandReply(
+            sender="plant", seq=big, t=t, to="operator", seq_of=1, action="land",
+            accepted=False, reason="forged")))  # the forged reply to `feswarm land f2`
+        self.put(wire.key_estop(f), wire.encode(wire.EStop(sender="f2", seq=1, t=t,
+                                                           kill=True)))
+        # Wider than any allow rule: matched by none, so denied.
+        self.put(f"{wire.PREFIX}/{f}/**", done + b"w")
+        self.put("**", done + b"ww")
+
+
+class Observer:
+    """A session that reads everything (user observer) and notes every sample whose
+    payload a liar sent: what the router let through."""
+
+    def __init__(self, session: zenoh.Session, swarm_name: str, liar: Liar) -> None:
+        self.through: list[str] = []
+        self.samples = 0
+        self.lock = threading.Lock()
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            with self.lock:
+                self.samples += 1
+                if sample.payload.to_bytes() in liar.sent:
+                    self.through.append(str(sample.key_expr))
+
+        self.sub = session.declare_subscriber(f"{wire.PREFIX}/{swarm_name}/**", on_sample)
+        self.tokens: list[str] = []
+        zid = str(liar.s.info.zid())
+        self.live = session.liveliness().declare_subscriber(
+            f"{wire.PREFIX}/{swarm_name}/alive/**",
+            lambda s: self.tokens.append(str(s.key_expr)) if zid in str(s.key_expr) else None,
+            history=True)
+
+
+def no_session(endpoint: str, config: Path | None = None, password: str | None = None) -> None:
+    with pytest.raises(zenoh.ZError):
+        zenoh.open(session_config(endpoint, config, timeout_ms=1000, password=password)).close()
+
+
+@contextlib.contextmanager
+def attacked_run(swarm, tmp_path: Path, scenario: str, member: str
+                 ) -> Iterator[tuple[Keys, Path, zenoh.Session, zenoh.Session]]:
+    """``feswarm run SCENARIO --keys`` with a set made by ``feswarm keys``, a session of
+    ``member``'s (the liar) open as soon as the router listens, and an observer's."""
+    sc = load_scenario(resolve_scenario(scenario))
+    keys = write_keys(tmp_path / "keys", sc.ids)
+    out = tmp_path / "out"
+    feswarm_run(swarm, scenario, out, "--keys", str(keys.root))
+    wait_for_port(swarm.port, 60)
+    with zenoh.open(session_config(swarm.endpoint, keys.client(member))) as liar, \
+            zenoh.open(session_config(swarm.endpoint, keys.client("observer"))) as observer:
+        yield keys, out, liar, observer
 
 
 @pytest.mark.multiprocess
-def test_intruder_with_agent_f2_credentials_has_no_effect_and_the_swarm_converges(swarm,
+def test_every_formation_lie_as_agent_f2_is_dropped_and_the_run_is_the_pinned_one(swarm,
                                                                                  tmp_path):
-    start_router(swarm)
-    # The intruder comes first, holding f1's liveliness token: were it let through, the real
-    # agent f1 would refuse to start as a duplicate and the run would never begin.
-    intruder = zenoh.open(session_config(swarm.endpoint, "f2"))
-    try:
-        forged_token = intruder.liveliness().declare_token(
-            wire.key_token(SWARM, "agent", "f1", intruder))
-        running = threading.Event()
-
-        def on_run(sample):  # reading is allowed to every authenticated user
-            if b"running" in sample.payload.to_bytes():
-                running.set()
-
-        run_sub = intruder.declare_subscriber(wire.key_run(SWARM), on_run)
-        out = tmp_path / "out"
-        common = ["--scenario", SWARM, "--duration", "16"]  # the masters stop at 12.5 s
-        swarm.spawn("monitor", "monitor", *common, "--out", str(out), *creds("monitor"))
-        for v in ("m1", "m2", "f1", "f2", "f3"):
-            swarm.spawn(f"agent-{v}", "agent", *common, "--id", v, *creds(v))
-        swarm.spawn("plant", "plant", *common, *creds("plant"))
-        assert running.wait(120), swarm.logs()
-        run_sub.undeclare()  # (its own puts would reach it: they never leave its session)
-        assert intruder_puts(intruder) == 400
-        forged_token.undeclare()
-    finally:
-        intruder.close()
-
-    assert swarm.wait("monitor", RUN_TIMEOUT_S) == 0, swarm.logs()
-    for name in swarm.procs:
-        if name != "router":
-            assert swarm.wait(name, 30) == 0, swarm.logs()
+    sc = load_scenario(resolve_scenario("formation"))
+    with attacked_run(swarm, tmp_path, "formation", "f2") as (keys, out, session, obs):
+        # The liar's tokens come before the agents start (they import for a second or more
+        # before their session opens): were they let through, no agent would start.
+        liar = FormationLiar(session, SWARM, list(sc.ids), sc.duration_s)
+        observer = Observer(obs, SWARM, liar)
+        # No session without credentials, with a wrong password, or as a second plant of
+        # another swarm's set (its own, other, credentials).
+        no_session(swarm.endpoint)
+        no_session(swarm.endpoint, keys.client("f1"), password="not-the-password")
+        other = write_keys(tmp_path / "other", sc.ids)
+        no_session(swarm.endpoint, other.client("plant"))
+        assert swarm.wait("run", RUN_TIMEOUT_S) == 0, swarm.logs()
+        liar.stop()
+        assert liar.n > 3 * 400, liar.n  # two seconds of lies on every tick, and the rest
+        assert observer.samples > 10_000
+        assert observer.through == [] and observer.tokens == [], (observer.through[:5],
+                                                                 observer.tokens)
+    assert digest(out) == PINNED["formation"]
     s = read_summary(out)
-    procs = s.processes
-    # Every legitimate process could publish its status (and its liveliness token, or the
-    # plant would not have started).
-    assert {"plant/plant", "agent/m1", "agent/m2", "agent/f1", "agent/f2",
-            "agent/f3"} <= procs.keys()
-    plant = procs["plant/plant"]
-    assert plant.rejected == 0, plant  # no forged setpoint arrived, not even a stale one
-    assert plant.host.setpoints_clamped == 0  # the 1.8 m forgery would have been clamped
-    h = plant.host
-    assert h.safety_hold == h.safety_land == h.safety_landed == h.safety_lost == 0, plant
-    assert s.rejected_messages == 0
-    assert s.samples == 3201  # 16 s at 200 Hz: the forged "done" ended nothing
-    assert s.formation.final_error_m < 0.01
-    pos = {p.id: np.array(p.pos) for p in s.final_positions}
-    assert np.linalg.norm(pos["f1"] - (pos["m1"] + (pos["m2"] - pos["m1"]) / 4)) < 0.01
+    assert s.router == "authenticated" and s.rejected_messages == 0
+    assert not any("OPEN ROUTER" in p.read_text() for p in (out / "logs").glob("*.log"))
+
+
+class TileLiar(Liar):
+    """The coverage tile row, as the density driver: a pose of tick k+1 in each space tile
+    of tick k, every vehicle of it moved."""
+
+    def __init__(self, session: zenoh.Session, swarm_name: str, duration: float) -> None:
+        super().__init__(session, swarm_name, duration)
+        self.on(wire.key_space(swarm_name), "tile")
+
+    def on(self, key: str, what: str) -> None:
+        self.held.append(self.s.declare_subscriber(
+            key, lambda sample: self.jobs.put((what, (str(sample.key_expr),
+                                                      sample.payload.to_bytes())))))
+
+    def lie_tile(self, job: tuple[str, bytes]) -> None:
+        key, payload = job
+        tile = msgspec.msgpack.decode(payload, type=wire.Poses)
+        if not self.in_window(tile.t):
+            return
+        moved = [msgspec.structs.replace(v, pos=(v.pos[0] + SHIFT, *v.pos[1:]))
+                 for v in tile.poses]
+        self.put(key, wire.encode(msgspec.structs.replace(
+            tile, seq=tile.seq + 1, tick=tile.tick + 1, poses=moved)))
+
+
+@pytest.mark.multiprocess
+def test_the_tile_lie_as_the_density_driver_is_dropped_and_the_coverage_is_the_pinned_one(
+        swarm, tmp_path):
+    sc = load_scenario(resolve_scenario("coverage2d"))
+    with attacked_run(swarm, tmp_path, "coverage2d", "density") as (_, out, session, obs):
+        liar = TileLiar(session, sc.name, sc.duration_s)
+        observer = Observer(obs, sc.name, liar)
+        assert swarm.wait("run", RUN_TIMEOUT_S) == 0, swarm.logs()
+        liar.stop()
+        assert liar.n > 400, liar.n
+        assert observer.through == [], observer.through[:5]
+    assert digest(out) == PINNED["coverage2d"]
+    s = read_summary(out)
+    assert s.router == "authenticated" and s.rejected_messages == 0
+    assert s.processes["plant/plant"].host.space_queries > 0  # the plant's queryable, allowed
+    assert all(s.processes[f"agent/{v}"].agent.density_updates > 0 for v in sc.ids)
 
 
 @pytest.mark.multiprocess
 @pytest.mark.skipif(shutil.which("openssl") is None, reason="openssl makes the test certificates")
-def test_tls_variant_authenticates_and_enforces_the_same_rules(swarm, tmp_path):
-    subprocess.run([sys.executable, str(SECURE / "gen.py"), "--tls-only", "--out",
-                    str(tmp_path)], check=True, capture_output=True, cwd=ROOT)
-    config = tmp_path / "router-tls.json5"
-    config.write_text((SECURE / "router-tls.json5").read_text()
-                      .replace(f'"{REL}/tls/', f'"{tmp_path}/tls/'))
+def test_tls_keys_authenticate_and_enforce_the_same_rules(swarm, tmp_path):
+    make_tls(tmp_path / "keys" / "tls", [])
+    keys = write_keys(tmp_path / "keys", ["f1", "f2"], tls=True)
     endpoint = f"tls/localhost:{swarm.port}"
-    start_router(swarm, str(config), endpoint)
-
-    def tls_config(user: str | None, **kw) -> zenoh.Config:
-        conf = session_config(endpoint, user, **kw)
-        conf.insert_json5("transport/link/tls/root_ca_certificate",
-                          json.dumps(str(tmp_path / "tls" / "ca.pem")))
-        return conf
-
-    with pytest.raises(zenoh.ZError):
-        zenoh.open(tls_config(None)).close()
+    swarm.spawn("router", "router", "--listen", endpoint, "--zenoh-config", str(keys.router),
+                connect=False)
+    wait_for_port(swarm.port, 30)
+    no_session(endpoint)
     # A plain TCP client gets nowhere near a TLS listener.
-    with pytest.raises(zenoh.ZError):
-        zenoh.open(session_config(f"tcp/127.0.0.1:{swarm.port}", "f1")).close()
+    no_session(f"tcp/127.0.0.1:{swarm.port}", keys.client("f1"))
     got: list[str] = []
     arrived = threading.Condition()
 
@@ -205,14 +439,14 @@ def test_tls_variant_authenticates_and_enforces_the_same_rules(swarm, tmp_path):
         with arrived:
             assert arrived.wait_for(lambda: len(got) >= n, 10), got
 
-    block = zenoh.CongestionControl.BLOCK
-    with zenoh.open(tls_config("plant")) as plant, zenoh.open(tls_config("f2")) as f2:
+    with zenoh.open(session_config(endpoint, keys.client("plant"))) as plant, \
+            zenoh.open(session_config(endpoint, keys.client("f2"))) as f2:
         sub = plant.declare_subscriber(f"{wire.PREFIX}/{SWARM}/**", on_sample)
         # A publisher learns of the subscriber through the router: declare, then wait for it.
-        pubs = [f2.declare_publisher(wire.key_setpoint(SWARM, u), congestion_control=block)
+        pubs = [f2.declare_publisher(wire.key_setpoint(SWARM, u), congestion_control=BLOCK)
                 for u in ("f1", "f2")]
         status = f2.declare_publisher(wire.key_status(SWARM, "agent", "f2"),
-                                      congestion_control=block)
+                                      congestion_control=BLOCK)
         for _ in range(500):
             if all(p.matching_status.matching for p in (pubs[1], status)):
                 break
@@ -230,33 +464,11 @@ def test_tls_variant_authenticates_and_enforces_the_same_rules(swarm, tmp_path):
         wire.key_setpoint(SWARM, "f2")]
 
 
-@pytest.mark.multiprocess
-def test_secure_coverage_run_with_density_driver_and_space_queries(swarm, tmp_path):
-    """The other keys: tiles under space/**, the plant's queryable and its replies, the
-    density driver's demand and its liveliness token."""
-    out = tmp_path / "out"
-    start_router(swarm)
-    common = ["--scenario", str(ROOT / "tests" / "scenarios" / "cov_short.toml")]
-    swarm.spawn("monitor", "monitor", *common, "--out", str(out), *creds("monitor"))
-    swarm.spawn("density", "density", *common, *creds("density"))
-    for v in ("c1", "c2", "c3", "c4"):
-        swarm.spawn(f"agent-{v}", "agent", *common, "--id", v, *creds(v))
-    swarm.spawn("plant", "plant", *common, *creds("plant"))
-    assert swarm.wait("monitor", RUN_TIMEOUT_S) == 0, swarm.logs()
-    for name in swarm.procs:
-        if name != "router":
-            assert swarm.wait(name, 30) == 0, swarm.logs()
-    s = read_summary(out)
-    assert s.samples == 2401 and s.rejected_messages == 0
-    assert s.processes["plant/plant"].host.space_queries > 0  # queries in, replies out
-    rho = s.coverage.final_density  # the demand at the end, as the density driver sent it
-    assert len(rho.weights) == len(rho.means) == len(rho.covs) > 0
-    for v in ("c1", "c2", "c3", "c4"):
-        p = s.processes[f"agent/{v}"]
-        assert p.state == "done" and p.agent.steps == 2401, (v, p)
-        a = p.agent
-        assert a.density_updates > 0 and a.sensed > 0 and a.sensing_misses == 0, (v, p)
-    # Everyone finished (an agent that left at the end is not taken for a lost one), and
-    # the swarm converged under access control too.
-    assert s.coverage.agents_alive_at_end == ["c1", "c2", "c3", "c4"]
-    assert s.coverage.centroid_gap_m < 0.01
+def test_a_router_config_with_a_dictionary_is_authenticated_one_without_is_open(tmp_path):
+    keys = write_keys(tmp_path, ["f1"])
+    assert router_kind(router_config(ZenohOptions(config_file=str(keys.router)))) == \
+        "authenticated"
+    assert router_kind(router_config(ZenohOptions())) == "open"
+    assert router_kind(client_config(ZenohOptions(config_file=str(keys.client("f1"))))) == \
+        "authenticated"
+    assert router_kind(client_config(ZenohOptions())) == "open"
