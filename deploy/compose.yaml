@@ -1,7 +1,10 @@
 # One feswarm run in containers: a Zenoh router, the plant, one container per UAV, the monitor
-# (and, for coverage, the density driver), started with the same CLI as by hand. From the
-# repository root:
+# (and, for coverage, the density driver), started with the same CLI as by hand, every one
+# authenticated (its own user and password; the router's access control lets each put only
+# its own keys). From the repository root, the swarm's credentials first (once; deploy/keys/
+# is git-ignored), then the run:
 #
+#   feswarm keys --scenario formation --out deploy/keys --seen-as /keys
 #   podman-compose -f deploy/compose.yaml up --exit-code-from monitor     # formation
 #   podman-compose -f deploy/compose.yaml down
 #   podman-compose --env-file deploy/coverage.env -f deploy/compose.yaml up --exit-code-from monitor
@@ -18,6 +21,9 @@
 #                     scenario's [[vehicles]] in file order)
 #   FESWARM_ARGS      overrides passed to every process alike, e.g. "--duration 10"
 #   FESWARM_RESULTS   host folder for the monitor's results
+#   FESWARM_KEYS_DIR  host folder of `feswarm keys ... --seen-as /keys` (default deploy/keys).
+#                     Each container mounts only its own file (and compose.json5, the
+#                     helper's); the agent replicas share agents/, every agent's and no other
 #   FESWARM_IMAGE     the image (default localhost/feswarm:dev, built from deploy/Dockerfile)
 #   FESWARM_BASE      base image of that build (default python:3.11-slim)
 #   COMPOSE_PROFILES  "coverage" adds the density service (deploy/coverage.env sets it)
@@ -48,9 +54,8 @@ x-feswarm: &feswarm
     FESWARM_IDS: ${FESWARM_IDS:-}
     FESWARM_AGENTS: ${FESWARM_AGENTS:-5}
     FESWARM_ARGS: ${FESWARM_ARGS:-}
+    FESWARM_KEYS: /keys
     PYTHONUNBUFFERED: "1"
-  volumes:
-    - ./scenarios:/scenarios:ro
   stop_grace_period: 15s
   depends_on:
     router:
@@ -66,7 +71,10 @@ services:
         BASE: ${FESWARM_BASE:-python:3.11-slim}
         PIP_CERT: ${FESWARM_PIP_CERT:-}
         PIP_INDEX_URL: ${FESWARM_PIP_INDEX_URL:-}
-    command: feswarm router --listen tcp/0.0.0.0:7447
+    command: feswarm router --listen tcp/0.0.0.0:7447 --zenoh-config /keys/router.json5
+    volumes:
+      - ${FESWARM_KEYS_DIR:-./keys}/router.json5:/keys/router.json5:ro
+      - ${FESWARM_KEYS_DIR:-./keys}/credentials.txt:/keys/credentials.txt:ro
     healthcheck:
       test: ["CMD", "python", "-c",
              "import socket; socket.create_connection(('127.0.0.1', 7447), 1).close()"]
@@ -84,6 +92,8 @@ services:
       --out /results --connect tcp/router:7447
     volumes:
       - ./scenarios:/scenarios:ro
+      - ${FESWARM_KEYS_DIR:-./keys}/clients/compose.json5:/keys/clients/compose.json5:ro
+      - ${FESWARM_KEYS_DIR:-./keys}/clients/monitor.json5:/keys/clients/monitor.json5:ro
       - ${FESWARM_RESULTS:-../results/compose}:/results
 
   plant:
@@ -91,12 +101,20 @@ services:
     command: >-
       python /opt/feswarm/compose_entry.py plant --scenario ${FESWARM_SCENARIO:-formation}
       --connect tcp/router:7447
+    volumes:
+      - ./scenarios:/scenarios:ro
+      - ${FESWARM_KEYS_DIR:-./keys}/clients/compose.json5:/keys/clients/compose.json5:ro
+      - ${FESWARM_KEYS_DIR:-./keys}/clients/plant.json5:/keys/clients/plant.json5:ro
 
   agent:
     <<: *feswarm
     command: >-
       python /opt/feswarm/compose_entry.py agent --scenario ${FESWARM_SCENARIO:-formation}
       --connect tcp/router:7447
+    volumes:
+      - ./scenarios:/scenarios:ro
+      - ${FESWARM_KEYS_DIR:-./keys}/clients/compose.json5:/keys/clients/compose.json5:ro
+      - ${FESWARM_KEYS_DIR:-./keys}/agents:/keys/agents:ro
     deploy:
       mode: replicated
       replicas: ${FESWARM_AGENTS:-5}
@@ -108,3 +126,7 @@ services:
     command: >-
       python /opt/feswarm/compose_entry.py density --scenario ${FESWARM_SCENARIO:-coverage}
       --connect tcp/router:7447
+    volumes:
+      - ./scenarios:/scenarios:ro
+      - ${FESWARM_KEYS_DIR:-./keys}/clients/compose.json5:/keys/clients/compose.json5:ro
+      - ${FESWARM_KEYS_DIR:-./keys}/clients/density.json5:/keys/clients/density.json5:ro

@@ -16,6 +16,9 @@ cannot splice a variable into several arguments of a command), with two addition
   N are up. (Neither podman-compose nor Docker Compose tells a replica its number: the
   hostname is the container id and /run/.containerenv is empty unless privileged.) A
   container restarted by its restart policy keeps its hostname, hence its rank and its id.
+* ``$FESWARM_KEYS`` (where the container sees ``feswarm keys`` output): the child gets its
+  own credentials (``agents/<id>.json5``, else ``clients/<role>.json5``), and this helper's
+  session logs in as user ``compose``. Without it, everything is on an open router.
 * Not the monitor: after ``feswarm`` exits 0 (the run is over), wait until no monitor of the
   swarm is alive any more (Zenoh liveliness), at most ``$FESWARM_LINGER_S`` (600) seconds.
   The monitor is thus the first container to exit, and ``up --exit-code-from monitor``
@@ -25,6 +28,7 @@ cannot splice a variable into several arguments of a command), with two addition
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import re
 import shlex
@@ -70,6 +74,17 @@ def zenoh_options(argv: list[str]) -> ZenohOptions:
     parser = argparse.ArgumentParser(add_help=False, allow_abbrev=False)
     add_zenoh_arguments(parser)
     return ZenohOptions.from_args(parser.parse_known_args(argv[1:])[0])
+
+
+def keys_flags(argv: list[str], keys: str | None) -> list[str]:
+    """``--zenoh-config`` of the child's own credentials, from ``$FESWARM_KEYS`` (the
+    container's mount of ``feswarm keys --seen-as`` output): an agent's in ``agents/``,
+    any other process's in ``clients/``; none without the variable (an open router)."""
+    if not keys or option(argv, "--zenoh-config") is not None:
+        return []
+    if argv[0] == "agent":
+        return ["--zenoh-config", f"{keys}/agents/{option(argv, '--id')}.json5"]
+    return ["--zenoh-config", f"{keys}/clients/{argv[0]}.json5"]
 
 
 def log(msg: str) -> None:
@@ -146,12 +161,19 @@ def main(argv: list[str]) -> int:
 
     signal.signal(signal.SIGTERM, forward)
     signal.signal(signal.SIGINT, forward)
+    keys = os.environ.get("FESWARM_KEYS")
     with ExitStack() as held:
-        session = open_session(client_config(zenoh_options(argv)))
+        # This helper's own session logs in as user compose: it ranks the agent containers
+        # (tokens outside fes/v1) and watches the monitor's token, nothing else.
+        opts = zenoh_options(argv)
+        if keys:
+            opts = dataclasses.replace(opts, config_file=f"{keys}/clients/compose.json5")
+        session = open_session(client_config(opts))
         # Closed on the helper thread too: a close blocked in Rust would hold back a signal.
         held.callback(interruptible, session.close)
         if argv and argv[0] == "agent" and option(argv, "--id") is None:
             argv = [*argv, "--id", interruptible(agent_id, argv, session, held)]
+        argv = [*argv, *keys_flags(argv, keys)]
         log("feswarm " + shlex.join(argv))
         child = subprocess.Popen(["feswarm", *argv])
         code = child.wait()

@@ -1,7 +1,7 @@
 """deploy/compose.yaml end to end: builds the image from deploy/Dockerfile, runs the formation
 with podman-compose (router, plant, five agent replicas, monitor, each its own container on
-podman's network) to the monitor's exit, and checks the monitor's summary.json in the mounted
-results folder.
+podman's network, each logged in with its own credentials of ``feswarm keys``) to the
+monitor's exit, and checks the monitor's summary.json in the mounted results folder.
 
 Needs podman and podman-compose (``.ci/run`` installs them with shared/CONTAINERS.md's
 set-up); skipped only where they are not installed. The image is kept between runs
@@ -26,6 +26,8 @@ from pathlib import Path
 import msgspec
 import pytest
 
+from feswarm.kernel.scenario import load_scenario, resolve_scenario
+from feswarm.tools.keys import write_keys
 from tests.conftest import ROOT, read_summary
 
 pytestmark = pytest.mark.multiprocess
@@ -144,9 +146,13 @@ def test_compose_runs_the_formation_to_the_monitors_summary(tmp_path):
     t_build = time.monotonic() - t0
     results = tmp_path / "results"
     results.mkdir()
+    # The swarm's credentials, as the compose file's header says (feswarm keys).
+    keys = write_keys(tmp_path / "keys", load_scenario(resolve_scenario("formation")).ids,
+                      seen_as="/keys")
     project = Project(compose, podman, f"feswarmtest{os.getpid()}", {
         "FESWARM_IMAGE": IMAGE,
         "FESWARM_RESULTS": str(results),
+        "FESWARM_KEYS_DIR": str(keys.root),
         "FESWARM_ARGS": f"--duration {DURATION_S}",
         "COMPOSE_PROFILES": "",
     }, tmp_path)
@@ -159,6 +165,7 @@ def test_compose_runs_the_formation_to_the_monitors_summary(tmp_path):
         detail = msgspec.json.encode({"evaluated": s.evaluated, "samples": s.samples,
                                       "measure": m, "rejected": s.rejected_messages}).decode()
         assert s.scenario == "formation" and s.evaluated and m is not None, detail
+        assert s.router == "authenticated", detail  # every container logged in
         assert s.duration_s == DURATION_S, detail  # FESWARM_ARGS reached the processes
         assert s.samples == int(DURATION_S * 200) + 1, detail  # every tick, lockstep
         assert m.final_error_m < 0.01, detail

@@ -107,14 +107,22 @@ def holds(s: dict) -> int:
     return sum(1 for e in s.safety_events if e.mode == wire.Mode.HOLD)
 
 
+@pytest.mark.skipif(shutil.which("openssl") is None, reason="openssl makes the certificates")
 def test_formation_converges_across_three_hosts_started_as_the_readme_says(swarm, tmp_path):
     """deploy/multihost/start-host.sh on each "machine", exactly as its README walks through:
-    the router on one, the plant on another, the agents and the monitor on a third."""
+    the swarm's credentials and TLS certificates from `feswarm keys --tls`, then the router
+    on one, the plant on another, the agents and the monitor on a third, every link TLS and
+    every process logged in as itself."""
+    from feswarm.cli import main
+
     script = str(ROOT / "deploy" / "multihost" / "start-host.sh")
+    keys = tmp_path / "keys"
     with Hosts(["router", "plant", "agents"]) as hosts:
+        assert main(["keys", "--scenario", "formation", "--out", str(keys), "--tls",
+                     "--router", hosts.addr["router"]]) == 0
         env = {"ROUTER_HOST": hosts.addr["router"], "FESWARM": f"{sys.executable} -m feswarm",
                "FESWARM_ARGS": "--duration 18", "OUT": str(tmp_path / "out"),
-               "LOGS": str(tmp_path / "logs")}
+               "LOGS": str(tmp_path / "logs"), "KEYS": str(keys)}
         swarm.command("router", [*hosts.prefix("router"), script, "router"], env)
         swarm.command("monitor", [*hosts.prefix("agents"), script, "monitor"], env)
         swarm.command("agents", [*hosts.prefix("agents"), script, "agents", "m1", "m2", "f1",
@@ -126,6 +134,8 @@ def test_formation_converges_across_three_hosts_started_as_the_readme_says(swarm
     s = read_summary(tmp_path / "out")
     assert s.formation.final_error_m < 0.01
     assert s.samples == 3601
+    assert s.router == "authenticated"
+    assert "tls/" in (tmp_path / "logs" / "plant.log").read_text()  # connected over TLS
 
 
 def host_logs(folder) -> str:

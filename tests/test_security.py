@@ -19,6 +19,7 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import json
+import logging
 import queue
 import shutil
 import stat
@@ -52,6 +53,7 @@ BLOCK = zenoh.CongestionControl.BLOCK
 #: The run's time during which the liars lie on every tick [s].
 WINDOW = (1.0, 3.0)
 SHIFT = 0.5  # how far a forged pose or setpoint moves f1 [m]
+REJECTS = wire.Rejects(logging.getLogger("liar"))
 
 
 def digest(out: Path) -> str:
@@ -208,6 +210,7 @@ class Liar:
         self.held: list[object] = []
         self.once = False
         self.n = 0
+        self.errors: list[str] = []
         self.thread = threading.Thread(target=self._loop, daemon=True, name="liar")
         self.thread.start()
 
@@ -223,7 +226,10 @@ class Liar:
     def _loop(self) -> None:
         while (job := self.jobs.get()) is not None:
             what, payload = job
-            getattr(self, f"lie_{what}")(payload)
+            try:
+                getattr(self, f"lie_{what}")(payload)
+            except Exception as e:  # noqa: BLE001 - the test asserts there was none
+                self.errors.append(repr(e))
 
     def stop(self) -> None:
         for h in self.held:
@@ -231,6 +237,7 @@ class Liar:
         self.jobs.put(None)
         self.thread.join(30)
         flush(self.s, wire.key_alive(self.swarm, "plant", "plant"))
+        assert self.errors == [], self.errors[:3]
 
     def in_window(self, t: float) -> bool:
         return WINDOW[0] <= t < WINDOW[1]
@@ -243,9 +250,11 @@ class FormationLiar(Liar):
                  duration: float) -> None:
         super().__init__(session, swarm_name, duration)
         live = session.liveliness()
-        # Tokens for every agent and the monitor before the swarm starts (row 6).
+        # Tokens for every agent and the monitor before the swarm starts (row 6): every
+        # other agent's (its own id's it may declare: it holds f2's credentials, and what
+        # a second holder of one id's credentials can do is the duplicate-agent check's).
         self.held += [live.declare_token(wire.key_token(swarm_name, "agent", i, session))
-                      for i in ids]
+                      for i in ids if i != "f2"]
         self.held.append(live.declare_token(wire.key_token(swarm_name, "monitor", "monitor",
                                                            session)))
         # A token on the real f1's exact key, session id included (row 3).
@@ -260,8 +269,8 @@ class FormationLiar(Liar):
             self.held.append(self.s.liveliness().declare_token(key))
 
     def lie_pose(self, payload: bytes) -> None:
-        pose = msgspec.msgpack.decode(payload, type=wire.Pose)
-        if not self.in_window(pose.t):
+        pose = wire.decode(wire.Pose, payload, "", REJECTS)
+        if pose is None or not self.in_window(pose.t):
             return
         if not self.once:
             self.once = True
@@ -275,8 +284,8 @@ class FormationLiar(Liar):
             sender="f1", seq=10**12 + pose.tick, t=pose.t, tick=pose.tick, pos=moved)))
 
     def lie_frame(self, payload: bytes) -> None:
-        frame = msgspec.msgpack.decode(payload, type=wire.Poses)
-        if not self.in_window(frame.t):
+        frame = wire.decode(wire.Poses, payload, "", REJECTS)
+        if frame is None or not self.in_window(frame.t):
             return
         moved = [msgspec.structs.replace(v, pos=(v.pos[0] + SHIFT, *v.pos[1:]))
                  if v.uav == "f1" else v for v in frame.poses]
@@ -388,8 +397,8 @@ class TileLiar(Liar):
 
     def lie_tile(self, job: tuple[str, bytes]) -> None:
         key, payload = job
-        tile = msgspec.msgpack.decode(payload, type=wire.Poses)
-        if not self.in_window(tile.t):
+        tile = wire.decode(wire.Poses, payload, key, REJECTS)
+        if tile is None or not self.in_window(tile.t):
             return
         moved = [msgspec.structs.replace(v, pos=(v.pos[0] + SHIFT, *v.pos[1:]))
                  for v in tile.poses]

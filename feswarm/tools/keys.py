@@ -6,6 +6,7 @@ and access control (feswarm.kernel.credentials), and with ``--tls`` test-grade c
     DIR/router.json5          the router: dictionary, ACL (deny by default), [certificate]
     DIR/credentials.txt       the password dictionary (the router's only)
     DIR/clients/<user>.json5  one per process: its user and password, [the CA]
+    DIR/agents/<id>.json5     the agents' files again, alone: for a host of agents only
     DIR/tls/                  with --tls: ca.pem (every client), router.pem, router.key
 
 Every file is readable by its owner only (0600, the folders 0700): copy to each machine
@@ -100,10 +101,15 @@ def write_keys(out: Path, ids: Sequence[str], *, seen_as: str | None = None,
         "The swarm's router: feswarm router --zenoh-config router.json5 [--listen ENDPOINT].\n"
         "Written by feswarm keys (feswarm.kernel.credentials): every process presents a user\n"
         "and password of credentials.txt; the router allows only what access_control grants.")))
+    (out / "agents").mkdir(exist_ok=True, mode=0o700)
+    (out / "agents").chmod(0o700)
     for user in users:
-        _private(out / "clients" / f"{user}.json5", json5_text(
+        text = json5_text(
             credentials.client_settings(user, passwords[user], connect=connect, ca=ca),
-            f"{user}'s credentials: --zenoh-config clients/{user}.json5 (its owner only)."))
+            f"{user}'s credentials: --zenoh-config clients/{user}.json5 (its owner only).")
+        _private(out / "clients" / f"{user}.json5", text)
+        if user in ids:  # the agents' alone, for a host (a container) that runs only agents
+            _private(out / "agents" / f"{user}.json5", text)
     return Keys(out)
 
 
