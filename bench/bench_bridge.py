@@ -86,7 +86,7 @@ def one_run(n: int, mode: str, duration: float, rates_hz: float, tmp: Path) -> d
     write_yaml(tmp / "cf.yaml", robots)
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
-    procs = [spawn([sys.executable, "-m", "feswarm", "router", "--listen", endpoint],
+    procs = [spawn([sys.executable, "-m", "feswarm", "router", "--listen", endpoint, "--open"],
                    tmp / "router.log")]
     try:
         wait_for_port(port, 30)

@@ -226,8 +226,9 @@ def test_feswarm_run_writes_each_run_to_a_new_folder_and_marks_an_interrupted_on
     interrupted."""
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
+    # --open: the test's own session below watches the run without credentials.
     run = subprocess.Popen([sys.executable, "-m", "feswarm", "run", "formation", "--duration",
-                            "25", "--listen", endpoint, "--no-progress"], cwd=tmp_path,
+                            "25", "--listen", endpoint, "--no-progress", "--open"], cwd=tmp_path,
                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         wait_for_port(port, 60)

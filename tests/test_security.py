@@ -154,6 +154,17 @@ def test_feswarm_router_refuses_to_start_open_unless_told(capsys):
     assert "feswarm keys" in err
 
 
+def test_feswarm_run_refuses_keys_that_lack_a_user_it_needs_naming_them(tmp_path, capsys):
+    from feswarm.cli import main
+
+    write_keys(tmp_path / "keys", ["m1", "m2", "f1"])  # not f2, f3
+    assert main(["run", "formation", "--keys", str(tmp_path / "keys"), "--out",
+                 str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert "no config for f2, f3" in err and "feswarm keys --scenario formation" in err
+    assert not (tmp_path / "out").exists()  # refused before anything started
+
+
 def test_every_child_of_an_authenticated_run_logs_in_as_itself(tmp_path):
     from feswarm.tools.run_children import child_command
     from feswarm.tools.run_plan import RunPlan
