@@ -45,6 +45,7 @@ from feswarm.tools.keys import Keys, fresh_keys, make_tls, write_keys
 from tests.conftest import ROOT, read_summary, wait_for_port
 
 SECURE = ROOT / "deploy" / "zenoh" / "secure"
+REL = "deploy/zenoh/secure"  # the development set's paths are relative to the repository root
 RUN_TIMEOUT_S = 400
 SWARM = "formation"
 #: The seed lockstep runs' timeseries.csv (first 16 hex of sha256), unattacked.
@@ -54,6 +55,11 @@ BLOCK = zenoh.CongestionControl.BLOCK
 WINDOW = (1.0, 3.0)
 SHIFT = 0.5  # how far a forged pose or setpoint moves f1 [m]
 REJECTS = wire.Rejects(logging.getLogger("liar"))
+
+
+def creds(user: str) -> list[str]:
+    """The flags of ``user``'s file of the development set (tests/test_slow_reader.py)."""
+    return ["--zenoh-config", f"{REL}/clients/{user}.json5"]
 
 
 def digest(out: Path) -> str:

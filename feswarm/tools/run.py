@@ -5,6 +5,12 @@ per UAV and the plant as separate OS processes through the same CLI a user would
 (``feswarm agent --scenario ... --id ...``), shows the run's progress, and prints the results
 table. It owns no logic of the run: every number comes from the monitor's ``summary.json``.
 
+It is authenticated unless told ``--open``: fresh credentials for every run (one user per
+process, the router's access control of feswarm.kernel.credentials) in a private temporary
+folder outside the results, removed when the run ends whichever way (feswarm.tools.keys);
+each child gets its own ``--zenoh-config``. ``--keys DIR`` uses ``feswarm keys``' set
+instead, so that others can join.
+
 It applies the run's scripted faults (feswarm.faults): it kills and pauses its children
 and, for a router cut, runs the router as a child process of its own; an agent with a drop or
 a delay connects through a ``feswarm fault-relay`` it starts.
