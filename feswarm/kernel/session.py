@@ -234,7 +234,8 @@ def interruptible(fn: Callable[..., T], *args: object) -> T:
 RouterKind = Literal["open", "authenticated"]
 OPEN_WARNING = (
     "OPEN ROUTER: %s, so anyone who reaches the router can send anything under any name "
-    "(no payload field or key proves who sent it; conflicts are detected, not prevented). "
+    "(no payload field or key proves who sent it: what can be detected is counted, not "
+    "prevented). "
     "`feswarm run` is authenticated unless given --open; elsewhere use `feswarm keys` "
     "and --zenoh-config (docs/security.md)")
 _warned: list[bool] = []
@@ -250,11 +251,6 @@ def router_kind(conf: zenoh.Config) -> RouterKind:
     mode = json.loads(conf.get_json("mode"))
     path = "transport/auth/usrpwd/" + ("user" if mode == "client" else "dictionary_file")
     return "open" if json.loads(conf.get_json(path)) is None else "authenticated"
-
-
-def router_kind_of(opts: ZenohOptions) -> RouterKind:
-    """``router_kind`` of a client of ``opts``."""
-    return router_kind(client_config(opts))
 
 
 def warn_if_open(conf: zenoh.Config) -> RouterKind:
