@@ -89,6 +89,14 @@ def main() -> int:
           f"{(a['loop_s'] / o['loop_s'] - 1) * 100:+9.1f}%"
           f"{(a['agent_cpu_ms_per_step'] / o['agent_cpu_ms_per_step'] - 1) * 100:+20.1f}%"
           f"{(a['all_cpu_s'] / o['all_cpu_s'] - 1) * 100:+13.1f}%")
+    # Each run beside the other kind's run of its pair: load drifts over minutes on a shared
+    # machine, so the median of the pairs' ratios is the steadier figure.
+    paired = {m: statistics.median(float(a[m]) / float(o[m]) - 1 for a, o in
+                                   zip(got["authenticated"], got["open"]))
+              for m in ("total_s", "loop_s", "agent_cpu_ms_per_step", "all_cpu_s")}
+    print(f"{'paired cost':15s}{paired['total_s'] * 100:+10.1f}%{paired['loop_s'] * 100:+9.1f}%"
+          f"{paired['agent_cpu_ms_per_step'] * 100:+20.1f}%{paired['all_cpu_s'] * 100:+13.1f}%"
+          f"   (median over the {args.runs} pairs of authenticated/open - 1)")
     return 0 if len({r["digest"] for rs in got.values() for r in rs}) == 1 else 1
 
 
