@@ -97,6 +97,10 @@ class Swarm:
         tests of the figures look at them."""
         if module == "feswarm" and args[:1] == ("monitor",) and not plots:
             args = (*args, "--no-plots")
+        if args and args[0] == "router" and not {"--zenoh-config", "--open"} & set(args):
+            # A test's router without credentials is an open one, and says so (feswarm
+            # router refuses to start open unless told).
+            args = (*args, "--open")
         cmd = [*(prefix or []), sys.executable, "-m", module, *args]
         if connect:
             cmd += ["--connect", self.endpoint]

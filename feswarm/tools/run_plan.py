@@ -10,14 +10,16 @@ from pathlib import Path
 
 from feswarm.faults.spec import Fault
 from feswarm.kernel.scenario import Scenario
+from feswarm.tools.keys import Keys
 
 
 @dataclass(frozen=True)
 class RunPlan:
     """One run, as decided from the command line: the effective scenario and its file,
     where the router listens, the lease every process gets, the override flags its children
-    get, the results folder, the children's environment, the faults, the recording, and
-    whether the monitor draws figures."""
+    get, the results folder, the children's environment, the faults, the recording, the
+    run's credentials (``keys``; None: an open router, ``feswarm run --open``), and whether
+    the monitor draws figures."""
 
     sc: Scenario
     scenario: Path  # the scenario file every child loads
@@ -28,7 +30,12 @@ class RunPlan:
     env: Mapping[str, str]
     faults: tuple[Fault, ...] = ()
     record: str | None = None  # an MCAP file of every message (feswarm record)
+    keys: Keys | None = None  # a private folder outside ``out``: no secret in the results
     plots: bool = True  # the monitor draws the run's figures
+
+    def zenoh_config(self, user: str) -> tuple[str, ...]:
+        """The ``--zenoh-config`` flag of a child that is ``user``: none on an open router."""
+        return () if self.keys is None else ("--zenoh-config", str(self.keys.client(user)))
 
 
 class Ending(enum.Enum):
