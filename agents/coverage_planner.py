@@ -16,7 +16,7 @@ import numpy as np
 import zenoh
 from feswarm.agents.coverage import adjustable_radius_cell, lloyd_step
 from feswarm.agents.pace import Pace
-from feswarm.agents.poses import OwnPose, decoded
+from feswarm.agents.poses import Conflicts, OwnPose, PoseStream, decoded
 from feswarm.agents.sensing import NeighbourSensing
 
 from feswarm.kernel import wire
@@ -203,7 +203,9 @@ class CoveragePlanner:
         self.r = cov.r0_m
         self.counters, self.pace = counters, pace
         self.own_key = wire.key_space_tick(sc.name)
-        self.own_order = CounterOrder(tick_limit(sc))
+        #: Two different poses (or tick markers) for one tick: not stepped on near it.
+        self.conflicts = Conflicts(counters)
+        self.own_order = PoseStream(tick_limit(sc))
         self.density = DensityInbox(self.d, rejects, tick_limit(sc), counters)
         self.session = session
         self.step_timeout_s = sc.timing.step_timeout_s
@@ -216,10 +218,15 @@ class CoveragePlanner:
         held.append(session.liveliness().declare_subscriber(
             wire.key_alive(sc.name, "density"), self.drivers.on_sample, history=True))
         self.sensing = NeighbourSensing(session, sc, me, rejects,
-                                        pace.generators(sc.ids, alive, session), pace, counters)
+                                        pace.generators(sc.ids, alive, session), pace, counters,
+                                        self.conflicts)
 
     def take(self, sample: zenoh.Sample) -> OwnPose:
         return self.sensing.accept_tick(sample, self.own_order)
+
+    def conflicted(self, tick: int) -> bool:
+        """Whether a pose near ``tick`` came twice, different (agents/poses.py)."""
+        return self.conflicts.near(tick)
 
     def wait_for_density(self, timeout: float) -> bool:
         return self.density.ready.wait(timeout)

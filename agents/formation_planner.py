@@ -14,7 +14,7 @@ import logging
 import zenoh
 from feswarm.agents.formation import Master, formation_role, formation_target
 from feswarm.agents.pace import Pace
-from feswarm.agents.poses import NeighbourPoses, OwnPose, PoseInbox, pose_at
+from feswarm.agents.poses import Conflicts, NeighbourPoses, OwnPose, PoseInbox, pose_at
 
 from feswarm.kernel import wire
 from feswarm.kernel.clock import tick_limit
@@ -36,7 +36,9 @@ class FormationPlanner:
         self.pace, self.counters = pace, counters
         self.report = ""  # something the monitor should hear about now, in a status note
         self.role = formation_role(sc, me)
-        self.inbox = PoseInbox(rejects, tick_limit(sc))
+        #: Two different poses for one tick, own or a neighbour's: not stepped on near it.
+        self.conflicts = Conflicts(counters)
+        self.inbox = PoseInbox(rejects, tick_limit(sc), self.conflicts)
         self.own_key = wire.key_pose(sc.name, me)
         self.own_order = self.inbox.order()
         self.watches: tuple[Members, ...] = ()
@@ -49,6 +51,10 @@ class FormationPlanner:
 
     def take(self, sample: zenoh.Sample) -> OwnPose:
         return self.inbox.take(sample, self.own_order)
+
+    def conflicted(self, tick: int) -> bool:
+        """Whether a pose near ``tick`` came twice, different (agents/poses.py)."""
+        return self.conflicts.near(tick)
 
     def step(self, own: wire.Pose) -> tuple[float, ...] | None:
         if isinstance(self.role, Master):

@@ -6,6 +6,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections.abc import Callable
 from typing import cast
 
 import zenoh
@@ -25,16 +26,24 @@ STATUS_EVERY_STEPS = 400
 
 class AgentLoop:
     """``own``: the channel of the planner's own-pose key; ``setpoints``: our setpoint's
-    publisher; ``done``: set once the run is over (and by the loop on its way out)."""
+    publisher; ``done``: set once the run is over (and by the loop on its way out);
+    ``reach``: told the run time of each own pose stepped on (agents/run_end.py: a "done"
+    is believed only at a time reached).
+
+    A step on a tick with conflicting inputs (two different poses for it: agents/poses.py)
+    is not taken: the last setpoint is sent again for that tick, counted as
+    ``conflict_holds``, so that the vehicle stays where it was commanded while nobody can
+    tell which pose was the plant's."""
 
     def __init__(self, sc: Scenario, me: str, planner: Planner, pace: Pace,
                  status: AgentStatus, counters: AgentCounters,
                  own: zenoh.handlers.Handler[zenoh.Sample], setpoints: zenoh.Publisher,
-                 done: threading.Event) -> None:
+                 done: threading.Event, reach: Callable[[float], None]) -> None:
         self.me, self.yaw = me, sc.vehicle(me).yaw
         self.lo, self.hi = sc.region.lo, sc.region.hi
         self.planner, self.pace, self.status, self.counters = planner, pace, status, counters
-        self.own, self.setpoints, self.done = own, setpoints, done
+        self.own, self.setpoints, self.done, self.reach = own, setpoints, done, reach
+        self.last_target: tuple[float, ...] | None = None  # the last one stepped to
 
     def run(self) -> wire.Pose | None:
         """Until the run is over; the last own pose."""
@@ -54,6 +63,7 @@ class AgentLoop:
                 target = self.step(own)
                 if target is None:
                     continue
+                target = self.unless_conflicted(own, target)
                 # Every planner's target is a 3-vector (the region's dimension).
                 payload = wire.encode(wire.Setpoint(sender=self.me, seq=seq, t=own.t,
                                                     tick=own.tick, pos=cast(Vec3, target),
@@ -75,6 +85,25 @@ class AgentLoop:
             planner.close()
         return own
 
+    def unless_conflicted(self, own: wire.Pose,
+                          target: tuple[float, ...]) -> tuple[float, ...]:
+        """``target``, or the last setpoint (the measured position, clamped onto FR, before
+        the first) if an input near ``own``'s tick conflicts; the own poses already in are
+        taken first (lockstep: the plant's pose of a tick a lie came first for may be)."""
+        self.pace.look_ahead(self.own, self.planner.take)
+        if not self.planner.conflicted(own.tick):
+            self.last_target = target
+            self.reach(self.pace.run_time(own))
+            return target
+        self.counters.conflict_holds += 1
+        if self.last_target is not None:
+            return self.last_target
+        return self.clamped(own)
+
+    def clamped(self, own: wire.Pose) -> tuple[float, ...]:
+        """The measured position, clamped onto the flying region."""
+        return tuple(min(max(float(v), a), b) for v, a, b in zip(own.pos, self.lo, self.hi))
+
     def step(self, own: wire.Pose) -> tuple[float, ...] | None:
         """The planner's step; a step that raises (a bug, or a state no test foresaw) holds
         the vehicle where it was measured (so that a lockstep plant is answered and goes
@@ -91,4 +120,4 @@ class AgentLoop:
                               "(further failures counted as step_failures)", own.tick)
                 self.status.publish("running", own.t, f"step failed at tick {own.tick}: "
                                     f"{type(e).__name__}: {e}; holding")
-            return tuple(min(max(float(v), a), b) for v, a, b in zip(own.pos, self.lo, self.hi))
+            return self.clamped(own)

@@ -11,6 +11,7 @@ Realtime: every tau on the wall clock, plan on the newest of everything; nothing
 
 from __future__ import annotations
 
+import collections
 import logging
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Protocol
@@ -19,7 +20,7 @@ import zenoh
 from feswarm.agents.poses import NeighbourPoses, OwnPose
 
 from feswarm.kernel import wire
-from feswarm.kernel.clock import WallTicker
+from feswarm.kernel.clock import WallTicker, tick_period
 from feswarm.kernel.counters import AgentCounters
 from feswarm.kernel.inbox import Members
 from feswarm.kernel.scenario import Scenario
@@ -91,20 +92,39 @@ class LockstepPace:
         # no reply planned as if it were alone).
         self.query_timeout_s = sc.timing.step_timeout_s
         self.answers: dict[int, bytes] = {}  # tick -> our setpoint to it, as sent
+        self.period_s = tick_period(sc)
+        #: Own poses taken ahead (``look_ahead``), not yet planned on, oldest first.
+        self.ahead: collections.deque[OwnPose] = collections.deque()
 
     def own_pose(self, channel: zenoh.handlers.Handler[zenoh.Sample], take: Take,
                  prev: wire.Pose | None) -> wire.Pose | None:
         """Block for the next own pose; a tick the plant sends again that we answered is
         answered again (our answer may have been lost with a link closed and reopened)."""
-        sample = channel.recv()
-        self.counters.poses_in += 1
-        own, again = take(sample)
+        if self.ahead:
+            own, again = self.ahead.popleft()
+        else:
+            sample = channel.recv()
+            self.counters.poses_in += 1
+            own, again = take(sample)
         if own is None and again is not None:
             payload = self.answers.get(again)
             if payload is not None:
                 self.publish(payload)
                 self.counters.setpoints_again += 1
         return own or prev
+
+    def look_ahead(self, channel: zenoh.handlers.Handler[zenoh.Sample], take: Take) -> None:
+        """Take the own poses in already, without waiting, to plan on later: a second pose
+        of the tick being planned on is then compared with it before the answer goes
+        (agents/poses.py, Conflicts). Taken in arrival order, as ``own_pose`` would."""
+        while (sample := channel.try_recv()) is not None:
+            self.counters.poses_in += 1
+            self.ahead.append(take(sample))
+
+    def run_time(self, own: wire.Pose) -> float:
+        """The run's time at ``own``: its tick's (a lockstep pose's tick is bounded by the
+        tick order and the neighbours' ticks; its ``t`` is its sender's word alone)."""
+        return own.tick * self.period_s
 
     def is_new(self, own: wire.Pose, planned: wire.Pose | None) -> bool:
         """Each pose once. Not "a tick above the last": a pose that undoes a lying jump
@@ -170,6 +190,12 @@ class RealtimePace:
             self.counters.poses_in += 1
             newest = take(sample).pose or newest
         return newest
+
+    def look_ahead(self, channel: zenoh.handlers.Handler[zenoh.Sample], take: Take) -> None:
+        """Nothing: every step drains the own channel to its newest."""
+
+    def run_time(self, own: wire.Pose) -> float:
+        return own.t  # the wall clock's run time, as the host stamped it
 
     def is_new(self, own: wire.Pose, planned: wire.Pose | None) -> bool:
         return True  # a step every period, on whatever is newest

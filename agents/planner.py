@@ -28,6 +28,12 @@ class Planner(Protocol):
         """One sample on ``own_key``: the own pose to plan on, or a tick sent again."""
         ...
 
+    def conflicted(self, tick: int) -> bool:
+        """Whether an input of ``tick`` (a pose, own or another's) came twice with different
+        contents, or did so a few ticks before: the step is then not taken (agents/poses.py,
+        ``Conflicts``)."""
+        ...
+
     def step(self, own: wire.Pose) -> tuple[float, ...] | None:
         """Gather this tick's inputs and compute the target; None: nothing to plan on."""
         ...

@@ -3,12 +3,21 @@
 One pose that lies about its tick costs at most itself (feswarm.kernel.order); a pose the
 plant sends again (a tick it is still waiting on) is told apart from a new one, so that the
 agent answers it again instead of planning twice (``OwnPose.again``).
+
+A second pose for a tick already taken is compared with the first: the same is the plant
+sending it again; a different one is a conflict (``Conflicts``). On an open router nothing
+tells which of the two is the plant's (the first to arrive may be the lie: a forger answers
+each real pose of tick k with its own of tick k + 1, ahead of the plant's), so the agent
+does not step on a tick near a conflict: it keeps its last setpoint, counted
+(agents/loop.py), until CONFLICT_HOLD_TICKS ticks pass without one.
 """
 
 from __future__ import annotations
 
 import contextlib
+import logging
 import threading
+from dataclasses import dataclass, field
 from typing import NamedTuple, TypeVar
 
 import zenoh
@@ -16,6 +25,8 @@ import zenoh
 from feswarm.kernel import wire
 from feswarm.kernel.counters import AgentCounters
 from feswarm.kernel.order import CounterOrder, Verdict, admit
+
+log = logging.getLogger("agent")
 
 M = TypeVar("M", bound=wire.Msg)
 T = TypeVar("T", wire.Pose, wire.Poses)  # a pose, or a tick marker (coverage)
@@ -29,6 +40,53 @@ RECENT_POSES = 4
 #: neighbour's key while the agent waited for its own pose deadlocked it for good. A ring
 #: drops its oldest instead: only what a flood pushes out is lost, never the whole agent.
 NEIGHBOUR_POSE_QUEUE = 1024
+
+
+#: A tick this close after a conflicted one is not stepped on either: the other pose of a
+#: conflicted tick can come after the step on the first (a forged one ahead of the real).
+CONFLICT_HOLD_TICKS = 8
+#: Ticks whose first pose is kept per stream, to compare a second one with.
+KEPT_TICKS = 8
+
+
+class Conflicts:
+    """The ticks on which one of an agent's pose streams brought two different poses
+    (``flag``), counted in ``pose_conflicts``; ``near(k)``: whether tick k is too close
+    after one to step on."""
+
+    def __init__(self, counters: AgentCounters) -> None:
+        self.counters = counters
+        self.newest = -1  # the newest conflicted tick (-1: none)
+
+    def flag(self, tick: int, key: str) -> None:
+        self.counters.pose_conflicts += 1
+        if self.counters.pose_conflicts == 1:
+            log.warning("two different poses for tick %d on %s: not stepping on it (further "
+                        "conflicts counted as pose_conflicts)", tick, key)
+        self.newest = max(self.newest, tick)
+
+    def near(self, tick: int) -> bool:
+        return self.newest >= 0 and tick - CONFLICT_HOLD_TICKS <= self.newest
+
+
+@dataclass
+class PoseStream(CounterOrder):
+    """A stream's tick order, and its first message of each of the last KEPT_TICKS ticks."""
+
+    kept: dict[int, wire.Msg] = field(default_factory=dict)
+
+    def keep(self, msg: wire.Pose | wire.Poses, verdict: Verdict) -> None:
+        tick = msg.tick
+        if verdict is Verdict.BACK:  # the ticks above were undone: not the publisher's
+            self.kept = {k: m for k, m in self.kept.items() if k < tick}
+        self.kept[tick] = msg
+        if len(self.kept) > KEPT_TICKS:
+            del self.kept[min(self.kept)]
+
+    def differs(self, msg: wire.Pose | wire.Poses) -> bool:
+        """Whether ``msg``'s tick was taken with other contents (an equal one: a resend)."""
+        first = self.kept.get(msg.tick)
+        return first is not None and first != msg
 
 
 class OwnPose(NamedTuple):
@@ -48,14 +106,21 @@ def decoded(sample: zenoh.Sample, kind: type[M], rejects: wire.Rejects) -> tuple
 
 
 def in_order(sample: zenoh.Sample, kind: type[T], order: CounterOrder,
-             rejects: wire.Rejects) -> tuple[T | None, int | None]:
+             rejects: wire.Rejects,
+             conflicts: Conflicts | None = None) -> tuple[T | None, int | None]:
     """The sample's pose (or tick marker) if it decodes and ``order`` admits its tick (else
     None, counted by kind) and, for a stale or duplicate tick (a replay, or the plant
-    sending a tick again: never planned on twice), that tick."""
+    sending a tick again: never planned on twice), that tick. A ``PoseStream`` ``order``
+    compares a repeated tick with its first: different, it is flagged in ``conflicts``."""
     key, msg = decoded(sample, kind, rejects)
     if msg is None:
         return None, None
     verdict = admit(order, msg.tick, rejects, "Pose", key)
+    if isinstance(order, PoseStream):
+        if verdict.accepted:
+            order.keep(msg, verdict)
+        elif conflicts is not None and order.differs(msg):
+            conflicts.flag(msg.tick, key)
     again = msg.tick if verdict in (Verdict.STALE, Verdict.DUPLICATE) else None
     return (msg if verdict.accepted else None), again
 
@@ -63,16 +128,20 @@ def in_order(sample: zenoh.Sample, kind: type[T], order: CounterOrder,
 class PoseInbox:
     """Strict decode and per-stream tick order of poses."""
 
-    def __init__(self, rejects: wire.Rejects, tick_limit: int) -> None:
+    def __init__(self, rejects: wire.Rejects, tick_limit: int,
+                 conflicts: Conflicts | None = None) -> None:
+        """``conflicts``: where two different poses for one tick of a stream are flagged
+        (default: nowhere)."""
         self.rejects = rejects
         self.tick_limit = tick_limit
+        self.conflicts = conflicts
 
-    def order(self) -> CounterOrder:
+    def order(self) -> PoseStream:
         """The tick order of one more stream of poses."""
-        return CounterOrder(self.tick_limit)
+        return PoseStream(self.tick_limit)
 
     def take(self, sample: zenoh.Sample, order: CounterOrder) -> OwnPose:
-        return OwnPose(*in_order(sample, wire.Pose, order, self.rejects))
+        return OwnPose(*in_order(sample, wire.Pose, order, self.rejects, self.conflicts))
 
     def accept(self, sample: zenoh.Sample, order: CounterOrder) -> wire.Pose | None:
         return self.take(sample, order).pose

@@ -32,6 +32,7 @@ from feswarm.agents.status import AgentStatus
 
 from feswarm.host.claims import Claims
 from feswarm.kernel import qos, wire
+from feswarm.kernel.clock import tick_period
 from feswarm.kernel.counters import AgentCounters
 from feswarm.kernel.exits import ExitStatus
 from feswarm.kernel.inbox import Members
@@ -64,7 +65,7 @@ class AgentShell:
         self.neighbours = Members()
         self.plants = Members()  # whoever publishes the poses: a plant or a bridge
         self.end = RunEnd(self.rejects, self.plants, sc.duration_s, me,
-                          Claims(sc.ids, self.rejects))
+                          Claims(sc.ids, self.rejects), self.counters, tick_period(sc))
         self.stack, self.hold = stack, stack.enter_context
         # Zenoh undeclares what is dropped: ``held`` keeps what the planners declare.
         self.held: list[zenoh.Subscriber] = []
@@ -85,13 +86,19 @@ class AgentShell:
         self.pace = make_pace(sc, self.counters, self.sp_pub.put)
         self.status = AgentStatus(
             hold(s.declare_publisher(wire.key_status(swarm, "agent", me), **qos.STATE)), me,
-            scenario_digest(sc), self.rejects, self.counters, self.others_in)
+            scenario_digest(sc), self.rejects, self.counters, self.others_in,
+            self.token_conflicts)
         self.watches: tuple[Members, ...] = ()  # the planner's own liveliness, once made
 
     def others_in(self) -> int:
         """Run states and liveliness changes received."""
         members = (self.neighbours, self.plants, *self.watches)
         return self.end.run_states + sum(m.samples for m in members)
+
+    def token_conflicts(self) -> int:
+        """Second sessions' tokens for an agent's or a host's id held, and host ids bound
+        to a new session (a plant restarted, or another under its name)."""
+        return self.neighbours.impostors + self.plants.impostors + self.plants.rebinds
 
     def make_planner(self) -> Planner | None:
         """The formation or coverage planner; None if coverage has no demand in time."""
@@ -139,7 +146,7 @@ class AgentShell:
         threading.Thread(target=self.end.watch, args=(self.session, on_end), daemon=True,
                          name="close-on-done").start()
         own = AgentLoop(self.sc, self.me, planner, self.pace, self.status, self.counters,
-                        own_sub.handler, self.sp_pub, self.end.done).run()
+                        own_sub.handler, self.sp_pub, self.end.done, self.end.reach).run()
         self.linger(own.t if own is not None else 0.0)
         # The final status and its counters must not die with the session.
         flush(self.session, self.alive_key)

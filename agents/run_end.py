@@ -1,6 +1,17 @@
 """The run's end as an agent learns it: a RunState ``done`` believed only from the host that
-flies this vehicle, and only at the run's end or with that host's own status saying so too
-(one forged RunState used to end every agent mid-run)."""
+flies this vehicle, only at a run time this agent has reached by its own poses, and only at
+the run's end or with that host's own status saying so too (one forged RunState used to end
+every agent mid-run).
+
+On an open router the sender field and the key prove nothing (anyone may put a RunState
+saying "plant"), so what is checked is what a lie cannot know: where the run is. A "done"
+(RunState or the host's Status) at a time more than DONE_SLACK_S beyond the newest own pose
+is a conflict: counted (``early_dones``) and ignored for good. One within it waits until the
+agent's own poses reach its time: the host says "done" after its last tick's poses, which
+travel on other keys and may come a moment later. What remains is a forged "done" sent
+within DONE_SLACK_S of the time it names: it can end an agent that much early (the run's
+end) or, with a forged Status "done" too, at that time (an early end); only the router's
+access control (deploy/zenoh/secure) closes that (docs/trust.md)."""
 
 from __future__ import annotations
 
@@ -14,12 +25,20 @@ from feswarm.agents.poses import decoded
 
 from feswarm.host.claims import Claims
 from feswarm.kernel import wire
+from feswarm.kernel.counters import AgentCounters
 from feswarm.kernel.inbox import Members
 
 log = logging.getLogger("agent")
 
 #: A plant or bridge gone this long (its tokens, with the router up) ends the run.
 PLANT_GONE_S = 10.0
+#: A "done" this far (run time, s) beyond the newest own pose is not the host's: the host
+#: says it once its last tick's poses are out (lockstep: once every agent answered them;
+#: realtime: an agent reads its poses every tau, well within this).
+DONE_SLACK_S = 1.0
+#: A "done" within DONE_SLACK_S is believed without its time reached once no own pose has
+#: come for this long (wall): the host has stopped, its last poses before that time.
+POSES_STOPPED_S = 2.0
 
 
 class RunEnd:
@@ -29,14 +48,57 @@ class RunEnd:
     end is not this vehicle's."""
 
     def __init__(self, rejects: wire.Rejects, plants: Members, duration_s: float, me: str,
-                 claims: Claims) -> None:
+                 claims: Claims, counters: AgentCounters, period_s: float) -> None:
+        """``period_s``: the host's tick period (its last poses may be that much before
+        the time it says "done" at)."""
         self.rejects, self.plants, self.duration_s = rejects, plants, duration_s
-        self.me, self.claims = me, claims
+        self.me, self.claims, self.counters = me, claims, counters
+        self.reach_tol_s = 2 * period_s + 1e-6
         self.done = threading.Event()
         self.run_states = 0  # RunState messages received
         self._claimed: str | None = None  # an early "done" from this pose publisher
         self._host_done: set[str] = set()  # pose publishers whose own status says "done"
         self._end_lock = threading.Lock()
+        #: The newest own pose's time planned on (``reach``), and per host a "done" whose
+        #: time the own poses have not reached yet (within DONE_SLACK_S of them).
+        self.reached_t = 0.0
+        self.reached_at = time.monotonic()  # when reached_t last grew
+        self._pending: dict[str, float] = {}
+        self._run_seq: dict[str, int] = {}  # per host, its newest RunState's seq
+
+    def reach(self, t: float) -> None:
+        """The loop plans on an own pose of time ``t``: a "done" waiting for it may end the
+        run now."""
+        with self._end_lock:
+            if t <= self.reached_t:
+                return
+            self.reached_t, self.reached_at = t, time.monotonic()
+            self._resolve()
+
+    def ahead(self, what: str, sender: str, t: float) -> bool:
+        """Whether a "done" at ``t`` is beyond this agent's run by more than DONE_SLACK_S:
+        then counted and logged (the first), to be ignored."""
+        if t <= self.reached_t + DONE_SLACK_S:
+            return False
+        self.counters.early_dones += 1
+        if self.counters.early_dones == 1:
+            log.warning("a %s `done` from `%s` at t = %.3f s, but this agent's own poses are "
+                        "at %.3f s: ignored (not the host's; further ones counted as "
+                        "early_dones)", what, sender, t, self.reached_t)
+        return True
+
+    def _resolve(self, *, stopped: bool = False) -> None:
+        """End the run for a pending "done" that the own poses have reached (``stopped``:
+        or that they will not reach, having stopped) (the lock held): at the run's end, or
+        with the host's own status saying so too."""
+        for sender, t in list(self._pending.items()):
+            if t > self.reached_t + self.reach_tol_s and not stopped:
+                continue
+            del self._pending[sender]
+            if t >= self.duration_s - 1e-6 or sender in self._host_done:
+                self.done.set()
+            else:
+                self._claimed = sender
 
     def my_host(self, sender: str) -> bool:
         """Whether ``sender`` is the host that flies this vehicle (any, while none claims
@@ -62,12 +124,19 @@ class RunEnd:
         if not self.my_host(run.sender):
             return  # another host's end: its vehicles', not this one's
         with self._end_lock:
+            newest = self._run_seq.get(run.sender, -1)
+            if run.seq < newest:
+                # A host's RunStates count up: one below its newest is another session's
+                # (a second plant under its name), or a replay.
+                self.rejects.reject("RunState: stale", key, f"seq {run.seq} after {newest}")
+                return
+            self._run_seq[run.sender] = run.seq
+            if self.ahead("RunState", run.sender, run.t):
+                return
             # An early end (an emergency stop that landed every vehicle) is the host's own
             # only if its status says so; the two come on separate callback threads.
-            if run.t >= self.duration_s - 1e-6 or run.sender in self._host_done:
-                self.done.set()
-            else:
-                self._claimed = run.sender
+            self._pending[run.sender] = max(run.t, self._pending.get(run.sender, 0.0))
+            self._resolve()
 
     def on_host_status(self, sample: zenoh.Sample) -> None:
         key, st = decoded(sample, wire.Status, self.rejects)
@@ -77,6 +146,8 @@ class RunEnd:
         if st.state != "done" or not self.my_host(st.sender):
             return
         with self._end_lock:
+            if self.ahead("Status", st.sender, st.t):
+                return
             self._host_done.add(st.sender)
             if self._claimed == st.sender:
                 self.done.set()
@@ -88,6 +159,9 @@ class RunEnd:
         lost with it) ends the run too."""
         gone_since = None
         while not self.done.wait(0.5):
+            with self._end_lock:
+                if self._pending and time.monotonic() - self.reached_at > POSES_STOPPED_S:
+                    self._resolve(stopped=True)  # no own pose since: the host has ended
             # Without a router every token is gone: a lost router is not a lost plant.
             if (self.plants.seen and not self.my_hosts(self.plants.current())
                     and list(session.info.routers_zid())):

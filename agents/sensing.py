@@ -19,7 +19,7 @@ import logging
 import numpy as np
 import zenoh
 from feswarm.agents.pace import Alive, Pace
-from feswarm.agents.poses import OwnPose, decoded, in_order
+from feswarm.agents.poses import Conflicts, OwnPose, decoded, in_order
 
 from feswarm.kernel import wire
 from feswarm.kernel.clock import tick_limit
@@ -48,7 +48,10 @@ class NeighbourSensing:
     brought them), space_queries (= queries_out), resubscriptions, sensing_misses."""
 
     def __init__(self, session: zenoh.Session, sc: Scenario, me: str, rejects: wire.Rejects,
-                 alive: Alive, pace: Pace, counters: AgentCounters) -> None:
+                 alive: Alive, pace: Pace, counters: AgentCounters,
+                 conflicts: Conflicts | None = None) -> None:
+        """``conflicts``: where a tile's second, different pose of a vehicle for a tick
+        taken is flagged (agents/poses.py; default: counted only)."""
         self._session = session
         self._swarm = sc.name
         self._me = me
@@ -56,6 +59,7 @@ class NeighbourSensing:
         self._rejects = rejects
         self._alive = alive
         self._pace, self._counters = pace, counters
+        self._conflicts = Conflicts(counters) if conflicts is None else conflicts
         self._lo, self._hi = np.array(sc.region.lo), np.array(sc.region.hi)
         self._tile = sc.coverage.tile_m
         self._dims = sc.coverage.dims
@@ -92,10 +96,14 @@ class NeighbourSensing:
             return
         for v in msg.poses:
             if v.uav == self._me:
-                if msg.tick not in self._own:
-                    self._own[msg.tick] = msg.pose(v)
+                pose = msg.pose(v)
+                first = self._own.get(msg.tick)
+                if first is None:
+                    self._own[msg.tick] = pose
                     if len(self._own) > KEEP_TICKS:
                         del self._own[next(iter(self._own))]  # the first received
+                elif first != pose:
+                    self._conflicts.flag(msg.tick, key)  # not a reply's repeat: a conflict
                 continue
             if v.uav not in self._ids:
                 self._rejects.reject("Poses: unknown uav", key, f"no vehicle `{v.uav}` here")
@@ -103,7 +111,11 @@ class NeighbourSensing:
             self._counters.inbound_poses += 1
             recent = self._table.setdefault(v.uav, {})
             if msg.tick in recent:
-                continue  # the same tick again (a query reply for a subscribed tile)
+                # The same tick again: a query reply for a subscribed tile is the same pose;
+                # another one is a conflict (the first may be the lie: not stepped on).
+                if recent[msg.tick] != msg.pose(v):
+                    self._conflicts.flag(msg.tick, key)
+                continue
             recent[msg.tick] = msg.pose(v)
             if len(recent) > KEEP_TICKS:
                 # The first received, not the lowest tick: a lie about the tick then ages
@@ -113,7 +125,7 @@ class NeighbourSensing:
     def accept_tick(self, sample: zenoh.Sample, order: CounterOrder) -> OwnPose:
         """A tick marker from ``space/tick``: our own pose of that tick (None for a marker
         ``order`` refuses, counted, or if the pose is not to be had)."""
-        marker, again = in_order(sample, wire.Poses, order, self._rejects)
+        marker, again = in_order(sample, wire.Poses, order, self._rejects, self._conflicts)
         if marker is None:
             return OwnPose(None, again)
         self._drain()

@@ -24,9 +24,13 @@ class AgentStatus:
 
     def __init__(self, publisher: zenoh.Publisher, me: str, digest: str,
                  rejects: wire.Rejects, counters: AgentCounters,
-                 others_in: Callable[[], int]) -> None:
+                 others_in: Callable[[], int],
+                 token_conflicts: Callable[[], int] = lambda: 0) -> None:
+        """``token_conflicts``: the tokens of a second session for an id held, as the
+        liveliness watches count them (feswarm.kernel.inbox.Members)."""
         self.publisher, self.me, self.digest = publisher, me, digest
         self.rejects, self.counters, self.others_in = rejects, counters, others_in
+        self.token_conflicts = token_conflicts
         self.seq = 0
         self.loop_cpu0: int | None = None  # cpu_ms at the first own pose
 
@@ -41,6 +45,7 @@ class AgentStatus:
         c.loop_cpu_ms = 0 if self.loop_cpu0 is None else cpu - self.loop_cpu0
         c.statuses_out = self.seq + 1  # this one included
         c.others_in = self.others_in()
+        c.token_conflicts = self.token_conflicts()
         c.msgs_in = c.poses_in + c.densities_in + c.others_in
         c.msgs_out = c.setpoints_out + c.statuses_out + c.queries_out
         self.publisher.put(wire.encode(wire.Status(

@@ -30,6 +30,7 @@ from feswarm.host.commands import LOCKSTEP_REFUSAL, CommandDesk
 from feswarm.host.guard import SafetyLayer, count_mode
 from feswarm.host.history import History
 from feswarm.host.intake import SetpointInbox
+from feswarm.host.ownership import check_ownership, refuse_second_host
 from feswarm.kernel import qos, wire
 from feswarm.kernel.counters import HostCounters
 from feswarm.kernel.inbox import Members
@@ -42,7 +43,7 @@ from feswarm.kernel.joining import (
 from feswarm.kernel.procargs import cpu_ms
 from feswarm.kernel.qos import Publishing
 from feswarm.kernel.safety import describe
-from feswarm.kernel.scenario import Scenario, ScenarioError
+from feswarm.kernel.scenario import Scenario
 from feswarm.kernel.session import has_subscribers
 from feswarm.kernel.space import SpacePoses
 
@@ -89,9 +90,11 @@ class VehicleHost:
         self.rejects = wire.Rejects(logging.getLogger(role))
         self.fleet, self.counters = fleet, counters
         self._links = fleet.links if isinstance(fleet, HasLinks) else None
-        self.intake = SetpointInbox(sc, self.rejects, flies=self.flies, counters=counters)
-        # An agent's death can complete a lockstep tick: it is no longer waited for.
-        self.agents = Members(on_change=self.intake.recent.poke)
+        # An agent's death, or a dispute about its id (two sessions' tokens), can complete
+        # a lockstep tick: it is no longer waited for, and a disputed one is not flown.
+        self.agents = Members(on_change=self._poke_intake)
+        self.intake = SetpointInbox(sc, self.rejects, flies=self.flies, counters=counters,
+                                    disputed=self.agents.disputed)
         #: Who flies which vehicle (feswarm.host.claims): ours bound first; another host's
         #: claim wakes a start-up wait.
         self.claims = Claims(sc.ids, self.rejects, on_change=self.agents.poke)
@@ -130,6 +133,7 @@ class VehicleHost:
     # -- declarations ------------------------------------------------------------------------
     def __enter__(self) -> VehicleHost:
         s, swarm, hold = self.session, self.swarm, self._stack.enter_context
+        refuse_second_host(s, swarm, self.ident)  # before anything is said
         self._pose_pubs = {i: hold(s.declare_publisher(wire.key_pose(swarm, i), **self._qos))
                            for i in self.sc.ids}
         self.space = SpacePoses(s, self.sc, **self._qos)  # coverage: the poses by tile
@@ -163,6 +167,11 @@ class VehicleHost:
 
     def __exit__(self, *exc) -> None:
         self._stack.close()
+
+    def _poke_intake(self) -> None:
+        """Wake the lockstep wait for answers (Members calls it once the intake is made:
+        tokens come only after ``__enter__``)."""
+        self.intake.recent.poke()
 
     def _on_estop(self, sample: zenoh.Sample) -> None:
         cmd = wire.decode(wire.EStop, sample.payload.to_bytes(), str(sample.key_expr),
@@ -202,6 +211,8 @@ class VehicleHost:
         queries, the process' CPU), the rejects by kind and the fleet's links, if any."""
         c = self.counters
         c.impostor_tokens = self.agents.impostors + self.monitors.impostors
+        c.disputed_agents = self.agents.disputes
+        c.host_conflicts = self.hosts.impostors + self.hosts.rebinds
         c.cpu_ms, c.space_queries = cpu_ms(), entered(self.space).queries
         self._status_pub.put(wire.encode(wire.Status(
             sender=self.ident, seq=self._next_seq("status"), t=t, role=self.role,
@@ -323,16 +334,8 @@ class VehicleHost:
         return True
 
     def check_claims(self) -> None:
-        """Raise ScenarioError, naming both, if another live host claims a vehicle of ours
-        (feswarm.host.claims: each vehicle is flown by one host)."""
-        alive = self.hosts.current()
-        both = {u: h for u, h in self.claims.refused_by(self.ident).items() if h in alive}
-        if both:
-            raise ScenarioError(
-                "each vehicle is flown by one plant or bridge: " + "; ".join(
-                    f"`{u}` is claimed by `{self.ident}` (here) and by `{h}`"
-                    for u, h in sorted(both.items()))
-                + " (is one robot in two crazyflies.yaml files?)")
+        """feswarm.host.ownership.check_ownership: one host per vehicle and per id."""
+        check_ownership(self.session, self.hosts, self.claims, self.swarm, self.ident)
 
     def peers(self) -> dict[str, wire.Status | None]:
         """The other live hosts of the run (bound to a vehicle), with their newest status."""

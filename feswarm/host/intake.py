@@ -5,6 +5,8 @@ safety layer. A host takes the setpoints of the vehicles it flies only: another 
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import msgspec
 import numpy as np
 import zenoh
@@ -21,9 +23,13 @@ class SetpointInbox:
     """Callback side: strict decode, sender and sequence checks, store the newest."""
 
     def __init__(self, sc: Scenario, rejects: wire.Rejects,
-                 flies: list[str] | None = None, counters: HostCounters | None = None) -> None:
+                 flies: list[str] | None = None, counters: HostCounters | None = None,
+                 disputed: Callable[[], set[str]] | None = None) -> None:
         """``counters``: where ``setpoints_clamped`` is counted (the host's; default: one of
-        its own)."""
+        its own); ``disputed``: the agents' ids two sessions claim now
+        (feswarm.kernel.inbox.Members.disputed): their setpoints are not taken, counted, and
+        a lockstep tick does not wait for them, so their vehicles hold (the setpoint lease)
+        while nobody can tell which of the two flies them."""
         self.ids = set(sc.ids)
         #: The vehicles this host flies (default: every one of the scenario).
         self.flies = self.ids if flies is None else set(flies)
@@ -37,6 +43,7 @@ class SetpointInbox:
         #: The newest pose tick this host has published: an answer to a later one is a lie
         #: (one setpoint with tick or seq 2^62 used to lock its vehicle's agent out).
         self.published = -1
+        self.disputed: Callable[[], set[str]] = disputed or set
 
     def publishing(self, tick: int) -> None:
         """The host publishes the poses of ``tick`` now: answers to it are no lie from here
@@ -53,6 +60,9 @@ class SetpointInbox:
         if got is None:
             return
         uav, sp = got
+        if uav in self.disputed():
+            self.counters.disputed_setpoints += 1
+            return
         if sp.sender != uav:
             self.rejects.reject("Setpoint: wrong sender", key,
                                 f"sender `{sp.sender}` may not command `{uav}`")
@@ -82,8 +92,11 @@ class SetpointInbox:
 
     def answered(self, recent: dict[str, tuple[wire.Setpoint, ...]], k: int,
                  alive: set[str]) -> bool:
-        """Whether every vehicle of this plant whose agent is alive has answered tick k."""
-        return all(u in recent and recent[u][-1].tick >= k for u in alive if u in self.flies)
+        """Whether every vehicle of this plant whose agent is alive (and not disputed) has
+        answered tick k."""
+        disputed = self.disputed()
+        return all(u in recent and recent[u][-1].tick >= k for u in alive
+                   if u in self.flies and u not in disputed)
 
     def for_tick(self, k: int | None) -> dict[str, wire.Setpoint]:
         """Per UAV the answer to the newest tick <= ``k`` (any tick if ``k`` is None)."""

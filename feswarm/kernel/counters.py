@@ -99,6 +99,15 @@ class HostCounters(Counters, kw_only=True):
     #: without one (no frame within 1.5 periods; also counted in overruns).
     frame_ticks: Count = 0
     frames_missed: Count = 0
+    # -- conflicts (issue 25): on an open router anyone can say anything under any name, so
+    # what is counted here is two different contents for one thing, never a proven forger.
+    #: Agents' ids held by two sessions at once (a second token, its session not the
+    #: holder's): the vehicle is held, its setpoints not flown, while the dispute lasts.
+    disputed_agents: Count = 0
+    #: Setpoints refused because their vehicle's id was disputed then.
+    disputed_setpoints: Count = 0
+    #: Another session's token for this host's own id (a second plant on the swarm name).
+    host_conflicts: Count = 0
 
 
 class AgentCounters(Counters, kw_only=True):
@@ -138,6 +147,17 @@ class AgentCounters(Counters, kw_only=True):
     statuses_out: Count = 0
     queries_out: Count = 0  # coverage: the sensing's gets
     msgs_out: Count = 0  # every message above
+    # -- conflicts (issue 25): two different contents for one thing, counted; on an open
+    # router nothing proves which of the two was the real one.
+    #: A "done" (RunState, or a host's Status) at a run time this agent had not reached by
+    #: its own poses: ignored.
+    early_dones: Count = 0
+    #: A second pose for a tick already taken (own, a neighbour's, a tile's), different.
+    pose_conflicts: Count = 0
+    #: Steps not taken on a conflicted tick: the last setpoint kept instead.
+    conflict_holds: Count = 0
+    #: Tokens for an agent's or a host's id from a second session while the first holds it.
+    token_conflicts: Count = 0
 
 
 class DensityCounters(Counters, kw_only=True):

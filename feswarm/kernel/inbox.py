@@ -76,6 +76,13 @@ class Members:
     everyone that was ever alive, so a loss can be told from an absence; ``changes`` counts
     the changes, so a reader can look again only when it moved, and ``samples`` every
     sample.
+
+    Two sessions with a token for one id at once is a conflict about who that id is
+    (``disputed``): on an open router nothing tells which session is the real process (the
+    key's session id is a claim like any other), so a user of this class that acts for the
+    id (a host flying its vehicle) holds it while the dispute lasts. ``disputes`` counts the
+    ids that became disputed, ``rebinds`` the ids bound to another session after their
+    holder had gone (a restarted process, or another one taking its name).
     """
 
     def __init__(self, on_change: Callable[[], None] | None = None) -> None:
@@ -85,9 +92,12 @@ class Members:
         self.changed_at = time.monotonic()  # when ``changes`` last grew
         self.samples = 0  # liveliness samples received, whatever they changed
         self.impostors = 0
+        self.disputes = 0
+        self.rebinds = 0
         self.cond = threading.Condition()
         self._holder: dict[str, str] = {}  # id -> the Zenoh id of its session
         self._present: dict[str, set[str]] = {}  # id -> the sessions with a token for it
+        self._first: dict[str, str] = {}  # id -> the session it was first bound to
         self._on_change = on_change
 
     def on_sample(self, sample: zenoh.Sample) -> bool:
@@ -97,9 +107,14 @@ class Members:
             self.samples += 1
             holder = self._holder.get(ident)
             present = self._present.setdefault(ident, set())
+            was_disputed = len(present) > 1
             if sample.kind == zenoh.SampleKind.PUT:
                 present.add(zid)
                 if holder is None:
+                    first = self._first.setdefault(ident, zid)
+                    if first != zid:
+                        self.rebinds += 1
+                        self._first[ident] = zid
                     self._holder[ident] = zid
                     self.alive.add(ident)
                     self.seen.add(ident)
@@ -116,13 +131,23 @@ class Members:
                 if changed:
                     del self._holder[ident]
                     self.alive.discard(ident)
+            disputed = len(present) > 1
+            if disputed and not was_disputed:
+                self.disputes += 1
+                log.warning("`%s` is claimed by %d sessions at once (%s): held while the "
+                            "dispute lasts", ident, len(present), ", ".join(sorted(present)))
             if changed:
                 self.changes += 1
                 self.changed_at = time.monotonic()
             self.cond.notify_all()  # a waiter may watch the tokens present, not only who is
-        if changed and self._on_change is not None:
+        if (changed or disputed != was_disputed) and self._on_change is not None:
             self._on_change()
         return changed
+
+    def disputed(self) -> set[str]:
+        """The ids that two or more sessions hold a token for now."""
+        with self.cond:
+            return {i for i, zids in self._present.items() if len(zids) > 1}
 
     def holders(self, ident: str) -> set[str]:
         """The Zenoh ids of every session with a token for ``ident`` now."""

@@ -1,0 +1,64 @@
+"""One host per id: a second plant (or bridge) under a name the swarm already has is
+refused at its start, before it says anything.
+
+On an open router anyone can declare any token, so this stops a second *feswarm* host (a
+plant started twice, or restarted while the first still runs, under one swarm name), not
+an attacker; the runtime then counts what it can see (``HostCounters.host_conflicts``: a
+second session's token for the host's own id, or its id bound to a new session). Under
+the router's access control (deploy/zenoh/secure) only the host's own credentials may
+declare its token at all.
+"""
+
+from __future__ import annotations
+
+import zenoh
+
+from feswarm.host.claims import Claims
+from feswarm.kernel import wire
+from feswarm.kernel.inbox import Members
+from feswarm.kernel.scenario import ScenarioError
+
+#: How long the query for a running host's token may take (a router answers at once).
+QUERY_TIMEOUT_S = 2.0
+
+
+class HostConflict(ScenarioError):
+    """Another session holds this host's id in the swarm: this one does not start."""
+
+
+def message(swarm: str, ident: str, sessions: set[str]) -> str:
+    return (f"another plant or bridge `{ident}` is running in swarm `{swarm}` (session "
+            f"{', '.join(sorted(sessions)) or '?'} holds its liveliness token): not starting "
+            "a second one; stop it, or give this run another swarm name")
+
+
+def refuse_second_host(session: zenoh.Session, swarm: str, ident: str) -> None:
+    """Raise HostConflict if a plant's or bridge's token for ``ident`` is up already; asked
+    before anything is declared, so that a refused host has published nothing."""
+    held: set[str] = set()
+    for role in wire.POSE_PUBLISHERS:
+        for reply in session.liveliness().get(wire.key_alive(swarm, role, ident),
+                                              timeout=QUERY_TIMEOUT_S):
+            if reply.ok is not None:
+                held.add(wire.token_of(str(reply.ok.key_expr))[1])
+    if held:
+        raise HostConflict(message(swarm, ident, held))
+
+
+def check_ownership(session: zenoh.Session, hosts: Members, claims: Claims, swarm: str,
+                    ident: str) -> None:
+    """Raise HostConflict if another session holds a token for ``ident`` beside ours (two
+    hosts of one name started at the same instant: each sees the other, both refuse, as two
+    hosts claiming one vehicle do); ScenarioError, naming both, if another live host claims
+    a vehicle of ours (feswarm.host.claims: each vehicle is flown by one host)."""
+    others = hosts.holders(ident) - {str(session.info.zid())}
+    if others:
+        raise HostConflict(message(swarm, ident, others))
+    alive = hosts.current()
+    both = {u: h for u, h in claims.refused_by(ident).items() if h in alive}
+    if both:
+        raise ScenarioError(
+            "each vehicle is flown by one plant or bridge: " + "; ".join(
+                f"`{u}` is claimed by `{ident}` (here) and by `{h}`"
+                for u, h in sorted(both.items()))
+            + " (is one robot in two crazyflies.yaml files?)")
