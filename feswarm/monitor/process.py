@@ -32,9 +32,11 @@ from feswarm.kernel.procargs import add_scenario_arguments, begin_process
 from feswarm.kernel.run_dirs import new_run_dir
 from feswarm.kernel.scenario import Scenario
 from feswarm.kernel.session import add_zenoh_arguments, open_client
-from feswarm.kernel.summary import MonitorReport, Summary, write_monitor_report
+from feswarm.kernel.summary import MonitorReport, Report, Summary, write_monitor_report
 from feswarm.monitor.assemble import agents_alive, assemble
 from feswarm.monitor.checkpoint import Checkpoint
+from feswarm.monitor.conflicts import conflict_note
+from feswarm.monitor.history_fill import fill_from_history
 from feswarm.monitor.recorder import Recorder
 
 if TYPE_CHECKING:
@@ -155,7 +157,7 @@ def record(session: zenoh.Session, subs: Subscriptions) -> bool:
             log.info("router back")
             router_lost = False
             plants.wait_for(bool, PLANT_LOSS_GRACE_S)
-            rec.fill_from_history(session, subs.swarm, HISTORY_TIMEOUT_S, frames=True)
+            fill_from_history(rec, session, subs.swarm, HISTORY_TIMEOUT_S, frames=True)
         # A host's last RunState and its liveliness loss travel separately; give the
         # former a moment before calling its part of the run aborted.
         def gone() -> set[str]:
@@ -207,19 +209,20 @@ def wait_for_final_statuses(subs: Subscriptions) -> None:
 def write_run(sc: Scenario, rec: Recorder, out: Path, run: RunRecord) -> Summary:
     """Evaluate what was recorded and write the run's folder."""
     writer = importlib.import_module(WRITER)
-    seen = {uav for _, uav, _, _ in rec.samples}
+    samples = rec.kept_samples()  # less the ticks two different frames came for
+    seen = {uav for _, uav, _, _ in samples}
     missing = sorted(set(sc.ids) - seen)
     if seen and missing:
         # A bridge flying part of the swarm (a first flight with one Crazyflie): there is no
         # optimum to measure against, but the record and the safety events still count.
         log.warning("no pose of %s: the %s is not evaluated", missing, sc.kind)
-        unevaluated: Summary = writer.write_unevaluated(sc, out, run, len(rec.samples),
+        unevaluated: Summary = writer.write_unevaluated(sc, out, run, len(samples),
                                                         rec.last_positions(), missing)
         return unevaluated
-    ticks, t, y = assemble(sc, rec.samples, rec.claims.host_of)
+    ticks, t, y = assemble(sc, samples, rec.claims.host_of)
     if len(t) == 0:
         log.error("no complete pose sample was recorded; nothing to evaluate")
-        nothing: Summary = writer.write_unevaluated(sc, out, run, len(rec.samples),
+        nothing: Summary = writer.write_unevaluated(sc, out, run, len(samples),
                                                     rec.last_positions(), missing)
         return nothing
     summary: Summary = writer.write_results(sc, out, run, ticks, t, y,
@@ -242,7 +245,7 @@ def run_monitor(sc: Scenario, session: zenoh.Session, ident: str, out: Path) -> 
                                safety_events=safety_events, reports=reports, interrupted=True,
                                faults=rec.fault_events())
         final = rec.last_positions()
-        writer.write_unevaluated(sc, out, run, len(rec.samples), final,
+        writer.write_unevaluated(sc, out, run, len(rec.kept_samples()), final,
                                  sorted(set(sc.ids) - final.keys()))
 
     subs = Subscriptions(session, sc, rec, ident, Checkpoint(out, summary_so_far))
@@ -259,13 +262,17 @@ def run_monitor(sc: Scenario, session: zenoh.Session, ident: str, out: Path) -> 
         log.warning("interrupted before the run ended; writing what was recorded")
         status = ExitStatus.INTERRUPTED
     subs.drain()
-    rec.fill_from_history(session, sc.name, FINAL_HISTORY_TIMEOUT_S, frames=True)
+    fill_from_history(rec, session, sc.name, FINAL_HISTORY_TIMEOUT_S, frames=True)
     if any(rec.from_history.values()):
         log.info("from the hosts' history: %d frames and %d safety actions the "
                  "subscriptions had missed", rec.from_history["frames"],
                  rec.from_history["events"])
     rec.forget_finished_leaving(END_S)
     safety_events, reports = rec.events()
+    note = conflict_note(rejects, rec.plants, subs.agents)
+    if note:
+        log.warning("%s", note)
+        reports.append(Report(t_s=rec.last_t, sender=f"monitor/{ident}", note=note))
     writer = importlib.import_module(WRITER)
     run = writer.RunRecord(statuses=rec.statuses.snapshot(), own_rejects=rejects.total,
                            safety_events=safety_events, reports=reports,

@@ -7,6 +7,15 @@ and a frame of poses counts only from a pose publisher, within the run's ticks a
 in tick order (feswarm.kernel.order: a frame that lies about its tick is undone by the
 next real one).
 
+On an open router a sender field proves nothing (issue 25), so what the record checks is
+what a lie cannot know: two different frames for one tick of a host (within its last
+KEPT_FRAMES ticks) are a conflict: counted (``Poses: conflict``), and the tick is left out
+of the record (``kept_samples``), whichever came first; a "done" (RunState, or a host's
+Status) at a time more than DONE_SLACK_S beyond the host's newest frame recorded is
+counted and ignored (the host says it again until the monitors have gone); a host's status
+or run state whose sequence number goes back (a second plant under its name) is counted
+and ignored.
+
 Several hosts may fly one swarm (feswarm.host.claims): each vehicle is bound to the first
 host whose own status claims it, and a frame's entry counts only from the host that flies
 that vehicle (another host's entry for it is refused, counted). Each host's frames have
@@ -27,7 +36,7 @@ from typing import Protocol
 import zenoh
 
 from feswarm.host.claims import Claims
-from feswarm.host.history import TICKS, TickRanges, frame_ticks_parameter
+from feswarm.host.history import TickRanges
 from feswarm.kernel import wire
 from feswarm.kernel.clock import tick_count, tick_limit
 from feswarm.kernel.inbox import Latest, Members
@@ -35,9 +44,11 @@ from feswarm.kernel.order import CounterOrder, Verdict, admit
 from feswarm.kernel.scenario import Scenario
 from feswarm.kernel.summary import FaultEvent, Report, SafetyEvent
 from feswarm.monitor.assemble import Sample, assemble  # noqa: F401 - assemble: re-exported
+from feswarm.monitor.conflicts import FrameConflicts, HostSequence
 from feswarm.monitor.fault_record import FaultRecord
 
 log = logging.getLogger("monitor")
+
 
 
 class Channel(Protocol):
@@ -61,6 +72,10 @@ class Recorder:
         #: Per host: its frames' tick order, and the ticks recorded.
         self.orders: dict[str, CounterOrder] = {}
         self.host_ticks: dict[str, set[int]] = {}
+        #: Two different frames for one tick, per host (feswarm.monitor.conflicts), and
+        #: the hosts' sequence numbers and times, which a "done" is judged against.
+        self.frames = FrameConflicts(rejects)
+        self.hosts_said = HostSequence(rejects)
         #: Per host: a "done" from it, until its own status (on its own key) says so; then
         #: its end on the run's clock. Hosts gone before their end.
         self.done_claimed: dict[str, wire.RunState] = {}
@@ -69,7 +84,7 @@ class Recorder:
         self.end_t: float | None = None  # the run's end on its clock, once it is done
         #: Frames from a host whose claim had not come: left to its history.
         self.deferred = 0
-        self._events_seen: set[tuple[str, str, int]] = set()  # (uav, sender, seq)
+        self._events_seen: dict[tuple[str, str, int], wire.UavStatus] = {}  # (uav, by, seq)
         #: What the hosts' history brought that the subscriptions had not (feswarm.host.history).
         self.from_history = {"frames": 0, "events": 0}
         self.samples: list[Sample] = []
@@ -106,11 +121,19 @@ class Recorder:
         own order: its final status before its "done", and that before its last frames;
         then the agents' token changes that came meanwhile."""
         for channel, on in ((uav_statuses, self.on_uav_status), (statuses, self.on_status),
-                            (runs, self.on_run), (faults, self.on_fault)):
+                            (faults, self.on_fault)):
             while channel is not None and (sample := channel.try_recv()) is not None:
                 on(sample)
-        self.check_done()
+        # The frames before the run states: a "done" is judged against the frames that came
+        # before it (the host's last ones; a lie's time is beyond them). A frame after the
+        # end in this batch is taken out again once the end is known (``check_done``).
+        states = []
+        while (sample := runs.try_recv()) is not None:
+            states.append(sample)
         self.drain_poses(poses)
+        for sample in states:
+            self.on_run(sample)
+        self.check_done()
         while self.agent_tokens:
             self.take_agent_token(*self.agent_tokens.popleft())
         self.taken = (self.frames_taken, self.tokens_taken)
@@ -139,7 +162,16 @@ class Recorder:
                                     f"t {frame.t} after `{host}`'s end at {end}")
                 continue
             ticks = self.host_ticks.setdefault(host, set())
-            verdict = admit(self.order_of(host), frame.tick, self.rejects, "Poses", key)
+            order = self.order_of(host)
+            book = self.frames
+            if book.conflicted(host, frame.tick) or (
+                    not order.judge(frame.tick).accepted and book.differs(host, frame)):
+                book.conflict(host, frame, key)
+                ticks.discard(frame.tick)
+                continue
+            verdict = admit(order, frame.tick, self.rejects, "Poses", key)
+            if verdict.accepted:
+                book.keep(host, frame, verdict)
             if verdict is Verdict.BACK:
                 self.samples = [s for s in self.samples
                                 if s[0] < frame.tick or s[1] not in mine]
@@ -170,70 +202,6 @@ class Recorder:
             self.pending.append((frame.tick, v.uav, frame.t, v.pos))
         self.last_t = max(self.last_t, frame.t)
 
-    def fill_from_history(self, session: zenoh.Session, swarm: str, timeout_s: float, *,
-                          frames: bool) -> None:
-        """Ask the pose publishers what they said (feswarm.host.history) and keep the safety
-        actions and (if ``frames``) the frames of the ticks not recorded: what an outage, or
-        a queue the router dropped, took from the subscriptions. Frames: one query per host
-        of the run, for the ticks missing from its own."""
-        selectors = [f"{wire.key_history(swarm)}/uav/**"]
-        if frames:
-            # One query for every host (its ticks are its own), and one for every host
-            # whose claim has not come (all its frames, if its history still has them).
-            hosts = {h: self.claims.status(h) for h in self.claims.hosts() | self.plants.seen}
-            selectors = [f"{wire.key_history(swarm)}/uav/**"] if not hosts else []
-            for h, st in sorted(hosts.items()):
-                roles = [st.role] if st is not None else list(wire.POSE_PUBLISHERS)
-                selectors += [f"{wire.key_history(swarm, role, h)}/**?{TICKS}="
-                              f"{frame_ticks_parameter(self.missing_ticks(h))}"
-                              for role in roles]
-        for selector in selectors:
-            self._fill(session, selector, timeout_s)
-
-    def _fill(self, session: zenoh.Session, selector: str, timeout_s: float) -> None:
-        # Every reply: a vehicle's actions share one key, and Zenoh's default consolidation
-        # would keep only the newest of them.
-        # Every queryable: another one on these keys (without access control anyone may
-        # declare one) must not hide the host's own.
-        replies = session.get(selector, timeout=timeout_s, target=zenoh.QueryTarget.ALL,
-                              consolidation=zenoh.ConsolidationMode.NONE)
-        for reply in replies:
-            if reply.ok is None:
-                continue
-            sample = reply.ok
-            key = str(sample.key_expr)
-            parts = key.split("/")
-            if len(parts) < 7 or parts[4] not in wire.POSE_PUBLISHERS:
-                continue
-            # A reply counts only from the session that holds the named host's token: a
-            # forger's history would otherwise fill the record's gaps, or its safety events.
-            holder = self.plants.holder(parts[5])
-            replier = reply.replier_id
-            by = str(replier.zid) if replier is not None else None
-            if holder is None or by != holder:
-                self.rejects.reject("History: not from its host", key,
-                                    f"replied by session {by}, not by `{parts[5]}`'s "
-                                    f"({holder})")
-                continue
-            if parts[-1] == "status":
-                if self.on_uav_status(sample):
-                    self.from_history["events"] += 1
-                continue
-            host = parts[5]
-            ticks = self.host_ticks.get(host, set())
-            if not parts[-1].isdigit() or int(parts[-1]) in ticks:
-                continue  # recorded already: not even decoded
-            mine = self.claims.vehicles_of(host)
-            end = self.hosts_done.get(host)
-            frame = wire.decode(wire.Poses, sample.payload.to_bytes(), key, self.rejects)
-            if (frame is None or not mine or frame.tick in ticks
-                    or frame.tick > self.tick_limit
-                    or frame.sender != host or frame.sender not in self.plants.seen
-                    or (end is not None and frame.t > end + 1e-6)):
-                continue
-            self.record_frame(frame, key, mine)
-            self.from_history["frames"] += 1
-
     def held_for_good(self, *, end: bool = False) -> list[Sample]:
         """Take the pending samples that no later frame can undo (all of them at the
         ``end``): those of ticks no higher than the frames' floor (feswarm.kernel.order)."""
@@ -248,7 +216,7 @@ class Recorder:
         out = [s for s in self.pending if held(s)]
         if out:
             self.pending = [s for s in self.pending if not held(s)]
-        return out
+        return self.kept_samples(out)
 
     def missing_ticks(self, host: str) -> TickRanges:
         """The ticks of ``host`` not recorded, as ranges from tick 0: the gaps, and every
@@ -256,7 +224,8 @@ class Recorder:
         ahead)."""
         out: TickRanges = []
         nxt = 0
-        for k in sorted(self.host_ticks.get(host, ())):
+        # A conflicted tick is not asked for: two different frames came for it already.
+        for k in sorted(self.host_ticks.get(host, set()) | self.frames.ticks(host)):
             if k > nxt:
                 out.append((nxt, k - 1))
             nxt = k + 1
@@ -277,7 +246,13 @@ class Recorder:
 
     def last_positions(self) -> dict[str, list[float]]:
         """Each vehicle's last recorded position (of those recorded at all)."""
-        return {uav: list(pos) for _, uav, _, pos in self.samples}
+        return {uav: list(pos) for _, uav, _, pos in self.kept_samples()}
+
+    def kept_samples(self, samples: list[Sample] | None = None) -> list[Sample]:
+        """``samples`` (default: all recorded) less those of ticks two different frames
+        came for (feswarm.monitor.conflicts)."""
+        return self.frames.without_conflicts(self.samples if samples is None else samples,
+                                             self.claims.host_of)
 
     def on_agent_token(self, sample: zenoh.Sample) -> None:
         """A token change, from Zenoh's thread: queued for ``drain``."""
@@ -302,10 +277,13 @@ class Recorder:
             self.rejects.reject("RunState: not from a pose publisher", key,
                                 f"`{run.sender}` holds no plant or bridge token")
             return
+        if not self.hosts_said.in_sequence("run", run, key):
+            return
         self.progress = run.t
         claimed = self.done_claimed.get(run.sender)
         if run.phase == "done":
-            self.done_claimed[run.sender] = run
+            if self.frames.reached_in_time("RunState", run.sender, run.t, key):
+                self.done_claimed[run.sender] = run
         elif claimed is not None and run.sender not in self.hosts_done:
             # The plant runs on: the "done" before was not its own.
             self.rejects.reject("RunState: done before the plant's own", key,
@@ -340,9 +318,22 @@ class Recorder:
             own = [self.statuses.get(f"{role}/{host}") for role in wire.POSE_PUBLISHERS]
             if any(st is not None and st.state == "done" for st in own):
                 self.hosts_done[host] = run.t
+                self.drop_after(host, run.t)
         if self.hosts_done and not self.unfinished():
             self.end_t = max(self.hosts_done.values())
             self.done.set()
+
+    def drop_after(self, host: str, end: float) -> None:
+        """Take out ``host``'s samples after its ``end`` (frames taken in the drain its
+        "done" came in, after it: not its own)."""
+        mine = self.claims.vehicles_of(host)
+
+        def after(s: Sample) -> bool:
+            return s[2] > end + 1e-6 and s[1] in mine
+
+        if any(after(s) for s in self.pending):
+            self.samples = [s for s in self.samples if not after(s)]
+            self.pending = [s for s in self.pending if not after(s)]
 
     def on_uav_status(self, sample: zenoh.Sample) -> bool:
         """Record a safety action once (the host's history brings it again); whether it was
@@ -357,9 +348,14 @@ class Recorder:
             self.rejects.reject("UavStatus: another host's vehicle", str(sample.key_expr),
                                 f"`{st.sender}` does not fly `{uav}` (`{host}` does)")
             return False
-        if (uav, st.sender, st.seq) in self._events_seen:
+        seen = self._events_seen.get((uav, st.sender, st.seq))
+        if seen is not None:  # the history's copy; a different one is a conflict
+            if seen != st:
+                self.rejects.reject("UavStatus: conflict", str(sample.key_expr),
+                                    f"`{st.sender}`'s action {st.seq} on `{uav}` came twice, "
+                                    "different: the first kept")
             return False
-        self._events_seen.add((uav, st.sender, st.seq))
+        self._events_seen[(uav, st.sender, st.seq)] = st
         self.safety_events.append(SafetyEvent(t_s=st.t, uav=uav, mode=st.mode,
                                               reason=st.reason, by=st.sender,
                                               cause=st.cause))
@@ -371,7 +367,10 @@ class Recorder:
         if st is not None and not wire.status_from_its_sender(key, st):
             self.rejects.reject("Status: wrong sender", key,
                                 f"`{st.role}/{st.sender}` may not report on this key")
-        elif st is not None:
+        elif st is not None and (st.role not in wire.POSE_PUBLISHERS or (
+                self.hosts_said.in_sequence("status", st, key) and (
+                    st.state != "done"
+                    or self.frames.reached_in_time("Status", st.sender, st.t, key)))):
             name = f"{st.role}/{st.sender}"
             last = self.statuses.get(name)
             if st.state == "done" and last is not None and last.state == "done":
