@@ -56,17 +56,20 @@ class Conflicts:
 
     def __init__(self, counters: AgentCounters) -> None:
         self.counters = counters
-        self.newest = -1  # the newest conflicted tick (-1: none)
+        self.ticks: set[int] = set()  # the recent conflicted ticks
 
     def flag(self, tick: int, key: str) -> None:
         self.counters.pose_conflicts += 1
         if self.counters.pose_conflicts == 1:
             log.warning("two different poses for tick %d on %s: not stepping on it (further "
                         "conflicts counted as pose_conflicts)", tick, key)
-        self.newest = max(self.newest, tick)
+        self.ticks.add(tick)
+        if len(self.ticks) > 4 * CONFLICT_HOLD_TICKS:
+            self.ticks.discard(min(self.ticks))
 
     def near(self, tick: int) -> bool:
-        return self.newest >= 0 and tick - CONFLICT_HOLD_TICKS <= self.newest
+        """Whether tick ``tick``, or one of the CONFLICT_HOLD_TICKS before it, conflicted."""
+        return any(tick - CONFLICT_HOLD_TICKS <= k <= tick for k in self.ticks)
 
 
 @dataclass

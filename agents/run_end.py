@@ -115,7 +115,7 @@ class RunEnd:
     def on_run(self, sample: zenoh.Sample) -> None:
         self.run_states += 1
         key, run = decoded(sample, wire.RunState, self.rejects)
-        if run is None or run.phase != "done":
+        if run is None or not self.in_sequence(run, key) or run.phase != "done":
             return
         if run.sender not in self.plants.seen:
             self.rejects.reject("RunState: not from a pose publisher", key,
@@ -124,19 +124,24 @@ class RunEnd:
         if not self.my_host(run.sender):
             return  # another host's end: its vehicles', not this one's
         with self._end_lock:
-            newest = self._run_seq.get(run.sender, -1)
-            if run.seq < newest:
-                # A host's RunStates count up: one below its newest is another session's
-                # (a second plant under its name), or a replay.
-                self.rejects.reject("RunState: stale", key, f"seq {run.seq} after {newest}")
-                return
-            self._run_seq[run.sender] = run.seq
             if self.ahead("RunState", run.sender, run.t):
                 return
             # An early end (an emergency stop that landed every vehicle) is the host's own
             # only if its status says so; the two come on separate callback threads.
             self._pending[run.sender] = max(run.t, self._pending.get(run.sender, 0.0))
             self._resolve()
+
+    def in_sequence(self, run: wire.RunState, key: str) -> bool:
+        """Whether ``run`` counts up from its host's last: a host's RunStates do, so one
+        below its newest is another session's (a second plant under its name) or a replay:
+        counted as stale."""
+        with self._end_lock:
+            newest = self._run_seq.get(run.sender, -1)
+            if run.seq < newest:
+                self.rejects.reject("RunState: stale", key, f"seq {run.seq} after {newest}")
+                return False
+            self._run_seq[run.sender] = run.seq
+            return True
 
     def on_host_status(self, sample: zenoh.Sample) -> None:
         key, st = decoded(sample, wire.Status, self.rejects)

@@ -7,14 +7,9 @@ and a frame of poses counts only from a pose publisher, within the run's ticks a
 in tick order (feswarm.kernel.order: a frame that lies about its tick is undone by the
 next real one).
 
-On an open router a sender field proves nothing (issue 25), so what the record checks is
-what a lie cannot know: two different frames for one tick of a host (within its last
-KEPT_FRAMES ticks) are a conflict: counted (``Poses: conflict``), and the tick is left out
-of the record (``kept_samples``), whichever came first; a "done" (RunState, or a host's
-Status) at a time more than DONE_SLACK_S beyond the host's newest frame recorded is
-counted and ignored (the host says it again until the monitors have gone); a host's status
-or run state whose sequence number goes back (a second plant under its name) is counted
-and ignored.
+On an open router a sender field proves nothing (issue 25): what the record checks is
+what a lie cannot know (two frames for one tick, a "done" its frames have not reached, a
+host's sequence going back), each counted and ignored: feswarm.monitor.conflicts.
 
 Several hosts may fly one swarm (feswarm.host.claims): each vehicle is bound to the first
 host whose own status claims it, and a frame's entry counts only from the host that flies
@@ -120,17 +115,21 @@ class Recorder:
         """Take what the subscribers' channels hold, in the order that keeps the plant's
         own order: its final status before its "done", and that before its last frames;
         then the agents' token changes that came meanwhile."""
-        for channel, on in ((uav_statuses, self.on_uav_status), (statuses, self.on_status),
+        dones: list[zenoh.Sample] = []  # the hosts' statuses "done", judged after the frames
+        for channel, on in ((uav_statuses, self.on_uav_status),
+                            (statuses, lambda s: self.on_status(s, defer=dones)),
                             (faults, self.on_fault)):
             while channel is not None and (sample := channel.try_recv()) is not None:
                 on(sample)
-        # The frames before the run states: a "done" is judged against the frames that came
-        # before it (the host's last ones; a lie's time is beyond them). A frame after the
-        # end in this batch is taken out again once the end is known (``check_done``).
+        # The frames before the "done"s: one is judged against the frames that came before
+        # it (the host's last ones; a lie's time is beyond them). A frame after the end in
+        # this batch is taken out again once the end is known (``check_done``).
         states = []
         while (sample := runs.try_recv()) is not None:
             states.append(sample)
         self.drain_poses(poses)
+        for sample in dones:
+            self.on_status(sample)
         for sample in states:
             self.on_run(sample)
         self.check_done()
@@ -361,9 +360,15 @@ class Recorder:
                                               cause=st.cause))
         return True
 
-    def on_status(self, sample: zenoh.Sample) -> None:
+    def on_status(self, sample: zenoh.Sample, defer: list[zenoh.Sample] | None = None) -> None:
+        """A status, for the process its key names; a host's "done" only at a time its
+        frames have reached (``defer``: put there instead, to be judged after them)."""
         key = str(sample.key_expr)
         st = wire.decode(wire.Status, sample.payload.to_bytes(), key, self.rejects)
+        if (defer is not None and st is not None and st.state == "done"
+                and st.role in wire.POSE_PUBLISHERS):
+            defer.append(sample)
+            return
         if st is not None and not wire.status_from_its_sender(key, st):
             self.rejects.reject("Status: wrong sender", key,
                                 f"`{st.role}/{st.sender}` may not report on this key")
