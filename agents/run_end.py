@@ -64,7 +64,6 @@ class RunEnd:
         self.reached_t = 0.0
         self.reached_at = time.monotonic()  # when reached_t last grew
         self._pending: dict[str, float] = {}
-        self._run_seq: dict[str, int] = {}  # per host, its newest RunState's seq
 
     def reach(self, t: float) -> None:
         """The loop plans on an own pose of time ``t``: a "done" waiting for it may end the
@@ -115,7 +114,7 @@ class RunEnd:
     def on_run(self, sample: zenoh.Sample) -> None:
         self.run_states += 1
         key, run = decoded(sample, wire.RunState, self.rejects)
-        if run is None or not self.in_sequence(run, key) or run.phase != "done":
+        if run is None or run.phase != "done":
             return
         if run.sender not in self.plants.seen:
             self.rejects.reject("RunState: not from a pose publisher", key,
@@ -130,18 +129,6 @@ class RunEnd:
             # only if its status says so; the two come on separate callback threads.
             self._pending[run.sender] = max(run.t, self._pending.get(run.sender, 0.0))
             self._resolve()
-
-    def in_sequence(self, run: wire.RunState, key: str) -> bool:
-        """Whether ``run`` counts up from its host's last: a host's RunStates do, so one
-        below its newest is another session's (a second plant under its name) or a replay:
-        counted as stale."""
-        with self._end_lock:
-            newest = self._run_seq.get(run.sender, -1)
-            if run.seq < newest:
-                self.rejects.reject("RunState: stale", key, f"seq {run.seq} after {newest}")
-                return False
-            self._run_seq[run.sender] = run.seq
-            return True
 
     def on_host_status(self, sample: zenoh.Sample) -> None:
         key, st = decoded(sample, wire.Status, self.rejects)

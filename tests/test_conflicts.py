@@ -8,8 +8,7 @@ decoded messages, as the multiprocess lies (tests/test_lies.py) feed it through 
   repeat (the plant sending a tick again) is no conflict;
 - two sessions holding one agent's id: the host holds that vehicle (its setpoints refused,
   counted, a lockstep tick not waiting for it);
-- a second host under one id: refused at its start, naming the holder; a host's messages
-  whose sequence number goes back (a second plant, or one restarted): counted, ignored.
+- a second host under one id: refused at its start, naming the holder.
 """
 
 from __future__ import annotations
@@ -21,7 +20,6 @@ from typing import Any
 
 import pytest
 import zenoh
-
 from feswarm.agents.loop import AgentLoop
 from feswarm.agents.pace import LockstepPace
 from feswarm.agents.poses import CONFLICT_HOLD_TICKS, Conflicts, NeighbourPoses, PoseInbox
@@ -127,15 +125,6 @@ def test_a_done_just_ahead_of_the_own_poses_waits_for_them_and_an_early_end_need
     end.on_host_status(host_status(3, 8.0))
     assert end.done.is_set() and counters.early_dones == 0
     assert DONE_SLACK_S < DURATION
-
-
-def test_a_run_state_whose_sequence_goes_back_is_another_sessions():
-    """A second plant under the same name counts its RunStates from 0 again."""
-    end, _, r = run_end()
-    end.reach(DURATION)
-    end.on_run(run_state(500, 5.0, "running"))
-    end.on_run(run_state(3, DURATION))  # the second plant's "done"
-    assert not end.done.is_set() and r.by_kind == {"RunState: stale": 1}
 
 
 # -- agents: a second pose for a tick ----------------------------------------------------------
@@ -354,20 +343,26 @@ def test_the_monitor_ignores_a_done_its_frames_have_not_reached():
     assert len(rec.kept_samples()) == (last + 1) * len(SC.ids)
 
 
-def test_the_monitor_ignores_a_host_whose_sequence_goes_back_and_a_different_safety_action():
-    """A second plant under the running one's name counts its statuses and run states from
-    0: they are counted and ignored, the record keeps the first plant's. A safety action
-    said twice with one sequence number and different contents keeps the first."""
-    rec, rings = recorder()
-    rec.on_status(host_status(40, 1.0, "running"))
-    rec.on_status(host_status(2, 1.5, "running"))  # the second plant's
-    assert rec.statuses.get("plant/plant").seq == 40
-    rec.on_run(run_state(30, 1.0, "running"))
-    rec.on_run(run_state(1, 1.0, "running"))
+def test_a_safety_action_said_twice_with_different_contents_keeps_the_first_counted():
+    """The history brings each safety action again, the same; a different one under the
+    same (vehicle, sender, seq) is a conflict: counted, the first kept."""
+    rec, _ = recorder()
     key = wire.key_uav_status(SWARM, "f1")
-    for mode in (wire.Mode.HOLD, wire.Mode.LAND):
-        assert rec.on_uav_status(sample(key, wire.UavStatus(
-            sender="plant", seq=0, t=1.0, mode=mode))) is (mode is wire.Mode.HOLD)
+    for mode in (wire.Mode.HOLD, wire.Mode.HOLD, wire.Mode.LAND):
+        rec.on_uav_status(sample(key, wire.UavStatus(sender="plant", seq=0, t=1.0, mode=mode)))
     assert [e.mode for e in rec.safety_events] == [wire.Mode.HOLD]
-    assert rec.rejects.by_kind == {"Status: stale": 1, "RunState: stale": 1,
-                                   "UavStatus: conflict": 1}
+    assert rec.rejects.by_kind == {"UavStatus: conflict": 1}
+
+
+def test_a_forged_sequence_number_does_not_lock_out_the_hosts_own_messages():
+    """Issue 12's lesson, kept: a host's status and run state are not ordered by their
+    sequence numbers (one forged with seq 10^6 would make every real one look old); the
+    plant's own "done" after a forged high seq still ends the record."""
+    rec, rings = recorder()
+    rings["statuses"].samples.append(host_status(10**6, 0.5, "running"))
+    rings["runs"].samples.append(run_state(10**6, 0.5, "running"))
+    rings["poses"].samples += [frame(k) for k in range(round(DURATION / PERIOD) + 1)]
+    rings["statuses"].samples.append(host_status(7, DURATION))
+    rings["runs"].samples.append(run_state(9, DURATION))
+    drain(rec, rings)
+    assert rec.done.is_set() and rec.rejects.total == 0

@@ -1,9 +1,13 @@
 """What the monitor finds in conflict on an open router (issue 25), where a sender field
-and a key prove nothing: two different frames for one tick of a host, a "done" at a time
-its frames have not reached, a host's messages whose sequence number goes back. Each is
-counted as a rejection of its own kind; nothing here decides which of two contents was the
-real one (the first to arrive may be the lie), so a conflicted tick is left out of the
-record whichever came first."""
+and a key prove nothing: two different frames for one tick of a host, a safety action said
+twice with one sequence number and different contents, a "done" at a time its frames have
+not reached. Each is counted as a rejection of its own kind; nothing here decides which of
+two contents was the real one (the first to arrive may be the lie), so a conflicted tick is
+left out of the record whichever came first.
+
+A host's sequence numbers are not used to tell a second host under its name: one forged
+message with a huge one would make every real one after it look old (issue 12's lesson);
+a second feswarm host refuses to start instead (feswarm.host.ownership)."""
 
 from __future__ import annotations
 
@@ -91,28 +95,9 @@ class FrameConflicts:
         return False
 
 
-class HostSequence:
-    """Per host and kind ("status", "run"): its newest sequence number. A host counts each
-    kind up from 0; one below its newest is another session's (a second plant under its
-    name, or one restarted) or a replay: counted as ``<type>: stale``, ignored."""
-
-    def __init__(self, rejects: wire.Rejects) -> None:
-        self.rejects = rejects
-        self.seqs: dict[tuple[str, str], int] = {}
-
-    def in_sequence(self, kind: str, msg: wire.Msg, key: str) -> bool:
-        newest = self.seqs.get((kind, msg.sender), -1)
-        if msg.seq < newest:
-            self.rejects.reject(f"{type(msg).__name__}: stale", key,
-                                f"seq {msg.seq} after {newest} from `{msg.sender}`")
-            return False
-        self.seqs[(kind, msg.sender)] = msg.seq
-        return True
-
-
 #: The monitor's rejections that are conflicts (two contents for one thing), by kind.
 CONFLICT_KINDS = ("Poses: conflict", "UavStatus: conflict", "RunState: done not reached",
-                  "Status: done not reached", "RunState: stale", "Status: stale")
+                  "Status: done not reached")
 
 
 def conflict_note(rejects: wire.Rejects, hosts: Members, agents: Members) -> str:

@@ -8,8 +8,8 @@ in tick order (feswarm.kernel.order: a frame that lies about its tick is undone 
 next real one).
 
 On an open router a sender field proves nothing (issue 25): what the record checks is
-what a lie cannot know (two frames for one tick, a "done" its frames have not reached, a
-host's sequence going back), each counted and ignored: feswarm.monitor.conflicts.
+what a lie cannot know (two frames for one tick, a "done" its frames have not reached),
+each counted and ignored: feswarm.monitor.conflicts.
 
 Several hosts may fly one swarm (feswarm.host.claims): each vehicle is bound to the first
 host whose own status claims it, and a frame's entry counts only from the host that flies
@@ -39,7 +39,7 @@ from feswarm.kernel.order import CounterOrder, Verdict, admit
 from feswarm.kernel.scenario import Scenario
 from feswarm.kernel.summary import FaultEvent, Report, SafetyEvent
 from feswarm.monitor.assemble import Sample, assemble  # noqa: F401 - assemble: re-exported
-from feswarm.monitor.conflicts import FrameConflicts, HostSequence
+from feswarm.monitor.conflicts import FrameConflicts
 from feswarm.monitor.fault_record import FaultRecord
 
 log = logging.getLogger("monitor")
@@ -67,10 +67,9 @@ class Recorder:
         #: Per host: its frames' tick order, and the ticks recorded.
         self.orders: dict[str, CounterOrder] = {}
         self.host_ticks: dict[str, set[int]] = {}
-        #: Two different frames for one tick, per host (feswarm.monitor.conflicts), and
-        #: the hosts' sequence numbers and times, which a "done" is judged against.
+        #: Two different frames for one tick, per host, and the time of each host's frames,
+        #: which its "done" is judged against (feswarm.monitor.conflicts).
         self.frames = FrameConflicts(rejects)
-        self.hosts_said = HostSequence(rejects)
         #: Per host: a "done" from it, until its own status (on its own key) says so; then
         #: its end on the run's clock. Hosts gone before their end.
         self.done_claimed: dict[str, wire.RunState] = {}
@@ -276,8 +275,6 @@ class Recorder:
             self.rejects.reject("RunState: not from a pose publisher", key,
                                 f"`{run.sender}` holds no plant or bridge token")
             return
-        if not self.hosts_said.in_sequence("run", run, key):
-            return
         self.progress = run.t
         claimed = self.done_claimed.get(run.sender)
         if run.phase == "done":
@@ -372,10 +369,9 @@ class Recorder:
         if st is not None and not wire.status_from_its_sender(key, st):
             self.rejects.reject("Status: wrong sender", key,
                                 f"`{st.role}/{st.sender}` may not report on this key")
-        elif st is not None and (st.role not in wire.POSE_PUBLISHERS or (
-                self.hosts_said.in_sequence("status", st, key) and (
-                    st.state != "done"
-                    or self.frames.reached_in_time("Status", st.sender, st.t, key)))):
+        elif st is not None and (st.role not in wire.POSE_PUBLISHERS or st.state != "done"
+                                 or self.frames.reached_in_time("Status", st.sender, st.t,
+                                                                key)):
             name = f"{st.role}/{st.sender}"
             last = self.statuses.get(name)
             if st.state == "done" and last is not None and last.state == "done":
