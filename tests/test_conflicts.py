@@ -24,6 +24,7 @@ from feswarm.agents.loop import AgentLoop
 from feswarm.agents.pace import LockstepPace
 from feswarm.agents.poses import CONFLICT_HOLD_TICKS, Conflicts, NeighbourPoses, PoseInbox
 from feswarm.agents.run_end import DONE_SLACK_S, RunEnd
+from feswarm.agents.sensing import NeighbourSensing
 
 from feswarm.host.claims import Claims
 from feswarm.host.intake import SetpointInbox
@@ -366,3 +367,40 @@ def test_a_forged_sequence_number_does_not_lock_out_the_hosts_own_messages():
     rings["runs"].samples.append(run_state(9, DURATION))
     drain(rec, rings)
     assert rec.done.is_set() and rec.rejects.total == 0
+
+
+class TileSession:
+    """Declares subscribers that never bring anything: tiles are handed to ``_store``."""
+
+    def declare_subscriber(self, key: str, handler: object) -> object:
+        return object()
+
+
+def test_a_second_different_pose_in_a_coverage_tile_is_a_conflict_and_a_reply_is_not():
+    """Issue 25, row 8: a pose of tick k + 1 in a space tile made a lockstep coverage run
+    end 1.13 m off (baseline 8.2 cm): the first tile entry per tick won. Now a second,
+    different entry for a vehicle's tick (its own or a sensed one's) is a conflict; the
+    plant's queryable replying the same tile again is none."""
+    cov = load_scenario(resolve_scenario("coverage2d"))
+    me, other = cov.ids[0], cov.ids[1]
+    counters = AgentCounters()
+    conflicts = Conflicts(counters)
+    sensing = NeighbourSensing(TileSession(), cov, me, rejects(), Members(),
+                               LockstepPace(cov, counters, lambda b: None), counters, conflicts)
+    key = wire.key_space(cov.name, "0/0/0")
+
+    def tile(tick: int, dx: float = 0.0) -> Any:
+        return sample(key, wire.Poses(sender="plant", seq=tick, t=tick * 0.005, tick=tick,
+                                      poses=[wire.VehiclePose(me, (0.5 + dx, 0.5, 1.0)),
+                                             wire.VehiclePose(other, (1.0, 0.5, 1.0))]))
+
+    sensing._store(tile(4))
+    sensing._store(tile(4))  # a query's reply: the same tile
+    assert counters.pose_conflicts == 0
+    sensing._store(tile(4, dx=0.5))  # a lie about our own pose of tick 4
+    assert counters.pose_conflicts == 1 and conflicts.near(4)
+    lie = wire.Poses(sender="plant", seq=5, t=0.025, tick=5,
+                     poses=[wire.VehiclePose(other, (1.7, 0.5, 1.0))])
+    sensing._store(sample(key, lie))  # a sensed vehicle's tick 5, first
+    sensing._store(tile(5))  # the plant's: its entry for `other` differs
+    assert counters.pose_conflicts == 2 and conflicts.near(5)

@@ -6,7 +6,10 @@ from __future__ import annotations
 
 import logging
 import signal
+import threading
 import time
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import pytest
@@ -213,6 +216,8 @@ def test_a_rogue_token_for_an_agent_does_not_hide_the_real_agents_death(swarm, t
         sub.undeclare()
     plant = s.processes["plant/plant"]
     assert plant.host.impostor_tokens == 1
+    # Two sessions for f1 (issue 25): a dispute, f1 held from then on.
+    assert plant.host.disputed_agents == 1
     assert plant.host.step_timeouts == 0
     assert [e.mode.value for e in s.safety_events if e.uav == "f1"] == ["hold", "land",
                                                                           "landed"]
@@ -327,3 +332,111 @@ def test_a_forged_history_adds_no_safety_event_and_no_frame(swarm, tmp_path):
     pos = {p.id: p.pos for p in s.final_positions}
     assert pos["f1"] != [1.8, 1.8, 1.8]
     assert s.samples == 4 * 200 + 1  # every tick, each the plant's
+
+
+# -- issue 25: on the open router, what cannot be prevented is detected and counted ----------
+
+FORGED = (0.123, 0.456, 0.789)  # where the forged frames put every vehicle
+
+
+def forge_each(session: zenoh.Session, key: str, kind: type[wire.Msg], until_t: float,
+               forge: Callable[[Any], tuple[str, bytes] | None]) -> threading.Thread:
+    """A thread that, on each message of ``kind`` on ``key`` from t = 2 s until ``until_t``,
+    puts what ``forge`` makes of it (the run's clock: lockstep waits for nobody here)."""
+    sub = session.declare_subscriber(key, zenoh.handlers.RingChannel(256))
+    rejects = wire.Rejects(logging.getLogger("test"))
+
+    def loop() -> None:
+        try:
+            while True:
+                msg = wire.decode(kind, sub.handler.recv().payload.to_bytes(), key, rejects)
+                if msg is None or msg.t < 2.0:
+                    continue
+                if msg.t >= until_t:
+                    break
+                lie = forge(msg)
+                if lie is not None:
+                    session.put(*lie, congestion_control=zenoh.CongestionControl.BLOCK)
+        finally:
+            sub.undeclare()
+
+    thread = threading.Thread(target=loop, daemon=True)
+    thread.start()
+    return thread
+
+
+def test_on_the_open_router_a_done_a_frame_a_pose_and_a_second_plant_are_detected(
+        swarm, tmp_path):
+    """Issue 25, rows 1, 2, 4, 5 and 9 in one lockstep run, each on its own keys:
+
+    - a RunState "done" at the run's duration and a Status "done" on status/plant/plant,
+      at t = 2 s (every agent ended, and the monitor wrote 426 of 3201 samples "evaluated"):
+      each agent and the monitor count both and ignore them;
+    - from 2 to 3 s, a frame of tick k + 1 (every vehicle at one forged point) on each
+      plant frame of tick k (1476 recorded ticks showed f1 where it was not): the monitor
+      counts the conflicts and leaves those ticks out; no forged position is in the record;
+    - from 2 to 3 s, a pose of tick k + 1, 0.5 m off, on f1's own key on each real f1 pose
+      of tick k (f1 and f2 took the lie: final error 2.47 m): f1 and f2 count the conflicts
+      and keep their last setpoints on those ticks, then converge again;
+    - a second plant started on the swarm name (its "done" ended the run at 1847 of 3201
+      samples): it refuses to start (exit 2, naming the holder), and the record is the first
+      plant's."""
+    out = tmp_path / "out"
+    f = "formation"
+    swarm.formation(out, "--duration", "16")
+    sc = load_scenario(resolve_scenario(f))
+    period = sc.planner.tau_s
+
+    def pose_lie(p: wire.Pose) -> tuple[str, bytes]:
+        x, y, z = p.pos
+        return wire.key_pose(f, "f1"), wire.encode(wire.Pose(
+            sender="plant", seq=p.tick + 1, t=(p.tick + 1) * period, tick=p.tick + 1,
+            pos=(x + 0.5, y, z)))
+
+    def frame_lie(fr: wire.Poses) -> tuple[str, bytes]:
+        k = fr.tick + 1
+        return wire.key_space_frame(f), wire.encode(wire.Poses(
+            sender="plant", seq=k, t=k * period, tick=k,
+            poses=[wire.VehiclePose(v, FORGED) for v in sc.ids]))
+
+    with client_session(swarm.endpoint) as session:
+        forgers = [forge_each(session, wire.key_pose(f, "f1"), wire.Pose, 3.0, pose_lie),
+                   forge_each(session, wire.key_space_frame(f), wire.Poses, 3.0, frame_lie)]
+        reached, sub = when_time_reaches(session, f, "m1", 2.0)
+        assert reached.wait(120), swarm.logs()
+        tell(session, f, [
+            (wire.key_run(f), wire.encode(wire.RunState(
+                sender="plant", seq=10**6, t=16.0, phase="done", duration=16.0,
+                clock="lockstep"))),
+            (wire.key_status(f, "plant", "plant"), wire.encode(wire.Status(
+                sender="plant", seq=10**6, t=16.0, role="plant", state="done",
+                flies=sc.ids)))])
+        second = swarm.spawn("plant-2", "plant", "--scenario", f, "--duration", "16")
+        assert second.wait(120) == ExitStatus.CONFIG, swarm.logs()
+        del swarm.procs["plant-2"]
+        for thread in forgers:
+            thread.join(120)
+            assert not thread.is_alive(), swarm.logs()
+        sub.undeclare()
+    assert "another plant or bridge `plant` is running" in (tmp_path / "plant-2.log"
+                                                            ).read_text()
+    s = finish(swarm, out, timeout=RUN_TIMEOUT_S)
+    procs = s.processes
+    agents = {v: procs[f"agent/{v}"].agent for v in sc.ids}
+    print({v: (a.early_dones, a.pose_conflicts, a.conflict_holds) for v, a in agents.items()})
+    print(s.reports[-1].note if s.reports else "no report", s.samples)
+    assert all(a.early_dones == 2 for a in agents.values()), agents
+    for v in ("f1", "f2"):  # f1's pose is read by f1 and f2
+        assert agents[v].pose_conflicts > 0 and agents[v].conflict_holds > 0, agents[v]
+    assert agents["f3"].pose_conflicts == 0
+    (note,) = [r.note for r in s.reports if r.sender == "monitor/monitor"]
+    assert "RunState: done not reached x1" in note and "Status: done not reached x1" in note
+    assert "Poses: conflict" in note
+    plant = procs["plant/plant"]
+    assert plant.host.step_timeouts == 0 and plant.host.wall_ms > 0  # the plant's own
+    assert 16 * 200 + 1 - 300 < s.samples < 16 * 200 + 1  # the conflicted ticks left out
+    cols = formation_columns(sc.ids, sc.followers).read(out / "timeseries.csv")
+    for v in sc.ids:
+        xyz = np.column_stack([cols[pos_column(v, a)] for a in AXES])
+        assert not np.any(np.all(np.isclose(xyz, FORGED), axis=1)), v
+    assert s.formation.final_error_m < 0.01
