@@ -36,11 +36,12 @@ def refuse_second_host(session: zenoh.Session, swarm: str, ident: str) -> None:
     """Raise HostConflict if a plant's or bridge's token for ``ident`` is up already; asked
     before anything is declared, so that a refused host has published nothing."""
     held: set[str] = set()
-    for role in wire.POSE_PUBLISHERS:
-        for reply in session.liveliness().get(wire.key_alive(swarm, role, ident),
-                                              timeout=QUERY_TIMEOUT_S):
-            if reply.ok is not None:
-                held.add(wire.token_of(str(reply.ok.key_expr))[1])
+    for reply in session.liveliness().get(wire.key_alive(swarm, "*", ident),
+                                          timeout=QUERY_TIMEOUT_S):
+        key = str(reply.ok.key_expr) if reply.ok is not None else ""
+        role = key.split("/")[-3] if key.count("/") >= 3 else ""
+        if role in wire.POSE_PUBLISHERS:  # an agent or a monitor of that name is no host
+            held.add(wire.token_of(key)[1])
     if held:
         raise HostConflict(message(swarm, ident, held))
 
