@@ -6,8 +6,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections.abc import Callable
-from typing import cast
+from typing import Protocol, cast
 
 import zenoh
 from feswarm.agents.pace import Pace
@@ -24,6 +23,12 @@ log = logging.getLogger("agent")
 STATUS_EVERY_STEPS = 400
 
 
+class Reach(Protocol):
+    """agents/run_end.py's ``RunEnd.reach``."""
+
+    def __call__(self, t: float, *, counts: bool = True) -> None: ...
+
+
 class AgentLoop:
     """``own``: the channel of the planner's own-pose key; ``setpoints``: our setpoint's
     publisher; ``done``: set once the run is over (and by the loop on its way out);
@@ -38,7 +43,7 @@ class AgentLoop:
     def __init__(self, sc: Scenario, me: str, planner: Planner, pace: Pace,
                  status: AgentStatus, counters: AgentCounters,
                  own: zenoh.handlers.Handler[zenoh.Sample], setpoints: zenoh.Publisher,
-                 done: threading.Event, reach: Callable[[float], None]) -> None:
+                 done: threading.Event, reach: Reach) -> None:
         self.me, self.yaw = me, sc.vehicle(me).yaw
         self.lo, self.hi = sc.region.lo, sc.region.hi
         self.planner, self.pace, self.status, self.counters = planner, pace, status, counters
@@ -96,6 +101,7 @@ class AgentLoop:
             self.reach(self.pace.run_time(own))
             return target
         self.counters.conflict_holds += 1
+        self.reach(self.pace.run_time(own), counts=False)
         if self.last_target is not None:
             return self.last_target
         return self.clamped(own)

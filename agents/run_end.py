@@ -62,29 +62,37 @@ class RunEnd:
         #: The newest own pose's time planned on (``reach``), and per host a "done" whose
         #: time the own poses have not reached yet (within DONE_SLACK_S of them).
         self.reached_t = 0.0
-        self.reached_at = time.monotonic()  # when reached_t last grew
+        self.pose_at = time.monotonic()  # when the loop last had an own pose
         self._pending: dict[str, float] = {}
 
-    def reach(self, t: float) -> None:
+    def reach(self, t: float, *, counts: bool = True) -> None:
         """The loop plans on an own pose of time ``t``: a "done" waiting for it may end the
-        run now."""
+        run now. ``counts`` False: a pose not stepped on (a conflicted tick): the own poses
+        still come, but its time is not one reached."""
         with self._end_lock:
-            if t <= self.reached_t:
+            self.pose_at = time.monotonic()
+            if not counts or t <= self.reached_t:
                 return
-            self.reached_t, self.reached_at = t, time.monotonic()
+            self.reached_t = t
             self._resolve()
 
     def ahead(self, what: str, sender: str, t: float) -> bool:
         """Whether a "done" at ``t`` is beyond this agent's run by more than DONE_SLACK_S:
         then counted and logged (the first), to be ignored."""
-        if t <= self.reached_t + DONE_SLACK_S:
-            return False
+        if t <= self.reached_t + DONE_SLACK_S or self.poses_stopped():
+            return False  # (own poses that stopped coming cannot tell: believed)
         self.counters.early_dones += 1
         if self.counters.early_dones == 1:
             log.warning("a %s `done` from `%s` at t = %.3f s, but this agent's own poses are "
                         "at %.3f s: ignored (not the host's; further ones counted as "
                         "early_dones)", what, sender, t, self.reached_t)
         return True
+
+    def poses_stopped(self) -> bool:
+        """Whether the own poses, having come, stopped for POSES_STOPPED_S (the host has
+        ended, or the vehicle's pose is lost): a "done" is then believed without its time
+        reached (before the first own pose, nothing is)."""
+        return self.reached_t > 0 and time.monotonic() - self.pose_at > POSES_STOPPED_S
 
     def _resolve(self, *, stopped: bool = False) -> None:
         """End the run for a pending "done" that the own poses have reached (``stopped``:
@@ -128,7 +136,7 @@ class RunEnd:
             # An early end (an emergency stop that landed every vehicle) is the host's own
             # only if its status says so; the two come on separate callback threads.
             self._pending[run.sender] = max(run.t, self._pending.get(run.sender, 0.0))
-            self._resolve()
+            self._resolve(stopped=self.poses_stopped())
 
     def on_host_status(self, sample: zenoh.Sample) -> None:
         key, st = decoded(sample, wire.Status, self.rejects)
@@ -152,7 +160,7 @@ class RunEnd:
         gone_since = None
         while not self.done.wait(0.5):
             with self._end_lock:
-                if self._pending and time.monotonic() - self.reached_at > POSES_STOPPED_S:
+                if self._pending and self.poses_stopped():
                     self._resolve(stopped=True)  # no own pose since: the host has ended
             # Without a router every token is gone: a lost router is not a lost plant.
             if (self.plants.seen and not self.my_hosts(self.plants.current())

@@ -23,7 +23,7 @@ import zenoh
 from feswarm.agents.loop import AgentLoop
 from feswarm.agents.pace import LockstepPace
 from feswarm.agents.poses import CONFLICT_HOLD_TICKS, Conflicts, NeighbourPoses, PoseInbox
-from feswarm.agents.run_end import DONE_SLACK_S, RunEnd
+from feswarm.agents.run_end import DONE_SLACK_S, POSES_STOPPED_S, RunEnd
 from feswarm.agents.sensing import NeighbourSensing
 
 from feswarm.host.claims import Claims
@@ -128,6 +128,20 @@ def test_a_done_just_ahead_of_the_own_poses_waits_for_them_and_an_early_end_need
     assert DONE_SLACK_S < DURATION
 
 
+def test_a_done_is_believed_once_the_own_poses_have_stopped_coming():
+    """A vehicle whose pose is lost for the rest of a realtime run: its agent's own poses
+    stopped; the host's "done" is then believed without its time reached (before the
+    first own pose, it never is)."""
+    end, counters, _ = run_end()
+    end.pose_at -= POSES_STOPPED_S + 1  # long before the first own pose: nothing reached
+    end.on_run(run_state(1, DURATION))
+    assert not end.done.is_set() and counters.early_dones == 1
+    end.reach(5.0)
+    end.pose_at -= POSES_STOPPED_S + 1  # its own poses stopped at 5 s
+    end.on_run(run_state(2, DURATION))
+    assert end.done.is_set() and counters.early_dones == 1
+
+
 # -- agents: a second pose for a tick ----------------------------------------------------------
 
 def test_a_second_different_pose_for_a_tick_is_a_conflict_and_an_identical_one_is_not():
@@ -200,10 +214,14 @@ def test_the_agent_keeps_its_last_setpoint_on_a_tick_whose_plant_pose_came_after
     planner = Planner(counters)
     sent: list[bytes] = []
     pace = LockstepPace(SC, counters, sent.append)
-    reached: list[float] = []
+    reached: list[tuple[float, bool]] = []
     channel = Channel([pose(10), pose(11, x=0.5), pose(11)])
+
+    def reach(t: float, *, counts: bool = True) -> None:
+        reached.append((t, counts))
+
     loop = AgentLoop(SC, "f1", planner, pace, Any, counters, channel, Any,  # type: ignore[arg-type]
-                     threading.Event(), reached.append)
+                     threading.Event(), reach)
     own = pace.own_pose(channel, planner.take, None)
     assert own is not None and own.tick == 10
     assert loop.unless_conflicted(own, (1.0, 1.0, 1.0)) == (1.0, 1.0, 1.0)
@@ -211,7 +229,8 @@ def test_the_agent_keeps_its_last_setpoint_on_a_tick_whose_plant_pose_came_after
     assert lie is not None and lie.pos[0] == 0.5
     assert loop.unless_conflicted(lie, (9.0, 9.0, 9.0)) == (1.0, 1.0, 1.0)  # held
     assert counters.conflict_holds == 1 and counters.pose_conflicts == 1
-    assert reached == [10 * PERIOD]  # the conflicted tick is no time reached
+    # The conflicted tick is no time reached: its pose came, that is all.
+    assert reached == [(10 * PERIOD, True), (11 * PERIOD, False)]
 
 
 # -- the host: who flies a vehicle ---------------------------------------------------------------
