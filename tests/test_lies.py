@@ -340,23 +340,26 @@ FORGED = (0.123, 0.456, 0.789)  # where the forged frames put every vehicle
 
 
 def forge_each(session: zenoh.Session, key: str, kind: type[wire.Msg], until_t: float,
-               forge: Callable[[Any], tuple[str, bytes] | None]) -> threading.Thread:
-    """A thread that, on each message of ``kind`` on ``key`` from t = 2 s until ``until_t``,
-    puts what ``forge`` makes of it (the run's clock: lockstep waits for nobody here)."""
+               forge: Callable[[Any], tuple[str, bytes]]) -> threading.Thread:
+    """A thread that, on each message of ``kind`` on ``key`` from t = 2 s until ``until_t``
+    (its own lies, which come back on that key, left aside), puts what ``forge`` makes of
+    it (the run's clock: lockstep waits for nobody here)."""
     sub = session.declare_subscriber(key, zenoh.handlers.RingChannel(256))
     rejects = wire.Rejects(logging.getLogger("test"))
+    told: set[bytes] = set()
 
     def loop() -> None:
         try:
             while True:
-                msg = wire.decode(kind, sub.handler.recv().payload.to_bytes(), key, rejects)
-                if msg is None or msg.t < 2.0:
+                payload = sub.handler.recv().payload.to_bytes()
+                msg = wire.decode(kind, payload, key, rejects)
+                if msg is None or msg.t < 2.0 or payload in told:
                     continue
                 if msg.t >= until_t:
                     break
                 lie = forge(msg)
-                if lie is not None:
-                    session.put(*lie, congestion_control=zenoh.CongestionControl.BLOCK)
+                told.add(lie[1])
+                session.put(*lie, congestion_control=zenoh.CongestionControl.BLOCK)
         finally:
             sub.undeclare()
 
