@@ -134,8 +134,10 @@ class Members:
             disputed = len(present) > 1
             if disputed and not was_disputed:
                 self.disputes += 1
-                log.warning("`%s` is claimed by %d sessions at once (%s): held while the "
-                            "dispute lasts", ident, len(present), ", ".join(sorted(present)))
+                if self.disputes == 1:  # a token toggled on and off must not flood the log
+                    log.warning("`%s` is claimed by %d sessions at once (%s): held while the "
+                                "dispute lasts (further disputes counted, not logged)", ident,
+                                len(present), ", ".join(sorted(present)))
             if changed:
                 self.changes += 1
                 self.changed_at = time.monotonic()
