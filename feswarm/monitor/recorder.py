@@ -45,7 +45,6 @@ from feswarm.monitor.fault_record import FaultRecord
 log = logging.getLogger("monitor")
 
 
-
 class Channel(Protocol):
     """A subscriber's channel (zenoh.handlers.FifoChannel, RingChannel), drained here."""
 
