@@ -54,20 +54,30 @@ typecheck: $(STAMP)
 	  -e 's|^$(TREE)/||'; exit $${PIPESTATUS[0]}
 
 # Tests run JOBS at a time (pytest-xdist; each test whole on one worker, an idle worker
-# taking queued tests from a busy one): in-process ones and lockstep runs, whose results do
-# not depend on load. JOBS=0 runs them in this process, one by one. The tests marked
-# `alone` (realtime flights, whose rates need the machine) follow, one at a time.
+# taking queued tests from a busy one). JOBS=0 runs them in this process, one by one.
 JOBS ?= 2
 PYTEST := $(BIN)/python -m pytest -q -n $(JOBS) --dist worksteal
 
 fast: $(STAMP)
 	$(PYTEST) -m "not multiprocess and not slow"
 
-# What .ci/run runs: lint and the type check first, then the whole suite (the 30 slowest
-# of the parallel part and the 10 slowest of the rest listed: where the suite's time goes).
+# What .ci/run runs: lint and the type check first, then the whole suite in two parts at
+# once. The tests marked `alone` (realtime flights: their rates need the machine) run one at
+# a time at normal priority; beside them, at the lowest priority (nice 19), the rest run
+# JOBS at a time: in-process tests and lockstep runs, whose results do not depend on load,
+# on the CPU the flights leave. The background part's output (its 30 slowest tests too)
+# follows the flights'; Ctrl-C stops both.
+PARALLEL_LOG := $(VENV)/test-parallel.log
 test: lint typecheck
-	$(PYTEST) -m "not alone" --durations=30
-	$(BIN)/python -m pytest -q -m alone --durations=10
+	@status=0; \
+	  echo "at nice 19 in the background: $(PYTEST) -m \"not alone\" (its output: $(PARALLEL_LOG))"; \
+	  nice -n 19 $(PYTEST) -m "not alone" --durations=30 > $(PARALLEL_LOG) 2>&1 & pid=$$!; \
+	  trap 'kill $$pid 2>/dev/null' INT TERM; \
+	  echo "$(BIN)/python -m pytest -q -m alone --durations=10"; \
+	  $(BIN)/python -m pytest -q -p no:cacheprovider -m alone --durations=10 || status=1; \
+	  wait $$pid || status=1; \
+	  echo "--- the rest, JOBS=$(JOBS) at a time ($(PARALLEL_LOG)):"; cat $(PARALLEL_LOG); \
+	  exit $$status
 
 bench: $(STAMP)
 	$(BIN)/python bench/bench_formation.py

@@ -19,8 +19,9 @@ pytestmark = pytest.mark.multiprocess
 
 
 def record_run(tmp_path, scenario: str, *flags: str):
-    """``feswarm run --record`` (test_recording's): the run's folder and its recording."""
-    _, mcap = recorded_run(tmp_path, scenario, *flags)
+    """``feswarm run --record --open`` (test_recording's): the run's folder and its
+    recording. Open, as the router the replay goes to: the summary names its router."""
+    _, mcap = recorded_run(tmp_path, scenario, "--open", *flags)
     return tmp_path / "run", mcap
 
 
