@@ -55,28 +55,26 @@ typecheck: $(STAMP)
 
 # Tests run JOBS at a time (pytest-xdist; each test whole on one worker, an idle worker
 # taking queued tests from a busy one). JOBS=0 runs them in this process, one by one.
+# Most multiprocess tests wait on messages more than on the CPU: two at a time fill the
+# machine.
 JOBS ?= 2
 PYTEST := $(BIN)/python -m pytest -q -n $(JOBS) --dist worksteal
 
 fast: $(STAMP)
 	$(PYTEST) -m "not multiprocess and not slow"
 
-# What .ci/run runs: lint and the type check first, then the whole suite in two parts at
-# once. The tests marked `alone` (realtime flights: their rates need the machine) run one at
-# a time at normal priority; beside them, at the lowest priority (nice 19), the rest run
-# JOBS at a time: in-process tests and lockstep runs, whose results do not depend on load,
-# on the CPU the flights leave. The background part's output (its 30 slowest tests too)
-# follows the flights'; Ctrl-C stops both.
-PARALLEL_LOG := $(VENV)/test-parallel.log
+# What .ci/run runs: lint and the type check first, then the whole suite in two parts. First
+# the in-process tests and the lockstep runs, whose results do not depend on load, JOBS at
+# a time; then the tests marked `alone` (realtime flights: their rates and latencies need
+# the machine; beside a niced lockstep run a rates-mode flight's command latency passed its
+# 14 ms limit), one at a time. The second part runs even when the first fails: one pass
+# shows everything to fix. Each lists its slowest tests: where the suite's time goes.
 test: lint typecheck
 	@status=0; \
-	  echo "at nice 19 in the background: $(PYTEST) -m \"not alone\" (its output: $(PARALLEL_LOG))"; \
-	  nice -n 19 $(PYTEST) -m "not alone" --durations=30 > $(PARALLEL_LOG) 2>&1 & pid=$$!; \
-	  trap 'kill $$pid 2>/dev/null' INT TERM; \
+	  echo "$(PYTEST) -m \"not alone\" --durations=30"; \
+	  $(PYTEST) -m "not alone" --durations=30 || status=1; \
 	  echo "$(BIN)/python -m pytest -q -m alone --durations=10"; \
-	  $(BIN)/python -m pytest -q -p no:cacheprovider -m alone --durations=10 || status=1; \
-	  wait $$pid || status=1; \
-	  echo "--- the rest, JOBS=$(JOBS) at a time ($(PARALLEL_LOG)):"; cat $(PARALLEL_LOG); \
+	  $(BIN)/python -m pytest -q -m alone --durations=10 || status=1; \
 	  exit $$status
 
 bench: $(STAMP)
