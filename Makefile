@@ -63,18 +63,19 @@ PYTEST := $(BIN)/python -m pytest -q -n $(JOBS) --dist worksteal
 fast: $(STAMP)
 	$(PYTEST) -m "not multiprocess and not slow"
 
-# What .ci/run runs: lint and the type check first, then the whole suite in two parts. First
-# the in-process tests and the lockstep runs, whose results do not depend on load, JOBS at
-# a time; then the tests marked `alone` (realtime flights: their rates and latencies need
-# the machine; beside a niced lockstep run a rates-mode flight's command latency passed its
-# 14 ms limit), one at a time. The second part runs even when the first fails: one pass
-# shows everything to fix. Each lists its slowest tests: where the suite's time goes.
+# What .ci/run runs: lint and the type check first, then the whole suite in two parts.
+# First the tests marked `alone` (realtime flights: their rates and latencies need the
+# machine; beside a niced lockstep run a rates-mode flight's command latency passed its
+# 14 ms limit), one at a time; then the in-process tests and the lockstep runs, whose
+# results do not depend on load, JOBS at a time. The second part runs even when the first
+# fails: one pass shows everything to fix. Each lists its slowest tests: where the suite's
+# time goes.
 test: lint typecheck
 	@status=0; \
-	  echo "$(PYTEST) -m \"not alone\" --durations=30"; \
-	  $(PYTEST) -m "not alone" --durations=30 || status=1; \
 	  echo "$(BIN)/python -m pytest -q -m alone --durations=10"; \
 	  $(BIN)/python -m pytest -q -m alone --durations=10 || status=1; \
+	  echo "$(PYTEST) -m \"not alone\" --durations=30"; \
+	  $(PYTEST) -m "not alone" --durations=30 || status=1; \
 	  exit $$status
 
 bench: $(STAMP)
