@@ -363,6 +363,28 @@ def test_the_monitor_ignores_a_done_its_frames_have_not_reached():
     assert len(rec.kept_samples()) == (last + 1) * len(SC.ids)
 
 
+def test_a_done_after_frames_only_the_history_brought_ends_the_record():
+    """A router cut near a realtime run's end took its last frames from the subscriptions;
+    the host's history brings them (feswarm.monitor.history_fill), and the run has reached
+    the plant's "done" by them: the plant's next one ends the record."""
+    rec, rings = recorder()
+    rings["poses"].samples += [frame(k) for k in range(400)]
+    drain(rec, rings)
+    last = round(DURATION / PERIOD)
+    rings["runs"].samples.append(run_state(10**6, DURATION))
+    drain(rec, rings)
+    assert rec.rejects.by_kind == {"RunState: done not reached": 1}
+    for k in range(400, last + 1):  # what history_fill does with each frame it brings
+        f = wire.decode(wire.Poses, frame(k).payload.to_bytes(), "", rec.rejects)
+        rec.record_frame(f, wire.key_space_frame(SWARM), set(SC.ids))
+        rec.frames.reached_by_history("plant", f.t)
+    rings["statuses"].samples.append(host_status(10**6 + 1, DURATION))
+    rings["runs"].samples.append(run_state(10**6 + 1, DURATION))
+    drain(rec, rings)
+    assert rec.done.is_set() and rec.end_t == DURATION
+    assert len(rec.kept_samples()) == (last + 1) * len(SC.ids)
+
+
 def test_a_safety_action_said_twice_with_different_contents_keeps_the_first_counted():
     """The history brings each safety action again, the same; a different one under the
     same (vehicle, sender, seq) is a conflict: counted, the first kept."""

@@ -84,6 +84,12 @@ class FrameConflicts:
                 out.append(s)
         return out
 
+    def reached_by_history(self, host: str, t: float) -> None:
+        """A frame the host's history brought (after an outage): its run reached ``t`` too,
+        and its "done" is judged against that (a cut near the end took the last frames
+        from the subscriptions, not from the run)."""
+        self.reached[host] = max(self.reached.get(host, 0.0), t)
+
     def reached_in_time(self, what: str, host: str, t: float, key: str) -> bool:
         """Whether a "done" of ``host`` at ``t`` is within DONE_SLACK_S of its newest frame
         recorded; if not, counted (``<what>: done not reached``), to be ignored."""

@@ -80,4 +80,5 @@ def _fill(rec: Recorder, session: zenoh.Session, selector: str, timeout_s: float
                 or (end is not None and frame.t > end + 1e-6)):
             continue
         rec.record_frame(frame, key, mine)
+        rec.frames.reached_by_history(host, frame.t)
         rec.from_history["frames"] += 1
