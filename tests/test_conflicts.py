@@ -342,6 +342,17 @@ def test_the_monitor_leaves_out_a_tick_two_different_frames_came_for():
     assert "Poses: conflict x2" in note and "left out of the record" in note
 
 
+def assert_the_plants_done_ends_the_record(rec: Recorder, rings: dict[str, Ring],
+                                           last: int) -> None:
+    """The plant's own Status and RunState "done" (after its frames up to tick ``last``)
+    end the record, with every sample kept."""
+    rings["statuses"].samples.append(host_status(10**6 + 1, DURATION))
+    rings["runs"].samples.append(run_state(10**6 + 1, DURATION))
+    drain(rec, rings)
+    assert rec.done.is_set() and rec.end_t == DURATION
+    assert len(rec.kept_samples()) == (last + 1) * len(SC.ids)
+
+
 def test_the_monitor_ignores_a_done_its_frames_have_not_reached():
     """Issue 25, row 2: a RunState "done" and a Status "done" on status/plant/plant made the
     monitor exit "evaluated" with 426 of 3201 samples. Both are counted and ignored; the
@@ -356,11 +367,7 @@ def test_the_monitor_ignores_a_done_its_frames_have_not_reached():
                                    "RunState: done not reached": 1}
     last = round(DURATION / PERIOD)
     rings["poses"].samples += [frame(k) for k in range(400, last + 1)]
-    rings["statuses"].samples.append(host_status(10**6 + 1, DURATION))
-    rings["runs"].samples.append(run_state(10**6 + 1, DURATION))
-    drain(rec, rings)
-    assert rec.done.is_set() and rec.end_t == DURATION
-    assert len(rec.kept_samples()) == (last + 1) * len(SC.ids)
+    assert_the_plants_done_ends_the_record(rec, rings, last)
 
 
 def test_a_done_after_frames_only_the_history_brought_ends_the_record():
@@ -378,11 +385,7 @@ def test_a_done_after_frames_only_the_history_brought_ends_the_record():
         f = wire.decode(wire.Poses, frame(k).payload.to_bytes(), "", rec.rejects)
         rec.record_frame(f, wire.key_space_frame(SWARM), set(SC.ids))
         rec.frames.reached_by_history("plant", f.t)
-    rings["statuses"].samples.append(host_status(10**6 + 1, DURATION))
-    rings["runs"].samples.append(run_state(10**6 + 1, DURATION))
-    drain(rec, rings)
-    assert rec.done.is_set() and rec.end_t == DURATION
-    assert len(rec.kept_samples()) == (last + 1) * len(SC.ids)
+    assert_the_plants_done_ends_the_record(rec, rings, last)
 
 
 def test_a_safety_action_said_twice_with_different_contents_keeps_the_first_counted():
