@@ -448,21 +448,32 @@ def fly_over_the_radio(swarm, tmp_path, sc, common: list[str], bridge: list[str]
     return read_summary(out), by_id, final, robots
 
 
+RADIO_HZ = 50  # setpoints and poses per vehicle over the shared dongles: see below
+
+
 def test_formation_over_cflibs_radio_driver(swarm, tmp_path):
     """The formation over the radio instead of UDP: cflib's real radio driver and three
     stand-in Crazyradios at the USB boundary (2 + 2 + 1 vehicles, a channel each), each
-    dongle's commands sent by its own sender, position setpoints and poses at 100 Hz. Every
-    vehicle's setpoints and poses keep close to 100 Hz, cflib measures each link's quality,
-    every vehicle takes off and lands, the formation converges within the position mode's
-    bound. Position mode: the vehicle's own loop has no radio in it. Rates mode over the same
-    radios is not a test: with two vehicles per dongle each waits for the other's turn, and
-    the followers' loop then sits at its delay margin (measured by hand, 24 December 2026:
-    1.3, 16.5 and 68 mm in three runs; 705 mm in one run on a loaded CI machine)."""
+    dongle's commands sent by its own sender, position setpoints and poses at ``RADIO_HZ``.
+    Every vehicle's setpoints and poses keep close to that rate, cflib measures each link's
+    quality, every vehicle takes off and lands, the formation converges within the position
+    mode's bound. Position mode: the vehicle's own loop has no radio in it. Rates mode over
+    the same radios is not a test: with two vehicles per dongle each waits for the other's
+    turn, and the followers' loop then sits at its delay margin (measured by hand, 24 December
+    2026: 1.3, 16.5 and 68 mm in three runs; 705 mm in one run on a loaded CI machine).
+
+    Why 50 Hz, not 100: at 100 Hz this test's processes take about 1.5 of the machine's 2
+    cores (the bridge with cflib and the stand-in dongles 57 %, the stand-in vehicles 33 %),
+    and the stand-in dongles' transfers stretch with any other load. A shared dongle's links
+    then get fewer transfers than their 110 downlink packets a second (poses and pings'
+    echoes), the vehicles' 200-packet transmit queue fills, and the poses arrive 1.8 s old
+    (CI, 24 December 2026: 95 mm; two copies at once: 0.89 and 0.94 m). At 50 Hz two copies
+    at once converge to 1.1 and 1.4 mm with pings under 0.22 s."""
     sc = load_scenario(resolve_scenario("formation"))
     s, packets, final, robots = fly_over_the_radio(
         swarm, tmp_path, sc,
         ["--scenario", "formation", "--clock", "realtime", "--duration", "20"],
-        ["--setpoint-hz", "100"], 3, hil_lab())
+        ["--pose-hz", str(RADIO_HZ), "--setpoint-hz", str(RADIO_HZ)], 3, hil_lab())
     host = s.processes["bridge/bridge"].host
     links = s.processes["bridge/bridge"].vehicles
     print(f"over the radio: final error {s.formation.final_error_m * 1000:.2f} mm; "
@@ -471,7 +482,7 @@ def test_formation_over_cflibs_radio_driver(swarm, tmp_path):
         print(f"{v}: setpoints {link.setpoint_hz:.1f} Hz, poses {link.pose_hz:.1f} Hz, "
               f"superseded {link.superseded}, link quality {link.link_quality}, ping p95 "
               f"{link.latency_ms} ms")
-        assert link.setpoint_hz > 80 and link.pose_hz > 80, link
+        assert link.setpoint_hz > 0.8 * RADIO_HZ and link.pose_hz > 0.8 * RADIO_HZ, link
         assert link.link_quality is not None  # a radio link: cflib's quality is measured
     assert s.formation.final_error_m < 0.03, s.formation
     for v in sc.ids:
