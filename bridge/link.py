@@ -74,7 +74,7 @@ class CrazyflieLink:
         self.lost = False  # cflib saw the link go
         self.answered = threading.Event()  # its first packet came (cflib's link_established)
         self._values_read = threading.Event()  # every parameter's value read once
-        self.stats = LinkStats()
+        self.stats = LinkStats(f"{ident} ({uri})")
 
     def open(self, timeout_s: float) -> None:
         """Connect; raises ConnectionError naming the robot and its URI on failure or timeout.

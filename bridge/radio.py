@@ -15,23 +15,35 @@ feswarm.kernel.counters.VehicleLink per vehicle, also in ``summary.json``):
 
 from __future__ import annotations
 
+import logging
 import threading
 from collections import deque
 
 import numpy as np
 
+log = logging.getLogger(__name__)
+
 LINKCTRL_PORT, PING_CHANNEL = 15, 0  # cflib.crazyflie.link_statistics: ping, echo
+#: A ping round trip above this says the vehicle's downlink queue is backing up: its poses
+#: reach the bridge that late. The vehicle queues what its radio cannot carry (its transmit
+#: queue holds 200 packets: crazyflie-firmware crtp.c CRTP_TX_QUEUE_SIZE), so a saturated
+#: radio shows as seconds of delay long before any packet is lost.
+SLOW_LINK_MS = 250.0
 
 
 class LinkStats:
     """cflib's view of one link, counted on cflib's threads (``attach`` before the link
-    opens, so that the connect counts too)."""
+    opens, so that the connect counts too). ``label`` names the vehicle in the warning a
+    slow link gives (once per link, when cflib's ping round trip first passes
+    SLOW_LINK_MS)."""
 
-    def __init__(self) -> None:
+    def __init__(self, label: str = "") -> None:
         self._lock = threading.Lock()  # packets are sent from several threads
+        self.label = label
         self.packets_out = self.packets_in = self.pings = self.ping_answers = 0
         self.latency_ms: float | None = None
         self.link_quality: float | None = None
+        self.slow_warned = False
 
     def attach(self, cf) -> None:
         cf.packet_sent.add_callback(self._sent)
@@ -60,6 +72,13 @@ class LinkStats:
 
     def _latency(self, ms: float) -> None:
         self.latency_ms = float(ms)
+        if self.latency_ms > SLOW_LINK_MS and not self.slow_warned:
+            self.slow_warned = True
+            log.warning("%s: the radio's round trip is %.0f ms (cflib's ping, 95th "
+                        "percentile): its poses reach the bridge about that late. Its "
+                        "Crazyradio carries less than the vehicles send: put fewer vehicles "
+                        "on it or lower --pose-hz (`feswarm radio-plan` predicts the rates)",
+                        self.label or "a vehicle", self.latency_ms)
 
     def _quality(self, q: float) -> None:
         self.link_quality = float(q)

@@ -3,6 +3,7 @@ start that does not wait for a robot that never answers, the per-vehicle report.
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
 
@@ -11,7 +12,7 @@ import pytest
 from feswarm.bridge.connect import Connector, default_cache_dir
 from feswarm.bridge.crazyflies import Robot
 from feswarm.bridge.link import CrazyflieLink
-from feswarm.bridge.radio import CommandLatency, FlightWindow, LinkStats
+from feswarm.bridge.radio import SLOW_LINK_MS, CommandLatency, FlightWindow, LinkStats
 
 from feswarm.kernel.counters import VehicleLink
 from tests.fake_crazyflie import PORT_LOG, PORT_PARAM, FakeCrazyflie
@@ -112,3 +113,20 @@ def test_the_per_vehicle_report_is_a_typed_vehicle_link():
     # On the wire as it is: floats, no scaled integers.
     raw = msgspec.json.encode({"f1": f1})
     assert msgspec.json.decode(raw, type=dict[str, VehicleLink]) == {"f1": f1}
+
+
+def test_a_slow_link_is_named_once_with_its_remedy(caplog):
+    """A round trip past SLOW_LINK_MS is a vehicle's downlink queue backing up (its poses
+    are that late): warned once per link, naming it and what to change; a fast one says
+    nothing."""
+    fast, slow = LinkStats("f1 (radio://0/80/2M)"), LinkStats("f2 (radio://0/80/2M)")
+    with caplog.at_level(logging.WARNING, logger="feswarm.bridge.radio"):
+        for ms in (5.0, SLOW_LINK_MS, 12.0):
+            fast._latency(ms)
+        for ms in (40.0, 1800.0, 2300.0, 90.0, 1900.0):
+            slow._latency(ms)
+    warnings = [r.getMessage() for r in caplog.records]
+    assert len(warnings) == 1, warnings
+    assert warnings[0].startswith("f2 (radio://0/80/2M): the radio's round trip is 1800 ms")
+    assert "--pose-hz" in warnings[0] and "radio-plan" in warnings[0]
+    assert slow.latency_ms == 1900.0  # the figure still follows cflib's
