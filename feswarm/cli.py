@@ -7,7 +7,7 @@ import importlib
 import sys
 
 import feswarm
-from feswarm.kernel.exits import ExitStatus
+from feswarm.kernel.exits import ExitStatus, Unreachable
 from feswarm.kernel.scenario import ScenarioError
 
 #: subcommand -> (module with add_arguments/main, help). Modules are imported on demand so
@@ -85,5 +85,8 @@ def main(argv: list[str] | None = None) -> int:
     except ScenarioError as e:
         print(f"feswarm: {e}", file=sys.stderr)
         return ExitStatus.CONFIG
+    except Unreachable as e:
+        print(f"feswarm: {e}", file=sys.stderr)
+        return ExitStatus.STARTUP_TIMEOUT
     except KeyboardInterrupt:
         return ExitStatus.INTERRUPTED

@@ -3,14 +3,19 @@
 from __future__ import annotations
 
 import json
+import os
+import signal
+import socket
 import subprocess
 import sys
+import time
 
 import msgspec
 import pytest
 
 from feswarm.kernel import wire
 from feswarm.tools.echo import line
+from feswarm.tools.live_runs import live_runs
 from feswarm.tools.ls import listing, table, token_parts
 from tests.conftest import ROOT
 
@@ -92,3 +97,57 @@ def test_echo_shows_a_status_typed_counters_without_their_zeros():
     out = json.loads(line("fes/v1/s/status/agent/f1", wire.encode(st))[0])
     assert out["msg"]["agent_counters"] == {"steps": 7}
     assert out["msg"]["rejects"] == {"Pose: invalid": 1} and out["msg"]["host_counters"] is None
+
+
+def _listening(port: int) -> bool:
+    with socket.socket() as s:
+        return s.connect_ex(("127.0.0.1", port)) == 0
+
+
+@pytest.mark.multiprocess
+def test_the_tools_find_a_running_feswarm_run_by_themselves_and_say_when_none_runs(tmp_path):
+    """`feswarm ls` and `feswarm land f2` given no endpoint, scenario or credentials reach
+    the newest (authenticated) `feswarm run`: its endpoint, scenario and their own users'
+    credentials from the run's announcement (feswarm.tools.live_runs). Once the run ends
+    (Ctrl-C here) its announcement is gone, and `ls` says no run is running and exits 3."""
+    env = dict(os.environ, PYTHONUNBUFFERED="1", FESWARM_RUNTIME_DIR=str(tmp_path / "rt"))
+    out = tmp_path / "out"
+
+    def tool(*args: str, timeout: float = 90) -> subprocess.CompletedProcess:
+        return subprocess.run([sys.executable, "-m", "feswarm", *args], cwd=ROOT, env=env,
+                              capture_output=True, text=True, timeout=timeout)
+
+    with open(tmp_path / "run.log", "w") as log:
+        run = subprocess.Popen(
+            [sys.executable, "-m", "feswarm", "run", "formation", "--clock", "realtime",
+             "--duration", "300", "--no-progress", "--no-plots", "--out", str(out)],
+            cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+    try:
+        deadline, rows = time.monotonic() + 120, []
+        while not live_runs(env):  # announced once its router is up and its keys made
+            assert time.monotonic() < deadline and run.poll() is None, \
+                (tmp_path / "run.log").read_text()
+            time.sleep(0.1)
+        while not {"plant", "agent"} <= {r["role"] for r in rows if r["state"] == "running"}:
+            assert time.monotonic() < deadline and run.poll() is None, \
+                (tmp_path / "run.log").read_text()
+            res = tool("ls", "--json", "--wait", "1.5")
+            assert res.returncode == 0, res.stderr
+            rows = [json.loads(r) for r in res.stdout.splitlines()]
+        assert "found the running swarm `formation`" in res.stderr
+        assert {r["id"] for r in rows if r["role"] == "agent"} == {"m1", "m2", "f1", "f2", "f3"}
+        assert "monitor" in {r["role"] for r in rows}
+        land = tool("land", "f2", "--wait", "60")
+        assert land.returncode == 0, land.stdout + land.stderr  # the operator's credentials
+        assert "scenario" in land.stderr and "of the running swarm `formation`" in land.stderr
+    finally:
+        if run.poll() is None:
+            os.killpg(run.pid, signal.SIGINT)
+        assert run.wait(120) == 130
+    assert list((tmp_path / "rt").glob("run-*.json")) == []
+    router = json.loads((out / "router.json").read_text())
+    assert router["router"] == "authenticated" and router["endpoint"].startswith("tcp/127.")
+    gone = tool("ls")
+    if not _listening(7447):  # a router of someone's own on the default port would answer
+        assert gone.returncode == 3, gone.stdout + gone.stderr
+        assert "no `feswarm run` is running" in gone.stderr

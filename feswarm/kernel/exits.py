@@ -24,3 +24,8 @@ class ExitStatus(IntEnum):
     CONFLICT = 5
     #: Ctrl-C or SIGTERM (128 + SIGINT, as a shell reports it).
     INTERRUPTED = 130
+
+
+class Unreachable(RuntimeError):
+    """A tool found no router to talk to within its wait (feswarm.tools.reach): the message
+    says what it tried. The CLI prints it and exits STARTUP_TIMEOUT."""

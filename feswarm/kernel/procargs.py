@@ -17,9 +17,16 @@ from feswarm.kernel.scenario import Scenario, load_scenario, resolve_scenario, w
 from feswarm.kernel.session import ZenohOptions, lease_for_clock
 
 
-def add_scenario_arguments(parser: argparse.ArgumentParser, *, positional: bool = False) -> None:
+def add_scenario_arguments(parser: argparse.ArgumentParser, *, positional: bool = False,
+                           of_live_run: bool = False) -> None:
+    """The scenario and its overrides; ``of_live_run``: a tool's ``--scenario`` may be left
+    out, the newest running ``feswarm run``'s is taken (feswarm.tools.reach.live_scenario)."""
     if positional:
         parser.add_argument("scenario", help="scenario name (deploy/scenarios/NAME.toml) or file")
+    elif of_live_run:
+        parser.add_argument("--scenario",
+                            help="scenario name (deploy/scenarios/NAME.toml) or file "
+                                 "(default: the running `feswarm run`'s, with its overrides)")
     else:
         parser.add_argument("--scenario", required=True,
                             help="scenario name (deploy/scenarios/NAME.toml) or file")

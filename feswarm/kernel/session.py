@@ -277,9 +277,12 @@ def open_session(conf: zenoh.Config) -> zenoh.Session:
     zenoh.try_init_log_from_env()  # type: ignore[no-untyped-call]  # zenoh's stub: no "-> None"
     warn_if_open(conf)
     if json.loads(conf.get_json("mode")) == "client":
-        log.info("connecting to %s with a %s ms lease (waiting until a router answers)",
+        wait_ms = json.loads(conf.get_json("connect/timeout_ms"))
+        log.info("connecting to %s with a %s ms lease (%s)",
                  ", ".join(json.loads(conf.get_json("connect/endpoints"))) or "no endpoint",
-                 json.loads(conf.get_json("transport/link/tx/lease")))
+                 json.loads(conf.get_json("transport/link/tx/lease")),
+                 "waiting until a router answers" if wait_ms < 0
+                 else f"waiting up to {wait_ms / 1000:g} s for a router")
     session = interruptible(zenoh.open, conf)
     _kinds[str(session.info.zid())] = router_kind(conf)
     # The id every token of this process carries (wire.key_token): what names a holder.

@@ -46,7 +46,8 @@ from feswarm.kernel import qos, wire
 from feswarm.kernel.exits import ExitStatus
 from feswarm.kernel.procargs import add_scenario_arguments, scenario_from_args
 from feswarm.kernel.scenario import ScenarioError
-from feswarm.kernel.session import add_zenoh_arguments, open_client
+from feswarm.kernel.session import add_zenoh_arguments
+from feswarm.tools.reach import live_scenario, open_tool
 
 #: How long the command is said before the tool gives up on an answer.
 ANSWER_TIMEOUT_S = 2.0
@@ -66,7 +67,7 @@ DONE = {"land": (wire.Mode.LAND, {wire.Cause.OPERATOR_LAND}),
 
 
 def add_common_arguments(p: argparse.ArgumentParser) -> None:
-    add_scenario_arguments(p)
+    add_scenario_arguments(p, of_live_run=True)
     p.add_argument("--id", default="operator", help="who commands (default: operator)")
     p.add_argument("--wait", type=float, default=30.0,
                    help="seconds to follow the vehicle until the command is done (default "
@@ -139,6 +140,7 @@ def send(args: argparse.Namespace, uav: str, action: wire.Action, log: logging.L
     """Say ``action`` to ``uav`` until answered, then follow it until done or ``--wait``:
     0 done (or taken, with ``--wait 0``), 1 refused, unanswered or not done in time,
     CONFLICT two different answers (see the module's docstring)."""
+    args = live_scenario(args)
     sc = scenario_from_args(args)
     if uav not in sc.ids:
         raise ScenarioError(f"`{uav}`: no vehicle `{uav}` in scenario `{sc.name}` "
@@ -150,7 +152,7 @@ def send(args: argparse.Namespace, uav: str, action: wire.Action, log: logging.L
     seq = secrets.randbits(62)  # two tools in the same millisecond: still two commands
     follow = Follow(args.id, seq, log)
     what = f"{action}{' ' + spare if spare else ''}"
-    with open_client(args) as session:
+    with open_tool(args, "operator", swarm=sc.name) as session:
         subs = [session.declare_subscriber(wire.key_command_reply(sc.name, uav),
                                            follow.on_reply),
                 session.declare_subscriber(wire.key_uav_status(sc.name, uav),

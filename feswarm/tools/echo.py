@@ -21,8 +21,10 @@ import zenoh
 
 from feswarm.kernel import wire
 from feswarm.kernel.exits import ExitStatus
+from feswarm.kernel.procargs import setup_logging
 from feswarm.kernel.scenario import ScenarioError
-from feswarm.kernel.session import add_zenoh_arguments, open_client
+from feswarm.kernel.session import add_zenoh_arguments
+from feswarm.tools.reach import open_tool, swarm_of_key
 
 #: Samples waiting to be printed: a slow terminal drops the newest, never blocks Zenoh.
 QUEUE = 4096
@@ -57,6 +59,7 @@ def line(key: str, payload: bytes) -> tuple[str, bool]:
 
 
 def main(args: argparse.Namespace) -> int:
+    setup_logging("echo")
     if args.count is not None and args.count < 1:
         raise ScenarioError("`--count`: at least 1")
     if args.timeout is not None and not args.timeout > 0:
@@ -79,7 +82,8 @@ def main(args: argparse.Namespace) -> int:
 
     printed = 0
     deadline = None if args.timeout is None else time.monotonic() + args.timeout
-    with open_client(args) as session, session.declare_subscriber(ke, on_sample):
+    with open_tool(args, "observer", swarm=swarm_of_key(args.keyexpr)) as session, \
+            session.declare_subscriber(ke, on_sample):
         while args.count is None or printed < args.count:
             with cond:
                 left = None if deadline is None else deadline - time.monotonic()

@@ -15,12 +15,13 @@ from feswarm.kernel import qos, wire
 from feswarm.kernel.exits import ExitStatus
 from feswarm.kernel.inbox import Latest
 from feswarm.kernel.procargs import add_scenario_arguments, scenario_from_args, setup_logging
-from feswarm.kernel.session import add_zenoh_arguments, open_client
+from feswarm.kernel.session import add_zenoh_arguments
 from feswarm.tools.command import send
+from feswarm.tools.reach import live_scenario, open_tool
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    add_scenario_arguments(p)
+    add_scenario_arguments(p, of_live_run=True)
     p.add_argument("--id", default="operator", help="who stops (default: operator)")
     p.add_argument("--kill", action="store_true",
                    help="cut the motors instead of landing (bridges; the simulator lands)")
@@ -45,6 +46,7 @@ def main(args: argparse.Namespace) -> int:
     log = setup_logging("estop")
     if args.uav is not None:
         return send(args, args.uav, "kill" if args.kill else "estop", log)
+    args = live_scenario(args)
     sc = scenario_from_args(args)
     acted: Latest[str] = Latest()  # uav -> the host whose safety layer reported it
 
@@ -54,7 +56,7 @@ def main(args: argparse.Namespace) -> int:
         if st is not None and st.cause in (wire.Cause.ESTOP, wire.Cause.ESTOP_KILL):
             acted.put(wire.uav_of(str(sample.key_expr)), st.sender)
 
-    with open_client(args) as session:
+    with open_tool(args, "operator", swarm=sc.name) as session:
         carriers = {wire.token_of(str(r.ok.key_expr))[0]
                     for role in wire.POSE_PUBLISHERS
                     for r in session.liveliness().get(wire.key_alive(sc.name, role),

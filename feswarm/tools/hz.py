@@ -15,9 +15,11 @@ import numpy as np
 import zenoh
 
 from feswarm.kernel.exits import ExitStatus
+from feswarm.kernel.procargs import setup_logging
 from feswarm.kernel.scenario import ScenarioError
-from feswarm.kernel.session import add_zenoh_arguments, open_client
+from feswarm.kernel.session import add_zenoh_arguments
 from feswarm.tools.echo import key_expr
+from feswarm.tools.reach import open_tool, swarm_of_key
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -42,6 +44,7 @@ def rate_line(key: str, arrivals: list[float], total: int) -> str:
 
 
 def main(args: argparse.Namespace) -> int:
+    setup_logging("hz")
     if args.window < 2:
         raise ScenarioError("`--window`: at least 2 arrivals")
     if args.duration is not None and not args.duration > 0:
@@ -59,7 +62,8 @@ def main(args: argparse.Namespace) -> int:
             totals[key] += 1
 
     end = None if args.duration is None else time.monotonic() + args.duration
-    with open_client(args) as session, session.declare_subscriber(ke, on_sample):
+    with open_tool(args, "observer", swarm=swarm_of_key(args.keyexpr)) as session, \
+            session.declare_subscriber(ke, on_sample):
         while True:
             time.sleep(1.0 if end is None else max(0.0, min(1.0, end - time.monotonic())))
             with lock:

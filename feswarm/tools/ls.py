@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import logging
 import threading
 import time
 
@@ -19,8 +18,10 @@ import zenoh
 
 from feswarm.kernel import wire
 from feswarm.kernel.exits import ExitStatus
+from feswarm.kernel.procargs import setup_logging
 from feswarm.kernel.scenario import ScenarioError
-from feswarm.kernel.session import add_zenoh_arguments, open_client
+from feswarm.kernel.session import add_zenoh_arguments
+from feswarm.tools.reach import connect, reach
 
 COLUMNS = ("swarm", "role", "id", "host", "state", "digest", "zid")
 
@@ -75,7 +76,7 @@ def main(args: argparse.Namespace) -> int:
         raise ScenarioError(f"`--wait`: {args.wait} is not in [0, 60] seconds")
     lock = threading.Lock()
     statuses: dict[tuple[str, str, str], wire.Status] = {}
-    rejects = wire.Rejects(logging.getLogger("ls"))
+    rejects = wire.Rejects(setup_logging("ls"))
 
     def on_status(sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
@@ -85,11 +86,15 @@ def main(args: argparse.Namespace) -> int:
         with lock:
             statuses[(key.split("/")[2], st.role, st.sender)] = st
 
-    with open_client(args) as session, session.declare_subscriber(
-            f"{wire.PREFIX}/{args.swarm}/status/*/*", on_status):
+    where = reach(args, "observer", swarm=args.swarm)
+    # A live run's router lets its users read their own swarm's keys only (its access
+    # control): ask for that swarm, not for every one.
+    swarm = where.run.swarm if where.run is not None and args.swarm == "*" else args.swarm
+    with connect(where) as session, session.declare_subscriber(
+            f"{wire.PREFIX}/{swarm}/status/*/*", on_status):
         time.sleep(args.wait)  # statuses come every second: listen that long, then list
         tokens = [str(r.ok.key_expr) for r in session.liveliness().get(
-            f"{wire.PREFIX}/{args.swarm}/alive/**", timeout=5.0) if r.ok is not None]
+            f"{wire.PREFIX}/{swarm}/alive/**", timeout=5.0) if r.ok is not None]
     with lock:
         rows = listing(tokens, dict(statuses))
     if args.json:

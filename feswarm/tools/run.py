@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import json
 import logging
 import os
 import subprocess
@@ -61,6 +62,7 @@ from feswarm.kernel.session import (
 )
 from feswarm.tools.check import static_certificate
 from feswarm.tools.keys import Keys, fresh_keys
+from feswarm.tools.live_runs import LiveRun, announced
 from feswarm.tools.router_child import RouterChild
 from feswarm.tools.run_children import (
     free_local_endpoint,
@@ -194,7 +196,8 @@ def main(args: argparse.Namespace) -> int:
         for i, f in enumerate(faults):
             print(f"fault {i}: {spec_of(f)}", flush=True)
         t0 = time.monotonic()
-        outcome, progress = run_swarm(plan, progress_enabled=not args.no_progress)
+        with announced(live_run_of(plan)):  # the tools find it while it runs
+            outcome, progress = run_swarm(plan, progress_enabled=not args.no_progress)
     if outcome.ending is Ending.INTERRUPTED:
         if (out / "summary.json").is_file():
             print(format_table(read_summary(out), out, time.monotonic() - t0))
@@ -205,6 +208,18 @@ def main(args: argparse.Namespace) -> int:
         return ExitStatus.ERROR
     print(format_table(read_summary(out), out, time.monotonic() - t0))
     return ExitStatus.SUCCESS
+
+
+def live_run_of(plan: RunPlan) -> LiveRun:
+    """How the tools find this run (feswarm.tools.live_runs); its endpoint also goes into
+    the results folder's ``router.json``, which holds no secret."""
+    (plan.out / "router.json").write_text(json.dumps(
+        {"endpoint": plan.endpoint, "router": "open" if plan.keys is None
+         else "authenticated", "pid": os.getpid()}) + "\n")
+    return LiveRun(pid=os.getpid(), swarm=plan.sc.name, scenario=str(plan.scenario),
+                   endpoint=plan.endpoint, out=str(plan.out.resolve()),
+                   started_unix=time.time(), overrides=list(plan.overrides),
+                   keys=None if plan.keys is None else str(plan.keys.root))
 
 
 def run_swarm(plan: RunPlan, *, progress_enabled: bool) -> tuple[Outcome, Progress]:

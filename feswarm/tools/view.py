@@ -33,8 +33,9 @@ from feswarm.kernel.exits import ExitStatus
 from feswarm.kernel.joining import scenario_digest
 from feswarm.kernel.procargs import add_scenario_arguments, begin_process, cpu_ms
 from feswarm.kernel.scenario import Scenario, ScenarioError
-from feswarm.kernel.session import add_zenoh_arguments, open_client
+from feswarm.kernel.session import add_zenoh_arguments
 from feswarm.monitor import view_state
+from feswarm.tools.reach import live_scenario, open_tool
 
 log = logging.getLogger("view")
 EVENTS_KEPT = 200  # safety events kept for the page (it shows the newest)
@@ -43,7 +44,7 @@ KEEPALIVE_S = 5.0  # an SSE comment this often while nothing changes: a closed t
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    add_scenario_arguments(p)
+    add_scenario_arguments(p, of_live_run=True)
     p.add_argument("--id", default="view", help="this view's id in its log (default view)")
     p.add_argument("--host", default="127.0.0.1",
                    help="address the page is served on (default 127.0.0.1: this machine only)")
@@ -317,6 +318,7 @@ class Server(ThreadingHTTPServer):
 
 
 def main(args: argparse.Namespace) -> int:
+    args = live_scenario(args)
     sc, opts = begin_process("view", args.id, args)
     if not 0 < args.hz <= 1000:
         raise ScenarioError(f"`--hz {args.hz}`: must be above 0, at most 1000")
@@ -334,7 +336,7 @@ def main(args: argparse.Namespace) -> int:
     name = sc.name
     serving = False
     try:
-        with open_client(opts) as session, \
+        with open_tool(args, "observer", swarm=sc.name, base=opts) as session, \
                 session.declare_subscriber(wire.key_space_frame(name), follower.on_frame), \
                 session.declare_subscriber(wire.key_setpoint(name), follower.on_setpoint), \
                 session.declare_subscriber(wire.key_density(name), follower.on_density), \
