@@ -22,6 +22,7 @@ import json
 import logging
 import queue
 import shutil
+import socket
 import stat
 import sys
 import threading
@@ -158,6 +159,19 @@ def test_feswarm_router_refuses_to_start_open_unless_told(capsys):
     err = capsys.readouterr().err
     assert "refusing to start an open router" in err and "--open" in err
     assert "feswarm keys" in err
+
+
+def test_a_router_on_a_taken_port_names_the_flag_not_a_traceback(capsys):
+    from feswarm.cli import main
+
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        assert main(["router", "--open", "--listen", f"tcp/127.0.0.1:{port}"]) == 2
+    err = capsys.readouterr().err
+    assert f"`--listen tcp/127.0.0.1:{port}`: cannot listen there: the address is in use" \
+        in err and "Traceback" not in err
 
 
 def test_feswarm_run_refuses_keys_that_lack_a_user_it_needs_naming_them(tmp_path, capsys):

@@ -32,6 +32,7 @@ from typing import Literal, TypeVar
 import zenoh
 
 from feswarm.kernel import qos
+from feswarm.kernel.config import ScenarioError
 
 log = logging.getLogger("session")
 
@@ -288,6 +289,21 @@ def open_session(conf: zenoh.Config) -> zenoh.Session:
     # The id every token of this process carries (wire.key_token): what names a holder.
     log.info("session %s open", session.info.zid())
     return session
+
+
+def open_router(conf: zenoh.Config) -> zenoh.Session:
+    """``open_session`` of a router; ScenarioError naming ``--listen`` when it cannot listen
+    where it is told (the port taken, an address not of this machine) instead of Zenoh's
+    traceback."""
+    try:
+        return open_session(conf)
+    except zenoh.ZError as e:
+        where = ", ".join(json.loads(conf.get_json("listen/endpoints"))) or "its endpoints"
+        text = str(e)
+        why = ("the address is in use: another router, or another run, listens there "
+               "(`feswarm ls --connect` it to see; or choose another port)"
+               if "in use" in text else text.split(" at /")[0])
+        raise ScenarioError(f"`--listen {where}`: cannot listen there: {why}") from None
 
 
 def open_client(opts: ZenohOptions | argparse.Namespace) -> zenoh.Session:

@@ -24,7 +24,7 @@ from feswarm.kernel.procargs import setup_logging, unwind_on_sigterm
 from feswarm.kernel.session import (
     ZenohOptions,
     add_zenoh_arguments,
-    open_session,
+    open_router,
     router_config,
     router_kind,
 )
@@ -56,7 +56,7 @@ def main(args: argparse.Namespace) -> int:
                else "no --zenoh-config with credentials was given")
         print(REFUSED.format(why=why), file=sys.stderr)
         return ExitStatus.CONFIG
-    with open_session(conf) as session:
+    with open_router(conf) as session:
         log.info("router %s listening on %s (lease %d ms, %s)", session.zid(),
                  ", ".join(opts.endpoints) or "the default or config endpoints", opts.lease_ms,
                  router_kind(conf))

@@ -57,6 +57,7 @@ from feswarm.kernel.session import (
     client_config,
     lease_arg,
     lease_for_clock,
+    open_router,
     open_session,
     router_config,
 )
@@ -241,7 +242,7 @@ def run_swarm(plan: RunPlan, *, progress_enabled: bool) -> tuple[Outcome, Progre
               if any(f.kind == "cut" for f in plan.faults) else None)
     try:
         with (contextlib.nullcontext() if router
-              else open_session(router_config(router_opts))), \
+              else open_router(router_config(router_opts))), \
                 open_session(client_config(own_opts)) as session:
             applied = [(i, f) for i, f in enumerate(plan.faults)
                        if f.kind in ("kill", "pause", "cut")]
