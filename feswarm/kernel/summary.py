@@ -139,6 +139,9 @@ class Summary(msgspec.Struct, kw_only=True):
     interrupted: bool
     missing_vehicles: list[str] = []  # vehicles of which no pose was recorded
     samples: int  # poses recorded (evaluated: ticks with every vehicle's pose)
+    #: The run's clock at the last sample recorded, None with none: where an interrupted
+    #: run stopped.
+    recorded_s: float | None = None
     rejected_messages: int  # by the monitor and every process
     region: Region
     final_positions: list[FinalPosition]

@@ -59,9 +59,10 @@ def flown_by(sc: Scenario, statuses: Mapping[str, wire.Status]) -> dict[str, str
 def build_summary(sc: Scenario, rec: RunRecord, *, samples: int,
                   final: Mapping[str, Sequence[float]], missing: Sequence[str] = (),
                   formation: FormationMeasure | None = None,
-                  coverage: CoverageMeasure | None = None) -> Summary:
+                  coverage: CoverageMeasure | None = None,
+                  recorded_s: float | None = None) -> Summary:
     """The summary of every run: ``final`` the last position per vehicle recorded, the
-    measure if one was computed (``evaluated``)."""
+    measure if one was computed (``evaluated``), the run's clock at the last sample."""
     statuses = rec.statuses
     procs = {name: process_status(st)
              for name, st in sorted(statuses.items())}
@@ -73,6 +74,7 @@ def build_summary(sc: Scenario, rec: RunRecord, *, samples: int,
         duration_s=sc.duration_s, t_max_s=sc.t_max_s,
         evaluated=formation is not None or coverage is not None,
         interrupted=rec.interrupted, missing_vehicles=list(missing), samples=samples,
+        recorded_s=recorded_s,
         rejected_messages=rec.own_rejects + sum(s.rejected for s in statuses.values()),
         region=Region(lo=list(sc.region.lo), hi=list(sc.region.hi)),
         final_positions=[FinalPosition(id=v.id, role=v.role, controller=flown[v.id],
@@ -133,7 +135,8 @@ def write_results(sc: Scenario, out: Path, rec: RunRecord, ticks: np.ndarray, t:
     nums, err = formation_summary(sc, t, y)
     _, h = tracking_errors(sc, y)
     measure = msgspec.convert({**nums, "followers": sc.followers}, FormationMeasure)
-    summary = build_summary(sc, rec, samples=len(t), final=final_of(sc, y), formation=measure)
+    summary = build_summary(sc, rec, samples=len(t), final=final_of(sc, y), formation=measure,
+                            recorded_s=float(t[-1]))
     write_summary(out / "summary.json", summary)
     n = len(t)
     table = np.column_stack([ticks, t, y.reshape(n, -1), h.reshape(n, -1), err])
@@ -165,7 +168,8 @@ def write_coverage_results(sc: Scenario, out: Path, rec: RunRecord, ticks: np.nd
                                               if rates else None),
         "inbound_pose_msgs_per_s_by_agent": rates,
         "all_to_all_pose_msgs_per_agent_per_s": (len(sc.ids) - 1) * pose_hz}, CoverageMeasure)
-    summary = build_summary(sc, rec, samples=len(t), final=final_of(sc, y), coverage=measure)
+    summary = build_summary(sc, rec, samples=len(t), final=final_of(sc, y), coverage=measure,
+                            recorded_s=float(t[-1]))
     write_summary(out / "summary.json", summary)
     idx = series["index"]
     s = len(idx)

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+from collections import Counter
 from pathlib import Path
 
 from feswarm.kernel.results import CoverageMeasure, FormationMeasure, Summary
+from feswarm.kernel.summary import SafetyEvent
+from feswarm.kernel.wire import Cause, Mode
 
 #: What a run's folder can hold, in the order the table names it.
 RESULT_FILES = ("summary.json", "timeseries.csv", "poses.csv", "trajectories.png",
@@ -17,9 +20,63 @@ def results_line(out: Path) -> str:
     return f"results: {out}/ ({', '.join(present)})"
 
 
+#: Modes that end a vehicle's flight before the run's end, as the table names them.
+ENDED = {Mode.LAND: "landing", Mode.LANDED: "landed", Mode.LOST: "lost",
+         Mode.REFUSED: "never took off"}
+LATE_SHARE = 0.01  # realtime ticks started late beyond this share: the run is not as asked
+KINDS_SHOWN = 4  # rejection kinds named in the table (all are in summary.json)
+
+
+def simulated(s: Summary) -> str:
+    """How much of the run's clock was flown: all of it, or where an interrupted run
+    stopped."""
+    if s.interrupted and s.recorded_s is not None:
+        return f"{s.recorded_s:.1f} of {s.duration_s:.1f} s simulated"
+    return f"{s.duration_s:.1f} s simulated"
+
+
+def what_happened(s: Summary) -> list[str]:
+    """The lines that say how the run went beyond its measure: realtime ticks started late,
+    vehicles that stopped flying before the end and why, the scripted faults, and what was
+    rejected, by kind."""
+    rows = []
+    if s.clock == "realtime":
+        for name, p in s.processes.items():
+            late = p.host.overruns if p.host is not None else 0
+            if not late:
+                continue
+            share = late / s.samples if s.samples else 1.0
+            rows.append(f"realtime: {name} started {late} ticks late"
+                        + (f" ({100 * share:.1f} % of {s.samples} recorded)" if s.samples
+                           else "")
+                        + (": the machine did not keep up, so this is not the run the "
+                           "scenario asks for" if share > LATE_SHARE else ""))
+    first: dict[str, SafetyEvent] = {}
+    for e in s.safety_events:
+        if e.mode in ENDED and e.uav not in first:
+            first[e.uav] = e
+    rows += [f"{uav}: {ENDED[e.mode]} at t = {e.t_s:.2f} s ({e.reason})"
+             for uav, e in first.items() if e.cause is not Cause.END_OF_RUN]
+    for f in s.faults:
+        at = "" if f.at_s is None else f" at t = {f.at_s:.2f} s"
+        gone = ("" if f.token_lost_at_s is None
+                else f", {f.target} seen gone at t = {f.token_lost_at_s:.2f} s")
+        rows.append(f"fault {f.index}: {f.spec}{at}{gone}")
+    kinds: Counter[str] = Counter()
+    for p in s.processes.values():
+        kinds.update(p.rejects)
+    if kinds:
+        named = ", ".join(f"{k} {n}" for k, n in kinds.most_common(KINDS_SHOWN))
+        more = len(kinds) - KINDS_SHOWN
+        rows.append(f"rejected by kind: {named}" + (f", and {more} more kinds" if more > 0
+                                                     else "")
+                    + " (processes.*.rejects in summary.json)")
+    return rows
+
+
 def format_coverage_table(s: Summary, m: CoverageMeasure, out: Path, wall: float) -> str:
     rows = [f"{s.scenario} · coverage {m.dims}D · {s.controller.upper()} · {s.clock} · "
-            f"{s.duration_s:.1f} s simulated in {wall:.1f} s wall",
+            f"{simulated(s)} in {wall:.1f} s wall",
             "",
             f"{'agent':<10}{'final error [mm]':>18}{'settle time [s]':>17}"
             f"{'centroid gap [mm]':>19}{'inbound poses/s':>17}"]
@@ -51,7 +108,7 @@ def format_coverage_table(s: Summary, m: CoverageMeasure, out: Path, wall: float
 
 def format_formation_table(s: Summary, m: FormationMeasure, out: Path, wall: float) -> str:
     rows = [f"{s.scenario} · {s.controller.upper()} · {s.clock} · "
-            f"{s.duration_s:.1f} s simulated in {wall:.1f} s wall "
+            f"{simulated(s)} in {wall:.1f} s wall "
             f"(noise {s.noise_std_m * 1e3:.1f} mm)",
             "",
             f"{'follower':<10}{'final error [mm]':>18}{'settle time [s]':>17}"]
@@ -88,9 +145,12 @@ def format_table(s: Summary, out: Path, wall: float) -> str:
                else "no complete pose sample")
         table = (f"{s.scenario}: not evaluated ({why}); samples {s.samples}, rejected "
                  f"messages {s.rejected_messages}\n{results_line(out)}")
+    if happened := what_happened(s):
+        table += "\n" + "\n".join(happened)
     if s.interrupted:
-        table = ("INTERRUPTED: the run did not reach its end; these are the numbers of what "
-                 "was recorded\n" + table)
+        stop = "" if s.recorded_s is None else f" (stopped at t = {s.recorded_s:.2f} s)"
+        table = (f"INTERRUPTED: the run did not reach its end{stop}; these are the numbers "
+                 "of what was recorded\n" + table)
     if timeouts := lockstep_timeouts(s):
         table += ("\nNOT REPRODUCIBLE: " + ", ".join(f"{n} {what}" for what, n in timeouts)
                   + " (a process waited longer than timing.step_timeout_s, and the run went on "
