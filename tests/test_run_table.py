@@ -1,4 +1,4 @@
-"""The results table says how the run went, not only its measure (feswarm.tools.run_table):
+"""The results table says how the run went, not only its measure (feswarm.monitor.table):
 where an interrupted run stopped, realtime ticks started late, vehicles that stopped flying
 before the end and why, the scripted faults, and the rejections by kind."""
 
@@ -9,7 +9,7 @@ from pathlib import Path
 import msgspec
 
 from feswarm.kernel.results import Summary
-from feswarm.tools.run_table import format_table
+from feswarm.monitor.table import format_table
 
 
 def a_summary(**kw: object) -> Summary:

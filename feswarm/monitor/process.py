@@ -38,6 +38,7 @@ from feswarm.monitor.checkpoint import Checkpoint
 from feswarm.monitor.conflicts import conflict_note
 from feswarm.monitor.history_fill import fill_from_history
 from feswarm.monitor.recorder import Recorder
+from feswarm.monitor.table import format_table
 
 if TYPE_CHECKING:
     from feswarm.monitor.writer import RunRecord
@@ -239,8 +240,10 @@ def write_run(sc: Scenario, rec: Recorder, out: Path, run: RunRecord, plots: boo
                                             agents_alive(sc, t, rec.agent_events), plots=plots)
     measure = summary.formation or summary.coverage
     if measure is not None:  # an evaluated run has one
-        log.info("final error %.4f m, settle %s s, %d samples; wrote %s",
-                 measure.final_error_m, measure.settle_time_s, summary.samples, out)
+        settle = ("not settled" if measure.settle_time_s is None
+                  else f"settled {measure.settle_time_s:.2f} s after t_max")
+        log.info("final error %.4f m, %s, %d samples; wrote %s",
+                 measure.final_error_m, settle, summary.samples, out)
     return summary
 
 
@@ -291,6 +294,8 @@ def run_monitor(sc: Scenario, session: zenoh.Session, ident: str, out: Path,
                            interrupted=status != ExitStatus.SUCCESS, faults=rec.fault_events(),
                            router=router_of(session))
     summary = write_run(sc, rec, out, run, plots)
+    # The table `feswarm run` prints, also for a monitor started by hand (its log's wall).
+    print(format_table(summary, out, time.monotonic() - wall0), flush=True)
     write_monitor_report(out / "monitor.json", MonitorReport(
         wall_s=round(time.monotonic() - wall0, 3),
         frames_from_history=rec.from_history["frames"],

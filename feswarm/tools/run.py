@@ -17,7 +17,7 @@ a delay connects through a ``feswarm fault-relay`` it starts.
 
 The pieces: what the run is to do (feswarm.tools.run_plan), its processes
 (.run_children), its router for a cut (.router_child), the progress bar (.run_progress)
-and the results table (.run_table).
+and the results table (feswarm.monitor.table).
 """
 
 from __future__ import annotations
@@ -61,6 +61,7 @@ from feswarm.kernel.session import (
     open_session,
     router_config,
 )
+from feswarm.monitor.table import format_table
 from feswarm.tools.check import static_certificate
 from feswarm.tools.keys import Keys, fresh_keys
 from feswarm.tools.live_runs import LiveRun, announced
@@ -74,7 +75,6 @@ from feswarm.tools.run_children import (
 )
 from feswarm.tools.run_plan import Ending, Outcome, RunPlan
 from feswarm.tools.run_progress import Progress
-from feswarm.tools.run_table import format_table
 
 __all__ = ["Outcome", "RunPlan", "add_arguments", "free_local_endpoint", "launch", "main",
            "supervise"]
