@@ -1,8 +1,9 @@
 """The game's assumptions for one scenario, as certificate checks (feswarm.kernel.certificate).
 
 Formation (Sec. 4.1): the graph's structure (Assumption 6, Lemma 8), the step size against
-Lemma 9's bound, the optimum (4.6) inside the region along the masters' whole trajectories,
-and PPGD's contraction per step. Coverage (Sec. 4.2): the region, the demand's mass inside
+Lemma 9's bound, the optimum (4.6) inside the region and its vehicles no closer than the
+safety layer's separation along the masters' whole trajectories, and PPGD's contraction per
+step. Coverage (Sec. 4.2): the region, the demand's mass inside
 it, and Algorithm 2's first sensing radius. Pure functions of the scenario.
 """
 
@@ -69,6 +70,23 @@ def deepest_exit(p: Floats, names: list[str], times: Floats, lo: Floats, hi: Flo
                  f"{np.round(p[k, n], 3).tolist()}")
 
 
+def closest_pair(p: Floats, names: list[str], times: Floats, limit: float) -> Check:
+    """The safety layer's separation rule against the optimum: the least distance between
+    two vehicles of ``p`` (T, K, 3) over ``times``, and who and when. Below
+    ``min_separation_m`` the rule keeps stopping the vehicles short of the optimum, and the
+    formation cannot converge however long it flies."""
+    sq = np.einsum("tkd,tkd->tk", p, p)
+    d2 = sq[:, :, None] + sq[:, None, :] - 2.0 * np.einsum("tkd,tjd->tkj", p, p)
+    i, j = np.triu_indices(p.shape[1], 1)
+    pair = np.maximum(d2[:, i, j], 0.0)  # round-off can make a zero slightly negative
+    k, n = np.unravel_index(int(np.argmin(pair)), pair.shape)
+    return Check(part="formation", assumption="(4.6), separation rule", relation=">=",
+                 limit=limit, unit="m", value=float(np.sqrt(pair[k, n])),
+                 what="the vehicles at the optimum no closer than the safety layer's "
+                      "min_separation_m, along the masters' trajectories (closest pair)",
+                 detail=f"closest: {names[i[n]]} and {names[j[n]]} at t = {times[k]:.2f} s")
+
+
 def formation_checks(sc: Scenario) -> list[Check]:
     f: Part = "formation"
     followers, masters, edges = sc.followers, sc.masters, list(sc.graph.edges)
@@ -115,9 +133,13 @@ def formation_checks(sc: Scenario) -> list[Check]:
     out.append(deepest_exit(w, masters, times, safe_lo, safe_hi,
                             "the masters inside the region minus the safety margin, along "
                             "their trajectories (depth)"))
-    out.append(deepest_exit(optimal_formation(l_ii, l_mi, w), followers, times, safe_lo,
-                            safe_hi, "the optimum inside the region minus the safety margin, "
-                            "along the masters' trajectories (depth)"))
+    z = optimal_formation(l_ii, l_mi, w)
+    out.append(deepest_exit(z, followers, times, safe_lo, safe_hi,
+                            "the optimum inside the region minus the safety margin, along "
+                            "the masters' trajectories (depth)"))
+    if sc.safety.min_separation_m > 0 and len(sc.ids) > 1:
+        out.append(closest_pair(np.concatenate([w, z], axis=1), [*masters, *followers], times,
+                                sc.safety.min_separation_m))
     return out
 
 

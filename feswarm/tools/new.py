@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -21,7 +22,7 @@ import numpy as np
 from feswarm.kernel.assumptions import game_checks
 from feswarm.kernel.certificate import certificate, render
 from feswarm.kernel.exits import ExitStatus
-from feswarm.kernel.scenario import ScenarioError, load_scenario
+from feswarm.kernel.scenario import Scenario, ScenarioError, load_scenario
 from feswarm.math.graph import laplacian_blocks
 
 #: The share of Lemma 9's bound the step size is given.
@@ -250,6 +251,32 @@ def settled_duration(sc) -> tuple[float, float | None]:
     return min(LONGEST_S, 5.0 * math.ceil((sc.t_max_s + 1.5 * settle + 5.0) / 5.0)), settle
 
 
+def load_text(text: str, out: Path) -> Scenario:
+    """The scenario a file's ``text`` is, loaded as ``out`` would be (beside it, so that
+    nothing is left at ``out`` if it is refused)."""
+    with tempfile.TemporaryDirectory(dir=out.resolve().parent) as d:
+        path = Path(d) / out.name
+        path.write_text(text)
+        return load_scenario(path)
+
+
+def refuse_crowded(sc: Scenario, n: int) -> None:
+    """ScenarioError naming ``--followers`` when the optimum puts two vehicles closer than
+    the safety layer's separation: its rule would stop them short of it on every tick, and
+    the formation would never converge (the certificate's "(4.6), separation rule")."""
+    check = next((c for c in game_checks(sc) if c.assumption == "(4.6), separation rule"),
+                 None)
+    if check is None or check.passed:
+        return
+    # The optimum spaces the path's n + 1 links evenly: the same path fits this many.
+    fits = max(0, math.floor(check.value * (n + 1) / check.limit + 1e-9) - 1)
+    raise ScenarioError(
+        f"`--followers {n}`: at the optimum, neighbours on the path m1 - f1 - ... - m2 would "
+        f"be {check.value:.3f} m apart ({check.detail}), closer than the safety layer's "
+        f"min_separation_m {check.limit} m, which would stop them short of it on every tick; "
+        f"at most {fits} followers fit in this region, or give a larger `--region`")
+
+
 def main(args: argparse.Namespace) -> int:
     lo, hi = parse_region(args.region)
     if args.kind == "formation":
@@ -270,6 +297,7 @@ def main(args: argparse.Namespace) -> int:
         raise ScenarioError(f"`--out`: {out} exists; give --force to overwrite it")
     if args.kind == "formation":
         text, mu, bound = formation_text(name, n, lo, hi)
+        refuse_crowded(load_text(text, out), n)
         out.write_text(text)
         print(f"flying {out} in process to choose its duration ...", flush=True)
         duration, settle = settled_duration(load_scenario(out))
