@@ -35,7 +35,7 @@ from typing import Any, NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from .owens import dphi, gauss_legendre, ndtr, owens_t, phi1
+from .owens import gauss_legendre, ndtr, normal_on_segment, owens_t, phi1
 
 TAU_MAX = 46.0  # as density.radial: a Gaussian factor below e^-46 of the scale is dropped
 _TAU_POLE = (0.0, 0.02, 0.06, 0.16, 0.38, 0.8, 1.6, 2.9, 4.4, 6.0, 7.9, 10.0, 12.5, 15.2,
@@ -95,23 +95,29 @@ def _owen_edge(h1: float, sa: float, sb: float) -> float:
     return wb - wa if h1 > 0.0 else wa - wb
 
 
-def phi_moments_polygon(xs: Sequence[float], ys: Sequence[float]) -> PhiMoments2:
+def phi_moments_polygon(xs: Sequence[float], ys: Sequence[float], ex: Sequence[float],
+                        ey: Sequence[float]) -> PhiMoments2:
     """Standard normal moments over the counter-clockwise convex polygon (xs, ys) about its
     own origin: M0, M1 (x, y), M2 (xx, xy, yy) and the magnitude of their boundary terms
-    (``exact2d.abs_terms``, for the conditioning test), as ``exact2d.phi_moments_2d``."""
+    (``exact2d.abs_terms``, for the conditioning test), as ``exact2d.phi_moments_2d``.
+
+    (ex, ey) are the edges x_{k+1} - x_k, whitened from the cell's own vertex differences
+    (exact where the vertices are close: Sterbenz): an edge of a cell 1e-3 sigma wide taken
+    as the difference of its whitened ends, 3 sigma out, would lose 12 digits of its
+    direction (the reference's way, off by up to 1e-8 of such a cell's size in its centroid).
+    """
     n = len(xs)
     edges = []  # (h, sa, sb, nx, ny, tx, ty)
     dmin = math.inf
     outside = False
     for k in range(n):
         ax, ay = xs[k], ys[k]
-        bx, by = xs[k + 1 - n], ys[k + 1 - n]
-        tx, ty = bx - ax, by - ay
-        ln = math.hypot(tx, ty)
-        tx, ty = tx / ln, ty / ln
+        ln = math.hypot(ex[k], ey[k])
+        tx, ty = ex[k] / ln, ey[k] / ln
         nx, ny = ty, -tx  # outward
         h = nx * ax + ny * ay
-        sa, sb = tx * ax + ty * ay, tx * bx + ty * by
+        sa = tx * ax + ty * ay
+        sb = sa + ln
         edges.append((h, sa, sb, nx, ny, tx, ty))
         dmin = min(dmin, math.hypot(h, max(sa, -sb, 0.0)))
         outside = outside or h < 0.0
@@ -130,10 +136,11 @@ def phi_moments_polygon(xs: Sequence[float], ys: Sequence[float]) -> PhiMoments2
         m0 += term
         m0_abs += abs(term)
         ph = phi1(h)
-        w0 = ph * dphi(sa, sb)  # int_e phi dl
+        d0, d1 = normal_on_segment(sa, sb)
+        w0 = ph * d0  # int_e phi dl
         m1x -= nx * w0
         m1y -= ny * w0
-        g = ph * (phi1(sa) - phi1(sb))
+        g = ph * d1
         ex, ey = h * w0 * nx + g * tx, h * w0 * ny + g * ty  # int_e x phi
         jxx += nx * ex
         jxy += nx * ey
@@ -174,7 +181,8 @@ def uniform_polygon(verts: Sequence[Point]) -> tuple[float, float, float, float,
 class Component(NamedTuple):
     """One Gaussian component, prepared once per mixture: weight, mean, covariance (xx, xy,
     yy), its Cholesky factor L and L^{-1} (row-major 2 x 2, as ``GaussianMixture.cholesky``),
-    and sigma_max = sqrt of the covariance's largest eigenvalue (the skip bound)."""
+    and sigma_max, sigma_min = the square roots of the covariance's eigenvalues (the skip
+    bound; the small-cell test)."""
 
     w: float
     mx: float
@@ -183,6 +191,7 @@ class Component(NamedTuple):
     chol: tuple[float, float, float, float]
     inv: tuple[float, float, float, float]
     sigma_max: float
+    sigma_min: float
 
 
 Moments2 = tuple[float, float, float, float, float, float]  # mass, first (2), second (3)
@@ -194,7 +203,12 @@ def _component_moments(c: Component, verts: Sequence[Point]) -> tuple[Moments2, 
     i11, i12, i21, i22 = c.inv
     xs = [i11 * (x - c.mx) + i12 * (y - c.my) for x, y in verts]
     ys = [i21 * (x - c.mx) + i22 * (y - c.my) for x, y in verts]
-    m0, m1x, m1y, m2xx, m2xy, m2yy, cond = phi_moments_polygon(xs, ys)
+    n = len(verts)
+    dx = [verts[k + 1 - n][0] - verts[k][0] for k in range(n)]
+    dy = [verts[k + 1 - n][1] - verts[k][1] for k in range(n)]
+    ex = [i11 * a + i12 * b for a, b in zip(dx, dy)]
+    ey = [i21 * a + i22 * b for a, b in zip(dx, dy)]
+    m0, m1x, m1y, m2xx, m2xy, m2yy, cond = phi_moments_polygon(xs, ys, ex, ey)
     l11, l12, l21, l22 = c.chol
     lx, ly = l11 * m1x + l12 * m1y, l21 * m1x + l22 * m1y  # L M1
     # L M2 L^T, M2 symmetric
@@ -206,6 +220,44 @@ def _component_moments(c: Component, verts: Sequence[Point]) -> tuple[Moments2, 
            w * (m0 * mx * my + mx * ly + lx * my + ax * l21 + ay * l22),
            w * (m0 * my * my + 2.0 * my * ly + bx * l21 + by * l22))
     return out, w * m0, abs(w) * cond
+
+
+_DUFFY = tuple((u, (1.0 - u) * v, wu * wv * (1.0 - u))
+               for u, wu in gauss_legendre(8) for v, wv in gauss_legendre(8))  # on T = (0, e1, e2)
+SMALL = 0.5  # cells below this (whitened radius) x (1 + whitened distance): the cubature
+
+
+def _cubature_moments(c: Component, verts: Sequence[Point]) -> Moments2:
+    """w times the component's moments over a cell that is small against the component:
+    collapsed 8 x 8 Gauss-Legendre (exact to degree 15) on the fan of triangles from the
+    vertex mean, in coordinates about it. Across such a cell (whitened radius r, distance of
+    its mean d, r (1 + d) <= SMALL) the density's Taylor terms about the mean fall as
+    (r (1 + d))^k / k!, so the rule's relative error is below 2^-16 / 16! ~ 1e-18, where the
+    boundary sums cancel by the cell's perimeter against its area (1e-8 lost at 1e-4 m)."""
+    n = len(verts)
+    cx = sum(v[0] for v in verts) / n
+    cy = sum(v[1] for v in verts) / n
+    i11, i12, i21, i22 = c.inv
+    zx, zy = i11 * (cx - c.mx) + i12 * (cy - c.my), i21 * (cx - c.mx) + i22 * (cy - c.my)
+    norm = c.w * abs(i11 * i22 - i12 * i21) / (2.0 * math.pi)  # w / (2 pi sqrt det S)
+    acc = [0.0] * 6
+    for k in range(n):
+        ax, ay = verts[k][0] - cx, verts[k][1] - cy
+        bx, by = verts[k + 1 - n][0] - cx, verts[k + 1 - n][1] - cy
+        jac = abs(ax * by - ay * bx)  # twice the triangle's area; the rule's weights sum to 1/2
+        for s, t, w in _DUFFY:
+            qx, qy = s * ax + t * bx, s * ay + t * by  # about the vertex mean
+            x = zx + i11 * qx + i12 * qy
+            y = zy + i21 * qx + i22 * qy
+            f = w * jac * math.exp(-0.5 * (x * x + y * y))
+            px, py = cx + qx, cy + qy
+            acc[0] += f
+            acc[1] += f * px
+            acc[2] += f * py
+            acc[3] += f * px * px
+            acc[4] += f * px * py
+            acc[5] += f * py * py
+    return acc[0] * norm, acc[1] * norm, acc[2] * norm, acc[3] * norm, acc[4] * norm, acc[5] * norm
 
 
 def mass_bound(c: Component, cx: float, cy: float, radius: float) -> float:
@@ -257,7 +309,13 @@ def cell_moments_2d(verts: Sequence[Point], components: Sequence[Component], uni
     for j, (_, k) in enumerate(bounds):
         if rest[j] <= SKIP_FRACTION * total:
             break  # all that is left weighs below round-off of what is summed
-        m, mass, cond = _component_moments(components[k], verts)
+        c = components[k]
+        dist = math.hypot(c.mx - cx, c.my - cy) / c.sigma_min  # whitened, at most
+        if radius / c.sigma_min * (1.0 + dist) <= SMALL:
+            m = _cubature_moments(c, verts)
+            mass, cond = m[0], 0.0
+        else:
+            m, mass, cond = _component_moments(c, verts)
         parts.append((k, m, cond))
         if math.isfinite(mass):
             total += abs(mass)
@@ -281,10 +339,11 @@ def _prepared(weights: tuple[float, ...], means: tuple[float, ...],
     out = []
     for j in range(k):
         a, b, d = covs[4 * j], covs[4 * j + 1], covs[4 * j + 3]
-        lam = 0.5 * (a + d) + math.hypot(0.5 * (a - d), b)  # the largest eigenvalue
+        half = math.hypot(0.5 * (a - d), b)
+        lam = 0.5 * (a + d) + half  # the largest eigenvalue; the smallest, from the det
         out.append(Component(weights[j], means[2 * j], means[2 * j + 1], (a, b, d),
                              tuple(chol[j].ravel().tolist()), tuple(inv[j].ravel().tolist()),
-                             math.sqrt(lam)))
+                             math.sqrt(lam), math.sqrt((a * d - b * b) / lam)))
     return tuple(out)
 
 
