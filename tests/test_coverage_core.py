@@ -295,3 +295,36 @@ def test_the_agents_step_equals_the_reference(seed, n, r0, who, k):
     z = lloyd_step(me, got.vertices, rho, nu=0.1, lo=LO, hi=HI)
     ref = project_box_ball(cell_moments(full, rho).centroid, LO, HI, me, 0.1)
     np.testing.assert_allclose(z, ref, rtol=0, atol=1e-9 * DIAG)  # 1e-9 relative
+
+
+@settings(max_examples=300, deadline=None)
+@given(h1=st.floats(-12, 12).filter(lambda v: abs(v) > 1e-3), alpha=st.floats(0, 15),
+       length=st.floats(1e-9, 30))
+def test_the_compiled_tail_equals_the_plain_float_one(h1, alpha, length):
+    """tail_jit (numba, for mixtures of >= 8 components) against moments2d's loop."""
+    from feswarm.math.tail_jit import tail_half_edge
+
+    ref = moments2d._tail_half_edge(h1, alpha, alpha + length)
+    assert tail_half_edge(h1, alpha, alpha + length) == pytest.approx(ref, rel=1e-14, abs=1e-300)
+
+
+@pytest.mark.multiprocess  # one short interpreter: only a fresh one shows what a role imports
+def test_the_seed_agent_imports_neither_scipy_nor_numba():
+    """A 2D coverage agent's modules, and a step with the seed's one-component demand, load
+    neither scipy (the reference path's) nor numba (+52 MB; many-component mixtures only)."""
+    import subprocess
+    import sys
+
+    code = ("import sys, numpy as np\n"
+            "from feswarm.agents import coverage_planner\n"
+            "from feswarm.agents.coverage import adjustable_radius_cell, lloyd_step\n"
+            "from feswarm.math.density import GaussianMixture\n"
+            "lo, hi = np.array([-2.0, -2.0]), np.array([2.0, 2.0])\n"
+            "p = np.array([[0.5, 0.2], [-1.0, 1.0], [1.0, -1.0]])\n"
+            "cell = adjustable_radius_cell(p[0], lambda r: p[1:], lo, hi, r0=1.0)\n"
+            "rho = GaussianMixture.single([0.1, 0.2], np.eye(2) * 0.3, uniform=0.01)\n"
+            "lloyd_step(p[0], cell.vertices, rho, nu=0.1, lo=lo, hi=hi)\n"
+            "print(sorted({m.split('.')[0] for m in sys.modules} & {'scipy', 'numba'}))\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True, timeout=120)
+    assert out.stdout.strip() == "[]"

@@ -28,7 +28,7 @@ by at most 2^-53 M (relative round-off), and the centroid, C_k being inside the 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from functools import lru_cache
 from typing import Any, NamedTuple
 
@@ -74,13 +74,17 @@ def _tail_half_edge(h1: float, alpha: float, beta: float) -> float:
     return -h1 * total * _INV_2PI
 
 
-def _tail_edge(h1: float, sa: float, sb: float) -> float:
+HalfEdge = Callable[[float, float, float], float]
+JIT_COMPONENTS = 8  # from this many components the half-edges run compiled (tail_jit)
+
+
+def _tail_edge(h1: float, sa: float, sb: float, half: HalfEdge) -> float:
     """The tail field's flux through one edge: its two half-edges of |s|."""
     out = 0.0
     if sb > 0.0 and sb > max(sa, 0.0):
-        out += _tail_half_edge(h1, max(sa, 0.0), sb)
+        out += half(h1, max(sa, 0.0), sb)
     if sa < 0.0 and -sa > max(-sb, 0.0):
-        out += _tail_half_edge(h1, max(-sb, 0.0), -sa)
+        out += half(h1, max(-sb, 0.0), -sa)
     return out
 
 
@@ -96,7 +100,7 @@ def _owen_edge(h1: float, sa: float, sb: float) -> float:
 
 
 def phi_moments_polygon(xs: Sequence[float], ys: Sequence[float], ex: Sequence[float],
-                        ey: Sequence[float]) -> PhiMoments2:
+                        ey: Sequence[float], half: HalfEdge = _tail_half_edge) -> PhiMoments2:
     """Standard normal moments over the counter-clockwise convex polygon (xs, ys) about its
     own origin: M0, M1 (x, y), M2 (xx, xy, yy) and the magnitude of their boundary terms
     (``exact2d.abs_terms``, for the conditioning test), as ``exact2d.phi_moments_2d``.
@@ -129,7 +133,7 @@ def phi_moments_polygon(xs: Sequence[float], ys: Sequence[float], ex: Sequence[f
     for h, sa, sb, nx, ny, tx, ty in edges:
         if tail:
             near = math.hypot(h, max(sa, -sb, 0.0))
-            term = (_tail_edge(h, sa, sb) if near * near - dmin * dmin <= 2.0 * TAU_MAX
+            term = (_tail_edge(h, sa, sb, half) if near * near - dmin * dmin <= 2.0 * TAU_MAX
                     else 0.0)  # the others weigh ~ e^-46 of it
         else:
             term = _owen_edge(h, sa, sb)
@@ -141,13 +145,13 @@ def phi_moments_polygon(xs: Sequence[float], ys: Sequence[float], ex: Sequence[f
         m1x -= nx * w0
         m1y -= ny * w0
         g = ph * d1
-        ex, ey = h * w0 * nx + g * tx, h * w0 * ny + g * ty  # int_e x phi
-        jxx += nx * ex
-        jxy += nx * ey
-        jyx += ny * ex
-        jyy += ny * ey
+        qx, qy = h * w0 * nx + g * tx, h * w0 * ny + g * ty  # int_e x phi
+        jxx += nx * qx
+        jxy += nx * qy
+        jyx += ny * qx
+        jyy += ny * qy
         w_abs += abs(w0)
-        j_abs += abs(ex) + abs(ey)
+        j_abs += abs(qx) + abs(qy)
     m2xx, m2yy = m0 - jxx, m0 - jyy
     m2xy = 0.5 * (-jxy - jyx)
     am0 = abs(m0)
@@ -197,7 +201,8 @@ class Component(NamedTuple):
 Moments2 = tuple[float, float, float, float, float, float]  # mass, first (2), second (3)
 
 
-def _component_moments(c: Component, verts: Sequence[Point]) -> tuple[Moments2, float, float]:
+def _component_moments(c: Component, verts: Sequence[Point], half: HalfEdge = _tail_half_edge
+                       ) -> tuple[Moments2, float, float]:
     """w times the component's moments over the polygon, the mass w M0 and its conditioning
     w * abs_terms (``density.moments``)."""
     i11, i12, i21, i22 = c.inv
@@ -208,7 +213,7 @@ def _component_moments(c: Component, verts: Sequence[Point]) -> tuple[Moments2, 
     dy = [verts[k + 1 - n][1] - verts[k][1] for k in range(n)]
     ex = [i11 * a + i12 * b for a, b in zip(dx, dy)]
     ey = [i21 * a + i22 * b for a, b in zip(dx, dy)]
-    m0, m1x, m1y, m2xx, m2xy, m2yy, cond = phi_moments_polygon(xs, ys, ex, ey)
+    m0, m1x, m1y, m2xx, m2xy, m2yy, cond = phi_moments_polygon(xs, ys, ex, ey, half)
     l11, l12, l21, l22 = c.chol
     lx, ly = l11 * m1x + l12 * m1y, l21 * m1x + l22 * m1y  # L M1
     # L M2 L^T, M2 symmetric
@@ -304,6 +309,9 @@ def cell_moments_2d(verts: Sequence[Point], components: Sequence[Component], uni
     rest = [0.0] * (len(bounds) + 1)  # rest[j]: the bounds of bounds[j:] summed
     for j in range(len(bounds) - 1, -1, -1):
         rest[j] = rest[j + 1] + bounds[j][0]
+    half: HalfEdge = _tail_half_edge
+    if len(components) >= JIT_COMPONENTS:
+        from .tail_jit import tail_half_edge as half  # numba: only for many components
     parts = []
     total = abs(acc[0])
     for j, (_, k) in enumerate(bounds):
@@ -315,7 +323,7 @@ def cell_moments_2d(verts: Sequence[Point], components: Sequence[Component], uni
             m = _cubature_moments(c, verts)
             mass, cond = m[0], 0.0
         else:
-            m, mass, cond = _component_moments(c, verts)
+            m, mass, cond = _component_moments(c, verts, half)
         parts.append((k, m, cond))
         if math.isfinite(mass):
             total += abs(mass)
