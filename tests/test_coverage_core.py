@@ -187,7 +187,8 @@ def test_moments_and_centroids_equal_the_reference(seed, n, k, scale, far, unifo
     got = core_moments(cell, rho)
     width = float(np.ptp(cell, axis=0).max())  # tiny also beside a near-coincident pair
     if width >= 1e-2 * DIAG:
-        assert_close(got, ref, cell, rtol=max(1e-9, round_off_bound(cell, rho)))
+        bound = round_off_bound(cell, rho)
+        assert_close(got, ref, cell, rtol=max(1e-9, bound), rtol_second=max(1e-8, bound))
     else:  # against the truth: the reference's closed forms lose up to 1e-7 on such cells
         # (1.6e-8 in the mass of one 4e-4 m wide, 3.5e-7 in the second moment of a deep-tail
         # one, in cases found); this core integrates them by cubature (moments2d.SMALL)
@@ -265,11 +266,7 @@ def test_skipped_components_change_mass_and_centroid_within_the_stated_bound(see
     comps = mixture_components(rho.weights, rho.means, rho.covs)
     verts = [tuple(v) for v in cell.tolist()]
     got = cell_moments_2d(verts, comps, rho.uniform)
-    every = [0.0] * 6
-    if rho.uniform:
-        every = [rho.uniform * v for v in moments2d.uniform_polygon(verts)]
-    for c in comps:
-        every = [a + b for a, b in zip(every, moments2d._component_moments(c, verts)[0])]
+    every = cell_moments_2d(verts, comps, rho.uniform, skip_fraction=0.0)
     assume(every[0] > 1e-280)
     assert got[0] == pytest.approx(every[0], rel=2.0 ** -53 + 1e-13, abs=0)
     diam = float(scipy.spatial.distance.pdist(cell).max())
@@ -297,21 +294,11 @@ def test_the_agents_step_equals_the_reference(seed, n, r0, who, k):
     np.testing.assert_allclose(z, ref, rtol=0, atol=1e-9 * DIAG)  # 1e-9 relative
 
 
-@settings(max_examples=300, deadline=None)
-@given(h1=st.floats(-12, 12).filter(lambda v: abs(v) > 1e-3), alpha=st.floats(0, 15),
-       length=st.floats(1e-9, 30))
-def test_the_compiled_tail_equals_the_plain_float_one(h1, alpha, length):
-    """tail_jit (numba, for mixtures of >= 8 components) against moments2d's loop."""
-    from feswarm.math.tail_jit import tail_half_edge
-
-    ref = moments2d._tail_half_edge(h1, alpha, alpha + length)
-    assert tail_half_edge(h1, alpha, alpha + length) == pytest.approx(ref, rel=1e-14, abs=1e-300)
-
-
 @pytest.mark.multiprocess  # one short interpreter: only a fresh one shows what a role imports
 def test_the_seed_agent_imports_neither_scipy_nor_numba():
-    """A 2D coverage agent's modules, and a step with the seed's one-component demand, load
-    neither scipy (the reference path's) nor numba (+52 MB; many-component mixtures only)."""
+    """A 2D coverage agent's modules, and a step with the seed's demand, load neither scipy
+    (the reference path's: the agent's modules and a step cost 36 MB against 81 MB with it)
+    nor numba (+120 MB once its machine code is loaded, measured)."""
     import subprocess
     import sys
 

@@ -28,7 +28,7 @@ by at most 2^-53 M (relative round-off), and the centroid, C_k being inside the 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from functools import lru_cache
 from typing import Any, NamedTuple
 
@@ -58,15 +58,16 @@ def _tail_half_edge(h1: float, alpha: float, beta: float) -> float:
     a2 = alpha * alpha
     total = 0.0
     left = alpha
+    exp, sqrt = math.exp, math.sqrt  # locals: this loop is most of a far component's cost
     for tau in _TAU_POLE[1:]:
-        right = min(math.sqrt(a2 + 2.0 * tau), end)
+        right = min(sqrt(a2 + 2.0 * tau), end)
         ln = right - left
         if ln > 0.0:
             piece = 0.0
             for x, w in _GL8:
                 s = left + ln * x
                 u = hh + s * s
-                piece += w * math.exp(-0.5 * u) / u
+                piece += w * exp(-0.5 * u) / u
             total += piece * ln
         if right >= end:
             break
@@ -74,17 +75,13 @@ def _tail_half_edge(h1: float, alpha: float, beta: float) -> float:
     return -h1 * total * _INV_2PI
 
 
-HalfEdge = Callable[[float, float, float], float]
-JIT_COMPONENTS = 8  # from this many components the half-edges run compiled (tail_jit)
-
-
-def _tail_edge(h1: float, sa: float, sb: float, half: HalfEdge) -> float:
+def _tail_edge(h1: float, sa: float, sb: float) -> float:
     """The tail field's flux through one edge: its two half-edges of |s|."""
     out = 0.0
     if sb > 0.0 and sb > max(sa, 0.0):
-        out += half(h1, max(sa, 0.0), sb)
+        out += _tail_half_edge(h1, max(sa, 0.0), sb)
     if sa < 0.0 and -sa > max(-sb, 0.0):
-        out += half(h1, max(-sb, 0.0), -sa)
+        out += _tail_half_edge(h1, max(-sb, 0.0), -sa)
     return out
 
 
@@ -100,7 +97,7 @@ def _owen_edge(h1: float, sa: float, sb: float) -> float:
 
 
 def phi_moments_polygon(xs: Sequence[float], ys: Sequence[float], ex: Sequence[float],
-                        ey: Sequence[float], half: HalfEdge = _tail_half_edge) -> PhiMoments2:
+                        ey: Sequence[float]) -> PhiMoments2:
     """Standard normal moments over the counter-clockwise convex polygon (xs, ys) about its
     own origin: M0, M1 (x, y), M2 (xx, xy, yy) and the magnitude of their boundary terms
     (``exact2d.abs_terms``, for the conditioning test), as ``exact2d.phi_moments_2d``.
@@ -133,7 +130,7 @@ def phi_moments_polygon(xs: Sequence[float], ys: Sequence[float], ex: Sequence[f
     for h, sa, sb, nx, ny, tx, ty in edges:
         if tail:
             near = math.hypot(h, max(sa, -sb, 0.0))
-            term = (_tail_edge(h, sa, sb, half) if near * near - dmin * dmin <= 2.0 * TAU_MAX
+            term = (_tail_edge(h, sa, sb) if near * near - dmin * dmin <= 2.0 * TAU_MAX
                     else 0.0)  # the others weigh ~ e^-46 of it
         else:
             term = _owen_edge(h, sa, sb)
@@ -201,8 +198,7 @@ class Component(NamedTuple):
 Moments2 = tuple[float, float, float, float, float, float]  # mass, first (2), second (3)
 
 
-def _component_moments(c: Component, verts: Sequence[Point], half: HalfEdge = _tail_half_edge
-                       ) -> tuple[Moments2, float, float]:
+def _component_moments(c: Component, verts: Sequence[Point]) -> tuple[Moments2, float, float]:
     """w times the component's moments over the polygon, the mass w M0 and its conditioning
     w * abs_terms (``density.moments``)."""
     i11, i12, i21, i22 = c.inv
@@ -213,7 +209,7 @@ def _component_moments(c: Component, verts: Sequence[Point], half: HalfEdge = _t
     dy = [verts[k + 1 - n][1] - verts[k][1] for k in range(n)]
     ex = [i11 * a + i12 * b for a, b in zip(dx, dy)]
     ey = [i21 * a + i22 * b for a, b in zip(dx, dy)]
-    m0, m1x, m1y, m2xx, m2xy, m2yy, cond = phi_moments_polygon(xs, ys, ex, ey, half)
+    m0, m1x, m1y, m2xx, m2xy, m2yy, cond = phi_moments_polygon(xs, ys, ex, ey)
     l11, l12, l21, l22 = c.chol
     lx, ly = l11 * m1x + l12 * m1y, l21 * m1x + l22 * m1y  # L M1
     # L M2 L^T, M2 symmetric
@@ -286,7 +282,7 @@ def _quadrature(c: Component, verts: Sequence[Point], rtol: float) -> Moments2:
 
 
 def cell_moments_2d(verts: Sequence[Point], components: Sequence[Component], uniform: float,
-                    *, rtol: float = 1e-10) -> Moments2:
+                    *, rtol: float = 1e-10, skip_fraction: float = SKIP_FRACTION) -> Moments2:
     """Mass, first (x, y) and second moment (xx, xy, yy) of rho over the counter-clockwise
     convex polygon ``verts``: ``density.cell_moments`` in 2D, on plain floats.
 
@@ -294,8 +290,9 @@ def cell_moments_2d(verts: Sequence[Point], components: Sequence[Component], uni
     moments, or, where its boundary sums lose more than ``rtol`` of the cell's mass
     (2^-52 w abs_terms > rtol total, as the reference), by the volume quadrature. Components
     are visited largest mass bound first, and the rest skipped once their bounds sum to at
-    most 2^-53 of the mass summed (the module's bound: the mass changes by at most that
-    fraction, the centroid by at most that fraction of the cell's diameter).
+    most ``skip_fraction`` (2^-53) of the mass summed (the module's bound: the mass changes
+    by at most that fraction, the centroid by at most that fraction of the cell's diameter);
+    0 skips only components whose bound is 0.
     """
     n = len(verts)
     cx = sum(v[0] for v in verts) / n
@@ -309,13 +306,10 @@ def cell_moments_2d(verts: Sequence[Point], components: Sequence[Component], uni
     rest = [0.0] * (len(bounds) + 1)  # rest[j]: the bounds of bounds[j:] summed
     for j in range(len(bounds) - 1, -1, -1):
         rest[j] = rest[j + 1] + bounds[j][0]
-    half: HalfEdge = _tail_half_edge
-    if len(components) >= JIT_COMPONENTS:
-        from .tail_jit import tail_half_edge as half  # numba: only for many components
     parts = []
     total = abs(acc[0])
     for j, (_, k) in enumerate(bounds):
-        if rest[j] <= SKIP_FRACTION * total:
+        if rest[j] <= skip_fraction * total:
             break  # all that is left weighs below round-off of what is summed
         c = components[k]
         dist = math.hypot(c.mx - cx, c.my - cy) / c.sigma_min  # whitened, at most
@@ -323,7 +317,7 @@ def cell_moments_2d(verts: Sequence[Point], components: Sequence[Component], uni
             m = _cubature_moments(c, verts)
             mass, cond = m[0], 0.0
         else:
-            m, mass, cond = _component_moments(c, verts, half)
+            m, mass, cond = _component_moments(c, verts)
         parts.append((k, m, cond))
         if math.isfinite(mass):
             total += abs(mass)
