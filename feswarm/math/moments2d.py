@@ -14,7 +14,11 @@ with, by the divergence theorem (``density.exact2d``), M1 = -sum_e n_e int_e phi
 M2 = I M0 - sum_e n_e (int_e x phi)^T, and M0 from the edges: the Owen's T sum near the
 origin, the flux of the tail field (``density.radial``, TAIL_2D) far from it. A component
 whose boundary sums cancel (conditioning test of ``density.moments``) is integrated by the
-reference's volume quadrature, imported only then.
+reference's volume quadrature, imported only then. Two departures from the reference's
+evaluation, both toward the exact value: the edges are whitened from the cell's own vertex
+differences (``phi_moments_polygon``), and a cell small against a component is integrated
+by a fixed cubature (``_cubature_moments``), where the boundary sums cancel by the cell's
+perimeter against its area (the reference loses up to 1e-7 relative on cells 1e-4 m wide).
 
 A component may be skipped (``cell_moments_2d``): its whitened distance from the cell is at
 least d_k = (|m_k - c| - R) / sigma_max,k (c, R a circle holding the cell, sigma_max,k^2 the
