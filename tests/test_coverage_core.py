@@ -176,8 +176,9 @@ def assert_close(got, ref, cell, rtol=1e-9, rtol_second=1e-8):
 def test_moments_and_centroids_equal_the_reference(seed, n, k, scale, far, uniform):
     """To 1e-9 relative (the second moment 1e-8, the reference's own tested accuracy in
     tests/test_coverage_math.py). Cells under 1e-2 of the box (tiny, or beside a
-    near-coincident pair), whose boundary sums cancel by their edges against their area,
-    to 1e-9 of the refined volume quadrature (``truth``) instead."""
+    near-coincident pair) and cells whose boundary sums cancel beyond 1e-10
+    (``round_off_bound``) against the refined volume quadrature (``truth``) instead, within
+    that bound."""
     rng = np.random.default_rng(seed)
     p = configuration(seed, n, scale)
     rho = random_mixture(rng, k, far, uniform)
@@ -186,13 +187,15 @@ def test_moments_and_centroids_equal_the_reference(seed, n, k, scale, far, unifo
     assume(ref.mass > 1e-280)  # a cell with no representable demand has no centroid
     got = core_moments(cell, rho)
     width = float(np.ptp(cell, axis=0).max())  # tiny also beside a near-coincident pair
-    if width >= 1e-2 * DIAG:
-        bound = round_off_bound(cell, rho)
-        assert_close(got, ref, cell, rtol=max(1e-9, bound), rtol_second=max(1e-8, bound))
-    else:  # against the truth: the reference's closed forms lose up to 1e-7 on such cells
-        # (1.6e-8 in the mass of one 4e-4 m wide, 3.5e-7 in the second moment of a deep-tail
-        # one, in cases found); this core integrates them by cubature (moments2d.SMALL)
-        assert_close(got, truth(cell, rho), cell)
+    bound = round_off_bound(cell, rho)
+    if width >= 1e-2 * DIAG and bound <= 1e-10:
+        assert_close(got, ref, cell)
+    else:  # against the truth: where the boundary sums cancel (tiny cells, slivers deep in
+        # the tail) the reference's closed forms lose up to 1e-6 (8e-7 in the second moment
+        # of a sliver 2e-6 m wide at 1e-117 found; 1.6e-8 in the mass of a cell 4e-4 m wide);
+        # this core integrates small cells by cubature (moments2d.SMALL)
+        assert_close(got, truth(cell, rho), cell, rtol=max(1e-9, bound),
+                     rtol_second=max(1e-8, bound))
 
 
 def round_off_bound(cell: np.ndarray, rho: GaussianMixture) -> float:
@@ -315,3 +318,18 @@ def test_the_seed_agent_imports_neither_scipy_nor_numba():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True, timeout=120)
     assert out.stdout.strip() == "[]"
+
+
+@settings(max_examples=200, deadline=None)
+@given(seed=st.integers(0, 2**31), k=st.integers(1, 6))
+def test_the_plain_float_cholesky_equals_numpys(seed, k):
+    """To round-off amplified by the covariance's condition number (d - l21^2 cancels)."""
+    rho = random_mixture(np.random.default_rng(seed), k, False, 0.0)
+    chol, inv, _ = rho.cholesky()
+    for c, lk, lik, cov in zip(mixture_components(rho.weights, rho.means, rho.covs), chol, inv,
+                               rho.covs):
+        ev = np.linalg.eigvalsh(cov)
+        tol = 1e-15 * (1 + ev[1] / ev[0])
+        for got, ref in ((c.chol, lk), (c.inv, lik)):
+            np.testing.assert_allclose(np.reshape(got, (2, 2)), ref, rtol=0,
+                                       atol=tol * np.abs(ref).max())

@@ -336,19 +336,25 @@ def cell_moments_2d(verts: Sequence[Point], components: Sequence[Component], uni
 @lru_cache(maxsize=16)
 def _prepared(weights: tuple[float, ...], means: tuple[float, ...],
               covs: tuple[float, ...]) -> tuple[Component, ...]:
-    from .density.mixture import GaussianMixture  # numpy only (Cholesky factors, cached)
-
-    k = len(weights)
-    rho = GaussianMixture(np.array(weights), np.array(means).reshape(k, 2),
-                          np.array(covs).reshape(k, 2, 2))
-    chol, inv, _ = rho.cholesky()
+    """The components with their 2 x 2 Cholesky factors on plain floats (a moving demand is
+    a new mixture every step, and numpy's Cholesky and inverse cost more than a cell's
+    moments): L = [[sqrt a, 0], [b / l11, sqrt(d - l21^2)]] (LAPACK's order of operations),
+    L^{-1} = [[1 / l11, 0], [-l21 / (l11 l22), 1 / l22]]; equal to ``GaussianMixture.cholesky``
+    to round-off (tests/test_coverage_core.py)."""
     out = []
-    for j in range(k):
+    for j in range(len(weights)):
         a, b, d = covs[4 * j], covs[4 * j + 1], covs[4 * j + 3]
+        if not (a > 0.0 and a * d - b * b > 0.0):
+            raise ValueError(f"component {j}: covariance {[[a, b], [b, d]]} is not "
+                             "positive definite")
+        l11 = math.sqrt(a)
+        l21 = b / l11
+        l22 = math.sqrt(d - l21 * l21)
         half = math.hypot(0.5 * (a - d), b)
         lam = 0.5 * (a + d) + half  # the largest eigenvalue; the smallest, from the det
         out.append(Component(weights[j], means[2 * j], means[2 * j + 1], (a, b, d),
-                             tuple(chol[j].ravel().tolist()), tuple(inv[j].ravel().tolist()),
+                             (l11, 0.0, l21, l22),
+                             (1.0 / l11, 0.0, -l21 / (l11 * l22), 1.0 / l22),
                              math.sqrt(lam), math.sqrt((a * d - b * b) / lam)))
     return tuple(out)
 
