@@ -20,10 +20,15 @@ RECENT_SETPOINTS = 4
 
 
 def answers(held: tuple[wire.Setpoint, ...], k: int) -> bool:
-    """Whether the setpoints ``held`` for one vehicle answer tick ``k`` itself: an answer
-    to k + 1 that overtook a lost one to k does not (the plant sends k again, and its agent
-    answers it again; one that never does is given up on at the step timeout, counted)."""
-    return any(p.tick == k for p in held)
+    """Whether the setpoints ``held`` for one vehicle answer tick ``k``. An agent that
+    answers every tick (it answered k - 1, or k is the first) must have answered k itself:
+    its answer to k + 1, which overtook a lost one to k, does not (the plant sends k again,
+    and the agent answers it again). One that joined late (restarted) is waited for from
+    its first answer on: any answer to k or later."""
+    ticks = {p.tick for p in held}
+    if not ticks or max(ticks) < k:
+        return False
+    return k in ticks or not (k == 0 or k - 1 in ticks)
 
 
 class SetpointInbox:
@@ -92,7 +97,9 @@ class SetpointInbox:
                                     f"tick {sp.tick} seq {sp.seq} held already")
                 return
             behind = len(prev) == RECENT_SETPOINTS and sp.tick < prev[0].tick
-            if behind or any(p.tick == sp.tick for p in prev):
+            # Sent before the later answers held (its sequence below theirs), or not lost.
+            after = any(p.seq < sp.seq for p in prev if p.tick > sp.tick)
+            if behind or after or any(p.tick == sp.tick for p in prev):
                 last = prev[-1]
                 self.rejects.reject("Setpoint: stale", key, f"tick {sp.tick} seq {sp.seq} "
                                     f"after tick {last.tick} seq {last.seq}")
