@@ -93,9 +93,16 @@ class DensityInbox:
             self._reach(msg.tick, key)
             return
         order = self.version_order
-        if any(v == msg.version for v, _, _ in self.versions):
-            # The driver repeats its current version (a heartbeat): one below the newest
-            # held means that the newer ones were not its own. Undo them.
+        if any(v == msg.version for v, _, _ in self.versions):  # held, below the newest
+            newer = [valid_from for v, valid_from, _ in self.versions if v > msg.version]
+            if not newer or msg.tick < newer[0]:
+                # A resend (the plant sent a tick again, and the driver its recent ticks):
+                # the version was current at that tick, as held. Nothing to take or undo;
+                # undoing the newer ones would plan a tick already reached on an older demand
+                # until the resend brought them back (64-agent runs differed so).
+                return
+            # The driver says that this version is current at a tick from which a newer
+            # one held would hold: those newer ones were not its own. Undo them.
             with self.cond:
                 self.rejects.reject("Density: jump undone", key,
                                     f"{msg.version} after {order.last}: {order.last} refused")

@@ -1,0 +1,135 @@
+"""Lockstep's contract at any N and any load (issue 26, item 0): a tick's result depends only
+on that tick's inputs, never on which message arrived first, or on whether a tick was sent
+again. In-process tests of the pure logic that the 64-agent runs exposed; the whole runs are
+tests/test_load.py's and bench/bench_repro.py's.
+
+The demand: the plant sends a tick again while it waits (feswarm.host.lockstep), the density
+driver then sends its recent ticks again (feswarm.tools.density_driver), and an agent took
+each older version in that resend for a heartbeat saying that the newer ones were not the
+driver's: it dropped them, and took them back a message later. A planner that looked in
+between planned its tick on an older demand.
+"""
+
+from __future__ import annotations
+
+import logging
+from types import SimpleNamespace
+
+import msgspec
+from feswarm.agents.coverage_planner import DensityInbox
+from hypothesis import given
+from hypothesis import strategies as st
+
+from feswarm.kernel import wire
+from feswarm.kernel.scenario import load_scenario
+from feswarm.tools.density_driver import Clock, Driver
+from tests.conftest import ROOT
+
+SCENARIOS = ROOT / "tests" / "scenarios"
+#: The ticks below the newest reached that a lockstep planner may still ask for: it plans
+#: tick k while the plant has published k + 1 and the driver is LOOKAHEAD_TICKS past that.
+BEHIND = 8
+
+
+def as_sample(raw: bytes) -> SimpleNamespace:
+    return SimpleNamespace(key_expr="fes/v1/cov64/density",
+                           payload=SimpleNamespace(to_bytes=lambda: raw))
+
+
+def clock(tick: int, *, resent: bool = False) -> Clock:
+    c = Clock(wire.Rejects(logging.getLogger("test")))
+    c.tick, c.resent = tick, resent
+    return c
+
+
+def driver_output(ticks: int, resend_at: list[int]) -> list[bytes]:
+    """What the real driver of cov64 (a demand that moves on every tick) publishes while the
+    plant's newest pose goes 0, 1, ..., ``ticks`` - 1, with the plant sending an older tick
+    again (its resend of a tick that waits) at each tick of ``resend_at``."""
+    sc = load_scenario(SCENARIOS / "cov64.toml")
+    out: list[bytes] = []
+    driver = Driver(sc, "density", SimpleNamespace(put=out.append))
+    driver.step(clock(-1))
+    for k in range(ticks):
+        driver.last_resend = -1e9  # the driver's rate limit is wall clock: not tested here
+        driver.step(clock(k, resent=k in resend_at))
+    return out
+
+
+def mean_x(raw: bytes) -> float:
+    return msgspec.msgpack.decode(raw, type=wire.Density).components[0].mean[0]
+
+
+def truth(ticks: int) -> dict[int, float]:
+    """The demand valid at each tick (its first component's mean, x), as the driver
+    computed it."""
+    out: dict[int, float] = {}
+    for raw in driver_output(ticks, resend_at=[]):
+        msg = msgspec.msgpack.decode(raw, type=wire.Density)
+        for k in range(msg.valid_from, ticks + BEHIND):
+            out[k] = msg.components[0].mean[0]
+    return out
+
+
+def planned_on(inbox: DensityInbox) -> dict[int, float]:
+    """The demand of each recent tick the inbox has reached: what a lockstep planner reads
+    once ``wait_for_tick`` has passed."""
+    return {k: float(inbox.at(k).means[0][0])
+            for k in range(max(0, inbox.reached - BEHIND), inbox.reached + 1)}
+
+
+def assert_every_tick_on_its_own_demand(out: list[bytes]) -> DensityInbox:
+    """Feed ``out`` to an agent's inbox one message at a time; after each one, every recent
+    tick it has reached must be planned on the demand valid at that tick."""
+    right = truth(len(out))
+    inbox = DensityInbox(2, wire.Rejects(logging.getLogger("test")), 10**6)
+    for n, raw in enumerate(out):
+        inbox.on_sample(as_sample(raw))
+        now = planned_on(inbox)
+        assert now == {k: right[k] for k in now}, f"after message {n}"
+    return inbox
+
+
+def test_a_resent_tick_never_changes_the_demand_a_tick_is_planned_on():
+    """The plant's resends bring the driver's: after every message, each tick reached is
+    planned on the demand valid at it (a resend repeats what was said, and undoes nothing),
+    and the inbox ends where one that saw no resend ends."""
+    ticks = 40
+    right = truth(ticks)
+    assert len({right[k] for k in range(ticks)}) == ticks  # the demand moves every tick
+    quiet = assert_every_tick_on_its_own_demand(driver_output(ticks, resend_at=[]))
+    resent = driver_output(ticks, resend_at=[1, 2, 9, 25])
+    assert len(resent) > 2 * ticks  # the resends are in it
+    inbox = assert_every_tick_on_its_own_demand(resent)
+    assert "Density: jump undone" not in inbox.rejects.by_kind
+    assert inbox.version == quiet.version and inbox.reached == quiet.reached
+
+
+@given(st.lists(st.integers(0, 39), max_size=6))
+def test_resends_at_any_ticks_leave_every_tick_on_its_own_demand(resends):
+    """Whichever ticks the plant sends again, however often."""
+    assert_every_tick_on_its_own_demand(driver_output(40, resend_at=resends))
+
+
+def density(version: int, valid_from: int, tick: int, mean: float) -> bytes:
+    return wire.encode(wire.Density(
+        sender="density", seq=tick, t=0.0, version=version, components=[
+            wire.GaussianComponent(weight=1.0, mean=(mean, 0.0, 1.0), cov=(1, 0, 0, 1, 0, 1))],
+        valid_from=valid_from, tick=tick))
+
+
+def test_a_held_version_said_current_after_a_newer_one_holds_still_undoes_the_newer():
+    """What the undo is for: a forged version ahead of the driver's. The driver's next word
+    that its own (older) version is current at a tick from which the forged one would hold
+    undoes it; its resent old messages, which say nothing of those ticks, do not."""
+    inbox = DensityInbox(2, wire.Rejects(logging.getLogger("test")), 10**6)
+    for v in (1, 2, 3):
+        inbox.on_sample(as_sample(density(v, v - 1, v - 1, mean=float(v))))
+    inbox.on_sample(as_sample(density(50, 3, 3, mean=9.0)))  # forged
+    assert inbox.at(3).means[0][0] == 9.0
+    inbox.on_sample(as_sample(density(2, 1, 1, mean=2.0)))  # a resend: says nothing of 3
+    assert inbox.at(3).means[0][0] == 9.0
+    assert "Density: jump undone" not in inbox.rejects.by_kind
+    inbox.on_sample(as_sample(density(3, 2, 3, mean=3.0)))  # version 3 holds at tick 3
+    assert inbox.rejects.by_kind["Density: jump undone"] == 1
+    assert inbox.at(3).means[0][0] == 3.0 and inbox.version == 3
