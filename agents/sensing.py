@@ -163,11 +163,15 @@ class NeighbourSensing:
 
     def _lookup(self, own: wire.Pose, alive: set[str],
                 p: np.ndarray) -> tuple[list[Vec3], list[str]]:
-        """The sensed positions, and the vehicles whose pose should be here and is not."""
+        """The sensed positions, and the vehicles whose pose should be here and is not. In
+        the order of the vehicles' ids, not of arrival: the table fills in whichever order
+        the tiles and query replies came, and the cell's round-off depends on the order of
+        its generators (in 3D one step in about a hundred differed in the last bit)."""
         found, missing = [], []
         inside = self._radius - self._offset(p) - MISS_MARGIN_M
-        pace = self._pace
-        for uav, recent in self._table.items():
+        pace, table = self._pace, self._table
+        for uav in sorted(table):
+            recent = table[uav]
             if uav not in alive:
                 continue  # its agent is gone: its vehicle no longer covers (holds, lands)
             pose = pace.sensed(recent, own)

@@ -16,12 +16,17 @@ import logging
 from types import SimpleNamespace
 
 import msgspec
+import numpy as np
 from feswarm.agents.coverage_planner import DensityInbox
-from hypothesis import given
+from feswarm.agents.pace import LockstepPace
+from feswarm.agents.sensing import NeighbourSensing
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from feswarm.kernel import wire
+from feswarm.kernel.counters import AgentCounters
 from feswarm.kernel.scenario import load_scenario
+from feswarm.kernel.tiles import tiles_of
 from feswarm.tools.density_driver import Clock, Driver
 from tests.conftest import ROOT
 
@@ -31,9 +36,13 @@ SCENARIOS = ROOT / "tests" / "scenarios"
 BEHIND = 8
 
 
+def sample_of(key: str, raw: bytes) -> SimpleNamespace:
+    """What a Zenoh sample gives our code: its key and its bytes."""
+    return SimpleNamespace(key_expr=key, payload=SimpleNamespace(to_bytes=lambda: raw))
+
+
 def as_sample(raw: bytes) -> SimpleNamespace:
-    return SimpleNamespace(key_expr="fes/v1/cov64/density",
-                           payload=SimpleNamespace(to_bytes=lambda: raw))
+    return sample_of("fes/v1/cov64/density", raw)
 
 
 def clock(tick: int, *, resent: bool = False) -> Clock:
@@ -133,3 +142,67 @@ def test_a_held_version_said_current_after_a_newer_one_holds_still_undoes_the_ne
     inbox.on_sample(as_sample(density(3, 2, 3, mean=3.0)))  # version 3 holds at tick 3
     assert inbox.rejects.by_kind["Density: jump undone"] == 1
     assert inbox.at(3).means[0][0] == 3.0 and inbox.version == 3
+
+
+# -- spatial sensing: what a step senses, whatever the order the tiles came in ---------------
+
+class Channel:
+    """An empty tile channel: the tiles are handed to ``_store`` in the order under test."""
+
+    def try_recv(self) -> None:
+        return None
+
+
+class TileSession:
+    """Declares subscribers whose channels stay empty (no Zenoh: the pure bookkeeping)."""
+
+    def declare_subscriber(self, key: str, handler: object) -> SimpleNamespace:
+        return SimpleNamespace(handler=Channel(), undeclare=lambda: None)
+
+
+class Everyone:
+    def __init__(self, ids: list[str]) -> None:
+        self.ids = set(ids)
+
+    def current(self) -> set[str]:
+        return self.ids
+
+
+def tile_samples(sc, tick: int) -> list[SimpleNamespace]:
+    """The plant's tiles of ``tick`` for cov64's initial positions (feswarm.kernel.space)."""
+    groups: dict[tuple[int, ...], list[wire.VehiclePose]] = {}
+    pos = np.array([sc.vehicle(i).initial for i in sc.ids])
+    for t, uav, p in zip(tiles_of(pos, np.array(sc.region.lo), np.array(sc.region.hi),
+                                  sc.coverage.tile_m).tolist(), sc.ids, pos.tolist()):
+        groups.setdefault(tuple(t), []).append(wire.VehiclePose(uav, tuple(p)))
+    return [sample_of(wire.key_space(sc.name, f"{t[0]}/{t[1]}/{t[2]}"), wire.encode(
+        wire.Poses(sender="plant", seq=tick, t=tick * 0.005, tick=tick, poses=poses)))
+            for t, poses in groups.items()]
+
+
+def sensed_after(sc, me: str, arrivals: list[SimpleNamespace], r: float) -> np.ndarray:
+    counters = AgentCounters()
+    sensing = NeighbourSensing(TileSession(), sc, me, wire.Rejects(logging.getLogger("test")),
+                               Everyone(sc.ids), LockstepPace(sc, counters, lambda b: None),
+                               counters)
+    # As after an earlier step that sensed this far (no fill: the tiles below bring it all).
+    sensing._subscribe(np.array(sc.vehicle(me).initial), r + 0.1, fill=False)
+    for s in arrivals:
+        sensing._store(s)  # as _drain would, in this order
+    own = sensing._own[3]
+    assert counters.space_queries == 0  # within the subscription: no query
+    return sensing.sense(np.array(own.pos), r, own)
+
+
+COV64 = load_scenario(SCENARIOS / "cov64.toml")
+PLANT_ORDER = tile_samples(COV64, 2) + tile_samples(COV64, 3)
+
+
+@settings(max_examples=25)
+@given(st.permutations(range(len(PLANT_ORDER))), st.sampled_from(["a28", "a37", "a01"]))
+def test_what_a_step_senses_does_not_depend_on_the_order_the_tiles_came_in(order, me):
+    """The same tiles of ticks 2 and 3, in the plant's order and in another: the sensed
+    positions are the same, in the same order (the cell's round-off depends on it)."""
+    shuffled = [PLANT_ORDER[i] for i in order]
+    a, b = (sensed_after(COV64, me, arrivals, r=2.5) for arrivals in (PLANT_ORDER, shuffled))
+    assert len(a) >= 5 and a.tobytes() == b.tobytes()
