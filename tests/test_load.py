@@ -4,7 +4,7 @@ false death, a false router loss, a skipped agent or a changed result.
 The unit tests pin the pieces: the lease of each clock, the lockstep clock's wait (who it
 waits for, from the first tick on, and what a step timeout does). The multiprocess tests run
 whole coverage scenarios through ``feswarm run`` and compare ``timeseries.csv`` byte for
-byte: twice unloaded, and 64 agents beside a CPU hog against the same run without it.
+byte: twice unloaded, and 64 agents three times, twice beside two CPU hogs.
 """
 
 from __future__ import annotations
@@ -344,29 +344,40 @@ def test_two_lockstep_coverage_runs_under_a_moving_demand_are_the_same_run(tmp_p
     assert first == second
 
 
+#: Runs of the 64-agent test: one quiet, the others beside two busy loops each (issue 26's
+#: acceptance, five runs, two loaded, is bench/bench_repro.py's: each run is 1-2 min).
+RUNS_64 = 3
+
+
 @pytest.mark.multiprocess
-@pytest.mark.timeout(2 * RUN_TIMEOUT_S)  # two runs of 64 agents: 4-5 min on a busy 2-core box
-def test_64_agents_beside_a_cpu_hog_step_on_every_tick_and_give_the_unloaded_run(tmp_path):
+@pytest.mark.timeout(RUNS_64 * RUN_TIMEOUT_S)  # 64 agents: 1-2 min a run on a 2-core box, more
+def test_64_agents_beside_cpu_hogs_step_on_every_tick_and_give_one_run_every_time(tmp_path):
     """64 agent processes, the plant, the density driver and the monitor on one 2-core
-    machine, with two busy loops beside them: starvation slows the run, and changes
-    nothing in it (no false death, no router loss, no skipped agent, no other result).
+    machine: run once quietly, then twice with two busy loops beside. Starvation slows the
+    run, and changes nothing in it (no false death, no router loss, no skipped agent, no
+    other result): every run's timeseries.csv is the first's, byte for byte. (Issue 26: of
+    three runs, one had sent tick 0 again, and its agents planned ticks on an older demand
+    while the density driver's resend went by; tests/test_repro.py pins the pieces.)
     (Its hogs starve the test beside it too: `make test` runs only tests whose results do
     not depend on load beside each other, and the realtime flights alone.)"""
     scenario = str(SCENARIOS / "cov64.toml")
-    t0 = time.monotonic()
-    quiet = feswarm_run(scenario, tmp_path / "quiet")
-    t1 = time.monotonic()
-    hogs = [subprocess.Popen([sys.executable, "-c", HOG, str(HOG_MAX_S)]) for _ in range(2)]
-    try:
-        loaded = feswarm_run(scenario, tmp_path / "loaded")
-        assert all(h.poll() is None for h in hogs)  # the load was there to the end
-    finally:
-        for h in hogs:
-            h.kill()
-            h.wait()
-    print(f"64 agents: unloaded run {t1 - t0:.0f} s, beside two CPU hogs "
-          f"{time.monotonic() - t1:.0f} s (wall, whole feswarm run)")
-    for s in (quiet, loaded):
+    walls, runs = [], []
+    for n in range(RUNS_64):
+        t0 = time.monotonic()
+        hogs = ([subprocess.Popen([sys.executable, "-c", HOG, str(HOG_MAX_S)])
+                 for _ in range(2)] if n > 0 else [])
+        try:
+            runs.append(feswarm_run(scenario, tmp_path / f"run{n}"))
+            assert all(h.poll() is None for h in hogs)  # the load was there to the end
+        finally:
+            for h in hogs:
+                h.kill()
+                h.wait()
+        walls.append(time.monotonic() - t0)
+    print("64 agents: wall of the whole feswarm run, quiet then beside two CPU hogs: "
+          + ", ".join(f"{w:.0f} s" for w in walls))
+    for s in runs:
         assert_every_agent_stepped_on_every_tick(s, scenario)
-    assert ((tmp_path / "quiet" / "timeseries.csv").read_bytes()
-            == (tmp_path / "loaded" / "timeseries.csv").read_bytes())
+    first = (tmp_path / "run0" / "timeseries.csv").read_bytes()
+    for n in range(1, RUNS_64):
+        assert (tmp_path / f"run{n}" / "timeseries.csv").read_bytes() == first, f"run {n}"
