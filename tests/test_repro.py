@@ -17,6 +17,7 @@ from types import SimpleNamespace
 
 import msgspec
 import numpy as np
+import pytest
 from feswarm.agents.coverage_planner import DensityInbox
 from feswarm.agents.pace import LockstepPace
 from feswarm.agents.sensing import NeighbourSensing
@@ -25,7 +26,7 @@ from hypothesis import strategies as st
 
 from feswarm.kernel import wire
 from feswarm.kernel.counters import AgentCounters
-from feswarm.kernel.scenario import load_scenario
+from feswarm.kernel.scenario import load_scenario, resolve_scenario
 from feswarm.kernel.tiles import tiles_of
 from feswarm.tools.density_driver import Clock, Driver
 from tests.conftest import ROOT
@@ -206,3 +207,42 @@ def test_what_a_step_senses_does_not_depend_on_the_order_the_tiles_came_in(order
     shuffled = [PLANT_ORDER[i] for i in order]
     a, b = (sensed_after(COV64, me, arrivals, r=2.5) for arrivals in (PLANT_ORDER, shuffled))
     assert len(a) >= 5 and a.tobytes() == b.tobytes()
+
+
+# -- the plant's wait: an answer lost on the way is asked for again, not skipped --------------
+
+@pytest.mark.xfail(strict=True, reason="the fix is in feswarm/host/intake.py (answered: "
+                   "exactly tick k; a late answer to a tick not held is taken), outside this "
+                   "branch's files: see issue 26's det report")
+def test_an_answer_to_tick_k_lost_on_the_way_is_flown_not_replaced_by_the_one_to_k_plus_1():
+    """Setpoints travel without blocking (DROP): beside 64 agents' bursts of answers a queue
+    that the plant's starved process let fill lost some. With the one-tick delay an agent
+    answers tick k + 1 before the plant flies tick k's answers, so its answer to k + 1
+    made tick k "answered", tick k flew its vehicle on its older setpoint, and its answer
+    to k sent again on the plant's resend was refused as stale (in three of five 64-agent
+    runs, some vehicles flew tick 1 on the hover: another run)."""
+    from feswarm.plant.sim_fleet import IdealFleet
+
+    from feswarm.host.lockstep import LockstepRun
+    from feswarm.kernel.clock import tick_period
+    from tests.test_load import FakeHost
+
+    sc = load_scenario(resolve_scenario("formation"))
+    host = FakeHost(sc, alive=set(sc.ids))
+    run = LockstepRun(host, IdealFleet(sc, tick_period(sc)))
+    intake = host.intake
+    intake.publishing(1)
+
+    def answer(uav: str, tick: int, seq: int) -> None:
+        intake.on_sample(sample_of(wire.key_setpoint(sc.name, uav), wire.encode(wire.Setpoint(
+            sender=uav, seq=seq, t=0.0, tick=tick, pos=(0.1 * tick, 0.0, 1.0)))))
+
+    lost = sc.ids[0]
+    host.publish_poses = lambda uavs, ys, payloads: answer(lost, 0, 10)  # its answer again
+    for uav in sc.ids:
+        if uav != lost:
+            answer(uav, 0, 10)
+    answer(lost, 1, 11)  # its answer to tick 0 (seq 10) was lost on the way
+    run.await_answers(0, 1)
+    flown = intake.for_tick(0).get(lost)  # what tick 1 flies for its vehicle
+    assert flown is not None and flown.tick == 0
