@@ -70,6 +70,10 @@ class NeighbourSensing:
         self._subs: dict[Tile, zenoh.Subscriber] = {}
         self._centre = np.zeros(3)
         self._radius = -1.0  # nothing subscribed yet
+        #: Whether the tiles subscribed before the first tick have been filled in: their
+        #: first poses, lost on the way (a starved agent's queue), would leave vehicles
+        #: never seen, which no later tick's check can miss.
+        self._filled = False
         # Our own tile and those around it from the start: the first tick's own pose comes
         # through them (the tiles are declared before our token, which the plant waits for).
         self._subscribe(np.array(sc.vehicle(me).initial, dtype=float),
@@ -147,6 +151,11 @@ class NeighbourSensing:
         """Positions (m, dims) of the live agents other than us within r of ``p`` (3,), as
         the pace takes them: at ``own``'s tick (lockstep) or fresh (realtime)."""
         self._drain()
+        if not self._filled:
+            # The tiles of the start, subscribed before the plant was up: asked for once.
+            # Their poses of this tick then are in whatever came through them.
+            self._filled = True
+            self._query(set(self._subs))
         if self._offset(p) + r > self._radius:
             self._subscribe(p, GROW * r + self._tile / 2, fill=True)
         alive = self._alive.current()

@@ -18,6 +18,7 @@ from types import SimpleNamespace
 import msgspec
 import numpy as np
 import pytest
+import zenoh
 from feswarm.agents.coverage_planner import DensityInbox
 from feswarm.agents.pace import LockstepPace
 from feswarm.agents.sensing import NeighbourSensing
@@ -155,10 +156,20 @@ class Channel:
 
 
 class TileSession:
-    """Declares subscribers whose channels stay empty (no Zenoh: the pure bookkeeping)."""
+    """Declares subscribers whose channels stay empty (the tiles are handed to ``_store``),
+    and answers a get from ``history`` as the plant's queryable does (feswarm.kernel.space:
+    every kept tile message whose key meets the one asked for)."""
+
+    def __init__(self, history: list[SimpleNamespace]) -> None:
+        self.history = history
 
     def declare_subscriber(self, key: str, handler: object) -> SimpleNamespace:
         return SimpleNamespace(handler=Channel(), undeclare=lambda: None)
+
+    def get(self, key: str, **_: object) -> list[SimpleNamespace]:
+        wanted = zenoh.KeyExpr(key)
+        return [SimpleNamespace(ok=s) for s in self.history
+                if wanted.intersects(zenoh.KeyExpr(s.key_expr))]
 
 
 class Everyone:
@@ -181,9 +192,13 @@ def tile_samples(sc, tick: int) -> list[SimpleNamespace]:
             for t, poses in groups.items()]
 
 
-def sensed_after(sc, me: str, arrivals: list[SimpleNamespace], r: float) -> np.ndarray:
+def sensed_after(sc, me: str, arrivals: list[SimpleNamespace], r: float,
+                 history: list[SimpleNamespace]) -> np.ndarray:
+    """What ``me`` senses within r at tick 3 after ``arrivals`` came through its tiles, the
+    plant's queryable holding ``history``."""
     counters = AgentCounters()
-    sensing = NeighbourSensing(TileSession(), sc, me, wire.Rejects(logging.getLogger("test")),
+    sensing = NeighbourSensing(TileSession(history), sc, me,
+                               wire.Rejects(logging.getLogger("test")),
                                Everyone(sc.ids), LockstepPace(sc, counters, lambda b: None),
                                counters)
     # As after an earlier step that sensed this far (no fill: the tiles below bring it all).
@@ -191,7 +206,6 @@ def sensed_after(sc, me: str, arrivals: list[SimpleNamespace], r: float) -> np.n
     for s in arrivals:
         sensing._store(s)  # as _drain would, in this order
     own = sensing._own[3]
-    assert counters.space_queries == 0  # within the subscription: no query
     return sensing.sense(np.array(own.pos), r, own)
 
 
@@ -205,8 +219,28 @@ def test_what_a_step_senses_does_not_depend_on_the_order_the_tiles_came_in(order
     """The same tiles of ticks 2 and 3, in the plant's order and in another: the sensed
     positions are the same, in the same order (the cell's round-off depends on it)."""
     shuffled = [PLANT_ORDER[i] for i in order]
-    a, b = (sensed_after(COV64, me, arrivals, r=2.5) for arrivals in (PLANT_ORDER, shuffled))
+    a, b = (sensed_after(COV64, me, arrivals, 2.5, PLANT_ORDER)
+            for arrivals in (PLANT_ORDER, shuffled))
     assert len(a) >= 5 and a.tobytes() == b.tobytes()
+
+
+@settings(max_examples=25)
+@given(st.sets(st.integers(0, len(PLANT_ORDER) // 2 - 1), min_size=1),
+       st.sampled_from(["a28", "a37", "a01"]))
+def test_tiles_of_the_first_tick_lost_on_the_way_are_sensed_all_the_same(lost, me):
+    """A starved agent's queue drops what does not fit: tiles of its first ticks lost on
+    the way left vehicles it had never seen, so no later check could find them missing
+    (64-agent runs sensed 8 to 61 of 63 on their first step). The tiles of the start are
+    filled in from the plant's queryable at the first step: the same vehicles are sensed.
+    (Its own tile stays: without it the marker asks for everything anyway.)"""
+    own_tile = next(i for i, s in enumerate(PLANT_ORDER) if me in s.payload.to_bytes().decode(
+        "latin-1"))
+    arrived = [s for i, s in enumerate(PLANT_ORDER)
+               if i % (len(PLANT_ORDER) // 2) not in lost or i % (len(PLANT_ORDER) // 2)
+               == own_tile % (len(PLANT_ORDER) // 2)]
+    assert len(arrived) < len(PLANT_ORDER) or lost == {own_tile}
+    every = sensed_after(COV64, me, PLANT_ORDER, 2.5, PLANT_ORDER)
+    assert sensed_after(COV64, me, arrived, 2.5, PLANT_ORDER).tobytes() == every.tobytes()
 
 
 # -- the plant's wait: an answer lost on the way is asked for again, not skipped --------------
@@ -214,7 +248,8 @@ def test_what_a_step_senses_does_not_depend_on_the_order_the_tiles_came_in(order
 @pytest.mark.xfail(strict=True, reason="the fix is in feswarm/host/intake.py (answered: "
                    "exactly tick k; a late answer to a tick not held is taken), outside this "
                    "branch's files: see issue 26's det report")
-def test_an_answer_to_tick_k_lost_on_the_way_is_flown_not_replaced_by_the_one_to_k_plus_1():
+def test_an_answer_to_tick_k_lost_on_the_way_is_flown_not_replaced_by_the_one_to_k_plus_1(
+        monkeypatch):
     """Setpoints travel without blocking (DROP): beside 64 agents' bursts of answers a queue
     that the plant's starved process let fill lost some. With the one-tick delay an agent
     answers tick k + 1 before the plant flies tick k's answers, so its answer to k + 1
@@ -223,6 +258,7 @@ def test_an_answer_to_tick_k_lost_on_the_way_is_flown_not_replaced_by_the_one_to
     runs, some vehicles flew tick 1 on the hover: another run)."""
     from feswarm.plant.sim_fleet import IdealFleet
 
+    from feswarm.host import lockstep
     from feswarm.host.lockstep import LockstepRun
     from feswarm.kernel.clock import tick_period
     from tests.test_load import FakeHost
@@ -232,6 +268,8 @@ def test_an_answer_to_tick_k_lost_on_the_way_is_flown_not_replaced_by_the_one_to
     run = LockstepRun(host, IdealFleet(sc, tick_period(sc)))
     intake = host.intake
     intake.publishing(1)
+    run.sent = {0: ([], []), 1: ([], [])}  # the poses of ticks 0 and 1, as published
+    monkeypatch.setattr(lockstep, "SEND_AGAIN_TICK0_FIRST_S", 0.01)
 
     def answer(uav: str, tick: int, seq: int) -> None:
         intake.on_sample(sample_of(wire.key_setpoint(sc.name, uav), wire.encode(wire.Setpoint(
