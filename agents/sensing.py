@@ -70,6 +70,10 @@ class NeighbourSensing:
         self._subs: dict[Tile, zenoh.Subscriber] = {}
         self._centre = np.zeros(3)
         self._radius = -1.0  # nothing subscribed yet
+        #: Whether the tiles subscribed before the first tick have been filled in: their
+        #: first poses, lost on the way (a starved agent's queue), would leave vehicles
+        #: never seen, which no later tick's check can miss.
+        self._filled = False
         # Our own tile and those around it from the start: the first tick's own pose comes
         # through them (the tiles are declared before our token, which the plant waits for).
         self._subscribe(np.array(sc.vehicle(me).initial, dtype=float),
@@ -147,6 +151,11 @@ class NeighbourSensing:
         """Positions (m, dims) of the live agents other than us within r of ``p`` (3,), as
         the pace takes them: at ``own``'s tick (lockstep) or fresh (realtime)."""
         self._drain()
+        if not self._filled:
+            # The tiles of the start, subscribed before the plant was up: asked for once.
+            # Their poses of this tick then are in whatever came through them.
+            self._filled = True
+            self._query(set(self._subs))
         if self._offset(p) + r > self._radius:
             self._subscribe(p, GROW * r + self._tile / 2, fill=True)
         alive = self._alive.current()
@@ -163,11 +172,15 @@ class NeighbourSensing:
 
     def _lookup(self, own: wire.Pose, alive: set[str],
                 p: np.ndarray) -> tuple[list[Vec3], list[str]]:
-        """The sensed positions, and the vehicles whose pose should be here and is not."""
+        """The sensed positions, and the vehicles whose pose should be here and is not. In
+        the order of the vehicles' ids, not of arrival: the table fills in whichever order
+        the tiles and query replies came, and the cell's round-off depends on the order of
+        its generators (in 3D one step in about a hundred differed in the last bit)."""
         found, missing = [], []
         inside = self._radius - self._offset(p) - MISS_MARGIN_M
-        pace = self._pace
-        for uav, recent in self._table.items():
+        pace, table = self._pace, self._table
+        for uav in sorted(table):
+            recent = table[uav]
             if uav not in alive:
                 continue  # its agent is gone: its vehicle no longer covers (holds, lands)
             pose = pace.sensed(recent, own)
