@@ -186,7 +186,8 @@ def test_a_tick_that_waits_is_sent_again_and_answered_again_without_changing_the
     assert all(again[a] >= 1 for a in ("f1", "f2", "f3", "m1")), again  # they had answered
     # Every answer sent again reached a plant that had it already: the answer to the last
     # tick as a duplicate, the one to the tick before it as stale (a newer one is in).
-    repeats = plant.rejects["Setpoint: duplicate"] + plant.rejects["Setpoint: stale"]
+    repeats = (plant.rejects.get("Setpoint: duplicate", 0)
+               + plant.rejects.get("Setpoint: stale", 0))
     assert repeats == sum(again.values()) == plant.rejected, plant.rejects
     assert s.samples == 2801 and s.formation.final_error_m < 0.01
     for a in ("f1", "f2", "f3", "m1", "m2"):

@@ -96,10 +96,10 @@ class SetpointInbox:
                 self.rejects.reject("Setpoint: duplicate", key,
                                     f"tick {sp.tick} seq {sp.seq} held already")
                 return
+            # Its sequence may be above the later answers': an agent that undid a pose
+            # jump (the tick sent again after the next one) answers the tick anew.
             behind = len(prev) == RECENT_SETPOINTS and sp.tick < prev[0].tick
-            # Sent before the later answers held (its sequence below theirs), or not lost.
-            after = any(p.seq < sp.seq for p in prev if p.tick > sp.tick)
-            if behind or after or any(p.tick == sp.tick for p in prev):
+            if behind or any(p.tick == sp.tick for p in prev):
                 last = prev[-1]
                 self.rejects.reject("Setpoint: stale", key, f"tick {sp.tick} seq {sp.seq} "
                                     f"after tick {last.tick} seq {last.seq}")
