@@ -41,10 +41,15 @@ def add_scenario_arguments(parser: argparse.ArgumentParser, *, positional: bool 
                    help="coverage: cells in the plane z = altitude (2) or in the region (3)")
 
 
+#: The scenario overrides ``add_scenario_arguments`` declares, with their types.
+OVERRIDES: dict[str, type] = {"controller": str, "noise": float, "clock": str,
+                              "duration": float, "dims": int}
+
+
 def override_flags(args: argparse.Namespace) -> list[str]:
     """The override flags of ``args``, to pass on to child processes."""
     out: list[str] = []
-    for flag in ("controller", "noise", "clock", "duration", "dims"):
+    for flag in OVERRIDES:
         value = getattr(args, flag, None)
         if value is not None:
             out += [f"--{flag}", str(value)]

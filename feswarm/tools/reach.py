@@ -21,6 +21,7 @@ import zenoh
 
 from feswarm.kernel import wire
 from feswarm.kernel.exits import Unreachable
+from feswarm.kernel.procargs import OVERRIDES
 from feswarm.kernel.scenario import ScenarioError
 from feswarm.kernel.session import DEFAULT_ENDPOINT, ZenohOptions, open_client
 from feswarm.tools.keys import Keys
@@ -44,9 +45,6 @@ class Reach:
 def given(args: argparse.Namespace) -> bool:
     """Whether the command line names the router (``--connect`` or ``--zenoh-config``)."""
     return bool(getattr(args, "connect", None) or getattr(args, "zenoh_config", None))
-
-
-OVERRIDES = {"controller": str, "noise": float, "clock": str, "duration": float, "dims": int}
 
 
 def live_scenario(args: argparse.Namespace, env: Mapping[str, str] | None = None
