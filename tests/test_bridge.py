@@ -18,8 +18,10 @@ from feswarm.kernel.scenario import ScenarioError, load_scenario, resolve_scenar
 from tests.conftest import ROOT, read_summary
 from tests.fake_crazyflie import FakeCrazyflie
 
-# flies on the wall clock and asserts its rates: alone (pyproject's markers)
-pytestmark = [pytest.mark.multiprocess, pytest.mark.alone]
+pytestmark = pytest.mark.multiprocess
+#: A test that flies on the wall clock and asserts its rates runs alone (pyproject's
+#: markers); the others here run beside the rest of the suite.
+FLIES = pytest.mark.alone
 
 
 def udp_port() -> int:
@@ -89,6 +91,7 @@ def fly_on_fakes(swarm, tmp_path, sc, robots, common: list[str]) -> dict:
     return read_summary(out)
 
 
+@FLIES
 def test_formation_end_to_end_on_fake_crazyflies(swarm, tmp_path):
     sc = load_scenario(resolve_scenario("formation"))
     fakes, robots = fleet_of_fakes(sc)
@@ -132,6 +135,7 @@ def test_formation_end_to_end_on_fake_crazyflies(swarm, tmp_path):
 
 
 
+@FLIES
 def test_bridge_gone_mid_run_the_monitor_writes_and_the_agents_end(swarm, tmp_path):
     """The bridge process dies in flight (SIGKILL): the monitor writes what it recorded, and
     the agents, without a plant or bridge, end by themselves."""
@@ -171,6 +175,7 @@ def test_bridge_gone_mid_run_the_monitor_writes_and_the_agents_end(swarm, tmp_pa
     assert t_monitor >= 3.0 and t_agents >= 10.0
 
 
+@FLIES
 def test_emergency_stop_with_kill_cuts_the_motors(swarm, tmp_path):
     sc = load_scenario(resolve_scenario("formation"))
     fakes, robots = fleet_of_fakes(sc)
@@ -204,6 +209,7 @@ def test_emergency_stop_with_kill_cuts_the_motors(swarm, tmp_path):
         assert any(e.uav == v and e.cause == wire.Cause.ESTOP_KILL for e in events)
 
 
+@FLIES
 def test_first_flight_with_one_crazyflie(swarm, tmp_path):
     """README checklist step 7: one master flies alone; the monitor records, not evaluates."""
     port = udp_port()
@@ -271,6 +277,7 @@ def test_crazyflies_yaml_errors_name_the_field(tmp_path):
         load_crazyflies(tmp_path / "e.yaml", sc)
 
 
+@FLIES
 def test_coverage_through_the_bridge_senses_neighbours_by_tile(swarm, tmp_path):
     """The bridge publishes the tile keys too: coverage agents find each other through
     them (realtime, the fakes' poses), and the swarm spreads to a centroidal configuration."""

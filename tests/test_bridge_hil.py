@@ -24,8 +24,10 @@ from feswarm.kernel.scenario import load_scenario, resolve_scenario
 from tests.conftest import ROOT, read_summary
 from tests.test_bridge import start_on_fakes, udp_port
 
-# flies on the wall clock and asserts its rates: alone (pyproject's markers)
-pytestmark = [pytest.mark.multiprocess, pytest.mark.alone]
+pytestmark = pytest.mark.multiprocess
+#: A test that flies on the wall clock and asserts its rates runs alone (pyproject's
+#: markers); the others here run beside the rest of the suite.
+FLIES = pytest.mark.alone
 
 PORT_COMMANDER, PORT_PARAM, PORT_GENERIC, PORT_HL = 3, 2, 7, 8
 MANUAL = 11  # crtp_commander_generic.c: the generic MANUAL setpoint
@@ -100,6 +102,7 @@ def of(packets, port: int, channel: int | None = None):
                                                                    or ch == channel)]
 
 
+@FLIES
 def test_formation_in_position_mode_on_simulated_crazyflies(swarm, tmp_path):
     """The firmware's position controller (stood in for by the LQR with an integrator on the
     height, as the firmware's PID has one) flies the position setpoints: the formation
@@ -165,6 +168,7 @@ def test_rates_mode_refuses_the_seed_formation_at_20_ms_without_force():
     assert "FAIL  Lemma 9, delay margin" in out and "--force" in out
 
 
+@FLIES
 def test_formation_in_rates_mode_on_simulated_crazyflies(swarm, tmp_path):
     """The thesis' chain on the firmware's stand-in with a 30 ms motor lag and 20 ms of
     latency in the vehicle (pose, command, log) besides the bridge's own: the LQR off-board
@@ -227,6 +231,7 @@ def decode_positions(packets):
             if p[:1] == b"\x07"]
 
 
+@FLIES
 def test_rates_mode_hands_a_late_planner_back_to_the_firmware_then_lands_it(swarm, tmp_path):
     """An agent stopped in flight (SIGSTOP: no socket closes): after the setpoint lease's
     hold_after_s its vehicle leaves rates mode for the firmware's position hold at the held
@@ -278,6 +283,7 @@ def test_rates_mode_hands_a_late_planner_back_to_the_firmware_then_lands_it(swar
         assert flown[-1][0] > hl[1][0], v
 
 
+@FLIES
 def test_coverage_in_rates_mode_on_simulated_crazyflies(swarm, tmp_path):
     """Coverage through cflib with the off-board LQR: the swarm reaches a centroidal
     configuration within 1 cm."""
@@ -296,6 +302,7 @@ def test_coverage_in_rates_mode_on_simulated_crazyflies(swarm, tmp_path):
     assert s.coverage.centroid_gap_m < 0.01, s.coverage.per_agent
 
 
+@FLIES
 def test_emergency_stop_in_rates_mode_lands_every_vehicle(swarm, tmp_path):
     """The e-stop as in position mode: the rate setpoints stop, each vehicle is handed back
     to the high-level commander (notify-stop) and lands; its controller is put back."""
@@ -351,6 +358,7 @@ def read_trace(path: Path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     return np.array(t), {k: np.array(v) for k, v in by.items()}
 
 
+@FLIES
 def test_platforms_in_rates_mode_arming_thrust_maps_and_refusals(swarm, tmp_path):
     """One lab, several vehicles, each as its firmware is (fstill: masters still, followers
     near their optimum; 30 ms motor lag):
@@ -451,6 +459,7 @@ def fly_over_the_radio(swarm, tmp_path, sc, common: list[str], bridge: list[str]
 RADIO_HZ = 50  # setpoints and poses per vehicle over the shared dongles: see below
 
 
+@FLIES
 def test_formation_over_cflibs_radio_driver(swarm, tmp_path):
     """The formation over the radio instead of UDP: cflib's real radio driver and three
     stand-in Crazyradios at the USB boundary (2 + 2 + 1 vehicles, a channel each), each
@@ -490,6 +499,7 @@ def test_formation_over_cflibs_radio_driver(swarm, tmp_path):
     assert all(x[2] < 0.01 for x in final["states"].values())
 
 
+@FLIES
 def test_a_link_cut_in_rates_mode_levels_out_then_locks_the_others_fly_on(swarm, tmp_path):
     """m1's link stops in flight (the stand-in neither hears nor answers from its simulated
     9 s on): its firmware's supervisor levels it out after 500 ms without a setpoint (keeping

@@ -17,8 +17,7 @@ from feswarm.kernel import wire
 from tests.conftest import finish, wait_for_port
 from tests.test_security import REL, creds
 
-# flies on the wall clock and asserts its rates: alone (pyproject's markers)
-pytestmark = [pytest.mark.multiprocess, pytest.mark.alone]
+pytestmark = pytest.mark.multiprocess
 
 RUN_TIMEOUT_S = 300
 SWARM = "formation"
@@ -46,7 +45,10 @@ def wait_until_logged(swarm, path, text: str, proc: subprocess.Popen, timeout: f
         time.sleep(0.05)  # polling a condition, with a deadline
 
 
-@pytest.mark.parametrize("clock", ["lockstep", "realtime"])
+# The realtime runs fly on the wall clock and assert their rates: alone (pyproject's
+# markers); the lockstep ones run beside the rest.
+@pytest.mark.parametrize("clock", ["lockstep",
+                                   pytest.param("realtime", marks=pytest.mark.alone)])
 @pytest.mark.parametrize("acl", [False, True], ids=["open", "acl"])
 def test_a_subscriber_reading_one_message_per_second_changes_nothing(swarm, tmp_path, clock,
                                                                      acl):

@@ -20,8 +20,10 @@ from tests.fake_crazyflie import FakeCrazyflie
 from tests.test_bridge import decode_setpoints, fleet_of_fakes, start_on_fakes, udp_port
 from tests.test_command_flood import forge_refusals
 
-# flies on the wall clock and asserts its rates: alone (pyproject's markers)
-pytestmark = [pytest.mark.multiprocess, pytest.mark.alone]
+pytestmark = pytest.mark.multiprocess
+#: A test that flies on the wall clock and asserts its rates runs alone (pyproject's
+#: markers); the others here run beside the rest of the suite.
+FLIES = pytest.mark.alone
 
 SPARE_AT = (-1.5, -1.8, 0.0)  # on the ground in a corner, clear of the others' paths
 
@@ -43,6 +45,7 @@ def start(swarm, tmp_path, sc, robots, duration: float, *bridge_args: str):
                     str(duration)], bridge_args)
 
 
+@FLIES
 def test_a_spare_takes_a_vehicles_slot_in_flight_and_the_formation_converges(swarm,
                                                                               tmp_path):
     sc = load_scenario(resolve_scenario("formation"))
@@ -101,6 +104,7 @@ def test_a_spare_takes_a_vehicles_slot_in_flight_and_the_formation_converges(swa
     assert bridge.vehicles["f2"].setpoints > 0 and bridge.vehicles["f2~f2"].setpoints > 0
 
 
+@FLIES
 def test_land_one_and_cut_one_the_rest_fly_on(swarm, tmp_path):
     sc = load_scenario(resolve_scenario("formation"))
     fakes, robots = fleet_of_fakes(sc)
