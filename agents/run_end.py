@@ -62,7 +62,12 @@ class RunEnd:
         #: The newest own pose's time planned on (``reach``), and per host a "done" whose
         #: time the own poses have not reached yet (within DONE_SLACK_S of them).
         self.reached_t = 0.0
-        self.pose_at = time.monotonic()  # when the loop last had an own pose
+        #: When the loop last had a new own pose, and that pose's time: a realtime agent
+        #: steps every tau on its newest pose, the same one again while none comes, and
+        #: that is not a pose coming (its vehicle lost, or its host ended: the "done"
+        #: was then ignored, and the agent waited PLANT_GONE_S after the host had gone).
+        self.pose_at = time.monotonic()
+        self._newest_t = -1.0
         self._pending: dict[str, float] = {}
 
     def reach(self, t: float, *, counts: bool = True) -> None:
@@ -70,7 +75,8 @@ class RunEnd:
         run now. ``counts`` False: a pose not stepped on (a conflicted tick): the own poses
         still come, but its time is not one reached."""
         with self._end_lock:
-            self.pose_at = time.monotonic()
+            if t > self._newest_t:
+                self._newest_t, self.pose_at = t, time.monotonic()
             if not counts or t <= self.reached_t:
                 return
             self.reached_t = t

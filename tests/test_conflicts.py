@@ -142,6 +142,28 @@ def test_a_done_is_believed_once_the_own_poses_have_stopped_coming():
     assert end.done.is_set() and counters.early_dones == 1
 
 
+def test_a_realtime_step_on_the_same_stale_pose_is_not_a_pose_coming():
+    """A realtime agent steps every tau on its newest own pose, the same one again while
+    none comes (a lost vehicle; a bridge whose last pose is a pose period before its
+    "done"). Those steps kept the own poses "coming": the lost vehicle's agent ignored the
+    bridge's "done" and ended PLANT_GONE_S after the bridge had gone, and every agent
+    waited for the bridge's tokens to go."""
+    end, counters, _ = run_end()
+    end.reach(5.0)
+    end.pose_at -= POSES_STOPPED_S + 1  # the last new own pose, at 5 s, long ago
+    for _ in range(3):
+        end.reach(5.0)  # steps on that pose again
+    end.on_run(run_state(1, DURATION))
+    assert end.done.is_set() and counters.early_dones == 0
+    # A new own pose is a pose coming: the "done" ahead of it is not believed.
+    end, counters, _ = run_end()
+    end.reach(5.0)
+    end.pose_at -= POSES_STOPPED_S + 1
+    end.reach(5.0 + PERIOD)
+    end.on_run(run_state(1, DURATION))
+    assert not end.done.is_set() and counters.early_dones == 1
+
+
 # -- agents: a second pose for a tick ----------------------------------------------------------
 
 def test_a_second_different_pose_for_a_tick_is_a_conflict_and_an_identical_one_is_not():
