@@ -1,7 +1,9 @@
 """Stand-in agents for the bridge's radio tests and bench: one session holds the liveliness
 token of every agent id given and answers each vehicle's newest pose with a setpoint at its
 scenario's initial position, ``hz`` times a second. Many vehicles cost one process, not one
-each: what is measured is the bridge and its links, not planners.
+each: what is measured is the bridge and its links, not planners. At the host's "done" each
+says its final Status "done", as a real agent does: the monitor waits for those (up to its
+30 s) before it writes the run.
 
 Run alone: ``python -m tests.stand_in_agents --scenario S --ids a01 a02 ... --connect EP``.
 """
@@ -32,6 +34,7 @@ class StandInAgents:
         self._held: list = []
         self._pubs = {}
         self.thread = threading.Thread(target=self._run, daemon=True)
+        self.ended = threading.Event()  # the host's "done" came and was answered
 
     def __enter__(self) -> StandInAgents:
         s, swarm = self.session, self.sc.name
@@ -40,6 +43,7 @@ class StandInAgents:
             self._pubs[i] = s.declare_publisher(wire.key_setpoint(swarm, i))
         # The frame of every pose of a tick: one message a tick, not one per vehicle.
         self._held.append(s.declare_subscriber(wire.key_space_frame(swarm), self._on_frame))
+        self._held.append(s.declare_subscriber(wire.key_run(swarm), self._on_run))
         self.thread.start()
         return self
 
@@ -55,6 +59,17 @@ class StandInAgents:
         if frame is not None:
             for p in frame.poses:
                 self.tick[p.uav] = max(self.tick.get(p.uav, -1), frame.tick)
+
+    def _on_run(self, sample: zenoh.Sample) -> None:
+        run = wire.decode(wire.RunState, sample.payload.to_bytes(), str(sample.key_expr),
+                          self.rejects)
+        if run is None or run.phase != "done" or self.ended.is_set():
+            return
+        self.ended.set()
+        for i in self.ids:
+            self.seq += 1
+            self.session.put(wire.key_status(self.sc.name, "agent", i), wire.encode(
+                wire.Status(sender=i, seq=self.seq, t=run.t, role="agent", state="done")))
 
     def _run(self) -> None:
         while not self.stop.wait(self.period):
