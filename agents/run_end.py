@@ -30,8 +30,11 @@ from feswarm.kernel.inbox import Members
 
 log = logging.getLogger("agent")
 
-#: A plant or bridge gone this long (its tokens, with the router up) ends the run.
+#: A plant or bridge gone this long (its tokens, with the router up) ends the run ...
 PLANT_GONE_S = 10.0
+#: ... and this long if it had said "done" (a restarted router gives the tokens back within
+#: milliseconds: a forged "done" and a router's restart do not end an agent).
+LEFT_AFTER_DONE_S = 1.0
 #: A "done" this far (run time, s) beyond the newest own pose is not the host's: the host
 #: says it once its last tick's poses are out (lockstep: once every agent answered them;
 #: realtime: an agent reads its poses every tau, well within this).
@@ -58,6 +61,9 @@ class RunEnd:
         self.run_states = 0  # RunState messages received
         self._claimed: str | None = None  # an early "done" from this pose publisher
         self._host_done: set[str] = set()  # pose publishers whose own status says "done"
+        #: Hosts of this vehicle that said "done" at all (believed or not): one that then
+        #: leaves has ended the run (a payload cannot take a host's token away).
+        self._said_done: set[str] = set()
         self._end_lock = threading.Lock()
         #: The newest own pose's time planned on (``reach``), and per host a "done" whose
         #: time the own poses have not reached yet (within DONE_SLACK_S of them).
@@ -137,6 +143,7 @@ class RunEnd:
         if not self.my_host(run.sender):
             return  # another host's end: its vehicles', not this one's
         with self._end_lock:
+            self._said_done.add(run.sender)
             if self.ahead("RunState", run.sender, run.t):
                 return
             # An early end (an emergency stop that landed every vehicle) is the host's own
@@ -152,6 +159,7 @@ class RunEnd:
         if st.state != "done" or not self.my_host(st.sender):
             return
         with self._end_lock:
+            self._said_done.add(st.sender)
             if self.ahead("Status", st.sender, st.t):
                 return
             self._host_done.add(st.sender)
@@ -162,7 +170,9 @@ class RunEnd:
         """Until the run is over, then ``on_end()`` (undeclaring closes a channel, which ends
         a blocking recv() with ZError: how the end reaches a thread that waits for a pose
         that will never come). A plant or bridge that vanished for good (its last RunState
-        lost with it) ends the run too."""
+        lost with it) ends the run too, and within LEFT_AFTER_DONE_S if it said "done"
+        before it went (a vehicle that never flew has no own pose to believe that "done"
+        by)."""
         gone_since = None
         while not self.done.wait(0.5):
             with self._end_lock:
@@ -172,7 +182,12 @@ class RunEnd:
             if (self.plants.seen and not self.my_hosts(self.plants.current())
                     and list(session.info.routers_zid())):
                 gone_since = gone_since or time.monotonic()
-                if time.monotonic() - gone_since > PLANT_GONE_S:
+                with self._end_lock:
+                    left_done = sorted(self._said_done - self.plants.current())
+                if left_done and time.monotonic() - gone_since > LEFT_AFTER_DONE_S:
+                    log.info("%s said `done` and left: the run is over", left_done[0])
+                    self.done.set()
+                elif time.monotonic() - gone_since > PLANT_GONE_S:
                     log.error("no plant or bridge for %.0f s: ending", PLANT_GONE_S)
                     self.done.set()
             else:

@@ -298,6 +298,26 @@ def endpoint():
         yield ep
 
 
+def test_a_host_that_said_done_and_left_ends_an_agent_whose_vehicle_never_flew(endpoint,
+                                                                                caplog):
+    """A vehicle the bridge refused at take-off has no own pose: its agent cannot believe
+    the bridge's "done" by its poses (counted as early), and waited PLANT_GONE_S after the
+    bridge had gone. A host that said "done" and whose token then went has ended the run."""
+    end, counters, _ = run_end()
+    end.on_run(run_state(1, DURATION))
+    assert not end.done.is_set() and counters.early_dones == 1
+    end.plants.on_sample(token("plant", "plant", "aaaa", put=False))  # the bridge leaves
+    ended = threading.Event()
+    with client_session(endpoint) as session, caplog.at_level(logging.INFO, "agent"):
+        watcher = threading.Thread(target=end.watch, args=(session, ended.set), daemon=True)
+        watcher.start()
+        assert ended.wait(60)
+        watcher.join(5)
+    said = [r.getMessage() for r in caplog.records if r.name == "agent"]
+    assert "plant said `done` and left: the run is over" in said, said
+    assert not [m for m in said if "no plant or bridge" in m], said
+
+
 def test_a_second_host_under_a_running_ones_id_refuses_to_start(endpoint):
     """Issue 25, item 6: a second plant on the same swarm name used to run beside the first
     (its "done" ended the record at 1847 of 3201 samples). A feswarm host asks for its id's
