@@ -87,6 +87,9 @@ class Swarm:
         self.port = free_port()
         self.endpoint = f"tcp/127.0.0.1:{self.port}"
         self.procs: dict[str, subprocess.Popen] = {}
+        #: Every process started, also one whose name a later one took (a second router
+        #: under "router" replaced the first in ``procs``, and the first outlived the test).
+        self.started: list[subprocess.Popen] = []
         self.env = dict(os.environ, PYTHONUNBUFFERED="1")
 
     def spawn(self, name: str, *args: str, connect: bool = True,
@@ -114,6 +117,7 @@ class Swarm:
                                     env={**self.env, **(env or {})}, stdin=subprocess.DEVNULL,
                                     start_new_session=True)
         self.procs[name] = proc
+        self.started.append(proc)
         return proc
 
     def wait_for_time(self, swarm_name: str, uav: str, t: float, timeout: float = 120) -> None:
@@ -167,10 +171,10 @@ class Swarm:
         return "\n".join(out)
 
     def stop(self) -> None:
-        for proc in self.procs.values():
+        for proc in self.started:
             if proc.poll() is None:
                 os.killpg(proc.pid, signal.SIGTERM)
-        for proc in self.procs.values():
+        for proc in self.started:
             try:
                 proc.wait(timeout=10)
             except subprocess.TimeoutExpired:
