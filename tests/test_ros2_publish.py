@@ -159,6 +159,17 @@ def until_matched(pubs) -> None:
         time.sleep(0.005)  # polling a condition, with a deadline
 
 
+def tokens_until(s: zenoh.Session, key: str, n: int) -> set[str]:
+    """The tokens under ``key`` once ``n`` are there (or at the deadline): a token declared
+    a moment ago may not yet have reached the router when a query asks for it."""
+    deadline = time.monotonic() + WAIT_S
+    while True:
+        tokens = {str(r.ok.key_expr) for r in s.liveliness().get(key, timeout=1.0)}
+        if len(tokens) >= n or time.monotonic() > deadline:
+            return tokens
+        time.sleep(0.01)  # polling a condition, with a deadline
+
+
 def test_off_is_none_and_a_bad_id_is_a_scenario_error(endpoint):
     assert ros2_publishing(None, FORMATION, "plant", None) is None  # type: ignore[arg-type]
     bad = msgspec.structs.replace(FORMATION, vehicles=[
@@ -174,8 +185,7 @@ def test_publishing_tokens_decimated_poses_and_markers(endpoint):
         subs = [ros_s.declare_subscriber("5/*/pose/**", poses)]
         flush(ros_s, "5/*/pose/**")
         with Ros2Publishing(host_s, FORMATION, "plant", opts) as ros2:
-            tokens = {str(r.ok.key_expr) for r in ros_s.liveliness().get("@ros2_lv/5/**",
-                                                                         timeout=WAIT_S)}
+            tokens = tokens_until(ros_s, "@ros2_lv/5/**", 2 * (len(FORMATION.ids) + 1))
             assert len(tokens) == 2 * (len(FORMATION.ids) + 1)
             until_matched(ros2._pubs.values())
             for k in range(51):  # 0.5 s of 10 ms ticks: poses at 0, 0.1, ... 0.5
