@@ -131,5 +131,8 @@ def test_a_replayed_faulted_lockstep_run_evaluates_to_the_same_summary_byte_for_
           f"{a.rejected_messages} / {b.rejected_messages}; identical: {same}")
     assert [f.kind for f in a.faults] == ["kill", "pause", "cut"]
     assert kill.token_lost_at_s is not None and kill.token_lost_at_s >= kill.at_s
+    # The cut took every token, f1's among them while it was paused: the router's loss,
+    # not f1's (a 0.5 s pause is well within its session's lease).
+    assert next(f for f in b.faults if f.kind == "pause").token_lost_at_s is None
     assert (original / "summary.json").read_bytes() == (replayed / "summary.json").read_bytes()
     assert (original / "timeseries.csv").read_bytes() == (replayed / "timeseries.csv").read_bytes()

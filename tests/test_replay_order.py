@@ -40,6 +40,29 @@ def test_the_recorder_writes_the_samples_of_a_look_before_its_token_changes():
     tokens.samples.append(token("agent", "f3", "z3", put=False))
     intake = Intake(written, samples, tokens)  # type: ignore[arg-type]
     assert intake.take() == 3
+    intake.flush()
+    assert written.order == [wire.key_space_frame(SWARM), wire.key_space_frame(SWARM),
+                             f"fes/v1/{SWARM}/alive/agent/f3/z3 gone"]
+
+
+def test_the_recorder_leaves_out_the_tokens_a_routers_loss_took_and_gave_back():
+    """A scripted router cut took every token, and f1 was paused then: its monitor said
+    "f1 seen gone" at the cut, and a replay of the recording dated that loss by another
+    frame than the run's monitor had. Tokens lost in a look after which the router is
+    found gone, and their return, are the router's: not written; a real loss is."""
+    written, samples, tokens = Written(), Ring(), Ring()
+    up = [True]
+    intake = Intake(written, samples, tokens, router_up=lambda: up[0])  # type: ignore[arg-type]
+    samples.samples.append(frame(200))
+    tokens.samples += [token("agent", "f1", "z1", put=False), token("agent", "f2", "z2",
+                                                                     put=False)]
+    up[0] = False
+    intake.take()  # the router found gone before the grace was over
+    up[0] = True
+    tokens.samples += [token("agent", "f1", "z1"), token("agent", "f2", "z2")]
+    samples.samples.append(frame(201))
+    tokens.samples.append(token("agent", "f3", "z3", put=False))  # a kill, router up
+    intake.flush()
     assert written.order == [wire.key_space_frame(SWARM), wire.key_space_frame(SWARM),
                              f"fes/v1/{SWARM}/alive/agent/f3/z3 gone"]
 

@@ -101,7 +101,7 @@ class Subscriptions:
     def __init__(self, session: zenoh.Session, sc: Scenario, rec: Recorder,
                  ident: str, checkpoint: Checkpoint) -> None:
         swarm = self.swarm = sc.name
-        self.rec = rec
+        self.session, self.rec = session, rec
         self.checkpoint = checkpoint  # the record as it grows
         self.plants, self.agents = rec.plants, Members()
         # One frame of every vehicle's pose per tick, not one message per vehicle: the
@@ -147,15 +147,18 @@ class Subscriptions:
 
     def drain(self) -> None:
         self.rec.drain(self.statuses.handler, self.uav_statuses.handler, self.runs.handler,
-                       self.poses.handler, self.faults.handler)
+                       self.poses.handler, self.faults.handler, self.router_up())
         if self.checkpoint.due():
             self.checkpoint.save(self.rec.held_for_good())
         self.status.every()
 
+    def router_up(self) -> bool:
+        return bool(list(self.session.info.routers_zid()))
+
     def _on_agent(self, rec: Recorder) -> Callable[[zenoh.Sample], None]:
         def on_agent_token(sample: zenoh.Sample) -> None:
             if self.agents.on_sample(sample):  # an impostor's token changes nothing
-                rec.on_agent_token(sample)
+                rec.agent_tokens.on_sample(sample)
         return on_agent_token
 
 
@@ -215,6 +218,7 @@ def wait_for_final_statuses(subs: Subscriptions) -> None:
     "done" here: wait for its status too, and its final "done" says it finished, not died.
     So for an agent whose token went after the end: its status may still be on its way."""
     rec, agents = subs.rec, subs.agents
+    rec.tokens_through(subs.router_up())
     at_end = {u for t_e, u, up in rec.agent_events if not up and t_e >= rec.last_t - END_S}
 
     def all_in() -> bool:
@@ -285,6 +289,7 @@ def run_monitor(sc: Scenario, session: zenoh.Session, ident: str, out: Path,
         log.warning("interrupted before the run ended; writing what was recorded")
         status = ExitStatus.INTERRUPTED
     subs.drain()
+    rec.tokens_through(subs.router_up())
     fill_from_history(rec, session, sc.name, FINAL_HISTORY_TIMEOUT_S, frames=True)
     if any(rec.from_history.values()):
         log.info("from the hosts' history: %d frames and %d safety actions the "

@@ -22,10 +22,8 @@ kept by feswarm.monitor.fault_record."""
 
 from __future__ import annotations
 
-import collections
 import logging
 import threading
-import time
 from typing import Protocol
 
 import zenoh
@@ -38,6 +36,7 @@ from feswarm.kernel.inbox import Latest, Members
 from feswarm.kernel.order import CounterOrder, Verdict, admit
 from feswarm.kernel.scenario import Scenario
 from feswarm.kernel.summary import FaultEvent, Report, SafetyEvent
+from feswarm.monitor.agent_tokens import AgentTokens
 from feswarm.monitor.assemble import Sample, assemble  # noqa: F401 - assemble: re-exported
 from feswarm.monitor.conflicts import FrameConflicts
 from feswarm.monitor.fault_record import FaultRecord
@@ -94,25 +93,23 @@ class Recorder:
         self.fault_record = FaultRecord(self.ids, rejects)
         self.token_loss_walls = self.fault_record.token_loss_walls
         self.done = threading.Event()
-        #: Agents whose token went after the run's end: they finished (an agent leaves only
-        #: then), and their final status may still be on its way (a token loss can
-        #: overtake a status in the router).
-        self.left_after_done: set[str] = set()
         self.progress = 0.0
         self.last_t = 0.0
-        #: The agents' token changes as they came, (key, alive): taken by ``drain`` after
-        #: the frames before them, so that a loss is dated by the newest frame then.
-        self.agent_tokens: collections.deque[tuple[str, bool]] = collections.deque()
+        #: The agents' token changes: taken by ``drain`` after the frames before them, so
+        #: that a loss is dated by the newest frame then.
+        self.agent_tokens = AgentTokens(self.fault_record)
+        self.left_after_done = self.agent_tokens.left_after_done
         #: What the last complete ``drain`` had taken: frames and agents' token changes
         #: (``wire.Taken``: what a replay waits on before it changes a token).
-        self.frames_taken = self.tokens_taken = 0
+        self.frames_taken = 0
         self.taken = (0, 0)
 
     def drain(self, statuses: Channel, uav_statuses: Channel, runs: Channel, poses: Channel,
-              faults: Channel | None = None) -> None:
+              faults: Channel | None = None, router_up: bool = True) -> None:
         """Take what the subscribers' channels hold, in the order that keeps the plant's
         own order: its final status before its "done", and that before its last frames;
-        then the agents' token changes that came meanwhile."""
+        then the agents' token changes that came meanwhile (let through once the router
+        is known to have stayed: ``router_up``, feswarm.kernel.router_flaps)."""
         dones: list[zenoh.Sample] = []  # the hosts' statuses "done", judged after the frames
         for channel, on in ((uav_statuses, self.on_uav_status),
                             (statuses, lambda s: self.on_status(s, defer=dones)),
@@ -131,9 +128,9 @@ class Recorder:
         for sample in states:
             self.on_run(sample)
         self.check_done()
-        while self.agent_tokens:
-            self.take_agent_token(*self.agent_tokens.popleft())
-        self.taken = (self.frames_taken, self.tokens_taken)
+        self.agent_tokens.take(self.last_t, self.done.is_set())
+        self.agent_events += self.agent_tokens.release(router_up)
+        self.taken = (self.frames_taken, self.agent_tokens.taken)
 
     def drain_poses(self, channel: Channel) -> None:
         """Decode every frame of poses queued in the subscriber's channel (main thread, in
@@ -252,19 +249,13 @@ class Recorder:
         return self.frames.without_conflicts(self.samples if samples is None else samples,
                                              self.claims.host_of)
 
-    def on_agent_token(self, sample: zenoh.Sample) -> None:
-        """A token change, from Zenoh's thread: queued for ``drain``."""
-        if sample.kind == zenoh.SampleKind.DELETE:
-            self.fault_record.token_lost(time.time(), wire.token_of(str(sample.key_expr))[0])
-        self.agent_tokens.append((str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT))
+    @property
+    def tokens_taken(self) -> int:
+        return self.agent_tokens.taken
 
-    def take_agent_token(self, key: str, alive: bool) -> None:
-        self.tokens_taken += 1
-        if self.done.is_set():  # agents leaving because the run is over
-            if not alive:
-                self.left_after_done.add(wire.token_of(key)[0])
-            return
-        self.agent_events.append((self.last_t, wire.token_of(key)[0], alive))
+    def tokens_through(self, router_up: bool) -> None:
+        """Every agent's token change held so far let through (the run's end)."""
+        self.agent_events += self.agent_tokens.release(router_up, end=True)
 
     def on_run(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)

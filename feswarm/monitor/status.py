@@ -29,11 +29,13 @@ class Taking(Protocol):
     """What the status reads of the record (feswarm.monitor.recorder.Recorder)."""
 
     frames_taken: int
-    tokens_taken: int
     last_t: float
     samples: list
     from_history: dict[str, int]
     frames: FrameConflicts
+
+    @property
+    def tokens_taken(self) -> int: ...
 
 
 class MonitorStatus:

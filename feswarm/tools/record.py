@@ -39,6 +39,7 @@ from feswarm.kernel.demand import mixture_from_message
 from feswarm.kernel.exits import ExitStatus
 from feswarm.kernel.json_mirror import Mirror
 from feswarm.kernel.procargs import add_scenario_arguments, begin_process, cpu_ms
+from feswarm.kernel.router_flaps import RouterFlaps
 from feswarm.kernel.scenario import Scenario, ScenarioError
 from feswarm.kernel.session import add_zenoh_arguments, open_client
 from feswarm.math.density import GaussianMixture
@@ -256,31 +257,39 @@ class Recorder:
 
 class Intake:
     """The subscribers' channels, taken by the writer's loop: the samples that had come,
-    then the token changes, and whether the run is over (done, and every host gone)."""
+    then the token changes, and whether the run is over (done, and every host gone). What
+    is taken is written ROUTER_GRACE_S later, in the order taken, less the tokens a
+    router's loss took and gave back (feswarm.kernel.router_flaps): a replay then shows no
+    agent lost where the router was."""
 
-    def __init__(self, rec: Recorder, samples, tokens, ros2_samples=None) -> None:
+    def __init__(self, rec: Recorder, samples, tokens, ros2_samples=None,
+                 router_up: Callable[[], bool] = lambda: True) -> None:
         self.rec, self.samples, self.tokens = rec, samples, tokens
         self.ros2_samples = ros2_samples  # the ROS 2 domain's data keys' channel, if any
+        self.router_up = router_up
+        self.flaps: RouterFlaps[tuple[str, bytes | bool, int]] = RouterFlaps()
         self.done = False
         self.hosts: set[str] = set()  # the pose publishers' tokens up now
         self.hosts_seen = False
 
     def take(self) -> int:
-        """Write what the channels hold, the samples first, then the token changes, as a
-        monitor takes them (feswarm.monitor.recorder's ``drain``): a replay puts them
-        back in this order, and a monitor of the replay dates an agent's loss by the
-        frames before it as the run's monitor did. How many it took."""
+        """Take what the channels hold, and write what has been held for the grace, the
+        samples first, then the token changes, as a monitor takes them
+        (feswarm.monitor.recorder's ``drain``): a replay puts them back in this order, and
+        a monitor of the replay dates an agent's loss by the frames before it as the run's
+        monitor did. How many it took."""
         took = 0
+        now = time.monotonic()
         while (sample := self.samples.try_recv()) is not None:
             key, data = str(sample.key_expr), sample.payload.to_bytes()
-            self.rec.sample(key, data, time.time_ns())
+            self.flaps.add(now, (key, data, time.time_ns()))
             if not self.done and key.endswith("/run"):
                 run = wire.decode(wire.RunState, data, key, self.rec.rejects)
                 self.done = run is not None and run.phase == "done"
             took += 1
         while (tok := self.tokens.try_recv()) is not None:
             key, alive = str(tok.key_expr), tok.kind == zenoh.SampleKind.PUT
-            self.rec.liveliness(key, alive, time.time_ns())
+            self.flaps.add(now, (key, alive, time.time_ns()), key, alive)
             parts = key.split("/")
             if len(parts) > 4 and parts[4] in wire.POSE_PUBLISHERS:
                 # The end needs every host's token gone, not one delete: an intruder's own
@@ -288,12 +297,25 @@ class Intake:
                 (self.hosts.add if alive else self.hosts.discard)(key)
                 self.hosts_seen = True
             took += 1
+        self.write(self.flaps.release(now, self.router_up()))
         ros2 = self.rec.ros2
         while ros2 is not None and self.ros2_samples is not None and \
                 (sample := self.ros2_samples.try_recv()) is not None:
             ros2.sample(str(sample.key_expr), sample.payload.to_bytes(), time.time_ns())
             took += 1
         return took
+
+    def write(self, taken: list[tuple[str, bytes | bool, int]]) -> None:
+        for key, what, arrival_ns in taken:
+            if isinstance(what, bool):
+                self.rec.liveliness(key, what, arrival_ns)
+            else:
+                self.rec.sample(key, what, arrival_ns)
+
+    def flush(self) -> None:
+        """Write everything held (the end)."""
+        self.take()
+        self.write(self.flaps.flush(time.monotonic(), self.router_up()))
 
     def over(self) -> bool:
         return self.done and self.hosts_seen and not self.hosts
@@ -321,7 +343,8 @@ def main(args: argparse.Namespace) -> int:
                 contextlib.ExitStack() as more:
             ros2 = None if rec.ros2 is None else more.enter_context(session.declare_subscriber(
                 rec.ros2.key_expr, zenoh.handlers.FifoChannel(QUEUE_DEPTH))).handler
-            intake = Intake(rec, samples.handler, tokens.handler, ros2)
+            intake = Intake(rec, samples.handler, tokens.handler, ros2,
+                            lambda: bool(list(session.info.routers_zid())))
             token = session.liveliness().declare_token(
                 wire.key_token(sc.name, "recorder", args.id, session))
             log.info("recording swarm %s into %s", sc.name, out)
@@ -329,8 +352,9 @@ def main(args: argparse.Namespace) -> int:
                 while not intake.over():
                     if not intake.take():
                         time.sleep(POLL_S)  # the channels are empty: look again soon
+                intake.flush()
             except KeyboardInterrupt:  # Ctrl-C or SIGTERM: what had come is written too,
-                intake.take()  # before the channels close with the subscribers
+                intake.flush()  # before the channels close with the subscribers
             token.undeclare()
     except KeyboardInterrupt:
         pass  # before the subscriptions: nothing to write
