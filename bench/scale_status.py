@@ -14,12 +14,15 @@ import socket
 import threading
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import msgspec
 import zenoh
 
 from feswarm.kernel import wire
 from feswarm.kernel.session import ZenohOptions, client_config
+from feswarm.tools.keys import Keys
+from feswarm.tools.live_runs import live_runs
 
 _decoder = msgspec.msgpack.Decoder(wire.Status)
 
@@ -72,11 +75,26 @@ class StatusRecorder:
         return {k: v - a.counters.get(k, 0) for k, v in b.counters.items()}
 
 
+def observer_config(endpoint: str, timeout_s: float, alive: Callable[[], bool]) -> str | None:
+    """The observer's client file of the run listening at ``endpoint``, as the tools find it
+    (feswarm.tools.live_runs): ``feswarm run`` is authenticated unless ``--open``, and a
+    session without credentials waits for ever. None for an open run."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and alive():
+        run = next((r for r in live_runs() if r.endpoint == endpoint), None)
+        if run is not None:
+            return str(Keys(Path(run.keys)).client("observer")) if run.keys else None
+        time.sleep(0.05)  # polling a condition, with a deadline
+    return None
+
+
 def recording(endpoint: str, swarm: str, alive: Callable[[], bool],
               timeout_s: float = 60.0) -> tuple[zenoh.Session, StatusRecorder] | None:
     """A client session of the run's router at ``endpoint`` with a recorder on it, once the
     router listens; None if the run ended or the router did not come up in time."""
     if not wait_for_port(endpoint, timeout_s, alive):
         return None
-    session = zenoh.open(client_config(ZenohOptions(endpoints=(endpoint,))))
+    config = observer_config(endpoint, timeout_s, alive)
+    session = zenoh.open(client_config(ZenohOptions(
+        endpoints=(endpoint,), config_file=config, connect_timeout_ms=int(timeout_s * 1e3))))
     return session, StatusRecorder(session, swarm)
