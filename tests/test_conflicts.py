@@ -28,7 +28,14 @@ from feswarm.agents.sensing import NeighbourSensing
 
 from feswarm.host.claims import Claims
 from feswarm.host.intake import SetpointInbox
-from feswarm.host.ownership import HostConflict, check_ownership, refuse_second_host
+from feswarm.host.ownership import (
+    CLAIMS_HEARD_S,
+    HostConflict,
+    ask_for_hosts,
+    check_ownership,
+    claims_unheard,
+    refuse_second_host,
+)
 from feswarm.kernel import wire
 from feswarm.kernel.counters import AgentCounters, HostCounters
 from feswarm.kernel.inbox import Members
@@ -337,6 +344,28 @@ def test_a_second_host_under_a_running_ones_id_refuses_to_start(endpoint):
             with pytest.raises(HostConflict, match="not starting a second one"):
                 check_ownership(me, hosts, Claims(SC.ids, r), SWARM, "plant")
         held.undeclare()
+
+
+def test_a_host_starts_once_it_has_heard_every_known_hosts_claim_not_after_a_window(endpoint):
+    """Every start waited CLAIMS_HEARD_S (1.5 s) to hear other hosts' claims, alone or not.
+    A host now asks the router for the hosts' tokens once its own is up, and waits for the
+    claims of those it knows (at most that long): alone, it waits for nobody."""
+    with client_session(endpoint) as bridge, client_session(endpoint) as plant:
+        held = bridge.liveliness().declare_token(wire.key_token(SWARM, "bridge", "b1", bridge))
+        flush(bridge, wire.key_alive(SWARM, "bridge", "b1"))
+        hosts, claims = Members(), Claims(SC.ids, rejects())
+        ask_for_hosts(plant, SWARM, hosts)
+        assert hosts.current() == {"b1"}
+        assert claims_unheard(hosts, claims, "plant", 0.0) == ["b1"]
+        assert claims_unheard(hosts, claims, "plant", CLAIMS_HEARD_S) == []  # claims nothing
+        st = wire.Status(sender="b1", seq=0, t=0.0, role="bridge", state="starting",
+                         flies=["f1"])
+        claims.take(wire.key_status(SWARM, "bridge", "b1"), st)
+        assert claims_unheard(hosts, claims, "plant", 0.0) == []  # heard: no more waiting
+        held.undeclare()
+    alone = Members()
+    alone.on_sample(token("plant", "plant", "aaaa"))  # its own token only
+    assert claims_unheard(alone, Claims(SC.ids, rejects()), "plant", 0.0) == []
 
 
 # -- the monitor -------------------------------------------------------------------------------

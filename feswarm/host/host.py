@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING, Literal, TypeVar
 import zenoh
 from numpy.typing import NDArray
 
+from feswarm.host import ownership
 from feswarm.host.backend import Fleet, HasLinks, Measurement
 from feswarm.host.claims import Claims, run_start
 from feswarm.host.commands import LOCKSTEP_REFUSAL, CommandDesk
@@ -53,12 +54,9 @@ log = logging.getLogger("host")
 
 #: While waiting at start-up, say who is still missing this often.
 MISSING_EVERY_S = 5.0
-#: While waiting at start-up, say the status (the claim) again this often: a running host
-#: says it every second (feswarm.host.realtime), and a host starts only after it has
-#: listened to the others' statuses this long (CLAIMS_HEARD_S), so that it has heard every
-#: other host's claim before it takes off.
+#: While waiting at start-up, say the status (the claim) again this often (a running host:
+#: every second, feswarm.host.realtime; feswarm.host.ownership.claims_unheard).
 SAY_STATUS_EVERY_S = 0.5
-CLAIMS_HEARD_S = 1.5
 #: A run clock agreed to start further ahead than this is a clock that disagrees.
 CLOCK_AHEAD_S = 5.0
 
@@ -164,6 +162,7 @@ class VehicleHost:
         hold(answer_scenario_queries(s, self.sc))  # before the token: joiners ask at once
         hold(s.declare_queryable(f"{self.history.base}/**", self.history.answer))
         hold(s.liveliness().declare_token(wire.key_token(swarm, self.role, self.ident, s)))
+        ownership.ask_for_hosts(s, swarm, self.hosts)  # after the token: see there
         return self
 
     def __exit__(self, *exc) -> None:
@@ -293,8 +292,9 @@ class VehicleHost:
                     for v in sorted(alive & ids) if self.claims.host_of(v) is None]
             if wait_monitor and not self.monitors.current():
                 out.append("a monitor")
-            if time.monotonic() - self._listening_since < CLAIMS_HEARD_S:
-                out.append("the other hosts' claims")
+            if unheard := ownership.claims_unheard(
+                    self.hosts, self.claims, self.ident, time.monotonic() - self._listening_since):
+                out.append(f"the claims of {', '.join(unheard)}")
             return out
 
         log.info("waiting for agents %s%s", sorted(wanted),

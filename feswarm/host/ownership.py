@@ -63,3 +63,31 @@ def check_ownership(session: zenoh.Session, hosts: Members, claims: Claims, swar
                 f"`{u}` is claimed by `{ident}` (here) and by `{h}`"
                 for u, h in sorted(both.items()))
             + " (is one robot in two crazyflies.yaml files?)")
+
+
+#: How long a host listens at most for the claim of another host whose token it knows [s]:
+#: a running host says its claim every second, a starting one every SAY_STATUS_EVERY_S
+#: (feswarm.host.host); a token whose claim has not come by then claims nothing.
+CLAIMS_HEARD_S = 1.5
+
+
+def ask_for_hosts(session: zenoh.Session, swarm: str, hosts: Members) -> None:
+    """The plants' and bridges' tokens the router has now, into ``hosts``. Asked after the
+    host's own token is up: of two hosts starting together, at least one finds the other
+    here (a subscriber's history comes when it comes), and refuses a vehicle both claim;
+    the other refuses too if it is still waiting when that token reaches it."""
+    for role in wire.POSE_PUBLISHERS:
+        for reply in session.liveliness().get(wire.key_alive(swarm, role),
+                                              timeout=QUERY_TIMEOUT_S):
+            if reply.ok is not None:
+                hosts.on_sample(reply.ok)
+
+
+def claims_unheard(hosts: Members, claims: Claims, ident: str, listening_s: float
+                   ) -> list[str]:
+    """The other live hosts whose claim host ``ident`` has not heard, while CLAIMS_HEARD_S
+    of listening (``listening_s`` so far) lasts: a host starts once it has heard every
+    other host it knows of, not after a fixed window (it was 1.5 s at every start)."""
+    if listening_s >= CLAIMS_HEARD_S:
+        return []
+    return sorted(h for h in hosts.current() - {ident} if claims.status(h) is None)
