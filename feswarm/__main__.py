@@ -1,5 +1,3 @@
-import sys
+from feswarm.cli import run
 
-from feswarm.cli import main
-
-sys.exit(main())
+run()

@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import logging
+import os
 import sys
+from typing import NoReturn
 
 import feswarm
 from feswarm.kernel.exits import ExitStatus, Unreachable
@@ -72,6 +75,23 @@ def command_parser(name: str) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog=f"feswarm {name}", description=help_)
     importlib.import_module(module).add_arguments(parser)
     return parser
+
+
+#: The processes of a swarm that end with ``os._exit`` once their work is written and their
+#: session closed: the interpreter's teardown cost a monitor that drew its figures 0.36 s
+#: and a plant that loaded numba 0.2 s, and ``feswarm run`` waits for both at every end.
+EXIT_AT_ONCE = frozenset({"monitor", "plant", "agent"})
+
+
+def run() -> NoReturn:
+    """The ``feswarm`` command: the console script and ``python -m feswarm``."""
+    code = main()
+    if sys.argv[1:2] and sys.argv[1] in EXIT_AT_ONCE:
+        logging.shutdown()  # every log line written and flushed
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    sys.exit(code)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -43,6 +43,18 @@ def test_version_is_the_installed_distributions(capsys):
     assert capsys.readouterr().out.strip() == f"feswarm {feswarm.__version__}"
 
 
+@pytest.mark.multiprocess
+@pytest.mark.parametrize("command", sorted(cli.EXIT_AT_ONCE))
+def test_a_process_that_exits_at_once_keeps_its_exit_code_and_its_last_words(command):
+    """A monitor, plant or agent ends with os._exit (cli.run: no interpreter teardown):
+    its exit code and what it wrote last still come out, as without it."""
+    proc = subprocess.run([sys.executable, "-m", "feswarm", command, "--scenario",
+                           "no-such-scenario", "--id", "f1"],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == cli.ExitStatus.CONFIG, proc.stderr
+    assert "no-such-scenario" in proc.stderr.splitlines()[-1], proc.stderr
+
+
 @pytest.mark.parametrize("command", [None, *cli.COMMANDS])
 def test_help_is_plain_text(command):
     parser = cli.build_parser() if command is None else cli.command_parser(command)
