@@ -12,6 +12,7 @@ from __future__ import annotations
 import logging
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 from types import SimpleNamespace
@@ -94,14 +95,21 @@ class FakeHost:
         self.sc = sc
         self.intake = SetpointInbox(sc, wire.Rejects(logging.getLogger("test")))
         self.router = True
+        #: The recorders' liveliness subscriber the clock declares: its callback, to feed.
+        self.on_recorder_token = None
         self.session = SimpleNamespace(info=SimpleNamespace(
-            routers_zid=lambda: ["zid"] if self.router else []))
+            routers_zid=lambda: ["zid"] if self.router else []),
+            liveliness=lambda: SimpleNamespace(declare_subscriber=self._declare))
         self.counters = HostCounters()
         self.alive = set(alive)
         self.waits: list = []  # the predicates the clock waited on for agents
         self.agents = SimpleNamespace(current=lambda: set(self.alive),
                                       wait_for=self._wait_for_agents)
         self.published: list[list[str]] = []
+
+    def _declare(self, key, callback, history=False):
+        self.on_recorder_token = callback
+        return SimpleNamespace(undeclare=lambda: None)
 
     def _wait_for_agents(self, predicate, timeout):
         self.waits.append(predicate)
@@ -137,6 +145,35 @@ def test_a_router_outage_on_the_first_tick_waits_for_every_agent_of_the_start():
     (back,) = host.waits
     ids = set(run.ids)
     assert not back(set()) and not back(ids - {"f2"}) and back(ids)
+
+
+def test_after_an_outage_the_clock_waits_for_a_recorder_alive_before_it():
+    """A recorder has no history to ask for the ticks it missed while it reconnected (a
+    client took up to 1.9 s after the router was back): the replay of a cut run lost 286
+    ticks. The clock now waits for a recorder alive before the outage, as for the agents."""
+    from tests.test_conflicts import token
+
+    run, host = lockstep_run()
+    rec_up, rec_gone = token("recorder", "recorder", "r1"), token("recorder", "recorder",
+                                                                  "r1", put=False)
+    host.on_recorder_token(rec_up)
+    for u in run.ids:
+        host.answer(u, 0)
+    run.await_answers(0, 1)
+    assert run.recorders_before_outage == {"recorder"}
+    host.on_recorder_token(rec_gone)  # with the router
+    came_back: list[bool] = []
+
+    def recorder_back() -> None:
+        came_back.append(True)
+        host.on_recorder_token(rec_up)
+
+    back = threading.Timer(1.0, recorder_back)
+    back.start()
+    run.sent = {0: ([], []), 1: ([], [])}
+    run.ride_out_outage(1)  # the router is back at once, the agents too
+    assert came_back, "the clock went on before the recorder was back"
+    back.join()
 
 
 def test_a_step_timeout_gives_a_stuck_agent_up_once_and_takes_it_back_when_it_answers():

@@ -43,6 +43,7 @@ from feswarm.host.host import VehicleHost
 from feswarm.host.intake import answers
 from feswarm.kernel import wire
 from feswarm.kernel.clock import tick_count, tick_period
+from feswarm.kernel.inbox import Members
 from feswarm.kernel.safety import initial_guard
 
 log = logging.getLogger("host")
@@ -68,6 +69,12 @@ SEND_AGAIN_S = 5.0
 #: machine): sent again less often while the agents are still warming up.
 SEND_AGAIN_TICK0_FIRST_S = 5.0
 SEND_AGAIN_TICK0_S = 30.0
+#: After an outage, how long the clock waits at most for a recorder alive before it
+#: (feswarm.tools.record) to be back [s of wall clock]: a client's reconnection to a
+#: restarted router took up to 1.9 s here, and a recorder has no history to ask for what
+#: it missed (a monitor does: feswarm.host.history), so the replay of its file lost 286
+#: ticks. A recorder stopped for good during the outage costs this once.
+RECORDER_BACK_S = 10.0
 
 
 def timeout_of(sc, k: int) -> float:
@@ -95,19 +102,26 @@ class LockstepRun:
         # for at start-up (every vehicle's), so that an outage on the first tick waits for
         # them too, instead of for nobody.
         self.alive_before_outage: set[str] = set(self.ids)
+        self.recorders = Members()  # the recorders' tokens, waited for after an outage
+        self.recorders_before_outage: set[str] = set()
+        self._recorder_sub = host.session.liveliness().declare_subscriber(
+            wire.key_alive(sc.name, "recorder"), self.recorders.on_sample, history=True)
         #: Agents given up on after a step timeout: id -> the newest tick it had answered.
         self.unresponsive: dict[str, int] = {}
         self.sends_of_tick = 0  # how often the tick waited for now was sent again
         self.timing = {"wait": 0.0, "physics": 0.0, "publish": 0.0}  # where the wall goes
 
     def run(self) -> None:
-        self.publish_poses(0)
-        for k in range(self.ticks):
-            self.tick(k)
-        if self.delay == 1:
-            # The last pose is answered too, though no tick flies the answer: every agent
-            # then ends having stepped on every pose, not on all but the last.
-            self.await_answers(self.ticks, self.ticks)
+        try:
+            self.publish_poses(0)
+            for k in range(self.ticks):
+                self.tick(k)
+            if self.delay == 1:
+                # The last pose is answered too, though no tick flies the answer: every
+                # agent then ends having stepped on every pose, not on all but the last.
+                self.await_answers(self.ticks, self.ticks)
+        finally:
+            self._recorder_sub.undeclare()
 
     def tick(self, k: int) -> None:
         host, t = self.host, k * self.period
@@ -188,6 +202,7 @@ class LockstepRun:
                 continue
             if ok:
                 self.alive_before_outage = host.agents.current()
+                self.recorders_before_outage = self.recorders.current()
                 break
             now = time.monotonic()
             if now - t0 >= timeout:
@@ -241,7 +256,7 @@ class LockstepRun:
     def ride_out_outage(self, pose_tick: int) -> None:
         """The router is gone: every agent's token went with it, and a lockstep clock that
         ran on would fly the whole swarm on stale setpoints into the lease. Stop the clock
-        until the router and every agent alive before are back, then send the last
+        until the router and every agent (and recorder) alive before are back, then send the last
         RESEND_TICKS ticks again: what the router held for a slower subscriber (the monitor)
         died with it. Agents count the ones they already had as stale or duplicate."""
         host, timeout = self.host, self.sc.timing.startup_timeout_s
@@ -257,6 +272,11 @@ class LockstepRun:
             time.sleep(ROUTER_POLL_S)  # polling a condition, with a deadline
         host.agents.wait_for(lambda alive: was_alive <= alive,
                              max(0.0, deadline - time.monotonic()))
+        recorders = self.recorders_before_outage
+        if not self.recorders.wait_for(lambda alive: recorders <= alive, RECORDER_BACK_S):
+            log.warning("recorder(s) %s not back %.0f s after the router: going on without",
+                        ", ".join(sorted(recorders - self.recorders.current())),
+                        RECORDER_BACK_S)
         outage = time.monotonic() - t0
         host.counters.router_outage_ms += int(outage * 1e3)
         log.info("router back after %.2f s, agents %s alive; resending ticks %d..%d", outage,
