@@ -17,7 +17,7 @@ from feswarm.monitor.fault_record import AgentEvent, FaultRecord
 
 class AgentTokens:
     """The agents' token changes: queued from Zenoh's thread, taken and dated by ``take``,
-    let through into ``events`` by ``release``."""
+    let through by ``release`` as the (t, uav, alive) events the recorder keeps."""
 
     def __init__(self, fault_record: FaultRecord) -> None:
         self.fault_record = fault_record
