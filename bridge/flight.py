@@ -204,14 +204,18 @@ class Flight:
                                                 lost[j]))
             # Where the vehicle was last seen (a late pose), or the held point.
             hold = m.pos[j] if late[j] else sp_pos[j]
-            self.send_position(v, tuple(hold), float(sp_yaw[j]), now)
+            # Measured as a rate setpoint is: a vehicle handed back for its latency sends no
+            # rate setpoint, and without this its median would stay over the limit for good.
+            self.send_measured(v, functools.partial(v.link.send_position, tuple(hold),
+                                                    float(sp_yaw[j])), now)
+            v.flew(now)
             self.counters.rates_handbacks += 1
         for j in np.flatnonzero(active):
             v = vehicles[j]
             if v.hand_back(False):
                 log.info("%s: pose, latency and setpoint fine again: rates mode", v.ident)
-            self.send_rates(v, manual_rate_setpoint(float(thrust[j]), rates[j],
-                                                    pilot.maps[v.ident]), now)
+            payload = manual_rate_setpoint(float(thrust[j]), rates[j], pilot.maps[v.ident])
+            self.send_measured(v, functools.partial(v.link.send_rates, payload), now)
             v.flew(now)
             self.counters.rates_sent += 1
 
@@ -231,16 +235,15 @@ class Flight:
         if pilot.mpc is not None:
             c.mpc_solves, c.mpc_fallbacks = pilot.mpc.solves, pilot.mpc.fallbacks
 
-    def send_rates(self, v: Vehicle, payload: bytes, now: float) -> None:
-        """The rate setpoint on the vehicle's dongle's sender; its latency measured when it
-        has left cflib's radio driver."""
-        link, latency = v.link, v.latency
-        t = v.track
+    def send_measured(self, v: Vehicle, send_on_link: Callable[[], None], now: float) -> None:
+        """A rates-mode command (a rate setpoint or the hand-back's hold) on the vehicle's
+        dongle's sender; its latency measured when it has left cflib's radio driver."""
+        latency, t = v.latency, v.track
         pose_at = now if t.updated == -math.inf else t.updated
         attitude_at = now if t.attitude_at is None else t.attitude_at
 
         def send() -> None:
-            link.send_rates(payload)
+            send_on_link()
             latency.sent(time.monotonic(), pose_at, attitude_at)
 
         self.outbox.submit(v, "setpoint", send)

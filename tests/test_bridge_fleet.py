@@ -13,6 +13,7 @@ import numpy as np
 from feswarm.bridge.crazyflies import Robot, spare_id
 from feswarm.bridge.dry_run import DryRunLink
 from feswarm.bridge.fleet import CrazyflieFleet, LinkOptions
+from feswarm.bridge.flight import LATENCY_WINDOW
 
 from feswarm.kernel.clock import FrameTicker, WallTicker
 from feswarm.kernel.counters import HostCounters, VehicleLink
@@ -147,4 +148,51 @@ def test_with_motion_capture_the_frames_tick_the_run_and_are_counted_as_they_com
     finally:
         cameras.stop.set()
         fleet.measuring.stop()
+        fleet.close()
+
+
+def test_a_vehicle_handed_back_for_its_latency_comes_back_when_the_latency_does():
+    """Rates mode: a recent median command latency over the limit hands a vehicle to the
+    firmware's position hold; its hold setpoints are measured as the rate setpoints are,
+    so once the latency is low again it flies in rates mode again (it once stayed in the
+    hold for the rest of the flight: nothing measured it there)."""
+    sc = load_scenario(resolve_scenario("formation"))
+    robots = [Robot(v.id, "dry://", None) for v in sc.vehicles[:2]]
+    out = io.StringIO()
+    links = {r.id: DryRunLink(r.id, (*sc.vehicle(r.id).initial[:2], 0.0), out)
+             for r in robots}
+    for link in links.values():
+        link.open(1.0)
+    counters = HostCounters()
+    limit_s = 0.014
+    fleet = CrazyflieFleet(sc, links, LinkOptions(dry_run=True, mode="rates", takeoff_s=0.2,
+                                                  latency_limit_s=limit_s), robots,
+                           counters=counters)
+    try:
+        assert fleet.set_mode() == {}
+        fleet.start_measuring()
+        assert fleet.preflight() == {}
+        assert fleet.take_off(threading.Event())
+        m1 = fleet.roster.slots["m1"]
+        now = time.monotonic()
+        for _ in range(LATENCY_WINDOW):  # a stretch of 50 ms commands, as on a busy machine
+            m1.latency.sent(now, now - 0.05, now)
+
+        def tick():
+            m = fleet.measure()
+            fleet.fly(m.pos, np.zeros(2), np.ones(2, bool), 0.01)
+
+        tick()
+        assert m1.handed_back and counters.rates_latency_handbacks == 1
+        assert wait_for(lambda: "m1: position setpoint" in out.getvalue())
+        sent_before = counters.rates_sent
+        deadline = time.monotonic() + 10.0
+        while m1.handed_back:
+            assert time.monotonic() < deadline, m1.latency.recent(LATENCY_WINDOW)
+            time.sleep(0.01)  # the pose rate: the tick's pace, bounded by the deadline
+            tick()
+        assert m1.latency.recent(LATENCY_WINDOW) <= limit_s
+        assert counters.rates_sent > sent_before and counters.rates_latency_handbacks == 1
+        assert not fleet.roster.slots["m2"].handed_back  # flown in rates mode throughout
+    finally:
         fleet.close()

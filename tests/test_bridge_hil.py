@@ -183,7 +183,8 @@ def test_formation_in_rates_mode_on_simulated_crazyflies(swarm, tmp_path):
     links = s.processes["bridge/bridge"].vehicles
     print(f"rates mode: final error {s.formation.final_error_m * 1000:.2f} mm; "
           f"{host.rates_sent} rate setpoints, {host.rates_limited} limited, "
-          f"{host.rates_handbacks} handed back; simulated {final['t']:.1f} s, "
+          f"{host.rates_handbacks} handed back ({host.rates_latency_handbacks} for the "
+          f"latency); simulated {final['t']:.1f} s, "
           f"{final['slipped_s']:.3f} s dropped")
     vehicle_ms = sum(LAB_LATENCY_MS.values())
     for v, link in links.items():
