@@ -13,7 +13,7 @@ import zenoh
 
 from feswarm.kernel import wire
 from feswarm.kernel.counters import AgentCounters
-from feswarm.kernel.procargs import cpu_ms
+from feswarm.kernel.procargs import cpu_ms, peak_rss_kb
 
 State = Literal["starting", "running", "done"]
 
@@ -41,7 +41,7 @@ class AgentStatus:
 
     def publish(self, state: State, t: float, note: str = "") -> None:
         c, cpu = self.counters, cpu_ms()
-        c.cpu_ms = cpu
+        c.cpu_ms, c.rss_peak_kb = cpu, peak_rss_kb()
         c.loop_cpu_ms = 0 if self.loop_cpu0 is None else cpu - self.loop_cpu0
         c.statuses_out = self.seq + 1  # this one included
         c.others_in = self.others_in()

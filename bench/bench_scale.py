@@ -16,6 +16,8 @@ reads the run's ``summary.json``:
 - messages per agent per tick (in / out) and plant puts per tick, where the summary counts
   them ("n/a" where it does not);
 - realtime: overruns and holds; every run: step timeouts and router outages;
+- peak resident memory (``rss_peak_kb``): the median agent against the floor's agent, the
+  agents summed, the plant and the monitor (its status, recorded through the router);
 - the result: formation, the worst follower's final error against the optimum (4.6) the
   monitor computes, and the spacing along the chain; coverage, the centroid gap and error.
 
@@ -140,6 +142,12 @@ class Row:
     centroid_gap_m: float | None = None
     spacing_m: float | None = None
     spacing_spread_m: float | None = None  # max - min of the spacings along the chain
+    #: Peak resident memory [MB] (each process' ``rss_peak_kb`` at its last status): the
+    #: median agent, the agents summed, the plant and the monitor.
+    agent_rss_mb: float | None = None
+    agents_rss_sum_mb: float | None = None
+    plant_rss_mb: float | None = None
+    monitor_rss_mb: float | None = None
     floor: dict = field(default_factory=dict)
 
 
@@ -239,6 +247,10 @@ def measure(case: Case, workdir: Path) -> Row:
             row.msgs_in_per_agent_tick = statistics.median(ins)
         if None not in outs:
             row.msgs_out_per_agent_tick = statistics.median(outs)
+    rss = [c["rss_peak_kb"] / 1024 for c in agents.values() if c.get("rss_peak_kb")]
+    if rss:
+        row.agent_rss_mb, row.agents_rss_sum_mb = statistics.median(rss), sum(rss)
+    row.monitor_rss_mb = rec.monitor_rss_mb() if rec is not None else None
     if case.clock == "lockstep":  # every agent steps on every tick (realtime: on its clock)
         row.agents_short = sum(1 for a in agents if steps.get(a, 0) < row.ticks)
     if (plant := plant_of(s)) is not None:
@@ -252,6 +264,7 @@ def measure(case: Case, workdir: Path) -> Row:
         else:
             row.overruns = pc["overruns"]
         row.plant_puts_per_tick = per(first(pc, PLANT_PUTS), row.ticks)
+        row.plant_rss_mb = pc["rss_peak_kb"] / 1024 if pc.get("rss_peak_kb") else None
         row.holds = pc["safety_hold"]
         row.step_timeouts = pc["step_timeouts"]
         row.router_outages = pc["router_outages"]
@@ -283,7 +296,7 @@ def markdown(rows: list[Row]) -> str:
     head = ("| run | N | clock | simulated | ms per tick (floor) | CPU per agent step, ms "
             "(floor) | plant CPU per tick, ms | physics per tick, ms | msgs in / out per "
             "agent-tick | plant puts per tick | overruns | holds / timeouts / outages | "
-            "result |")
+            "peak RSS, MB: agent (floor) / agents summed / plant / monitor | result |")
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     for r in rows:
         c, f = r.case, r.floor
@@ -301,7 +314,10 @@ def markdown(rows: list[Row]) -> str:
             f"{fmt(r.agent_cpu_ms_per_step, '.3f')} ({fmt(f.get('agent_cpu_ms_per_step'), '.3f')})"
             f" | {fmt(r.plant_cpu_ms_per_tick)} | {fmt(r.physics_ms_per_tick)} | {msgs} | "
             f"{fmt(r.plant_puts_per_tick)} | {over} | {r.holds} / {r.step_timeouts} / "
-            f"{r.router_outages}{short} | {result_text(r)} |")
+            f"{r.router_outages}{short} | {fmt(r.agent_rss_mb, '.0f')} "
+            f"({fmt(f.get('agent_rss_mb'), '.0f')}) / {fmt(r.agents_rss_sum_mb, '.0f')} / "
+            f"{fmt(r.plant_rss_mb, '.0f')} / {fmt(r.monitor_rss_mb, '.0f')} | "
+            f"{result_text(r)} |")
     return "\n".join(lines)
 
 
@@ -433,7 +449,8 @@ def floor_at(n: int, ticks: int, workdir: Path) -> dict:
         return {}
     print(f"floor at N = {n}: {f['ms_per_tick']:.2f} ms per tick, agent "
           f"{f['agent_cpu_ms_per_step']:.3f} ms CPU per step, host "
-          f"{f['host_cpu_ms_per_tick']:.2f} ms CPU per tick", flush=True)
+          f"{f['host_cpu_ms_per_tick']:.2f} ms CPU per tick; agent {f['agent_rss_mb']:.0f} MB "
+          "peak RSS", flush=True)
     return f
 
 

@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import json
 import resource
+import statistics
 import subprocess
 import sys
 import time
@@ -71,7 +72,8 @@ def agent(endpoint: str, me: str, ticks: int, out: Path) -> None:
         loop_cpu = cpu_ms() - cpu0
         token.undeclare()
     out.write_text(json.dumps({"steps": steps, "loop_cpu_ms": loop_cpu,
-                               "process_cpu_ms": cpu_ms()}))
+                               "process_cpu_ms": cpu_ms(),
+                               "rss_peak_kb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss}))
 
 
 def host(endpoint: str, n: int, ticks: int, out: Path, startup_timeout_s: float) -> None:
@@ -109,8 +111,8 @@ def host(endpoint: str, n: int, ticks: int, out: Path, startup_timeout_s: float)
 
 def measure_floor(n: int, ticks: int, workdir: Path, startup_timeout_s: float = 600.0
                   ) -> dict[str, float]:
-    """The floor at N agents: ms per tick and host CPU per tick (after a warm-up), and the
-    median agent's loop CPU per step [ms]."""
+    """The floor at N agents: ms per tick and host CPU per tick (after a warm-up), the
+    median agent's loop CPU per step [ms] and its peak resident memory [MB]."""
     workdir.mkdir(parents=True, exist_ok=True)
     endpoint = free_local_endpoint()
     me = [sys.executable, str(Path(__file__).resolve())]
@@ -135,12 +137,11 @@ def measure_floor(n: int, ticks: int, workdir: Path, startup_timeout_s: float = 
                     p.kill()
                     p.wait()
     h = json.loads((workdir / "host.json").read_text())
-    per_step = sorted(a["loop_cpu_ms"] / a["steps"] for a in
-                      (json.loads((workdir / f"{i}.json").read_text()) for i in agent_ids(n)))
-    mid = len(per_step) // 2
-    median = per_step[mid] if len(per_step) % 2 else 0.5 * (per_step[mid - 1] + per_step[mid])
+    agents = [json.loads((workdir / f"{i}.json").read_text()) for i in agent_ids(n)]
     return {"ms_per_tick": h["ms_per_tick"], "host_cpu_ms_per_tick": h["host_cpu_ms_per_tick"],
-            "agent_cpu_ms_per_step": median}
+            "agent_cpu_ms_per_step": statistics.median(a["loop_cpu_ms"] / a["steps"]
+                                                       for a in agents),
+            "agent_rss_mb": statistics.median(a["rss_peak_kb"] for a in agents) / 1024}
 
 
 def main() -> None:

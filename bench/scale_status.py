@@ -75,6 +75,14 @@ class StatusRecorder:
         return {k: v - a.counters.get(k, 0) for k, v in b.counters.items()}
 
 
+    def monitor_rss_mb(self) -> float | None:
+        """The monitor's peak resident memory [MB] at its last status (None: not seen)."""
+        with self.lock:
+            peaks = [st.monitor_counters.rss_peak_kb for who, st in self.last.items()
+                     if who.startswith("monitor/") and st.monitor_counters is not None]
+        return max(peaks) / 1024 if peaks and max(peaks) else None
+
+
 def observer_config(endpoint: str, timeout_s: float, alive: Callable[[], bool]) -> str | None:
     """The observer's client file of the run listening at ``endpoint``, as the tools find it
     (feswarm.tools.live_runs): ``feswarm run`` is authenticated unless ``--open``, and a

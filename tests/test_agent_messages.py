@@ -31,3 +31,7 @@ def test_formation_agents_count_one_pose_per_neighbour_and_one_setpoint_per_tick
         # Run states and liveliness changes: a handful in a whole run, not per tick.
         assert a.others_in < ticks / 10, (v.id, a)
         assert 0 < a.loop_cpu_ms <= a.cpu_ms
+        # Its peak resident memory: an interpreter with zenoh and numpy holds tens of MB.
+        assert 20_000 < a.rss_peak_kb < 1_000_000, (v.id, a)
+    plant = s.processes["plant/plant"].host
+    assert plant is not None and plant.rss_peak_kb > a.rss_peak_kb  # numba and scipy too

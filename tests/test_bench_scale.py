@@ -81,11 +81,13 @@ def test_replot_gives_back_the_table_of_a_written_scale_json(tmp_path: Path) -> 
                           plant_cpu_ms_per_tick=2.1, physics_ms_per_tick=0.2,
                           msgs_in_per_agent_tick=3.0, msgs_out_per_agent_tick=1.0,
                           final_error_m=9.3e-4, spacing_m=2.55, spacing_spread_m=1e-6,
+                          agent_rss_mb=62.5, agents_rss_sum_mb=312.0, plant_rss_mb=180.2,
                           floor={"ms_per_tick": 5.6, "agent_cpu_ms_per_step": 0.35,
-                                 "host_cpu_ms_per_tick": 0.67})
+                                 "host_cpu_ms_per_tick": 0.67, "agent_rss_mb": 45.9})
     table = bench_scale.write_results(tmp_path / "a", [row], {5: row.floor}, "cmd", (1.0, 2.0))
     again = bench_scale.replot(tmp_path / "a" / "scale.json", tmp_path / "b")
     assert again == table
     assert "| formation | 5 | lockstep | 6 s | 8.20 (5.60) | 0.510 (0.350) |" in table
     assert "| 3.00 / 1.00 |" in table and "error 0.93 mm" in table
+    assert "| 62 (46) / 312 / 180 / n/a |" in table  # the monitor's status never seen
     assert (tmp_path / "b" / "scale.png").read_bytes()[:4] == b"\x89PNG"

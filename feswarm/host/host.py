@@ -41,7 +41,7 @@ from feswarm.kernel.joining import (
     answer_scenario_queries,
     scenario_digest,
 )
-from feswarm.kernel.procargs import cpu_ms
+from feswarm.kernel.procargs import cpu_ms, peak_rss_kb
 from feswarm.kernel.qos import Publishing
 from feswarm.kernel.safety import describe
 from feswarm.kernel.scenario import Scenario
@@ -59,7 +59,6 @@ MISSING_EVERY_S = 5.0
 SAY_STATUS_EVERY_S = 0.5
 #: A run clock agreed to start further ahead than this is a clock that disagrees.
 CLOCK_AHEAD_S = 5.0
-
 
 E = TypeVar("E")
 
@@ -207,12 +206,13 @@ class VehicleHost:
 
     def status(self, state: Literal["starting", "running", "done"], t: float) -> None:
         """The status: the counters (with what other objects count: impostor tokens, tile
-        queries, the process' CPU), the rejects by kind and the fleet's links, if any."""
+        queries, the process' CPU and memory), the rejects by kind and the fleet's links."""
         c = self.counters
         c.impostor_tokens = self.agents.impostors + self.monitors.impostors
         c.disputed_agents = self.agents.disputes
         c.host_conflicts = self.hosts.impostors + self.hosts.rebinds
-        c.cpu_ms, c.space_queries = cpu_ms(), entered(self.space).queries
+        c.cpu_ms, c.rss_peak_kb = cpu_ms(), peak_rss_kb()
+        c.space_queries = entered(self.space).queries
         self._status_pub.put(wire.encode(wire.Status(
             sender=self.ident, seq=self._next_seq("status"), t=t, role=self.role,
             state=state, rejected=self.rejects.total, digest=self.digest,

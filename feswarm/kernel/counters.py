@@ -33,13 +33,15 @@ Newtons = Annotated[float, msgspec.Meta(ge=0.0, le=1e3)]
 
 
 class Counters(msgspec.Struct, kw_only=True, omit_defaults=True):
-    """A process' counters; every field is an event count or a duration in ms, 0 unless
-    counted."""
+    """A process' counters; every field is an event count, a duration in ms or a size in kB,
+    0 unless counted."""
 
 
 class HostCounters(Counters, kw_only=True):
     """The plant's or the bridge's counters (a field one of them never counts stays 0)."""
 
+    #: The process' peak resident memory so far [kB] (feswarm.kernel.procargs.peak_rss_kb).
+    rss_peak_kb: Count = 0
     cpu_ms: Count = 0
     #: The run's loop alone (all threads, from the first tick to the last): cpu_ms less the
     #: start-up (imports, the compiled plant's load, the wait for the agents) and the end.
@@ -124,6 +126,8 @@ class HostCounters(Counters, kw_only=True):
 class AgentCounters(Counters, kw_only=True):
     """An agent's counters (formation and coverage planners)."""
 
+    #: The process' peak resident memory so far [kB] (feswarm.kernel.procargs.peak_rss_kb).
+    rss_peak_kb: Count = 0
     cpu_ms: Count = 0
     #: From the first own pose on (all threads): cpu_ms less the start-up (imports, the
     #: session, the scenario check). loop_cpu_ms / steps is the CPU of one step.
@@ -174,6 +178,8 @@ class AgentCounters(Counters, kw_only=True):
 class MonitorCounters(Counters, kw_only=True):
     """The monitor's counters (feswarm.monitor.status): what it has taken so far."""
 
+    #: The process' peak resident memory so far [kB] (feswarm.kernel.procargs.peak_rss_kb).
+    rss_peak_kb: Count = 0
     cpu_ms: Count = 0
     frames_in: Count = 0  # frames of poses taken from its subscription
     samples: Count = 0  # vehicle poses recorded (one per vehicle and frame kept)

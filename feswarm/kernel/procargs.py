@@ -100,6 +100,12 @@ def unwind_on_sigterm() -> None:
     signal.signal(signal.SIGTERM, _raise_interrupt)
 
 
+def peak_rss_kb() -> int:
+    """The most resident memory this process has held so far [kB] (Linux's ru_maxrss: the
+    high-water mark, so a status at the end reports the whole run's peak)."""
+    return int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
+
+
 def cpu_ms() -> int:
     """CPU time this process has used so far (user + system, all threads) [ms]."""
     ru = resource.getrusage(resource.RUSAGE_SELF)

@@ -16,7 +16,7 @@ import zenoh
 
 from feswarm.kernel import wire
 from feswarm.kernel.counters import MonitorCounters
-from feswarm.kernel.procargs import cpu_ms
+from feswarm.kernel.procargs import cpu_ms, peak_rss_kb
 from feswarm.monitor.conflicts import FrameConflicts
 
 #: How often the monitor says its status [s of wall clock]: as an agent's, about every second.
@@ -51,8 +51,9 @@ class MonitorStatus:
 
     def counters(self) -> MonitorCounters:
         rec = self.rec
-        return MonitorCounters(cpu_ms=cpu_ms(), frames_in=rec.frames_taken,
-                               samples=len(rec.samples), tokens_in=rec.tokens_taken,
+        return MonitorCounters(cpu_ms=cpu_ms(), rss_peak_kb=peak_rss_kb(),
+                               frames_in=rec.frames_taken, samples=len(rec.samples),
+                               tokens_in=rec.tokens_taken,
                                frames_from_history=rec.from_history.get("frames", 0),
                                frames_again=rec.frames.again,
                                statuses_out=self.seq + 1)
