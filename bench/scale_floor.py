@@ -26,11 +26,12 @@ import time
 from pathlib import Path
 
 import msgspec
+import numpy  # noqa: F401  (the floor's process holds what every feswarm process does)
 import zenoh
 
 from feswarm.kernel import wire
+from feswarm.kernel.procargs import peak_rss_kb
 from feswarm.kernel.session import ZenohOptions, client_config, router_config
-from feswarm.tools.run import free_local_endpoint
 
 SWARM = "floor"
 WARMUP_TICKS = 20
@@ -73,7 +74,7 @@ def agent(endpoint: str, me: str, ticks: int, out: Path) -> None:
         token.undeclare()
     out.write_text(json.dumps({"steps": steps, "loop_cpu_ms": loop_cpu,
                                "process_cpu_ms": cpu_ms(),
-                               "rss_peak_kb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss}))
+                               "rss_peak_kb": peak_rss_kb()}))
 
 
 def host(endpoint: str, n: int, ticks: int, out: Path, startup_timeout_s: float) -> None:
@@ -113,6 +114,9 @@ def measure_floor(n: int, ticks: int, workdir: Path, startup_timeout_s: float = 
                   ) -> dict[str, float]:
     """The floor at N agents: ms per tick and host CPU per tick (after a warm-up), the
     median agent's loop CPU per step [ms] and its peak resident memory [MB]."""
+    # Here, not at the top: the floor's agents must not hold feswarm run's modules.
+    from feswarm.tools.run import free_local_endpoint
+
     workdir.mkdir(parents=True, exist_ok=True)
     endpoint = free_local_endpoint()
     me = [sys.executable, str(Path(__file__).resolve())]

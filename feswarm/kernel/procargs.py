@@ -101,9 +101,19 @@ def unwind_on_sigterm() -> None:
 
 
 def peak_rss_kb() -> int:
-    """The most resident memory this process has held so far [kB] (Linux's ru_maxrss: the
-    high-water mark, so a status at the end reports the whole run's peak)."""
-    return int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
+    """The most resident memory this process has held so far [kB]: Linux's VmHWM, the
+    high-water mark of its own address space. Not ``ru_maxrss``: that keeps the forking
+    parent's peak across the exec, so every child of a large parent reported the parent's
+    size. Elsewhere ``ru_maxrss`` (bytes on macOS)."""
+    try:
+        with open("/proc/self/status", "rb") as f:
+            for line in f:
+                if line.startswith(b"VmHWM:"):
+                    return int(line.split()[1])
+    except OSError:
+        pass
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return int(peak // 1024 if sys.platform == "darwin" else peak)
 
 
 def cpu_ms() -> int:
