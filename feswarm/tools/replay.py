@@ -205,6 +205,13 @@ class StandIn:
             return False
         return role == "agent"
 
+    def run_ended_for(self, key: str) -> bool:
+        """Whether ``key`` is a host's token and no agent's is held: its loss is then the
+        run's end, where a run's host keeps its token until its monitors have gone."""
+        role, _ = self.roles.get(key, ("", ""))
+        return role in wire.POSE_PUBLISHERS and not any(
+            held and self.roles.get(k, ("", ""))[0] == "agent" for k, held in self.held.items())
+
     def put(self, key: str, payload: bytes) -> None:
         pub = self.pubs.get(key)
         if pub is None:
@@ -284,6 +291,12 @@ class Monitors:
         key = wire.key_alive(self.swarm, "monitor", ident)
         return any(r.ok is not None for r in self.session.liveliness().get(key, timeout=2.0))
 
+    def wait_gone(self, timeout_s: float = SYNC_TIMEOUT_S) -> None:
+        """Until every monitor has ended (its token gone), for at most ``timeout_s``."""
+        deadline = time.monotonic() + timeout_s
+        while any(self.alive(i) for i in self.idents) and time.monotonic() < deadline:
+            time.sleep(SYNC_POLL_S * 10)  # polling the monitors' tokens, with a deadline
+
     def token_changed(self) -> None:
         """An agent's token change was sent: the monitors are waited on to take it too."""
         self.tokens += 1
@@ -351,7 +364,7 @@ def main(args: argparse.Namespace) -> int:
             monitors = Monitors(session, swarm, [i for role, i in wanted if role == "monitor"])
             log.info("replaying %s (swarm %s) %s", path, swarm,
                      "as fast as it is taken" if args.fast else f"at {args.speed:g}x its pace")
-            t0_wall, t0_rec = time.monotonic(), None
+            t0_wall, t0_rec, ended = time.monotonic(), None, False
             bar = Bar("replaying", rec.messages, "messages", progress_wanted(args))
             for topic, schema, data, arrival in intact(recorded(path), path):
                 bar.count(1)
@@ -367,7 +380,9 @@ def main(args: argparse.Namespace) -> int:
                         log.warning("a token change on %s that does not decode (%s): "
                                     "left out", topic, e)
                         continue
-                    if not (alive and topic in stand_in.early):
+                    if not alive and stand_in.run_ended_for(topic):
+                        ended = True  # held until the monitors have gone, as in a run
+                    elif not (alive and topic in stand_in.early):
                         monitors.wait(stand_in.frames)
                         if stand_in.token(topic, alive):
                             monitors.token_changed()
@@ -378,6 +393,8 @@ def main(args: argparse.Namespace) -> int:
             bar.done(bar.at)
             log.info("done: %d messages in %.1f s", stand_in.messages,
                      time.monotonic() - t0_wall)
+            if ended:
+                monitors.wait_gone()
         finally:
             stand_in.close()
     return ExitStatus.SUCCESS
