@@ -6,7 +6,8 @@ controller. **Rates** mode flies the scenario's LQR or MPC here (feswarm.bridge.
 the measured pose at every tick and streams thrust and body rates; a pose older than the
 latency limit, a command latency whose recent median passes it, a lost link or a setpoint
 the safety layer holds hands the vehicle back to the firmware's position hold (the last pose,
-or the held point) until all are fine again. Every packet goes out on its vehicle's dongle's
+or the held point) until all are fine again (the latency: its median below
+``LATENCY_RESUME_FRACTION`` of the limit). Every packet goes out on its vehicle's dongle's
 sender (``Outbox``), so that a congested radio never stalls the tick.
 """
 
@@ -41,6 +42,10 @@ POSE_LATE_PERIODS = 5  # rates mode: a pose this many ticks old hands back to po
 #: is the mean of its ``controller.cmd_thrust`` over the last HOVER_WINDOW_S of it.
 HOVER_SETTLE_S, HOVER_WINDOW_S = 1.5, 0.6
 LATENCY_WINDOW = 20  # sends: the command latency's median over these is held to the limit
+#: Rates mode: a vehicle handed back for its command latency comes back to rates mode once
+#: the median is below this fraction of the limit. Hysteresis: a median hovering at the limit
+#: (a busy machine) flipped vehicles between the two controllers every few sends.
+LATENCY_RESUME_FRACTION = 0.75
 TAKEOFF_TOLERANCE_M = 0.15  # after the take-off, this far from its height: not up
 
 
@@ -187,7 +192,11 @@ class Flight:
         # that stopped is a hand-back, as is a latency whose recent median passes the limit.
         late = m.age_s > self.pose_late_s
         recent = [v.latency.recent(LATENCY_WINDOW) or 0.0 for v in vehicles]
-        slow = np.array(recent) > self.latency_limit_s
+        limit = self.latency_limit_s
+        slow = np.array([r > (limit * LATENCY_RESUME_FRACTION if v.latency_held else limit)
+                         for r, v in zip(recent, vehicles)], dtype=bool)
+        for v, is_held in zip(vehicles, flying & slow):
+            v.latency_held = bool(is_held)
         held = np.zeros(len(vehicles), bool) if holding is None else np.asarray(holding, bool)
         lost = np.array([v.link.lost for v in vehicles], dtype=bool)
         active = flying & ~late & ~slow & ~held & ~lost
@@ -213,7 +222,8 @@ class Flight:
         for j in np.flatnonzero(active):
             v = vehicles[j]
             if v.hand_back(False):
-                log.info("%s: pose, latency and setpoint fine again: rates mode", v.ident)
+                log.info("%s: pose, latency (under %.0f %% of its limit) and setpoint fine "
+                         "again: rates mode", v.ident, LATENCY_RESUME_FRACTION * 100)
             payload = manual_rate_setpoint(float(thrust[j]), rates[j], pilot.maps[v.ident])
             self.send_measured(v, functools.partial(v.link.send_rates, payload), now)
             v.flew(now)

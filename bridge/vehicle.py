@@ -107,6 +107,7 @@ class Vehicle:
         self.killed = False  # motors cut, or never run (grounded)
         self.grounded: str | None = None  # left on the ground at take-off, and why
         self.handed_back = False  # rates mode: in the firmware's position hold now
+        self.latency_held = False  # rates mode: handed back for its command latency
 
     @property
     def name(self) -> str:
@@ -162,7 +163,7 @@ class Vehicle:
         """Out of its slot (down): its id becomes ``<slot>~<name>``, its own, never a
         slot's; it stays a record (its figures, its landing, its close)."""
         self.ident = f"{self.ident}~{self.name}"
-        self.handed_back = False
+        self.handed_back = self.latency_held = False
         rename = getattr(self.link, "rename", None)
         if rename is not None:
             rename(self.ident)

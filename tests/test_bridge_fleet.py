@@ -13,7 +13,7 @@ import numpy as np
 from feswarm.bridge.crazyflies import Robot, spare_id
 from feswarm.bridge.dry_run import DryRunLink
 from feswarm.bridge.fleet import CrazyflieFleet, LinkOptions
-from feswarm.bridge.flight import LATENCY_WINDOW
+from feswarm.bridge.flight import LATENCY_RESUME_FRACTION, LATENCY_WINDOW
 
 from feswarm.kernel.clock import FrameTicker, WallTicker
 from feswarm.kernel.counters import HostCounters, VehicleLink
@@ -191,8 +191,62 @@ def test_a_vehicle_handed_back_for_its_latency_comes_back_when_the_latency_does(
             assert time.monotonic() < deadline, m1.latency.recent(LATENCY_WINDOW)
             time.sleep(0.01)  # the pose rate: the tick's pace, bounded by the deadline
             tick()
-        assert m1.latency.recent(LATENCY_WINDOW) <= limit_s
+        assert m1.latency.recent(LATENCY_WINDOW) <= limit_s * LATENCY_RESUME_FRACTION
         assert counters.rates_sent > sent_before and counters.rates_latency_handbacks == 1
         assert not fleet.roster.slots["m2"].handed_back  # flown in rates mode throughout
+    finally:
+        fleet.close()
+
+
+def test_a_latency_hovering_just_under_its_limit_does_not_flip_a_vehicle_back_and_forth():
+    """Hysteresis: a vehicle handed back for its command latency stays in the firmware's
+    position hold while the median is under the limit but above LATENCY_RESUME_FRACTION of
+    it (a busy machine's latency hovering at the limit flipped vehicles between the two
+    controllers every few sends), and comes back once it is below."""
+    sc = load_scenario(resolve_scenario("formation"))
+    robots = [Robot(v.id, "dry://", None) for v in sc.vehicles[:2]]
+    out = io.StringIO()
+    links = {r.id: DryRunLink(r.id, (*sc.vehicle(r.id).initial[:2], 0.0), out)
+             for r in robots}
+    for link in links.values():
+        link.open(1.0)
+    counters = HostCounters()
+    limit_s = 0.014
+    fleet = CrazyflieFleet(sc, links, LinkOptions(dry_run=True, mode="rates", takeoff_s=0.2,
+                                                  latency_limit_s=limit_s), robots,
+                           counters=counters)
+
+    def latency(s: float) -> None:  # a whole window of commands this late
+        now = time.monotonic()
+        for _ in range(LATENCY_WINDOW):
+            m1.latency.sent(now, now - s, now)
+
+    def tick():
+        m = fleet.measure()
+        fleet.fly(m.pos, np.zeros(2), np.ones(2, bool), 0.01)
+
+    try:
+        assert fleet.set_mode() == {}
+        fleet.start_measuring()
+        assert fleet.preflight() == {}
+        assert fleet.take_off(threading.Event())
+        m1 = fleet.roster.slots["m1"]
+        latency(1.2 * limit_s)
+        tick()
+        assert m1.handed_back and counters.rates_latency_handbacks == 1
+        hovering = 0.5 * (1 + LATENCY_RESUME_FRACTION) * limit_s  # under the limit
+        for _ in range(20):
+            latency(hovering)
+            tick()
+            assert limit_s * LATENCY_RESUME_FRACTION < m1.latency.recent(LATENCY_WINDOW)
+            assert m1.latency.recent(LATENCY_WINDOW) < limit_s
+            assert m1.handed_back  # held: it would have flipped back without hysteresis
+        latency(0.5 * LATENCY_RESUME_FRACTION * limit_s)
+        tick()
+        assert not m1.handed_back and counters.rates_latency_handbacks == 1
+        # Back in rates mode, a median under the limit keeps it there.
+        latency(hovering)
+        tick()
+        assert not m1.handed_back and counters.rates_latency_handbacks == 1
     finally:
         fleet.close()
