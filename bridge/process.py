@@ -44,8 +44,7 @@ from feswarm.kernel.exits import ExitStatus
 from feswarm.kernel.procargs import add_scenario_arguments, begin_process
 from feswarm.kernel.scenario import Scenario, ScenarioError
 from feswarm.kernel.session import ZenohOptions, add_zenoh_arguments, open_client
-from feswarm.ros2.options import add_ros2_arguments, ros2_options
-from feswarm.ros2.publisher import ros2_publishing
+from feswarm.ros2.options import add_ros2_arguments, ros2_options, ros2_publishing
 
 log = logging.getLogger("bridge")
 

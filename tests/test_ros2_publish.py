@@ -27,7 +27,8 @@ from feswarm.kernel.session import (
     router_config,
 )
 from feswarm.ros2 import graph, markers, options, scene
-from feswarm.ros2.publisher import Ros2Publishing, ros2_publishing
+from feswarm.ros2.options import ros2_publishing
+from feswarm.ros2.publisher import Ros2Publishing
 from tests.conftest import free_port
 
 TS = get_typestore(Stores.ROS2_JAZZY)

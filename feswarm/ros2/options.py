@@ -5,6 +5,13 @@ from __future__ import annotations
 
 import argparse
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    import zenoh
+
+    from feswarm.kernel.scenario import Scenario
+    from feswarm.ros2.publisher import Ros2Publishing
 
 #: ROS 2's default domain (ROS_DOMAIN_ID unset), and the domains a ROS 2 install accepts.
 DEFAULT_DOMAIN, MAX_DOMAIN = 0, 232
@@ -65,3 +72,20 @@ def ros2_flags(opts: Ros2Options | None) -> tuple[str, ...]:
         return ()
     return ("--ros2", str(opts.domain), "--ros2-hz", repr(opts.hz),
             "--ros2-markers-hz", repr(opts.markers_hz))
+
+
+def ros2_publishing(session: zenoh.Session, sc: Scenario, host: str,
+                    opts: Ros2Options | None) -> Ros2Publishing | None:
+    """A host's ROS 2 collaborator for ``opts``; None (nothing declared) when it is None.
+    ScenarioError if a vehicle's id cannot name a ROS namespace. The publisher is imported
+    only here, with ``--ros2``: its markers' geometry (feswarm.ros2.scene) alone was a
+    third of a second of every plant's start."""
+    if opts is None:
+        return None
+    from feswarm.kernel.scenario import ScenarioError
+    from feswarm.ros2.publisher import Ros2Publishing
+
+    try:
+        return Ros2Publishing(session, sc, host, opts)
+    except ValueError as e:
+        raise ScenarioError(f"--ros2: {e}") from None

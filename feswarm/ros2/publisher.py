@@ -26,7 +26,7 @@ from typing import Any
 import zenoh
 
 from feswarm.kernel import wire
-from feswarm.kernel.scenario import Scenario, ScenarioError
+from feswarm.kernel.scenario import Scenario
 from feswarm.kernel.session import has_subscribers
 from feswarm.ros2.attachment import encode_attachment
 from feswarm.ros2.graph import Publication, markers_publication, vehicle_publications
@@ -129,15 +129,3 @@ class Ros2Publishing:
         if self._markers_pub is not None:
             self._markers_pub.put(payload, self._wall_ns())
             self.puts += 1
-
-
-def ros2_publishing(session: zenoh.Session, sc: Scenario, host: str,
-                    opts: Ros2Options | None) -> Ros2Publishing | None:
-    """A host's ROS 2 collaborator for ``opts``; None (nothing declared) when it is None.
-    ScenarioError if a vehicle's id cannot name a ROS namespace."""
-    if opts is None:
-        return None
-    try:
-        return Ros2Publishing(session, sc, host, opts)
-    except ValueError as e:
-        raise ScenarioError(f"--ros2: {e}") from None
