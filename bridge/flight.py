@@ -193,10 +193,8 @@ class Flight:
         late = m.age_s > self.pose_late_s
         recent = [v.latency.recent(LATENCY_WINDOW) or 0.0 for v in vehicles]
         limit = self.latency_limit_s
-        slow = np.array([r > (limit * LATENCY_RESUME_FRACTION if v.latency_held else limit)
+        slow = np.array([v.latency_slow(r, limit, limit * LATENCY_RESUME_FRACTION)
                          for r, v in zip(recent, vehicles)], dtype=bool)
-        for v, is_held in zip(vehicles, flying & slow):
-            v.latency_held = bool(is_held)
         held = np.zeros(len(vehicles), bool) if holding is None else np.asarray(holding, bool)
         lost = np.array([v.link.lost for v in vehicles], dtype=bool)
         active = flying & ~late & ~slow & ~held & ~lost

@@ -150,6 +150,12 @@ class Vehicle:
         self.handed_back = back
         return changed
 
+    def latency_slow(self, latency_s: float, limit_s: float, resume_s: float) -> bool:
+        """Rates mode: whether its recent command latency ``latency_s`` keeps it out of rates
+        mode: over ``limit_s``, or, once handed back for it, not yet below ``resume_s``."""
+        self.latency_held = latency_s > (resume_s if self.latency_held else limit_s)
+        return self.latency_held
+
     def flew(self, now: float) -> None:
         """One setpoint sent."""
         self.window.sent(now, self.track.samples)

@@ -598,6 +598,8 @@ def test_the_view_adds_no_message_to_agents(swarm, tmp_path):
     messages in and out, and the view heard every frame the monitor recorded."""
     url = start(swarm, tmp_path / "with", "formation", "--duration", "1")
     with_view = finish(swarm, tmp_path / "with", skip=("view",))
+    # The monitor's last frames may still be on their way to the view when the run ends.
+    wait_until(lambda: state(url)["counters"]["frames_in"] >= with_view.samples, 30)
     c = state(url)["counters"]
     assert c["frames_in"] == with_view.samples == 201
     assert c["rejected"] == 0
