@@ -102,19 +102,26 @@ class Case:
     n: int  # vehicles, one agent process each
     clock: str
     duration_s: float
+    components: int = 1  # coverage: the demand's Gaussians (scale_scenarios.demand_components)
 
     @property
     def label(self) -> str:
-        return "formation" if self.kind == "formation" else f"coverage {self.dims}D"
+        if self.kind == "formation":
+            return "formation"
+        k = f", {self.components} components" if self.components > 1 else ""
+        return f"coverage {self.dims}D{k}"
 
     @property
     def name(self) -> str:
-        return (f"chain{self.n}" if self.kind == "formation" else f"cov{self.dims}d{self.n}")
+        if self.kind == "formation":
+            return f"chain{self.n}"
+        k = f"k{self.components}" if self.components > 1 else ""
+        return f"cov{self.dims}d{self.n}{k}"
 
     def toml(self) -> str:
         if self.kind == "formation":
             return formation_chain(self.n, self.duration_s, self.name)
-        return coverage_swarm(self.n, self.dims, self.duration_s, self.name)
+        return coverage_swarm(self.n, self.dims, self.duration_s, self.name, self.components)
 
 
 @dataclass
@@ -216,7 +223,7 @@ def loop_cpu(cs: dict[str, int], rec: StatusRecorder | None, who: str) -> int | 
     if cs.get("loop_cpu_ms"):
         return cs["loop_cpu_ms"]
     recorded = rec.loop_counters(who) if rec is not None else None
-    return recorded["cpu_ms"] if recorded is not None else None
+    return recorded.get("cpu_ms") if recorded is not None else None  # None: never reported
 
 
 def per(num: int | None, den: int) -> float | None:
@@ -401,7 +408,9 @@ def cases(args: argparse.Namespace) -> list[Case]:
                     label = "formation" if kind == "formation" else f"coverage {dims}D"
                     if clock == "realtime" and n > REALTIME_MAX_N[label] and only is None:
                         continue
-                    if args.quick:
+                    if args.duration is not None:
+                        dur = args.duration
+                    elif args.quick:
                         dur = QUICK["duration_s"]
                     elif clock == "realtime":
                         dur = REALTIME_DURATION_S
@@ -411,7 +420,8 @@ def cases(args: argparse.Namespace) -> list[Case]:
                         dur = coverage_duration_s(n, dims)
                     if kind == "formation" and n < 3:
                         raise SystemExit(f"--sizes: a formation chain needs 3 vehicles, not {n}")
-                    out.append(Case(kind, dims, n, clock, dur))
+                    out.append(Case(kind, dims, n, clock, dur,
+                                    1 if kind == "formation" else args.components))
     return out
 
 
@@ -427,6 +437,12 @@ def parser() -> argparse.ArgumentParser:
                          f"{REALTIME_MAX_N['formation']}, coverage up to "
                          f"{REALTIME_MAX_N['coverage 2D']} (2D) and "
                          f"{REALTIME_MAX_N['coverage 3D']} (3D) unless --sizes names larger N")
+    ap.add_argument("--components", type=int, default=1,
+                    help="coverage: the demand's Gaussians (default 1; e.g. 32: the coverage "
+                         "core's cost per component)")
+    ap.add_argument("--duration", type=float, metavar="S",
+                    help="simulated seconds of every run (default: long enough for each "
+                         "run's result; a shorter one measures the cost per tick and step)")
     ap.add_argument("--quick", action="store_true",
                     help=f"smallest sizes, {QUICK['duration_s']} s simulated (a smoke test)")
     ap.add_argument("--out", type=Path, default=ROOT / "results" / "bench_scale",
@@ -467,6 +483,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.replot is not None:
         print(replot(args.replot, args.out))
         return 0
+    if args.duration is not None and not args.duration > 0:
+        raise SystemExit(f"--duration: a positive number of seconds, not {args.duration}")
+    if args.components < 1:
+        raise SystemExit(f"--components: at least 1, not {args.components}")
     todo = cases(args)
     args.out.mkdir(parents=True, exist_ok=True)
     floor_ticks = QUICK["floor_ticks"] if args.quick else FLOOR_TICKS

@@ -155,11 +155,31 @@ def coverage_layout(n_agents: int, dims: int) -> tuple[float, np.ndarray]:
     return half, np.array(pts)
 
 
-def coverage_swarm(n_agents: int, dims: int, duration_s: float, name: str) -> str:
-    """N agents covering a static Gaussian-plus-uniform demand in a region of 2 m per agent
-    along x and y (z in [0, 2] m)."""
+def demand_components(half: float, components: int) -> list[str]:
+    """The demand's Gaussians as scenario lines: one centred with mass 1, or ``components``
+    of mass 1 / K each, means and spreads drawn (the same for the same K and region) over
+    the region's middle 80 %, a third to a tenth of its half-side wide."""
+    if components == 1:
+        return ["[[density.components]]", "weight = 1.0",
+                f"keyframes = [{{ t = 0.0, mean = [0.0, 0.0, 1.0], std = [{half * 0.6:.3f}, "
+                f"{half * 0.5:.3f}, 0.6] }}]", ""]
+    rng = np.random.default_rng(1000 + components)
+    lines: list[str] = []
+    for _ in range(components):
+        mx, my = rng.uniform(-0.8 * half, 0.8 * half, 2)
+        sx, sy = rng.uniform(half / 10, half / 3, 2)
+        lines += ["[[density.components]]", f"weight = {1.0 / components!r}",
+                  f"keyframes = [{{ t = 0.0, mean = [{mx:.3f}, {my:.3f}, 1.0], std = "
+                  f"[{sx:.3f}, {sy:.3f}, 0.6] }}]", ""]
+    return lines
+
+
+def coverage_swarm(n_agents: int, dims: int, duration_s: float, name: str,
+                   components: int = 1) -> str:
+    """N agents covering a static Gaussian-plus-uniform demand (``components`` Gaussians:
+    ``demand_components``) in a region of 2 m per agent along x and y (z in [0, 2] m)."""
     half, pts = coverage_layout(n_agents, dims)
-    uniform = 0.01 if dims == 2 else 0.005  # per m^2 / m^3; the Gaussian has mass 1
+    uniform = 0.01 if dims == 2 else 0.005  # per m^2 / m^3; the Gaussians have mass 1
     lines = [f'name = "{name}"', 'kind = "coverage"', f"duration_s = {duration_s}",
              'clock = "lockstep"', "",
              "[region]", f"lo = [{-half}, {-half}, 0.0]", f"hi = [{half}, {half}, 2.0]", "",
@@ -168,10 +188,7 @@ def coverage_swarm(n_agents: int, dims: int, duration_s: float, name: str) -> st
              f"tile_m = {0.5 if dims == 2 else 1.0}", "r0_m = 1.0",
              f"eval_period_s = {max(0.1, duration_s / 50):.2f}", "",
              "[timing]", "startup_timeout_s = 900.0", "",
-             "[density]", f"uniform = {uniform}", "", "[[density.components]]",
-             "weight = 1.0",
-             f"keyframes = [{{ t = 0.0, mean = [0.0, 0.0, 1.0], std = [{half * 0.6:.3f}, "
-             f"{half * 0.5:.3f}, 0.6] }}]", ""]
+             "[density]", f"uniform = {uniform}", "", *demand_components(half, components)]
     for k, p in enumerate(pts, 1):
         lines += ["[[vehicles]]", f'id = "u{k:02d}"', f"initial = {_vec(p)}", ""]
     return "\n".join(lines) + "\n"

@@ -59,6 +59,22 @@ def test_coverage_swarm_is_a_valid_scenario(tmp_path: Path, n: int, dims: int) -
     assert sc.duration_s == bench_scale.COVERAGE_DURATION_S[dims][n]
 
 
+def test_a_demand_of_32_components_is_a_valid_scenario_of_mass_1(tmp_path: Path) -> None:
+    path = tmp_path / "cov.toml"
+    path.write_text(ss.coverage_swarm(32, 2, 3.0, "cov2d32k32", components=32))
+    sc = load_scenario(path)
+    comps = sc.density.components
+    assert len(comps) == 32 and sum(c.weight for c in comps) == pytest.approx(1.0)
+    lo, hi = sc.region.lo, sc.region.hi
+    assert all(lo[0] < c.keyframes[0].mean[0] < hi[0] and lo[1] < c.keyframes[0].mean[1] < hi[1]
+               for c in comps)
+    # The same demand every time (the benchmark's rows compare across runs).
+    assert ss.coverage_swarm(32, 2, 3.0, "x", components=32) == ss.coverage_swarm(
+        32, 2, 3.0, "x", components=32)
+    case = bench_scale.Case("coverage", 2, 32, "lockstep", 3.0, 32)
+    assert (case.label, case.name) == ("coverage 2D, 32 components", "cov2d32k32")
+
+
 def test_cases_follow_the_options() -> None:
     def cases(*argv: str) -> list[tuple[str, int, str]]:
         args = bench_scale.parser().parse_args(list(argv))
