@@ -13,6 +13,10 @@ from feswarm.kernel.summary import FaultEvent
 #: How far before a fault's time a loss of its target may be dated and still be its loss [s]:
 #: the monitor dates a loss by the newest frame it has taken.
 END_LAG_S = 0.5
+#: How far past a pause's end a loss of its target may be dated and still be the pause's [s]:
+#: a loss while the process was stopped comes as soon as its lease runs out, dated by the
+#: frame then; the monitor's frames may be a few ticks ahead of the applier's clock.
+PAUSE_END_LAG_S = 0.1
 #: Scripted faults kept, by (applier, index): more than a run's list holds (wire.Fault's
 #: index is at most 4096).
 FAULTS_KEPT = 4096
@@ -56,15 +60,19 @@ class FaultRecord:
              ) -> tuple[float | None, float | None]:
         """A kill's or pause's target's first token loss dated on the run's clock at or
         after the fault (less END_LAG_S: a loss is dated by the newest frame taken, which may
-        lag the applier's clock): the Unix time it came here, and its run-clock time (its
-        entry in ``agent_events``). On the run's clock, not by wall clocks: a replay, or
-        the applier's and the monitor's machines, must not change which loss it is."""
+        lag the applier's clock), a pause's no later than its end (plus PAUSE_END_LAG_S): the Unix
+        time it came here, and its run-clock time (its entry in ``agent_events``). On the
+        run's clock, not by wall clocks: a replay, or the applier's and the monitor's
+        machines, must not change which loss it is. A loss after a pause ended is not the
+        pause's (a router cut later took every token, the resumed agent's among them)."""
         if f.kind not in ("kill", "pause") or f.begin_t is None:
             return None, None
         dated = [t for t, uav, alive in agent_events if uav == f.target and not alive]
         walls = [w for w, uav in self.token_loss_walls if uav == f.target]
         n = next((k for k, t in enumerate(dated) if t >= f.begin_t - END_LAG_S), None)
         if n is None:
+            return None, None
+        if f.kind == "pause" and f.end_t is not None and dated[n] > f.end_t + PAUSE_END_LAG_S:
             return None, None
         return (walls[n] if n < len(walls) else None), dated[n]
 
