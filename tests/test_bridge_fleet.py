@@ -151,11 +151,9 @@ def test_with_motion_capture_the_frames_tick_the_run_and_are_counted_as_they_com
         fleet.close()
 
 
-def test_a_vehicle_handed_back_for_its_latency_comes_back_when_the_latency_does():
-    """Rates mode: a recent median command latency over the limit hands a vehicle to the
-    firmware's position hold; its hold setpoints are measured as the rate setpoints are,
-    so once the latency is low again it flies in rates mode again (it once stayed in the
-    hold for the rest of the flight: nothing measured it there)."""
+def rates_fleet(limit_s: float) -> tuple[CrazyflieFleet, HostCounters, io.StringIO]:
+    """Two dry-run vehicles of the seed formation in rates mode with a command latency limit
+    of ``limit_s``: the fleet, its counters and what its links printed."""
     sc = load_scenario(resolve_scenario("formation"))
     robots = [Robot(v.id, "dry://", None) for v in sc.vehicles[:2]]
     out = io.StringIO()
@@ -164,10 +162,19 @@ def test_a_vehicle_handed_back_for_its_latency_comes_back_when_the_latency_does(
     for link in links.values():
         link.open(1.0)
     counters = HostCounters()
-    limit_s = 0.014
     fleet = CrazyflieFleet(sc, links, LinkOptions(dry_run=True, mode="rates", takeoff_s=0.2,
                                                   latency_limit_s=limit_s), robots,
                            counters=counters)
+    return fleet, counters, out
+
+
+def test_a_vehicle_handed_back_for_its_latency_comes_back_when_the_latency_does():
+    """Rates mode: a recent median command latency over the limit hands a vehicle to the
+    firmware's position hold; its hold setpoints are measured as the rate setpoints are,
+    so once the latency is low again it flies in rates mode again (it once stayed in the
+    hold for the rest of the flight: nothing measured it there)."""
+    limit_s = 0.014
+    fleet, counters, out = rates_fleet(limit_s)
     try:
         assert fleet.set_mode() == {}
         fleet.start_measuring()
@@ -203,18 +210,8 @@ def test_a_latency_hovering_just_under_its_limit_does_not_flip_a_vehicle_back_an
     position hold while the median is under the limit but above LATENCY_RESUME_FRACTION of
     it (a busy machine's latency hovering at the limit flipped vehicles between the two
     controllers every few sends), and comes back once it is below."""
-    sc = load_scenario(resolve_scenario("formation"))
-    robots = [Robot(v.id, "dry://", None) for v in sc.vehicles[:2]]
-    out = io.StringIO()
-    links = {r.id: DryRunLink(r.id, (*sc.vehicle(r.id).initial[:2], 0.0), out)
-             for r in robots}
-    for link in links.values():
-        link.open(1.0)
-    counters = HostCounters()
     limit_s = 0.014
-    fleet = CrazyflieFleet(sc, links, LinkOptions(dry_run=True, mode="rates", takeoff_s=0.2,
-                                                  latency_limit_s=limit_s), robots,
-                           counters=counters)
+    fleet, counters, out = rates_fleet(limit_s)
 
     def latency(s: float) -> None:  # a whole window of commands this late
         now = time.monotonic()
